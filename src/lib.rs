@@ -1,0 +1,23 @@
+//! ratrack: a toolkit for 4D-radar moving-object tracking research on View-of-Delft.
+//!
+//! The library follows the data's path, one module per stage:
+//!
+//! * [`dataset`]: the VoD on-disk format (radar scans, labels, calibration, poses, clips)
+//!   and the synthetic VoD generator;
+//! * [`log`]: the MCAP layer: writing converted frames and reading them back as typed records;
+//! * [`tracker`]: the tracking pipeline (motion segmentation, DBSCAN, association, track management);
+//! * [`model`]: the RaTrack network on candle, checkpoint-compatible with the original;
+//! * [`eval`]: point-IoU tracking metrics and sweeps;
+//! * [`report`]: CSV, plots and the readable report;
+//! * [`viz`]: the Rerun recording.
+//!
+//! The binaries under `src/bin/` are thin command-line front ends over these modules.
+
+pub mod dataset;
+pub mod eval;
+pub mod log;
+pub mod model;
+pub mod report;
+pub mod tracker;
+pub mod viz;
+pub mod util;

@@ -1,0 +1,109 @@
+//! Small helpers shared by every stage: atomic file output and progress bars.
+
+use std::fs;
+use std::io::{self, Write};
+use std::path::{Path, PathBuf};
+
+/// A file that only appears at its final path once it is complete.
+///
+/// Writes go to a temporary file in the same directory; [`AtomicFile::commit`] renames it
+/// into place. Dropping without committing removes the temporary file, so a failed run never
+/// leaves a half-written output behind.
+pub struct AtomicFile {
+    tmp: Option<tempfile::NamedTempFile>,
+    dest: PathBuf,
+}
+
+impl AtomicFile {
+    pub fn create(dest: impl AsRef<Path>) -> io::Result<Self> {
+        let dest = dest.as_ref().to_path_buf();
+        let dir = match dest.parent() {
+            Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+            _ => PathBuf::from("."),
+        };
+        fs::create_dir_all(&dir)?;
+        let name = dest
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_else(|| "out".into());
+        let tmp = tempfile::Builder::new()
+            .prefix(&format!(".{name}."))
+            .suffix(".tmp")
+            .tempfile_in(&dir)?;
+        Ok(Self { tmp: Some(tmp), dest })
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.dest
+    }
+
+    /// The open temporary file.
+    pub fn file(&mut self) -> &mut fs::File {
+        self.tmp.as_mut().expect("AtomicFile used after commit").as_file_mut()
+    }
+
+    /// Flush, fsync and rename the temporary file to its destination.
+    pub fn commit(mut self) -> io::Result<()> {
+        let tmp = self.tmp.take().expect("AtomicFile committed twice");
+        tmp.as_file().sync_all()?;
+        tmp.persist(&self.dest).map_err(|e| e.error)?;
+        Ok(())
+    }
+}
+
+impl Write for AtomicFile {
+    fn write(&mut self, buf: &[u8]) -> io::Result<usize> {
+        self.file().write(buf)
+    }
+    fn flush(&mut self) -> io::Result<()> {
+        self.file().flush()
+    }
+}
+
+/// Write `bytes` to `dest` atomically.
+pub fn write_atomic(dest: impl AsRef<Path>, bytes: &[u8]) -> io::Result<()> {
+    let mut f = AtomicFile::create(dest)?;
+    f.write_all(bytes)?;
+    f.commit()
+}
+
+/// A progress bar on stderr, hidden when stderr is not a terminal or `RATRACK_QUIET` is set,
+/// so logs and test output stay clean.
+pub fn progress_bar(len: u64, what: &str) -> indicatif::ProgressBar {
+    use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+    let pb = ProgressBar::new(len);
+    if std::env::var_os("RATRACK_QUIET").is_some() {
+        pb.set_draw_target(ProgressDrawTarget::hidden());
+    } else {
+        pb.set_draw_target(ProgressDrawTarget::stderr_with_hz(10));
+    }
+    let style = ProgressStyle::with_template(
+        "{prefix:>12} [{bar:30}] {pos}/{len} {per_sec} eta {eta} {msg}",
+    )
+    .unwrap_or_else(|_| ProgressStyle::default_bar())
+    .progress_chars("=> ");
+    pb.set_style(style);
+    pb.set_prefix(what.to_string());
+    pb
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn atomic_file_appears_only_on_commit() {
+        let dir = tempfile::tempdir().unwrap();
+        let dest = dir.path().join("x.txt");
+        {
+            let mut f = AtomicFile::create(&dest).unwrap();
+            f.write_all(b"partial").unwrap();
+            assert!(!dest.exists());
+            // dropped without commit
+        }
+        assert!(!dest.exists());
+        assert_eq!(fs::read_dir(dir.path()).unwrap().count(), 0, "temp file left behind");
+        write_atomic(&dest, b"done").unwrap();
+        assert_eq!(fs::read(&dest).unwrap(), b"done");
+    }
+}
