@@ -1,1 +1,3 @@
-//! See the crate docs.
+//! The RaTrack network on candle-core, checkpoint-compatible with the original code.
+
+pub mod weights;

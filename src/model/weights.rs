@@ -1,0 +1,1 @@
+//! Checkpoint loading (PyTorch zip-pickle and safetensors) and architecture checks.
