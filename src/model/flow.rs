@@ -1,0 +1,52 @@
+//! `FlowDecoder` (`fd_layer`): the second PointNet++ (`mse`), the 5-layer GRU over the global
+//! feature, and `FlowPredictor` (`fp`).
+
+use candle_core::{Tensor, D};
+
+use super::classifier::load_sf_mlp;
+use super::dense::{chain, Dense};
+use super::error::Result;
+use super::geometry::Geometry;
+use super::gru::{Gru, HIDDEN, LAYERS};
+use super::params::Params;
+use super::pointnet::PnHead;
+
+pub struct FlowDecoder {
+    pub mse: PnHead,
+    pub gru: Gru,
+    fp_mlp: Vec<Dense>,
+    fp_conv2: Dense,
+}
+
+pub struct FlowOutput {
+    /// `prop_features` `(N, 128)`.
+    pub prop: Tensor,
+    /// Predicted flow per point `(N, 3)`.
+    pub flow: Tensor,
+}
+
+impl FlowDecoder {
+    pub fn load(p: &Params, prefix: &str) -> Result<Self> {
+        let (fp_mlp, fp_conv2) = load_sf_mlp(p, &format!("{prefix}.fp"))?;
+        Ok(Self {
+            mse: PnHead::load(p, &format!("{prefix}.mse"), 517)?,
+            gru: Gru::load(p, &format!("{prefix}.torchGRU"))?,
+            fp_mlp,
+            fp_conv2,
+        })
+    }
+
+    /// `embeddings` = `cat(feature1 (2), pc1_features (256), cor (256))` per point; `h` the GRU
+    /// state `(5, 128)`, updated in place (zeros at a clip start).
+    pub fn forward(&self, geom: &Geometry, embeddings: &Tensor, h: &mut [f32]) -> Result<FlowOutput> {
+        debug_assert_eq!(h.len(), LAYERS * HIDDEN);
+        let prop = self.mse.forward(geom, embeddings, false)?.l0;
+        let gfeat = prop.max(0)?.to_vec1::<f32>()?;
+        let out = self.gru.step(&gfeat, h);
+        let n = prop.dim(0)?;
+        let g = Tensor::from_vec(out, (1, HIDDEN), prop.device())?.broadcast_as((n, HIDDEN))?;
+        let x = Tensor::cat(&[&prop, &g.contiguous()?], D::Minus1)?;
+        let flow = self.fp_conv2.forward(&chain(&self.fp_mlp, &x)?)?;
+        Ok(FlowOutput { prop, flow })
+    }
+}

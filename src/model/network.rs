@@ -1,0 +1,342 @@
+//! `Track4D`: the whole network and its tracker, one frame pair per step.
+
+use std::path::Path;
+
+use candle_core::{Device, Tensor, D};
+
+use super::association::{assign_ids, log_optimal_transport, mutual_matches, object_vector, Affinity, OBJ, SINKHORN_ALPHA, SINKHORN_ITERS};
+use super::capture::{idx_i64, Capture};
+use super::classifier::ClsPredictor;
+use super::cluster::{clusters_from_labels, dbscan, dbscan_features, DbscanSlice, DBSCAN_EPS, DBSCAN_MIN_SAMPLES, DESC};
+use super::cost_volume::CostVolume;
+use super::error::{ModelError, Result};
+use super::flow::FlowDecoder;
+use super::geometry::Geometry;
+use super::gru::{HIDDEN, LAYERS};
+use super::ops::Xyz;
+use super::params::{load_params, Params};
+use super::pointnet::{with_global_max, PnHead};
+
+/// A radar cloud as the network sees it: xyz and the two features `[RCS, v_r]`.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct RadarCloud {
+    pub xyz: Vec<Xyz>,
+    pub feat: Vec<[f32; 2]>,
+}
+
+impl RadarCloud {
+    pub fn len(&self) -> usize {
+        self.xyz.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.xyz.is_empty()
+    }
+}
+
+/// Options beyond the original. All off (the default) reproduces it exactly.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct NetOptions {
+    /// Reuse the previous step's pc1 backbone output for this step's pc2 (the same frame),
+    /// instead of recomputing it: identical numbers, half the backbone cost.
+    pub reuse_backbone: bool,
+    /// DBSCAN on `[xyz, flow, RCS, v_r]` instead of the original `[xyz, flow, v_r, prop0]`.
+    pub dbscan_slice: DbscanSlice,
+}
+
+/// A cloud's backbone pass, kept for reuse as the next step's pc2.
+#[derive(Clone)]
+pub struct Backbone {
+    pub xyz: Vec<Xyz>,
+    pub geom: Geometry,
+    /// `pc*_features` `(N, 256)`: l0 and its global max.
+    pub features: Tensor,
+}
+
+/// What persists between steps: the GRU state, the previous objects, the id counter.
+#[derive(Clone)]
+pub struct NetState {
+    /// `(5, 128)`; zeros at a clip start.
+    pub h: Vec<f32>,
+    /// `(track id, object vector)` of the previous step, in object order.
+    pub prev_objects: Vec<(i64, [f32; OBJ])>,
+    /// Next new track id; never reset, as in the original.
+    pub max_id: i64,
+    pub cached: Option<Backbone>,
+}
+
+impl Default for NetState {
+    fn default() -> Self {
+        Self { h: vec![0.0; LAYERS * HIDDEN], prev_objects: Vec::new(), max_id: 0, cached: None }
+    }
+}
+
+impl NetState {
+    /// A clip boundary: zero the GRU state and forget the previous objects (not `max_id`).
+    pub fn reset_clip(&mut self) {
+        self.h.iter_mut().for_each(|x| *x = 0.0);
+        self.prev_objects.clear();
+        self.cached = None;
+    }
+}
+
+/// One step's results, per current-frame point and per current object.
+#[derive(Clone, Debug, Default)]
+pub struct StepOutput {
+    pub cls: Vec<f32>,
+    pub flow: Vec<Xyz>,
+    pub moving_idx: Vec<usize>,
+    /// Point indices (into the current frame, ascending) of each object.
+    pub clusters: Vec<Vec<usize>>,
+    pub track_ids: Vec<i64>,
+    pub confs: Vec<f32>,
+    pub timings: StageTimes,
+}
+
+/// Wall time per stage in seconds, for the benchmark's split.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct StageTimes {
+    pub geometry: f64,
+    pub backbone: f64,
+    pub cost_volume: f64,
+    pub classifier: f64,
+    pub flow_decoder: f64,
+    pub clustering: f64,
+    pub association: f64,
+}
+
+impl StageTimes {
+    pub fn add(&mut self, o: &StageTimes) {
+        self.geometry += o.geometry;
+        self.backbone += o.backbone;
+        self.cost_volume += o.cost_volume;
+        self.classifier += o.classifier;
+        self.flow_decoder += o.flow_decoder;
+        self.clustering += o.clustering;
+        self.association += o.association;
+    }
+    pub fn total(&self) -> f64 {
+        self.geometry + self.backbone + self.cost_volume + self.classifier + self.flow_decoder + self.clustering + self.association
+    }
+    pub fn rows(&self) -> [(&'static str, f64); 7] {
+        [
+            ("geometry (FPS, ball query, 3-NN)", self.geometry),
+            ("backbone pn_head", self.backbone),
+            ("cost volume", self.cost_volume),
+            ("motion classifier", self.classifier),
+            ("flow decoder (mse, GRU, flow)", self.flow_decoder),
+            ("clustering (DBSCAN)", self.clustering),
+            ("association (affinity, Sinkhorn)", self.association),
+        ]
+    }
+}
+
+/// The RaTrack network with its weights.
+pub struct RatrackNet {
+    pn_head: PnHead,
+    fc_layer: CostVolume,
+    classifier: ClsPredictor,
+    fd_layer: FlowDecoder,
+    affinity: Affinity,
+    pub options: NetOptions,
+}
+
+fn cloud_tensor(c: &RadarCloud) -> Result<Tensor> {
+    let f: Vec<f32> = c.feat.iter().flatten().copied().collect();
+    Ok(Tensor::from_vec(f, (c.len(), 2), &Device::Cpu)?)
+}
+
+fn timed<T>(acc: &mut f64, f: impl FnOnce() -> Result<T>) -> Result<T> {
+    let t = std::time::Instant::now();
+    let r = f();
+    *acc += t.elapsed().as_secs_f64();
+    r
+}
+
+impl RatrackNet {
+    pub fn from_params(p: &Params, options: NetOptions) -> Result<Self> {
+        Ok(Self {
+            pn_head: PnHead::load(p, "pn_head", 5)?,
+            fc_layer: CostVolume::load(p, "fc_layer")?,
+            classifier: ClsPredictor::load(p, "fd_layer.cp")?,
+            fd_layer: FlowDecoder::load(p, "fd_layer")?,
+            affinity: Affinity::load(p, "affinity.affinity")?,
+            options,
+        })
+    }
+
+    pub fn from_weights(path: &Path, options: NetOptions) -> Result<Self> {
+        Self::from_params(&load_params(path)?, options)
+    }
+
+    fn backbone(&self, cloud: &RadarCloud, times: &mut StageTimes, cap: Option<(&mut Capture, usize)>) -> Result<Backbone> {
+        let geom = timed(&mut times.geometry, || Ok(Geometry::new(&cloud.xyz)))?;
+        let keep = cap.as_ref().is_some_and(|(c, _)| c.internals);
+        let out = timed(&mut times.backbone, || self.pn_head.forward(&geom, &cloud_tensor(cloud)?, keep))?;
+        let features = timed(&mut times.backbone, || with_global_max(&out.l0))?;
+        if let Some((cap, k)) = cap {
+            cap.channels_first(format!("frame{k}.l0"), &out.l0)?;
+            for (s, sa) in geom.sa.iter().enumerate() {
+                cap.i64(format!("frame{k}.fps_sa{}", s + 1), vec![sa.fps.len()], idx_i64(&sa.fps));
+            }
+            if let Some(int) = &out.internals {
+                let per_pos = |t: &Tensor, lvl: &super::geometry::Level| -> Result<Tensor> {
+                    let idx = Tensor::from_slice(&lvl.pos_slot, lvl.pos_slot.len(), &Device::Cpu)?;
+                    Ok(t.index_select(&idx, 0)?)
+                };
+                for s in 0..3 {
+                    cap.channels_first(format!("frame{k}.pc1_sa{}", s + 1), &per_pos(&int.sa[s], &geom.sa[s].level)?)?;
+                }
+                cap.channels_first(format!("frame{k}.pc1_fp3"), &per_pos(&int.fp3, &geom.sa[1].level)?)?;
+                cap.channels_first(format!("frame{k}.pc1_fp2"), &per_pos(&int.fp2, &geom.sa[0].level)?)?;
+            }
+        }
+        Ok(Backbone { xyz: cloud.xyz.clone(), geom, features })
+    }
+
+    /// One forward call `net(pc1, pc2, feat1, feat2, h, objects_prev)`: `pc1` is the current
+    /// frame, `pc2` the previous one (of the same clip). `capture` records the golden tensors
+    /// under `frame{k}` where `k` is pc1's frame index (pc2's under `frame{k-1}`).
+    ///
+    /// An empty pc1 gives no objects (the previous objects are then forgotten, since the
+    /// original's `objects` would be empty too); an empty pc2 gives a zero cost volume.
+    pub fn step(&self, state: &mut NetState, pc1: &RadarCloud, pc2: &RadarCloud, mut capture: Option<(&mut Capture, usize)>) -> Result<StepOutput> {
+        for (name, c) in [("pc1", pc1), ("pc2", pc2)] {
+            if c.feat.len() != c.xyz.len() {
+                return Err(ModelError::BadInput(format!("{name}: {} points but {} feature rows", c.xyz.len(), c.feat.len())));
+            }
+            if c.xyz.iter().flatten().chain(c.feat.iter().flatten()).any(|x| !x.is_finite()) {
+                return Err(ModelError::BadInput(format!("{name}: non-finite coordinate or feature")));
+            }
+        }
+        let mut out = StepOutput::default();
+        let mut t = StageTimes::default();
+        if pc1.is_empty() {
+            state.prev_objects.clear();
+            state.cached = None;
+            return Ok(out);
+        }
+        let k = capture.as_ref().map_or(0, |(_, k)| *k);
+        let bb1 = self.backbone(pc1, &mut t, capture.as_mut().map(|(c, k)| (&mut **c, *k)))?;
+        let reuse = match &state.cached {
+            Some(c) if self.options.reuse_backbone && c.xyz == pc2.xyz => state.cached.take(),
+            _ => None,
+        };
+        let f2 = if pc2.is_empty() {
+            None
+        } else if let Some(bb) = reuse {
+            Some(bb.features)
+        } else {
+            let prev_cap = match capture.as_mut() {
+                Some((c, k)) if *k > 0 && !c.contains(&format!("frame{}.l0", *k - 1)) => Some((&mut **c, *k - 1)),
+                _ => None,
+            };
+            Some(self.backbone(pc2, &mut t, prev_cap)?.features)
+        };
+        let f1 = &bb1.features;
+        let f2 = match f2 {
+            Some(f) => f,
+            None => Tensor::zeros((0, 256), candle_core::DType::F32, &Device::Cpu)?,
+        };
+        let cv = timed(&mut t.cost_volume, || self.fc_layer.forward(&pc1.xyz, f1, &pc2.xyz, &f2))?;
+        let cls = timed(&mut t.classifier, || self.classifier.forward(&cv.cor))?;
+        let fl = timed(&mut t.flow_decoder, || {
+            let emb = Tensor::cat(&[&cloud_tensor(pc1)?, f1, &cv.cor], D::Minus1)?;
+            self.fd_layer.forward(&bb1.geom, &emb, &mut state.h)
+        })?;
+        let n1 = pc1.len();
+        let flow: Vec<f32> = fl.flow.flatten_all()?.to_vec1()?;
+        let prop: Vec<f32> = fl.prop.flatten_all()?.to_vec1()?;
+
+        // Clustering of the moving points.
+        let t0 = std::time::Instant::now();
+        let moving: Vec<usize> = (0..n1).filter(|&i| cls.cls[i] > 0.5).collect();
+        let mut desc = Vec::with_capacity(moving.len() * DESC);
+        for &i in &moving {
+            let (p, f) = (pc1.xyz[i], &flow[i * 3..i * 3 + 3]);
+            desc.extend_from_slice(&[p[0] + f[0], p[1] + f[1], p[2] + f[2], p[0], p[1], p[2], f[0], f[1], f[2]]);
+            desc.extend_from_slice(&pc1.feat[i]);
+            desc.extend_from_slice(&prop[i * 128..(i + 1) * 128]);
+        }
+        let feats = dbscan_features(&desc, self.options.dbscan_slice);
+        let labels = dbscan(&feats, DBSCAN_EPS, DBSCAN_MIN_SAMPLES);
+        let members = clusters_from_labels(&labels);
+        let objects: Vec<[f32; OBJ]> = members
+            .iter()
+            .map(|mem| object_vector(&mem.iter().map(|&r| &desc[r * DESC..(r + 1) * DESC]).collect::<Vec<_>>()))
+            .collect();
+        t.clustering += t0.elapsed().as_secs_f64();
+
+        // Association with the previous objects.
+        let t0 = std::time::Instant::now();
+        let (m, n) = (state.prev_objects.len(), objects.len());
+        let prev_vecs: Vec<[f32; OBJ]> = state.prev_objects.iter().map(|(_, v)| *v).collect();
+        let prev_ids: Vec<i64> = state.prev_objects.iter().map(|(id, _)| *id).collect();
+        let mut assoc = None;
+        let (ids, confs) = if m > 0 && n > 0 {
+            let aff = self.affinity.matrix(&prev_vecs, &objects)?;
+            let z = log_optimal_transport(&aff, m, n, SINKHORN_ALPHA, SINKHORN_ITERS);
+            let ind = mutual_matches(&z, m, n);
+            let r = assign_ids(&ind, &aff, n, &prev_ids, &mut state.max_id);
+            assoc = Some((aff, z, ind));
+            r
+        } else {
+            let ids: Vec<i64> = (0..n as i64).map(|j| state.max_id + j).collect();
+            state.max_id += n as i64;
+            (ids, vec![0.0; n])
+        };
+        t.association += t0.elapsed().as_secs_f64();
+
+        if let Some((cap, _)) = capture.as_mut() {
+            let cap = &mut **cap;
+            let f = |s: &str| format!("frame{k}.{s}");
+            cap.channels_first(f("pc1_features"), f1)?;
+            cap.channels_first(f("cor_features"), &cv.cor)?;
+            cap.channels_first(f("cls_conv2"), &cls.conv2)?;
+            cap.f32(f("cls"), vec![n1], cls.cls.clone());
+            cap.channels_first(f("prop_features"), &fl.prop)?;
+            cap.f32(f("h"), vec![LAYERS, HIDDEN], state.h.clone());
+            cap.channels_first(f("flow"), &fl.flow)?;
+            let warp: Vec<f32> = (0..3).flat_map(|c| (0..n1).map(move |i| (c, i))).map(|(c, i)| pc1.xyz[i][c] + flow[i * 3 + c]).collect();
+            cap.f32(f("pc1_warp"), vec![3, n1], warp);
+            let mv = moving.len();
+            cap.i64(f("moving_idx"), vec![mv], idx_i64(&moving));
+            let desc_cf: Vec<f32> = (0..DESC).flat_map(|c| (0..mv).map(move |r| (c, r))).map(|(c, r)| desc[r * DESC + c]).collect();
+            cap.f32(f("moving_desc"), vec![DESC, mv], desc_cf);
+            cap.f32(f("dbscan_features"), vec![mv, 8], feats.iter().flatten().copied().collect());
+            cap.i64(f("dbscan_labels"), vec![mv], labels.clone());
+            cap.f32(f("obj_vec"), vec![n, OBJ], objects.iter().flatten().copied().collect());
+            if let Some((aff, z, ind)) = &assoc {
+                cap.f32(f("aff_mat"), vec![m, n], aff.clone());
+                cap.f32(f("sinkhorn"), vec![m + 1, n + 1], z.clone());
+                cap.i64(f("indices1"), vec![n], ind.clone());
+            }
+            cap.i64(f("track_ids"), vec![n], ids.clone());
+            cap.f32(f("confs"), vec![n], confs.clone());
+            cap.i64(f("max_id"), vec![], vec![state.max_id]);
+            if cap.internals {
+                cap.channels_first(f("cost_p2p"), &cv.p2p)?;
+                for (name, sets) in [("knn_p2p", &cv.knn_p2p), ("knn_self", &cv.knn_self)] {
+                    let kk = sets.first().map_or(0, Vec::len);
+                    let mut flat = Vec::with_capacity(n1 * kk);
+                    for s in sets.iter() {
+                        let mut s = s.clone();
+                        s.sort_unstable();
+                        flat.extend(idx_i64(&s));
+                    }
+                    cap.i64(f(name), vec![n1, kk], flat);
+                }
+            }
+        }
+
+        state.prev_objects = ids.iter().copied().zip(objects.iter().copied()).collect();
+        state.cached = Some(bb1);
+        out.cls = cls.cls;
+        out.flow = flow.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
+        out.clusters = members.iter().map(|mem| mem.iter().map(|&r| moving[r]).collect()).collect();
+        out.moving_idx = moving;
+        out.track_ids = ids;
+        out.confs = confs;
+        out.timings = t;
+        Ok(out)
+    }
+}
