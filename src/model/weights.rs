@@ -1,1 +1,601 @@
 //! Checkpoint loading (PyTorch zip-pickle and safetensors) and architecture checks.
+//!
+//! [`WeightStore::load`] reads a whole `state_dict` into CPU tensors, detecting the format by
+//! content, not by extension (the original checkpoint is called `.t7` but is a PyTorch zip):
+//!
+//! * a ZIP archive is a `torch.save` file: `<stem>/data.pkl` describes the tensors and
+//!   `<stem>/data/<key>` holds each storage. The pickle is interpreted by candle's
+//!   `candle_core::pickle` reader (which accepts any storage location tag, so checkpoints saved
+//!   from `cuda:0` load on a CPU-only machine, as well as 0-d tensors, `LongStorage` and the
+//!   `OrderedDict` whose `_metadata` is set through BUILD); the storages are then read here from
+//!   the archive, so that each record's CRC is verified, its size is checked against the
+//!   storage's declared element count, and strided views are gathered correctly.
+//! * anything else whose first 8 bytes are a plausible little-endian header length followed by
+//!   `{` is read as safetensors.
+//!
+//! Unlike the original's `load_state_dict(strict=False)`, nothing is ignored silently:
+//! [`WeightStore::check`] lists missing, unexpected and mis-shaped keys by name, and
+//! [`WeightStore::load_checked`] refuses a mismatching file unless partial loading is allowed.
+
+use std::collections::HashMap;
+use std::fmt;
+use std::io::{Cursor, Read};
+use std::path::{Path, PathBuf};
+
+use candle_core::{DType, Device, Tensor};
+
+use super::arch::{Architecture, ParamSpec};
+
+/// The on-disk formats [`WeightStore::load`] understands.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum WeightFormat {
+    /// `torch.save(state_dict)`: a ZIP with a pickled `OrderedDict` and raw storages.
+    PyTorchZip,
+    SafeTensors,
+    /// Built in memory with [`WeightStore::from_tensors`].
+    InMemory,
+}
+
+impl fmt::Display for WeightFormat {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            WeightFormat::PyTorchZip => "PyTorch zip-pickle",
+            WeightFormat::SafeTensors => "safetensors",
+            WeightFormat::InMemory => "in-memory",
+        })
+    }
+}
+
+/// Name, shape and dtype of one stored tensor.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct TensorInfo {
+    pub name: String,
+    pub shape: Vec<usize>,
+    pub dtype: DType,
+}
+
+/// A stored tensor whose shape or dtype differs from the architecture's.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Mismatch {
+    pub name: String,
+    pub expected_shape: Vec<usize>,
+    pub expected_dtype: DType,
+    pub found_shape: Vec<usize>,
+    pub found_dtype: DType,
+}
+
+/// The result of comparing a [`WeightStore`] with an [`Architecture`].
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct ArchReport {
+    /// The architecture's name, e.g. `Track4D`.
+    pub arch: String,
+    /// Expected keys absent from the file, in architecture order.
+    pub missing: Vec<ParamSpec>,
+    /// Stored keys the architecture does not have, in file order.
+    pub unexpected: Vec<TensorInfo>,
+    /// Keys present in both with a different shape or dtype, in architecture order.
+    pub mismatched: Vec<Mismatch>,
+    /// Keys present in both with the expected shape and dtype.
+    pub matched: usize,
+    /// Number of entries the architecture expects.
+    pub expected: usize,
+}
+
+impl ArchReport {
+    /// True when every expected key is present with the right shape and dtype and nothing else
+    /// is stored.
+    pub fn is_ok(&self) -> bool {
+        self.missing.is_empty() && self.unexpected.is_empty() && self.mismatched.is_empty()
+    }
+
+    /// One line: `Track4D: 361/361 keys match` or `Track4D: 358/361 keys match, 1 missing, ...`.
+    pub fn summary(&self) -> String {
+        let mut s = format!("{}: {}/{} keys match", self.arch, self.matched, self.expected);
+        if !self.missing.is_empty() {
+            s += &format!(", {} missing", self.missing.len());
+        }
+        if !self.unexpected.is_empty() {
+            s += &format!(", {} unexpected", self.unexpected.len());
+        }
+        if !self.mismatched.is_empty() {
+            s += &format!(", {} with the wrong shape or dtype", self.mismatched.len());
+        }
+        s
+    }
+
+    /// Every problem, one per line, each naming its key.
+    pub fn problems(&self) -> Vec<String> {
+        let mut out = Vec::new();
+        for p in &self.missing {
+            out.push(format!("missing key {} {} {:?}", p.name, fmt_shape(&p.shape), p.dtype));
+        }
+        for t in &self.unexpected {
+            out.push(format!("unexpected key {} {} {:?}", t.name, fmt_shape(&t.shape), t.dtype));
+        }
+        for m in &self.mismatched {
+            out.push(format!(
+                "wrong shape or dtype for key {}: expected {} {:?}, found {} {:?}",
+                m.name,
+                fmt_shape(&m.expected_shape),
+                m.expected_dtype,
+                fmt_shape(&m.found_shape),
+                m.found_dtype
+            ));
+        }
+        out
+    }
+}
+
+/// How many problems an error message lists before "and N more".
+const MAX_LISTED: usize = 12;
+
+impl fmt::Display for ArchReport {
+    /// The summary, then up to a dozen problems; use [`ArchReport::problems`] for all of them.
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(&self.summary())?;
+        let problems = self.problems();
+        for p in problems.iter().take(MAX_LISTED) {
+            write!(f, "\n  {p}")?;
+        }
+        if problems.len() > MAX_LISTED {
+            write!(f, "\n  ... and {} more", problems.len() - MAX_LISTED)?;
+        }
+        Ok(())
+    }
+}
+
+/// `(16, 5, 1, 1)`, `()` for a 0-d tensor, `(3,)` for one dimension, as PyTorch prints them.
+pub fn fmt_shape(shape: &[usize]) -> String {
+    match shape {
+        [] => "()".into(),
+        [d] => format!("({d},)"),
+        _ => {
+            let dims: Vec<String> = shape.iter().map(|d| d.to_string()).collect();
+            format!("({})", dims.join(", "))
+        }
+    }
+}
+
+/// Everything that can go wrong reading or using a weight file. Every variant names the file,
+/// and the key where one is involved.
+#[derive(Debug, thiserror::Error)]
+pub enum WeightsError {
+    #[error("{}: {source}", path.display())]
+    Io { path: PathBuf, source: std::io::Error },
+    #[error("{}: not a weight file: {reason}", path.display())]
+    UnknownFormat { path: PathBuf, reason: String },
+    #[error("{}: corrupt or truncated {format} file: {reason}", path.display())]
+    Corrupt { path: PathBuf, format: WeightFormat, reason: String },
+    #[error("{}: tensor {key}: {reason}", path.display())]
+    BadTensor { path: PathBuf, key: String, reason: String },
+    #[error("{}: key {key} stored twice", path.display())]
+    DuplicateKey { path: PathBuf, key: String },
+    #[error("{}: no tensor named {key}", path.display())]
+    MissingKey { path: PathBuf, key: String },
+    #[error("{}: tensor {key} is {dtype:?}, not a floating-point tensor", path.display())]
+    NotFloat { path: PathBuf, key: String, dtype: DType },
+    #[error("{}: tensor {key} has shape {}, expected {}", path.display(), fmt_shape(found), fmt_shape(expected))]
+    WrongShape { path: PathBuf, key: String, expected: Vec<usize>, found: Vec<usize> },
+    #[error("{}: does not match the architecture (pass --allow-partial to use it anyway): {report}", path.display())]
+    ArchMismatch { path: PathBuf, report: Box<ArchReport> },
+    #[error("{}: cannot write: {reason}", path.display())]
+    Write { path: PathBuf, reason: String },
+}
+
+/// A loaded `state_dict`: named CPU tensors in file order.
+#[derive(Clone, Debug)]
+pub struct WeightStore {
+    path: PathBuf,
+    format: WeightFormat,
+    tensors: Vec<(String, Tensor)>,
+    index: HashMap<String, usize>,
+}
+
+impl WeightStore {
+    /// Load every tensor of a PyTorch zip-pickle `state_dict` or a safetensors file, detected
+    /// by content.
+    pub fn load(path: impl AsRef<Path>) -> Result<Self, WeightsError> {
+        let path = path.as_ref();
+        let bytes = std::fs::read(path).map_err(|source| WeightsError::Io { path: path.into(), source })?;
+        match detect_format(&bytes) {
+            Ok(WeightFormat::PyTorchZip) => {
+                let tensors = read_pytorch_zip(path, &bytes)?;
+                Self::build(path.into(), WeightFormat::PyTorchZip, tensors)
+            }
+            Ok(_) => {
+                let tensors = read_safetensors(path, &bytes)?;
+                Self::build(path.into(), WeightFormat::SafeTensors, tensors)
+            }
+            Err(reason) => Err(WeightsError::UnknownFormat { path: path.into(), reason }),
+        }
+    }
+
+    /// [`load`](Self::load), then [`check`](Self::check) against `Track4D`: a mismatch is an
+    /// [`WeightsError::ArchMismatch`] unless `allow_partial`. Call `check` on the result for the
+    /// report (to warn about what was allowed).
+    pub fn load_checked(path: impl AsRef<Path>, allow_partial: bool) -> Result<Self, WeightsError> {
+        Self::load_checked_against(path, &Architecture::track4d(), allow_partial)
+    }
+
+    /// [`load_checked`](Self::load_checked) against any architecture.
+    pub fn load_checked_against(
+        path: impl AsRef<Path>,
+        arch: &Architecture,
+        allow_partial: bool,
+    ) -> Result<Self, WeightsError> {
+        let store = Self::load(path)?;
+        store.ensure_matches(arch, allow_partial)?;
+        Ok(store)
+    }
+
+    /// A store from tensors built in memory (tests, synthetic weights); `label` stands in for
+    /// the file name in errors.
+    pub fn from_tensors(
+        label: impl Into<PathBuf>,
+        tensors: Vec<(String, Tensor)>,
+    ) -> Result<Self, WeightsError> {
+        Self::build(label.into(), WeightFormat::InMemory, tensors)
+    }
+
+    fn build(path: PathBuf, format: WeightFormat, tensors: Vec<(String, Tensor)>) -> Result<Self, WeightsError> {
+        let mut index = HashMap::with_capacity(tensors.len());
+        for (i, (name, _)) in tensors.iter().enumerate() {
+            if index.insert(name.clone(), i).is_some() {
+                return Err(WeightsError::DuplicateKey { path, key: name.clone() });
+            }
+        }
+        Ok(Self { path, format, tensors, index })
+    }
+
+    /// Err([`WeightsError::ArchMismatch`]) if the store does not match `arch`, unless
+    /// `allow_partial`.
+    pub fn ensure_matches(&self, arch: &Architecture, allow_partial: bool) -> Result<ArchReport, WeightsError> {
+        let report = self.check(arch);
+        if report.is_ok() || allow_partial {
+            Ok(report)
+        } else {
+            Err(WeightsError::ArchMismatch { path: self.path.clone(), report: Box::new(report) })
+        }
+    }
+
+    /// The file this store was read from.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    pub fn format(&self) -> WeightFormat {
+        self.format
+    }
+
+    pub fn len(&self) -> usize {
+        self.tensors.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.tensors.is_empty()
+    }
+
+    pub fn contains(&self, name: &str) -> bool {
+        self.index.contains_key(name)
+    }
+
+    /// Keys in file order: `state_dict` order for a PyTorch file, data-offset order for
+    /// safetensors.
+    pub fn keys(&self) -> impl Iterator<Item = &str> {
+        self.tensors.iter().map(|(n, _)| n.as_str())
+    }
+
+    /// Name, shape and dtype of every tensor, in file order.
+    pub fn info(&self) -> Vec<TensorInfo> {
+        self.tensors
+            .iter()
+            .map(|(name, t)| TensorInfo { name: name.clone(), shape: t.dims().to_vec(), dtype: t.dtype() })
+            .collect()
+    }
+
+    /// The tensor as stored (any dtype), or None.
+    pub fn tensor(&self, name: &str) -> Option<&Tensor> {
+        self.index.get(name).map(|&i| &self.tensors[i].1)
+    }
+
+    /// The named tensor as f32 on the CPU. Other float dtypes are converted; integer tensors
+    /// (`num_batches_tracked`) are refused, since no layer computes with them.
+    pub fn get(&self, name: &str) -> Result<Tensor, WeightsError> {
+        let t = self
+            .tensor(name)
+            .ok_or_else(|| WeightsError::MissingKey { path: self.path.clone(), key: name.into() })?;
+        match t.dtype() {
+            DType::F32 => Ok(t.clone()),
+            DType::F64 | DType::F16 | DType::BF16 => t.to_dtype(DType::F32).map_err(|e| WeightsError::BadTensor {
+                path: self.path.clone(),
+                key: name.into(),
+                reason: e.to_string(),
+            }),
+            dtype => Err(WeightsError::NotFloat { path: self.path.clone(), key: name.into(), dtype }),
+        }
+    }
+
+    /// [`get`](Self::get), checking the shape: a layer asks for exactly what it needs.
+    pub fn get_with_shape(&self, name: &str, shape: &[usize]) -> Result<Tensor, WeightsError> {
+        let t = self.get(name)?;
+        if t.dims() != shape {
+            return Err(WeightsError::WrongShape {
+                path: self.path.clone(),
+                key: name.into(),
+                expected: shape.to_vec(),
+                found: t.dims().to_vec(),
+            });
+        }
+        Ok(t)
+    }
+
+    /// Compare with `arch`: missing, unexpected and mis-shaped (or mis-typed) keys, by name.
+    pub fn check(&self, arch: &Architecture) -> ArchReport {
+        let mut missing = Vec::new();
+        let mut mismatched = Vec::new();
+        let mut matched = 0;
+        for spec in arch.params() {
+            match self.tensor(&spec.name) {
+                None => missing.push(spec.clone()),
+                Some(t) if t.dims() == spec.shape.as_slice() && t.dtype() == spec.dtype => matched += 1,
+                Some(t) => mismatched.push(Mismatch {
+                    name: spec.name.clone(),
+                    expected_shape: spec.shape.clone(),
+                    expected_dtype: spec.dtype,
+                    found_shape: t.dims().to_vec(),
+                    found_dtype: t.dtype(),
+                }),
+            }
+        }
+        let unexpected = self.info().into_iter().filter(|t| !arch.contains(&t.name)).collect();
+        ArchReport { arch: arch.name().to_string(), missing, unexpected, mismatched, matched, expected: arch.len() }
+    }
+
+    /// The safetensors encoding of every tensor (dtypes kept), with `{"format": "pt"}` metadata
+    /// as Hugging Face files have. Deterministic: safetensors orders the data itself.
+    pub fn to_safetensors_bytes(&self) -> Result<Vec<u8>, WeightsError> {
+        let meta = HashMap::from([("format".to_string(), "pt".to_string())]);
+        safetensors::serialize(self.tensors.iter().map(|(n, t)| (n.as_str(), t)), Some(meta))
+            .map_err(|e| WeightsError::Write { path: self.path.clone(), reason: e.to_string() })
+    }
+
+    /// Write every tensor to `dest` as safetensors, atomically (a temporary file renamed into
+    /// place, so a failure never leaves a partial file).
+    pub fn save_safetensors(&self, dest: impl AsRef<Path>) -> Result<(), WeightsError> {
+        let dest = dest.as_ref();
+        let bytes = self.to_safetensors_bytes()?;
+        crate::util::write_atomic(dest, &bytes)
+            .map_err(|e| WeightsError::Write { path: dest.into(), reason: e.to_string() })
+    }
+}
+
+/// The format by magic bytes, or why the content is neither.
+pub fn detect_format(bytes: &[u8]) -> Result<WeightFormat, String> {
+    if bytes.starts_with(b"PK\x03\x04") || bytes.starts_with(b"PK\x05\x06") {
+        return Ok(WeightFormat::PyTorchZip);
+    }
+    if bytes.len() >= 9 {
+        let mut n = [0u8; 8];
+        n.copy_from_slice(&bytes[..8]);
+        let n = u64::from_le_bytes(n);
+        if bytes[8] == b'{' && n >= 2 && n <= (bytes.len() as u64 - 8) {
+            return Ok(WeightFormat::SafeTensors);
+        }
+        if bytes[8] == b'{' {
+            return Err(format!(
+                "safetensors header claims {n} bytes but the file has {}: truncated?",
+                bytes.len()
+            ));
+        }
+    }
+    if bytes.is_empty() {
+        return Err("the file is empty".into());
+    }
+    if bytes.len() >= 2 && bytes[0] == 0x80 && bytes[1] <= 5 {
+        return Err("a bare pickle: PyTorch's legacy (pre-1.6) format is not supported; \
+                    re-save it with torch.save(..., _use_new_zipfile_serialization=True)"
+            .into());
+    }
+    Err("neither a PyTorch zip checkpoint (no ZIP signature) nor safetensors".into())
+}
+
+fn corrupt(path: &Path, format: WeightFormat, reason: impl fmt::Display) -> WeightsError {
+    WeightsError::Corrupt { path: path.into(), format, reason: reason.to_string() }
+}
+
+fn bad_tensor(path: &Path, key: &str, reason: impl fmt::Display) -> WeightsError {
+    WeightsError::BadTensor { path: path.into(), key: key.into(), reason: reason.to_string() }
+}
+
+/// Read a `torch.save` zip: tensor descriptions from the pickle (candle), storages from the
+/// archive (here), in `state_dict` order.
+fn read_pytorch_zip(path: &Path, bytes: &[u8]) -> Result<Vec<(String, Tensor)>, WeightsError> {
+    const FMT: WeightFormat = WeightFormat::PyTorchZip;
+    let mut zip = zip::ZipArchive::new(Cursor::new(bytes)).map_err(|e| corrupt(path, FMT, e))?;
+    let names: Vec<String> = zip
+        .file_names()
+        .map(|n| n.map(|n| n.into_owned()))
+        .collect::<Result<_, _>>()
+        .map_err(|e| corrupt(path, FMT, e))?;
+    let pkl = names
+        .iter()
+        .filter(|n| n.ends_with("/data.pkl") || n.as_str() == "data.pkl")
+        .collect::<Vec<_>>();
+    match pkl.len() {
+        1 => {}
+        0 => return Err(corrupt(path, FMT, "no data.pkl record: not a torch.save archive")),
+        _ => return Err(corrupt(path, FMT, format!("several data.pkl records: {pkl:?}"))),
+    }
+    if let Some(order) = names.iter().find(|n| n.ends_with("/byteorder") || n.as_str() == "byteorder") {
+        let mut s = String::new();
+        zip.by_name(order)
+            .and_then(|mut r| r.read_to_string(&mut s).map_err(Into::into))
+            .map_err(|e| corrupt(path, FMT, format!("record {order}: {e}")))?;
+        if s.trim() != "little" {
+            return Err(corrupt(path, FMT, format!("byte order {:?} is not supported", s.trim())));
+        }
+    }
+
+    // candle's interpreter re-reads the file itself; the archive has already been validated
+    // above, so an error here is in the pickle.
+    let infos = candle_core::pickle::read_pth_tensor_info(path, false, None)
+        .map_err(|e| corrupt(path, FMT, format!("data.pkl: {e}")))?;
+    if infos.is_empty() {
+        return Err(corrupt(
+            path,
+            FMT,
+            "data.pkl holds no tensors: not a plain state_dict (a nested checkpoint such as \
+             {'model': state_dict} is not supported)",
+        ));
+    }
+
+    let mut records: HashMap<String, Vec<u8>> = HashMap::new();
+    let mut out = Vec::with_capacity(infos.len());
+    for info in infos {
+        let key = info.name.as_str();
+        if !records.contains_key(&info.path) {
+            let mut rec = zip
+                .by_name(&info.path)
+                .map_err(|e| bad_tensor(path, key, format!("storage record {}: {e}", info.path)))?;
+            let mut buf = Vec::with_capacity(usize::try_from(rec.size()).unwrap_or(0));
+            // Reading to the end makes the zip reader verify the record's CRC-32.
+            rec.read_to_end(&mut buf)
+                .map_err(|e| bad_tensor(path, key, format!("storage record {}: {e}", info.path)))?;
+            drop(rec);
+            records.insert(info.path.clone(), buf);
+        }
+        let storage = &records[&info.path];
+        let tensor = tensor_from_storage(storage, &info).map_err(|reason| bad_tensor(path, key, reason))?;
+        out.push((info.name, tensor));
+    }
+    Ok(out)
+}
+
+/// Gather a (possibly strided) view out of a raw little-endian storage.
+fn tensor_from_storage(storage: &[u8], info: &candle_core::pickle::TensorInfo) -> Result<Tensor, String> {
+    let es = info.dtype.size_in_bytes();
+    let need = info.storage_size.checked_mul(es).ok_or("storage size overflows")?;
+    if storage.len() < need {
+        return Err(format!(
+            "storage record {} holds {} bytes, the {:?} storage needs {need}",
+            info.path,
+            storage.len(),
+            info.dtype
+        ));
+    }
+    let layout = &info.layout;
+    let dims = layout.dims();
+    let stride = layout.stride();
+    // candle's pickle reader keeps the storage offset in bytes.
+    let offset = layout.start_offset() / es;
+    let numel: usize = dims.iter().product();
+    let data: Vec<u8> = if numel == 0 {
+        Vec::new()
+    } else {
+        // Largest element index the view touches.
+        let last = dims.iter().zip(stride).map(|(&d, &s)| (d - 1) * s).sum::<usize>() + offset;
+        if last >= info.storage_size {
+            return Err(format!(
+                "view (size {}, stride {:?}, offset {offset}) reaches element {last} of a {}-element storage",
+                fmt_shape(dims),
+                stride,
+                info.storage_size
+            ));
+        }
+        if layout.is_contiguous() {
+            storage[offset * es..(offset + numel) * es].to_vec()
+        } else {
+            let mut data = Vec::with_capacity(numel * es);
+            let mut idx = vec![0usize; dims.len()];
+            for _ in 0..numel {
+                let e = offset + idx.iter().zip(stride).map(|(&i, &s)| i * s).sum::<usize>();
+                data.extend_from_slice(&storage[e * es..(e + 1) * es]);
+                for d in (0..dims.len()).rev() {
+                    idx[d] += 1;
+                    if idx[d] < dims[d] {
+                        break;
+                    }
+                    idx[d] = 0;
+                }
+            }
+            data
+        }
+    };
+    Tensor::from_raw_buffer(&data, info.dtype, dims, &Device::Cpu).map_err(|e| e.to_string())
+}
+
+fn read_safetensors(path: &Path, bytes: &[u8]) -> Result<Vec<(String, Tensor)>, WeightsError> {
+    use candle_core::safetensors::Load;
+    const FMT: WeightFormat = WeightFormat::SafeTensors;
+    let st = safetensors::SafeTensors::deserialize(bytes).map_err(|e| corrupt(path, FMT, format!("{e:?}")))?;
+    let (_, meta) = safetensors::SafeTensors::read_metadata(bytes).map_err(|e| corrupt(path, FMT, format!("{e:?}")))?;
+    let mut out = Vec::with_capacity(st.len());
+    for name in meta.offset_keys() {
+        let view = st.tensor(&name).map_err(|e| bad_tensor(path, &name, format!("{e:?}")))?;
+        let t = view.load(&Device::Cpu).map_err(|e| bad_tensor(path, &name, e))?;
+        out.push((name, t));
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shapes_print_like_pytorch() {
+        assert_eq!(fmt_shape(&[]), "()");
+        assert_eq!(fmt_shape(&[3]), "(3,)");
+        assert_eq!(fmt_shape(&[16, 5, 1, 1]), "(16, 5, 1, 1)");
+    }
+
+    #[test]
+    fn format_detection() {
+        assert_eq!(detect_format(b"PK\x03\x04rest"), Ok(WeightFormat::PyTorchZip));
+        let mut st = 2u64.to_le_bytes().to_vec();
+        st.extend_from_slice(b"{}");
+        assert_eq!(detect_format(&st), Ok(WeightFormat::SafeTensors));
+        let mut cut = 100u64.to_le_bytes().to_vec();
+        cut.extend_from_slice(b"{\"a\"");
+        assert!(detect_format(&cut).unwrap_err().contains("truncated"));
+        assert!(detect_format(b"").unwrap_err().contains("empty"));
+        assert!(detect_format(b"\x80\x02}q\x00.").unwrap_err().contains("legacy"));
+        assert!(detect_format(b"hello world, not weights").is_err());
+    }
+
+    #[test]
+    fn strided_storage_views_are_gathered() {
+        // A (2, 3) view with stride (1, 2) of a 7-element storage, offset 1: a transposed view.
+        let storage: Vec<u8> = (0..7u8).flat_map(|v| f32::from(v).to_le_bytes()).collect();
+        let info = candle_core::pickle::TensorInfo {
+            name: "t".into(),
+            dtype: DType::F32,
+            layout: candle_core::Layout::new((2, 3).into(), vec![1, 2], 4),
+            path: "x/data/0".into(),
+            storage_size: 7,
+        };
+        let t = tensor_from_storage(&storage, &info).unwrap();
+        assert_eq!(t.to_vec2::<f32>().unwrap(), vec![vec![1., 3., 5.], vec![2., 4., 6.]]);
+        let short = &storage[..20];
+        assert!(tensor_from_storage(short, &info).unwrap_err().contains("holds 20 bytes"));
+        let far = candle_core::pickle::TensorInfo { storage_size: 6, ..info };
+        assert!(tensor_from_storage(&storage, &far).unwrap_err().contains("reaches element 6"));
+    }
+
+    #[test]
+    fn in_memory_store_checks_and_gets() {
+        let t = Tensor::zeros((2, 3), DType::F32, &Device::Cpu).unwrap();
+        let n = Tensor::new(5i64, &Device::Cpu).unwrap();
+        let s = WeightStore::from_tensors("mem", vec![("a".into(), t.clone()), ("n".into(), n)]).unwrap();
+        assert_eq!(s.keys().collect::<Vec<_>>(), ["a", "n"]);
+        assert_eq!(s.get("a").unwrap().dims(), &[2, 3]);
+        assert!(matches!(s.get("n"), Err(WeightsError::NotFloat { .. })));
+        let e = s.get("b").unwrap_err();
+        assert!(matches!(e, WeightsError::MissingKey { .. }));
+        assert_eq!(e.to_string(), "mem: no tensor named b");
+        let e = s.get_with_shape("a", &[3, 2]).unwrap_err();
+        assert_eq!(e.to_string(), "mem: tensor a has shape (2, 3), expected (3, 2)");
+        let dup = WeightStore::from_tensors("mem", vec![("a".into(), t.clone()), ("a".into(), t)]);
+        assert!(matches!(dup, Err(WeightsError::DuplicateKey { .. })));
+    }
+}
