@@ -7,6 +7,7 @@
 //! DBSCAN), [`association`] (object vectors, Affinity, Sinkhorn, matching, ids), and
 //! [`network`] (Track4D). [`golden`] compares a run with a golden forward set.
 
+pub mod arch;
 pub mod weights;
 
 pub mod association;
