@@ -1,0 +1,369 @@
+//! Every threshold of the tracking pipeline, in one serde record.
+//!
+//! [`TrackerConfig`] is read from a TOML file (`--config FILE`), may be overridden by
+//! command-line flags, is checked with [`TrackerConfig::validate`], and is echoed verbatim
+//! (as JSON) into every output so that a result can always be traced to its settings.
+//! Missing keys take their defaults, unknown keys are an error (a typo must not silently fall
+//! back to a default).
+
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+use super::TrackerError;
+
+/// Which tracker implementation runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum TrackerKind {
+    /// The weight-free classical tracker ([`super::classical::ClassicalTracker`]).
+    #[default]
+    Classical,
+    /// The RaTrack network (needs weights; see [`super::build_tracker`]).
+    Ratrack,
+}
+
+impl TrackerKind {
+    pub fn name(self) -> &'static str {
+        match self {
+            TrackerKind::Classical => "classical",
+            TrackerKind::Ratrack => "ratrack",
+        }
+    }
+}
+
+impl std::str::FromStr for TrackerKind {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "classical" => Ok(TrackerKind::Classical),
+            "ratrack" => Ok(TrackerKind::Ratrack),
+            _ => Err(format!("unknown tracker '{s}' (expected classical or ratrack)")),
+        }
+    }
+}
+
+/// Where the ego-compensated radial velocity of each point comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum VelocitySource {
+    /// Use the file's `v_r_compensated` when it agrees with the ego velocity re-estimated from
+    /// the frame (median disagreement below `max_compensation_error`), otherwise the estimate.
+    #[default]
+    Auto,
+    /// Always the file's `v_r_compensated`.
+    Data,
+    /// Always `v_r + û·v_ego` with the ego velocity estimated from the frame.
+    Estimated,
+}
+
+/// Motion segmentation of the classical tracker.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SegmentationConfig {
+    /// A point is moving iff |compensated radial velocity| > this (m/s).
+    pub moving_threshold_mps: f64,
+    pub velocity_source: VelocitySource,
+    /// RANSAC hypotheses for the ego-velocity fit (deterministic, seeded per frame).
+    pub ransac_iterations: usize,
+    /// A point is a static inlier iff |v_r + û·v_ego| <= this (m/s).
+    pub ransac_inlier_mps: f64,
+    /// Least-squares refinement passes on the inliers after RANSAC.
+    pub refine_iterations: usize,
+    /// Fewer static inliers than this (fraction of the frame) means the fit is not trusted and
+    /// the file's `v_r_compensated` is used as is.
+    pub min_inlier_fraction: f64,
+    /// `auto` uses the file's compensation only if its median disagreement with the estimate is
+    /// at most this (m/s).
+    pub max_compensation_error_mps: f64,
+    /// Points closer than this (m) are ignored by the ego fit (û is ill-defined there).
+    pub min_range_m: f64,
+}
+
+impl Default for SegmentationConfig {
+    fn default() -> Self {
+        Self {
+            moving_threshold_mps: 0.5,
+            velocity_source: VelocitySource::Auto,
+            ransac_iterations: 48,
+            ransac_inlier_mps: 0.25,
+            refine_iterations: 2,
+            min_inlier_fraction: 0.2,
+            max_compensation_error_mps: 0.15,
+            min_range_m: 0.5,
+        }
+    }
+}
+
+/// DBSCAN on weighted per-point features `[x, y, z, v]`, each multiplied by its weight.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ClusteringConfig {
+    /// Neighbourhood radius in the weighted feature space (`<=` test, as scikit-learn).
+    pub eps: f64,
+    /// Minimum neighbourhood size of a core point, the point itself included (as scikit-learn).
+    pub min_samples: usize,
+    /// Weights of x, y, z (so e.g. 0.5 on z halves vertical distances).
+    pub position_weights: [f64; 3],
+    /// Weight of the compensated radial velocity (m/s → feature units).
+    pub velocity_weight: f64,
+    /// Clusters with fewer points are dropped as noise.
+    pub min_cluster_points: usize,
+}
+
+impl Default for ClusteringConfig {
+    fn default() -> Self {
+        Self {
+            eps: 1.5,
+            min_samples: 2,
+            position_weights: [1.0, 1.0, 0.5],
+            velocity_weight: 0.5,
+            min_cluster_points: 2,
+        }
+    }
+}
+
+/// Which matcher turns the affinity matrix into matches.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum MatcherKind {
+    /// Log-domain Sinkhorn with a dustbin, mutual best, affinity gate (RaTrack).
+    #[default]
+    Sinkhorn,
+    /// Optimal one-to-one assignment maximising the total affinity, with the same gate.
+    Hungarian,
+}
+
+/// Association: the classical affinity and the matcher.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AssociationConfig {
+    pub matcher: MatcherKind,
+    /// Scale of the centroid distance to the predicted centroid (m): affinity =
+    /// exp(−½ (d²/σ_pos² + Δv²/σ_vel²)).
+    pub position_sigma_m: f64,
+    /// Scale of the radial-velocity disagreement (m/s).
+    pub velocity_sigma_mps: f64,
+    /// Pairs whose centroid is farther than this from the prediction get affinity 0 (m).
+    pub gate_distance_m: f64,
+    /// A match whose affinity is below this is rejected (RaTrack: 0.01).
+    pub min_affinity: f64,
+    /// Sinkhorn dustbin score in affinity units, divided by `temperature` like the
+    /// affinities (RaTrack: 0.9).
+    pub dustbin_score: f64,
+    /// Sinkhorn iterations (RaTrack: 500).
+    pub sinkhorn_iterations: usize,
+    /// Stop early once every marginal is within this of its target (0 = never stop early,
+    /// as RaTrack).
+    pub sinkhorn_tolerance: f64,
+    /// Scores fed to Sinkhorn are affinity / temperature (RaTrack: 1, i.e. the affinities are
+    /// used directly as log-potentials).
+    pub temperature: f64,
+}
+
+impl Default for AssociationConfig {
+    fn default() -> Self {
+        Self {
+            matcher: MatcherKind::Sinkhorn,
+            position_sigma_m: 1.5,
+            velocity_sigma_mps: 1.5,
+            gate_distance_m: 5.0,
+            min_affinity: 0.01,
+            dustbin_score: 0.5,
+            sinkhorn_iterations: 100,
+            sinkhorn_tolerance: 1e-6,
+            temperature: 0.1,
+        }
+    }
+}
+
+/// Track management rules.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum ManagementMode {
+    /// RaTrack's rules: every unmatched cluster is born at once with confidence 0, a track dies
+    /// as soon as it is unmatched, confidence = matched affinity.
+    Ratrack,
+    /// Tracks coast through up to `max_age` missed frames on a constant-velocity prediction,
+    /// are confirmed after `min_hits` matches, confidence grows with age and match quality.
+    #[default]
+    Coasting,
+}
+
+/// Track management.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ManagementConfig {
+    pub mode: ManagementMode,
+    /// Frames a confirmed track may go unmatched before it dies (coasting).
+    pub max_age: u32,
+    /// Matches needed before a track is confirmed (coasting); an unconfirmed track dies on
+    /// its first miss.
+    pub min_hits: u32,
+    /// Whether unconfirmed tracks appear in the outputs (with their low confidence).
+    pub report_tentative: bool,
+    /// Confidence = (1 − exp(−hits / confidence_hits)) · smoothed match affinity (coasting).
+    pub confidence_hits: f64,
+    /// Smoothing factor of the match affinity (weight of the newest match).
+    pub affinity_smoothing: f64,
+    /// Smoothing factor of the velocity estimate (weight of the newest displacement).
+    pub velocity_smoothing: f64,
+    /// Frame period used when the input gives none (s; VoD is ~10 Hz).
+    pub default_dt_s: f64,
+    /// Reset track state (not the id counter) at a new sequence.
+    pub reset_on_new_sequence: bool,
+}
+
+impl Default for ManagementConfig {
+    fn default() -> Self {
+        Self {
+            mode: ManagementMode::Coasting,
+            max_age: 2,
+            min_hits: 2,
+            report_tentative: true,
+            confidence_hits: 3.0,
+            affinity_smoothing: 0.5,
+            velocity_smoothing: 0.5,
+            default_dt_s: 0.1,
+            reset_on_new_sequence: true,
+        }
+    }
+}
+
+/// The whole tracker configuration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrackerConfig {
+    pub tracker: TrackerKind,
+    pub segmentation: SegmentationConfig,
+    pub clustering: ClusteringConfig,
+    pub association: AssociationConfig,
+    pub management: ManagementConfig,
+}
+
+impl TrackerConfig {
+    /// RaTrack's own association and track rules (dustbin 0.9, 500 iterations, no early stop,
+    /// scores = affinities, gate 0.01, born at once, dead when unmatched), with the classical
+    /// segmentation and clustering.
+    pub fn ratrack_rules() -> Self {
+        let mut c = Self::default();
+        c.association.dustbin_score = 0.9;
+        c.association.sinkhorn_iterations = 500;
+        c.association.sinkhorn_tolerance = 0.0;
+        c.association.temperature = 1.0;
+        c.association.min_affinity = 0.01;
+        c.association.matcher = MatcherKind::Sinkhorn;
+        c.management.mode = ManagementMode::Ratrack;
+        c
+    }
+
+    /// Parse a TOML document; `origin` names it in errors.
+    pub fn from_toml_str(text: &str, origin: &str) -> Result<Self, TrackerError> {
+        let cfg: Self = toml::from_str(text).map_err(|e| TrackerError::Config {
+            origin: origin.to_string(),
+            message: e.to_string(),
+        })?;
+        cfg.validate().map_err(|message| TrackerError::Config { origin: origin.to_string(), message })?;
+        Ok(cfg)
+    }
+
+    /// Read and validate a TOML file.
+    pub fn from_toml_file(path: &Path) -> Result<Self, TrackerError> {
+        let text = std::fs::read_to_string(path).map_err(|e| TrackerError::Config {
+            origin: path.display().to_string(),
+            message: e.to_string(),
+        })?;
+        Self::from_toml_str(&text, &path.display().to_string())
+    }
+
+    /// The TOML form (for `--print-config` and documentation).
+    pub fn to_toml_string(&self) -> String {
+        toml::to_string_pretty(self).unwrap_or_default()
+    }
+
+    /// The JSON form echoed into outputs (compact, deterministic key order).
+    pub fn to_json_string(&self) -> String {
+        serde_json::to_string(self).unwrap_or_default()
+    }
+
+    /// Check every value for range; the message names the offending key.
+    pub fn validate(&self) -> Result<(), String> {
+        fn pos(name: &str, v: f64) -> Result<(), String> {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(format!("{name} must be a finite number > 0 (got {v})"))
+            }
+        }
+        fn nonneg(name: &str, v: f64) -> Result<(), String> {
+            if v.is_finite() && v >= 0.0 {
+                Ok(())
+            } else {
+                Err(format!("{name} must be a finite number >= 0 (got {v})"))
+            }
+        }
+        fn unit(name: &str, v: f64) -> Result<(), String> {
+            if (0.0..=1.0).contains(&v) {
+                Ok(())
+            } else {
+                Err(format!("{name} must be in [0, 1] (got {v})"))
+            }
+        }
+        let s = &self.segmentation;
+        nonneg("segmentation.moving_threshold_mps", s.moving_threshold_mps)?;
+        pos("segmentation.ransac_inlier_mps", s.ransac_inlier_mps)?;
+        unit("segmentation.min_inlier_fraction", s.min_inlier_fraction)?;
+        nonneg("segmentation.max_compensation_error_mps", s.max_compensation_error_mps)?;
+        nonneg("segmentation.min_range_m", s.min_range_m)?;
+        let c = &self.clustering;
+        pos("clustering.eps", c.eps)?;
+        if c.min_samples == 0 {
+            return Err("clustering.min_samples must be >= 1".into());
+        }
+        for (i, w) in c.position_weights.iter().enumerate() {
+            nonneg(&format!("clustering.position_weights[{i}]"), *w)?;
+        }
+        nonneg("clustering.velocity_weight", c.velocity_weight)?;
+        let a = &self.association;
+        pos("association.position_sigma_m", a.position_sigma_m)?;
+        pos("association.velocity_sigma_mps", a.velocity_sigma_mps)?;
+        pos("association.gate_distance_m", a.gate_distance_m)?;
+        nonneg("association.min_affinity", a.min_affinity)?;
+        if !a.dustbin_score.is_finite() {
+            return Err("association.dustbin_score must be finite".into());
+        }
+        nonneg("association.sinkhorn_tolerance", a.sinkhorn_tolerance)?;
+        pos("association.temperature", a.temperature)?;
+        let m = &self.management;
+        pos("management.confidence_hits", m.confidence_hits)?;
+        unit("management.affinity_smoothing", m.affinity_smoothing)?;
+        unit("management.velocity_smoothing", m.velocity_smoothing)?;
+        pos("management.default_dt_s", m.default_dt_s)?;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn toml_round_trip_and_partial_files() {
+        let c = TrackerConfig::default();
+        let back = TrackerConfig::from_toml_str(&c.to_toml_string(), "x").unwrap();
+        assert_eq!(c, back);
+        let partial = "[clustering]\neps = 2.0\n[management]\nmode = \"ratrack\"\n";
+        let p = TrackerConfig::from_toml_str(partial, "p.toml").unwrap();
+        assert_eq!(p.clustering.eps, 2.0);
+        assert_eq!(p.clustering.min_samples, 2);
+        assert_eq!(p.management.mode, ManagementMode::Ratrack);
+    }
+
+    #[test]
+    fn bad_values_and_unknown_keys_name_the_key() {
+        let e = TrackerConfig::from_toml_str("[clustering]\neps = -1.0\n", "bad.toml").unwrap_err();
+        let s = e.to_string();
+        assert!(s.contains("bad.toml") && s.contains("clustering.eps"), "{s}");
+        let e = TrackerConfig::from_toml_str("[clustering]\nepsilon = 1.0\n", "typo.toml").unwrap_err();
+        assert!(e.to_string().contains("epsilon"), "{e}");
+    }
+}

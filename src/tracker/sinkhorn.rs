@@ -1,0 +1,250 @@
+//! Log-domain Sinkhorn with a dustbin, and RaTrack's mutual-best matching with a gate.
+//!
+//! [`log_optimal_transport`] is SuperGlue's `log_optimal_transport` as RaTrack calls it
+//! (`models/utils/track4d_utils.py`): the m×n score matrix is padded with one dustbin row and
+//! one dustbin column, all holding the fixed score `alpha`; the marginals are 1 for every real
+//! row and column, `n` for the dustbin row and `m` for the dustbin column, all divided by
+//! `m + n`; `iters` alternating log-domain row and column normalisations follow; the result is
+//! the log transport plan multiplied by `m + n`. So `exp` of a real row sums to 1, of the
+//! dustbin row to `n`, of a real column to 1 and of the dustbin column to `m` (columns exactly,
+//! rows up to convergence, because the column update comes last).
+//!
+//! RaTrack uses the affinities in (0, 1) directly as scores, `alpha = 0.9` and 500 iterations
+//! (the learnable `bin_score` is never used). [`mutual_best`] then keeps (i, j) only if j is
+//! the best column of row i and i the best row of column j over the inner m×n block (dustbins
+//! ignored, first index wins ties as `torch.max` does), and [`SinkhornMatcher`] finally
+//! rejects a match whose raw affinity is below the gate (RaTrack: 0.01).
+
+use nalgebra::DMatrix;
+
+use super::assignment::Matcher;
+
+/// Result of [`log_optimal_transport_with_stats`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct Transport {
+    /// (m+1)×(n+1) log transport plan times (m+n); last row and column are the dustbins.
+    pub log_plan: DMatrix<f64>,
+    /// Iterations actually run (< `iters` only with a tolerance).
+    pub iterations: usize,
+}
+
+#[inline]
+fn log_sum_exp(it: impl Iterator<Item = f64> + Clone) -> f64 {
+    let mx = it.clone().fold(f64::NEG_INFINITY, f64::max);
+    if mx == f64::NEG_INFINITY {
+        return f64::NEG_INFINITY;
+    }
+    if mx == f64::INFINITY {
+        return f64::INFINITY;
+    }
+    mx + it.map(|x| (x - mx).exp()).sum::<f64>().ln()
+}
+
+/// SuperGlue/RaTrack log-domain optimal transport with a dustbin (see module docs).
+///
+/// `scores` is m×n (rows = previous objects, columns = current objects). Returns the
+/// (m+1)×(n+1) log plan. With m = 0 or n = 0 the plan is just the dustbin entries.
+pub fn log_optimal_transport(scores: &DMatrix<f64>, alpha: f64, iters: usize) -> DMatrix<f64> {
+    log_optimal_transport_with_stats(scores, alpha, iters, 0.0).log_plan
+}
+
+/// As [`log_optimal_transport`], stopping early once an iteration changes the row potentials
+/// by less than `tolerance` (a log-space bound on the row-marginal error); `tolerance = 0`
+/// runs exactly `iters` iterations, as RaTrack.
+pub fn log_optimal_transport_with_stats(
+    scores: &DMatrix<f64>,
+    alpha: f64,
+    iters: usize,
+    tolerance: f64,
+) -> Transport {
+    let (m, n) = scores.shape();
+    let rows = m + 1;
+    let cols = n + 1;
+    let mut z = DMatrix::<f64>::from_element(rows, cols, alpha);
+    z.view_mut((0, 0), (m, n)).copy_from(scores);
+    let norm = -((m + n) as f64).ln();
+    if m + n == 0 {
+        return Transport { log_plan: z, iterations: 0 };
+    }
+    let mut log_mu = vec![norm; rows];
+    log_mu[m] = (n as f64).ln() + norm;
+    let mut log_nu = vec![norm; cols];
+    log_nu[n] = (m as f64).ln() + norm;
+    let mut u = vec![0.0; rows];
+    let mut v = vec![0.0; cols];
+    let mut done = 0;
+    for _ in 0..iters {
+        let mut max_du: f64 = 0.0;
+        for i in 0..rows {
+            let lse = log_sum_exp((0..cols).map(|j| z[(i, j)] + v[j]));
+            let nu = log_mu[i] - lse;
+            let du = (nu - u[i]).abs();
+            if du.is_finite() {
+                max_du = max_du.max(du);
+            }
+            u[i] = nu;
+        }
+        for j in 0..cols {
+            let lse = log_sum_exp((0..rows).map(|i| z[(i, j)] + u[i]));
+            v[j] = log_nu[j] - lse;
+        }
+        done += 1;
+        if tolerance > 0.0 && done > 1 && max_du < tolerance {
+            break;
+        }
+    }
+    for i in 0..rows {
+        for j in 0..cols {
+            z[(i, j)] += u[i] + v[j] - norm;
+        }
+    }
+    Transport { log_plan: z, iterations: done }
+}
+
+/// Index of the first maximum (NaN never wins).
+fn first_argmax(it: impl Iterator<Item = f64>) -> Option<usize> {
+    let mut best: Option<(usize, f64)> = None;
+    for (k, x) in it.enumerate() {
+        match best {
+            Some((_, b)) if !(x > b) => {}
+            _ if x.is_nan() => {}
+            _ => best = Some((k, x)),
+        }
+    }
+    best.map(|(k, _)| k)
+}
+
+/// Mutual best over the inner m×n block of an (m+1)×(n+1) plan (dustbins ignored).
+///
+/// Returns, for each column j (current object), `Some(i)` if row i's best column is j and
+/// column j's best row is i; RaTrack's `indices1` with −1 as `None`.
+pub fn mutual_best(plan: &DMatrix<f64>, m: usize, n: usize) -> Vec<Option<usize>> {
+    if m == 0 || n == 0 {
+        return vec![None; n];
+    }
+    let max0: Vec<Option<usize>> = (0..m).map(|i| first_argmax((0..n).map(|j| plan[(i, j)]))).collect();
+    (0..n)
+        .map(|j| {
+            let i = first_argmax((0..m).map(|i| plan[(i, j)]))?;
+            (max0[i] == Some(j)).then_some(i)
+        })
+        .collect()
+}
+
+/// RaTrack's matcher: Sinkhorn with a fixed dustbin, mutual best, affinity gate.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SinkhornMatcher {
+    /// Dustbin score `alpha` in affinity units (RaTrack: 0.9); the score used is
+    /// `dustbin_score / temperature`, like the affinities.
+    pub dustbin_score: f64,
+    /// Iterations (RaTrack: 500).
+    pub iterations: usize,
+    /// Early-stop tolerance (RaTrack: 0, never).
+    pub tolerance: f64,
+    /// Scores = affinity / temperature (RaTrack: 1).
+    pub temperature: f64,
+    /// Matches with raw affinity below this are rejected (RaTrack: 0.01).
+    pub min_affinity: f64,
+}
+
+impl SinkhornMatcher {
+    /// Exactly RaTrack's constants.
+    pub const RATRACK: SinkhornMatcher = SinkhornMatcher {
+        dustbin_score: 0.9,
+        iterations: 500,
+        tolerance: 0.0,
+        temperature: 1.0,
+        min_affinity: 0.01,
+    };
+
+    /// The log plan for an affinity matrix (rows = previous, columns = current).
+    pub fn transport(&self, affinity: &DMatrix<f64>) -> Transport {
+        let scores = affinity / self.temperature;
+        let alpha = self.dustbin_score / self.temperature;
+        log_optimal_transport_with_stats(&scores, alpha, self.iterations, self.tolerance)
+    }
+}
+
+impl Matcher for SinkhornMatcher {
+    fn match_affinity(&self, affinity: &DMatrix<f64>) -> Vec<Option<usize>> {
+        let (m, n) = affinity.shape();
+        if m == 0 || n == 0 {
+            return vec![None; n];
+        }
+        let plan = self.transport(affinity).log_plan;
+        mutual_best(&plan, m, n)
+            .into_iter()
+            .enumerate()
+            .map(|(j, mi)| mi.filter(|&i| affinity[(i, j)] >= self.min_affinity))
+            .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn random_matrix(m: usize, n: usize, seed: u64) -> DMatrix<f64> {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        DMatrix::from_fn(m, n, |_, _| rng.gen_range(0.0..1.0))
+    }
+
+    #[test]
+    fn marginals_match_superglue() {
+        for (m, n, seed) in [(1, 1, 1), (3, 5, 2), (6, 2, 3), (4, 4, 4)] {
+            let s = random_matrix(m, n, seed);
+            let z = log_optimal_transport(&s, 0.9, 500);
+            let p = z.map(f64::exp);
+            for i in 0..m {
+                let r: f64 = p.row(i).sum();
+                assert!((r - 1.0).abs() < 1e-9, "row {i} sums to {r}");
+            }
+            assert!((p.row(m).sum() - n as f64).abs() < 1e-9);
+            for j in 0..n {
+                assert!((p.column(j).sum() - 1.0).abs() < 1e-9);
+            }
+            assert!((p.column(n).sum() - m as f64).abs() < 1e-9);
+        }
+    }
+
+    #[test]
+    fn dustbin_absorbs_unmatched_rows() {
+        // One strong pair; a second previous object that resembles nothing.
+        let aff = DMatrix::from_row_slice(2, 1, &[0.95, 0.02]);
+        let plan = log_optimal_transport(&(&aff / 0.05), 0.5 / 0.05, 200).map(f64::exp);
+        assert!(plan[(0, 0)] > 0.9, "{plan}");
+        assert!(plan[(1, 1)] > 0.9, "unmatched row should go to the dustbin: {plan}");
+        // A high dustbin score pushes everything into the dustbins.
+        let plan = log_optimal_transport(&aff, 50.0, 200).map(f64::exp);
+        assert!(plan[(0, 0)] < 1e-6 && plan[(0, 1)] > 0.99);
+    }
+
+    #[test]
+    fn early_stop_converges_to_the_same_plan() {
+        let s = random_matrix(5, 4, 9) * 10.0;
+        let full = log_optimal_transport(&s, 3.0, 2000);
+        let t = log_optimal_transport_with_stats(&s, 3.0, 2000, 1e-10);
+        assert!(t.iterations < 2000);
+        assert!((full - t.log_plan).abs().max() < 1e-8);
+    }
+
+    #[test]
+    fn mutual_best_and_gate() {
+        // Row 0 prefers col 0, col 0 prefers row 0; row 1 prefers col 0 too (not mutual) and
+        // col 1 prefers row 1 (not mutual from row 1's side).
+        let plan = DMatrix::from_row_slice(3, 3, &[0.9, 0.1, 0.0, 0.5, 0.4, 0.0, 0.0, 0.0, 0.0]);
+        assert_eq!(mutual_best(&plan, 2, 2), vec![Some(0), None]);
+        let aff = DMatrix::from_row_slice(1, 2, &[0.005, 0.004]);
+        let m = SinkhornMatcher::RATRACK.match_affinity(&aff);
+        assert_eq!(m, vec![None, None], "gated at 0.01");
+        assert_eq!(SinkhornMatcher::RATRACK.match_affinity(&DMatrix::zeros(0, 3)), vec![None; 3]);
+        assert_eq!(SinkhornMatcher::RATRACK.match_affinity(&DMatrix::zeros(2, 0)), vec![]);
+    }
+
+    #[test]
+    fn ties_pick_the_first_index() {
+        let plan = DMatrix::from_row_slice(3, 3, &[0.5, 0.5, 0.0, 0.5, 0.5, 0.0, 0.0, 0.0, 0.0]);
+        assert_eq!(mutual_best(&plan, 2, 2), vec![Some(0), None]);
+    }
+}
