@@ -1,6 +1,8 @@
-//! Association (`affinity_module`, `sinkhorn_module`, `association_module`): the 141-d object
-//! vectors, the affinity MLP on `(curr − prev)`, log-domain Sinkhorn with the fixed 0.9
-//! dustbin, mutual argmax, the 0.01 gate, and RaTrack's id and confidence rules.
+//! Association (`affinity_module`): the 141-d object vectors and the affinity MLP on
+//! `(curr − prev)`. Sinkhorn with the fixed 0.9 dustbin, the mutual argmax and the 0.01 gate
+//! are [`crate::tracker::sinkhorn`]'s, and the id and confidence rules
+//! [`crate::tracker::RatrackManager`]'s (the same algorithms; their f64 Sinkhorn is within
+//! 1e-6 of the golden f32 one).
 
 use candle_core::{Device, Tensor};
 
@@ -77,92 +79,4 @@ impl Affinity {
         let logit = self.last.forward(&chain(&self.layers, &x)?)?;
         Ok(logit.flatten_all()?.to_vec1::<f32>()?.into_iter().map(super::classifier::sigmoid).collect())
     }
-}
-
-fn logsumexp(xs: impl Iterator<Item = f32> + Clone) -> f32 {
-    let mx = xs.clone().fold(f32::NEG_INFINITY, f32::max);
-    let mx0 = if mx.is_finite() { mx } else { 0.0 };
-    xs.map(|x| (x - mx0).exp()).sum::<f32>().ln() + mx0
-}
-
-/// SuperGlue's `log_optimal_transport(scores, alpha, iters)` in f32, as RaTrack calls it: the
-/// `(m, n)` scores are augmented with a dustbin row and column of constant `alpha`, and
-/// `iters` log-domain Sinkhorn iterations run against marginals `1/(m+n)` (`n/(m+n)`,
-/// `m/(m+n)` for the dustbins). Returns the `(m+1, n+1)` log-assignment, scaled by `m+n`.
-pub fn log_optimal_transport(scores: &[f32], m: usize, n: usize, alpha: f32, iters: usize) -> Vec<f32> {
-    let (r, c) = (m + 1, n + 1);
-    let mut z = vec![alpha; r * c];
-    for i in 0..m {
-        z[i * c..i * c + n].copy_from_slice(&scores[i * n..(i + 1) * n]);
-    }
-    let (ms, ns) = (m as f32, n as f32);
-    let norm = -(ms + ns).ln();
-    let log_mu: Vec<f32> = (0..r).map(|i| if i < m { norm } else { ns.ln() + norm }).collect();
-    let log_nu: Vec<f32> = (0..c).map(|j| if j < n { norm } else { ms.ln() + norm }).collect();
-    let mut u = vec![0f32; r];
-    let mut v = vec![0f32; c];
-    for _ in 0..iters {
-        for i in 0..r {
-            let row = &z[i * c..(i + 1) * c];
-            u[i] = log_mu[i] - logsumexp(row.iter().zip(&v).map(|(a, b)| a + b));
-        }
-        for j in 0..c {
-            v[j] = log_nu[j] - logsumexp((0..r).map(|i| z[i * c + j] + u[i]));
-        }
-    }
-    let mut out = z;
-    for i in 0..r {
-        for j in 0..c {
-            out[i * c + j] = out[i * c + j] + u[i] + v[j] - norm;
-        }
-    }
-    out
-}
-
-/// Mutual argmax on the inner `(m, n)` block of the `(m+1, n+1)` Sinkhorn output: for each
-/// current object j, the previous object i that is its argmax and whose argmax is j, else −1.
-/// Ties go to the first index, like `torch.max`.
-pub fn mutual_matches(z: &[f32], m: usize, n: usize) -> Vec<i64> {
-    let c = n + 1;
-    let argmax = |it: &mut dyn Iterator<Item = (usize, f32)>| {
-        let mut best = (0usize, f32::NEG_INFINITY);
-        for (i, x) in it {
-            if x > best.1 {
-                best = (i, x);
-            }
-        }
-        best.0
-    };
-    let max0: Vec<usize> = (0..m).map(|i| argmax(&mut (0..n).map(|j| (j, z[i * c + j])))).collect();
-    let max1: Vec<usize> = (0..n).map(|j| argmax(&mut (0..m).map(|i| (i, z[i * c + j])))).collect();
-    (0..n)
-        .map(|j| {
-            let i = max1[j];
-            if m > 0 && max0[i] == j {
-                i as i64
-            } else {
-                -1
-            }
-        })
-        .collect()
-}
-
-/// Ids and confidences by RaTrack's rules: a current object inherits the matched previous
-/// track's id with conf = the raw affinity, unless unmatched or the affinity is below the
-/// gate; otherwise it gets `max_id` (post-incremented) and conf 0.
-pub fn assign_ids(indices1: &[i64], aff: &[f32], n: usize, prev_ids: &[i64], max_id: &mut i64) -> (Vec<i64>, Vec<f32>) {
-    let mut ids = Vec::with_capacity(indices1.len());
-    let mut confs = Vec::with_capacity(indices1.len());
-    for (j, &i) in indices1.iter().enumerate() {
-        let conf = if i >= 0 { aff[i as usize * n + j] } else { 0.0 };
-        if i < 0 || conf < AFFINITY_GATE {
-            ids.push(*max_id);
-            *max_id += 1;
-            confs.push(0.0);
-        } else {
-            ids.push(prev_ids[i as usize]);
-            confs.push(conf);
-        }
-    }
-    (ids, confs)
 }

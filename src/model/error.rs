@@ -20,6 +20,12 @@ pub enum ModelError {
     #[error("golden data {path}: {message}")]
     Golden { path: PathBuf, message: String },
     #[error(transparent)]
+    Weights(#[from] super::weights::WeightsError),
+    #[error(transparent)]
+    Tracker(#[from] crate::tracker::TrackerError),
+    #[error(transparent)]
+    Dbscan(#[from] crate::tracker::dbscan::DbscanError),
+    #[error(transparent)]
     Candle(#[from] candle_core::Error),
 }
 

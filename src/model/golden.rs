@@ -43,7 +43,7 @@ impl GoldenSet {
             if x.len() != f.len() || x.iter().any(|r| r.len() != 3) || f.iter().any(|r| r.len() != 2) {
                 return Err(gerr(&fpath, format!("frame{k}: xyz/feat shapes disagree")));
             }
-            frames.push(RadarCloud { xyz: x.iter().map(|r| [r[0], r[1], r[2]]).collect(), feat: f.iter().map(|r| [r[0], r[1]]).collect() });
+            frames.push(RadarCloud { xyz: x.iter().map(|r| [r[0], r[1], r[2]]).collect(), feat: f.iter().map(|r| [r[0], r[1]]).collect(), v_comp: Vec::new() });
         }
         if frames.len() < 2 {
             return Err(gerr(&fpath, "needs at least two frames"));
@@ -80,14 +80,14 @@ impl GoldenSet {
     /// Run the sequence as the original eval loop does: steps k = 1.. with pc1 = frame k,
     /// pc2 = frame k−1, the GRU state and previous objects carried over.
     pub fn run(&self, net: &RatrackNet) -> Result<GoldenRun> {
-        let mut state = NetState::default();
+        let mut state = NetState::new(&net.options);
         let mut cap = Capture::new(true);
         let mut clusters = Vec::new();
         for k in 1..self.frames.len() {
             let out = net.step(&mut state, &self.frames[k], &self.frames[k - 1], Some((&mut cap, k)))?;
             clusters.push((k, out.clusters));
         }
-        Ok(GoldenRun { capture: cap, clusters, max_id: state.max_id })
+        Ok(GoldenRun { capture: cap, clusters, max_id: state.max_id() })
     }
 }
 

@@ -4,10 +4,12 @@ use std::path::Path;
 
 use candle_core::{Device, Tensor, D};
 
-use super::association::{assign_ids, log_optimal_transport, mutual_matches, object_vector, Affinity, OBJ, SINKHORN_ALPHA, SINKHORN_ITERS};
+use nalgebra::{DMatrix, Matrix4};
+
+use super::association::{object_vector, Affinity, AFFINITY_GATE, OBJ, SINKHORN_ALPHA, SINKHORN_ITERS};
 use super::capture::{idx_i64, Capture};
 use super::classifier::ClsPredictor;
-use super::cluster::{clusters_from_labels, dbscan, dbscan_features, DbscanSlice, DBSCAN_EPS, DBSCAN_MIN_SAMPLES, DESC};
+use super::cluster::{dbscan_features, DbscanSlice, DBSCAN_EPS, DBSCAN_MIN_SAMPLES, DESC};
 use super::cost_volume::CostVolume;
 use super::error::{ModelError, Result};
 use super::flow::FlowDecoder;
@@ -16,12 +18,19 @@ use super::gru::{HIDDEN, LAYERS};
 use super::ops::Xyz;
 use super::params::{load_params, Params};
 use super::pointnet::{with_global_max, PnHead};
+use crate::tracker::features::ClusterFeatures;
+use crate::tracker::sinkhorn::{log_optimal_transport, mutual_best};
+use crate::tracker::config::ManagementConfig;
+use crate::tracker::{CoastingManager, Dbscan, Detection, RatrackManager, TrackManager, TrackReport};
 
 /// A radar cloud as the network sees it: xyz and the two features `[RCS, v_r]`.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct RadarCloud {
     pub xyz: Vec<Xyz>,
     pub feat: Vec<[f32; 2]>,
+    /// Ego-compensated radial velocity per point, when known (empty otherwise). The network
+    /// does not read it; it only feeds the track manager's cluster features.
+    pub v_comp: Vec<f32>,
 }
 
 impl RadarCloud {
@@ -34,13 +43,16 @@ impl RadarCloud {
 }
 
 /// Options beyond the original. All off (the default) reproduces it exactly.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[derive(Clone, Debug, Default, PartialEq)]
 pub struct NetOptions {
     /// Reuse the previous step's pc1 backbone output for this step's pc2 (the same frame),
     /// instead of recomputing it: identical numbers, half the backbone cost.
     pub reuse_backbone: bool,
     /// DBSCAN on `[xyz, flow, RCS, v_r]` instead of the original `[xyz, flow, v_r, prop0]`.
     pub dbscan_slice: DbscanSlice,
+    /// Track management: `None` = RaTrack's rules ([`RatrackManager`]); `Some(cfg)` = coasting
+    /// tracks ([`CoastingManager`]) from `ratrack::tracker`.
+    pub coasting: Option<ManagementConfig>,
 }
 
 /// A cloud's backbone pass, kept for reuse as the next step's pc2.
@@ -52,30 +64,45 @@ pub struct Backbone {
     pub features: Tensor,
 }
 
-/// What persists between steps: the GRU state, the previous objects, the id counter.
-#[derive(Clone)]
+/// What persists between steps: the GRU state, the tracks (the previous objects with their
+/// 141-d vectors as embeddings, and the id counter `max_id`, which is never reset).
 pub struct NetState {
     /// `(5, 128)`; zeros at a clip start.
     pub h: Vec<f32>,
-    /// `(track id, object vector)` of the previous step, in object order.
-    pub prev_objects: Vec<(i64, [f32; OBJ])>,
-    /// Next new track id; never reset, as in the original.
-    pub max_id: i64,
+    pub manager: Box<dyn TrackManager>,
+    /// The previous step's pc1 backbone, reused as pc2 when [`NetOptions::reuse_backbone`].
     pub cached: Option<Backbone>,
+    /// `T_prev←curr` and the frame period for the track manager's prediction (coasting only;
+    /// RaTrack's rules ignore them). Set by the caller before each step.
+    pub ego_motion: Option<Matrix4<f64>>,
+    pub dt: f64,
 }
 
 impl Default for NetState {
     fn default() -> Self {
-        Self { h: vec![0.0; LAYERS * HIDDEN], prev_objects: Vec::new(), max_id: 0, cached: None }
+        Self::new(&NetOptions::default())
     }
 }
 
 impl NetState {
+    pub fn new(options: &NetOptions) -> Self {
+        let manager: Box<dyn TrackManager> = match &options.coasting {
+            None => Box::new(RatrackManager::new()),
+            Some(cfg) => Box::new(CoastingManager::new(cfg.clone())),
+        };
+        Self { h: vec![0.0; LAYERS * HIDDEN], manager, cached: None, ego_motion: None, dt: 0.1 }
+    }
+
     /// A clip boundary: zero the GRU state and forget the previous objects (not `max_id`).
     pub fn reset_clip(&mut self) {
         self.h.iter_mut().for_each(|x| *x = 0.0);
-        self.prev_objects.clear();
+        self.manager.reset();
         self.cached = None;
+    }
+
+    /// The next new track id (`Track4D.max_id`).
+    pub fn max_id(&self) -> i64 {
+        self.manager.next_id() as i64
     }
 }
 
@@ -89,6 +116,8 @@ pub struct StepOutput {
     pub clusters: Vec<Vec<usize>>,
     pub track_ids: Vec<i64>,
     pub confs: Vec<f32>,
+    /// The track manager's reports (id, confidence, points, centroid, ...) in cluster order.
+    pub tracks: Vec<TrackReport>,
     pub timings: StageTimes,
 }
 
@@ -164,8 +193,16 @@ impl RatrackNet {
         })
     }
 
+    /// Load a checkpoint (`.t7`/`.pt` zip-pickle or safetensors), refusing one whose keys or
+    /// shapes do not match the architecture.
     pub fn from_weights(path: &Path, options: NetOptions) -> Result<Self> {
-        Self::from_params(&load_params(path)?, options)
+        Self::from_weights_partial(path, options, false)
+    }
+
+    /// As [`from_weights`](Self::from_weights); with `allow_partial` a mismatching file is
+    /// accepted as long as every tensor the forward pass uses is present with its shape.
+    pub fn from_weights_partial(path: &Path, options: NetOptions, allow_partial: bool) -> Result<Self> {
+        Self::from_params(&load_params(path, allow_partial)?, options)
     }
 
     fn backbone(&self, cloud: &RadarCloud, times: &mut StageTimes, cap: Option<(&mut Capture, usize)>) -> Result<Backbone> {
@@ -211,7 +248,8 @@ impl RatrackNet {
         let mut out = StepOutput::default();
         let mut t = StageTimes::default();
         if pc1.is_empty() {
-            state.prev_objects.clear();
+            state.manager.begin_frame(state.ego_motion.as_ref(), state.dt);
+            out.tracks = state.manager.update(Vec::new(), &[], &DMatrix::zeros(state.manager.tracks().len(), 0));
             state.cached = None;
             return Ok(out);
         }
@@ -258,32 +296,57 @@ impl RatrackNet {
             desc.extend_from_slice(&prop[i * 128..(i + 1) * 128]);
         }
         let feats = dbscan_features(&desc, self.options.dbscan_slice);
-        let labels = dbscan(&feats, DBSCAN_EPS, DBSCAN_MIN_SAMPLES);
-        let members = clusters_from_labels(&labels);
+        let db = Dbscan::new(DBSCAN_EPS, DBSCAN_MIN_SAMPLES)?.fit::<8>(&feats)?;
+        let labels: Vec<i64> = db.labels.iter().map(|&l| l as i64).collect();
+        let members = db.clusters();
         let objects: Vec<[f32; OBJ]> = members
             .iter()
             .map(|mem| object_vector(&mem.iter().map(|&r| &desc[r * DESC..(r + 1) * DESC]).collect::<Vec<_>>()))
             .collect();
+        let clusters: Vec<Vec<usize>> = members.iter().map(|mem| mem.iter().map(|&r| moving[r]).collect()).collect();
         t.clustering += t0.elapsed().as_secs_f64();
 
-        // Association with the previous objects.
+        // Association with the previous objects (the live tracks' embeddings, in order).
         let t0 = std::time::Instant::now();
-        let (m, n) = (state.prev_objects.len(), objects.len());
-        let prev_vecs: Vec<[f32; OBJ]> = state.prev_objects.iter().map(|(_, v)| *v).collect();
-        let prev_ids: Vec<i64> = state.prev_objects.iter().map(|(id, _)| *id).collect();
+        state.manager.begin_frame(state.ego_motion.as_ref(), state.dt);
+        let prev_vecs: Vec<[f32; OBJ]> = state
+            .manager
+            .tracks()
+            .iter()
+            .map(|tr| <[f32; OBJ]>::try_from(tr.embedding.as_slice()))
+            .collect::<std::result::Result<_, _>>()
+            .map_err(|_| ModelError::BadInput("a live track has no 141-d object vector".into()))?;
+        let (m, n) = (prev_vecs.len(), objects.len());
+        let aff = self.affinity.matrix(&prev_vecs, &objects)?;
+        let aff64 = DMatrix::from_fn(m, n, |i, j| aff[i * n + j] as f64);
         let mut assoc = None;
-        let (ids, confs) = if m > 0 && n > 0 {
-            let aff = self.affinity.matrix(&prev_vecs, &objects)?;
-            let z = log_optimal_transport(&aff, m, n, SINKHORN_ALPHA, SINKHORN_ITERS);
-            let ind = mutual_matches(&z, m, n);
-            let r = assign_ids(&ind, &aff, n, &prev_ids, &mut state.max_id);
-            assoc = Some((aff, z, ind));
-            r
+        let matches: Vec<Option<usize>> = if m > 0 && n > 0 {
+            let plan = log_optimal_transport(&aff64, SINKHORN_ALPHA as f64, SINKHORN_ITERS);
+            let ind = mutual_best(&plan, m, n);
+            let gated = ind
+                .iter()
+                .enumerate()
+                .map(|(j, mi)| mi.filter(|&i| aff[i * n + j] >= AFFINITY_GATE))
+                .collect();
+            assoc = Some((plan, ind));
+            gated
         } else {
-            let ids: Vec<i64> = (0..n as i64).map(|j| state.max_id + j).collect();
-            state.max_id += n as i64;
-            (ids, vec![0.0; n])
+            vec![None; n]
         };
+        let detections: Vec<Detection> = clusters
+            .iter()
+            .zip(&objects)
+            .map(|(pts, v)| Detection { points: pts.clone(), features: cluster_features(pc1, pts, &flow), embedding: v.to_vec() })
+            .collect();
+        let reports = state.manager.update(detections, &matches, &aff64);
+        let mut ids = vec![-1i64; n];
+        let mut confs = vec![0f32; n];
+        for r in &reports {
+            if r.cluster < n {
+                ids[r.cluster] = r.id as i64;
+                confs[r.cluster] = r.confidence as f32;
+            }
+        }
         t.association += t0.elapsed().as_secs_f64();
 
         if let Some((cap, _)) = capture.as_mut() {
@@ -302,17 +365,18 @@ impl RatrackNet {
             cap.i64(f("moving_idx"), vec![mv], idx_i64(&moving));
             let desc_cf: Vec<f32> = (0..DESC).flat_map(|c| (0..mv).map(move |r| (c, r))).map(|(c, r)| desc[r * DESC + c]).collect();
             cap.f32(f("moving_desc"), vec![DESC, mv], desc_cf);
-            cap.f32(f("dbscan_features"), vec![mv, 8], feats.iter().flatten().copied().collect());
+            cap.f32(f("dbscan_features"), vec![mv, 8], feats.iter().flatten().map(|&x| x as f32).collect());
             cap.i64(f("dbscan_labels"), vec![mv], labels.clone());
             cap.f32(f("obj_vec"), vec![n, OBJ], objects.iter().flatten().copied().collect());
-            if let Some((aff, z, ind)) = &assoc {
+            if let Some((plan, ind)) = &assoc {
                 cap.f32(f("aff_mat"), vec![m, n], aff.clone());
-                cap.f32(f("sinkhorn"), vec![m + 1, n + 1], z.clone());
-                cap.i64(f("indices1"), vec![n], ind.clone());
+                let z: Vec<f32> = (0..=m).flat_map(|i| (0..=n).map(move |j| (i, j))).map(|(i, j)| plan[(i, j)] as f32).collect();
+                cap.f32(f("sinkhorn"), vec![m + 1, n + 1], z);
+                cap.i64(f("indices1"), vec![n], ind.iter().map(|i| i.map_or(-1, |i| i as i64)).collect());
             }
             cap.i64(f("track_ids"), vec![n], ids.clone());
             cap.f32(f("confs"), vec![n], confs.clone());
-            cap.i64(f("max_id"), vec![], vec![state.max_id]);
+            cap.i64(f("max_id"), vec![], vec![state.max_id()]);
             if cap.internals {
                 cap.channels_first(f("cost_p2p"), &cv.p2p)?;
                 for (name, sets) in [("knn_p2p", &cv.knn_p2p), ("knn_self", &cv.knn_self)] {
@@ -328,15 +392,43 @@ impl RatrackNet {
             }
         }
 
-        state.prev_objects = ids.iter().copied().zip(objects.iter().copied()).collect();
         state.cached = Some(bb1);
         out.cls = cls.cls;
         out.flow = flow.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
-        out.clusters = members.iter().map(|mem| mem.iter().map(|&r| moving[r]).collect()).collect();
+        out.clusters = clusters;
         out.moving_idx = moving;
+        out.tracks = reports;
         out.track_ids = ids;
         out.confs = confs;
         out.timings = t;
         Ok(out)
+    }
+}
+
+/// The track manager's summary of a cluster: population statistics of its points, the mean
+/// (backward, t → t−1) flow, and the compensated radial velocity when the cloud has it.
+fn cluster_features(c: &RadarCloud, pts: &[usize], flow: &[f32]) -> ClusterFeatures {
+    let n = pts.len().max(1) as f64;
+    let mean = |f: &dyn Fn(usize) -> f64| pts.iter().map(|&i| f(i)).sum::<f64>() / n;
+    let var = |f: &dyn Fn(usize) -> f64, m: f64| pts.iter().map(|&i| (f(i) - m).powi(2)).sum::<f64>() / n;
+    let mut centroid = [0.0; 3];
+    let mut variance = [0.0; 3];
+    let mut mflow = [0.0; 3];
+    for k in 0..3 {
+        centroid[k] = mean(&|i| c.xyz[i][k] as f64);
+        variance[k] = var(&|i| c.xyz[i][k] as f64, centroid[k]);
+        mflow[k] = mean(&|i| flow[i * 3 + k] as f64);
+    }
+    let vc = |i: usize| c.v_comp.get(i).copied().unwrap_or(0.0) as f64;
+    let mean_v_comp = mean(&vc);
+    ClusterFeatures {
+        centroid,
+        variance,
+        mean_v_r: mean(&|i| c.feat[i][1] as f64),
+        mean_v_comp,
+        var_v_comp: var(&vc, mean_v_comp),
+        mean_rcs: mean(&|i| c.feat[i][0] as f64),
+        mean_flow: Some(mflow),
+        n_points: pts.len(),
     }
 }

@@ -1,14 +1,15 @@
 //! Weights by checkpoint key name (Appendix A of the model doc), with shape checks.
 //!
-//! [`load_params`] is the single place that reads a weight file, so switching to the
-//! `model-weights` engineer's `WeightStore` is a one-line change.
+//! [`load_params`] is the single place that reads a weight file (through the checkpoint
+//! loader [`WeightStore`]).
 
 use std::collections::HashMap;
 use std::path::Path;
 
-use candle_core::{DType, Device, Tensor};
+use candle_core::{DType, Tensor};
 
 use super::error::{ModelError, Result};
+use super::weights::WeightStore;
 
 /// Name → tensor map, f32 on the CPU.
 pub struct Params {
@@ -49,11 +50,23 @@ impl Params {
     }
 }
 
-/// Read a weight file (safetensors with the checkpoint's key names).
-pub fn load_params(path: &Path) -> Result<Params> {
-    let map = candle_core::safetensors::load(path, &Device::Cpu).map_err(|e| ModelError::Load {
-        path: path.to_path_buf(),
-        message: e.to_string(),
-    })?;
-    Ok(Params::from_map(map))
+/// Read a weight file (the original `.t7`/`.pt` zip-pickle or safetensors, detected by
+/// content) through [`WeightStore`], checked against the architecture: missing, unexpected
+/// or mis-shaped keys are an error naming them, unless `allow_partial`.
+pub fn load_params(path: &Path, allow_partial: bool) -> Result<Params> {
+    let store = WeightStore::load_checked(path, allow_partial)?;
+    Params::from_store(&store)
+}
+
+impl Params {
+    /// Every tensor of a loaded store.
+    pub fn from_store(store: &WeightStore) -> Result<Self> {
+        let mut map = HashMap::new();
+        for k in store.keys() {
+            if let Some(t) = store.tensor(k) {
+                map.insert(k.to_string(), t.clone());
+            }
+        }
+        Ok(Self::from_map(map))
+    }
 }
