@@ -21,10 +21,12 @@ pub mod flow;
 pub mod geometry;
 pub mod golden;
 pub mod gru;
+pub mod net_tracker;
 pub mod network;
 pub mod ops;
 pub mod params;
 pub mod pointnet;
 
 pub use error::{ModelError, Result};
+pub use net_tracker::RatrackNetTracker;
 pub use network::{NetOptions, NetState, RadarCloud, RatrackNet, StepOutput};

@@ -226,11 +226,11 @@ pub fn build_tracker(
     match kind {
         TrackerKind::Classical => Ok(Box::new(classical::classical_tracker(cfg))),
         TrackerKind::Ratrack => {
-            let _ = opts.weights;
-            Err(TrackerError::Unavailable(
-                "ratrack".into(),
-                "the RaTrack network is not wired into ratrack-replay yet; use --tracker classical".into(),
-            ))
+            let weights = opts.weights.ok_or_else(|| {
+                TrackerError::Unavailable("ratrack".into(), "the RaTrack network needs a weights file (--weights FILE)".into())
+            })?;
+            let t = crate::model::RatrackNetTracker::from_config(weights, cfg).map_err(|e| TrackerError::Other(e.to_string()))?;
+            Ok(Box::new(t))
         }
     }
 }
