@@ -65,10 +65,17 @@ impl Architecture {
         let mut index = HashMap::with_capacity(params.len());
         for (i, p) in params.iter().enumerate() {
             if index.insert(p.name.clone(), i).is_some() {
-                return Err(DuplicateKey { arch: name, key: p.name.clone() });
+                return Err(DuplicateKey {
+                    arch: name,
+                    key: p.name.clone(),
+                });
             }
         }
-        Ok(Self { name, params, index })
+        Ok(Self {
+            name,
+            params,
+            index,
+        })
     }
 
     /// RaTrack's `Track4D` with `configs_eval.yaml`: the 361 entries of Appendix A.
@@ -81,8 +88,17 @@ impl Architecture {
         b.affinity("affinity.affinity");
         // The builder never produces a name twice (the tests check all 361 are distinct), so
         // the index is built directly rather than through the fallible `new`.
-        let index = b.params.iter().enumerate().map(|(i, p)| (p.name.clone(), i)).collect();
-        Self { name: "Track4D".into(), params: b.params, index }
+        let index = b
+            .params
+            .iter()
+            .enumerate()
+            .map(|(i, p)| (p.name.clone(), i))
+            .collect();
+        Self {
+            name: "Track4D".into(),
+            params: b.params,
+            index,
+        }
     }
 
     pub fn name(&self) -> &str {
@@ -117,13 +133,21 @@ impl Architecture {
 
     /// Total elements of the learnable parameters (Appendix A: 1,816,031 for Track4D).
     pub fn parameter_count(&self) -> usize {
-        self.params.iter().filter(|p| p.kind == ParamKind::Parameter).map(ParamSpec::numel).sum()
+        self.params
+            .iter()
+            .filter(|p| p.kind == ParamKind::Parameter)
+            .map(ParamSpec::numel)
+            .sum()
     }
 
     /// Total elements of all float entries, parameters and BatchNorm running statistics
     /// (Appendix A: 1,822,495 for Track4D).
     pub fn float_count(&self) -> usize {
-        self.params.iter().filter(|p| p.dtype == DType::F32).map(ParamSpec::numel).sum()
+        self.params
+            .iter()
+            .filter(|p| p.dtype == DType::F32)
+            .map(ParamSpec::numel)
+            .sum()
     }
 }
 
@@ -146,16 +170,40 @@ impl Builder {
     }
 
     fn param(&mut self, name: &str, shape: &[usize], used: bool) {
-        self.push(name.to_string(), shape, DType::F32, ParamKind::Parameter, used);
+        self.push(
+            name.to_string(),
+            shape,
+            DType::F32,
+            ParamKind::Parameter,
+            used,
+        );
     }
 
     /// `nn.BatchNorm{1,2}d(c)`: weight, bias, running_mean, running_var, num_batches_tracked.
     fn batch_norm(&mut self, prefix: &str, c: usize, used: bool) {
         self.param(&format!("{prefix}.weight"), &[c], used);
         self.param(&format!("{prefix}.bias"), &[c], used);
-        self.push(format!("{prefix}.running_mean"), &[c], DType::F32, ParamKind::Buffer, used);
-        self.push(format!("{prefix}.running_var"), &[c], DType::F32, ParamKind::Buffer, used);
-        self.push(format!("{prefix}.num_batches_tracked"), &[], DType::I64, ParamKind::Buffer, used);
+        self.push(
+            format!("{prefix}.running_mean"),
+            &[c],
+            DType::F32,
+            ParamKind::Buffer,
+            used,
+        );
+        self.push(
+            format!("{prefix}.running_var"),
+            &[c],
+            DType::F32,
+            ParamKind::Buffer,
+            used,
+        );
+        self.push(
+            format!("{prefix}.num_batches_tracked"),
+            &[],
+            DType::I64,
+            ParamKind::Buffer,
+            used,
+        );
     }
 
     /// `nn.Conv2d(cin, cout, 1)` (or Conv1d with the trailing 1 dropped: not used here).
@@ -190,7 +238,10 @@ impl Builder {
     /// feature-propagation layers, and the three linear layers that fold each SA output.
     fn pn_head(&mut self, prefix: &str, in_channels: usize) {
         for s in 0..2 {
-            self.shared_mlp(&format!("{prefix}.sa1.mlps.{s}"), &[in_channels, 16, 16, 32]);
+            self.shared_mlp(
+                &format!("{prefix}.sa1.mlps.{s}"),
+                &[in_channels, 16, 16, 32],
+            );
         }
         self.shared_mlp(&format!("{prefix}.sa2.mlps.0"), &[32 + 3, 32, 32]);
         self.shared_mlp(&format!("{prefix}.sa2.mlps.1"), &[32 + 3, 32, 64]);
@@ -250,7 +301,13 @@ impl Builder {
         self.gru(&format!("{prefix}.gru2"), 1, 256, 256, false);
         for gate in ["z", "r", "q"] {
             let p = format!("{prefix}.pnnGru.conv{gate}");
-            self.conv1x1(&format!("{p}.mlp_convs.0"), 128, 128 + 128 + 3, false, false);
+            self.conv1x1(
+                &format!("{p}.mlp_convs.0"),
+                128,
+                128 + 128 + 3,
+                false,
+                false,
+            );
             self.batch_norm(&format!("{p}.mlp_bns.0"), 128, false);
         }
         self.gru(&format!("{prefix}.torchGRU"), 5, 128, 128, true);
@@ -261,8 +318,16 @@ impl Builder {
     fn gru(&mut self, prefix: &str, layers: usize, input: usize, hidden: usize, used: bool) {
         for l in 0..layers {
             let inp = if l == 0 { input } else { hidden };
-            self.param(&format!("{prefix}.weight_ih_l{l}"), &[3 * hidden, inp], used);
-            self.param(&format!("{prefix}.weight_hh_l{l}"), &[3 * hidden, hidden], used);
+            self.param(
+                &format!("{prefix}.weight_ih_l{l}"),
+                &[3 * hidden, inp],
+                used,
+            );
+            self.param(
+                &format!("{prefix}.weight_hh_l{l}"),
+                &[3 * hidden, hidden],
+                used,
+            );
             self.param(&format!("{prefix}.bias_ih_l{l}"), &[3 * hidden], used);
             self.param(&format!("{prefix}.bias_hh_l{l}"), &[3 * hidden], used);
         }
@@ -288,10 +353,18 @@ mod tests {
         assert_eq!(a.len(), 361);
         assert_eq!(a.parameter_count(), 1_816_031);
         assert_eq!(a.float_count(), 1_822_495);
-        let bn_groups = a.params().iter().filter(|p| p.name.ends_with(".num_batches_tracked")).count();
+        let bn_groups = a
+            .params()
+            .iter()
+            .filter(|p| p.name.ends_with(".num_batches_tracked"))
+            .count();
         assert_eq!(bn_groups, 49, "Appendix: 49 BatchNorms");
         assert_eq!(361 - 4 * bn_groups, 165);
-        let i64s: Vec<_> = a.params().iter().filter(|p| p.dtype == DType::I64).collect();
+        let i64s: Vec<_> = a
+            .params()
+            .iter()
+            .filter(|p| p.dtype == DType::I64)
+            .collect();
         assert_eq!(i64s.len(), 49);
         assert!(i64s.iter().all(|p| p.shape.is_empty()));
     }
@@ -306,8 +379,16 @@ mod tests {
         let p = a.get("fd_layer.mse.sa1.mlps.1.layer0.conv.weight").unwrap();
         assert_eq!(p.shape, vec![16, 517, 1, 1]);
         assert_eq!(a.position("pn_head.sa1.mlps.0.layer0.conv.weight"), Some(1));
-        assert!(!a.get("fd_layer.pnnGru.convq.mlp_bns.0.weight").unwrap().used_in_forward);
-        assert!(a.get("fd_layer.torchGRU.bias_hh_l4").unwrap().used_in_forward);
+        assert!(
+            !a.get("fd_layer.pnnGru.convq.mlp_bns.0.weight")
+                .unwrap()
+                .used_in_forward
+        );
+        assert!(
+            a.get("fd_layer.torchGRU.bias_hh_l4")
+                .unwrap()
+                .used_in_forward
+        );
         assert!(a.get("nope").is_none());
     }
 

@@ -4,12 +4,13 @@
 //! content, not by extension (the original checkpoint is called `.t7` but is a PyTorch zip):
 //!
 //! * a ZIP archive is a `torch.save` file: `<stem>/data.pkl` describes the tensors and
-//!   `<stem>/data/<key>` holds each storage. The pickle is interpreted by candle's
-//!   `candle_core::pickle` reader (which accepts any storage location tag, so checkpoints saved
-//!   from `cuda:0` load on a CPU-only machine, as well as 0-d tensors, `LongStorage` and the
-//!   `OrderedDict` whose `_metadata` is set through BUILD); the storages are then read here from
-//!   the archive, so that each record's CRC is verified, its size is checked against the
-//!   storage's declared element count, and strided views are gathered correctly.
+//!   `<stem>/data/<key>` holds each storage. [`pickle`] interprets the pickle (the tensors in
+//!   true `state_dict` order; any storage location tag, so checkpoints saved from `cuda:0` load
+//!   on a CPU-only machine; 0-d tensors; `LongStorage`; the `OrderedDict` whose `_metadata` is
+//!   set through BUILD). candle's own `candle_core::pickle` reader is not used because it
+//!   reverses the order of the entries (see [`pickle`]). Each storage record is read once with
+//!   its CRC verified and its size checked against the storage's element count, and strided
+//!   views are gathered.
 //! * anything else whose first 8 bytes are a plausible little-endian header length followed by
 //!   `{` is read as safetensors.
 //!
@@ -25,6 +26,8 @@ use std::path::{Path, PathBuf};
 use candle_core::{DType, Device, Tensor};
 
 use super::arch::{Architecture, ParamSpec};
+
+pub mod pickle;
 
 /// The on-disk formats [`WeightStore::load`] understands.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -90,7 +93,10 @@ impl ArchReport {
 
     /// One line: `Track4D: 361/361 keys match` or `Track4D: 358/361 keys match, 1 missing, ...`.
     pub fn summary(&self) -> String {
-        let mut s = format!("{}: {}/{} keys match", self.arch, self.matched, self.expected);
+        let mut s = format!(
+            "{}: {}/{} keys match",
+            self.arch, self.matched, self.expected
+        );
         if !self.missing.is_empty() {
             s += &format!(", {} missing", self.missing.len());
         }
@@ -107,10 +113,20 @@ impl ArchReport {
     pub fn problems(&self) -> Vec<String> {
         let mut out = Vec::new();
         for p in &self.missing {
-            out.push(format!("missing key {} {} {:?}", p.name, fmt_shape(&p.shape), p.dtype));
+            out.push(format!(
+                "missing key {} {} {:?}",
+                p.name,
+                fmt_shape(&p.shape),
+                p.dtype
+            ));
         }
         for t in &self.unexpected {
-            out.push(format!("unexpected key {} {} {:?}", t.name, fmt_shape(&t.shape), t.dtype));
+            out.push(format!(
+                "unexpected key {} {} {:?}",
+                t.name,
+                fmt_shape(&t.shape),
+                t.dtype
+            ));
         }
         for m in &self.mismatched {
             out.push(format!(
@@ -161,23 +177,46 @@ pub fn fmt_shape(shape: &[usize]) -> String {
 #[derive(Debug, thiserror::Error)]
 pub enum WeightsError {
     #[error("{}: {source}", path.display())]
-    Io { path: PathBuf, source: std::io::Error },
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
     #[error("{}: not a weight file: {reason}", path.display())]
     UnknownFormat { path: PathBuf, reason: String },
     #[error("{}: corrupt or truncated {format} file: {reason}", path.display())]
-    Corrupt { path: PathBuf, format: WeightFormat, reason: String },
+    Corrupt {
+        path: PathBuf,
+        format: WeightFormat,
+        reason: String,
+    },
     #[error("{}: tensor {key}: {reason}", path.display())]
-    BadTensor { path: PathBuf, key: String, reason: String },
+    BadTensor {
+        path: PathBuf,
+        key: String,
+        reason: String,
+    },
     #[error("{}: key {key} stored twice", path.display())]
     DuplicateKey { path: PathBuf, key: String },
     #[error("{}: no tensor named {key}", path.display())]
     MissingKey { path: PathBuf, key: String },
     #[error("{}: tensor {key} is {dtype:?}, not a floating-point tensor", path.display())]
-    NotFloat { path: PathBuf, key: String, dtype: DType },
+    NotFloat {
+        path: PathBuf,
+        key: String,
+        dtype: DType,
+    },
     #[error("{}: tensor {key} has shape {}, expected {}", path.display(), fmt_shape(found), fmt_shape(expected))]
-    WrongShape { path: PathBuf, key: String, expected: Vec<usize>, found: Vec<usize> },
+    WrongShape {
+        path: PathBuf,
+        key: String,
+        expected: Vec<usize>,
+        found: Vec<usize>,
+    },
     #[error("{}: does not match the architecture (pass --allow-partial to use it anyway): {report}", path.display())]
-    ArchMismatch { path: PathBuf, report: Box<ArchReport> },
+    ArchMismatch {
+        path: PathBuf,
+        report: Box<ArchReport>,
+    },
     #[error("{}: cannot write: {reason}", path.display())]
     Write { path: PathBuf, reason: String },
 }
@@ -189,6 +228,7 @@ pub struct WeightStore {
     format: WeightFormat,
     tensors: Vec<(String, Tensor)>,
     index: HashMap<String, usize>,
+    locations: Vec<String>,
 }
 
 impl WeightStore {
@@ -196,17 +236,25 @@ impl WeightStore {
     /// by content.
     pub fn load(path: impl AsRef<Path>) -> Result<Self, WeightsError> {
         let path = path.as_ref();
-        let bytes = std::fs::read(path).map_err(|source| WeightsError::Io { path: path.into(), source })?;
+        let bytes = std::fs::read(path).map_err(|source| WeightsError::Io {
+            path: path.into(),
+            source,
+        })?;
         match detect_format(&bytes) {
             Ok(WeightFormat::PyTorchZip) => {
-                let tensors = read_pytorch_zip(path, &bytes)?;
-                Self::build(path.into(), WeightFormat::PyTorchZip, tensors)
+                let (tensors, locations) = read_pytorch_zip(path, &bytes)?;
+                let mut store = Self::build(path.into(), WeightFormat::PyTorchZip, tensors)?;
+                store.locations = locations;
+                Ok(store)
             }
             Ok(_) => {
                 let tensors = read_safetensors(path, &bytes)?;
                 Self::build(path.into(), WeightFormat::SafeTensors, tensors)
             }
-            Err(reason) => Err(WeightsError::UnknownFormat { path: path.into(), reason }),
+            Err(reason) => Err(WeightsError::UnknownFormat {
+                path: path.into(),
+                reason,
+            }),
         }
     }
 
@@ -237,24 +285,44 @@ impl WeightStore {
         Self::build(label.into(), WeightFormat::InMemory, tensors)
     }
 
-    fn build(path: PathBuf, format: WeightFormat, tensors: Vec<(String, Tensor)>) -> Result<Self, WeightsError> {
+    fn build(
+        path: PathBuf,
+        format: WeightFormat,
+        tensors: Vec<(String, Tensor)>,
+    ) -> Result<Self, WeightsError> {
         let mut index = HashMap::with_capacity(tensors.len());
         for (i, (name, _)) in tensors.iter().enumerate() {
             if index.insert(name.clone(), i).is_some() {
-                return Err(WeightsError::DuplicateKey { path, key: name.clone() });
+                return Err(WeightsError::DuplicateKey {
+                    path,
+                    key: name.clone(),
+                });
             }
         }
-        Ok(Self { path, format, tensors, index })
+        Ok(Self {
+            path,
+            format,
+            tensors,
+            index,
+            locations: Vec::new(),
+        })
     }
 
     /// Err([`WeightsError::ArchMismatch`]) if the store does not match `arch`, unless
     /// `allow_partial`.
-    pub fn ensure_matches(&self, arch: &Architecture, allow_partial: bool) -> Result<ArchReport, WeightsError> {
+    pub fn ensure_matches(
+        &self,
+        arch: &Architecture,
+        allow_partial: bool,
+    ) -> Result<ArchReport, WeightsError> {
         let report = self.check(arch);
         if report.is_ok() || allow_partial {
             Ok(report)
         } else {
-            Err(WeightsError::ArchMismatch { path: self.path.clone(), report: Box::new(report) })
+            Err(WeightsError::ArchMismatch {
+                path: self.path.clone(),
+                report: Box::new(report),
+            })
         }
     }
 
@@ -265,6 +333,13 @@ impl WeightStore {
 
     pub fn format(&self) -> WeightFormat {
         self.format
+    }
+
+    /// The distinct storage location tags of a PyTorch file (`cpu`, `cuda:0`, ...), in
+    /// first-seen order; empty for other formats. Informational: every tensor is loaded to
+    /// host memory whatever its tag.
+    pub fn storage_locations(&self) -> &[String] {
+        &self.locations
     }
 
     pub fn len(&self) -> usize {
@@ -289,7 +364,11 @@ impl WeightStore {
     pub fn info(&self) -> Vec<TensorInfo> {
         self.tensors
             .iter()
-            .map(|(name, t)| TensorInfo { name: name.clone(), shape: t.dims().to_vec(), dtype: t.dtype() })
+            .map(|(name, t)| TensorInfo {
+                name: name.clone(),
+                shape: t.dims().to_vec(),
+                dtype: t.dtype(),
+            })
             .collect()
     }
 
@@ -301,17 +380,24 @@ impl WeightStore {
     /// The named tensor as f32 on the CPU. Other float dtypes are converted; integer tensors
     /// (`num_batches_tracked`) are refused, since no layer computes with them.
     pub fn get(&self, name: &str) -> Result<Tensor, WeightsError> {
-        let t = self
-            .tensor(name)
-            .ok_or_else(|| WeightsError::MissingKey { path: self.path.clone(), key: name.into() })?;
+        let t = self.tensor(name).ok_or_else(|| WeightsError::MissingKey {
+            path: self.path.clone(),
+            key: name.into(),
+        })?;
         match t.dtype() {
             DType::F32 => Ok(t.clone()),
-            DType::F64 | DType::F16 | DType::BF16 => t.to_dtype(DType::F32).map_err(|e| WeightsError::BadTensor {
+            DType::F64 | DType::F16 | DType::BF16 => {
+                t.to_dtype(DType::F32).map_err(|e| WeightsError::BadTensor {
+                    path: self.path.clone(),
+                    key: name.into(),
+                    reason: e.to_string(),
+                })
+            }
+            dtype => Err(WeightsError::NotFloat {
                 path: self.path.clone(),
                 key: name.into(),
-                reason: e.to_string(),
+                dtype,
             }),
-            dtype => Err(WeightsError::NotFloat { path: self.path.clone(), key: name.into(), dtype }),
         }
     }
 
@@ -337,7 +423,9 @@ impl WeightStore {
         for spec in arch.params() {
             match self.tensor(&spec.name) {
                 None => missing.push(spec.clone()),
-                Some(t) if t.dims() == spec.shape.as_slice() && t.dtype() == spec.dtype => matched += 1,
+                Some(t) if t.dims() == spec.shape.as_slice() && t.dtype() == spec.dtype => {
+                    matched += 1
+                }
                 Some(t) => mismatched.push(Mismatch {
                     name: spec.name.clone(),
                     expected_shape: spec.shape.clone(),
@@ -347,16 +435,33 @@ impl WeightStore {
                 }),
             }
         }
-        let unexpected = self.info().into_iter().filter(|t| !arch.contains(&t.name)).collect();
-        ArchReport { arch: arch.name().to_string(), missing, unexpected, mismatched, matched, expected: arch.len() }
+        let unexpected = self
+            .info()
+            .into_iter()
+            .filter(|t| !arch.contains(&t.name))
+            .collect();
+        ArchReport {
+            arch: arch.name().to_string(),
+            missing,
+            unexpected,
+            mismatched,
+            matched,
+            expected: arch.len(),
+        }
     }
 
     /// The safetensors encoding of every tensor (dtypes kept), with `{"format": "pt"}` metadata
     /// as Hugging Face files have. Deterministic: safetensors orders the data itself.
     pub fn to_safetensors_bytes(&self) -> Result<Vec<u8>, WeightsError> {
         let meta = HashMap::from([("format".to_string(), "pt".to_string())]);
-        safetensors::serialize(self.tensors.iter().map(|(n, t)| (n.as_str(), t)), Some(meta))
-            .map_err(|e| WeightsError::Write { path: self.path.clone(), reason: e.to_string() })
+        safetensors::serialize(
+            self.tensors.iter().map(|(n, t)| (n.as_str(), t)),
+            Some(meta),
+        )
+        .map_err(|e| WeightsError::Write {
+            path: self.path.clone(),
+            reason: e.to_string(),
+        })
     }
 
     /// Write every tensor to `dest` as safetensors, atomically (a temporary file renamed into
@@ -364,9 +469,132 @@ impl WeightStore {
     pub fn save_safetensors(&self, dest: impl AsRef<Path>) -> Result<(), WeightsError> {
         let dest = dest.as_ref();
         let bytes = self.to_safetensors_bytes()?;
-        crate::util::write_atomic(dest, &bytes)
-            .map_err(|e| WeightsError::Write { path: dest.into(), reason: e.to_string() })
+        crate::util::write_atomic(dest, &bytes).map_err(|e| WeightsError::Write {
+            path: dest.into(),
+            reason: e.to_string(),
+        })
     }
+}
+
+impl WeightStore {
+    /// The first difference from `other` (a key present in one only, or a different dtype,
+    /// shape or byte content), or None when both hold bitwise-identical tensors under the same
+    /// keys. Order does not matter.
+    pub fn first_difference(&self, other: &WeightStore) -> Option<String> {
+        use safetensors::View;
+        for (name, a) in &self.tensors {
+            let Some(b) = other.tensor(name) else {
+                return Some(format!("key {name} is in {} only", self.path.display()));
+            };
+            if a.dtype() != b.dtype() || a.dims() != b.dims() {
+                return Some(format!(
+                    "key {name}: {} {:?} in {}, {} {:?} in {}",
+                    fmt_shape(a.dims()),
+                    a.dtype(),
+                    self.path.display(),
+                    fmt_shape(b.dims()),
+                    b.dtype(),
+                    other.path.display()
+                ));
+            }
+            if a.data() != b.data() {
+                return Some(format!("key {name}: the values differ"));
+            }
+        }
+        other
+            .keys()
+            .find(|k| !self.contains(k))
+            .map(|k| format!("key {k} is in {} only", other.path.display()))
+    }
+
+    /// The `inspect` listing: one line per tensor (name, shape, dtype) in `arch` order, then
+    /// the keys `arch` does not know in file order, then a summary line.
+    pub fn listing(&self, arch: &Architecture) -> String {
+        let mut infos = self.info();
+        // Stable sort: known keys by architecture position, unknown ones after, in file order.
+        infos.sort_by_key(|t| arch.position(&t.name).unwrap_or(usize::MAX));
+        let width = infos.iter().map(|t| t.name.len()).max().unwrap_or(0);
+        let mut out = String::new();
+        for t in &infos {
+            out += &format!(
+                "{:<width$}  {:<16}  {}\n",
+                t.name,
+                fmt_shape(&t.shape),
+                t.dtype.as_str()
+            );
+        }
+        let (mut floats, mut ints, mut bytes) = (0usize, 0usize, 0usize);
+        for t in &infos {
+            let n: usize = t.shape.iter().product();
+            if t.dtype.is_float() {
+                floats += n;
+            } else {
+                ints += n;
+            }
+            bytes += n * t.dtype.size_in_bytes();
+        }
+        let tags = if self.locations.is_empty() {
+            String::new()
+        } else {
+            format!(", storages saved from {}", self.locations.join(", "))
+        };
+        out += &format!(
+            "{}: {} format, {} tensors, {} float and {} integer elements, {} bytes of data{tags}\n",
+            self.path.display(),
+            self.format,
+            infos.len(),
+            floats,
+            ints,
+            bytes
+        );
+        out
+    }
+}
+
+/// What [`convert_to_safetensors`] did.
+#[derive(Clone, Debug)]
+pub struct Conversion {
+    pub input_format: WeightFormat,
+    pub tensors: usize,
+    pub bytes_written: usize,
+    /// The architecture check of the input (not ok only when partial files were allowed).
+    pub report: ArchReport,
+}
+
+/// Convert any weight file to safetensors at `output`, atomically. Refuses an input that does
+/// not match `arch` unless `allow_partial`. The encoded bytes are decoded again and compared
+/// bitwise with the input before anything is written.
+pub fn convert_to_safetensors(
+    input: impl AsRef<Path>,
+    output: impl AsRef<Path>,
+    arch: &Architecture,
+    allow_partial: bool,
+) -> Result<Conversion, WeightsError> {
+    let output = output.as_ref();
+    let store = WeightStore::load(input)?;
+    let report = store.ensure_matches(arch, allow_partial)?;
+    let bytes = store.to_safetensors_bytes()?;
+    let back = WeightStore::build(
+        output.into(),
+        WeightFormat::SafeTensors,
+        read_safetensors(output, &bytes)?,
+    )?;
+    if let Some(diff) = store.first_difference(&back) {
+        return Err(WeightsError::Write {
+            path: output.into(),
+            reason: format!("round trip failed: {diff}"),
+        });
+    }
+    crate::util::write_atomic(output, &bytes).map_err(|e| WeightsError::Write {
+        path: output.into(),
+        reason: e.to_string(),
+    })?;
+    Ok(Conversion {
+        input_format: store.format(),
+        tensors: store.len(),
+        bytes_written: bytes.len(),
+        report,
+    })
 }
 
 /// The format by magic bytes, or why the content is neither.
@@ -392,24 +620,37 @@ pub fn detect_format(bytes: &[u8]) -> Result<WeightFormat, String> {
         return Err("the file is empty".into());
     }
     if bytes.len() >= 2 && bytes[0] == 0x80 && bytes[1] <= 5 {
-        return Err("a bare pickle: PyTorch's legacy (pre-1.6) format is not supported; \
+        return Err(
+            "a bare pickle: PyTorch's legacy (pre-1.6) format is not supported; \
                     re-save it with torch.save(..., _use_new_zipfile_serialization=True)"
-            .into());
+                .into(),
+        );
     }
     Err("neither a PyTorch zip checkpoint (no ZIP signature) nor safetensors".into())
 }
 
 fn corrupt(path: &Path, format: WeightFormat, reason: impl fmt::Display) -> WeightsError {
-    WeightsError::Corrupt { path: path.into(), format, reason: reason.to_string() }
+    WeightsError::Corrupt {
+        path: path.into(),
+        format,
+        reason: reason.to_string(),
+    }
 }
 
 fn bad_tensor(path: &Path, key: &str, reason: impl fmt::Display) -> WeightsError {
-    WeightsError::BadTensor { path: path.into(), key: key.into(), reason: reason.to_string() }
+    WeightsError::BadTensor {
+        path: path.into(),
+        key: key.into(),
+        reason: reason.to_string(),
+    }
 }
 
-/// Read a `torch.save` zip: tensor descriptions from the pickle (candle), storages from the
-/// archive (here), in `state_dict` order.
-fn read_pytorch_zip(path: &Path, bytes: &[u8]) -> Result<Vec<(String, Tensor)>, WeightsError> {
+/// Read a `torch.save` zip: tensor descriptions from `data.pkl`, then each storage record,
+/// in `state_dict` order. Also returns the distinct storage location tags, in first-seen order.
+/// Named tensors in file order.
+type Tensors = Vec<(String, Tensor)>;
+
+fn read_pytorch_zip(path: &Path, bytes: &[u8]) -> Result<(Tensors, Vec<String>), WeightsError> {
     const FMT: WeightFormat = WeightFormat::PyTorchZip;
     let mut zip = zip::ZipArchive::new(Cursor::new(bytes)).map_err(|e| corrupt(path, FMT, e))?;
     let names: Vec<String> = zip
@@ -417,92 +658,127 @@ fn read_pytorch_zip(path: &Path, bytes: &[u8]) -> Result<Vec<(String, Tensor)>, 
         .map(|n| n.map(|n| n.into_owned()))
         .collect::<Result<_, _>>()
         .map_err(|e| corrupt(path, FMT, e))?;
-    let pkl = names
+    // Records are found by suffix: the top folder is the file stem at save time.
+    let pkl: Vec<&String> = names
         .iter()
         .filter(|n| n.ends_with("/data.pkl") || n.as_str() == "data.pkl")
-        .collect::<Vec<_>>();
-    match pkl.len() {
-        1 => {}
-        0 => return Err(corrupt(path, FMT, "no data.pkl record: not a torch.save archive")),
-        _ => return Err(corrupt(path, FMT, format!("several data.pkl records: {pkl:?}"))),
-    }
-    if let Some(order) = names.iter().find(|n| n.ends_with("/byteorder") || n.as_str() == "byteorder") {
-        let mut s = String::new();
-        zip.by_name(order)
-            .and_then(|mut r| r.read_to_string(&mut s).map_err(Into::into))
-            .map_err(|e| corrupt(path, FMT, format!("record {order}: {e}")))?;
-        if s.trim() != "little" {
-            return Err(corrupt(path, FMT, format!("byte order {:?} is not supported", s.trim())));
+        .collect();
+    let pkl_name = match pkl.as_slice() {
+        [one] => (*one).clone(),
+        [] => {
+            return Err(corrupt(
+                path,
+                FMT,
+                "no data.pkl record: not a torch.save archive",
+            ))
+        }
+        _ => {
+            return Err(corrupt(
+                path,
+                FMT,
+                format!("several data.pkl records: {pkl:?}"),
+            ))
+        }
+    };
+    let prefix = &pkl_name[..pkl_name.len() - "data.pkl".len()];
+    let mut read_record = |name: &str| -> Result<Vec<u8>, String> {
+        let mut rec = zip
+            .by_name(name)
+            .map_err(|e| format!("record {name}: {e}"))?;
+        let mut buf = Vec::with_capacity(usize::try_from(rec.size()).unwrap_or(0).min(1 << 30));
+        // Reading to the end makes the zip reader verify the record's CRC-32.
+        rec.read_to_end(&mut buf)
+            .map_err(|e| format!("record {name}: {e}"))?;
+        Ok(buf)
+    };
+    let order_name = format!("{prefix}byteorder");
+    if names.contains(&order_name) {
+        let order = read_record(&order_name).map_err(|e| corrupt(path, FMT, e))?;
+        if order.trim_ascii() != b"little" {
+            return Err(corrupt(
+                path,
+                FMT,
+                format!(
+                    "byte order {:?} is not supported",
+                    String::from_utf8_lossy(&order)
+                ),
+            ));
         }
     }
+    let pkl_bytes = read_record(&pkl_name).map_err(|e| corrupt(path, FMT, e))?;
+    let records = pickle::read_state_dict(&pkl_bytes).map_err(|e| corrupt(path, FMT, e))?;
 
-    // candle's interpreter re-reads the file itself; the archive has already been validated
-    // above, so an error here is in the pickle.
-    let infos = candle_core::pickle::read_pth_tensor_info(path, false, None)
-        .map_err(|e| corrupt(path, FMT, format!("data.pkl: {e}")))?;
-    if infos.is_empty() {
-        return Err(corrupt(
-            path,
-            FMT,
-            "data.pkl holds no tensors: not a plain state_dict (a nested checkpoint such as \
-             {'model': state_dict} is not supported)",
-        ));
-    }
-
-    let mut records: HashMap<String, Vec<u8>> = HashMap::new();
-    let mut out = Vec::with_capacity(infos.len());
-    for info in infos {
-        let key = info.name.as_str();
-        if !records.contains_key(&info.path) {
-            let mut rec = zip
-                .by_name(&info.path)
-                .map_err(|e| bad_tensor(path, key, format!("storage record {}: {e}", info.path)))?;
-            let mut buf = Vec::with_capacity(usize::try_from(rec.size()).unwrap_or(0));
-            // Reading to the end makes the zip reader verify the record's CRC-32.
-            rec.read_to_end(&mut buf)
-                .map_err(|e| bad_tensor(path, key, format!("storage record {}: {e}", info.path)))?;
-            drop(rec);
-            records.insert(info.path.clone(), buf);
+    let mut storages: HashMap<String, Vec<u8>> = HashMap::new();
+    let mut locations: Vec<String> = Vec::new();
+    let mut out = Vec::with_capacity(records.len());
+    for rec in records {
+        let rec_name = format!("{prefix}data/{}", rec.storage_key);
+        if !storages.contains_key(&rec_name) {
+            let buf = read_record(&rec_name).map_err(|e| bad_tensor(path, &rec.name, e))?;
+            storages.insert(rec_name.clone(), buf);
         }
-        let storage = &records[&info.path];
-        let tensor = tensor_from_storage(storage, &info).map_err(|reason| bad_tensor(path, key, reason))?;
-        out.push((info.name, tensor));
+        if !locations.contains(&rec.location) {
+            locations.push(rec.location.clone());
+        }
+        let tensor = tensor_from_storage(&storages[&rec_name], &rec_name, &rec)
+            .map_err(|reason| bad_tensor(path, &rec.name, reason))?;
+        out.push((rec.name, tensor));
     }
-    Ok(out)
+    Ok((out, locations))
 }
 
 /// Gather a (possibly strided) view out of a raw little-endian storage.
-fn tensor_from_storage(storage: &[u8], info: &candle_core::pickle::TensorInfo) -> Result<Tensor, String> {
-    let es = info.dtype.size_in_bytes();
-    let need = info.storage_size.checked_mul(es).ok_or("storage size overflows")?;
+fn tensor_from_storage(
+    storage: &[u8],
+    rec_name: &str,
+    rec: &pickle::TensorRecord,
+) -> Result<Tensor, String> {
+    let es = rec.dtype.size_in_bytes();
+    let need = rec
+        .storage_numel
+        .checked_mul(es)
+        .ok_or("storage size overflows")?;
     if storage.len() < need {
         return Err(format!(
-            "storage record {} holds {} bytes, the {:?} storage needs {need}",
-            info.path,
+            "storage record {rec_name} holds {} bytes, the {}-element {:?} storage needs {need}",
             storage.len(),
-            info.dtype
+            rec.storage_numel,
+            rec.dtype
         ));
     }
-    let layout = &info.layout;
-    let dims = layout.dims();
-    let stride = layout.stride();
-    // candle's pickle reader keeps the storage offset in bytes.
-    let offset = layout.start_offset() / es;
-    let numel: usize = dims.iter().product();
+    let (dims, stride, offset) = (&rec.size, &rec.stride, rec.offset);
+    let numel = dims
+        .iter()
+        .try_fold(1usize, |a, &d| a.checked_mul(d))
+        .ok_or("tensor size overflows")?;
     let data: Vec<u8> = if numel == 0 {
         Vec::new()
     } else {
-        // Largest element index the view touches.
-        let last = dims.iter().zip(stride).map(|(&d, &s)| (d - 1) * s).sum::<usize>() + offset;
-        if last >= info.storage_size {
+        // The largest element index the view touches must lie inside the storage.
+        let last = dims
+            .iter()
+            .zip(stride)
+            .try_fold(offset, |a, (&d, &s)| {
+                (d - 1).checked_mul(s).and_then(|x| x.checked_add(a))
+            })
+            .ok_or("view extent overflows")?;
+        if last >= rec.storage_numel {
             return Err(format!(
                 "view (size {}, stride {:?}, offset {offset}) reaches element {last} of a {}-element storage",
                 fmt_shape(dims),
                 stride,
-                info.storage_size
+                rec.storage_numel
             ));
         }
-        if layout.is_contiguous() {
+        let contiguous = {
+            let mut expect = 1;
+            dims.iter().zip(stride).rev().all(|(&d, &s)| {
+                let ok = d == 1 || s == expect;
+                expect *= d;
+                ok
+            })
+        };
+        if contiguous {
             storage[offset * es..(offset + numel) * es].to_vec()
         } else {
             let mut data = Vec::with_capacity(numel * es);
@@ -521,18 +797,21 @@ fn tensor_from_storage(storage: &[u8], info: &candle_core::pickle::TensorInfo) -
             data
         }
     };
-    Tensor::from_raw_buffer(&data, info.dtype, dims, &Device::Cpu).map_err(|e| e.to_string())
+    Tensor::from_raw_buffer(&data, rec.dtype, dims, &Device::Cpu).map_err(|e| e.to_string())
 }
 
 fn read_safetensors(path: &Path, bytes: &[u8]) -> Result<Vec<(String, Tensor)>, WeightsError> {
     use candle_core::safetensors::Load;
     const FMT: WeightFormat = WeightFormat::SafeTensors;
-    let st = safetensors::SafeTensors::deserialize(bytes).map_err(|e| corrupt(path, FMT, format!("{e:?}")))?;
-    let (_, meta) = safetensors::SafeTensors::read_metadata(bytes).map_err(|e| corrupt(path, FMT, format!("{e:?}")))?;
+    let st = safetensors::SafeTensors::deserialize(bytes).map_err(|e| corrupt(path, FMT, e))?;
+    let (_, meta) =
+        safetensors::SafeTensors::read_metadata(bytes).map_err(|e| corrupt(path, FMT, e))?;
     let mut out = Vec::with_capacity(st.len());
     for name in meta.offset_keys() {
-        let view = st.tensor(&name).map_err(|e| bad_tensor(path, &name, format!("{e:?}")))?;
-        let t = view.load(&Device::Cpu).map_err(|e| bad_tensor(path, &name, e))?;
+        let view = st.tensor(&name).map_err(|e| bad_tensor(path, &name, e))?;
+        let t = view
+            .load(&Device::Cpu)
+            .map_err(|e| bad_tensor(path, &name, e))?;
         out.push((name, t));
     }
     Ok(out)
@@ -551,7 +830,10 @@ mod tests {
 
     #[test]
     fn format_detection() {
-        assert_eq!(detect_format(b"PK\x03\x04rest"), Ok(WeightFormat::PyTorchZip));
+        assert_eq!(
+            detect_format(b"PK\x03\x04rest"),
+            Ok(WeightFormat::PyTorchZip)
+        );
         let mut st = 2u64.to_le_bytes().to_vec();
         st.extend_from_slice(b"{}");
         assert_eq!(detect_format(&st), Ok(WeightFormat::SafeTensors));
@@ -559,7 +841,9 @@ mod tests {
         cut.extend_from_slice(b"{\"a\"");
         assert!(detect_format(&cut).unwrap_err().contains("truncated"));
         assert!(detect_format(b"").unwrap_err().contains("empty"));
-        assert!(detect_format(b"\x80\x02}q\x00.").unwrap_err().contains("legacy"));
+        assert!(detect_format(b"\x80\x02}q\x00.")
+            .unwrap_err()
+            .contains("legacy"));
         assert!(detect_format(b"hello world, not weights").is_err());
     }
 
@@ -567,26 +851,55 @@ mod tests {
     fn strided_storage_views_are_gathered() {
         // A (2, 3) view with stride (1, 2) of a 7-element storage, offset 1: a transposed view.
         let storage: Vec<u8> = (0..7u8).flat_map(|v| f32::from(v).to_le_bytes()).collect();
-        let info = candle_core::pickle::TensorInfo {
+        let rec = pickle::TensorRecord {
             name: "t".into(),
             dtype: DType::F32,
-            layout: candle_core::Layout::new((2, 3).into(), vec![1, 2], 4),
-            path: "x/data/0".into(),
-            storage_size: 7,
+            storage_key: "0".into(),
+            location: "cuda:0".into(),
+            storage_numel: 7,
+            offset: 1,
+            size: vec![2, 3],
+            stride: vec![1, 2],
         };
-        let t = tensor_from_storage(&storage, &info).unwrap();
-        assert_eq!(t.to_vec2::<f32>().unwrap(), vec![vec![1., 3., 5.], vec![2., 4., 6.]]);
-        let short = &storage[..20];
-        assert!(tensor_from_storage(short, &info).unwrap_err().contains("holds 20 bytes"));
-        let far = candle_core::pickle::TensorInfo { storage_size: 6, ..info };
-        assert!(tensor_from_storage(&storage, &far).unwrap_err().contains("reaches element 6"));
+        let t = tensor_from_storage(&storage, "x/data/0", &rec).unwrap();
+        assert_eq!(
+            t.to_vec2::<f32>().unwrap(),
+            vec![vec![1., 3., 5.], vec![2., 4., 6.]]
+        );
+        let contiguous = pickle::TensorRecord {
+            size: vec![2, 3],
+            stride: vec![3, 1],
+            ..rec.clone()
+        };
+        let t = tensor_from_storage(&storage, "x/data/0", &contiguous).unwrap();
+        assert_eq!(
+            t.to_vec2::<f32>().unwrap(),
+            vec![vec![1., 2., 3.], vec![4., 5., 6.]]
+        );
+        let zero_d = pickle::TensorRecord {
+            size: vec![],
+            stride: vec![],
+            offset: 6,
+            ..rec.clone()
+        };
+        let t = tensor_from_storage(&storage, "x/data/0", &zero_d).unwrap();
+        assert_eq!(t.to_scalar::<f32>().unwrap(), 6.0);
+        let e = tensor_from_storage(&storage[..20], "x/data/0", &rec).unwrap_err();
+        assert!(e.contains("x/data/0 holds 20 bytes"), "{e}");
+        let far = pickle::TensorRecord {
+            storage_numel: 6,
+            ..rec
+        };
+        let e = tensor_from_storage(&storage, "x/data/0", &far).unwrap_err();
+        assert!(e.contains("reaches element 6"), "{e}");
     }
 
     #[test]
     fn in_memory_store_checks_and_gets() {
         let t = Tensor::zeros((2, 3), DType::F32, &Device::Cpu).unwrap();
         let n = Tensor::new(5i64, &Device::Cpu).unwrap();
-        let s = WeightStore::from_tensors("mem", vec![("a".into(), t.clone()), ("n".into(), n)]).unwrap();
+        let s = WeightStore::from_tensors("mem", vec![("a".into(), t.clone()), ("n".into(), n)])
+            .unwrap();
         assert_eq!(s.keys().collect::<Vec<_>>(), ["a", "n"]);
         assert_eq!(s.get("a").unwrap().dims(), &[2, 3]);
         assert!(matches!(s.get("n"), Err(WeightsError::NotFloat { .. })));
@@ -594,7 +907,10 @@ mod tests {
         assert!(matches!(e, WeightsError::MissingKey { .. }));
         assert_eq!(e.to_string(), "mem: no tensor named b");
         let e = s.get_with_shape("a", &[3, 2]).unwrap_err();
-        assert_eq!(e.to_string(), "mem: tensor a has shape (2, 3), expected (3, 2)");
+        assert_eq!(
+            e.to_string(),
+            "mem: tensor a has shape (2, 3), expected (3, 2)"
+        );
         let dup = WeightStore::from_tensors("mem", vec![("a".into(), t.clone()), ("a".into(), t)]);
         assert!(matches!(dup, Err(WeightsError::DuplicateKey { .. })));
     }
