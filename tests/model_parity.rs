@@ -77,3 +77,35 @@ fn tracker_trait_reproduces_golden_ids() {
     // Without weights the ratrack tracker is a clear error, not a panic.
     assert!(build_tracker(TrackerKind::Ratrack, TrackerConfig::ratrack_rules(), &TrackerOptions { weights: None }).is_err());
 }
+
+/// `ratrack-model check` prints the table and exits 0 on the golden set, and exits 4 naming
+/// the tensor when one is perturbed beyond its tolerance.
+#[test]
+fn ratrack_model_check_cli() {
+    use std::process::Command;
+    let dir = default_golden_dir(Path::new(env!("CARGO_MANIFEST_DIR")));
+    let bin = env!("CARGO_BIN_EXE_ratrack-model");
+    let out = Command::new(bin).args(["check", "--weights"]).arg(dir.join("weights.safetensors")).arg("--golden").arg(&dir).output().unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
+    assert!(stdout.contains("frame3.knn_p2p") && stdout.contains("all within tolerance"), "{stdout}");
+
+    let tmp = tempfile::tempdir().unwrap();
+    for f in ["frames.safetensors", "expected.json"] {
+        std::fs::copy(dir.join(f), tmp.path().join(f)).unwrap();
+    }
+    let mut exp = candle_core::safetensors::load(dir.join("expected.safetensors"), &candle_core::Device::Cpu).unwrap();
+    let cls = exp["frame2.cls"].affine(1.0, 1e-3).unwrap();
+    exp.insert("frame2.cls".into(), cls);
+    candle_core::safetensors::save(&exp, tmp.path().join("expected.safetensors")).unwrap();
+    let out = Command::new(bin).args(["check", "--weights"]).arg(dir.join("weights.safetensors")).arg("--golden").arg(tmp.path()).output().unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert_eq!(out.status.code(), Some(4), "{stdout}");
+    assert!(stdout.lines().any(|l| l.starts_with("frame2.cls ") && l.contains("FAIL")), "{stdout}");
+    assert!(stdout.contains("1 above tolerance"), "{stdout}");
+
+    // A missing golden directory is a clear error (exit 3), not a panic.
+    let out = Command::new(bin).args(["check", "--weights"]).arg(dir.join("weights.safetensors")).arg("--golden").arg(tmp.path().join("nope")).output().unwrap();
+    assert_eq!(out.status.code(), Some(3));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("frames.safetensors"));
+}
