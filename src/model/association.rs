@@ -4,10 +4,8 @@
 //! [`crate::tracker::RatrackManager`]'s (the same algorithms; their f64 Sinkhorn is within
 //! 1e-6 of the golden f32 one).
 
-use candle_core::{Device, Tensor};
-
 use super::cluster::DESC;
-use super::dense::{chain, Act, Dense};
+use super::dense::{chain, Act, Dense, Mat};
 use super::error::Result;
 use super::params::Params;
 
@@ -75,8 +73,8 @@ impl Affinity {
                 x.extend(c.iter().zip(p).map(|(a, b)| a - b));
             }
         }
-        let x = Tensor::from_vec(x, (m * n, OBJ), &Device::Cpu)?;
+        let x = Mat::from_vec(m * n, OBJ, x);
         let logit = self.last.forward(&chain(&self.layers, &x)?)?;
-        Ok(logit.flatten_all()?.to_vec1::<f32>()?.into_iter().map(super::classifier::sigmoid).collect())
+        Ok(logit.data.into_iter().map(super::classifier::sigmoid).collect())
     }
 }

@@ -3,8 +3,7 @@
 
 use std::collections::BTreeMap;
 
-use candle_core::Tensor;
-
+use super::dense::Mat;
 use super::error::Result;
 
 #[derive(Clone, Debug, PartialEq)]
@@ -42,9 +41,9 @@ impl Capture {
     }
 
     /// A `(rows, C)` tensor stored transposed as `(C, rows)`.
-    pub fn channels_first(&mut self, name: String, t: &Tensor) -> Result<()> {
-        let (r, c) = t.dims2()?;
-        let data = t.t()?.contiguous()?.flatten_all()?.to_vec1::<f32>()?;
+    pub fn channels_first(&mut self, name: String, t: &Mat) -> Result<()> {
+        let (r, c) = (t.rows, t.cols);
+        let data = (0..c).flat_map(|ch| (0..r).map(move |i| (ch, i))).map(|(ch, i)| t.data[i * c + ch]).collect();
         self.f32(name, vec![c, r], data);
         Ok(())
     }

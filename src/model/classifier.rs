@@ -1,8 +1,6 @@
 //! `ClsPredictor(256, [128, 64, 32])` (`fd_layer.cp`): the motion classifier.
 
-use candle_core::Tensor;
-
-use super::dense::{chain, Act, Dense};
+use super::dense::{chain, Act, Dense, Mat};
 use super::error::Result;
 use super::params::Params;
 
@@ -15,7 +13,7 @@ pub struct ClsPredictor {
 
 pub struct ClsOutput {
     /// `conv2` output per point, `(N, 3)`.
-    pub conv2: Tensor,
+    pub conv2: Mat,
     /// Sigmoid motion score per point.
     pub cls: Vec<f32>,
 }
@@ -48,9 +46,9 @@ impl ClsPredictor {
         Ok(Self { mlp, conv2, linear })
     }
 
-    pub fn forward(&self, cor: &Tensor) -> Result<ClsOutput> {
+    pub fn forward(&self, cor: &Mat) -> Result<ClsOutput> {
         let conv2 = self.conv2.forward(&chain(&self.mlp, cor)?)?;
-        let logit = self.linear.forward(&conv2)?.flatten_all()?.to_vec1::<f32>()?;
+        let logit = self.linear.forward(&conv2)?.data;
         Ok(ClsOutput { conv2, cls: logit.into_iter().map(sigmoid).collect() })
     }
 }

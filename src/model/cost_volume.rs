@@ -5,9 +5,7 @@
 //! neighbour). Its weight is split into the three column blocks, so `W_a f1_i + b` is computed
 //! once per pc1 point, `W_b f2_j` once per pc2 point, and only the 3-column block per pair.
 
-use candle_core::{Device, Tensor};
-
-use super::dense::{apply_act, chain, Act, Dense};
+use super::dense::{chain, Act, Dense, Mat};
 use super::error::Result;
 use super::ops::{knn, Xyz};
 use super::params::Params;
@@ -35,9 +33,9 @@ impl WeightNet {
 /// The cost-volume outputs.
 pub struct CostVolumeOutput {
     /// Point-to-patch cost `(N1, 256)`.
-    pub p2p: Tensor,
+    pub p2p: Mat,
     /// Patch-to-patch cost, the correlator's output `(N1, 256)`.
-    pub cor: Tensor,
+    pub cor: Mat,
     /// The pc2 neighbours and the pc1 self-neighbours of each pc1 point (ascending distance).
     pub knn_p2p: Vec<Vec<usize>>,
     pub knn_self: Vec<Vec<usize>>,
@@ -47,7 +45,7 @@ pub struct CostVolume {
     first_f1: Dense,
     first_f2: Dense,
     first_dir: Dense,
-    first_bias: Tensor,
+    first_bias: Vec<f32>,
     rest: Vec<Dense>,
     wn1: WeightNet,
     wn2: WeightNet,
@@ -81,7 +79,7 @@ impl CostVolume {
             first_f1: first.columns(0, 256)?,
             first_f2: first.columns(256, 512)?,
             first_dir: first.columns(512, 515)?,
-            first_bias: first.bias().clone(),
+            first_bias: first.b.clone(),
             rest,
             wn1: WeightNet::load(p, &format!("{prefix}.weightnet1"))?,
             wn2: WeightNet::load(p, &format!("{prefix}.weightnet2"))?,
@@ -91,41 +89,59 @@ impl CostVolume {
     /// `xyz1`/`f1`: the current cloud and its `(N1, 256)` features; `xyz2`/`f2` the previous.
     /// With fewer than 16 points in a cloud the sums run over the neighbours that exist (the
     /// original crashed); with an empty pc2 the cost is 0.
-    pub fn forward(&self, xyz1: &[Xyz], f1: &Tensor, xyz2: &[Xyz], f2: &Tensor) -> Result<CostVolumeOutput> {
-        let dev = Device::Cpu;
+    pub fn forward(&self, xyz1: &[Xyz], f1: &Mat, xyz2: &[Xyz], f2: &Mat) -> Result<CostVolumeOutput> {
+        const C: usize = 256;
         let n1 = xyz1.len();
         let knn_p2p = knn_all(xyz2, xyz1);
         let knn_self = knn_all(xyz1, xyz1);
         let k = knn_p2p.first().map_or(0, Vec::len);
         let p2p = if k == 0 {
-            Tensor::zeros((n1, 256), candle_core::DType::F32, &dev)?
+            Mat::zeros(n1, C)
         } else {
-            let a = self.first_f1.matmul(f1)?.broadcast_add(&self.first_bias)?;
+            let a = self.first_f1.matmul(f1)?;
             let b = self.first_f2.matmul(f2)?;
-            let dir = Tensor::from_vec(directions(xyz2, xyz1, &knn_p2p), (n1 * k, 3), &dev)?;
-            let nb: Vec<u32> = knn_p2p.iter().flatten().map(|&j| j as u32).collect();
-            let nb = Tensor::from_vec(nb, n1 * k, &dev)?;
-            let h = b
-                .index_select(&nb, 0)?
-                .reshape((n1, k, 256))?
-                .broadcast_add(&a.unsqueeze(1)?)?
-                .reshape((n1 * k, 256))?;
-            let h = apply_act(&(h + self.first_dir.matmul(&dir)?)?, LEAKY)?;
+            let dir = Mat::from_vec(n1 * k, 3, directions(xyz2, xyz1, &knn_p2p));
+            let wd = &self.first_dir.w; // (256, 3)
+            let mut h = Mat::zeros(n1 * k, C);
+            for i in 0..n1 {
+                let ai = a.row(i);
+                for (s, &j) in knn_p2p[i].iter().enumerate() {
+                    let r = i * k + s;
+                    let d = [dir.data[r * 3], dir.data[r * 3 + 1], dir.data[r * 3 + 2]];
+                    let bj = b.row(j);
+                    for (c, o) in h.row_mut(r).iter_mut().enumerate() {
+                        let v = ai[c] + bj[c] + (wd[c * 3] * d[0] + wd[c * 3 + 1] * d[1] + wd[c * 3 + 2] * d[2]) + self.first_bias[c];
+                        *o = LEAKY.apply(v);
+                    }
+                }
+            }
             let h = chain(&self.rest, &h)?;
             let w = chain(&self.wn1.layers, &dir)?;
-            (w * h)?.reshape((n1, k, 256))?.sum(1)?
+            weighted_sum(&w, &h, n1, k)
         };
         let ks = knn_self.first().map_or(0, Vec::len);
         let cor = if ks == 0 {
-            p2p.zeros_like()?
+            Mat::zeros(n1, C)
         } else {
-            let dir = Tensor::from_vec(directions(xyz1, xyz1, &knn_self), (n1 * ks, 3), &dev)?;
+            let dir = Mat::from_vec(n1 * ks, 3, directions(xyz1, xyz1, &knn_self));
             let w = chain(&self.wn2.layers, &dir)?;
-            let nb: Vec<u32> = knn_self.iter().flatten().map(|&j| j as u32).collect();
-            let nb = Tensor::from_vec(nb, n1 * ks, &dev)?;
-            let g = p2p.index_select(&nb, 0)?;
-            (w * g)?.reshape((n1, ks, 256))?.sum(1)?
+            let g = p2p.gather(knn_self.iter().flatten().copied());
+            weighted_sum(&w, &g, n1, ks)
         };
         Ok(CostVolumeOutput { p2p, cor, knn_p2p, knn_self })
     }
+}
+
+/// `out[i] = Σ_s w[i·k+s] ⊙ h[i·k+s]`.
+fn weighted_sum(w: &Mat, h: &Mat, n: usize, k: usize) -> Mat {
+    let mut out = Mat::zeros(n, h.cols);
+    for i in 0..n {
+        let o = out.row_mut(i);
+        for s in 0..k {
+            for ((o, a), b) in o.iter_mut().zip(w.row(i * k + s)).zip(h.row(i * k + s)) {
+                *o += a * b;
+            }
+        }
+    }
+    out
 }

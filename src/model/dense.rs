@@ -30,7 +30,6 @@ pub struct Dense {
     pub cout: usize,
     pub act: Act,
     wt: Tensor,
-    bt: Tensor,
 }
 
 impl Dense {
@@ -38,8 +37,8 @@ impl Dense {
         let has_bias = b.is_some();
         let b = b.unwrap_or_else(|| vec![0.0; cout]);
         let wt = Tensor::from_slice(&w, (cout, cin), &Device::Cpu)?.t()?.contiguous()?;
-        let bt = Tensor::from_slice(&b, (1, cout), &Device::Cpu)?;
-        Ok(Self { w, b, has_bias, cin, cout, act, wt, bt })
+
+        Ok(Self { w, b, has_bias, cin, cout, act, wt })
     }
 
     /// A `Conv2d(cin, cout, 1, bias=False)` at `conv_key` followed by `BatchNorm` at
@@ -86,38 +85,128 @@ impl Dense {
     }
 
     /// `x Wᵀ` only (no bias, no activation).
-    pub fn matmul(&self, x: &Tensor) -> Result<Tensor> {
-        Ok(x.matmul(&self.wt)?)
-    }
-
-    /// The bias as a `(1, cout)` tensor.
-    pub fn bias(&self) -> &Tensor {
-        &self.bt
+    pub fn matmul(&self, x: &Mat) -> Result<Mat> {
+        debug_assert_eq!(x.cols, self.cin);
+        if x.rows == 0 {
+            return Ok(Mat::zeros(0, self.cout));
+        }
+        let t = Tensor::from_slice(&x.data, (x.rows, x.cols), &Device::Cpu)?;
+        let y = t.matmul(&self.wt)?.flatten_all()?.to_vec1::<f32>()?;
+        Ok(Mat { rows: x.rows, cols: self.cout, data: y })
     }
 
     /// `act(x Wᵀ + b)` for `x` of shape `(rows, cin)`.
-    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        let mut y = x.matmul(&self.wt)?;
-        if self.has_bias {
-            y = y.broadcast_add(&self.bt)?;
+    pub fn forward(&self, x: &Mat) -> Result<Mat> {
+        let mut y = self.matmul(x)?;
+        let b = &self.b;
+        let c = self.cout;
+        match (self.has_bias, self.act) {
+            (false, Act::Identity) => {}
+            (_, act) => {
+                for row in y.data.chunks_exact_mut(c) {
+                    for (v, &bb) in row.iter_mut().zip(b) {
+                        *v = act.apply(*v + bb);
+                    }
+                }
+            }
         }
-        apply_act(&y, self.act)
+        Ok(y)
     }
 }
 
-pub fn apply_act(y: &Tensor, act: Act) -> Result<Tensor> {
-    Ok(match act {
-        Act::Identity => y.clone(),
-        Act::Relu => y.relu()?,
-        Act::Leaky(slope) => y.maximum(&y.affine(slope, 0.0)?)?,
-    })
+impl Act {
+    #[inline]
+    pub fn apply(self, v: f32) -> f32 {
+        match self {
+            Act::Identity => v,
+            Act::Relu => v.max(0.0),
+            Act::Leaky(s) => {
+                if v >= 0.0 {
+                    v
+                } else {
+                    v * s as f32
+                }
+            }
+        }
+    }
 }
 
 /// Run a chain of layers.
-pub fn chain(layers: &[Dense], x: &Tensor) -> Result<Tensor> {
-    let mut y = x.clone();
-    for l in layers {
+pub fn chain(layers: &[Dense], x: &Mat) -> Result<Mat> {
+    let mut it = layers.iter();
+    let Some(first) = it.next() else { return Ok(x.clone()) };
+    let mut y = first.forward(x)?;
+    for l in it {
         y = l.forward(&y)?;
     }
     Ok(y)
+}
+
+/// A row-major `(rows, cols)` f32 matrix: one row per point (or per point pair).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Mat {
+    pub rows: usize,
+    pub cols: usize,
+    pub data: Vec<f32>,
+}
+
+impl Mat {
+    pub fn zeros(rows: usize, cols: usize) -> Self {
+        Self { rows, cols, data: vec![0.0; rows * cols] }
+    }
+
+    pub fn from_vec(rows: usize, cols: usize, data: Vec<f32>) -> Self {
+        debug_assert_eq!(data.len(), rows * cols);
+        Self { rows, cols, data }
+    }
+
+    #[inline]
+    pub fn row(&self, r: usize) -> &[f32] {
+        &self.data[r * self.cols..(r + 1) * self.cols]
+    }
+
+    #[inline]
+    pub fn row_mut(&mut self, r: usize) -> &mut [f32] {
+        &mut self.data[r * self.cols..(r + 1) * self.cols]
+    }
+
+    /// Rows `idx` of `self`.
+    pub fn gather(&self, idx: impl IntoIterator<Item = usize>) -> Mat {
+        let mut data = Vec::new();
+        let mut rows = 0;
+        for i in idx {
+            data.extend_from_slice(self.row(i));
+            rows += 1;
+        }
+        Mat { rows, cols: self.cols, data }
+    }
+
+    /// `[a | b | …]` column-wise (every part has the same rows).
+    pub fn hcat(parts: &[&Mat]) -> Mat {
+        let rows = parts.first().map_or(0, |p| p.rows);
+        let cols = parts.iter().map(|p| p.cols).sum();
+        let mut data = Vec::with_capacity(rows * cols);
+        for r in 0..rows {
+            for p in parts {
+                data.extend_from_slice(p.row(r));
+            }
+        }
+        Mat { rows, cols, data }
+    }
+
+    /// Column-wise max over all rows (−inf for no rows).
+    pub fn col_max(&self) -> Vec<f32> {
+        let mut m = vec![f32::NEG_INFINITY; self.cols];
+        for r in 0..self.rows {
+            for (a, &b) in m.iter_mut().zip(self.row(r)) {
+                *a = a.max(b);
+            }
+        }
+        m
+    }
+
+    /// As a candle tensor `(rows, cols)`.
+    pub fn to_tensor(&self) -> Result<Tensor> {
+        Ok(Tensor::from_slice(&self.data, (self.rows, self.cols), &Device::Cpu)?)
+    }
 }

@@ -1,10 +1,8 @@
 //! `FlowDecoder` (`fd_layer`): the second PointNet++ (`mse`), the 5-layer GRU over the global
 //! feature, and `FlowPredictor` (`fp`).
 
-use candle_core::{Tensor, D};
-
 use super::classifier::load_sf_mlp;
-use super::dense::{chain, Dense};
+use super::dense::{chain, Dense, Mat};
 use super::error::Result;
 use super::geometry::Geometry;
 use super::gru::{Gru, HIDDEN, LAYERS};
@@ -20,9 +18,9 @@ pub struct FlowDecoder {
 
 pub struct FlowOutput {
     /// `prop_features` `(N, 128)`.
-    pub prop: Tensor,
+    pub prop: Mat,
     /// Predicted flow per point `(N, 3)`.
-    pub flow: Tensor,
+    pub flow: Mat,
 }
 
 impl FlowDecoder {
@@ -38,14 +36,13 @@ impl FlowDecoder {
 
     /// `embeddings` = `cat(feature1 (2), pc1_features (256), cor (256))` per point; `h` the GRU
     /// state `(5, 128)`, updated in place (zeros at a clip start).
-    pub fn forward(&self, geom: &Geometry, embeddings: &Tensor, h: &mut [f32]) -> Result<FlowOutput> {
+    pub fn forward(&self, geom: &Geometry, embeddings: &Mat, h: &mut [f32]) -> Result<FlowOutput> {
         debug_assert_eq!(h.len(), LAYERS * HIDDEN);
         let prop = self.mse.forward(geom, embeddings, false)?.l0;
-        let gfeat = prop.max(0)?.to_vec1::<f32>()?;
+        let gfeat = prop.col_max();
         let out = self.gru.step(&gfeat, h);
-        let n = prop.dim(0)?;
-        let g = Tensor::from_vec(out, (1, HIDDEN), prop.device())?.broadcast_as((n, HIDDEN))?;
-        let x = Tensor::cat(&[&prop, &g.contiguous()?], D::Minus1)?;
+        let g = Mat::from_vec(prop.rows, HIDDEN, out.iter().copied().cycle().take(prop.rows * HIDDEN).collect());
+        let x = Mat::hcat(&[&prop, &g]);
         let flow = self.fp_conv2.forward(&chain(&self.fp_mlp, &x)?)?;
         Ok(FlowOutput { prop, flow })
     }

@@ -2,7 +2,6 @@
 
 use std::path::Path;
 
-use candle_core::{Device, Tensor, D};
 
 use nalgebra::{DMatrix, Matrix4};
 
@@ -11,6 +10,7 @@ use super::capture::{idx_i64, Capture};
 use super::classifier::ClsPredictor;
 use super::cluster::{dbscan_features, DbscanSlice, DBSCAN_EPS, DBSCAN_MIN_SAMPLES, DESC};
 use super::cost_volume::CostVolume;
+use super::dense::Mat;
 use super::error::{ModelError, Result};
 use super::flow::FlowDecoder;
 use super::geometry::Geometry;
@@ -61,7 +61,7 @@ pub struct Backbone {
     pub xyz: Vec<Xyz>,
     pub geom: Geometry,
     /// `pc*_features` `(N, 256)`: l0 and its global max.
-    pub features: Tensor,
+    pub features: Mat,
 }
 
 /// What persists between steps: the GRU state, the tracks (the previous objects with their
@@ -169,9 +169,8 @@ pub struct RatrackNet {
     pub options: NetOptions,
 }
 
-fn cloud_tensor(c: &RadarCloud) -> Result<Tensor> {
-    let f: Vec<f32> = c.feat.iter().flatten().copied().collect();
-    Ok(Tensor::from_vec(f, (c.len(), 2), &Device::Cpu)?)
+fn cloud_features(c: &RadarCloud) -> Mat {
+    Mat::from_vec(c.len(), 2, c.feat.iter().flatten().copied().collect())
 }
 
 fn timed<T>(acc: &mut f64, f: impl FnOnce() -> Result<T>) -> Result<T> {
@@ -208,18 +207,15 @@ impl RatrackNet {
     fn backbone(&self, cloud: &RadarCloud, times: &mut StageTimes, cap: Option<(&mut Capture, usize)>) -> Result<Backbone> {
         let geom = timed(&mut times.geometry, || Ok(Geometry::new(&cloud.xyz)))?;
         let keep = cap.as_ref().is_some_and(|(c, _)| c.internals);
-        let out = timed(&mut times.backbone, || self.pn_head.forward(&geom, &cloud_tensor(cloud)?, keep))?;
-        let features = timed(&mut times.backbone, || with_global_max(&out.l0))?;
+        let out = timed(&mut times.backbone, || self.pn_head.forward(&geom, &cloud_features(cloud), keep))?;
+        let features = timed(&mut times.backbone, || Ok(with_global_max(&out.l0)))?;
         if let Some((cap, k)) = cap {
             cap.channels_first(format!("frame{k}.l0"), &out.l0)?;
             for (s, sa) in geom.sa.iter().enumerate() {
                 cap.i64(format!("frame{k}.fps_sa{}", s + 1), vec![sa.fps.len()], idx_i64(&sa.fps));
             }
             if let Some(int) = &out.internals {
-                let per_pos = |t: &Tensor, lvl: &super::geometry::Level| -> Result<Tensor> {
-                    let idx = Tensor::from_slice(&lvl.pos_slot, lvl.pos_slot.len(), &Device::Cpu)?;
-                    Ok(t.index_select(&idx, 0)?)
-                };
+                let per_pos = |t: &Mat, lvl: &super::geometry::Level| -> Result<Mat> { Ok(t.gather(lvl.pos_slot.iter().map(|&s| s as usize))) };
                 for s in 0..3 {
                     cap.channels_first(format!("frame{k}.pc1_sa{}", s + 1), &per_pos(&int.sa[s], &geom.sa[s].level)?)?;
                 }
@@ -273,17 +269,17 @@ impl RatrackNet {
         let f1 = &bb1.features;
         let f2 = match f2 {
             Some(f) => f,
-            None => Tensor::zeros((0, 256), candle_core::DType::F32, &Device::Cpu)?,
+            None => Mat::zeros(0, 256),
         };
         let cv = timed(&mut t.cost_volume, || self.fc_layer.forward(&pc1.xyz, f1, &pc2.xyz, &f2))?;
         let cls = timed(&mut t.classifier, || self.classifier.forward(&cv.cor))?;
         let fl = timed(&mut t.flow_decoder, || {
-            let emb = Tensor::cat(&[&cloud_tensor(pc1)?, f1, &cv.cor], D::Minus1)?;
+            let emb = Mat::hcat(&[&cloud_features(pc1), f1, &cv.cor]);
             self.fd_layer.forward(&bb1.geom, &emb, &mut state.h)
         })?;
         let n1 = pc1.len();
-        let flow: Vec<f32> = fl.flow.flatten_all()?.to_vec1()?;
-        let prop: Vec<f32> = fl.prop.flatten_all()?.to_vec1()?;
+        let flow: Vec<f32> = fl.flow.data.clone();
+        let prop: Vec<f32> = fl.prop.data.clone();
 
         // Clustering of the moving points.
         let t0 = std::time::Instant::now();

@@ -5,9 +5,7 @@
 //! is split so that `W [p_j − c_i; f_j] = (W_x p_j + W_f f_j) − W_x c_i`: the first term once
 //! per input point, the second once per centroid, instead of once per (centroid, neighbour).
 
-use candle_core::{Device, Tensor, D};
-
-use super::dense::{chain, Act, Dense};
+use super::dense::{chain, Act, Dense, Mat};
 use super::error::Result;
 use super::geometry::Geometry;
 use super::params::Params;
@@ -16,7 +14,7 @@ use super::params::Params;
 struct Scale {
     first_xyz: Dense,
     first_feat: Dense,
-    first_bias: Tensor,
+    first_bias: Vec<f32>,
     rest: Vec<Dense>,
     nsample: usize,
 }
@@ -47,7 +45,7 @@ impl SetAbstraction {
             scales.push(Scale {
                 first_xyz: first.columns(0, 3)?,
                 first_feat: first.columns(3, cin)?,
-                first_bias: first.bias().clone(),
+                first_bias: first.b.clone(),
                 rest: layers,
                 nsample: nsamples[s],
             });
@@ -56,26 +54,63 @@ impl SetAbstraction {
     }
 
     /// Output per slot of the layer's level, `(slots, Σ widths)`.
-    fn forward(&self, geom: &Geometry, k: usize, feat: &Tensor) -> Result<Tensor> {
+    ///
+    /// Each centroid's MLP runs only on the *distinct* slots of its ball (the padding repeats
+    /// the first hit, and duplicate positions share a slot): max-pooling is insensitive to
+    /// repeats, so the result is identical and small balls cost less.
+    fn forward(&self, geom: &Geometry, k: usize, feat: &Mat) -> Result<Mat> {
         let input = geom.sa_input(k);
         let sa = &geom.sa[k];
-        let dev = Device::Cpu;
-        let in_xyz = Tensor::from_vec(input.slot_xyz(), (input.slots(), 3), &dev)?;
-        let out_xyz = Tensor::from_vec(sa.level.slot_xyz(), (sa.level.slots(), 3), &dev)?;
+        let in_xyz = Mat::from_vec(input.slots(), 3, input.slot_xyz());
+        let out_xyz = Mat::from_vec(sa.level.slots(), 3, sa.level.slot_xyz());
         let u = sa.level.slots();
         let mut outs = Vec::new();
         for (s, sc) in self.scales.iter().enumerate() {
-            let per_point = (sc.first_feat.matmul(feat)? + sc.first_xyz.matmul(&in_xyz)?)?;
-            let per_centre = sc.first_xyz.matmul(&out_xyz)?.broadcast_sub(&sc.first_bias)?;
-            let c1 = per_point.dim(1)?;
-            let idx = Tensor::from_slice(&sa.groups[s], sa.groups[s].len(), &dev)?;
-            let grouped = per_point.index_select(&idx, 0)?.reshape((u, sc.nsample, c1))?;
-            let h = grouped.broadcast_sub(&per_centre.unsqueeze(1)?)?.relu()?;
-            let h = chain(&sc.rest, &h.reshape((u * sc.nsample, c1))?)?;
-            let c = h.dim(1)?;
-            outs.push(h.reshape((u, sc.nsample, c))?.max(1)?);
+            let mut per_point = sc.first_feat.matmul(feat)?;
+            let px = sc.first_xyz.matmul(&in_xyz)?;
+            per_point.data.iter_mut().zip(&px.data).for_each(|(a, b)| *a += b);
+            let mut per_centre = sc.first_xyz.matmul(&out_xyz)?;
+            let c1 = per_centre.cols;
+            for r in 0..u {
+                per_centre.row_mut(r).iter_mut().zip(&sc.first_bias).for_each(|(a, b)| *a -= b);
+            }
+            // Distinct members of each group, in order, and the segment boundaries.
+            let mut seg = Vec::with_capacity(u + 1);
+            let mut members: Vec<u32> = Vec::with_capacity(u * sc.nsample);
+            seg.push(0);
+            for g in sa.groups[s].chunks_exact(sc.nsample) {
+                let start = members.len();
+                for &m in g {
+                    if !members[start..].contains(&m) {
+                        members.push(m);
+                    }
+                }
+                seg.push(members.len());
+            }
+            let mut h = Mat::zeros(members.len(), c1);
+            for r in 0..u {
+                let pc = per_centre.row(r);
+                for p in seg[r]..seg[r + 1] {
+                    let src = per_point.row(members[p] as usize);
+                    for ((o, a), b) in h.row_mut(p).iter_mut().zip(src).zip(pc) {
+                        *o = (a - b).max(0.0);
+                    }
+                }
+            }
+            let h = chain(&sc.rest, &h)?;
+            let c = h.cols;
+            let mut pooled = Mat::from_vec(u, c, vec![f32::NEG_INFINITY; u * c]);
+            for r in 0..u {
+                let out = pooled.row_mut(r);
+                for p in seg[r]..seg[r + 1] {
+                    for (o, &v) in out.iter_mut().zip(h.row(p)) {
+                        *o = o.max(v);
+                    }
+                }
+            }
+            outs.push(pooled);
         }
-        Ok(Tensor::cat(&outs, 1)?)
+        Ok(Mat::hcat(&outs.iter().collect::<Vec<_>>()))
     }
 }
 
@@ -99,17 +134,20 @@ impl FeaturePropagation {
     }
 
     /// Interpolate `known` (per known slot) to the unknown slots, concat `skip`, run the MLP.
-    fn forward(&self, geom: &Geometry, j: usize, known: &Tensor, skip: Option<&Tensor>) -> Result<Tensor> {
+    fn forward(&self, geom: &Geometry, j: usize, known: &Mat, skip: Option<&Mat>) -> Result<Mat> {
         let fp = &geom.fp[j];
-        let dev = Device::Cpu;
         let u = fp.idx.len() / 3;
-        let c = known.dim(1)?;
-        let idx = Tensor::from_slice(&fp.idx, fp.idx.len(), &dev)?;
-        let w = Tensor::from_slice(&fp.w, (u, 3, 1), &dev)?;
-        let g = known.index_select(&idx, 0)?.reshape((u, 3, c))?;
-        let interp = g.broadcast_mul(&w)?.sum(1)?;
+        let c = known.cols;
+        let mut interp = Mat::zeros(u, c);
+        for r in 0..u {
+            let (i, w) = (&fp.idx[r * 3..r * 3 + 3], &fp.w[r * 3..r * 3 + 3]);
+            let (a, b, d) = (known.row(i[0] as usize), known.row(i[1] as usize), known.row(i[2] as usize));
+            for (ch, o) in interp.row_mut(r).iter_mut().enumerate() {
+                *o = w[0] * a[ch] + w[1] * b[ch] + w[2] * d[ch];
+            }
+        }
         let x = match skip {
-            Some(s) => Tensor::cat(&[&interp, s], 1)?,
+            Some(s) => Mat::hcat(&[&interp, s]),
             None => interp,
         };
         self.mlp.forward(&x)
@@ -119,15 +157,15 @@ impl FeaturePropagation {
 /// Intermediate outputs of a backbone pass, per slot of their level.
 pub struct PnHeadOutput {
     /// `l0_points` per point, `(N, 128)`.
-    pub l0: Tensor,
+    pub l0: Mat,
     /// Raw SA outputs (before linear1..3) and fp3/fp2 outputs, when requested.
     pub internals: Option<PnInternals>,
 }
 
 pub struct PnInternals {
-    pub sa: [Tensor; 3],
-    pub fp3: Tensor,
-    pub fp2: Tensor,
+    pub sa: [Mat; 3],
+    pub fp3: Mat,
+    pub fp2: Mat,
 }
 
 /// `PNHead(npoint=512, in_channels)`.
@@ -159,7 +197,7 @@ impl PnHead {
     }
 
     /// Run on a cloud's geometry with per-point input features `(N, in_channels − 3)`.
-    pub fn forward(&self, geom: &Geometry, feat: &Tensor, keep_internals: bool) -> Result<PnHeadOutput> {
+    pub fn forward(&self, geom: &Geometry, feat: &Mat, keep_internals: bool) -> Result<PnHeadOutput> {
         let sa1 = self.sa[0].forward(geom, 0, feat)?;
         let l1 = self.linear[0].forward(&sa1)?;
         let sa2 = self.sa[1].forward(geom, 1, &l1)?;
@@ -175,9 +213,13 @@ impl PnHead {
 }
 
 /// `cat(f, max over points of f)` per point: `(N, C)` → `(N, 2C)`.
-pub fn with_global_max(f: &Tensor) -> Result<Tensor> {
-    let n = f.dim(0)?;
-    let g = f.max_keepdim(0)?.broadcast_as(f.shape())?.contiguous()?;
-    let _ = n;
-    Ok(Tensor::cat(&[f, &g], D::Minus1)?)
+pub fn with_global_max(f: &Mat) -> Mat {
+    let g = f.col_max();
+    let mut out = Mat::zeros(f.rows, 2 * f.cols);
+    for r in 0..f.rows {
+        let o = out.row_mut(r);
+        o[..f.cols].copy_from_slice(f.row(r));
+        o[f.cols..].copy_from_slice(&g);
+    }
+    out
 }
