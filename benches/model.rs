@@ -73,12 +73,15 @@ struct Result {
     ms: f64,
     stages: StageTimes,
     frames: usize,
+    objects: f64,
+    moving: f64,
 }
 
 fn run(net: &RatrackNet, frames: &[RadarCloud], name: &str) -> Result {
     let mut state = NetState::new(&net.options);
     let warm = 3;
     let mut stages = StageTimes::default();
+    let (mut objects, mut moving) = (0usize, 0usize);
     let mut t0 = Instant::now();
     for k in 1..frames.len() {
         if k == warm + 1 {
@@ -90,10 +93,22 @@ fn run(net: &RatrackNet, frames: &[RadarCloud], name: &str) -> Result {
             Err(e) => panic!("step {k}: {e}"),
         };
         stages.add(&out.timings);
+        if k > warm {
+            objects += out.clusters.len();
+            moving += out.moving_idx.len();
+        }
     }
     let n = frames.len() - 1 - warm;
     let secs = t0.elapsed().as_secs_f64();
-    Result { name: name.to_string(), fps: n as f64 / secs, ms: secs * 1e3 / n as f64, stages, frames: n }
+    Result {
+        name: name.to_string(),
+        fps: n as f64 / secs,
+        ms: secs * 1e3 / n as f64,
+        stages,
+        frames: n,
+        objects: objects as f64 / n as f64,
+        moving: moving as f64 / n as f64,
+    }
 }
 
 fn main() {
@@ -103,11 +118,25 @@ fn main() {
     let frames = synthetic_drive(n + 4, 7);
     let threads = std::env::var("RAYON_NUM_THREADS").ok().and_then(|s| s.parse::<usize>().ok()).unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |p| p.get()));
     println!("RaTrack network, {} timed frames of {POINTS} points, {threads} core(s) available to gemm", n);
+    // Calibration: the cost volume's dominant product, (16·300 × 256) · (256 × 256).
+    let probe = |label: &str| {
+        let layer = ratrack::model::dense::Dense::from_parts(vec![0.01; 256 * 256], None, 256, 256, ratrack::model::dense::Act::Identity).unwrap();
+        let x = ratrack::model::dense::Mat::from_vec(4800, 256, (0..4800 * 256).map(|i| (i % 7) as f32 * 0.1).collect());
+        let t = Instant::now();
+        let reps = 20;
+        for _ in 0..reps {
+            std::hint::black_box(layer.matmul(&x).unwrap());
+        }
+        let s = t.elapsed().as_secs_f64() / reps as f64;
+        println!("gemm probe{label}: 4800x256x256 in {:.2} ms = {:.1} GFLOP/s", s * 1e3, 2.0 * 4800.0 * 256.0 * 256.0 / s / 1e9);
+    };
+    probe("");
     let mut results = Vec::new();
     for (tag, one_thread) in [("", false), (" [gemm 1 thread]", true)] {
         if one_thread {
             // candle reads this per matmul to pick its gemm parallelism.
             std::env::set_var("RAYON_NUM_THREADS", "1");
+            probe(" [1 thread]");
         }
         for (name, reuse) in [("parity", false), ("reuse", true)] {
             let net = match RatrackNet::from_weights(&weights, NetOptions { reuse_backbone: reuse, ..NetOptions::default() }) {
@@ -124,7 +153,13 @@ fn main() {
     }
     println!("(PyTorch eager on the original code, same kind of 2-core machine, per the model doc: ~660 ms/frame, 1.5 frames/s)");
     for r in &results {
-        println!("\nstage split, {} (ms/frame; untimed glue {:.2} ms):", r.name, r.ms - r.stages.total() * 1e3 / r.frames as f64);
+        println!(
+            "\nstage split, {} (ms/frame; untimed glue {:.2} ms; {:.0} moving points and {:.1} objects per frame):",
+            r.name,
+            r.ms - r.stages.total() * 1e3 / r.frames as f64,
+            r.moving,
+            r.objects
+        );
         for (stage, s) in r.stages.rows() {
             println!("  {:<36} {:>8.2}", stage, s * 1e3 / r.frames as f64);
         }

@@ -62,19 +62,96 @@ impl Affinity {
     }
 
     /// `aff[i][j]` = affinity(curr_j − prev_i), row-major `(m, n)`.
+    ///
+    /// The first layer is linear in the difference, `W (c_j − p_i) + b = W c_j − W p_i + b`,
+    /// so it runs once per object instead of once per pair; only the pair sum and the later
+    /// layers are per pair.
     pub fn matrix(&self, prev: &[[f32; OBJ]], curr: &[[f32; OBJ]]) -> Result<Vec<f32>> {
         let (m, n) = (prev.len(), curr.len());
         if m == 0 || n == 0 {
             return Ok(Vec::new());
         }
-        let mut x = Vec::with_capacity(m * n * OBJ);
-        for p in prev {
-            for c in curr {
-                x.extend(c.iter().zip(p).map(|(a, b)| a - b));
+        let first = &self.layers[0];
+        let flat = |v: &[[f32; OBJ]]| Mat::from_vec(v.len(), OBJ, v.iter().flatten().copied().collect());
+        let wp = first.matmul(&flat(prev))?;
+        let wc = first.matmul(&flat(curr))?;
+        let c1 = first.cout;
+        let mut h = Mat::zeros(m * n, c1);
+        for i in 0..m {
+            for j in 0..n {
+                let out = h.row_mut(i * n + j);
+                for (((o, a), b), bias) in out.iter_mut().zip(wc.row(j)).zip(wp.row(i)).zip(&first.b) {
+                    *o = first.act.apply(a - b + bias);
+                }
             }
         }
-        let x = Mat::from_vec(m * n, OBJ, x);
-        let logit = self.last.forward(&chain(&self.layers, &x)?)?;
+        let logit = self.last.forward(&chain(&self.layers[1..], &h)?)?;
         Ok(logit.data.into_iter().map(super::classifier::sigmoid).collect())
+    }
+}
+
+/// [`crate::tracker::sinkhorn::log_optimal_transport`]'s iteration in the exponential domain:
+/// `log Σ_j exp(z_ij + v_j) = log Σ_j K_ij e^{v_j}` with `K = exp(Z)` computed once, so an
+/// iteration costs two matrix-vector products and `m + n + 2` exp/ln instead of
+/// `2 (m+1)(n+1)` exps. Same result to ~1e-12 (tested against the tracker's) for bounded
+/// scores; RaTrack's scores are sigmoid outputs in (0, 1) and the dustbin is 0.9. For scores
+/// outside [−30, 30] it defers to the log-domain version.
+pub fn log_optimal_transport_exp(scores: &nalgebra::DMatrix<f64>, alpha: f64, iters: usize) -> nalgebra::DMatrix<f64> {
+    let (m, n) = scores.shape();
+    if m + n == 0 || scores.iter().chain(std::iter::once(&alpha)).any(|s| !(s.abs() <= 30.0)) {
+        return crate::tracker::sinkhorn::log_optimal_transport(scores, alpha, iters);
+    }
+    let (r, c) = (m + 1, n + 1);
+    let zat = |i: usize, j: usize| if i < m && j < n { scores[(i, j)] } else { alpha };
+    // Row-major K = exp(Z).
+    let k: Vec<f64> = (0..r).flat_map(|i| (0..c).map(move |j| (i, j))).map(|(i, j)| zat(i, j).exp()).collect();
+    let norm = -((m + n) as f64).ln();
+    let mut log_mu = vec![norm; r];
+    log_mu[m] = (n as f64).ln() + norm;
+    let mut log_nu = vec![norm; c];
+    log_nu[n] = (m as f64).ln() + norm;
+    let mut u = vec![0f64; r];
+    let mut v = vec![0f64; c];
+    let mut ev = vec![1f64; c];
+    let mut eu = vec![1f64; r];
+    let mut colsum = vec![0f64; c];
+    for _ in 0..iters {
+        for (e, x) in ev.iter_mut().zip(&v) {
+            *e = x.exp();
+        }
+        for i in 0..r {
+            let row = &k[i * c..(i + 1) * c];
+            let s: f64 = row.iter().zip(&ev).map(|(a, b)| a * b).sum();
+            u[i] = log_mu[i] - s.ln();
+            eu[i] = u[i].exp();
+        }
+        colsum.iter_mut().for_each(|x| *x = 0.0);
+        for i in 0..r {
+            let row = &k[i * c..(i + 1) * c];
+            for (cs, a) in colsum.iter_mut().zip(row) {
+                *cs += a * eu[i];
+            }
+        }
+        for j in 0..c {
+            v[j] = log_nu[j] - colsum[j].ln();
+        }
+    }
+    nalgebra::DMatrix::from_fn(r, c, |i, j| zat(i, j) + u[i] + v[j] - norm)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    #[test]
+    fn exp_domain_sinkhorn_equals_the_tracker_log_domain_one() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        for (m, n) in [(1, 1), (4, 8), (8, 9), (9, 5), (30, 25), (1, 12)] {
+            let s = nalgebra::DMatrix::from_fn(m, n, |_, _| rng.gen_range(0.0..1.0));
+            let a = crate::tracker::sinkhorn::log_optimal_transport(&s, 0.9, 500);
+            let b = log_optimal_transport_exp(&s, 0.9, 500);
+            assert!((a - b).abs().max() < 1e-10, "{m}x{n}");
+        }
     }
 }
