@@ -73,6 +73,8 @@ struct Result {
     ms: f64,
     stages: StageTimes,
     frames: usize,
+    median_ms: f64,
+    min_ms: f64,
     objects: f64,
     moving: f64,
 }
@@ -82,25 +84,31 @@ fn run(net: &RatrackNet, frames: &[RadarCloud], name: &str) -> Result {
     let warm = 3;
     let mut stages = StageTimes::default();
     let (mut objects, mut moving) = (0usize, 0usize);
+    let mut per_frame = Vec::new();
     let mut t0 = Instant::now();
     for k in 1..frames.len() {
         if k == warm + 1 {
             t0 = Instant::now();
             stages = StageTimes::default();
         }
+        let tf = Instant::now();
         let out = match net.step(&mut state, &frames[k], &frames[k - 1], None) {
             Ok(o) => o,
             Err(e) => panic!("step {k}: {e}"),
         };
         stages.add(&out.timings);
         if k > warm {
+            per_frame.push(tf.elapsed().as_secs_f64());
             objects += out.clusters.len();
             moving += out.moving_idx.len();
         }
     }
     let n = frames.len() - 1 - warm;
     let secs = t0.elapsed().as_secs_f64();
+    per_frame.sort_by(f64::total_cmp);
     Result {
+        median_ms: per_frame[per_frame.len() / 2] * 1e3,
+        min_ms: per_frame[0] * 1e3,
         name: name.to_string(),
         fps: n as f64 / secs,
         ms: secs * 1e3 / n as f64,
@@ -146,11 +154,23 @@ fn main() {
             results.push(run(&net, &frames, &format!("{name}{tag}")));
         }
     }
-    let base = results[0].ms;
-    println!("\n{:<28} {:>9} {:>10} {:>16}", "configuration", "frames/s", "ms/frame", "vs parity (2 thr)");
+    let base = results[0].median_ms;
+    println!(
+        "\n{:<28} {:>9} {:>10} {:>10} {:>8} {:>12}",
+        "configuration", "frames/s", "mean ms", "median ms", "min ms", "vs parity"
+    );
     for r in &results {
-        println!("{:<28} {:>9.1} {:>10.2} {:>15.2}x", r.name, r.fps, r.ms, base / r.ms);
+        println!(
+            "{:<28} {:>9.1} {:>10.2} {:>10.2} {:>8.2} {:>11.2}x",
+            r.name,
+            r.fps,
+            r.ms,
+            r.median_ms,
+            r.min_ms,
+            base / r.median_ms
+        );
     }
+    println!("(frames/s = 1000 / mean ms; 'vs parity' compares medians with the first row)");
     println!("(PyTorch eager on the original code, same kind of 2-core machine, per the model doc: ~660 ms/frame, 1.5 frames/s)");
     for r in &results {
         println!(

@@ -109,3 +109,32 @@ fn ratrack_model_check_cli() {
     assert_eq!(out.status.code(), Some(3));
     assert!(String::from_utf8_lossy(&out.stderr).contains("frames.safetensors"));
 }
+
+/// The options beyond the original run on the golden sequence: the corrected DBSCAN slice
+/// changes only the clustering (scores and flow stay golden), coasting keeps ids unique.
+#[test]
+fn options_beyond_the_original() {
+    use ratrack::model::cluster::DbscanSlice;
+    use ratrack::model::NetState;
+    use ratrack::tracker::config::ManagementConfig;
+    let dir = default_golden_dir(Path::new(env!("CARGO_MANIFEST_DIR")));
+    let set = GoldenSet::load(&dir).unwrap();
+    let opts = NetOptions { dbscan_slice: DbscanSlice::RcsVr, coasting: Some(ManagementConfig::default()), ..NetOptions::default() };
+    let net = RatrackNet::from_weights(&dir.join("weights.safetensors"), opts).unwrap();
+    let run = set.run(&net).unwrap();
+    let rows = compare(&set, &run).unwrap();
+    for r in &rows {
+        let base = r.name.split_once('.').map_or("", |x| x.1);
+        if ["cls", "flow", "prop_features", "cor_features", "h", "l0"].contains(&base) {
+            assert!(r.pass, "{} changed with the clustering options", r.name);
+        }
+    }
+    let mut state = NetState::new(&net.options);
+    for k in 1..set.frames.len() {
+        let out = net.step(&mut state, &set.frames[k], &set.frames[k - 1], None).unwrap();
+        let mut ids = out.track_ids.clone();
+        ids.sort_unstable();
+        ids.dedup();
+        assert_eq!(ids.len(), out.track_ids.len(), "ids unique within a frame");
+    }
+}
