@@ -98,7 +98,7 @@ impl Affinity {
 /// outside [−30, 30] it defers to the log-domain version.
 pub fn log_optimal_transport_exp(scores: &nalgebra::DMatrix<f64>, alpha: f64, iters: usize) -> nalgebra::DMatrix<f64> {
     let (m, n) = scores.shape();
-    if m + n == 0 || scores.iter().chain(std::iter::once(&alpha)).any(|s| !(s.abs() <= 30.0)) {
+    if m + n == 0 || scores.iter().chain(std::iter::once(&alpha)).any(|s| s.is_nan() || s.abs() > 30.0) {
         return crate::tracker::sinkhorn::log_optimal_transport(scores, alpha, iters);
     }
     let (r, c) = (m + 1, n + 1);

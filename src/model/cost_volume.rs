@@ -103,9 +103,9 @@ impl CostVolume {
             let dir = Mat::from_vec(n1 * k, 3, directions(xyz2, xyz1, &knn_p2p));
             let wd = &self.first_dir.w; // (256, 3)
             let mut h = Mat::zeros(n1 * k, C);
-            for i in 0..n1 {
+            for (i, nb) in knn_p2p.iter().enumerate() {
                 let ai = a.row(i);
-                for (s, &j) in knn_p2p[i].iter().enumerate() {
+                for (s, &j) in nb.iter().enumerate() {
                     let r = i * k + s;
                     let d = [dir.data[r * 3], dir.data[r * 3 + 1], dir.data[r * 3 + 2]];
                     let bj = b.row(j);

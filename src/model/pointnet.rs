@@ -90,8 +90,8 @@ impl SetAbstraction {
             let mut h = Mat::zeros(members.len(), c1);
             for r in 0..u {
                 let pc = per_centre.row(r);
-                for p in seg[r]..seg[r + 1] {
-                    let src = per_point.row(members[p] as usize);
+                for (p, &mem) in members.iter().enumerate().take(seg[r + 1]).skip(seg[r]) {
+                    let src = per_point.row(mem as usize);
                     for ((o, a), b) in h.row_mut(p).iter_mut().zip(src).zip(pc) {
                         *o = (a - b).max(0.0);
                     }
