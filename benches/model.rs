@@ -67,12 +67,20 @@ fn synthetic_drive(frames: usize, seed: u64) -> Vec<RadarCloud> {
         .collect()
 }
 
+/// CPU time of the calling thread (ns), from `/proc/thread-self/schedstat` (Linux). On a
+/// shared machine this measures the work done regardless of time spent waiting for a core.
+fn thread_cpu_ns() -> Option<u64> {
+    let s = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
+    s.split_whitespace().next()?.parse().ok()
+}
+
 struct Result {
     name: String,
     fps: f64,
     ms: f64,
     stages: StageTimes,
     frames: usize,
+    cpu_ms: Option<f64>,
     median_ms: f64,
     min_ms: f64,
     objects: f64,
@@ -86,9 +94,11 @@ fn run(net: &RatrackNet, frames: &[RadarCloud], name: &str) -> Result {
     let (mut objects, mut moving) = (0usize, 0usize);
     let mut per_frame = Vec::new();
     let mut t0 = Instant::now();
+    let mut cpu0 = thread_cpu_ns();
     for k in 1..frames.len() {
         if k == warm + 1 {
             t0 = Instant::now();
+            cpu0 = thread_cpu_ns();
             stages = StageTimes::default();
         }
         let tf = Instant::now();
@@ -105,8 +115,13 @@ fn run(net: &RatrackNet, frames: &[RadarCloud], name: &str) -> Result {
     }
     let n = frames.len() - 1 - warm;
     let secs = t0.elapsed().as_secs_f64();
+    let cpu_ms = match (cpu0, thread_cpu_ns()) {
+        (Some(a), Some(b)) => Some((b - a) as f64 / 1e6 / n as f64),
+        _ => None,
+    };
     per_frame.sort_by(f64::total_cmp);
     Result {
+        cpu_ms,
         median_ms: per_frame[per_frame.len() / 2] * 1e3,
         min_ms: per_frame[0] * 1e3,
         name: name.to_string(),
@@ -156,21 +171,29 @@ fn main() {
     }
     let base = results[0].median_ms;
     println!(
-        "\n{:<28} {:>9} {:>10} {:>10} {:>8} {:>12}",
-        "configuration", "frames/s", "mean ms", "median ms", "min ms", "vs parity"
+        "\n{:<28} {:>9} {:>10} {:>10} {:>8} {:>11} {:>10}",
+        "configuration", "frames/s", "mean ms", "median ms", "min ms", "vs parity", "main-thread CPU ms"
     );
     for r in &results {
         println!(
-            "{:<28} {:>9.1} {:>10.2} {:>10.2} {:>8.2} {:>11.2}x",
+            "{:<28} {:>9.1} {:>10.2} {:>10.2} {:>8.2} {:>10.2}x {:>10}",
             r.name,
             r.fps,
             r.ms,
             r.median_ms,
             r.min_ms,
-            base / r.median_ms
+            base / r.median_ms,
+            r.cpu_ms.map_or("n/a".to_string(), |c| format!("{c:.2}"))
         );
     }
-    println!("(frames/s = 1000 / mean ms; 'vs parity' compares medians with the first row)");
+    println!("(frames/s = 1000 / mean wall ms; 'vs parity' compares medians with the first row. With gemm on");
+    println!(" 1 thread all work runs on the main thread, so its CPU ms is the frame's compute time even when");
+    println!(" other processes share the cores; load average now: {})", std::fs::read_to_string("/proc/loadavg").unwrap_or_default().trim());
+    for r in &results {
+        if let (true, Some(c)) = (r.name.contains("1 thread"), r.cpu_ms) {
+            println!("  {}: {:.1} frames/s of compute on one core (1000 / CPU ms)", r.name, 1000.0 / c);
+        }
+    }
     println!("(PyTorch eager on the original code, same kind of 2-core machine, per the model doc: ~660 ms/frame, 1.5 frames/s)");
     for r in &results {
         println!(

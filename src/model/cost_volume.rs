@@ -98,20 +98,26 @@ impl CostVolume {
         let p2p = if k == 0 {
             Mat::zeros(n1, C)
         } else {
-            let a = self.first_f1.matmul(f1)?;
-            let b = self.first_f2.matmul(f2)?;
+            // First layer: W_a f1_i + W_b f2_j + W_d (p2_j − p1_i) + b
+            //           = (W_a f1_i − W_d p1_i + b) + (W_b f2_j + W_d p2_j) = α_i + β_j.
+            let xyz_mat = |x: &[Xyz]| Mat::from_vec(x.len(), 3, x.iter().flatten().copied().collect());
+            let mut alpha = self.first_f1.matmul(f1)?;
+            let d1 = self.first_dir.matmul(&xyz_mat(xyz1))?;
+            for i in 0..n1 {
+                for ((a, d), b) in alpha.row_mut(i).iter_mut().zip(d1.row(i)).zip(&self.first_bias) {
+                    *a = *a - d + b;
+                }
+            }
+            let mut beta = self.first_f2.matmul(f2)?;
+            let d2 = self.first_dir.matmul(&xyz_mat(xyz2))?;
+            beta.data.iter_mut().zip(&d2.data).for_each(|(b, d)| *b += d);
             let dir = Mat::from_vec(n1 * k, 3, directions(xyz2, xyz1, &knn_p2p));
-            let wd = &self.first_dir.w; // (256, 3)
             let mut h = Mat::zeros(n1 * k, C);
             for (i, nb) in knn_p2p.iter().enumerate() {
-                let ai = a.row(i);
+                let ai = alpha.row(i);
                 for (s, &j) in nb.iter().enumerate() {
-                    let r = i * k + s;
-                    let d = [dir.data[r * 3], dir.data[r * 3 + 1], dir.data[r * 3 + 2]];
-                    let bj = b.row(j);
-                    for (c, o) in h.row_mut(r).iter_mut().enumerate() {
-                        let v = ai[c] + bj[c] + (wd[c * 3] * d[0] + wd[c * 3 + 1] * d[1] + wd[c * 3 + 2] * d[2]) + self.first_bias[c];
-                        *o = LEAKY.apply(v);
+                    for ((o, a), b) in h.row_mut(i * k + s).iter_mut().zip(ai).zip(beta.row(j)) {
+                        *o = LEAKY.apply(a + b);
                     }
                 }
             }
