@@ -40,7 +40,7 @@ impl MotionAffinity {
         let dy = c[1] - t.centroid[1];
         let dz = c[2] - t.centroid[2];
         let d2 = dx * dx + dy * dy + dz * dz;
-        if !(d2.sqrt() <= self.cfg.gate_distance_m) {
+        if d2.is_nan() || d2.sqrt() > self.cfg.gate_distance_m {
             return 0.0;
         }
         let dv = d.features.mean_v_comp - t.features.mean_v_comp;

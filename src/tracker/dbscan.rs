@@ -132,7 +132,7 @@ impl Dbscan {
             let found = tree.query(a).within::<SquaredEuclidean<f64>>(query_r2).unsorted().execute();
             let mut nb: Vec<u32> = found
                 .into_iter()
-                .map(|r| r.item as u32)
+                .map(|r| r.item)
                 .filter(|&j| squared_distance(a, &points[j as usize]) <= eps2)
                 .collect();
             nb.sort_unstable();

@@ -210,8 +210,8 @@ impl TrackManager for RatrackManager {
                     let mut vel = p.velocity;
                     if self.dt > 0.0 {
                         // `p.centroid` is the prediction; correct the velocity by the residual.
-                        for k in 0..3 {
-                            vel[k] += (d.features.centroid[k] - p.centroid[k]) / self.dt;
+                        for (k, v) in vel.iter_mut().enumerate() {
+                            *v += (d.features.centroid[k] - p.centroid[k]) / self.dt;
                         }
                     }
                     Track {

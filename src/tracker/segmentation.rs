@@ -62,7 +62,7 @@ pub fn compensate(p: &RadarPoint, v_ego: &[f64; 3]) -> f64 {
 fn solve2(a11: f64, a12: f64, a21: f64, a22: f64, b1: f64, b2: f64) -> Option<[f64; 2]> {
     let det = a11 * a22 - a12 * a21;
     let scale = (a11.abs() + a12.abs()) * (a21.abs() + a22.abs());
-    if !(det.abs() > 1e-6 * scale.max(1e-12)) {
+    if det.is_nan() || det.abs() <= 1e-6 * scale.max(1e-12) {
         return None;
     }
     Some([(b1 * a22 - a12 * b2) / det, (a11 * b2 - a21 * b1) / det])
@@ -87,9 +87,14 @@ pub fn estimate_ego_velocity(
     }
     let thr = cfg.ransac_inlier_mps;
     let count = |v: [f64; 2]| data.iter().filter(|d| (d[2] + d[0] * v[0] + d[1] * v[1]).abs() <= thr).count();
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0x5eed_e90);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0x05ee_de90);
     let mut best: Option<([f64; 2], usize)> = None;
-    for _ in 0..cfg.ransac_iterations.max(1) {
+    // Adaptive RANSAC: stop once a two-point all-inlier sample has been drawn with 99.9 %
+    // probability given the best inlier ratio so far (at most `ransac_iterations`).
+    let mut needed = cfg.ransac_iterations.max(1);
+    let mut it = 0;
+    while it < needed {
+        it += 1;
         let a = rng.gen_range(0..n);
         let mut b = rng.gen_range(0..n - 1);
         if b >= a {
@@ -100,6 +105,16 @@ pub fn estimate_ego_velocity(
         let c = count(v);
         if best.is_none_or(|(_, bc)| c > bc) {
             best = Some((v, c));
+            let w = c as f64 / n as f64;
+            let p_good = w * w;
+            if p_good >= 1.0 {
+                needed = it;
+            } else if p_good > 0.0 {
+                let k = ((1.0f64 - 0.999).ln() / (1.0 - p_good).ln()).ceil();
+                if k.is_finite() && k >= 0.0 {
+                    needed = needed.min((k as usize).max(8));
+                }
+            }
         }
     }
     let (mut v, mut inl) = best?;
@@ -254,8 +269,7 @@ mod tests {
         assert_eq!(n_moving, 5, "only the movers");
         assert!(s.moving[120..].iter().all(|m| *m));
         // With the data's compensation forced, the mask floods.
-        let mut cfg = SegmentationConfig::default();
-        cfg.velocity_source = VelocitySource::Data;
+        let cfg = SegmentationConfig { velocity_source: VelocitySource::Data, ..Default::default() };
         let s = DopplerSegmenter::new(cfg).segment(&input).unwrap();
         assert!(s.moving.iter().filter(|m| **m).count() > 60);
     }

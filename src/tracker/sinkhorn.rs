@@ -70,6 +70,32 @@ pub fn log_optimal_transport_with_stats(
     log_mu[m] = (n as f64).ln() + norm;
     let mut log_nu = vec![norm; cols];
     log_nu[n] = (m as f64).ln() + norm;
+    let (lo, hi) = z.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), &x| (l.min(x), h.max(x)));
+    let (u, v, done) = if hi - lo <= SCALING_RANGE {
+        scaling_iterations(&z, hi, &log_mu, &log_nu, iters, tolerance)
+    } else {
+        log_iterations(&z, &log_mu, &log_nu, iters, tolerance)
+    };
+    for i in 0..rows {
+        for j in 0..cols {
+            z[(i, j)] += u[i] + v[j] - norm;
+        }
+    }
+    Transport { log_plan: z, iterations: done }
+}
+
+/// Score ranges up to this use the multiplicative form of the same iterations.
+const SCALING_RANGE: f64 = 40.0;
+
+/// The log-domain iterations, exactly as SuperGlue writes them; returns (u, v, iterations).
+fn log_iterations(
+    z: &DMatrix<f64>,
+    log_mu: &[f64],
+    log_nu: &[f64],
+    iters: usize,
+    tolerance: f64,
+) -> (Vec<f64>, Vec<f64>, usize) {
+    let (rows, cols) = z.shape();
     let mut u = vec![0.0; rows];
     let mut v = vec![0.0; cols];
     let mut done = 0;
@@ -93,12 +119,65 @@ pub fn log_optimal_transport_with_stats(
             break;
         }
     }
-    for i in 0..rows {
+    (u, v, done)
+}
+
+/// The same iterations with `a = exp(u + c)`, `b = exp(v)`, `K = exp(Z − c)`: each log-sum-exp
+/// becomes a dot product, so an iteration costs multiplications instead of exponentials. With
+/// the score range bounded by [`SCALING_RANGE`] nothing under- or overflows and the result
+/// equals the log-domain one to rounding (checked in the tests).
+fn scaling_iterations(
+    z: &DMatrix<f64>,
+    c: f64,
+    log_mu: &[f64],
+    log_nu: &[f64],
+    iters: usize,
+    tolerance: f64,
+) -> (Vec<f64>, Vec<f64>, usize) {
+    let (rows, cols) = z.shape();
+    let k: Vec<f64> = (0..rows).flat_map(|i| (0..cols).map(move |j| (i, j))).map(|(i, j)| (z[(i, j)] - c).exp()).collect();
+    let mu: Vec<f64> = log_mu.iter().map(|x| x.exp()).collect();
+    let nu: Vec<f64> = log_nu.iter().map(|x| x.exp()).collect();
+    // Start from u = v = 0, i.e. a = e^c·1 absorbed: b = 1.
+    let mut a = vec![0.0; rows];
+    let mut b = vec![1.0; cols];
+    let mut done = 0;
+    let log_tol = tolerance;
+    for _ in 0..iters {
+        let mut max_du: f64 = 0.0;
+        for i in 0..rows {
+            let row = &k[i * cols..(i + 1) * cols];
+            let s: f64 = row.iter().zip(&b).map(|(x, y)| x * y).sum();
+            let na = mu[i] / s;
+            if a[i] > 0.0 {
+                let du = (na / a[i]).ln().abs();
+                if du.is_finite() {
+                    max_du = max_du.max(du);
+                }
+            } else {
+                max_du = f64::INFINITY;
+            }
+            a[i] = na;
+        }
         for j in 0..cols {
-            z[(i, j)] += u[i] + v[j] - norm;
+            let mut s = 0.0;
+            for i in 0..rows {
+                s += k[i * cols + j] * a[i];
+            }
+            b[j] = nu[j] / s;
+        }
+        done += 1;
+        if log_tol > 0.0 && done > 1 && max_du < log_tol {
+            break;
         }
     }
-    Transport { log_plan: z, iterations: done }
+    if done == 0 {
+        return (vec![0.0; rows], vec![0.0; cols], 0);
+    }
+    // Back to the log potentials of the log-domain form: u = ln a − c, v = ln b.
+    let u = a.iter().map(|x| x.ln() - c).collect();
+    let v = b.iter().map(|x| x.ln()).collect();
+    (u, v, done)
 }
 
 /// Index of the first maximum (NaN never wins).
@@ -106,8 +185,8 @@ fn first_argmax(it: impl Iterator<Item = f64>) -> Option<usize> {
     let mut best: Option<(usize, f64)> = None;
     for (k, x) in it.enumerate() {
         match best {
-            Some((_, b)) if !(x > b) => {}
             _ if x.is_nan() => {}
+            Some((_, b)) if x <= b => {}
             _ => best = Some((k, x)),
         }
     }
@@ -218,6 +297,37 @@ mod tests {
         // A high dustbin score pushes everything into the dustbins.
         let plan = log_optimal_transport(&aff, 50.0, 200).map(f64::exp);
         assert!(plan[(0, 0)] < 1e-6 && plan[(0, 1)] > 0.99);
+    }
+
+    #[test]
+    fn scaling_and_log_iterations_agree() {
+        for (m, n, scale, seed) in [(3, 4, 1.0, 5), (6, 2, 10.0, 6), (1, 7, 30.0, 7)] {
+            let s = random_matrix(m, n, seed) * scale;
+            let mut z = DMatrix::from_element(m + 1, n + 1, 0.9);
+            z.view_mut((0, 0), (m, n)).copy_from(&s);
+            let norm = -((m + n) as f64).ln();
+            let mut mu = vec![norm; m + 1];
+            mu[m] += (n as f64).ln();
+            let mut nu = vec![norm; n + 1];
+            nu[n] += (m as f64).ln();
+            let (u1, v1, _) = log_iterations(&z, &mu, &nu, 300, 0.0);
+            let c = z.max();
+            let (u2, v2, _) = scaling_iterations(&z, c, &mu, &nu, 300, 0.0);
+            for (a, b) in u1.iter().zip(&u2).chain(v1.iter().zip(&v2)) {
+                assert!((a - b).abs() < 1e-9, "{a} vs {b}");
+            }
+        }
+    }
+
+    #[test]
+    fn wide_score_ranges_use_the_log_domain() {
+        // Range 200: exp would underflow; the log path must still give exact marginals.
+        let s = DMatrix::from_row_slice(2, 2, &[100.0, -100.0, -100.0, 100.0]);
+        let p = log_optimal_transport(&s, 0.0, 100).map(f64::exp);
+        // Columns are exact after every iteration (rows converge slowly on such input).
+        assert!((p.column(0).sum() - 1.0).abs() < 1e-9, "{p}");
+        assert!((p.column(2).sum() - 2.0).abs() < 1e-9, "{p}");
+        assert!(p[(0, 0)] > 0.99 && p[(1, 1)] > 0.99);
     }
 
     #[test]
