@@ -1,0 +1,195 @@
+//! Writing VoD frames as a ratrack log (the `vod2mcap` side).
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use foxglove::messages::{FrameTransform, PointCloud, SceneUpdate};
+use nalgebra::{Matrix4, Vector3, Vector4};
+
+use super::records::{
+    self, frame_info_schema, label_objects_schema, CalibRecord, FrameInfo, LabelObject, LabelObjects, PoseRecord,
+    PoseStatus, RadarBoxRecord, FRAME_INFO_SCHEMA_NAME, LABEL_OBJECTS_SCHEMA_NAME,
+};
+use super::{
+    frame_time_ns, ChannelId, LogError, LogWriter, LogWriterOptions, FORMAT, FRAME_CAMERA, FRAME_LIDAR, FRAME_ODOM,
+    FRAME_RADAR, METADATA_CALIBRATION, METADATA_NAME, TOPIC_BOXES, TOPIC_FRAME, TOPIC_OBJECTS, TOPIC_POINTS, TOPIC_TF,
+};
+use crate::dataset::{Calib, Frame, ObjectLabel, RadarBox, RadarVariant, Split};
+
+pub const CONVERTER_NAME: &str = "vod2mcap";
+pub const CONVERTER_VERSION: &str = env!("CARGO_PKG_VERSION");
+
+/// What a log holds, for its `ratrack` metadata record.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ClipInfo {
+    /// e.g. `View-of-Delft`.
+    pub dataset: String,
+    pub clip: String,
+    pub split: Option<Split>,
+    /// First and last frame id written (inclusive).
+    pub first_frame: u32,
+    pub last_frame: u32,
+    pub frame_count: usize,
+    pub radar_variant: RadarVariant,
+    /// The VoD root it was converted from, as given on the command line.
+    pub source_root: String,
+}
+
+/// The upright radar-frame box of a label: centre = `T_radar_camera · location + (0, 0, h/2)`,
+/// heading = `−(rot_y + π/2)`, size (l, w, h). `None` when `t_camera_radar` is singular.
+pub fn radar_box(label: &ObjectLabel, calib: &Calib) -> Option<RadarBox> {
+    let t_radar_camera: Matrix4<f64> = calib.t_camera_radar.try_inverse()?;
+    let [h, w, l] = label.hwl;
+    let loc = Vector4::new(label.location[0], label.location[1], label.location[2], 1.0);
+    let c = t_radar_camera * loc;
+    Some(RadarBox {
+        center: Vector3::new(c.x, c.y, c.z + h / 2.0),
+        lwh: [l, w, h],
+        heading: -(label.rot_y + std::f64::consts::FRAC_PI_2),
+    })
+}
+
+struct Channels {
+    frame: ChannelId,
+    points: ChannelId,
+    tf: ChannelId,
+    boxes: ChannelId,
+    objects: ChannelId,
+}
+
+/// Writes VoD frames of one clip as a ratrack log (see the [module docs](super)).
+pub struct VodLogWriter {
+    w: LogWriter,
+    info: ClipInfo,
+    channels: Option<Channels>,
+    frames_written: usize,
+}
+
+impl VodLogWriter {
+    /// Start the log and write its `ratrack` metadata record.
+    pub fn create(path: impl AsRef<Path>, info: ClipInfo, options: &LogWriterOptions) -> Result<Self, LogError> {
+        let mut w = LogWriter::create(path, options)?;
+        let mut md = BTreeMap::new();
+        let mut put = |k: &str, v: String| {
+            md.insert(k.to_string(), v);
+        };
+        put("format", FORMAT.to_string());
+        put("dataset", info.dataset.clone());
+        put("clip", info.clip.clone());
+        put("split", info.split.map_or(String::new(), |s| s.name().to_string()));
+        put("first_frame", info.first_frame.to_string());
+        put("last_frame", info.last_frame.to_string());
+        put("frame_count", info.frame_count.to_string());
+        put("radar_variant", info.radar_variant.name().to_string());
+        put("source_root", info.source_root.clone());
+        put("converter", CONVERTER_NAME.to_string());
+        put("converter_version", CONVERTER_VERSION.to_string());
+        put(
+            "time_base",
+            "VoD has no timestamps: t = 2021-01-01T00:00:00Z + frame x 100 ms (nominal 10 Hz); sequence = frame".into(),
+        );
+        w.write_metadata(METADATA_NAME, &md)?;
+        Ok(Self { w, info, channels: None, frames_written: 0 })
+    }
+
+    /// The underlying generic writer (to add channels or metadata of your own).
+    pub fn writer(&mut self) -> &mut LogWriter {
+        &mut self.w
+    }
+
+    fn channels(&mut self, first_calib: Option<&Calib>) -> Result<&Channels, LogError> {
+        if self.channels.is_none() {
+            if let Some(c) = first_calib {
+                let rec = CalibRecord::from_calib(c);
+                let mut md = BTreeMap::new();
+                let js = |v: &[f64]| serde_json::to_string(v).unwrap_or_default();
+                md.insert("p2".into(), js(&rec.p2));
+                md.insert("t_camera_radar".into(), js(&rec.t_camera_radar));
+                md.insert(
+                    "t_camera_lidar".into(),
+                    rec.t_camera_lidar.as_ref().map_or("null".into(), |m| js(m)),
+                );
+                md.insert("note".into(), "row-major; t_a_b maps frame b into frame a; values of the first frame, per-frame values are in /vod/frame".into());
+                self.w.write_metadata(METADATA_CALIBRATION, &md)?;
+            }
+            let w = &mut self.w;
+            let ch = Channels {
+                frame: w.add_json_channel(TOPIC_FRAME, FRAME_INFO_SCHEMA_NAME, &frame_info_schema())?,
+                points: w.add_protobuf_channel::<PointCloud>(TOPIC_POINTS)?,
+                tf: w.add_protobuf_channel::<FrameTransform>(TOPIC_TF)?,
+                boxes: w.add_protobuf_channel::<SceneUpdate>(TOPIC_BOXES)?,
+                objects: w.add_json_channel(TOPIC_OBJECTS, LABEL_OBJECTS_SCHEMA_NAME, &label_objects_schema())?,
+            };
+            self.channels = Some(ch);
+        }
+        match self.channels.as_ref() {
+            Some(c) => Ok(c),
+            None => Err(LogError::Usage { path: self.w.path().to_path_buf(), reason: "channels not registered".into() }),
+        }
+    }
+
+    /// Write every message of one frame. `warnings` are the dataset's warnings about it.
+    pub fn write_frame(&mut self, frame: &Frame, warnings: &[String]) -> Result<(), LogError> {
+        let ch = self.channels(Some(&frame.calib))?;
+        let (c_frame, c_points, c_tf, c_boxes, c_objects) = (ch.frame, ch.points, ch.tf, ch.boxes, ch.objects);
+        let id = frame.id;
+        let t = frame_time_ns(id);
+        let t_odom_radar = frame.pose.as_ref().map(|p| p.odom_camera * frame.calib.t_camera_radar);
+        let objects: Option<Vec<LabelObject>> = match &frame.labels {
+            None => None,
+            Some(labels) => {
+                let mut v = Vec::with_capacity(labels.len());
+                for (index, label) in labels.iter().enumerate() {
+                    let b = radar_box(label, &frame.calib).ok_or_else(|| LogError::Usage {
+                        path: self.w.path().to_path_buf(),
+                        reason: format!("frame {id:05}: radar→camera calibration is singular"),
+                    })?;
+                    v.push(LabelObject { index, label: label.clone(), box_radar: RadarBoxRecord::from(&b) });
+                }
+                Some(v)
+            }
+        };
+        let info = FrameInfo {
+            clip: self.info.clip.clone(),
+            frame: id,
+            frame_name: format!("{id:05}"),
+            radar_variant: self.info.radar_variant,
+            n_points: frame.points.len(),
+            labelled: objects.is_some(),
+            n_labels: objects.as_ref().map_or(0, Vec::len),
+            pose_status: if frame.pose.is_some() { PoseStatus::Valid } else { PoseStatus::Missing },
+            pose: frame.pose.as_ref().map(PoseRecord::from_pose),
+            t_odom_radar: t_odom_radar.as_ref().map(records::mat4_to_row_major),
+            calib: CalibRecord::from_calib(&frame.calib),
+            warnings: warnings.to_vec(),
+        };
+        let w = &mut self.w;
+        w.write_json(c_frame, id, &info)?;
+        w.write_protobuf(c_points, id, &records::point_cloud(&frame.points, t))?;
+        if let Some(t_or) = &t_odom_radar {
+            w.write_protobuf(c_tf, id, &records::frame_transform(FRAME_ODOM, FRAME_RADAR, t_or, t))?;
+        }
+        if let Some(t_radar_camera) = frame.calib.t_camera_radar.try_inverse() {
+            w.write_protobuf(c_tf, id, &records::frame_transform(FRAME_RADAR, FRAME_CAMERA, &t_radar_camera, t))?;
+        }
+        if let Some(t_camera_lidar) = &frame.calib.t_camera_lidar {
+            w.write_protobuf(c_tf, id, &records::frame_transform(FRAME_CAMERA, FRAME_LIDAR, t_camera_lidar, t))?;
+        }
+        if let Some(objects) = objects {
+            w.write_protobuf(c_boxes, id, &records::scene_update(&objects, t))?;
+            w.write_json(c_objects, id, &LabelObjects { clip: self.info.clip.clone(), frame: id, objects })?;
+        }
+        self.frames_written += 1;
+        Ok(())
+    }
+
+    pub fn frames_written(&self) -> usize {
+        self.frames_written
+    }
+
+    /// Finish and rename the log into place (channels are registered even for zero frames).
+    pub fn finish(mut self) -> Result<(), LogError> {
+        self.channels(None)?;
+        self.w.finish()
+    }
+}
