@@ -8,6 +8,69 @@
 //! * labels: KITTI camera-frame bottom-centre boxes, `h w l`, `rot_y` unwrapped;
 //! * a pose matrix maps camera-frame points into the world frame (the camera's pose);
 //! * a transform named `t_a_b` maps points from frame `b` into frame `a`.
+//!
+//! # Reading a root
+//! ```no_run
+//! use ratrack::dataset::{RadarVariant, VodRoot, EgoGate, Split};
+//! # fn main() -> Result<(), ratrack::dataset::DatasetError> {
+//! let root = VodRoot::open("view_of_delft_PUBLIC")?;
+//! let gate = EgoGate::default();
+//! for clip in root.clips().in_split(Split::Val) {
+//!     let mut warnings = Vec::new();
+//!     let mut prev = None;
+//!     for id in root.frame_ids_in_variant(clip, RadarVariant::Single, &mut warnings) {
+//!         let frame = root.load_frame_with_warnings(id, RadarVariant::Single, &mut warnings)?;
+//!         let ego = gate.between_frames(prev.as_ref(), &frame);
+//!         // ... use frame.points, frame.labels, ego.valid() ...
+//!         prev = Some(frame);
+//!     }
+//!     for w in &warnings { eprintln!("{w}"); }
+//! }
+//! # Ok(()) }
+//! ```
+//!
+//! # Policy for missing and broken files
+//! The reader never panics and never prints; non-fatal problems come back as
+//! [`DatasetWarning`] values (kind, path, frame, reason) for the caller to print.
+//! * **Radar `.bin` missing**: the frame is skipped. [`VodRoot::frame_ids_in_variant`] leaves
+//!   the id out and returns a [`WarningKind::MissingRadar`] warning; [`VodRoot::load_frame`] on
+//!   such an id is a [`DatasetError::Missing`].
+//! * **Radar `.bin` broken** (size not a multiple of 28, NaN/inf values): an error naming the
+//!   file (and the point index and field).
+//! * **Labels missing** (no `label_2` and no `label_2_tracking` file, as for test frames):
+//!   `labels = None`. One of the two present: the other side's field is `None`
+//!   (`moving` or `track_id`). A malformed line (field count other than 15/16/17, a bad number)
+//!   or a pair with different line counts: an error naming the file and line.
+//! * **Pose missing or broken** (no file; empty, short or malformed file: the known broken
+//!   files at clip starts): `pose = None` with a [`WarningKind::MissingPose`] /
+//!   [`WarningKind::BrokenPose`] warning. The consumer treats ego motion as unknown
+//!   ([`EgoMotion::Missing`]) or interpolates.
+//! * **Odom re-anchoring** (a jump of the odom origin inside a clip): [`EgoGate`] rejects
+//!   steps above 3 m or 10° per frame ([`EgoMotion::Rejected`]).
+//! * **Calib missing**: an error ([`DatasetError::Missing`]): a frame cannot be placed without
+//!   its radar → camera transform. The LiDAR calib is optional.
+//! * **Frame ids outside every clip** (VoD 04048, 05086–06333) belong to no clip; clips use the
+//!   table in `ROOT/ratrack_clips.csv` if present, else the embedded real table
+//!   (`datasets/vod_clips.csv`).
+
+pub mod calib;
+pub mod clips;
+pub mod error;
+pub mod geometry;
+pub mod labels;
+pub mod pose;
+pub mod radar;
+pub mod root;
+pub mod synth;
+
+pub use calib::{inverse, rigid_inverse, CalibFile};
+pub use clips::{ClipTable, CLIP_FILE_NAME, VOD_CLIPS_CSV};
+pub use error::{DatasetError, DatasetWarning, WarningKind};
+pub use geometry::{EgoGate, EgoMissing, EgoMotion, EgoRejection, EgoStep};
+pub use labels::{parse_label_file, parse_label_line, LabelLine};
+pub use pose::{parse_pose, PoseProblem};
+pub use radar::{encode_radar_bin, parse_radar_bin, read_radar_bin};
+pub use root::{VodLayout, VodRoot};
 
 use nalgebra::{Matrix4, Vector3};
 use serde::{Deserialize, Serialize};
@@ -195,4 +258,11 @@ pub struct Frame {
     pub calib: Calib,
     /// `None` when the pose file is missing or broken (policy: see the reader docs).
     pub pose: Option<Pose>,
+}
+
+impl Frame {
+    /// The labels' boxes in the radar frame (empty when the frame has no labels).
+    pub fn radar_boxes(&self) -> Vec<RadarBox> {
+        self.labels.iter().flatten().map(|l| l.radar_box(&self.calib)).collect()
+    }
 }

@@ -1,0 +1,1 @@
+//! Synthetic VoD generator (`vod-synth`): placeholder until the generator lands.
