@@ -43,8 +43,8 @@ mod writer;
 pub use error::LogError;
 pub use reader::{Frames, LogFrame, LogMetadata, LogReader, RawMessage, Truncation};
 pub use records::{FrameInfo, LabelObject, LabelObjects, PoseStatus, RadarBoxRecord};
-pub use vod::{radar_box, ClipInfo, VodLogWriter, CONVERTER_NAME, CONVERTER_VERSION};
-pub use writer::{ChannelDef, ChannelId, LogWriter, LogWriterOptions};
+pub use vod::{ClipInfo, VodLogWriter, CONVERTER_NAME, CONVERTER_VERSION};
+pub use writer::{ChannelDef, ChannelId, LogWriter, LogWriterOptions, PendingLog, CHUNK_SIZE, ZSTD_LEVEL};
 
 /// Fixed epoch of the synthetic time base: 2021-01-01T00:00:00Z in ns since the Unix epoch.
 pub const EPOCH_NS: u64 = 1_609_459_200_000_000_000;

@@ -19,7 +19,7 @@ use super::{
     ChannelDef, LogError, FORMAT, METADATA_CALIBRATION, METADATA_NAME, TOPIC_BOXES, TOPIC_FRAME, TOPIC_OBJECTS,
     TOPIC_POINTS, TOPIC_TF,
 };
-use crate::dataset::{Calib, ObjectLabel, Pose, RadarBox, RadarPoint, RadarVariant, Split};
+use crate::dataset::{Calib, Frame, ObjectLabel, Pose, RadarBox, RadarPoint, RadarVariant, Split};
 
 /// The channels a ratrack log must have, with their schema names.
 const REQUIRED: [(&str, &str); 5] = [
@@ -90,6 +90,18 @@ pub struct LogFrame {
 }
 
 impl LogFrame {
+    /// The frame as the dataset reader would have returned it, so dataset utilities
+    /// ([`EgoGate`](crate::dataset::EgoGate), [`Frame::radar_boxes`]) apply to log frames too.
+    pub fn to_frame(&self) -> Frame {
+        Frame {
+            id: self.frame_id,
+            points: self.points.clone(),
+            labels: self.labelled.then(|| self.labels.clone()),
+            calib: self.calib.clone(),
+            pose: self.pose,
+        }
+    }
+
     /// The frame's labels with their radar-frame boxes.
     pub fn labelled_boxes(&self) -> impl Iterator<Item = (&ObjectLabel, &RadarBox)> {
         self.labels.iter().zip(&self.label_boxes)

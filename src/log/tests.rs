@@ -121,6 +121,9 @@ fn assert_frame_eq(got: &LogFrame, want: &Frame) {
     assert_eq!(got.calib, want.calib);
     assert_eq!(got.t_odom_radar, want.pose.map(|p| p.odom_camera * want.calib.t_camera_radar));
     assert_eq!(got.warnings.is_empty(), want.pose.is_some());
+    if want.points.iter().all(|p| p.to_array().iter().all(|v| !v.is_nan())) {
+        assert_eq!(&got.to_frame(), want);
+    }
 }
 
 #[test]
@@ -148,9 +151,8 @@ fn frames_round_trip_exactly() {
     // Radar-frame box: bottom-centre lifted by h/2, heading −(rot_y + π/2).
     let b = &got[1].label_boxes[0];
     let l = &got[1].labels[0];
-    let want = radar_box(l, &calib()).unwrap();
-    assert_eq!(*b, want);
-    assert!((b.heading - (-(l.rot_y + std::f64::consts::FRAC_PI_2))).abs() < 1e-12);
+    assert_eq!(*b, l.radar_box(&calib()));
+    assert_eq!(got[1].label_boxes, frames[1].radar_boxes());
 }
 
 const CHUNK_SIZE_FOR_TESTS: u64 = 4096;

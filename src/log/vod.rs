@@ -4,17 +4,16 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use foxglove::messages::{FrameTransform, PointCloud, SceneUpdate};
-use nalgebra::{Matrix4, Vector3, Vector4};
 
 use super::records::{
     self, frame_info_schema, label_objects_schema, CalibRecord, FrameInfo, LabelObject, LabelObjects, PoseRecord,
     PoseStatus, RadarBoxRecord, FRAME_INFO_SCHEMA_NAME, LABEL_OBJECTS_SCHEMA_NAME,
 };
 use super::{
-    frame_time_ns, ChannelId, LogError, LogWriter, LogWriterOptions, FORMAT, FRAME_CAMERA, FRAME_LIDAR, FRAME_ODOM,
+    frame_time_ns, ChannelId, LogError, LogWriter, LogWriterOptions, PendingLog, FORMAT, FRAME_CAMERA, FRAME_LIDAR, FRAME_ODOM,
     FRAME_RADAR, METADATA_CALIBRATION, METADATA_NAME, TOPIC_BOXES, TOPIC_FRAME, TOPIC_OBJECTS, TOPIC_POINTS, TOPIC_TF,
 };
-use crate::dataset::{Calib, Frame, ObjectLabel, RadarBox, RadarVariant, Split};
+use crate::dataset::{Calib, Frame, RadarVariant, Split};
 
 pub const CONVERTER_NAME: &str = "vod2mcap";
 pub const CONVERTER_VERSION: &str = env!("CARGO_PKG_VERSION");
@@ -33,20 +32,6 @@ pub struct ClipInfo {
     pub radar_variant: RadarVariant,
     /// The VoD root it was converted from, as given on the command line.
     pub source_root: String,
-}
-
-/// The upright radar-frame box of a label: centre = `T_radar_camera · location + (0, 0, h/2)`,
-/// heading = `−(rot_y + π/2)`, size (l, w, h). `None` when `t_camera_radar` is singular.
-pub fn radar_box(label: &ObjectLabel, calib: &Calib) -> Option<RadarBox> {
-    let t_radar_camera: Matrix4<f64> = calib.t_camera_radar.try_inverse()?;
-    let [h, w, l] = label.hwl;
-    let loc = Vector4::new(label.location[0], label.location[1], label.location[2], 1.0);
-    let c = t_radar_camera * loc;
-    Some(RadarBox {
-        center: Vector3::new(c.x, c.y, c.z + h / 2.0),
-        lwh: [l, w, h],
-        heading: -(label.rot_y + std::f64::consts::FRAC_PI_2),
-    })
 }
 
 struct Channels {
@@ -140,10 +125,7 @@ impl VodLogWriter {
             Some(labels) => {
                 let mut v = Vec::with_capacity(labels.len());
                 for (index, label) in labels.iter().enumerate() {
-                    let b = radar_box(label, &frame.calib).ok_or_else(|| LogError::Usage {
-                        path: self.w.path().to_path_buf(),
-                        reason: format!("frame {id:05}: radar→camera calibration is singular"),
-                    })?;
+                    let b = label.radar_box(&frame.calib);
                     v.push(LabelObject { index, label: label.clone(), box_radar: RadarBoxRecord::from(&b) });
                 }
                 Some(v)
@@ -169,9 +151,8 @@ impl VodLogWriter {
         if let Some(t_or) = &t_odom_radar {
             w.write_protobuf(c_tf, id, &records::frame_transform(FRAME_ODOM, FRAME_RADAR, t_or, t))?;
         }
-        if let Some(t_radar_camera) = frame.calib.t_camera_radar.try_inverse() {
-            w.write_protobuf(c_tf, id, &records::frame_transform(FRAME_RADAR, FRAME_CAMERA, &t_radar_camera, t))?;
-        }
+        let t_radar_camera = frame.calib.t_radar_camera();
+        w.write_protobuf(c_tf, id, &records::frame_transform(FRAME_RADAR, FRAME_CAMERA, &t_radar_camera, t))?;
         if let Some(t_camera_lidar) = &frame.calib.t_camera_lidar {
             w.write_protobuf(c_tf, id, &records::frame_transform(FRAME_CAMERA, FRAME_LIDAR, t_camera_lidar, t))?;
         }
@@ -188,8 +169,13 @@ impl VodLogWriter {
     }
 
     /// Finish and rename the log into place (channels are registered even for zero frames).
-    pub fn finish(mut self) -> Result<(), LogError> {
+    pub fn finish(self) -> Result<(), LogError> {
+        self.finish_pending()?.commit()
+    }
+
+    /// Finish without renaming yet (see [`LogWriter::finish_pending`]).
+    pub fn finish_pending(mut self) -> Result<PendingLog, LogError> {
         self.channels(None)?;
-        self.w.finish()
+        self.w.finish_pending()
     }
 }

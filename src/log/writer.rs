@@ -288,7 +288,13 @@ impl LogWriter {
 
     /// Finish the MCAP (last chunk, summary, footer), flush, fsync and rename into place.
     /// On error nothing is left at the destination.
-    pub fn finish(mut self) -> Result<(), LogError> {
+    pub fn finish(self) -> Result<(), LogError> {
+        self.finish_pending()?.commit()
+    }
+
+    /// Finish the MCAP into its temporary file without renaming it yet, so that several logs
+    /// can be committed together once all of them succeeded (dropping the result removes it).
+    pub fn finish_pending(mut self) -> Result<PendingLog, LogError> {
         let mut w = match self.inner.take() {
             Some(w) => w,
             None => return Err(LogError::Usage { path: self.path.clone(), reason: "log writer already finished".into() }),
@@ -296,6 +302,24 @@ impl LogWriter {
         w.finish().map_err(|e| self.werr(e))?;
         let buf = w.into_inner();
         let sink = buf.into_inner().map_err(|e| self.werr(e.error()))?;
-        sink.0.commit().map_err(|source| LogError::Io { path: self.path.clone(), source })
+        Ok(PendingLog { file: sink.0, path: self.path.clone() })
+    }
+}
+
+/// A finished log still in its temporary file; [`PendingLog::commit`] renames it into place.
+pub struct PendingLog {
+    file: AtomicFile,
+    path: PathBuf,
+}
+
+impl PendingLog {
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// fsync and rename into place.
+    pub fn commit(self) -> Result<(), LogError> {
+        let path = self.path;
+        self.file.commit().map_err(|source| LogError::Io { path, source })
     }
 }
