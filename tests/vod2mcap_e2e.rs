@@ -62,14 +62,14 @@ fn converts_every_clip_and_reads_back_exactly() {
             }
             // Poses: equal to the pose file's values; the broken one is absent with a warning.
             let want_pose = root.load_pose(f.frame_id, &mut Vec::new());
-            assert_eq!(f.pose, want_pose);
+            assert_eq!(f.camera_pose, want_pose);
             if f.frame_id == 10 {
-                assert!(f.pose.is_none() && f.t_odom_radar.is_none());
+                assert!(f.pose.is_none() && f.camera_pose.is_none());
                 assert!(f.warnings.iter().any(|w| w.contains("00010.json")), "{:?}", f.warnings);
             } else {
-                let p = f.pose.unwrap();
+                let p = f.camera_pose.unwrap();
                 assert_eq!(p.odom_camera[(0, 3)], 0.5 * f64::from(f.frame_id) + 1.0);
-                assert_eq!(f.t_odom_radar, Some(p.odom_camera * f.calib.t_camera_radar));
+                assert_eq!(f.pose, Some(p.odom_camera * f.calib.t_camera_radar));
             }
             assert_eq!(f.calib, root.load_calib(f.frame_id, RadarVariant::Single).unwrap());
         }

@@ -70,10 +70,11 @@ pub struct LogFrame {
     pub timestamp_ns: u64,
     /// Exactly the `.bin` values, in file order.
     pub points: Vec<RadarPoint>,
-    /// The three camera poses, exactly as read from the pose file; `None` when missing.
-    pub pose: Option<Pose>,
-    /// odom ← radar (maps radar points into odom); `None` when the pose is missing.
-    pub t_odom_radar: Option<Matrix4<f64>>,
+    /// The ego pose odom ← radar (maps radar points into the odom frame:
+    /// `odom_camera · t_camera_radar`); `None` when the frame's pose file is missing or broken.
+    pub pose: Option<Matrix4<f64>>,
+    /// The three camera poses (odom/map/UTM ← camera), exactly as read from the pose file.
+    pub camera_pose: Option<Pose>,
     pub calib: Calib,
     /// Whether the frame has labels (false for test frames without a label file).
     pub labelled: bool,
@@ -98,7 +99,7 @@ impl LogFrame {
             points: self.points.clone(),
             labels: self.labelled.then(|| self.labels.clone()),
             calib: self.calib.clone(),
-            pose: self.pose,
+            pose: self.camera_pose,
         }
     }
 
@@ -275,10 +276,14 @@ impl LogReader {
         let mut chans = Channels::default();
         let mut tracker_config = None;
         let mut it = RecordIter::new(bytes);
+        let mut cut_off = false;
         while let Some(rec) = it.next_record() {
             let rec = match rec {
                 Ok(r) => r,
-                Err(e) if is_truncation(&e) => break,
+                Err(e) if is_truncation(&e) => {
+                    cut_off = true;
+                    break;
+                }
                 Err(e) => return Err(LogError::Corrupt { path, reason: e.to_string() }),
             };
             match rec {
@@ -337,6 +342,12 @@ impl LogReader {
 
         let md = match records.iter().find(|(n, _)| n == METADATA_NAME) {
             Some((_, m)) => m,
+            None if cut_off => {
+                return Err(LogError::Corrupt {
+                    path,
+                    reason: format!("the file ({} bytes) is cut off before its `{METADATA_NAME}` metadata record", bytes.len()),
+                })
+            }
             None => {
                 return Err(LogError::Foreign {
                     path,
@@ -351,6 +362,12 @@ impl LogReader {
         }
         for (topic, schema) in REQUIRED {
             match channels.iter().find(|c| c.topic == topic) {
+                None if cut_off => {
+                    return Err(LogError::Corrupt {
+                        path,
+                        reason: format!("the file ({} bytes) is cut off before its channel {topic}", bytes.len()),
+                    })
+                }
                 None => {
                     return Err(LogError::Foreign { path, reason: format!("no channel {topic} ({})", topics()) })
                 }
@@ -627,8 +644,8 @@ fn decode_frame(path: &Path, msgs: Vec<RawMessage>) -> Result<LogFrame, LogError
         None => None,
     };
 
-    let pose = info.pose.as_ref().map(records::PoseRecord::to_pose);
-    if (info.pose_status == PoseStatus::Valid) != pose.is_some() {
+    let camera_pose = info.pose.as_ref().map(records::PoseRecord::to_pose);
+    if (info.pose_status == PoseStatus::Valid) != camera_pose.is_some() || camera_pose.is_some() != info.t_odom_radar.is_some() {
         return Err(bad(TOPIC_FRAME, "pose_status contradicts the pose field".into()));
     }
     Ok(LogFrame {
@@ -636,8 +653,8 @@ fn decode_frame(path: &Path, msgs: Vec<RawMessage>) -> Result<LogFrame, LogError
         frame_id: frame,
         timestamp_ns: info_msg.log_time,
         points,
-        pose,
-        t_odom_radar: info.t_odom_radar.as_ref().map(records::mat4_from_row_major),
+        pose: info.t_odom_radar.as_ref().map(records::mat4_from_row_major),
+        camera_pose,
         calib: info.calib.to_calib(),
         labelled: info.labelled,
         labels,

@@ -117,9 +117,9 @@ fn assert_frame_eq(got: &LogFrame, want: &Frame) {
     assert_eq!(got.labelled, want.labels.is_some());
     assert_eq!(&got.labels, want.labels.as_ref().unwrap_or(&Vec::new()));
     assert_eq!(got.label_boxes.len(), got.labels.len());
-    assert_eq!(got.pose, want.pose);
+    assert_eq!(got.camera_pose, want.pose);
     assert_eq!(got.calib, want.calib);
-    assert_eq!(got.t_odom_radar, want.pose.map(|p| p.odom_camera * want.calib.t_camera_radar));
+    assert_eq!(got.pose, want.pose.map(|p| p.odom_camera * want.calib.t_camera_radar));
     assert_eq!(got.warnings.is_empty(), want.pose.is_some());
     if want.points.iter().all(|p| p.to_array().iter().all(|v| !v.is_nan())) {
         assert_eq!(&got.to_frame(), want);

@@ -102,6 +102,12 @@ impl TrackChannels {
     pub fn write_config<T: Serialize>(&self, w: &mut LogWriter, first_frame: u32, config: &T) -> Result<(), LogError> {
         let v = serde_json::to_value(config)
             .map_err(|e| LogError::Usage { path: w.path().to_path_buf(), reason: format!("tracker config: {e}") })?;
+        if w.messages_written() > 0 {
+            return Err(LogError::Usage {
+                path: w.path().to_path_buf(),
+                reason: "write the tracker config before the first frame's messages".into(),
+            });
+        }
         if !v.is_object() {
             return Err(LogError::Usage { path: w.path().to_path_buf(), reason: "tracker config must be a JSON object".into() });
         }

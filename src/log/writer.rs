@@ -110,6 +110,7 @@ pub struct LogWriter {
     inner: Option<mcap::Writer<BufWriter<AtomicSink>>>,
     topics: BTreeMap<String, (ChannelId, ChannelDef)>,
     last_sequence: Option<u32>,
+    messages: u64,
     buf: Vec<u8>,
 }
 
@@ -129,7 +130,7 @@ impl LogWriter {
             .library(options.library.clone())
             .create(BufWriter::with_capacity(1 << 16, AtomicSink(file)))
             .map_err(|e| LogError::Write { path: path.clone(), reason: e.to_string() })?;
-        Ok(Self { path, inner: Some(inner), topics: BTreeMap::new(), last_sequence: None, buf: Vec::new() })
+        Ok(Self { path, inner: Some(inner), topics: BTreeMap::new(), last_sequence: None, messages: 0, buf: Vec::new() })
     }
 
     /// The final path of the log.
@@ -184,6 +185,11 @@ impl LogWriter {
         self.add_channel(&ChannelDef::json(topic, schema_name, json_schema))
     }
 
+    /// Number of messages written so far.
+    pub fn messages_written(&self) -> u64 {
+        self.messages
+    }
+
     /// The channel registered for `topic`.
     pub fn channel(&self, topic: &str) -> Option<ChannelId> {
         self.topics.get(topic).map(|(id, _)| *id)
@@ -200,6 +206,7 @@ impl LogWriter {
             }
         }
         self.last_sequence = Some(sequence);
+        self.messages += 1;
         let header = MessageHeader { channel_id: channel.0, sequence, log_time, publish_time };
         let res = self.mcap()?.write_to_known_channel(&header, data);
         res.map_err(|e| self.werr(e))

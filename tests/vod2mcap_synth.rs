@@ -1,0 +1,57 @@
+//! End to end on the synthetic dataset: `vod-synth` → `vod2mcap` → `LogReader`, every frame
+//! compared with the source files (points bit-exact, labels, poses, calibration).
+
+use std::process::Command;
+
+use ratrack::dataset::{RadarPoint, RadarVariant, VodRoot};
+use ratrack::log::{frame_time_ns, LogReader};
+
+fn run(exe: &str, args: &[&str]) {
+    let o = Command::new(exe).args(args).env("RATRACK_QUIET", "1").output().unwrap();
+    assert!(o.status.success(), "{exe} {args:?}: {}", String::from_utf8_lossy(&o.stderr));
+}
+
+fn bin_of(points: &[RadarPoint]) -> Vec<u8> {
+    points.iter().flat_map(|p| p.to_array()).flat_map(f32::to_le_bytes).collect()
+}
+
+#[test]
+fn synthetic_dataset_round_trips_through_vod2mcap() {
+    let Some(synth) = option_env!("CARGO_BIN_EXE_vod-synth") else {
+        println!("skipped: the vod-synth binary is not part of this build yet");
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("vod");
+    let out = dir.path().join("logs");
+    run(synth, &["--out", root.to_str().unwrap(), "--seed", "7"]);
+    run(env!("CARGO_BIN_EXE_vod2mcap"), &["--vod", root.to_str().unwrap(), "--frames", "0..99999", "--out-dir", out.to_str().unwrap()]);
+
+    let vod = VodRoot::open(&root).unwrap();
+    let mut n_frames = 0;
+    let mut n_labels = 0;
+    for clip in vod.clips().clips() {
+        let ids = vod.frame_ids_in(clip);
+        if ids.is_empty() {
+            continue;
+        }
+        let path = out.join(format!("{}.mcap", clip.name));
+        let r = LogReader::open(&path).unwrap();
+        assert_eq!(r.metadata().clip, clip.name);
+        assert_eq!(r.metadata().split, Some(clip.split));
+        let (frames, trunc) = r.read_all().unwrap();
+        assert!(trunc.is_none());
+        assert_eq!(frames.iter().map(|f| f.frame_id).collect::<Vec<_>>(), ids);
+        for f in &frames {
+            let src = vod.load_frame(f.frame_id, RadarVariant::Single).unwrap();
+            assert_eq!(f.timestamp_ns, frame_time_ns(f.frame_id));
+            assert_eq!(bin_of(&f.points), std::fs::read(vod.radar_path(f.frame_id, RadarVariant::Single)).unwrap());
+            assert_eq!(f.to_frame(), src, "frame {}", f.frame_id);
+            assert_eq!(f.pose, src.pose.map(|p| p.odom_camera * src.calib.t_camera_radar));
+            assert_eq!(f.label_boxes, src.radar_boxes());
+            n_labels += f.labels.len();
+        }
+        n_frames += frames.len();
+    }
+    assert!(n_frames >= 100 && n_labels > 0, "{n_frames} frames, {n_labels} labels");
+}
