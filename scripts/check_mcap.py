@@ -19,6 +19,7 @@ Exit status 0 when every check passes, 1 otherwise (the failing check is printed
 import argparse
 import json
 import os
+import struct
 import subprocess
 import sys
 import tempfile
@@ -107,6 +108,7 @@ def check_mcap(path, vod):
         counts = {}
         want_counts = {"/vod/frame": 0, "/radar/points": 0, "/tf": 0, "/labels/boxes": 0, "/labels/objects": 0}
         frames = []
+        xyz = []
         info = None
         n_points = 0
         for schema, channel, message, decoded in reader.iter_decoded_messages():
@@ -138,6 +140,9 @@ def check_mcap(path, vod):
                 check(bytes(decoded.data) == src.read_bytes(), f"frame {frame}: points differ from {src}")
                 check(len(decoded.data) // 28 == info["n_points"], f"frame {frame}: n_points")
                 n_points += len(decoded.data) // 28
+                raw = bytes(decoded.data)
+                for i in range(0, len(raw), 28):
+                    xyz.append(struct.unpack_from("<3f", raw, i))
             elif topic == "/tf":
                 pair = (decoded.parent_frame_id, decoded.child_frame_id)
                 check(pair in [("odom", "radar"), ("radar", "camera"), ("camera", "lidar")], f"tf {pair}")
@@ -162,7 +167,7 @@ def check_mcap(path, vod):
         if frames:
             check((frames[0], frames[-1]) == (int(r["first_frame"]), int(r["last_frame"])), "frame range")
     print(f"ok: {path}: {len(frames)} frames, {n_points} points, channels and counts match, points equal the .bin bytes")
-    return r
+    return xyz, counts.get("/tf", 0)
 
 
 def rerun_cli():
@@ -170,7 +175,7 @@ def rerun_cli():
     return str(exe) if exe.exists() else "rerun"
 
 
-def check_rerun(path):
+def check_rerun(path, want_xyz, n_tf):
     import rerun  # noqa: F401  (fails clearly when rerun-sdk is missing)
     from rerun.experimental import RrdReader
 
@@ -184,14 +189,25 @@ def check_rerun(path):
         p = subprocess.run([cli, "rrd", "verify", str(rrd)], env=env, capture_output=True, text=True)
         check(p.returncode == 0, f"rerun rrd verify failed: {p.stderr[-2000:]}")
         store = RrdReader(str(rrd)).store()
-        schema = store.schema()
-        paths = [str(e) for e in schema.entity_paths()]
-        archetypes = [str(a) for a in schema.archetypes()]
-        check(any(p.rstrip("/").endswith("radar/points") for p in paths), f"no radar/points entity in {paths}")
-        check(any(p.rstrip("/").endswith("tf") for p in paths), f"no tf entity in {paths}")
-        check(any("Points3D" in a for a in archetypes), f"no Points3D archetype in {archetypes}")
-        check(any("Transform3D" in a for a in archetypes), f"no Transform3D archetype in {archetypes}")
-    print(f"ok: {path}: rerun import has Points3D and Transform3D ({len(paths)} entities)")
+        cols = {(c.entity_path, c.archetype, c.component) for c in store.schema().component_columns()}
+        check(("/radar/points", "rerun.archetypes.Points3D", "Points3D:positions") in cols,
+              "no Points3D positions on /radar/points")
+        check(("/tf", "rerun.archetypes.Transform3D", "Transform3D:translation") in cols,
+              "no Transform3D on /tf")
+        # The positions are the x, y, z of the log's points (same f32 values), frame by frame.
+        got_xyz, tf_rows = [], 0
+        for chunk in store.stream().to_chunks():
+            entity = str(chunk.entity_path)
+            batch = chunk.to_record_batch()
+            names = batch.schema.names
+            if entity == "/radar/points" and "Points3D:positions" in names:
+                for row in batch.column(names.index("Points3D:positions")).to_pylist():
+                    got_xyz.extend(tuple(p) for p in row or [])
+            if entity == "/tf" and "Transform3D:translation" in names:
+                tf_rows += sum(1 for r in batch.column(names.index("Transform3D:translation")).to_pylist() if r)
+        check(sorted(got_xyz) == sorted(want_xyz), f"Rerun has {len(got_xyz)} points, the log {len(want_xyz)}")
+        check(tf_rows == n_tf, f"Rerun has {tf_rows} transforms, the log {n_tf}")
+    print(f"ok: {path}: rerun import has Points3D and Transform3D ({len(got_xyz)} points, {tf_rows} transforms)")
 
 
 def main():
@@ -201,9 +217,9 @@ def main():
     ap.add_argument("--rerun", action="store_true", help="also check the Rerun import")
     a = ap.parse_args()
     try:
-        check_mcap(a.log, a.vod)
+        xyz, n_tf = check_mcap(a.log, a.vod)
         if a.rerun:
-            check_rerun(a.log)
+            check_rerun(a.log, xyz, n_tf)
     except CheckError as e:
         print(f"FAIL: {a.log}: {e}", file=sys.stderr)
         return 1
