@@ -1,1 +1,0 @@
-//! Synthetic VoD generator (`vod-synth`): placeholder until the generator lands.
