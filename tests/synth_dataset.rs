@@ -54,7 +54,8 @@ fn fit_ego(f: &Frame) -> (Vector3<f64>, f64) {
 fn synthetic_dataset_reads_back_and_is_realistic() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("vod");
-    let cfg = SynthConfig { seed: 7, clips: 2, frames_per_clip: 120 };
+    let seed = std::env::var("RATRACK_SYNTH_SEED").ok().and_then(|s| s.parse().ok()).unwrap_or(7);
+    let cfg = SynthConfig { seed, clips: 2, frames_per_clip: 120 };
     let sum = generate(&out, &cfg, false).unwrap();
     assert_eq!(sum.frames, 240);
     let root = VodRoot::open(&out).unwrap();
@@ -71,6 +72,7 @@ fn synthetic_dataset_reads_back_and_is_realistic() {
     let mut track_class: BTreeMap<i64, (String, [f64; 3])> = BTreeMap::new();
     let (mut n_frames, mut n_points, mut max_res, mut max_dv) = (0, 0, 0.0f64, 0.0f64);
     let (mut near_moving, mut near_moving_found, mut near_car_pts) = (0usize, 0usize, Vec::new());
+    let mut near_moving_doppler = 0usize;
     let (mut moving_flags, mut static_flags, mut tall_boxes, mut riders) = (0, 0, 0, 0);
     let mut moving_vcomp = Vec::new();
     for clip in &clips {
@@ -128,11 +130,24 @@ fn synthetic_dataset_reads_back_and_is_realistic() {
                     // The rider box overlaps its Cyclist box.
                     assert!(boxes.iter().zip(&labels).any(|(cb, cl)| cl.class == "Cyclist" && cb.contains_xyz(&b.center)));
                 }
+                // Nothing stands inside the ego car (radar at the front bumper, body behind it).
+                let ego = |p: &Vector3<f64>| p.x > -4.6 && p.x < 0.5 && p.y.abs() < 1.0;
+                assert!(!ego(&b.center) && !b.corners().iter().any(ego), "frame {id}: {} {tid} inside the ego", l.class);
+                // Vehicles and standing objects never stand inside another object (a rider inside
+                // its Cyclist is meant; moving pedestrians and cyclists may brush past each other).
+                let solid = |l: &ratrack::dataset::ObjectLabel| ["Car", "truck"].contains(&l.class.as_str()) || l.moving == Some(false);
+                for (l2, b2) in labels.iter().zip(&boxes) {
+                    if l2.track_id != l.track_id && l.class != "rider" && l2.class != "rider" && (solid(l) || solid(l2)) {
+                        assert!((b2.center - b.center).xy().norm() > 0.8, "frame {id}: {l:?} and {l2:?} overlap");
+                    }
+                }
                 let n_in = f.points.iter().filter(|p| b.contains(p)).count();
                 let range = b.center.x.hypot(b.center.y);
                 if l.moving == Some(true) && ["Car", "Cyclist", "Pedestrian"].contains(&l.class.as_str()) && range < 25.0 && l.occluded == 0 {
                     near_moving += 1;
                     near_moving_found += usize::from(n_in >= 2);
+                    let fast = f.points.iter().filter(|p| b.contains(p) && p.v_r_compensated.abs() > 0.4).count();
+                    near_moving_doppler += usize::from(fast >= 2);
                     for p in f.points.iter().filter(|p| b.contains(p)) {
                         moving_vcomp.push((p.v_r_compensated as f64).abs());
                     }
@@ -153,7 +168,7 @@ fn synthetic_dataset_reads_back_and_is_realistic() {
     let med = |v: &[usize]| v.get(v.len() / 2).copied().unwrap_or(0);
     eprintln!(
         "{n_frames} frames, {:.0} points/scan, v_r residual {max_res:.2e}, ego fit vs pose {max_dv:.3} m/s, \
-         {near_moving_found}/{near_moving} near moving objects with >= 2 points, near moving cars: median {} points (n={}), \
+         {near_moving_found}/{near_moving} near moving objects with >= 2 points ({near_moving_doppler} with >= 2 at |v_comp| > 0.4), near moving cars: median {} points (n={}), \
          labels: {moving_flags} moving / {static_flags} static, {riders} riders, {tall_boxes} boxes > 40 px, {} tracks, \
          moving |v_comp| median {:.2}",
         n_points as f64 / n_frames as f64,
@@ -167,6 +182,7 @@ fn synthetic_dataset_reads_back_and_is_realistic() {
     assert!(max_dv < 0.5, "ego velocity from Doppler disagrees with the poses: {max_dv}");
     assert!(near_moving > 20 && near_moving_found * 10 >= near_moving * 8, "{near_moving_found}/{near_moving}");
     assert!((5..=40).contains(&med(&near_car_pts)), "{near_car_pts:?}");
+    assert!(near_moving_doppler * 10 >= near_moving * 6, "moving objects must stand out by Doppler: {near_moving_doppler}/{near_moving}");
     assert!(moving_vcomp[moving_vcomp.len() / 2] > 0.5);
     assert!(moving_flags > 100 && static_flags > 100 && riders > 0 && tall_boxes > 100);
     assert!(track_class.values().any(|(c, _)| c == "Pedestrian"));

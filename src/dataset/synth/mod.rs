@@ -25,7 +25,7 @@
 //! The default (4 clips of 150 frames) gives delft_1, delft_2, delft_3 and delft_14.
 //!
 //! The simulation: a road with straights and 20–90° curves; an ego that cruises at 4–11 m/s,
-//! turns with the road and stops (5–9 s) at least once per clip of 100+ frames; oncoming cars
+//! turns with the road and stops (3–6 s) at least once per clip of 100+ frames; oncoming cars
 //! (some waiting a while: moving flag 0), faster cars pulling away ahead, cyclists on bike
 //! lanes both ways (Cyclist box plus an overlapping `rider` box with its own track id),
 //! pedestrians walking on the sidewalks, and pedestrians, cyclists and a car crossing in front
