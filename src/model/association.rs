@@ -1,8 +1,8 @@
 //! Association (`affinity_module`): the 141-d object vectors and the affinity MLP on
 //! `(curr − prev)`. Sinkhorn with the fixed 0.9 dustbin, the mutual argmax and the 0.01 gate
 //! are [`crate::tracker::sinkhorn`]'s, and the id and confidence rules
-//! [`crate::tracker::RatrackManager`]'s (the same algorithms; their f64 Sinkhorn is within
-//! 1e-6 of the golden f32 one).
+//! [`crate::tracker::RatrackManager`]'s (the same algorithms; their f64 Sinkhorn, which runs the
+//! iterations in the multiplicative form for bounded scores, is within 1e-6 of the golden f32 one).
 
 use super::cluster::DESC;
 use super::dense::{chain, Act, Dense, Mat};
@@ -87,71 +87,5 @@ impl Affinity {
         }
         let logit = self.last.forward(&chain(&self.layers[1..], &h)?)?;
         Ok(logit.data.into_iter().map(super::classifier::sigmoid).collect())
-    }
-}
-
-/// [`crate::tracker::sinkhorn::log_optimal_transport`]'s iteration in the exponential domain:
-/// `log Σ_j exp(z_ij + v_j) = log Σ_j K_ij e^{v_j}` with `K = exp(Z)` computed once, so an
-/// iteration costs two matrix-vector products and `m + n + 2` exp/ln instead of
-/// `2 (m+1)(n+1)` exps. Same result to ~1e-12 (tested against the tracker's) for bounded
-/// scores; RaTrack's scores are sigmoid outputs in (0, 1) and the dustbin is 0.9. For scores
-/// outside [−30, 30] it defers to the log-domain version.
-pub fn log_optimal_transport_exp(scores: &nalgebra::DMatrix<f64>, alpha: f64, iters: usize) -> nalgebra::DMatrix<f64> {
-    let (m, n) = scores.shape();
-    if m + n == 0 || scores.iter().chain(std::iter::once(&alpha)).any(|s| s.is_nan() || s.abs() > 30.0) {
-        return crate::tracker::sinkhorn::log_optimal_transport(scores, alpha, iters);
-    }
-    let (r, c) = (m + 1, n + 1);
-    let zat = |i: usize, j: usize| if i < m && j < n { scores[(i, j)] } else { alpha };
-    // Row-major K = exp(Z).
-    let k: Vec<f64> = (0..r).flat_map(|i| (0..c).map(move |j| (i, j))).map(|(i, j)| zat(i, j).exp()).collect();
-    let norm = -((m + n) as f64).ln();
-    let mut log_mu = vec![norm; r];
-    log_mu[m] = (n as f64).ln() + norm;
-    let mut log_nu = vec![norm; c];
-    log_nu[n] = (m as f64).ln() + norm;
-    let mut u = vec![0f64; r];
-    let mut v = vec![0f64; c];
-    let mut ev = vec![1f64; c];
-    let mut eu = vec![1f64; r];
-    let mut colsum = vec![0f64; c];
-    for _ in 0..iters {
-        for (e, x) in ev.iter_mut().zip(&v) {
-            *e = x.exp();
-        }
-        for i in 0..r {
-            let row = &k[i * c..(i + 1) * c];
-            let s: f64 = row.iter().zip(&ev).map(|(a, b)| a * b).sum();
-            u[i] = log_mu[i] - s.ln();
-            eu[i] = u[i].exp();
-        }
-        colsum.iter_mut().for_each(|x| *x = 0.0);
-        for i in 0..r {
-            let row = &k[i * c..(i + 1) * c];
-            for (cs, a) in colsum.iter_mut().zip(row) {
-                *cs += a * eu[i];
-            }
-        }
-        for j in 0..c {
-            v[j] = log_nu[j] - colsum[j].ln();
-        }
-    }
-    nalgebra::DMatrix::from_fn(r, c, |i, j| zat(i, j) + u[i] + v[j] - norm)
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use rand::{Rng, SeedableRng};
-
-    #[test]
-    fn exp_domain_sinkhorn_equals_the_tracker_log_domain_one() {
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
-        for (m, n) in [(1, 1), (4, 8), (8, 9), (9, 5), (30, 25), (1, 12)] {
-            let s = nalgebra::DMatrix::from_fn(m, n, |_, _| rng.gen_range(0.0..1.0));
-            let a = crate::tracker::sinkhorn::log_optimal_transport(&s, 0.9, 500);
-            let b = log_optimal_transport_exp(&s, 0.9, 500);
-            assert!((a - b).abs().max() < 1e-10, "{m}x{n}");
-        }
     }
 }

@@ -23,7 +23,6 @@
 //! * the selections (FPS, ball query, three-NN) computed once per cloud for both PointNet++
 //!   heads; with [`NetOptions::reuse_backbone`] also carried from a frame's pc1 to the next
 //!   frame's pc2;
-//! * Sinkhorn's iteration in the exponential domain (scores are bounded).
 //!
 //! # Options beyond the original (all off by default)
 //! [`NetOptions::reuse_backbone`] (identical numbers), [`NetOptions::dbscan_slice`]

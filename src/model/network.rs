@@ -19,7 +19,7 @@ use super::ops::Xyz;
 use super::params::{load_params, Params};
 use super::pointnet::{with_global_max, PnHead};
 use crate::tracker::features::ClusterFeatures;
-use crate::tracker::sinkhorn::mutual_best;
+use crate::tracker::sinkhorn::{log_optimal_transport, mutual_best};
 use crate::tracker::config::ManagementConfig;
 use crate::tracker::{CoastingManager, Dbscan, Detection, RatrackManager, TrackManager, TrackReport};
 
@@ -317,7 +317,7 @@ impl RatrackNet {
         let aff64 = DMatrix::from_fn(m, n, |i, j| aff[i * n + j] as f64);
         let mut assoc = None;
         let matches: Vec<Option<usize>> = if m > 0 && n > 0 {
-            let plan = super::association::log_optimal_transport_exp(&aff64, SINKHORN_ALPHA as f64, SINKHORN_ITERS);
+            let plan = log_optimal_transport(&aff64, SINKHORN_ALPHA as f64, SINKHORN_ITERS);
             let ind = mutual_best(&plan, m, n);
             let gated = ind
                 .iter()
