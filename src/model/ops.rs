@@ -48,36 +48,49 @@ pub fn farthest_point_sample(xyz: &[Xyz], npoint: usize) -> Vec<usize> {
     let mut best_i = vec![0usize; threads];
     let mut old = 0usize;
     out.push(old);
+    let mask = threads - 1;
     for _ in 1..npoint {
         let p = xyz[old];
-        for t in 0..threads {
-            let mut best = -1f32;
-            let mut besti = 0usize;
-            let mut k = t;
-            while k < n {
-                let d = dist2(&xyz[k], &p);
-                let d2 = d.min(temp[k]);
-                temp[k] = d2;
-                if d2 > best {
-                    best = d2;
-                    besti = k;
-                }
-                k += threads;
+        // One pass in index order: update temp, find the max and whether it is tied.
+        let (mut best, mut besti, mut tied) = (-1f32, 0usize, false);
+        for (k, (q, tk)) in xyz.iter().zip(temp.iter_mut()).enumerate() {
+            let d2 = dist2(q, &p).min(*tk);
+            *tk = d2;
+            if d2 > best {
+                best = d2;
+                besti = k;
+                tied = false;
+            } else if d2 == best {
+                tied = true;
             }
-            best_v[t] = best;
-            best_i[t] = besti;
         }
-        // The kernel's shared-memory tree reduction: slot i merges slot i + s, keeping i on ties.
-        let mut s = threads / 2;
-        while s >= 1 {
-            for i in 0..s {
-                let (v1, v2) = (best_v[i], best_v[i + s]);
-                if v2 > v1 {
-                    best_v[i] = v2;
-                    best_i[i] = best_i[i + s];
+        if tied {
+            // Several indices share the max: emulate the kernel's choice. Thread t scans
+            // k = t, t+T, … in increasing k (strict `>`: its first index wins), then the
+            // shared-memory tree reduction merges slot i + s into slot i, keeping i on ties.
+            best_v.iter_mut().for_each(|v| *v = -1.0);
+            best_i.iter_mut().for_each(|i| *i = 0);
+            for (k, &d2) in temp.iter().enumerate() {
+                let t = k & mask;
+                if d2 > best_v[t] {
+                    best_v[t] = d2;
+                    best_i[t] = k;
                 }
             }
-            s /= 2;
+            let mut s = threads / 2;
+            while s >= 1 {
+                for i in 0..s {
+                    let (v1, v2) = (best_v[i], best_v[i + s]);
+                    if v2 > v1 {
+                        best_v[i] = v2;
+                        best_i[i] = best_i[i + s];
+                    }
+                }
+                s /= 2;
+            }
+        } else {
+            best_v[0] = best;
+            best_i[0] = besti;
         }
         old = best_i[0];
         out.push(old);
