@@ -62,6 +62,60 @@ fn fps_matches_the_definition_on_random_clouds() {
     assert!(farthest_point_sample(&[], 16).is_empty());
 }
 
+/// A literal emulation of `furthest_point_sampling_kernel`: T threads (largest power of two
+/// ≤ n, ≤ 1024), thread t scanning k = t, t+T, … with strict `>`, then the shared-memory tree
+/// reduction `slot i ← max(slot i, slot i+s)` keeping slot i on ties.
+fn fps_kernel_literal(xyz: &[Xyz], npoint: usize) -> Vec<usize> {
+    let n = xyz.len();
+    let mut t = 1;
+    while t * 2 <= n && t * 2 <= 1024 {
+        t *= 2;
+    }
+    let mut temp = vec![1e10f32; n];
+    let mut out = vec![0usize; npoint];
+    let mut old = 0;
+    for slot in out.iter_mut().skip(1) {
+        let mut bv = vec![-1f32; t];
+        let mut bi = vec![0usize; t];
+        for th in 0..t {
+            let mut k = th;
+            while k < n {
+                let d2 = dist2(&xyz[k], &xyz[old]).min(temp[k]);
+                temp[k] = d2;
+                if d2 > bv[th] {
+                    bv[th] = d2;
+                    bi[th] = k;
+                }
+                k += t;
+            }
+        }
+        let mut s = t / 2;
+        while s >= 1 {
+            for i in 0..s {
+                if bv[i + s] > bv[i] {
+                    bv[i] = bv[i + s];
+                    bi[i] = bi[i + s];
+                }
+            }
+            s /= 2;
+        }
+        old = bi[0];
+        *slot = old;
+    }
+    out
+}
+
+#[test]
+fn fps_matches_a_literal_kernel_emulation_on_tie_heavy_grids() {
+    let mut rng = ChaCha8Rng::seed_from_u64(7);
+    for trial in 0..40 {
+        let n = rng.gen_range(1..120);
+        let xyz = cloud(&mut rng, n, 0.0, true); // integer grid in [-3, 3]³: many equal distances
+        let npoint = [16usize, 64, 150][trial % 3];
+        assert_eq!(farthest_point_sample(&xyz, npoint), fps_kernel_literal(&xyz, npoint), "trial {trial}, n={n}");
+    }
+}
+
 #[test]
 fn fps_breaks_ties_like_the_kernel() {
     // N = 6 runs on 4 threads: thread 0 scans {0, 4}, thread 1 {1, 5}. Points 1 and 4 are
