@@ -5,7 +5,8 @@
 //! classifier was fitted to call ~40% of synthetic points moving). Frames: a synthetic drive,
 //! 220 static points of a persistent world plus 4 moving objects of 20 points.
 //!
-//! Configurations, all measured in the same run on the same frames:
+//! Configurations, all measured in the same run on the same frames, interleaved frame by frame
+//! (so that they share the machine load):
 //! * `parity`: every option off (the original's computation, golden-exact);
 //! * `reuse`: pc2's backbone taken from the previous step (identical numbers);
 //! * each again with matmuls forced single-threaded (`RAYON_NUM_THREADS=1` for candle's gemm).
@@ -87,51 +88,72 @@ struct Result {
     moving: f64,
 }
 
-fn run(net: &RatrackNet, frames: &[RadarCloud], name: &str) -> Result {
-    let mut state = NetState::new(&net.options);
-    let warm = 3;
-    let mut stages = StageTimes::default();
-    let (mut objects, mut moving) = (0usize, 0usize);
-    let mut per_frame = Vec::new();
-    let mut t0 = Instant::now();
-    let mut cpu0 = thread_cpu_ns();
+/// One configuration's accumulators.
+struct Run<'a> {
+    name: String,
+    net: &'a RatrackNet,
+    one_thread: bool,
+    state: NetState,
+    stages: StageTimes,
+    wall: Vec<f64>,
+    cpu_ns: Option<u64>,
+    objects: usize,
+    moving: usize,
+}
+
+/// All configurations step through the same frames in lockstep (frame k of every
+/// configuration, then frame k+1), so that they see the same machine load: on a shared
+/// machine, running them one after the other makes their ratios meaningless.
+fn run_interleaved(runs: &mut [Run], frames: &[RadarCloud], warm: usize) -> Vec<Result> {
     for k in 1..frames.len() {
-        if k == warm + 1 {
-            t0 = Instant::now();
-            cpu0 = thread_cpu_ns();
-            stages = StageTimes::default();
-        }
-        let tf = Instant::now();
-        let out = match net.step(&mut state, &frames[k], &frames[k - 1], None) {
-            Ok(o) => o,
-            Err(e) => panic!("step {k}: {e}"),
-        };
-        stages.add(&out.timings);
-        if k > warm {
-            per_frame.push(tf.elapsed().as_secs_f64());
-            objects += out.clusters.len();
-            moving += out.moving_idx.len();
+        for r in runs.iter_mut() {
+            // candle reads this per matmul to pick its gemm parallelism.
+            if r.one_thread {
+                std::env::set_var("RAYON_NUM_THREADS", "1");
+            } else {
+                std::env::remove_var("RAYON_NUM_THREADS");
+            }
+            let c0 = thread_cpu_ns();
+            let t = Instant::now();
+            let out = match r.net.step(&mut r.state, &frames[k], &frames[k - 1], None) {
+                Ok(o) => o,
+                Err(e) => panic!("{} step {k}: {e}", r.name),
+            };
+            let wall = t.elapsed().as_secs_f64();
+            let c1 = thread_cpu_ns();
+            if k > warm {
+                r.wall.push(wall);
+                r.stages.add(&out.timings);
+                r.objects += out.clusters.len();
+                r.moving += out.moving_idx.len();
+                r.cpu_ns = match (r.cpu_ns, c0, c1) {
+                    (Some(acc), Some(a), Some(b)) => Some(acc + (b - a)),
+                    _ => None,
+                };
+            }
         }
     }
-    let n = frames.len() - 1 - warm;
-    let secs = t0.elapsed().as_secs_f64();
-    let cpu_ms = match (cpu0, thread_cpu_ns()) {
-        (Some(a), Some(b)) => Some((b - a) as f64 / 1e6 / n as f64),
-        _ => None,
-    };
-    per_frame.sort_by(f64::total_cmp);
-    Result {
-        cpu_ms,
-        median_ms: per_frame[per_frame.len() / 2] * 1e3,
-        min_ms: per_frame[0] * 1e3,
-        name: name.to_string(),
-        fps: n as f64 / secs,
-        ms: secs * 1e3 / n as f64,
-        stages,
-        frames: n,
-        objects: objects as f64 / n as f64,
-        moving: moving as f64 / n as f64,
-    }
+    std::env::remove_var("RAYON_NUM_THREADS");
+    runs.iter_mut()
+        .map(|r| {
+            let n = r.wall.len();
+            let total: f64 = r.wall.iter().sum();
+            let mut w = r.wall.clone();
+            w.sort_by(f64::total_cmp);
+            Result {
+                name: r.name.clone(),
+                fps: n as f64 / total,
+                ms: total * 1e3 / n as f64,
+                stages: r.stages,
+                frames: n,
+                cpu_ms: r.cpu_ns.map(|c| c as f64 / 1e6 / n as f64),
+                median_ms: w[n / 2] * 1e3,
+                min_ms: w[0] * 1e3,
+                objects: r.objects as f64 / n as f64,
+                moving: r.moving as f64 / n as f64,
+            }
+        })
+        .collect()
 }
 
 fn main() {
@@ -155,20 +177,29 @@ fn main() {
     };
     probe("");
     let mut results = Vec::new();
-    for (tag, one_thread) in [("", false), (" [gemm 1 thread]", true)] {
-        if one_thread {
-            // candle reads this per matmul to pick its gemm parallelism.
-            std::env::set_var("RAYON_NUM_THREADS", "1");
-            probe(" [1 thread]");
-        }
-        for (name, reuse) in [("parity", false), ("reuse", true)] {
-            let net = match RatrackNet::from_weights(&weights, NetOptions { reuse_backbone: reuse, ..NetOptions::default() }) {
-                Ok(n) => n,
-                Err(e) => panic!("{}: {e}", weights.display()),
-            };
-            results.push(run(&net, &frames, &format!("{name}{tag}")));
-        }
-    }
+    std::env::set_var("RAYON_NUM_THREADS", "1");
+    probe(" [1 thread]");
+    std::env::remove_var("RAYON_NUM_THREADS");
+    let load = |reuse: bool| match RatrackNet::from_weights(&weights, NetOptions { reuse_backbone: reuse, ..NetOptions::default() }) {
+        Ok(n) => n,
+        Err(e) => panic!("{}: {e}", weights.display()),
+    };
+    let (parity, reuse) = (load(false), load(true));
+    let mut runs: Vec<Run> = [("parity", &parity, false), ("reuse", &reuse, false), ("parity [gemm 1 thread]", &parity, true), ("reuse [gemm 1 thread]", &reuse, true)]
+        .into_iter()
+        .map(|(name, net, one_thread)| Run {
+            name: name.to_string(),
+            net,
+            one_thread,
+            state: NetState::new(&net.options),
+            stages: StageTimes::default(),
+            wall: Vec::new(),
+            cpu_ns: Some(0),
+            objects: 0,
+            moving: 0,
+        })
+        .collect();
+    results.extend(run_interleaved(&mut runs, &frames, 3));
     let base = results[0].median_ms;
     println!(
         "\n{:<28} {:>9} {:>10} {:>10} {:>8} {:>11} {:>10}",
