@@ -344,4 +344,28 @@ mod tests {
         assert_eq!(g.ego_motion(None, Some((&p1, &c)), 1), EgoMotion::Missing(EgoMissing::PreviousPose));
         assert_eq!(g.ego_motion(Some((&p1, &c)), None, 1), EgoMotion::Missing(EgoMissing::CurrentPose));
     }
+
+    proptest::proptest! {
+        #[test]
+        fn label_box_round_trip_and_containment(
+            x in 2.0f64..60.0, y in -30.0f64..30.0, heading in -3.2f64..3.2,
+            l in 0.4f64..9.0, w in 0.4f64..3.0, h in 0.5f64..4.0,
+            u in -0.49f64..0.49, v in -0.49f64..0.49, t in -0.49f64..0.49,
+        ) {
+            let c = calib();
+            let b = RadarBox { center: Vector3::new(x, y, h / 2.0 - 0.48), lwh: [l, w, h], heading };
+            // Box → label → box.
+            let bottom = b.center - Vector3::new(0.0, 0.0, h / 2.0);
+            let loc = transform_point(&c.t_camera_radar, &bottom);
+            let back = label([loc.x, loc.y, loc.z], [h, w, l], b.rot_y()).radar_box(&c);
+            proptest::prop_assert!((back.center - b.center).norm() < 1e-6);
+            proptest::prop_assert!(wrap_angle(back.heading - b.heading).abs() < 1e-9);
+            // Points strictly inside in box coordinates are inside; just outside are not.
+            let inside = b.to_radar(&Vector3::new(u * l, v * w, t * h));
+            proptest::prop_assert!(b.contains_xyz(&inside));
+            let outside = b.to_radar(&Vector3::new(0.5 * l + 0.01, v * w, t * h));
+            proptest::prop_assert!(!b.contains_xyz(&outside));
+            proptest::prop_assert!((b.to_local(&inside) - Vector3::new(u * l, v * w, t * h)).norm() < 1e-9);
+        }
+    }
 }

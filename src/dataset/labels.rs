@@ -310,4 +310,23 @@ Cyclist 3 0 2.944197 1160.9930 757.6847 1364.4875 947.7732 1.8 0.7 1.9 3.0 3.162
             assert!(!o.to_label_2_line().contains("  "));
         }
     }
+
+    proptest::proptest! {
+        #[test]
+        fn any_label_round_trips(
+            class in "[A-Za-z_]{1,15}", moving: bool, tid in 0i64..1_000_000, occ in 0i32..3,
+            f in proptest::array::uniform12(-2000.0f64..2000.0),
+        ) {
+            let o = ObjectLabel {
+                class, moving: Some(moving), track_id: Some(tid), occluded: occ, alpha: f[0],
+                bbox: [f[1], f[2], f[3], f[4]], hwl: [f[5], f[6], f[7]], location: [f[8], f[9], f[10]],
+                rot_y: f[11], score: Some(1.0),
+            };
+            let p = Path::new("x");
+            let m = parse_label_line(p, 1, &o.to_label_2_line()).unwrap();
+            let t = parse_label_line(p, 1, &o.to_tracking_line()).unwrap();
+            let back = pair_labels(Some((p, &[m])), Some((p, &[t])), None, &mut Vec::new()).unwrap().unwrap();
+            proptest::prop_assert_eq!(&back[0], &o);
+        }
+    }
 }

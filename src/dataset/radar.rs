@@ -90,4 +90,22 @@ mod tests {
         let err = parse_radar_bin(Path::new("r/00007.bin"), &encode_radar_bin(&pts)).unwrap_err();
         assert!(matches!(err, DatasetError::NonFinite { index: 1, field: "v_r", .. }), "{err}");
     }
+
+    proptest::proptest! {
+        #[test]
+        fn bin_round_trip(v in proptest::collection::vec(proptest::array::uniform7(-1.0e6f32..1.0e6), 0..50)) {
+            let pts: Vec<RadarPoint> = v.into_iter().map(RadarPoint::from_array).collect();
+            let back = parse_radar_bin(Path::new("p.bin"), &encode_radar_bin(&pts)).unwrap();
+            proptest::prop_assert_eq!(back, pts);
+        }
+
+        #[test]
+        fn any_cut_is_rejected_or_exact(n in 1usize..5, cut in 1usize..27) {
+            let pts = vec![pt(0.0); n];
+            let bytes = encode_radar_bin(&pts);
+            let r = parse_radar_bin(Path::new("p.bin"), &bytes[..bytes.len() - cut]);
+            let is_size_error = matches!(r, Err(DatasetError::BinSize { .. }));
+            proptest::prop_assert!(is_size_error);
+        }
+    }
 }
