@@ -8,7 +8,7 @@ use std::process::Command;
 
 use nalgebra::{Matrix3, Vector3};
 use ratrack::dataset::synth::{generate, SynthConfig};
-use ratrack::dataset::{EgoGate, EgoMotion, Frame, RadarVariant, Split, VodRoot};
+use ratrack::dataset::{EgoGate, EgoMotion, EgoRejection, Frame, RadarVariant, Split, VodRoot, WarningKind};
 
 fn files(dir: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
     let mut out = BTreeMap::new();
@@ -55,7 +55,7 @@ fn synthetic_dataset_reads_back_and_is_realistic() {
     let tmp = tempfile::tempdir().unwrap();
     let out = tmp.path().join("vod");
     let seed = std::env::var("RATRACK_SYNTH_SEED").ok().and_then(|s| s.parse().ok()).unwrap_or(7);
-    let cfg = SynthConfig { seed, clips: 2, frames_per_clip: 120 };
+    let cfg = SynthConfig { seed, clips: 2, frames_per_clip: 120, ..Default::default() };
     let sum = generate(&out, &cfg, false).unwrap();
     assert_eq!(sum.frames, 240);
     let root = VodRoot::open(&out).unwrap();
@@ -193,7 +193,7 @@ fn synthetic_dataset_reads_back_and_is_realistic() {
 #[test]
 fn same_seed_same_bytes() {
     let tmp = tempfile::tempdir().unwrap();
-    let cfg = SynthConfig { seed: 3, clips: 2, frames_per_clip: 30 };
+    let cfg = SynthConfig { seed: 3, clips: 2, frames_per_clip: 30, ..Default::default() };
     generate(&tmp.path().join("a"), &cfg, false).unwrap();
     generate(&tmp.path().join("b"), &cfg, false).unwrap();
     generate(&tmp.path().join("c"), &SynthConfig { seed: 4, ..cfg }, false).unwrap();
@@ -252,4 +252,51 @@ fn binary_errors_and_atomic_output() {
         .filter(|n| n.starts_with('.'))
         .collect();
     assert!(leftovers.is_empty(), "{leftovers:?}");
+}
+
+#[test]
+fn accumulated_trees_and_quirks() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("vod");
+    // 17 clips × 4 frames reach delft_19 (06759) in the selection order.
+    let cfg = SynthConfig { seed: 1, clips: 17, frames_per_clip: 4, accumulated: true, quirks: true };
+    generate(&out, &cfg, false).unwrap();
+    let root = VodRoot::open(&out).unwrap();
+    assert!(root.has_variant(RadarVariant::Accumulated3) && root.has_variant(RadarVariant::Accumulated5));
+    assert!(root.clips().by_name("delft_19").is_some());
+
+    // Accumulated scans: the current scan first (time 0), then older scans moved into the
+    // current frame by the ego motion (checked against the continuous map poses).
+    // (Frame 544's pose is broken by the quirk; 545 and 547 have poses.)
+    let single: Vec<Frame> = (544..=547).map(|i| root.load_frame(i, RadarVariant::Single).unwrap()).collect();
+    let acc5 = root.load_frame(547, RadarVariant::Accumulated5).unwrap();
+    let acc3 = root.load_frame(547, RadarVariant::Accumulated3).unwrap();
+    assert_eq!(acc5.points.len(), single.iter().map(|f| f.points.len()).sum::<usize>(), "only 4 scans exist at frame 3 of the clip");
+    assert_eq!(acc3.points.len(), single[1..].iter().map(|f| f.points.len()).sum::<usize>());
+    assert_eq!(acc3.points.iter().filter(|p| p.time == -2.0).count(), single[1].points.len());
+    assert_eq!(&acc5.points[..single[3].points.len()], &single[3].points[..]);
+    let t_map_radar = |f: &Frame| f.pose.unwrap().map_camera * f.calib.t_camera_radar;
+    let m = ratrack::dataset::inverse(&t_map_radar(&single[3])) * t_map_radar(&single[1]);
+    let old: Vec<_> = acc5.points.iter().filter(|p| p.time == -2.0).collect();
+    assert_eq!(old.len(), single[1].points.len());
+    for (p, q) in old.iter().zip(&single[1].points) {
+        let moved = ratrack::dataset::geometry::transform_point(&m, &Vector3::new(q.x as f64, q.y as f64, q.z as f64));
+        assert!((moved - Vector3::new(p.x as f64, p.y as f64, p.z as f64)).norm() < 1e-3);
+        assert_eq!((p.v_r, p.v_r_compensated, p.rcs), (q.v_r, q.v_r_compensated, q.rcs));
+    }
+
+    // Quirks: the broken poses give warnings and pose None; the wrong yaw is rejected by the gate.
+    for (frame, kind) in [(544, WarningKind::BrokenPose), (1312, WarningKind::BrokenPose)] {
+        let mut w = Vec::new();
+        let f = root.load_frame_with_warnings(frame, RadarVariant::Single, &mut w).unwrap();
+        assert!(f.pose.is_none());
+        assert_eq!(w.len(), 1, "{w:?}");
+        assert_eq!(w[0].kind, kind);
+        assert!(w[0].path.ends_with(format!("lidar/training/pose/{frame:05}.json")));
+    }
+    let a = root.load_frame(6759, RadarVariant::Single).unwrap();
+    let b = root.load_frame(6760, RadarVariant::Single).unwrap();
+    assert!(matches!(EgoGate::default().between_frames(Some(&a), &b), EgoMotion::Rejected { why: EgoRejection::Yaw, .. }));
+    let c = root.load_frame(6761, RadarVariant::Single).unwrap();
+    assert!(EgoGate::default().between_frames(Some(&b), &c).valid().is_some());
 }

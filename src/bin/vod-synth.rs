@@ -26,6 +26,13 @@ struct Args {
     /// gives the full 8,682-frame layout).
     #[arg(long, default_value_t = 150)]
     frames_per_clip: usize,
+    /// Also write radar_3frames/ and radar_5frames/ (accumulated scans).
+    #[arg(long)]
+    accumulated: bool,
+    /// Reproduce VoD's known broken pose files (00544 incomplete, 01312 empty, 06759 wrong yaw)
+    /// where those frames are generated.
+    #[arg(long)]
+    quirks: bool,
     /// Replace OUT if it holds a dataset written by vod-synth.
     #[arg(long)]
     force: bool,
@@ -33,7 +40,13 @@ struct Args {
 
 fn main() -> ExitCode {
     let a = Args::parse();
-    let cfg = SynthConfig { seed: a.seed, clips: a.clips, frames_per_clip: a.frames_per_clip };
+    let cfg = SynthConfig {
+        seed: a.seed,
+        clips: a.clips,
+        frames_per_clip: a.frames_per_clip,
+        accumulated: a.accumulated,
+        quirks: a.quirks,
+    };
     match generate(&a.out, &cfg, a.force) {
         Ok(s) => {
             let names: Vec<&str> = s.clips.iter().map(|c| c.name.as_str()).collect();

@@ -16,7 +16,13 @@
 //! OUT/lidar/training/label_2_tracking/...   field 2 = track id       as in VoD: test withheld)
 //! OUT/lidar/training/pose/NNNNN.json        odom / map / UTM camera poses, planar
 //! OUT/lidar/ImageSets/{train,val,test}.txt
+//! OUT/radar_3frames/, OUT/radar_5frames/    with `accumulated`: the last 3 / 5 scans moved into
+//!                                           the current radar frame, time = 0, −1, …
 //! ```
+//!
+//! With `quirks`, VoD's known broken pose files are reproduced where those frames are
+//! generated (`00544.json` incomplete, `01312.json` empty, `06759.json` wrong yaw), to test the
+//! missing/broken-pose policy end to end; the devkit check is meant for data without quirks.
 //!
 //! Clips keep their real names and first frame ids, with `frames_per_clip` frames each
 //! (capped at the real clip length), so the embedded real clip table also groups them.
@@ -75,11 +81,17 @@ pub struct SynthConfig {
     pub clips: usize,
     /// Frames per clip, capped at each clip's real length.
     pub frames_per_clip: usize,
+    /// Also write the accumulated trees `radar_3frames/` and `radar_5frames/`.
+    pub accumulated: bool,
+    /// Reproduce VoD's known broken pose files where those frames are generated: `00544.json`
+    /// incomplete, `01312.json` empty, `06759.json` with a wrong yaw (the devkit fails on these
+    /// frames, as on the real data; ratrack warns and goes on).
+    pub quirks: bool,
 }
 
 impl Default for SynthConfig {
     fn default() -> Self {
-        Self { seed: 0, clips: 4, frames_per_clip: 150 }
+        Self { seed: 0, clips: 4, frames_per_clip: 150, accumulated: false, quirks: false }
     }
 }
 
@@ -174,6 +186,26 @@ pub struct SynthFrame {
     /// `None` for test clips (labels withheld, as in VoD).
     pub labels: Option<Vec<ObjectLabel>>,
     pub pose: Pose,
+    /// The radar ego poses (world x, y, yaw) used to accumulate scans.
+    pub ego_xy_yaw: [f64; 3],
+}
+
+/// Accumulate the last `n` scans into the frame of scan `t` (VoD `radar_3frames` /
+/// `radar_5frames`): older scans are moved by the ego motion, `time` is −k for the scan k
+/// frames back; velocities and RCS are kept. Fewer scans exist at the start of a clip.
+pub fn accumulate(frames: &[SynthFrame], t: usize, n: usize) -> Vec<RadarPoint> {
+    let pose = |f: &SynthFrame| planar(f.ego_xy_yaw[0], f.ego_xy_yaw[1], 0.0, f.ego_xy_yaw[2]);
+    let to_current = inverse(&pose(&frames[t]));
+    let mut out = Vec::new();
+    for k in 0..n.min(t + 1) {
+        let old = &frames[t - k];
+        let m = to_current * pose(old);
+        for p in &old.points {
+            let q = super::geometry::transform_point(&m, &nalgebra::Vector3::new(f64::from(p.x), f64::from(p.y), f64::from(p.z)));
+            out.push(RadarPoint { x: q.x as f32, y: q.y as f32, z: q.z as f32, time: -(k as f32), ..*p });
+        }
+    }
+    out
 }
 
 /// Generate one clip in memory. `table_index` is the clip's index in the real table.
@@ -191,6 +223,7 @@ pub fn synth_clip(seed: u64, table_index: usize, clip: &Clip) -> Vec<SynthFrame>
             points: radar_scan(&mut rng, &rig, &world, f),
             labels: labelled.then(|| frame_labels(&rig, &world, f)),
             pose: poses[f],
+            ego_xy_yaw: [world.ego[f].x, world.ego[f].y, world.ego[f].yaw],
         })
         .collect()
 }
@@ -236,6 +269,10 @@ fn labels_text(labels: &[ObjectLabel], tracking: bool) -> String {
 }
 
 struct Dirs {
+    radar3_velo: PathBuf,
+    radar3_calib: PathBuf,
+    radar5_velo: PathBuf,
+    radar5_calib: PathBuf,
     radar_velo: PathBuf,
     radar_calib: PathBuf,
     lidar_calib: PathBuf,
@@ -250,18 +287,45 @@ fn write(path: PathBuf, bytes: &[u8]) -> Result<u64, SynthError> {
     Ok(bytes.len() as u64)
 }
 
-fn write_clip(dirs: &Dirs, seed: u64, table_index: usize, clip: &Clip, bar: &indicatif::ProgressBar) -> Result<SynthSummary, SynthError> {
+/// The pose file text, broken on purpose for VoD's known broken frames when `quirks` is set.
+fn pose_text(pose: &Pose, id: u32, quirks: bool) -> String {
+    let text = pose.to_jsonl();
+    match (quirks, id) {
+        // Incomplete: the first line and part of the second.
+        (true, 544) => text[..text.find('\n').map_or(0, |i| i + 40).min(text.len())].to_string(),
+        (true, 1312) => String::new(),
+        (true, 6759) => {
+            // Yawed 25° about the camera's own position.
+            let wrong = |m: nalgebra::Matrix4<f64>| {
+                let (x, y) = (m[(0, 3)], m[(1, 3)]);
+                rigid_row(planar(x, y, 0.0, 25f64.to_radians()) * planar(-x, -y, 0.0, 0.0) * m)
+            };
+            Pose { odom_camera: wrong(pose.odom_camera), map_camera: wrong(pose.map_camera), utm_camera: wrong(pose.utm_camera) }
+                .to_jsonl()
+        }
+        _ => text,
+    }
+}
+
+fn write_clip(dirs: &Dirs, cfg: &SynthConfig, table_index: usize, clip: &Clip, bar: &indicatif::ProgressBar) -> Result<SynthSummary, SynthError> {
     let radar_calib = VOD_RADAR_CALIB.as_bytes();
     let lidar_calib = vod_lidar_calib_text();
     let mut sum = SynthSummary { clips: vec![clip.clone()], ..Default::default() };
     let mut tracks = std::collections::BTreeSet::new();
-    for f in synth_clip(seed, table_index, clip) {
+    let frames = synth_clip(cfg.seed, table_index, clip);
+    for (t, f) in frames.iter().enumerate() {
         let n = format!("{:05}", f.id);
+        if cfg.accumulated {
+            for (k, velo, calib) in [(3, &dirs.radar3_velo, &dirs.radar3_calib), (5, &dirs.radar5_velo, &dirs.radar5_calib)] {
+                sum.bytes += write(velo.join(format!("{n}.bin")), &encode_radar_bin(&accumulate(&frames, t, k)))?;
+                sum.bytes += write(calib.join(format!("{n}.txt")), radar_calib)?;
+            }
+        }
         sum.bytes += write(dirs.radar_velo.join(format!("{n}.bin")), &encode_radar_bin(&f.points))?;
         sum.bytes += write(dirs.radar_calib.join(format!("{n}.txt")), radar_calib)?;
         sum.bytes += write(dirs.lidar_calib.join(format!("{n}.txt")), lidar_calib.as_bytes())?;
         sum.bytes += write(dirs.lidar_velo.join(format!("{n}.bin")), &[])?;
-        sum.bytes += write(dirs.pose.join(format!("{n}.json")), f.pose.to_jsonl().as_bytes())?;
+        sum.bytes += write(dirs.pose.join(format!("{n}.json")), pose_text(&f.pose, f.id, cfg.quirks).as_bytes())?;
         if let Some(labels) = &f.labels {
             sum.bytes += write(dirs.label_2.join(format!("{n}.txt")), labels_text(labels, false).as_bytes())?;
             sum.bytes += write(dirs.label_2_tracking.join(format!("{n}.txt")), labels_text(labels, true).as_bytes())?;
@@ -282,7 +346,13 @@ pub fn write_dataset(dir: &Path, cfg: &SynthConfig) -> Result<SynthSummary, Synt
     let clips = select_clips(cfg)?;
     let lt = dir.join("lidar").join("training");
     let rt = dir.join("radar").join("training");
+    let r3 = dir.join("radar_3frames").join("training");
+    let r5 = dir.join("radar_5frames").join("training");
     let dirs = Dirs {
+        radar3_velo: r3.join("velodyne"),
+        radar3_calib: r3.join("calib"),
+        radar5_velo: r5.join("velodyne"),
+        radar5_calib: r5.join("calib"),
         radar_velo: rt.join("velodyne"),
         radar_calib: rt.join("calib"),
         lidar_calib: lt.join("calib"),
@@ -291,13 +361,26 @@ pub fn write_dataset(dir: &Path, cfg: &SynthConfig) -> Result<SynthSummary, Synt
         label_2_tracking: lt.join("label_2_tracking"),
         pose: lt.join("pose"),
     };
-    for d in [&dirs.radar_velo, &dirs.radar_calib, &dirs.lidar_calib, &dirs.lidar_velo, &dirs.label_2, &dirs.label_2_tracking, &dirs.pose] {
+    let mut all = vec![&dirs.radar_velo, &dirs.radar_calib, &dirs.lidar_calib, &dirs.lidar_velo, &dirs.label_2, &dirs.label_2_tracking, &dirs.pose];
+    if cfg.accumulated {
+        all.extend([&dirs.radar3_velo, &dirs.radar3_calib, &dirs.radar5_velo, &dirs.radar5_calib]);
+    }
+    for d in all {
         std::fs::create_dir_all(d).map_err(io(d))?;
     }
+    // As in VoD, the radar trees link label_2 and pose to the lidar tree.
     #[cfg(unix)]
-    for name in ["label_2", "label_2_tracking", "pose"] {
-        let link = rt.join(name);
-        std::os::unix::fs::symlink(Path::new("../../lidar/training").join(name), &link).map_err(io(&link))?;
+    {
+        let mut trees = vec![&rt];
+        if cfg.accumulated {
+            trees.extend([&r3, &r5]);
+        }
+        for tree in trees {
+            for name in ["label_2", "label_2_tracking", "pose"] {
+                let link = tree.join(name);
+                std::os::unix::fs::symlink(Path::new("../../lidar/training").join(name), &link).map_err(io(&link))?;
+            }
+        }
     }
 
     let total: usize = clips.iter().map(|(_, c)| c.len()).sum();
@@ -311,7 +394,7 @@ pub fn write_dataset(dir: &Path, cfg: &SynthConfig) -> Result<SynthSummary, Synt
             s.spawn(|| loop {
                 let k = next.fetch_add(1, Ordering::SeqCst);
                 let Some((ti, clip)) = clips.get(k) else { break };
-                let r = write_clip(&dirs, cfg.seed, *ti, clip, &bar);
+                let r = write_clip(&dirs, cfg, *ti, clip, &bar);
                 let failed = r.is_err();
                 if let Ok(mut v) = results.lock() {
                     v.push((k, r));
@@ -342,7 +425,8 @@ pub fn write_dataset(dir: &Path, cfg: &SynthConfig) -> Result<SynthSummary, Synt
 
     let table = ClipTable::from_clips(clips.iter().map(|(_, c)| c.clone()).collect(), CLIP_FILE_NAME);
     write(dir.join(CLIP_FILE_NAME), table.to_csv().as_bytes())?;
-    for tree in ["lidar", "radar"] {
+    let trees: &[&str] = if cfg.accumulated { &["lidar", "radar", "radar_3frames", "radar_5frames"] } else { &["lidar", "radar"] };
+    for tree in trees {
         let d = dir.join(tree).join("ImageSets");
         std::fs::create_dir_all(&d).map_err(io(&d))?;
         for split in [Split::Train, Split::Val, Split::Test] {
@@ -351,11 +435,13 @@ pub fn write_dataset(dir: &Path, cfg: &SynthConfig) -> Result<SynthSummary, Synt
         }
     }
     let info = format!(
-        "generated by vod-synth (ratrack {}): --seed {} --clips {} --frames-per-clip {}\n",
+        "generated by vod-synth (ratrack {}): --seed {} --clips {} --frames-per-clip {}{}{}\n",
         env!("CARGO_PKG_VERSION"),
         cfg.seed,
         cfg.clips,
-        cfg.frames_per_clip
+        cfg.frames_per_clip,
+        if cfg.accumulated { " --accumulated" } else { "" },
+        if cfg.quirks { " --quirks" } else { "" },
     );
     write(dir.join("ratrack_synth.txt"), info.as_bytes())?;
     Ok(sum)
@@ -420,7 +506,7 @@ mod tests {
         assert_eq!(names, ["delft_1", "delft_2", "delft_3", "delft_14"]);
         assert!(c.iter().all(|(_, c)| c.len() == 150));
         assert_eq!(c[1].1.first, 544);
-        let all = select_clips(&SynthConfig { clips: 24, frames_per_clip: 10_000, seed: 0 }).unwrap();
+        let all = select_clips(&SynthConfig { clips: 24, frames_per_clip: 10_000, ..Default::default() }).unwrap();
         assert_eq!(all.iter().map(|(_, c)| c.len()).sum::<usize>(), 8682);
         assert_eq!(all.iter().map(|(_, c)| c.clone()).collect::<Vec<_>>(), ClipTable::vod().clips());
         assert!(select_clips(&SynthConfig { clips: 25, ..Default::default() }).is_err());
