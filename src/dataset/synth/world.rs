@@ -52,7 +52,7 @@ fn uniform(rng: &mut ChaCha8Rng, a: f64, b: f64) -> f64 {
     a + (b - a) * rng.gen::<f64>()
 }
 
-/// A road centre line sampled every [`DS`] metres of arc length, starting at s = −ROAD_BACK.
+/// A road centre line sampled every 0.5 m of arc length, starting 150 m behind the ego start.
 pub struct Road {
     x: Vec<f64>,
     y: Vec<f64>,
