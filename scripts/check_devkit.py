@@ -53,7 +53,7 @@ def main():
     kl = KittiLocations(root_dir=a.root)
     ids = a.frames or frame_ids(a.root)
     failures = []
-    n_labels = n_tall = n_points = n_frames = 0
+    n_labels = n_tall = n_points = n_frames = n_unlabelled = 0
 
     def fail(fid, msg):
         failures.append(f"frame {fid:05d}: {msg}")
@@ -92,9 +92,14 @@ def main():
             if res > 1e-3:
                 fail(fid, f"v_r relation residual {res:.2e}")
 
+        label_file = os.path.join(a.root, "lidar", "training", "label_2", name + ".txt")
+        if not os.path.isfile(label_file):
+            n_unlabelled += 1  # test frames have no labels (the devkit would log an error)
+            continue
         raw = fdl.raw_labels
         if raw is None:
-            continue  # test frames have no labels
+            fail(fid, "label_2 file exists but the devkit read no labels")
+            continue
         labels = FrameLabels(raw)
         lab = labels.labels_dict
         n_labels += len(lab)
@@ -126,8 +131,8 @@ def main():
         failures.append("no label has a 2D box taller than 40 px (the evaluator would ignore all)")
     if n_frames == 0:
         failures.append("no frames loaded")
-    print(f"devkit check: {n_frames} frames, {n_points} radar points, {n_labels} labels "
-          f"({n_tall} taller than 40 px), {len(failures)} failures")
+    print(f"devkit check: {n_frames} frames ({n_unlabelled} without labels), {n_points} radar points, "
+          f"{n_labels} labels ({n_tall} taller than 40 px), {len(failures)} failures")
     for f in failures[:20]:
         print("FAIL", f)
     return 1 if failures else 0
