@@ -868,3 +868,133 @@ fn library_convert_matches_binary() {
         std::fs::read(dir.path().join("w2.safetensors")).unwrap()
     );
 }
+
+// ---------------------------------------------------------------------------------------------
+// Fuzzing the pickle reader and the loader: damaged input gives an error, never a panic.
+
+mod fuzz {
+    use super::*;
+    use proptest::prelude::*;
+    use ratrack::model::weights::pickle::read_state_dict;
+    use std::sync::OnceLock;
+
+    fn golden_pkl() -> &'static [u8] {
+        static PKL: OnceLock<Vec<u8>> = OnceLock::new();
+        PKL.get_or_init(|| {
+            let mut z = zip::ZipArchive::new(std::fs::File::open(golden_t7()).unwrap()).unwrap();
+            let mut v = Vec::new();
+            z.by_name("weights/data.pkl")
+                .unwrap()
+                .read_to_end(&mut v)
+                .unwrap();
+            v
+        })
+    }
+
+    fn golden_file() -> &'static [u8] {
+        static T7: OnceLock<Vec<u8>> = OnceLock::new();
+        T7.get_or_init(|| std::fs::read(golden_t7()).unwrap())
+    }
+
+    #[test]
+    fn golden_pickle_reads_in_order() {
+        let recs = read_state_dict(golden_pkl()).unwrap();
+        let arch = Architecture::track4d();
+        assert_eq!(recs.len(), 361);
+        for (i, (r, p)) in recs.iter().zip(arch.params()).enumerate() {
+            assert_eq!(r.name, p.name);
+            assert_eq!(r.size, p.shape);
+            assert_eq!(r.dtype, p.dtype);
+            assert_eq!(r.location, "cpu");
+            // torch numbers storages in the order it first meets them.
+            assert_eq!(r.storage_key, i.to_string());
+            assert_eq!((r.offset, r.storage_numel), (0, p.numel()));
+        }
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 256, ..ProptestConfig::default() })]
+
+        #[test]
+        fn mutated_pickles_never_panic(
+            edits in proptest::collection::vec((any::<usize>(), any::<u8>()), 1..6),
+            inserts in proptest::collection::vec((any::<usize>(), any::<u8>()), 0..3),
+        ) {
+            let mut pkl = golden_pkl().to_vec();
+            for (at, b) in edits {
+                let n = pkl.len();
+                pkl[at % n] = b;
+            }
+            for (at, b) in inserts {
+                let n = pkl.len();
+                pkl.insert(at % n, b);
+            }
+            if let Ok(recs) = read_state_dict(&pkl) {
+                // Whatever parses is still a list of tensors with consistent views.
+                for r in recs {
+                    prop_assert_eq!(r.size.len(), r.stride.len());
+                }
+            }
+        }
+
+        #[test]
+        fn every_strict_prefix_is_an_error(cut in 0usize..59_983) {
+            let pkl = golden_pkl();
+            let cut = cut % pkl.len();
+            prop_assert!(read_state_dict(&pkl[..cut]).is_err());
+        }
+
+        #[test]
+        fn opcode_soup_never_panics(body in proptest::collection::vec(
+            prop_oneof![
+                // Mostly opcodes torch uses, so that the machine gets somewhere.
+                prop::sample::select(b"}]()tRbsuaeqhjrKMJX.\x85\x86\x87\x88\x89NQc0129".to_vec()),
+                any::<u8>(),
+            ],
+            0..200,
+        )) {
+            let mut pkl = vec![0x80, 2];
+            pkl.extend(body);
+            let _ = read_state_dict(&pkl);
+        }
+    }
+
+    proptest! {
+        // Each case writes and loads a 7 MB file: few cases.
+        #![proptest_config(ProptestConfig { cases: 24, ..ProptestConfig::default() })]
+
+        #[test]
+        fn damaged_checkpoints_load_or_fail_cleanly(
+            flips in proptest::collection::vec((any::<usize>(), 1u8..=255), 1..4),
+            in_pickle in any::<bool>(),
+        ) {
+            let mut bytes = golden_file().to_vec();
+            // Aim half of the cases at data.pkl (the first ~60 kB), the rest anywhere.
+            let span = if in_pickle { 60_100 } else { bytes.len() };
+            for (at, x) in flips {
+                bytes[at % span] ^= x;
+            }
+            let dir = tempfile::tempdir().unwrap();
+            let path = dir.path().join("damaged.t7");
+            std::fs::write(&path, &bytes).unwrap();
+            match WeightStore::load(&path) {
+                Ok(store) => {
+                    // A flip that survives (e.g. in a record name or a timestamp) must not
+                    // change any tensor silently: the CRC guards the data.
+                    let golden = WeightStore::load(golden_st()).unwrap();
+                    for name in store.keys() {
+                        if let Some(g) = golden.tensor(name) {
+                            use safetensors::View;
+                            let t = store.tensor(name).unwrap();
+                            if t.dims() == g.dims() && t.dtype() == g.dtype() && t.data() != g.data() {
+                                // Only a flipped view offset or stride can reach here.
+                                prop_assert!(in_pickle, "{} changed without a pickle edit", name);
+                            }
+                        }
+                    }
+                }
+                Err(e) => prop_assert!(e.to_string().contains("damaged.t7"), "{}", e),
+            }
+        }
+    }
+}

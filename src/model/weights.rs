@@ -551,6 +551,65 @@ impl WeightStore {
     }
 }
 
+impl WeightStore {
+    /// A view of the keys under `prefix` (`"pn_head.sa1"`), so that a layer asks for its own
+    /// tensors by their local names; errors still name the full key.
+    pub fn scope(&self, prefix: &str) -> WeightScope<'_> {
+        WeightScope {
+            store: self,
+            prefix: prefix.to_string(),
+        }
+    }
+}
+
+/// The tensors of one module, addressed relative to its `state_dict` prefix.
+#[derive(Clone, Debug)]
+pub struct WeightScope<'a> {
+    store: &'a WeightStore,
+    prefix: String,
+}
+
+impl<'a> WeightScope<'a> {
+    /// The full key of `name` in this scope.
+    pub fn key(&self, name: &str) -> String {
+        if self.prefix.is_empty() {
+            name.to_string()
+        } else {
+            format!("{}.{name}", self.prefix)
+        }
+    }
+
+    /// A nested scope: `store.scope("pn_head").sub("sa1")` is `store.scope("pn_head.sa1")`.
+    pub fn sub(&self, name: &str) -> WeightScope<'a> {
+        WeightScope {
+            store: self.store,
+            prefix: self.key(name),
+        }
+    }
+
+    pub fn prefix(&self) -> &str {
+        &self.prefix
+    }
+
+    pub fn store(&self) -> &'a WeightStore {
+        self.store
+    }
+
+    pub fn contains(&self, name: &str) -> bool {
+        self.store.contains(&self.key(name))
+    }
+
+    /// [`WeightStore::get`] of the full key.
+    pub fn get(&self, name: &str) -> Result<Tensor, WeightsError> {
+        self.store.get(&self.key(name))
+    }
+
+    /// [`WeightStore::get_with_shape`] of the full key.
+    pub fn get_with_shape(&self, name: &str, shape: &[usize]) -> Result<Tensor, WeightsError> {
+        self.store.get_with_shape(&self.key(name), shape)
+    }
+}
+
 /// What [`convert_to_safetensors`] did.
 #[derive(Clone, Debug)]
 pub struct Conversion {
@@ -685,7 +744,8 @@ fn read_pytorch_zip(path: &Path, bytes: &[u8]) -> Result<(Tensors, Vec<String>),
         let mut rec = zip
             .by_name(name)
             .map_err(|e| format!("record {name}: {e}"))?;
-        let mut buf = Vec::with_capacity(usize::try_from(rec.size()).unwrap_or(0).min(1 << 30));
+        // A stored record cannot be larger than the archive; do not trust the header further.
+        let mut buf = Vec::with_capacity(usize::try_from(rec.size()).unwrap_or(0).min(bytes.len()));
         // Reading to the end makes the zip reader verify the record's CRC-32.
         rec.read_to_end(&mut buf)
             .map_err(|e| format!("record {name}: {e}"))?;
@@ -751,6 +811,15 @@ fn tensor_from_storage(
         .iter()
         .try_fold(1usize, |a, &d| a.checked_mul(d))
         .ok_or("tensor size overflows")?;
+    if numel > rec.storage_numel {
+        // Only an overlapping (expanded, stride-0) view can be larger than its storage; a
+        // state_dict never holds one, and a damaged size must not trigger a huge allocation.
+        return Err(format!(
+            "a view of size {} has more elements than its {}-element storage",
+            fmt_shape(dims),
+            rec.storage_numel
+        ));
+    }
     let data: Vec<u8> = if numel == 0 {
         Vec::new()
     } else {
@@ -886,6 +955,16 @@ mod tests {
         assert_eq!(t.to_scalar::<f32>().unwrap(), 6.0);
         let e = tensor_from_storage(&storage[..20], "x/data/0", &rec).unwrap_err();
         assert!(e.contains("x/data/0 holds 20 bytes"), "{e}");
+        let expanded = pickle::TensorRecord {
+            size: vec![100],
+            stride: vec![0],
+            ..rec.clone()
+        };
+        let e = tensor_from_storage(&storage, "x/data/0", &expanded).unwrap_err();
+        assert!(
+            e.contains("more elements than its 7-element storage"),
+            "{e}"
+        );
         let far = pickle::TensorRecord {
             storage_numel: 6,
             ..rec
@@ -911,6 +990,12 @@ mod tests {
             e.to_string(),
             "mem: tensor a has shape (2, 3), expected (3, 2)"
         );
+        let sc = s.scope("");
+        assert_eq!(sc.key("a"), "a");
+        let e = s.scope("m").sub("layer0").get("a").unwrap_err();
+        assert_eq!(e.to_string(), "mem: no tensor named m.layer0.a");
+        assert!(sc.contains("a") && !s.scope("m").contains("a"));
+        assert_eq!(sc.get_with_shape("a", &[2, 3]).unwrap().dims(), &[2, 3]);
         let dup = WeightStore::from_tensors("mem", vec![("a".into(), t.clone()), ("a".into(), t)]);
         assert!(matches!(dup, Err(WeightsError::DuplicateKey { .. })));
     }
