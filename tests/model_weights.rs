@@ -998,3 +998,57 @@ mod fuzz {
         }
     }
 }
+
+// ---------------------------------------------------------------------------------------------
+// Round trip of arbitrary tensors through safetensors (what `convert` writes).
+
+mod round_trip {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn tensor_strategy() -> impl Strategy<Value = (Vec<usize>, u8, Vec<u8>)> {
+        // shape up to 3 dims (0-d and empty dims included), a dtype tag, raw bytes
+        (proptest::collection::vec(0usize..4, 0..4), 0u8..5).prop_flat_map(|(shape, dt)| {
+            let numel: usize = shape.iter().product();
+            let es = [4, 8, 8, 2, 4][dt as usize];
+            (
+                Just(shape),
+                Just(dt),
+                proptest::collection::vec(any::<u8>(), numel * es),
+            )
+        })
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 64, ..ProptestConfig::default() })]
+
+        #[test]
+        fn safetensors_round_trip_is_bitwise(
+            tensors in proptest::collection::btree_map("[a-z]{1,3}(\\.[a-z0-9]{1,3}){0,2}", tensor_strategy(), 0..6)
+        ) {
+            use safetensors::View;
+            let dtypes = [DType::F32, DType::F64, DType::I64, DType::F16, DType::I32];
+            let list: Vec<(String, Tensor)> = tensors
+                .iter()
+                .map(|(name, (shape, dt, bytes))| {
+                    let t = Tensor::from_raw_buffer(bytes, dtypes[*dt as usize], shape, &Device::Cpu).unwrap();
+                    (name.clone(), t)
+                })
+                .collect();
+            let store = WeightStore::from_tensors("mem", list).unwrap();
+            let dir = tempfile::tempdir().unwrap();
+            let path = dir.path().join("rt.safetensors");
+            store.save_safetensors(&path).unwrap();
+            let back = WeightStore::load(&path).unwrap();
+            prop_assert_eq!(back.len(), store.len());
+            prop_assert_eq!(store.first_difference(&back), None);
+            for (name, (shape, _, bytes)) in &tensors {
+                let t = back.tensor(name).unwrap();
+                prop_assert_eq!(t.dims(), &shape[..]);
+                prop_assert_eq!(&t.data()[..], &bytes[..]);
+            }
+            // Same tensors, same bytes.
+            prop_assert_eq!(std::fs::read(&path).unwrap(), back.to_safetensors_bytes().unwrap());
+        }
+    }
+}
