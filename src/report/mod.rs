@@ -1,1 +1,537 @@
-//! See the crate docs.
+//! Evaluation outputs: the `--json` object, CSV tables, SVG/PNG plots and a readable
+//! `report.md`.
+//!
+//! Everything is rendered in memory first and then written file by file with
+//! [`crate::util::write_atomic`], so a failure never leaves a half-written file, and the same
+//! results give the same bytes (no timestamps, fixed row and column order, shortest
+//! round-trip float formatting). Plots use the bundled DejaVu Sans (see
+//! `DejaVuSans-LICENSE.txt`) through plotters' `ab_glyph` backend, so no system font library is
+//! needed.
+
+mod plots;
+
+use std::fmt::Write as _;
+use std::path::Path;
+
+use serde::Serialize;
+use serde_json::{json, Value};
+
+use crate::eval::{BlockMetrics, EvalConfig, GridPoint, RunResult, SweepRow, RECALL_STEPS};
+
+/// Everything in force for an evaluation (written as `config`).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ReportConfig {
+    #[serde(flatten)]
+    pub eval: EvalConfig,
+    pub recall_steps: usize,
+    pub mt_ratio_above: f64,
+    pub ml_ratio_below: f64,
+    pub hota_alphas: String,
+    pub gt: String,
+    pub pred: Vec<String>,
+    pub labels: Vec<String>,
+    pub clips: Option<Vec<String>>,
+    pub sweep_min_points: Option<Vec<usize>>,
+    pub sweep_iou: Option<Vec<f64>>,
+    pub tool: String,
+}
+
+impl ReportConfig {
+    pub fn new(eval: EvalConfig, gt: String, pred: Vec<String>, labels: Vec<String>) -> Self {
+        Self {
+            eval,
+            recall_steps: RECALL_STEPS,
+            mt_ratio_above: crate::eval::MT_RATIO,
+            ml_ratio_below: crate::eval::ML_RATIO,
+            hota_alphas: "0.05:0.95:0.05".into(),
+            gt,
+            pred,
+            labels,
+            clips: None,
+            sweep_min_points: None,
+            sweep_iou: None,
+            tool: format!("ratrack-eval {}", env!("CARGO_PKG_VERSION")),
+        }
+    }
+}
+
+/// One evaluated run (prediction set) with its optional sweeps.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunReport {
+    pub label: String,
+    pub result: RunResult,
+    /// Combined metrics per validity threshold (at the configured IoU threshold).
+    pub sweep_min_points: Vec<GridPoint>,
+    /// Combined metrics per IoU threshold (at the configured validity threshold).
+    pub sweep_iou: Vec<GridPoint>,
+}
+
+/// The input of every output writer.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Report {
+    pub config: ReportConfig,
+    pub runs: Vec<RunReport>,
+}
+
+/// One run in the `--json` shape (field order as serialised).
+#[derive(Serialize)]
+struct RunJson<'a> {
+    #[serde(skip_serializing_if = "Option::is_none")]
+    label: Option<&'a str>,
+    combined: &'a BlockMetrics,
+    all_tracks: &'a BlockMetrics,
+    per_clip: &'a std::collections::BTreeMap<String, BlockMetrics>,
+    sweep: &'a [SweepRow],
+    #[serde(skip_serializing_if = "Option::is_none")]
+    sweep_min_points: Option<&'a [GridPoint]>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    sweep_iou: Option<&'a [GridPoint]>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    config: Option<&'a ReportConfig>,
+}
+
+fn run_json<'a>(r: &'a RunReport, label: bool, config: Option<&'a ReportConfig>) -> RunJson<'a> {
+    RunJson {
+        label: label.then_some(r.label.as_str()),
+        combined: &r.result.combined,
+        all_tracks: &r.result.all_tracks,
+        per_clip: &r.result.per_clip,
+        sweep: &r.result.sweep,
+        sweep_min_points: (!r.sweep_min_points.is_empty()).then_some(&r.sweep_min_points[..]),
+        sweep_iou: (!r.sweep_iou.is_empty()).then_some(&r.sweep_iou[..]),
+        config,
+    }
+}
+
+#[derive(Serialize)]
+struct MultiJson<'a> {
+    runs: Vec<RunJson<'a>>,
+    config: &'a ReportConfig,
+}
+
+/// The `--json` object. One run: `combined`, `all_tracks`, `per_clip`, `sweep`, `config`
+/// (plus `sweep_min_points` / `sweep_iou` when those sweeps were asked for). Several runs:
+/// `runs` (a list of `{label, combined, …}`) and `config`.
+pub fn json_value(rep: &Report) -> Value {
+    let v = if rep.runs.len() == 1 {
+        serde_json::to_value(run_json(&rep.runs[0], false, Some(&rep.config)))
+    } else {
+        serde_json::to_value(MultiJson {
+            runs: rep.runs.iter().map(|r| run_json(r, true, None)).collect(),
+            config: &rep.config,
+        })
+    };
+    v.unwrap_or(Value::Null)
+}
+
+/// Pretty JSON text with a final newline (keys in definition order, not sorted).
+pub fn json_text(rep: &Report) -> String {
+    let r = if rep.runs.len() == 1 {
+        serde_json::to_string_pretty(&run_json(&rep.runs[0], false, Some(&rep.config)))
+    } else {
+        serde_json::to_string_pretty(&MultiJson {
+            runs: rep.runs.iter().map(|r| run_json(r, true, None)).collect(),
+            config: &rep.config,
+        })
+    };
+    let mut s = r.unwrap_or_else(|_| "{}".into());
+    s.push('\n');
+    s
+}
+
+const BLOCK_COLS: [&str; 22] = [
+    "sAMOTA", "AMOTA", "AMOTP", "MOTA", "MODA", "MOTP", "MT", "PT", "ML", "IDS", "FRAG", "TP",
+    "FP", "FN", "precision", "recall", "F1", "HOTA", "DetA", "AssA", "best_threshold",
+    "num_sweep_points",
+];
+
+fn f(v: f64) -> String {
+    format!("{v}")
+}
+
+fn fo(v: Option<f64>) -> String {
+    v.map(f).unwrap_or_default()
+}
+
+fn block_fields(b: &BlockMetrics) -> Vec<String> {
+    vec![
+        f(b.samota),
+        f(b.amota),
+        f(b.amotp),
+        fo(b.mota),
+        fo(b.moda),
+        f(b.motp),
+        f(b.mt),
+        f(b.pt),
+        f(b.ml),
+        b.ids.to_string(),
+        b.frag.to_string(),
+        b.tp.to_string(),
+        b.fp.to_string(),
+        b.fn_.to_string(),
+        f(b.precision),
+        f(b.recall),
+        f(b.f1),
+        f(b.hota),
+        f(b.deta),
+        f(b.assa),
+        fo(b.best_threshold),
+        b.num_sweep_points.to_string(),
+    ]
+}
+
+fn csv_bytes(header: &[&str], rows: &[Vec<String>]) -> Result<Vec<u8>, csv::Error> {
+    let mut w = csv::Writer::from_writer(Vec::new());
+    w.write_record(header)?;
+    for r in rows {
+        w.write_record(r)?;
+    }
+    w.into_inner().map_err(|e| e.into_error().into())
+}
+
+/// `summary.csv`: per run, one row per clip plus `COMBINED` (fractions, counts as integers).
+pub fn summary_csv(rep: &Report) -> Result<Vec<u8>, csv::Error> {
+    let mut header = vec!["run", "clip"];
+    header.extend(BLOCK_COLS);
+    let mut rows = Vec::new();
+    for r in &rep.runs {
+        for (clip, b) in &r.result.per_clip {
+            let mut row = vec![r.label.clone(), clip.clone()];
+            row.extend(block_fields(b));
+            rows.push(row);
+        }
+        let mut row = vec![r.label.clone(), "COMBINED".into()];
+        row.extend(block_fields(&r.result.combined));
+        rows.push(row);
+    }
+    csv_bytes(&header, &rows)
+}
+
+fn sweep_csv(rep: &Report, pick: impl Fn(&RunReport) -> &Vec<GridPoint>) -> Result<Vec<u8>, csv::Error> {
+    let mut header = vec!["run", "min_points", "iou_threshold"];
+    header.extend(BLOCK_COLS);
+    let mut rows = Vec::new();
+    for r in &rep.runs {
+        for g in pick(r) {
+            let mut row = vec![r.label.clone(), g.min_points.to_string(), f(g.iou_threshold)];
+            row.extend(block_fields(&g.combined));
+            rows.push(row);
+        }
+    }
+    csv_bytes(&header, &rows)
+}
+
+/// `recall_curve.csv`: the recall sweep rows of every run.
+pub fn recall_curve_csv(rep: &Report) -> Result<Vec<u8>, csv::Error> {
+    let header = [
+        "run", "threshold", "recall_target", "sMOTA", "MOTA", "MODA", "MOTP", "MT", "ML", "IDS",
+        "FRAG", "TP", "FP", "FN", "precision", "recall", "F1",
+    ];
+    let mut rows = Vec::new();
+    for r in &rep.runs {
+        for s in &r.result.sweep {
+            rows.push(sweep_row_fields(&r.label, s));
+        }
+    }
+    csv_bytes(&header, &rows)
+}
+
+fn sweep_row_fields(label: &str, s: &SweepRow) -> Vec<String> {
+    vec![
+        label.to_string(),
+        f(s.threshold),
+        f(s.recall_target),
+        f(s.smota),
+        fo(s.mota),
+        fo(s.moda),
+        f(s.motp),
+        f(s.mt),
+        f(s.ml),
+        s.ids.to_string(),
+        s.frag.to_string(),
+        s.tp.to_string(),
+        s.fp.to_string(),
+        s.fn_.to_string(),
+        f(s.precision),
+        f(s.recall),
+        f(s.f1),
+    ]
+}
+
+fn pct(v: f64) -> String {
+    format!("{:.2}", v * 100.0)
+}
+
+fn pcto(v: Option<f64>) -> String {
+    v.map(pct).unwrap_or_else(|| "n/a".into())
+}
+
+fn thr(v: Option<f64>) -> String {
+    v.map(|t| format!("{t:.6}")).unwrap_or_else(|| "none (all tracks)".into())
+}
+
+fn md_block_table(out: &mut String, first_col: &str, rows: &[(String, &BlockMetrics)]) {
+    let _ = writeln!(
+        out,
+        "| {first_col} | sAMOTA | AMOTA | AMOTP | MOTA | MODA | MOTP | HOTA | DetA | AssA | MT | PT | ML | Prec. | Recall | F1 | IDS | FRAG | TP | FP | FN |"
+    );
+    let _ = writeln!(out, "|---|{}", "---:|".repeat(20));
+    for (name, b) in rows {
+        let _ = writeln!(
+            out,
+            "| {name} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+            pct(b.samota),
+            pct(b.amota),
+            pct(b.amotp),
+            pcto(b.mota),
+            pcto(b.moda),
+            pct(b.motp),
+            pct(b.hota),
+            pct(b.deta),
+            pct(b.assa),
+            pct(b.mt),
+            pct(b.pt),
+            pct(b.ml),
+            pct(b.precision),
+            pct(b.recall),
+            pct(b.f1),
+            b.ids,
+            b.frag,
+            b.tp,
+            b.fp,
+            b.fn_
+        );
+    }
+    out.push('\n');
+}
+
+fn md_sweep_table(out: &mut String, key: &str, rep: &Report, pick: impl Fn(&RunReport) -> &Vec<GridPoint>) {
+    let _ = writeln!(out, "| run | {key} | sAMOTA | AMOTA | MOTA | MODA | HOTA | MT | ML | IDS | FP | FN | best thr. |");
+    let _ = writeln!(out, "|---|---:|{}", "---:|".repeat(11));
+    for r in &rep.runs {
+        for g in pick(r) {
+            let b = &g.combined;
+            let x = if key == "min points" { g.min_points.to_string() } else { format!("{}", g.iou_threshold) };
+            let _ = writeln!(
+                out,
+                "| {} | {x} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+                r.label,
+                pct(b.samota),
+                pct(b.amota),
+                pcto(b.mota),
+                pcto(b.moda),
+                pct(b.hota),
+                pct(b.mt),
+                pct(b.ml),
+                b.ids,
+                b.fp,
+                b.fn_,
+                b.best_threshold.map(|t| format!("{t:.4}")).unwrap_or_else(|| "–".into())
+            );
+        }
+    }
+    out.push('\n');
+}
+
+/// The readable `report.md`.
+pub fn report_md(rep: &Report) -> String {
+    let c = &rep.config;
+    let mut o = String::new();
+    let names: Vec<&str> = rep.runs.iter().map(|r| r.label.as_str()).collect();
+    let _ = writeln!(o, "# Tracking evaluation: {}\n", names.join(", "));
+    let _ = writeln!(
+        o,
+        "Point-IoU multi-object tracking metrics computed by `{}` with the **{}** protocol. \
+         Ground truth: `{}`. All values are percentages unless they are counts.\n",
+        c.tool,
+        c.eval.protocol.name(),
+        c.gt
+    );
+    let _ = writeln!(o, "{}\n", protocol_text(&c.eval));
+
+    let _ = writeln!(o, "## Operating point\n");
+    let _ = writeln!(
+        o,
+        "The single-threshold metrics (MOTA, MODA, MOTP, MT/PT/ML, IDS, FRAG, TP/FP/FN, \
+         precision, recall, F1, HOTA) are reported at the confidence threshold of the recall \
+         sweep with the highest MOTA (tracks whose mean confidence is below it are removed). \
+         sAMOTA, AMOTA and AMOTP average over the {RECALL_STEPS} recall steps of the sweep; \
+         recall levels that the tracker never reaches count as 0.\n"
+    );
+    let _ = writeln!(o, "| run | predictions | best-MOTA threshold | recall there | max recall reached (all tracks) | sweep points |");
+    let _ = writeln!(o, "|---|---|---:|---:|---:|---:|");
+    for (i, r) in rep.runs.iter().enumerate() {
+        let _ = writeln!(
+            o,
+            "| {} | `{}` | {} | {} | {} | {} / {RECALL_STEPS} |",
+            r.label,
+            c.pred.get(i).map(String::as_str).unwrap_or(""),
+            thr(r.result.combined.best_threshold),
+            pct(r.result.combined.recall),
+            pct(r.result.all_tracks.recall),
+            r.result.combined.num_sweep_points
+        );
+    }
+    o.push('\n');
+
+    let _ = writeln!(o, "## Results at the operating point (all clips combined)\n");
+    let rows: Vec<(String, &BlockMetrics)> =
+        rep.runs.iter().map(|r| (r.label.clone(), &r.result.combined)).collect();
+    md_block_table(&mut o, "run", &rows);
+    let _ = writeln!(o, "## Results with every track kept (no confidence threshold)\n");
+    let rows: Vec<(String, &BlockMetrics)> =
+        rep.runs.iter().map(|r| (r.label.clone(), &r.result.all_tracks)).collect();
+    md_block_table(&mut o, "run", &rows);
+
+    let _ = writeln!(o, "## Per clip\n");
+    let _ = writeln!(o, "Each clip is evaluated on its own (its own recall sweep and best threshold).\n");
+    for r in &rep.runs {
+        if rep.runs.len() > 1 {
+            let _ = writeln!(o, "### {}\n", r.label);
+        }
+        let mut rows: Vec<(String, &BlockMetrics)> =
+            r.result.per_clip.iter().map(|(k, b)| (k.clone(), b)).collect();
+        rows.push(("**COMBINED**".into(), &r.result.combined));
+        md_block_table(&mut o, "clip", &rows);
+    }
+
+    let _ = writeln!(o, "## Recall curve\n");
+    let _ = writeln!(
+        o,
+        "MOTA, false positives and false negatives at each point of the recall sweep, against \
+         the nominal (normalised) recall r of that point.\n"
+    );
+    let _ = writeln!(o, "![recall curve](recall_curve.svg)\n");
+    if rep.runs.iter().any(|r| !r.sweep_min_points.is_empty()) {
+        let _ = writeln!(o, "## Sensitivity to the validity threshold (minimum points per object)\n");
+        let _ = writeln!(
+            o,
+            "Objects with fewer points are removed before matching (GT{}). IoU threshold {}.\n",
+            if c.eval.filter_predictions { " and predictions" } else { " only" },
+            c.eval.iou_threshold
+        );
+        let _ = writeln!(o, "![metrics vs min points](sweep_min_points.svg)\n");
+        md_sweep_table(&mut o, "min points", rep, |r| &r.sweep_min_points);
+    }
+    if rep.runs.iter().any(|r| !r.sweep_iou.is_empty()) {
+        let _ = writeln!(o, "## Sensitivity to the point-IoU threshold\n");
+        let _ = writeln!(o, "A GT object and a prediction may be matched when their point IoU is at least the threshold. Validity threshold {} points.\n", c.eval.min_points);
+        let _ = writeln!(o, "![metrics vs IoU threshold](sweep_iou.svg)\n");
+        md_sweep_table(&mut o, "IoU thr.", rep, |r| &r.sweep_iou);
+    }
+
+    let _ = writeln!(o, "## Configuration\n");
+    let _ = writeln!(o, "| parameter | value |");
+    let _ = writeln!(o, "|---|---|");
+    if let Value::Object(m) = json!(c) {
+        for (k, v) in m {
+            let _ = writeln!(o, "| {k} | `{}` |", v);
+        }
+    }
+    o.push('\n');
+    let _ = writeln!(o, "## Definitions\n");
+    let _ = writeln!(
+        o,
+        "* Objects are sets of radar point indices; point IoU = |G∩P| / |G∪P|.\n\
+         * Per frame, GT and predictions are matched by the Hungarian method: most matches \
+         first, then the largest IoU sum, only pairs with IoU ≥ the threshold.\n\
+         * MOTA = 1 − (FN + FP + IDS)/N, MODA = 1 − (FN + FP)/N (not clipped), MOTP = mean IoU \
+         of the matches; N = number of valid GT objects.\n\
+         * IDS and FRAG follow the KITTI/AB3DMOT trajectory rules; MT: tracked in more than 80 % \
+         of its frames, ML: less than 20 %, PT: the rest (fractions of the GT trajectories).\n\
+         * sAMOTA = Σ sMOTA_r / 40, AMOTA = Σ MOTA_r / 40, AMOTP = Σ MOTP_r / 40 over the AB3DMOT \
+         recall sweep (a track's score is its mean confidence; whole tracks below the threshold \
+         are removed); sMOTA_r = clip(1 − (FN + FP + IDS − (1 − r)·N)/(r·N), 0, 1).\n\
+         * HOTA, DetA, AssA: TrackEval's definitions on point IoU, averaged over α = 0.05 … 0.95.\n\
+         * Files: `summary.csv`, `recall_curve.csv`, `sweep_min_points.csv`, `sweep_iou.csv`, \
+         `metrics.json` hold the same numbers as fractions in [0, 1]."
+    );
+    o
+}
+
+fn protocol_text(c: &EvalConfig) -> String {
+    match c.protocol {
+        crate::eval::Protocol::Standard => "Protocol `standard`: every unmatched prediction is a \
+             false positive; objects below the validity threshold are removed from GT and \
+             predictions alike; each track's mean confidence is computed once."
+            .into(),
+        crate::eval::Protocol::Ratrack2024 => "Protocol `ratrack2024` reproduces the deleted RaTrack \
+             evaluator: the first two frames of each clip are skipped, GT boxes are not lifted by \
+             h/2, predictions are not filtered by size, an unmatched prediction is only a false \
+             positive if it was matched in an earlier pass of the sweep (the KITTI 25-px height \
+             rule ignores every other point-only prediction), and track means are re-averaged \
+             in every pass. Its numbers are not comparable with `standard` ones: FP is close to 0."
+            .into(),
+    }
+}
+
+/// Write the whole report directory: summary.csv, sweep_min_points.csv, sweep_iou.csv,
+/// recall_curve.csv, metrics.json, report.md and the plots (SVG and PNG). Every file is
+/// rendered before the first one is written; each is written atomically.
+pub fn write_dir(dir: &Path, rep: &Report) -> anyhow::Result<Vec<std::path::PathBuf>> {
+    use anyhow::Context;
+    let mut files: Vec<(String, Vec<u8>)> = vec![
+        ("summary.csv".into(), summary_csv(rep)?),
+        ("sweep_min_points.csv".into(), sweep_csv(rep, |r| &r.sweep_min_points)?),
+        ("sweep_iou.csv".into(), sweep_csv(rep, |r| &r.sweep_iou)?),
+        ("recall_curve.csv".into(), recall_curve_csv(rep)?),
+        ("metrics.json".into(), json_text(rep).into_bytes()),
+        ("report.md".into(), report_md(rep).into_bytes()),
+    ];
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let scratch = tempfile::Builder::new()
+        .prefix(".ratrack-eval-plots.")
+        .tempdir_in(dir)
+        .with_context(|| format!("creating a scratch directory in {}", dir.display()))?;
+    files.extend(plots::render_all(rep, scratch.path())?);
+    let mut written = Vec::new();
+    for (name, bytes) in &files {
+        let p = dir.join(name);
+        crate::util::write_atomic(&p, bytes).with_context(|| format!("writing {}", p.display()))?;
+        // The temporary file was created 0600; reports are meant to be read by others.
+        #[cfg(unix)]
+        {
+            use std::os::unix::fs::PermissionsExt;
+            std::fs::set_permissions(&p, std::fs::Permissions::from_mode(0o644))
+                .with_context(|| format!("setting permissions of {}", p.display()))?;
+        }
+        written.push(p);
+    }
+    Ok(written)
+}
+
+/// A plain-text summary for the terminal.
+pub fn text_summary(rep: &Report) -> String {
+    let mut o = String::new();
+    let _ = writeln!(
+        o,
+        "{:<16} {:>7} {:>7} {:>7} {:>7} {:>7} {:>7} {:>7} {:>6} {:>6} {:>6} {:>7} {:>7}  best thr",
+        "run/clip", "sAMOTA", "AMOTA", "AMOTP", "MOTA", "MODA", "HOTA", "MT", "ML", "IDS", "FRAG", "FP", "FN"
+    );
+    for r in &rep.runs {
+        let mut rows: Vec<(String, &BlockMetrics)> =
+            r.result.per_clip.iter().map(|(k, b)| (format!("  {k}"), b)).collect();
+        rows.insert(0, (r.label.clone(), &r.result.combined));
+        for (name, b) in rows {
+            let _ = writeln!(
+                o,
+                "{:<16} {:>7} {:>7} {:>7} {:>7} {:>7} {:>7} {:>7} {:>6} {:>6} {:>6} {:>7} {:>7}  {}",
+                name,
+                pct(b.samota),
+                pct(b.amota),
+                pct(b.amotp),
+                pcto(b.mota),
+                pcto(b.moda),
+                pct(b.hota),
+                pct(b.mt),
+                pct(b.ml),
+                b.ids,
+                b.frag,
+                b.fp,
+                b.fn_,
+                thr(b.best_threshold)
+            );
+        }
+    }
+    o
+}
