@@ -32,10 +32,12 @@
 //!
 //! The simulation: a road with straights and 20–90° curves; an ego that cruises at 4–11 m/s,
 //! turns with the road and stops (3–6 s) at least once per clip of 100+ frames; oncoming cars
-//! (some waiting a while: moving flag 0), faster cars pulling away ahead, cyclists on bike
-//! lanes both ways (Cyclist box plus an overlapping `rider` box with its own track id),
-//! pedestrians walking on the sidewalks, and pedestrians, cyclists and a car crossing in front
-//! of the ego while it waits; parked rows of cars and trucks, parked bicycles and standing
+//! that keep their distance to the car ahead and wait (moving flag 0) while a crossing is in
+//! use or for a while on their own, faster cars pulling away ahead, cyclists on bike lanes both
+//! ways (Cyclist box plus an overlapping `rider` box with its own track id), pedestrians
+//! walking on the sidewalks, and pedestrians, cyclists and a car crossing in front of the ego
+//! while it waits (the pedestrians clear its lane before it drives on); no object ever stands
+//! inside the ego or inside a vehicle or standing object; parked rows of cars and trucks, parked bicycles and standing
 //! pedestrians (moving flag 0); facades, guard rails and poles as unlabelled clutter. Objects
 //! enter and leave the field of view and hide each other (azimuth occlusion; the label's
 //! `occluded` field says how much). Radar points lie on the visible faces (density ∝ 1/range,
