@@ -233,6 +233,36 @@ pub fn ego_step(t_curr_prev: Matrix4<f64>, frames_apart: u32) -> EgoStep {
     EgoStep { t_curr_prev, translation_m, yaw_rad, frames_apart }
 }
 
+/// Interpolate between two rigid transforms (translation linearly, rotation by slerp);
+/// `t` = 0 gives `a`, 1 gives `b`.
+pub fn interpolate_transform(a: &Matrix4<f64>, b: &Matrix4<f64>, t: f64) -> Matrix4<f64> {
+    use nalgebra::{Rotation3, UnitQuaternion};
+    let rot = |m: &Matrix4<f64>| {
+        UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix(&m.fixed_view::<3, 3>(0, 0).into_owned()))
+    };
+    let (qa, qb) = (rot(a), rot(b));
+    let q = qa.try_slerp(&qb, t, 1e-12).unwrap_or(if t < 0.5 { qa } else { qb });
+    let ta = a.fixed_view::<3, 1>(0, 3).into_owned();
+    let tb = b.fixed_view::<3, 1>(0, 3).into_owned();
+    let mut out = Matrix4::identity();
+    out.fixed_view_mut::<3, 3>(0, 0).copy_from(q.to_rotation_matrix().matrix());
+    out.fixed_view_mut::<3, 1>(0, 3).copy_from(&(ta + (tb - ta) * t));
+    out
+}
+
+impl Pose {
+    /// The pose a fraction `t` of the way from `self` to `other` (each of odom, map, UTM), for
+    /// filling a missing or broken pose between two good ones. Do not interpolate across an
+    /// odom re-anchoring (check the [`EgoGate`] first).
+    pub fn interpolate(&self, other: &Pose, t: f64) -> Pose {
+        Pose {
+            odom_camera: interpolate_transform(&self.odom_camera, &other.odom_camera, t),
+            map_camera: interpolate_transform(&self.map_camera, &other.map_camera, t),
+            utm_camera: interpolate_transform(&self.utm_camera, &other.utm_camera, t),
+        }
+    }
+}
+
 /// A planar pose (x, y, yaw about +z) at height z as a 4×4 transform.
 pub fn planar(x: f64, y: f64, z: f64, yaw: f64) -> Matrix4<f64> {
     let (s, c) = yaw.sin_cos();
@@ -313,6 +343,20 @@ mod tests {
         // Radar planar in odom at height 0.48: odom_camera = odom_radar · radar_camera.
         let odom_camera = planar(x, y, 0.48, yaw) * c.t_radar_camera();
         Pose { odom_camera, map_camera: odom_camera, utm_camera: odom_camera }
+    }
+
+    #[test]
+    fn pose_interpolation() {
+        let c = calib();
+        let a = pose_at(&c, 10.0, 5.0, 0.3);
+        let b = pose_at(&c, 11.0, 5.4, 0.5);
+        let m = a.interpolate(&b, 0.5);
+        let g = EgoGate::default();
+        let s1 = *g.ego_motion(Some((&a, &c)), Some((&m, &c)), 1).valid().unwrap();
+        let s2 = *g.ego_motion(Some((&m, &c)), Some((&b, &c)), 1).valid().unwrap();
+        assert!((s1.yaw_rad - 0.1).abs() < 1e-6 && (s2.yaw_rad - 0.1).abs() < 1e-6, "{s1:?} {s2:?}");
+        assert!((a.interpolate(&b, 0.0).odom_camera - a.odom_camera).abs().max() < 1e-6);
+        assert!((a.interpolate(&b, 1.0).utm_camera - b.utm_camera).abs().max() < 1e-6);
     }
 
     #[test]
