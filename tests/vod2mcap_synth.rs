@@ -54,4 +54,18 @@ fn synthetic_dataset_round_trips_through_vod2mcap() {
         n_frames += frames.len();
     }
     assert!(n_frames >= 100 && n_labels > 0, "{n_frames} frames, {n_labels} labels");
+
+    // The official Python client and Rerun's importer on one converted clip.
+    match std::env::var("RATRACK_PYTHON") {
+        Ok(py) if !py.is_empty() => {
+            let clip = vod.clips().clips().iter().find(|c| !vod.frame_ids_in(c).is_empty()).unwrap();
+            let log = out.join(format!("{}.mcap", clip.name));
+            let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/check_mcap.py");
+            let o = Command::new(py).arg(script).arg(&log).arg("--rerun").env("XDG_CONFIG_HOME", dir.path()).output().unwrap();
+            let text = format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
+            assert!(o.status.success(), "check_mcap.py on {}:\n{text}", log.display());
+            println!("{text}");
+        }
+        _ => println!("skipped the Python check: RATRACK_PYTHON not set"),
+    }
 }
