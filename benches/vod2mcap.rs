@@ -8,6 +8,9 @@
 //! built, else from a simple generator here with VoD-like file sizes (≈300 points per scan,
 //! labels, calib, pose). `RATRACK_BENCH_VOD=ROOT` benchmarks an existing root instead (the real
 //! VoD, for example). `RATRACK_BENCH_REPS` sets the repetitions (default 3; the best is kept).
+//!
+//! Without `--bench` (as `cargo test --all-targets` runs it), it only does a smoke run on one
+//! 20-frame clip, so the test suite stays fast; its figures mean nothing.
 
 use std::fs;
 use std::io::Write;
@@ -40,7 +43,7 @@ impl Rng {
 
 /// A VoD-layout root for every frame of the embedded VoD clip table (no clip file: the real
 /// table applies), with VoD-like sizes.
-fn generate(root: &Path) {
+fn generate(root: &Path, frames_per_clip: usize, clips: usize) {
     let table = ratrack::dataset::ClipTable::vod();
     let d = |p: &str| {
         let p = root.join(p);
@@ -57,8 +60,11 @@ fn generate(root: &Path) {
     );
     let lidar_calib = RADAR_CALIB.lines().map(|l| if l.starts_with("Tr_velo") { LIDAR_TR } else { l }).collect::<Vec<_>>().join("\n") + "\n";
     let mut rng = Rng(0x2545_F491_4F6C_DD1D);
-    for clip in table.clips() {
-        for f in clip.frames() {
+    let mut csv = String::from("name,first,last,split\n");
+    for clip in table.clips().iter().take(clips) {
+        let last = clip.last.min(clip.first + frames_per_clip as u32 - 1);
+        csv.push_str(&format!("{},{:05},{:05},{}\n", clip.name, clip.first, last, clip.split.name()));
+        for f in clip.first..=last {
             let n = 150 + (rng.f() * 250.0) as usize;
             let mut bin = Vec::with_capacity(n * 28);
             for _ in 0..n {
@@ -93,6 +99,7 @@ fn generate(root: &Path) {
             }
         }
     }
+    fs::write(root.join("ratrack_clips.csv"), csv).unwrap();
 }
 
 /// Every input file the converter reads for the frames of the root's clips.
@@ -150,13 +157,30 @@ fn convert(root: &Path, out_dir: &Path) {
     assert!(o.status.success(), "vod2mcap failed: {}", String::from_utf8_lossy(&o.stderr));
 }
 
+/// For the breakdown only: the dataset reader alone (parse every frame, write nothing).
+fn read_only(root: &Path) -> usize {
+    let vod = VodRoot::open(root).unwrap();
+    let mut n = 0;
+    for clip in vod.clips().clips() {
+        for id in vod.frame_ids_in(clip) {
+            n += vod.load_frame(id, RadarVariant::Single).unwrap().points.len();
+        }
+    }
+    n
+}
+
 fn dir_size(d: &Path) -> u64 {
     fs::read_dir(d).unwrap().flatten().map(|e| e.metadata().unwrap().len()).sum()
 }
 
 fn main() {
-    // `cargo bench` passes `--bench`; ignore arguments.
-    let reps: usize = std::env::var("RATRACK_BENCH_REPS").ok().and_then(|s| s.parse().ok()).unwrap_or(3);
+    // `cargo bench` passes `--bench`; `cargo test` does not: then only a smoke run.
+    let full = std::env::args().any(|a| a == "--bench");
+    let (n_clips, per_clip) = if full { (24, 10_000) } else { (1, 20) };
+    let reps: usize = if full { std::env::var("RATRACK_BENCH_REPS").ok().and_then(|s| s.parse().ok()).unwrap_or(3) } else { 1 };
+    if !full {
+        println!("smoke run (no --bench): 1 clip of 20 frames; use `cargo bench --bench vod2mcap` for figures");
+    }
     let tmp = tempfile::tempdir().unwrap();
     let root = match std::env::var_os("RATRACK_BENCH_VOD") {
         Some(r) => PathBuf::from(r),
@@ -166,16 +190,17 @@ fn main() {
             let synth = option_env!("CARGO_BIN_EXE_vod-synth");
             match synth {
                 Some(exe) => {
+                    let (c, f) = (n_clips.to_string(), per_clip.to_string());
                     let o = Command::new(exe)
-                        .args(["--out", root.to_str().unwrap(), "--clips", "24", "--frames-per-clip", "10000"])
+                        .args(["--out", root.to_str().unwrap(), "--clips", c.as_str(), "--frames-per-clip", f.as_str()])
                         .env("RATRACK_QUIET", "1")
                         .output()
                         .unwrap();
                     assert!(o.status.success(), "vod-synth failed: {}", String::from_utf8_lossy(&o.stderr));
-                    println!("dataset: vod-synth --clips 24 --frames-per-clip 10000 ({:.1} s)", t.elapsed().as_secs_f64());
+                    println!("dataset: vod-synth --clips {n_clips} --frames-per-clip {per_clip} ({:.1} s)", t.elapsed().as_secs_f64());
                 }
                 None => {
-                    generate(&root);
+                    generate(&root, per_clip, n_clips);
                     println!("dataset: built-in generator, VoD clip table ({:.1} s)", t.elapsed().as_secs_f64());
                 }
             }
@@ -190,7 +215,7 @@ fn main() {
     let base_out = tmp.path().join("baseline.zst");
     let conv_out = tmp.path().join("logs");
     baseline(&files, &base_out); // warm the page cache
-    let (mut best_b, mut best_c) = (Duration::MAX, Duration::MAX);
+    let (mut best_b, mut best_c, mut best_r) = (Duration::MAX, Duration::MAX, Duration::MAX);
     let mut bytes = (0, 0);
     for _ in 0..reps {
         let t = Instant::now();
@@ -199,6 +224,9 @@ fn main() {
         let t = Instant::now();
         convert(&root, &conv_out);
         best_c = best_c.min(t.elapsed());
+        let t = Instant::now();
+        std::hint::black_box(read_only(&root));
+        best_r = best_r.min(t.elapsed());
     }
     let (read, zst) = bytes;
     let mcap = dir_size(&conv_out);
@@ -207,5 +235,7 @@ fn main() {
     println!("input: {mb:.1} MB; baseline output {:.1} MB, MCAP output {:.1} MB ({} files)", zst as f64 / 1e6, mcap as f64 / 1e6, fs::read_dir(&conv_out).unwrap().count());
     println!("baseline (read + zstd level {ZSTD_LEVEL}): {tb:.3} s  {:.0} frames/s  {:.1} MB/s", frames as f64 / tb, mb / tb);
     println!("vod2mcap:                        {tc:.3} s  {:.0} frames/s  {:.1} MB/s", frames as f64 / tc, mb / tc);
+    let tr = best_r.as_secs_f64();
+    println!("(breakdown: the dataset reader alone, parsing every frame: {tr:.3} s = {:.2}x baseline)", tr / tb);
     println!("ratio vod2mcap / baseline time: {:.2}x (target <= 2x); best of {reps}", tc / tb);
 }

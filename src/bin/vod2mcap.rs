@@ -256,17 +256,34 @@ fn convert(root: &VodRoot, vod: &Path, cli: &Cli, selection: Vec<(Clip, Vec<u32>
             };
             pb.set_message(clip.name.clone());
             let mut w = VodLogWriter::create(&path, info, &options)?;
-            let mut warnings = Vec::new();
-            for &id in ids {
-                warnings.clear();
-                let frame = root.load_frame_with_warnings(id, cli.radar, &mut warnings)?;
-                let texts: Vec<String> =
-                    warnings.iter().map(|w| format!("{}: {}", w.path.display(), w.reason)).collect();
-                for wn in &warnings {
-                    pb.suspend(|| eprintln!("{wn}"));
+            // Reading and parsing the files overlaps with encoding and compressing: a loader
+            // thread runs a few frames ahead (the output order is unchanged).
+            std::thread::scope(|scope| -> Result<()> {
+                let (tx, rx) = std::sync::mpsc::sync_channel(16);
+                scope.spawn(move || {
+                    for &id in ids {
+                        let mut warnings = Vec::new();
+                        let frame = root.load_frame_with_warnings(id, cli.radar, &mut warnings);
+                        let failed = frame.is_err();
+                        if tx.send((frame, warnings)).is_err() || failed {
+                            break;
+                        }
+                    }
+                });
+                for (frame, warnings) in rx {
+                    for wn in &warnings {
+                        pb.suspend(|| eprintln!("{wn}"));
+                    }
+                    let frame = frame?;
+                    let texts: Vec<String> =
+                        warnings.iter().map(|w| format!("{}: {}", w.path.display(), w.reason)).collect();
+                    w.write_frame(&frame, &texts)?;
+                    pb.inc(1);
                 }
-                w.write_frame(&frame, &texts)?;
-                pb.inc(1);
+                Ok(())
+            })?;
+            if w.frames_written() != ids.len() {
+                bail!("{}: {} of {} frames converted", path.display(), w.frames_written(), ids.len());
             }
             pending.push((w.finish_pending()?, clip.name.clone(), ids.len()));
         }

@@ -260,9 +260,11 @@ pub fn decode_point_cloud(data: &[u8]) -> Result<Vec<RadarPoint>, String> {
 /// pose in the parent), as `foxglove.FrameTransform` defines it.
 pub fn frame_transform(parent: &str, child: &str, t_parent_child: &Matrix4<f64>, t_ns: u64) -> FrameTransform {
     let r: Matrix3<f64> = t_parent_child.fixed_view::<3, 3>(0, 0).into_owned();
-    // Orthonormalise first: calibration matrices are rounded to 8 digits.
-    let rot = Rotation3::from_matrix(&r);
-    let q = UnitQuaternion::from_rotation_matrix(&rot);
+    // Calibration matrices are rounded to 8 digits, so `r` is orthonormal only to ~1e-8: take
+    // the quaternion of the matrix as is and normalise it (the nearest-rotation iteration
+    // changes it by less than that and costs far more).
+    let q = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r));
+    let q = UnitQuaternion::new_normalize(q.into_inner());
     FrameTransform {
         timestamp: Some(fg_timestamp(t_ns)),
         parent_frame_id: parent.to_string(),

@@ -48,6 +48,9 @@ pub struct VodLogWriter {
     info: ClipInfo,
     channels: Option<Channels>,
     frames_written: usize,
+    /// The extrinsic `/tf` edges of the last calibration (VoD's calib is the same in every
+    /// frame): recomputed only when it changes.
+    extrinsics: Option<(Calib, Vec<FrameTransform>)>,
 }
 
 impl VodLogWriter {
@@ -74,7 +77,7 @@ impl VodLogWriter {
             "VoD has no timestamps: t = 2021-01-01T00:00:00Z + frame x 100 ms (nominal 10 Hz); sequence = frame".into(),
         );
         w.write_metadata(METADATA_NAME, &md)?;
-        Ok(Self { w, info, channels: None, frames_written: 0 })
+        Ok(Self { w, info, channels: None, frames_written: 0, extrinsics: None })
     }
 
     /// The underlying generic writer (to add channels or metadata of your own).
@@ -151,10 +154,18 @@ impl VodLogWriter {
         if let Some(t_or) = &t_odom_radar {
             w.write_protobuf(c_tf, id, &records::frame_transform(FRAME_ODOM, FRAME_RADAR, t_or, t))?;
         }
-        let t_radar_camera = frame.calib.t_radar_camera();
-        w.write_protobuf(c_tf, id, &records::frame_transform(FRAME_RADAR, FRAME_CAMERA, &t_radar_camera, t))?;
-        if let Some(t_camera_lidar) = &frame.calib.t_camera_lidar {
-            w.write_protobuf(c_tf, id, &records::frame_transform(FRAME_CAMERA, FRAME_LIDAR, t_camera_lidar, t))?;
+        if self.extrinsics.as_ref().is_none_or(|(c, _)| *c != frame.calib) {
+            let mut tfs = vec![records::frame_transform(FRAME_RADAR, FRAME_CAMERA, &frame.calib.t_radar_camera(), t)];
+            if let Some(t_camera_lidar) = &frame.calib.t_camera_lidar {
+                tfs.push(records::frame_transform(FRAME_CAMERA, FRAME_LIDAR, t_camera_lidar, t));
+            }
+            self.extrinsics = Some((frame.calib.clone(), tfs));
+        }
+        if let Some((_, tfs)) = &mut self.extrinsics {
+            for tf in tfs.iter_mut() {
+                tf.timestamp = Some(records::fg_timestamp(t));
+                w.write_protobuf(c_tf, id, tf)?;
+            }
         }
         if let Some(objects) = objects {
             w.write_protobuf(c_boxes, id, &records::scene_update(&objects, t))?;
