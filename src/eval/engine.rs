@@ -89,6 +89,8 @@ pub(crate) struct PFrame {
     pub ndet: u32,
     /// (gt, det, IoU > 0) with sequence-global indices.
     pub pairs: Vec<(u32, u32, f64)>,
+    /// For each pair, the dense index of its (trajectory, track) combination.
+    pub pair_keys: Vec<u32>,
 }
 
 /// A sequence ready for evaluation at one validity threshold.
@@ -105,6 +107,10 @@ pub(crate) struct PSeq {
     /// Track → mean confidence of its valid detections, summed in frame order (§13).
     pub track_mean: Vec<f64>,
     pub frames: Vec<PFrame>,
+    /// Dense (trajectory, track) combinations that share a point somewhere: key → trajectory.
+    pub key_traj: Vec<u32>,
+    /// key → track.
+    pub key_track: Vec<u32>,
 }
 
 impl PSeq {
@@ -118,6 +124,8 @@ impl PSeq {
         let mut track_sum: Vec<f64> = Vec::new();
         let mut frames = Vec::with_capacity(raw.frames.len());
         let mut gmap: Vec<u32> = Vec::new();
+        let mut key_of: HashMap<(u32, u32), u32> = HashMap::new();
+        let (mut key_traj, mut key_track) = (Vec::new(), Vec::new());
         let mut dmap: Vec<u32> = Vec::new();
         for f in &raw.frames {
             let gt0 = gt_traj.len() as u32;
@@ -154,12 +162,25 @@ impl PSeq {
                     dmap.push(NONE);
                 }
             }
-            let pairs = f
+            let pairs: Vec<(u32, u32, f64)> = f
                 .pairs
                 .iter()
                 .filter_map(|&(g, d, iou)| {
                     let (g, d) = (gmap[g as usize], dmap[d as usize]);
                     (g != NONE && d != NONE).then_some((g, d, iou))
+                })
+                .collect();
+            let pair_keys = pairs
+                .iter()
+                .map(|&(g, d, _)| {
+                    let k = (gt_traj[g as usize], det_track[d as usize]);
+                    let next = key_traj.len() as u32;
+                    let id = *key_of.entry(k).or_insert(next);
+                    if id == next {
+                        key_traj.push(k.0);
+                        key_track.push(k.1);
+                    }
+                    id
                 })
                 .collect();
             frames.push(PFrame {
@@ -168,11 +189,22 @@ impl PSeq {
                 det0,
                 ndet: det_track.len() as u32 - det0,
                 pairs,
+                pair_keys,
             });
         }
         let track_mean =
             track_sum.iter().zip(&track_count).map(|(s, &c)| s / c as f64).collect();
-        PSeq { name: raw.name.clone(), gt_traj, traj_objs, det_track, track_count, track_mean, frames }
+        PSeq {
+            name: raw.name.clone(),
+            gt_traj,
+            traj_objs,
+            det_track,
+            track_count,
+            track_mean,
+            frames,
+            key_traj,
+            key_track,
+        }
     }
 
     pub fn n_gt(&self) -> usize {
@@ -371,7 +403,12 @@ struct PassState {
     det_matched: Vec<Vec<bool>>,
     /// `Some` under [`FpRule::MatchedInEarlierPass`].
     ever_matched: Option<Vec<Vec<bool>>>,
+    /// Per sequence, per component: the surviving-prediction mask of the last solve and its
+    /// matches (gt, det, IoU).
+    comp_cache: Vec<Vec<CompSolution>>,
 }
+
+type CompSolution = (Vec<bool>, Vec<(u32, u32, f64)>);
 
 impl PassState {
     fn new(gseqs: &[GSeq<'_>], fp_rule: FpRule) -> Self {
@@ -384,6 +421,10 @@ impl PassState {
                 .collect(),
             ever_matched: track_dets
                 .then(|| gseqs.iter().map(|g| vec![false; g.p.n_det()]).collect()),
+            comp_cache: gseqs
+                .iter()
+                .map(|g| vec![(Vec::new(), Vec::new()); g.comps.len()])
+                .collect(),
         }
     }
 }
@@ -400,6 +441,7 @@ fn run_pass(
     let mut total = Counts::default();
     let mut sub_iou: Vec<f64> = Vec::new();
     let mut sub_dets: Vec<u32> = Vec::new();
+    let mut sub_mask: Vec<bool> = Vec::new();
     for (si, g) in gseqs.iter().enumerate() {
         let p = g.p;
         let act = &active[si];
@@ -425,30 +467,37 @@ fn run_pass(
                 }
             }
         }
-        for comp in &g.comps {
-            sub_dets.clear();
-            sub_dets.extend(
-                (0..comp.dets.len() as u32)
-                    .filter(|&c| act[p.det_track[comp.dets[c as usize] as usize] as usize]),
-            );
-            if sub_dets.is_empty() {
-                continue;
-            }
-            let (nr, nc) = (comp.gts.len(), sub_dets.len());
-            sub_iou.clear();
-            for r in 0..nr {
-                for &cc in &sub_dets {
-                    sub_iou.push(comp.iou[r * comp.dets.len() + cc as usize]);
+        // Components: re-solved only when the set of their surviving predictions changes
+        // (the sweep removes tracks in order, so that happens rarely).
+        let cache = &mut st.comp_cache[si];
+        for (ci, comp) in g.comps.iter().enumerate() {
+            sub_mask.clear();
+            sub_mask.extend(comp.dets.iter().map(|&d| act[p.det_track[d as usize] as usize]));
+            let (mask, result) = &mut cache[ci];
+            if *mask != sub_mask {
+                mask.clone_from(&sub_mask);
+                result.clear();
+                sub_dets.clear();
+                sub_dets.extend((0..comp.dets.len() as u32).filter(|&c| sub_mask[c as usize]));
+                if !sub_dets.is_empty() {
+                    let (nr, nc) = (comp.gts.len(), sub_dets.len());
+                    sub_iou.clear();
+                    for r in 0..nr {
+                        for &cc in &sub_dets {
+                            sub_iou.push(comp.iou[r * comp.dets.len() + cc as usize]);
+                        }
+                    }
+                    let thr = g.thr;
+                    for (r, cc) in match_most_then_iou(&sub_iou, nr, nc, |x| x >= thr) {
+                        result.push((comp.gts[r], comp.dets[sub_dets[cc] as usize], sub_iou[r * nc + cc]));
+                    }
                 }
             }
-            let thr = g.thr;
-            for (r, cc) in match_most_then_iou(&sub_iou, nr, nc, |x| x >= thr) {
-                let gi = comp.gts[r];
-                let di = comp.dets[sub_dets[cc] as usize];
+            for &(gi, di, iou) in result.iter() {
                 let t = p.det_track[di as usize];
                 gm[gi as usize] = t;
                 c.tp += 1;
-                c.sum_iou += sub_iou[r * nc + cc];
+                c.sum_iou += iou;
                 if track_dets {
                     dm[di as usize] = true;
                 }

@@ -10,7 +10,7 @@
 //! over the 19 α. The validity filter and the confidence cut are applied before (HOTA sees the
 //! same objects as the CLEAR counts); HOTA has no IoU gate of its own.
 
-use std::collections::{BTreeMap, HashMap};
+use std::collections::BTreeMap;
 
 use super::assign::max_weight_assignment;
 use super::engine::PSeq;
@@ -90,8 +90,9 @@ fn hota_seq(p: &PSeq, active: &[bool], al: &[f64; NUM_ALPHAS]) -> Acc {
         .map(|(&c, &a)| if a { c as f64 } else { 0.0 })
         .collect();
 
-    // (1) potential matches, weighted by the normalised similarity.
-    let mut potential: HashMap<(u32, u32), f64> = HashMap::new();
+    // (1) potential matches, weighted by the normalised similarity (dense per pair key).
+    let nk = p.key_traj.len();
+    let mut potential = vec![0.0f64; nk];
     let mut rowsum: Vec<f64> = Vec::new();
     let mut colsum: Vec<f64> = Vec::new();
     for f in &p.frames {
@@ -105,19 +106,19 @@ fn hota_seq(p: &PSeq, active: &[bool], al: &[f64; NUM_ALPHAS]) -> Acc {
                 colsum[(d - f.det0) as usize] += s;
             }
         }
-        for &(g, d, s) in &f.pairs {
+        for (&(g, d, s), &k) in f.pairs.iter().zip(&f.pair_keys) {
             if det_on(d) {
                 let denom = colsum[(d - f.det0) as usize] + rowsum[(g - f.gt0) as usize] - s;
                 if denom > EPS {
-                    let key = (p.gt_traj[g as usize], p.det_track[d as usize]);
-                    *potential.entry(key).or_insert(0.0) += s / denom;
+                    potential[k as usize] += s / denom;
                 }
             }
         }
     }
-    let align = |gt: u32, trk: u32| -> f64 {
-        let pm = potential.get(&(gt, trk)).copied().unwrap_or(0.0);
-        let den = gt_count[gt as usize] + trk_count[trk as usize] - pm;
+    let align = |k: u32| -> f64 {
+        let k = k as usize;
+        let pm = potential[k];
+        let den = gt_count[p.key_traj[k] as usize] + trk_count[p.key_track[k] as usize] - pm;
         if den > 0.0 {
             pm / den
         } else {
@@ -126,63 +127,68 @@ fn hota_seq(p: &PSeq, active: &[bool], al: &[f64; NUM_ALPHAS]) -> Acc {
     };
 
     // (2) per-frame assignment and (3) counts per α.
-    let mut matches: BTreeMap<(u32, u32), [u32; NUM_ALPHAS]> = BTreeMap::new();
+    let mut matches = vec![[0u32; NUM_ALPHAS]; nk];
     let mut nm: [usize; NUM_ALPHAS];
-    let mut record = |g: u32, d: u32, s: f64, nm: &mut [usize; NUM_ALPHAS]| {
-        let key = (p.gt_traj[g as usize], p.det_track[d as usize]);
+    let mut record = |k: u32, s: f64, nm: &mut [usize; NUM_ALPHAS]| {
         for (i, &a) in al.iter().enumerate() {
             if s >= a - EPS {
                 nm[i] += 1;
-                matches.entry(key).or_insert([0; NUM_ALPHAS])[i] += 1;
+                matches[k as usize][i] += 1;
+            } else {
+                break;
             }
         }
     };
-    let mut dets_on: Vec<u32> = Vec::new();
-    let mut frame_pairs: Vec<(u32, u32, f64)> = Vec::new();
+    let mut n_dets_on: usize;
+    let mut frame_pairs: Vec<(u32, u32, f64, u32)> = Vec::new();
     for f in &p.frames {
-        dets_on.clear();
-        dets_on.extend((f.det0..f.det0 + f.ndet).filter(|&d| det_on(d)));
-        let (ng, nd) = (f.ngt as f64, dets_on.len() as f64);
+        n_dets_on = (f.det0..f.det0 + f.ndet).filter(|&d| det_on(d)).count();
+        let (ng, nd) = (f.ngt as f64, n_dets_on as f64);
         if f.ngt == 0 {
             acc.fp.iter_mut().for_each(|x| *x += nd);
             continue;
         }
-        if dets_on.is_empty() {
+        if n_dets_on == 0 {
             acc.fn_.iter_mut().for_each(|x| *x += ng);
             continue;
         }
         nm = [0; NUM_ALPHAS];
         frame_pairs.clear();
-        frame_pairs.extend(f.pairs.iter().copied().filter(|&(_, d, _)| det_on(d)));
+        frame_pairs.extend(
+            f.pairs
+                .iter()
+                .zip(&f.pair_keys)
+                .filter(|(e, _)| det_on(e.1))
+                .map(|(&(g, d, s), &k)| (g, d, s, k)),
+        );
         // Components of the positive-similarity graph; zero-similarity pairs can never pass
         // α ≥ 0.05, so solving each component alone gives the same matches.
         for (gts, dts) in components(&frame_pairs, f.gt0, f.ngt as usize, f.det0, f.ndet as usize)
         {
             if gts.len() == 1 && dts.len() == 1 {
-                let s = frame_pairs
-                    .iter()
-                    .find(|e| e.0 == gts[0] && e.1 == dts[0])
-                    .map_or(0.0, |e| e.2);
-                record(gts[0], dts[0], s, &mut nm);
+                if let Some(e) = frame_pairs.iter().find(|e| e.0 == gts[0] && e.1 == dts[0]) {
+                    record(e.3, e.2, &mut nm);
+                }
                 continue;
             }
             let (r, c) = (gts.len(), dts.len());
             let mut sim = vec![0.0; r * c];
-            for &(g, d, s) in &frame_pairs {
+            let mut key = vec![u32::MAX; r * c];
+            for &(g, d, s, k) in &frame_pairs {
                 if let (Some(i), Some(j)) =
                     (gts.iter().position(|&x| x == g), dts.iter().position(|&x| x == d))
                 {
                     sim[i * c + j] = s;
+                    key[i * c + j] = k;
                 }
             }
             let score: Vec<f64> = (0..r * c)
-                .map(|k| {
-                    align(p.gt_traj[gts[k / c] as usize], p.det_track[dts[k % c] as usize])
-                        * sim[k]
-                })
+                .map(|q| if key[q] == u32::MAX { 0.0 } else { align(key[q]) * sim[q] })
                 .collect();
             for (i, j) in max_weight_assignment(&score, r, c) {
-                record(gts[i], dts[j], sim[i * c + j], &mut nm);
+                if key[i * c + j] != u32::MAX {
+                    record(key[i * c + j], sim[i * c + j], &mut nm);
+                }
             }
         }
         for i in 0..NUM_ALPHAS {
@@ -193,10 +199,11 @@ fn hota_seq(p: &PSeq, active: &[bool], al: &[f64; NUM_ALPHAS]) -> Acc {
     }
     for i in 0..NUM_ALPHAS {
         let mut sum = 0.0;
-        for (&(g, t), m) in &matches {
+        for (k, m) in matches.iter().enumerate() {
             let mc = m[i] as f64;
             if mc > 0.0 {
-                sum += mc * (mc / (gt_count[g as usize] + trk_count[t as usize] - mc).max(1.0));
+                let den = gt_count[p.key_traj[k] as usize] + trk_count[p.key_track[k] as usize] - mc;
+                sum += mc * (mc / den.max(1.0));
             }
         }
         acc.assa[i] = sum / acc.tp[i].max(1.0);
@@ -206,7 +213,7 @@ fn hota_seq(p: &PSeq, active: &[bool], al: &[f64; NUM_ALPHAS]) -> Acc {
 
 /// Connected components (GT list, detection list) of one frame's pairs, in index order.
 fn components(
-    pairs: &[(u32, u32, f64)],
+    pairs: &[(u32, u32, f64, u32)],
     gt0: u32,
     ngt: usize,
     det0: u32,
@@ -221,7 +228,7 @@ fn components(
         }
         x
     }
-    for &(g, d, _) in pairs {
+    for &(g, d, _, _) in pairs {
         let (a, b) = ((g - gt0) as usize, ngt + (d - det0) as usize);
         used[a] = true;
         used[b] = true;
