@@ -7,6 +7,8 @@ use std::process::ExitCode;
 
 use anyhow::{Context, Result};
 use clap::Parser;
+use ratrack::eval::gt::{GtBuildOptions, RiderRule};
+use ratrack::eval::mcap_input::{mcap_files, McapInput};
 use ratrack::eval::{self, EvalConfig, EvalError, GroundTruth, Predictions, Protocol};
 use ratrack::report::{self, Report, ReportConfig, RunReport};
 
@@ -15,13 +17,17 @@ use ratrack::report::{self, Report, ReportConfig, RunReport};
     name = "ratrack-eval",
     version,
     about = "Point-IoU multi-object tracking metrics (sAMOTA, AMOTA, AMOTP, MOTA, MODA, MOTP, MT, ML, IDS, FRAG, HOTA, ...) with sweeps and a report",
-    after_help = "Inputs are chosen by what the path is: a JSON-lines file (GT lines {\"seq\", \"frame\", \"gt_id\", \"points\"}, prediction lines {\"seq\", \"frame\", \"track_id\", \"confidence\", \"points\"}), or a RaTrack result directory <clip>/<frame:05>.txt for --pred (needs a GT with radar points).\n\nExamples:\n  ratrack-eval --gt gt.jsonl --pred tracks.jsonl --json\n  ratrack-eval --gt gt.jsonl --pred a.jsonl --pred b.jsonl --label A --label B --out reports/ab/"
+    after_help = "Inputs are chosen by what the path is: *.mcap (or a directory of them) is a ratrack log (GT from the labels: radar points inside each moving object's box; tracks from /ratrack/tracks), a directory of <clip>/<frame:05>.txt is a RaTrack result directory, anything else is JSON-lines (GT lines {\"seq\", \"frame\", \"gt_id\", \"points\"}, prediction lines {\"seq\", \"frame\", \"track_id\", \"confidence\", \"points\"}).\n\nExamples:\n  ratrack-eval --gt replay_out.mcap --out reports/run/\n  ratrack-eval --gt logs/ --pred results/ --protocol ratrack2024 --json\n  ratrack-eval --gt gt.jsonl --pred a.jsonl --pred b.jsonl --label A --label B --out reports/ab/"
 )]
 struct Args {
-    /// Ground truth (JSON-lines).
-    #[arg(long, value_name = "GT")]
-    gt: PathBuf,
-    /// Predictions (JSON-lines file or RaTrack result directory); repeat for several runs.
+    /// Ground truth: a ratrack MCAP log (or a directory of them, one per clip; repeatable), or
+    /// a JSON-lines file. A log written by `ratrack-replay --out` also holds the tracks: then
+    /// --pred may be left out.
+    #[arg(long, value_name = "GT", required = true)]
+    gt: Vec<PathBuf>,
+    /// Predictions: a JSON-lines file, a RaTrack result directory (<clip>/<frame:05>.txt, needs
+    /// an MCAP ground truth for the point coordinates) or replay-output MCAP logs; repeat for
+    /// several runs.
     #[arg(long, value_name = "PRED")]
     pred: Vec<PathBuf>,
     /// Name of each run, in --pred order (default: the file name).
@@ -74,38 +80,94 @@ fn is_mcap(p: &Path) -> bool {
     p.extension().and_then(|e| e.to_str()).is_some_and(|e| e.eq_ignore_ascii_case("mcap"))
 }
 
-fn load_gt(path: &Path) -> Result<GroundTruth> {
-    if is_mcap(path) {
+/// A directory that directly holds `.mcap` files.
+fn is_mcap_dir(p: &Path) -> bool {
+    p.is_dir()
+        && std::fs::read_dir(p)
+            .map(|rd| rd.filter_map(|e| e.ok()).any(|e| is_mcap(&e.path())))
+            .unwrap_or(false)
+}
+
+enum GtSource {
+    Jsonl(GroundTruth),
+    Mcap(McapInput),
+}
+
+impl GtSource {
+    fn gt(&self) -> &GroundTruth {
+        match self {
+            GtSource::Jsonl(g) => g,
+            GtSource::Mcap(m) => &m.gt,
+        }
+    }
+    fn gt_mut(&mut self) -> &mut GroundTruth {
+        match self {
+            GtSource::Jsonl(g) => g,
+            GtSource::Mcap(m) => &mut m.gt,
+        }
+    }
+}
+
+fn read_logs(paths: &[PathBuf], opts: GtBuildOptions) -> Result<McapInput> {
+    let mut m = McapInput::default();
+    for p in paths {
+        for f in mcap_files(p)? {
+            m.add_log(&f, opts)?;
+        }
+    }
+    for w in &m.warnings {
+        eprintln!("ratrack-eval: warning: {w}");
+    }
+    Ok(m)
+}
+
+fn load_gt(paths: &[PathBuf], opts: GtBuildOptions) -> Result<GtSource> {
+    let mcap: Vec<bool> = paths.iter().map(|p| is_mcap(p) || is_mcap_dir(p)).collect();
+    if mcap.iter().all(|&m| m) {
+        let m = read_logs(paths, opts)?;
+        eval::validate_gt(&m.gt, &paths[0].display().to_string())?;
+        return Ok(GtSource::Mcap(m));
+    }
+    if paths.len() > 1 {
         return Err(input_error(
-            path,
-            "MCAP ground truth is not supported by this build yet (needs the log module); \
-             use the JSON-lines format",
+            &paths[0],
+            "several --gt are only supported for MCAP logs (one per clip); give one JSON-lines file",
         ));
     }
+    let path = &paths[0];
     if path.is_dir() {
-        return Err(input_error(path, "--gt must be a file (JSON-lines or MCAP), not a directory"));
+        return Err(input_error(path, "--gt directory holds no .mcap files"));
     }
     let gt = eval::jsonl::read_gt(path)?;
     eval::validate_gt(&gt, &path.display().to_string())?;
-    Ok(gt)
+    Ok(GtSource::Jsonl(gt))
 }
 
-fn load_pred(path: &Path) -> Result<Predictions> {
-    if path.is_dir() {
-        // Validate the files now so that format errors are reported even without clouds.
-        eval::ratrack_format::read_dir(path)?;
-        return Err(input_error(
-            path,
-            "a RaTrack result directory holds point coordinates; matching them to point indices \
-             needs a ground truth with radar points (an MCAP), not JSON-lines",
-        ));
-    }
-    if is_mcap(path) {
-        return Err(input_error(path, "MCAP predictions are not supported by this build yet"));
-    }
-    let p = eval::jsonl::read_predictions(path)?;
-    eval::validate_predictions(&p, &path.display().to_string())?;
-    Ok(p)
+fn load_pred(path: &Path, src: &GtSource, opts: GtBuildOptions) -> Result<Predictions> {
+    let name = path.display().to_string();
+    let pred = if is_mcap(path) || is_mcap_dir(path) {
+        read_logs(&[path.to_path_buf()], opts)?
+            .tracks
+            .ok_or_else(|| input_error(path, "this log has no /ratrack/tracks messages"))?
+    } else if path.is_dir() {
+        let results = eval::ratrack_format::read_dir(path)?;
+        match src {
+            GtSource::Mcap(m) => {
+                eval::ratrack_format::to_predictions(&results, path, |c, f| m.cloud(c, f))?
+            }
+            GtSource::Jsonl(_) => {
+                return Err(input_error(
+                    path,
+                    "a RaTrack result directory holds point coordinates; matching them to point \
+                     indices needs an MCAP ground truth with the radar points, not JSON-lines",
+                ))
+            }
+        }
+    } else {
+        eval::jsonl::read_predictions(path)?
+    };
+    eval::validate_predictions(&pred, &name)?;
+    Ok(pred)
 }
 
 #[derive(Default)]
@@ -188,23 +250,56 @@ fn run(args: Args) -> Result<()> {
     }
     cfg.validate()?;
     let sweeps = parse_sweeps(&args.sweep)?;
+    let opts = GtBuildOptions {
+        lift_boxes: cfg.lift_boxes,
+        rider_rule: match cfg.protocol {
+            Protocol::Standard => RiderRule::NearestRideable,
+            Protocol::Ratrack2024 => RiderRule::LastOtherLine,
+        },
+    };
+    let mut src = load_gt(&args.gt, opts)?;
+    // Runs: each --pred, or the tracks stored in the GT logs.
+    let mut inputs: Vec<(String, Predictions)> = Vec::new();
+    let labels = if args.pred.is_empty() { Vec::new() } else { labels(&args)? };
     if args.pred.is_empty() {
-        return Err(EvalError::Config(
-            "--pred is required (a replay MCAP holding GT and tracks in one file is not supported by this build yet)"
-                .into(),
-        )
-        .into());
+        if args.label.len() > 1 {
+            return Err(EvalError::Config("one run (the tracks of the --gt logs): give at most one --label".into()).into());
+        }
+        let tracks = match &mut src {
+            GtSource::Mcap(m) => m.tracks.take(),
+            GtSource::Jsonl(_) => None,
+        };
+        let Some(t) = tracks else {
+            return Err(EvalError::Config(
+                "--pred is required unless --gt is a log written by `ratrack-replay --out` (with /ratrack/tracks)"
+                    .into(),
+            )
+            .into());
+        };
+        let label = args.label.first().cloned().unwrap_or_else(|| {
+            args.gt[0].file_stem().map_or("tracks".into(), |s| s.to_string_lossy().into_owned())
+        });
+        inputs.push((label, t));
+    } else {
+        for (path, label) in args.pred.iter().zip(&labels) {
+            inputs.push((label.clone(), load_pred(path, &src, opts)?));
+        }
     }
-    let labels = labels(&args)?;
-    let mut gt = load_gt(&args.gt)?;
+    let pred_names: Vec<String> = if args.pred.is_empty() {
+        args.gt.iter().map(|p| p.display().to_string()).collect()
+    } else {
+        args.pred.iter().map(|p| p.display().to_string()).collect()
+    };
+    let gt = src.gt_mut();
     if !args.clip.is_empty() {
         for c in &args.clip {
             if !gt.sequences.contains_key(c) {
-                return Err(input_error(&args.gt, format!("no clip '{c}' in the ground truth")));
+                return Err(input_error(&args.gt[0], format!("no clip '{c}' in the ground truth")));
             }
         }
         gt.retain_sequences(&args.clip);
     }
+    let gt = src.gt();
     let (mp_sweep, iou_sweep) = if args.out.is_some() {
         (
             Some(sweeps.min_points.clone().unwrap_or_else(|| (1..=10).collect())),
@@ -218,41 +313,39 @@ fn run(args: Args) -> Result<()> {
 
     let mut rc = ReportConfig::new(
         cfg.clone(),
-        args.gt.display().to_string(),
-        args.pred.iter().map(|p| p.display().to_string()).collect(),
-        labels.clone(),
+        args.gt.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", "),
+        pred_names,
+        inputs.iter().map(|i| i.0.clone()).collect(),
     );
     rc.clips = (!args.clip.is_empty()).then(|| args.clip.clone());
     rc.sweep_min_points = mp_sweep.clone();
     rc.sweep_iou = iou_sweep.clone();
 
-    let pb = ratrack::util::progress_bar(args.pred.len() as u64, "evaluating");
+    let pb = ratrack::util::progress_bar(inputs.len() as u64, "evaluating");
     let mut runs = Vec::new();
-    for (path, label) in args.pred.iter().zip(&labels) {
+    for (label, mut pred) in inputs {
         pb.set_message(label.clone());
-        let mut pred = load_pred(path)?;
         let unknown: Vec<&String> =
             pred.sequences.keys().filter(|k| !gt.sequences.contains_key(*k)).collect();
         if !unknown.is_empty() && args.clip.is_empty() {
             eprintln!(
-                "ratrack-eval: warning: {}: sequences not in the ground truth are ignored: {}",
-                path.display(),
+                "ratrack-eval: warning: run {label}: sequences not in the ground truth are ignored: {}",
                 unknown.iter().map(|s| s.as_str()).collect::<Vec<_>>().join(", ")
             );
         }
         if !args.clip.is_empty() {
             pred.retain_sequences(&args.clip);
         }
-        let result = eval::evaluate(&gt, &pred, &cfg)?;
+        let result = eval::evaluate(gt, &pred, &cfg)?;
         let sweep_min_points = match &mp_sweep {
-            Some(v) => eval::sweep_grid(&gt, &pred, &cfg, v, &[cfg.iou_threshold])?,
+            Some(v) => eval::sweep_grid(gt, &pred, &cfg, v, &[cfg.iou_threshold])?,
             None => Vec::new(),
         };
         let sweep_iou = match &iou_sweep {
-            Some(v) => eval::sweep_grid(&gt, &pred, &cfg, &[cfg.min_points], v)?,
+            Some(v) => eval::sweep_grid(gt, &pred, &cfg, &[cfg.min_points], v)?,
             None => Vec::new(),
         };
-        runs.push(RunReport { label: label.clone(), result, sweep_min_points, sweep_iou });
+        runs.push(RunReport { label, result, sweep_min_points, sweep_iou });
         pb.inc(1);
     }
     pb.finish_and_clear();

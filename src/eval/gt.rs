@@ -13,7 +13,10 @@
 //!   disappears and its points join the partner object (under the partner's id);
 //! * objects with no point are not emitted (the validity threshold is the evaluator's job).
 
+use nalgebra::Vector3;
+
 use super::GtObject;
+use crate::dataset::RadarBox;
 
 /// A labelled box in the radar frame.
 #[derive(Debug, Clone, PartialEq)]
@@ -74,16 +77,15 @@ impl LabeledBox {
         c
     }
 
-    /// Inclusive point-in-box test (upright box, heading about +z).
+    /// The box with its geometric centre (lifted or not), in the dataset's type.
+    pub fn radar_box(&self, lift: bool) -> RadarBox {
+        RadarBox { center: self.center(lift).into(), lwh: self.lwh, heading: self.heading }
+    }
+
+    /// Inclusive point-in-box test (upright box, heading about +z), as
+    /// [`RadarBox::contains_xyz`] (Open3D's rule).
     pub fn contains(&self, p: [f32; 3], lift: bool) -> bool {
-        let c = self.center(lift);
-        let (dx, dy, dz) = (p[0] as f64 - c[0], p[1] as f64 - c[1], p[2] as f64 - c[2]);
-        let (s, co) = self.heading.sin_cos();
-        let along = dx * co + dy * s;
-        let across = -dx * s + dy * co;
-        along.abs() <= self.lwh[0] / 2.0
-            && across.abs() <= self.lwh[1] / 2.0
-            && dz.abs() <= self.lwh[2] / 2.0
+        self.radar_box(lift).contains_xyz(&Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64))
     }
 }
 

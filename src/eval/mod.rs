@@ -25,6 +25,7 @@ mod engine;
 pub mod gt;
 pub mod hota;
 pub mod jsonl;
+pub mod mcap_input;
 pub mod ratrack_format;
 pub mod synth;
 
@@ -62,9 +63,15 @@ pub struct PredObject {
 
 /// Objects per sequence and frame. Sequences and frames are kept sorted (BTreeMap), so every
 /// result is independent of input order; the order of objects inside a frame is kept.
-#[derive(Debug, Clone, PartialEq, Default)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct ObjectSet<T> {
     pub sequences: BTreeMap<String, BTreeMap<u32, Vec<T>>>,
+}
+
+impl<T> Default for ObjectSet<T> {
+    fn default() -> Self {
+        Self::new()
+    }
 }
 
 pub type GroundTruth = ObjectSet<GtObject>;

@@ -1,0 +1,133 @@
+//! Evaluation inputs from ratrack MCAP logs (one clip per file): the GT objects built from the
+//! labels and radar points ([`super::gt`]), the radar clouds (for RaTrack result files, which
+//! carry coordinates), and the tracker output on `/ratrack/tracks` when the log was written by
+//! `ratrack-replay --out`.
+//!
+//! Policies (each reported as a warning, never silently):
+//! * a cut-off log is evaluated up to its last complete frame;
+//! * frames without labels (test split) are not GT frames and are left out;
+//! * a label without a moving flag (`label_2` missing) is not a moving object; a label without
+//!   a track id (`label_2_tracking` missing) gets the id `-(line index + 1)`, unique per frame
+//!   but not across frames.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use super::gt::{frame_gt_objects, GtBuildOptions, LabeledBox};
+use super::{EvalError, GroundTruth, PredObject, Predictions};
+use crate::log::LogReader;
+
+/// Everything the evaluator takes from MCAP logs.
+#[derive(Debug, Default)]
+pub struct McapInput {
+    pub gt: GroundTruth,
+    /// `Some` when at least one log has `/ratrack/tracks` messages.
+    pub tracks: Option<Predictions>,
+    /// Radar point coordinates per (clip, frame).
+    pub clouds: BTreeMap<(String, u32), Vec<[f32; 3]>>,
+    pub warnings: Vec<String>,
+}
+
+impl McapInput {
+    /// Read one log and add its clip.
+    pub fn add_log(&mut self, path: &Path, opts: GtBuildOptions) -> Result<(), EvalError> {
+        let name = path.display().to_string();
+        let err = |e: crate::log::LogError| EvalError::Input { path: name.clone(), msg: e.to_string() };
+        let reader = LogReader::open(path).map_err(err)?;
+        let (frames, trunc) = reader.read_all().map_err(err)?;
+        if let Some(t) = trunc {
+            self.warnings.push(format!(
+                "{name}: cut-off log ({}); evaluating the {} complete frames",
+                t.reason, t.frames_read
+            ));
+        }
+        let (mut unlabelled, mut no_moving, mut no_id) = (0usize, 0usize, 0usize);
+        for f in &frames {
+            if self.gt.sequences.get(&f.clip).is_some_and(|s| s.contains_key(&f.frame_id)) {
+                return Err(EvalError::Input {
+                    path: name.clone(),
+                    msg: format!("clip '{}' frame {} appears in more than one log", f.clip, f.frame_id),
+                });
+            }
+            let xyz: Vec<[f32; 3]> = f.points.iter().map(|p| p.xyz()).collect();
+            if let Some(tr) = &f.tracks {
+                let preds = self.tracks.get_or_insert_with(Predictions::new);
+                *preds.frame_mut(&f.clip, f.frame_id) = tr
+                    .objects
+                    .iter()
+                    .map(|o| PredObject {
+                        track_id: o.track_id,
+                        confidence: o.confidence as f64,
+                        points: o.points.clone(),
+                    })
+                    .collect();
+            }
+            if !f.labelled {
+                unlabelled += 1;
+                self.clouds.insert((f.clip.clone(), f.frame_id), xyz);
+                continue;
+            }
+            let boxes: Vec<LabeledBox> = f
+                .labelled_boxes()
+                .enumerate()
+                .map(|(i, (l, b))| {
+                    if l.moving.is_none() {
+                        no_moving += 1;
+                    }
+                    let id = l.track_id.unwrap_or_else(|| {
+                        no_id += 1;
+                        -(i as i64 + 1)
+                    });
+                    LabeledBox {
+                        class: l.class.clone(),
+                        moving: l.moving.unwrap_or(false),
+                        track_id: id,
+                        bottom_center: [b.center.x, b.center.y, b.center.z - b.lwh[2] / 2.0],
+                        lwh: b.lwh,
+                        heading: b.heading,
+                    }
+                })
+                .collect();
+            *self.gt.frame_mut(&f.clip, f.frame_id) = frame_gt_objects(&xyz, &boxes, opts);
+            self.clouds.insert((f.clip.clone(), f.frame_id), xyz);
+        }
+        if unlabelled > 0 {
+            self.warnings.push(format!("{name}: {unlabelled} frames without labels are not evaluated"));
+        }
+        if no_moving > 0 {
+            self.warnings.push(format!(
+                "{name}: {no_moving} labels without a moving flag (label_2) are treated as not moving"
+            ));
+        }
+        if no_id > 0 {
+            self.warnings.push(format!(
+                "{name}: {no_id} labels without a track id (label_2_tracking) get per-frame ids"
+            ));
+        }
+        Ok(())
+    }
+
+    /// The cloud of (clip, frame), if that frame was read.
+    pub fn cloud(&self, clip: &str, frame: u32) -> Option<&[[f32; 3]]> {
+        self.clouds.get(&(clip.to_string(), frame)).map(Vec::as_slice)
+    }
+}
+
+/// Expand a path into its MCAP files: the file itself, or every `*.mcap` of a directory
+/// (sorted).
+pub fn mcap_files(path: &Path) -> Result<Vec<std::path::PathBuf>, EvalError> {
+    if !path.is_dir() {
+        return Ok(vec![path.to_path_buf()]);
+    }
+    let rd = std::fs::read_dir(path)
+        .map_err(|e| EvalError::Io { path: path.display().to_string(), source: e })?;
+    let mut v: Vec<std::path::PathBuf> = rd
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().and_then(|e| e.to_str()).is_some_and(|e| e.eq_ignore_ascii_case("mcap")))
+        .collect();
+    v.sort();
+    if v.is_empty() {
+        return Err(EvalError::Input { path: path.display().to_string(), msg: "no .mcap files in this directory".into() });
+    }
+    Ok(v)
+}
