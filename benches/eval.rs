@@ -57,7 +57,12 @@ fn main() {
     std::fs::write(&pp, &b).expect("write");
     let script = concat!(env!("CARGO_MANIFEST_DIR"), "/scripts/eval_reference.py");
     let mut cmd = Command::new(&py);
-    cmd.arg(script).arg("--gt").arg(&gp).arg("--pred").arg(&pp).arg("--time");
+    cmd.arg(script)
+        .arg("--gt")
+        .arg(&gp)
+        .arg("--pred")
+        .arg(&pp)
+        .arg("--time");
     let (rust_time, what) = if full {
         cmd.args(["--grid-min-points", "1:10", "--grid-iou", "0.05:0.95:0.05"]);
         (best, "full sweep")
@@ -76,7 +81,10 @@ fn main() {
     let out = match cmd.output() {
         Ok(o) if o.status.success() => o,
         Ok(o) => {
-            println!("python reference failed: {}", String::from_utf8_lossy(&o.stderr));
+            println!(
+                "python reference failed: {}",
+                String::from_utf8_lossy(&o.stderr)
+            );
             return;
         }
         Err(e) => {
@@ -95,8 +103,14 @@ fn main() {
     let pg = v["grid"].as_array().cloned().unwrap_or_default();
     let mut max_diff = 0.0f64;
     for g in &pg {
-        let (m, i) = (g["min_points"].as_u64().unwrap_or(0) as usize, g["iou_threshold"].as_f64().unwrap_or(0.0));
-        if let Some(r) = grid.iter().find(|x| x.min_points == m && (x.iou_threshold - i).abs() < 1e-12) {
+        let (m, i) = (
+            g["min_points"].as_u64().unwrap_or(0) as usize,
+            g["iou_threshold"].as_f64().unwrap_or(0.0),
+        );
+        if let Some(r) = grid
+            .iter()
+            .find(|x| x.min_points == m && (x.iou_threshold - i).abs() < 1e-12)
+        {
             let rv = serde_json::to_value(&r.combined).expect("json");
             for (k, x) in rv.as_object().into_iter().flatten() {
                 if let (Some(a), Some(b)) = (x.as_f64(), g["combined"][k].as_f64()) {
@@ -105,11 +119,21 @@ fn main() {
             }
         }
     }
-    println!("python reference ({what}): {py_time:.2} s wall, {} s inside", inner_s.map_or("?".into(), |s| format!("{s:.2}")));
-    println!("agreement on {} cells: max |difference| = {max_diff:.2e}", pg.len());
+    println!(
+        "python reference ({what}): {py_time:.2} s wall, {} s inside",
+        inner_s.map_or("?".into(), |s| format!("{s:.2}"))
+    );
+    println!(
+        "agreement on {} cells: max |difference| = {max_diff:.2e}",
+        pg.len()
+    );
     let ratio = inner_s.unwrap_or(py_time) / rust_time;
     println!(
         "speed-up (reference evaluation time / ratrack time, same work): {ratio:.0}x {}",
-        if ratio >= 50.0 { "[>= 50x: ok]" } else { "[< 50x: NOT MET]" }
+        if ratio >= 50.0 {
+            "[>= 50x: ok]"
+        } else {
+            "[< 50x: NOT MET]"
+        }
     );
 }

@@ -7,8 +7,27 @@ use ratrack::eval::{jsonl, synth};
 use serde_json::Value;
 
 const BLOCK_KEYS: [&str; 22] = [
-    "sAMOTA", "AMOTA", "AMOTP", "MOTA", "MODA", "MOTP", "MT", "PT", "ML", "IDS", "FRAG", "TP",
-    "FP", "FN", "precision", "recall", "F1", "HOTA", "DetA", "AssA", "best_threshold",
+    "sAMOTA",
+    "AMOTA",
+    "AMOTP",
+    "MOTA",
+    "MODA",
+    "MOTP",
+    "MT",
+    "PT",
+    "ML",
+    "IDS",
+    "FRAG",
+    "TP",
+    "FP",
+    "FN",
+    "precision",
+    "recall",
+    "F1",
+    "HOTA",
+    "DetA",
+    "AssA",
+    "best_threshold",
     "num_sweep_points",
 ];
 
@@ -22,7 +41,12 @@ fn bin(args: &[&str], cwd: &Path) -> Output {
 }
 
 fn write_data(dir: &Path) {
-    let spec = synth::SynthSpec { sequences: 2, frames_per_sequence: 30, objects: 3, seed: 5 };
+    let spec = synth::SynthSpec {
+        sequences: 2,
+        frames_per_sequence: 30,
+        objects: 3,
+        seed: 5,
+    };
     let (gt, pred) = synth::generate(&spec);
     let mut b = Vec::new();
     jsonl::write_gt(&mut b, &gt).unwrap();
@@ -41,7 +65,20 @@ fn check_block(b: &Value) {
     for k in ["IDS", "FRAG", "TP", "FP", "FN", "num_sweep_points"] {
         assert!(b[k].is_u64(), "{k} must be an integer: {}", b[k]);
     }
-    for k in ["sAMOTA", "AMOTP", "MOTP", "MT", "PT", "ML", "precision", "recall", "F1", "HOTA", "DetA", "AssA"] {
+    for k in [
+        "sAMOTA",
+        "AMOTP",
+        "MOTP",
+        "MT",
+        "PT",
+        "ML",
+        "precision",
+        "recall",
+        "F1",
+        "HOTA",
+        "DetA",
+        "AssA",
+    ] {
         let v = b[k].as_f64().unwrap();
         assert!((0.0..=1.0).contains(&v), "{k} = {v} is not a fraction");
     }
@@ -51,12 +88,22 @@ fn check_block(b: &Value) {
 fn json_output_shape() {
     let dir = tempfile::tempdir().unwrap();
     write_data(dir.path());
-    let out = bin(&["--gt", "gt.jsonl", "--pred", "pred.jsonl", "--json"], dir.path());
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = bin(
+        &["--gt", "gt.jsonl", "--pred", "pred.jsonl", "--json"],
+        dir.path(),
+    );
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let v: Value = serde_json::from_slice(&out.stdout).unwrap();
     let mut top: Vec<&str> = v.as_object().unwrap().keys().map(String::as_str).collect();
     top.sort();
-    assert_eq!(top, ["all_tracks", "combined", "config", "per_clip", "sweep"]);
+    assert_eq!(
+        top,
+        ["all_tracks", "combined", "config", "per_clip", "sweep"]
+    );
     // Keys are written in the documented order (serde_json's Value would sort them).
     let text = String::from_utf8_lossy(&out.stdout);
     let pos: Vec<usize> = ["combined", "all_tracks", "per_clip", "sweep", "config"]
@@ -74,31 +121,63 @@ fn json_output_shape() {
         check_block(b);
     }
     let sweep = v["sweep"].as_array().unwrap();
-    assert_eq!(sweep.len() as u64, v["combined"]["num_sweep_points"].as_u64().unwrap());
+    assert_eq!(
+        sweep.len() as u64,
+        v["combined"]["num_sweep_points"].as_u64().unwrap()
+    );
     assert_eq!(v["config"]["protocol"], "standard");
     assert_eq!(v["config"]["min_points"], 5);
     assert_eq!(v["config"]["iou_threshold"], 0.25);
     // Same input, same bytes.
-    let again = bin(&["--gt", "gt.jsonl", "--pred", "pred.jsonl", "--json"], dir.path());
+    let again = bin(
+        &["--gt", "gt.jsonl", "--pred", "pred.jsonl", "--json"],
+        dir.path(),
+    );
     assert_eq!(out.stdout, again.stdout);
     // Sweeps appear only when asked for.
     let out = bin(
-        &["--gt", "gt.jsonl", "--pred", "pred.jsonl", "--json", "--sweep", "min-points=2:4", "--sweep", "iou=0.15:0.35:0.1"],
+        &[
+            "--gt",
+            "gt.jsonl",
+            "--pred",
+            "pred.jsonl",
+            "--json",
+            "--sweep",
+            "min-points=2:4",
+            "--sweep",
+            "iou=0.15:0.35:0.1",
+        ],
         dir.path(),
     );
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let v: Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v["sweep_min_points"].as_array().unwrap().len(), 3);
-    let ious: Vec<f64> =
-        v["sweep_iou"].as_array().unwrap().iter().map(|g| g["iou_threshold"].as_f64().unwrap()).collect();
+    let ious: Vec<f64> = v["sweep_iou"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|g| g["iou_threshold"].as_f64().unwrap())
+        .collect();
     assert_eq!(ious, vec![0.15, 0.25, 0.35]);
     // The sweep point at the configured parameters equals the main result.
-    let at: Vec<&Value> =
-        v["sweep_iou"].as_array().unwrap().iter().filter(|g| g["iou_threshold"] == 0.25).collect();
+    let at: Vec<&Value> = v["sweep_iou"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|g| g["iou_threshold"] == 0.25)
+        .collect();
     assert_eq!(at.len(), 1);
     assert_eq!(at[0]["combined"], v["combined"]);
-    let at5: Vec<&Value> =
-        v["sweep_min_points"].as_array().unwrap().iter().filter(|g| g["min_points"] == 5).collect();
+    let at5: Vec<&Value> = v["sweep_min_points"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|g| g["min_points"] == 5)
+        .collect();
     assert!(at5.is_empty(), "min-points=2:4 has no 5");
 }
 
@@ -107,18 +186,48 @@ fn report_directory_and_several_runs() {
     let dir = tempfile::tempdir().unwrap();
     write_data(dir.path());
     let args = [
-        "--gt", "gt.jsonl", "--pred", "pred.jsonl", "--pred", "pred.jsonl", "--label", "A", "--label", "B",
-        "--sweep", "min-points=1:3", "--sweep", "iou=0.2:0.5:0.15", "--out", "rep",
+        "--gt",
+        "gt.jsonl",
+        "--pred",
+        "pred.jsonl",
+        "--pred",
+        "pred.jsonl",
+        "--label",
+        "A",
+        "--label",
+        "B",
+        "--sweep",
+        "min-points=1:3",
+        "--sweep",
+        "iou=0.2:0.5:0.15",
+        "--out",
+        "rep",
     ];
     let out = bin(&args, dir.path());
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let rep = dir.path().join("rep");
     let names = [
-        "summary.csv", "sweep_min_points.csv", "sweep_iou.csv", "recall_curve.csv", "metrics.json",
-        "report.md", "recall_curve.svg", "recall_curve.png", "sweep_min_points.svg",
-        "sweep_min_points.png", "sweep_iou.svg", "sweep_iou.png",
+        "summary.csv",
+        "sweep_min_points.csv",
+        "sweep_iou.csv",
+        "recall_curve.csv",
+        "metrics.json",
+        "report.md",
+        "recall_curve.svg",
+        "recall_curve.png",
+        "sweep_min_points.svg",
+        "sweep_min_points.png",
+        "sweep_iou.svg",
+        "sweep_iou.png",
     ];
-    let first: Vec<Vec<u8>> = names.iter().map(|n| std::fs::read(rep.join(n)).unwrap()).collect();
+    let first: Vec<Vec<u8>> = names
+        .iter()
+        .map(|n| std::fs::read(rep.join(n)).unwrap())
+        .collect();
     let entries = std::fs::read_dir(&rep).unwrap().count();
     assert_eq!(entries, names.len(), "no temporary files left behind");
     let summary = String::from_utf8(first[0].clone()).unwrap();
@@ -129,7 +238,13 @@ fn report_directory_and_several_runs() {
     let mp = String::from_utf8(first[1].clone()).unwrap();
     assert_eq!(mp.lines().count(), 1 + 2 * 3);
     let md = String::from_utf8(first[5].clone()).unwrap();
-    for needle in ["## Operating point", "max recall reached", "![recall curve](recall_curve.svg)", "## Configuration", "| A |"] {
+    for needle in [
+        "## Operating point",
+        "max recall reached",
+        "![recall curve](recall_curve.svg)",
+        "## Configuration",
+        "| A |",
+    ] {
         assert!(md.contains(needle), "report.md lacks {needle}");
     }
     assert!(first[7].starts_with(b"\x89PNG"));
@@ -142,7 +257,11 @@ fn report_directory_and_several_runs() {
     let out = bin(&args, dir.path());
     assert!(out.status.success());
     for (n, bytes) in names.iter().zip(&first) {
-        assert_eq!(&std::fs::read(rep.join(n)).unwrap(), bytes, "{n} changed between runs");
+        assert_eq!(
+            &std::fs::read(rep.join(n)).unwrap(),
+            bytes,
+            "{n} changed between runs"
+        );
     }
 }
 
@@ -158,7 +277,10 @@ fn bad_input_exits_2_naming_file_and_line() {
     let out = bin(&["--gt", "gt.jsonl", "--pred", "bad.jsonl"], dir.path());
     assert_eq!(out.status.code(), Some(2));
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("bad.jsonl:2") && err.contains("confidence"), "{err}");
+    assert!(
+        err.contains("bad.jsonl:2") && err.contains("confidence"),
+        "{err}"
+    );
     std::fs::write(
         dir.path().join("dup.jsonl"),
         "{\"frame\": 0, \"gt_id\": 1, \"points\": [1]}\n{\"frame\": 0, \"gt_id\": 1, \"points\": [2]}\n",
@@ -167,17 +289,44 @@ fn bad_input_exits_2_naming_file_and_line() {
     let out = bin(&["--gt", "dup.jsonl", "--pred", "pred.jsonl"], dir.path());
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("duplicate gt_id 1"));
-    let out = bin(&["--gt", "missing.jsonl", "--pred", "pred.jsonl"], dir.path());
+    let out = bin(
+        &["--gt", "missing.jsonl", "--pred", "pred.jsonl"],
+        dir.path(),
+    );
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("missing.jsonl"));
-    let out = bin(&["--gt", "gt.jsonl", "--pred", "pred.jsonl", "--sweep", "depth=1:2"], dir.path());
+    let out = bin(
+        &[
+            "--gt",
+            "gt.jsonl",
+            "--pred",
+            "pred.jsonl",
+            "--sweep",
+            "depth=1:2",
+        ],
+        dir.path(),
+    );
     assert_eq!(out.status.code(), Some(2));
-    let out = bin(&["--gt", "gt.jsonl", "--pred", "pred.jsonl", "--protocol", "nope"], dir.path());
+    let out = bin(
+        &[
+            "--gt",
+            "gt.jsonl",
+            "--pred",
+            "pred.jsonl",
+            "--protocol",
+            "nope",
+        ],
+        dir.path(),
+    );
     assert_eq!(out.status.code(), Some(2));
     // A RaTrack result directory with a malformed file is reported with file and line.
     let rd = dir.path().join("res/delft_1");
     std::fs::create_dir_all(&rd).unwrap();
-    std::fs::write(rd.join("00003.txt"), "NA 1 -1 -1 0.5 7 1.0 2.0 3.0\nNA 1 -1 -1 0.5 8 1.0\n").unwrap();
+    std::fs::write(
+        rd.join("00003.txt"),
+        "NA 1 -1 -1 0.5 7 1.0 2.0 3.0\nNA 1 -1 -1 0.5 8 1.0\n",
+    )
+    .unwrap();
     let out = bin(&["--gt", "gt.jsonl", "--pred", "res"], dir.path());
     assert_eq!(out.status.code(), Some(2));
     let err = String::from_utf8_lossy(&out.stderr);
@@ -189,10 +338,24 @@ fn protocol_and_clip_selection() {
     let dir = tempfile::tempdir().unwrap();
     write_data(dir.path());
     let out = bin(
-        &["--gt", "gt.jsonl", "--pred", "pred.jsonl", "--json", "--protocol", "ratrack2024", "--clip", "clip_01"],
+        &[
+            "--gt",
+            "gt.jsonl",
+            "--pred",
+            "pred.jsonl",
+            "--json",
+            "--protocol",
+            "ratrack2024",
+            "--clip",
+            "clip_01",
+        ],
         dir.path(),
     );
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let v: Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v["config"]["protocol"], "ratrack2024");
     assert_eq!(v["config"]["skip_first_frames"], 2);
@@ -200,6 +363,9 @@ fn protocol_and_clip_selection() {
     assert_eq!(clips, ["clip_01"]);
     // Unmatched tracker objects are not FPs in pass 0.
     assert_eq!(v["all_tracks"]["FP"], 0);
-    let out = bin(&["--gt", "gt.jsonl", "--pred", "pred.jsonl", "--clip", "nope"], dir.path());
+    let out = bin(
+        &["--gt", "gt.jsonl", "--pred", "pred.jsonl", "--clip", "nope"],
+        dir.path(),
+    );
     assert_eq!(out.status.code(), Some(2));
 }

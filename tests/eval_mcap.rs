@@ -12,11 +12,20 @@ use ratrack::log::{LogReader, LogWriter, LogWriterOptions};
 use serde_json::Value;
 
 fn run(exe: &str, args: &[&str], cwd: &Path) -> Output {
-    Command::new(exe).args(args).current_dir(cwd).env("RATRACK_QUIET", "1").output().expect("run binary")
+    Command::new(exe)
+        .args(args)
+        .current_dir(cwd)
+        .env("RATRACK_QUIET", "1")
+        .output()
+        .expect("run binary")
 }
 
 fn ok(o: &Output) -> &Output {
-    assert!(o.status.success(), "failed: {}", String::from_utf8_lossy(&o.stderr));
+    assert!(
+        o.status.success(),
+        "failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
     o
 }
 
@@ -28,17 +37,48 @@ fn json(o: &Output) -> Value {
 fn evaluates_replay_logs_result_dirs_and_jsonl() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    ok(&run(env!("CARGO_BIN_EXE_vod-synth"), &["--out", "vod", "--clips", "1", "--frames-per-clip", "25", "--seed", "3"], d));
+    ok(&run(
+        env!("CARGO_BIN_EXE_vod-synth"),
+        &[
+            "--out",
+            "vod",
+            "--clips",
+            "1",
+            "--frames-per-clip",
+            "25",
+            "--seed",
+            "3",
+        ],
+        d,
+    ));
     let clips = std::fs::read_to_string(d.join("vod/ratrack_clips.csv")).unwrap();
-    let clip = clips.lines().nth(1).unwrap().split(',').next().unwrap().to_string();
-    ok(&run(env!("CARGO_BIN_EXE_vod2mcap"), &["--vod", "vod", "--clip", &clip, "--out", "in.mcap"], d));
+    let clip = clips
+        .lines()
+        .nth(1)
+        .unwrap()
+        .split(',')
+        .next()
+        .unwrap()
+        .to_string();
+    ok(&run(
+        env!("CARGO_BIN_EXE_vod2mcap"),
+        &["--vod", "vod", "--clip", &clip, "--out", "in.mcap"],
+        d,
+    ));
 
     // GT as the evaluator builds it.
     let mut m = McapInput::default();
-    m.add_log(&d.join("in.mcap"), GtBuildOptions::standard()).unwrap();
+    m.add_log(&d.join("in.mcap"), GtBuildOptions::standard())
+        .unwrap();
     let frames = &m.gt.sequences[&clip];
-    let n_obj: usize = frames.values().map(|v| v.iter().filter(|o| o.points.len() >= 5).count()).sum();
-    assert!(n_obj > 20, "the synthetic clip should have moving objects with points ({n_obj})");
+    let n_obj: usize = frames
+        .values()
+        .map(|v| v.iter().filter(|o| o.points.len() >= 5).count())
+        .sum();
+    assert!(
+        n_obj > 20,
+        "the synthetic clip should have moving objects with points ({n_obj})"
+    );
 
     // A replay-style output with perfect tracks, and the same tracks in the RaTrack format.
     let reader = LogReader::open(d.join("in.mcap")).unwrap();
@@ -46,7 +86,12 @@ fn evaluates_replay_logs_result_dirs_and_jsonl() {
     w.copy_metadata(&reader).unwrap();
     w.copy_channels(&reader).unwrap();
     let tc = TrackChannels::register(&mut w).unwrap();
-    tc.write_config(&mut w, reader.metadata().first_frame, &serde_json::json!({"tracker": "perfect"})).unwrap();
+    tc.write_config(
+        &mut w,
+        reader.metadata().first_frame,
+        &serde_json::json!({"tracker": "perfect"}),
+    )
+    .unwrap();
     std::fs::create_dir_all(d.join("res").join(&clip)).unwrap();
     for f in reader.frames() {
         let f = f.unwrap();
@@ -54,15 +99,43 @@ fn evaluates_replay_logs_result_dirs_and_jsonl() {
         let objs = frames.get(&f.frame_id).cloned().unwrap_or_default();
         let tracked: Vec<TrackedObject> = objs
             .iter()
-            .map(|o| TrackedObject { track_id: o.id + 1000, confidence: 0.75, points: o.points.clone(), centroid: [0.0; 3] })
+            .map(|o| TrackedObject {
+                track_id: o.id + 1000,
+                confidence: 0.75,
+                points: o.points.clone(),
+                centroid: [0.0; 3],
+            })
             .collect();
-        tc.write_tracks(&mut w, &TracksRecord { clip: f.clip.clone(), frame: f.frame_id, tracker: TrackerKind::Classical, objects: tracked })
-            .unwrap();
+        tc.write_tracks(
+            &mut w,
+            &TracksRecord {
+                clip: f.clip.clone(),
+                frame: f.frame_id,
+                tracker: TrackerKind::Classical,
+                objects: tracked,
+            },
+        )
+        .unwrap();
         let rt: Vec<(i64, f64, Vec<[f32; 3]>)> = objs
             .iter()
-            .map(|o| (o.id + 1000, 0.75, o.points.iter().map(|&i| f.points[i as usize].xyz()).collect()))
+            .map(|o| {
+                (
+                    o.id + 1000,
+                    0.75,
+                    o.points
+                        .iter()
+                        .map(|&i| f.points[i as usize].xyz())
+                        .collect(),
+                )
+            })
             .collect();
-        std::fs::write(d.join("res").join(&clip).join(format!("{:05}.txt", f.frame_id)), format_frame(&rt)).unwrap();
+        std::fs::write(
+            d.join("res")
+                .join(&clip)
+                .join(format!("{:05}.txt", f.frame_id)),
+            format_frame(&rt),
+        )
+        .unwrap();
     }
     w.finish().unwrap();
 
@@ -71,23 +144,48 @@ fn evaluates_replay_logs_result_dirs_and_jsonl() {
     let a = json(&run(eval, &["--gt", "out.mcap", "--json"], d));
     let c = &a["combined"];
     assert_eq!(c["MOTA"], 1.0);
-    assert_eq!((c["IDS"].as_u64(), c["FP"].as_u64(), c["FN"].as_u64()), (Some(0), Some(0), Some(0)));
+    assert_eq!(
+        (c["IDS"].as_u64(), c["FP"].as_u64(), c["FN"].as_u64()),
+        (Some(0), Some(0), Some(0))
+    );
     assert_eq!(c["TP"].as_u64(), Some(n_obj as u64));
-    assert_eq!(a["per_clip"].as_object().unwrap().keys().collect::<Vec<_>>(), [&clip]);
+    assert_eq!(
+        a["per_clip"]
+            .as_object()
+            .unwrap()
+            .keys()
+            .collect::<Vec<_>>(),
+        [&clip]
+    );
     // 2. GT log + RaTrack result directory (coordinates matched to the clouds).
-    let b = json(&run(eval, &["--gt", "in.mcap", "--pred", "res", "--json"], d));
+    let b = json(&run(
+        eval,
+        &["--gt", "in.mcap", "--pred", "res", "--json"],
+        d,
+    ));
     assert_eq!(a["combined"], b["combined"]);
     assert_eq!(a["sweep"], b["sweep"]);
     // 3. GT log + the replay log as predictions; a directory of logs works as --gt too.
     std::fs::create_dir_all(d.join("logs")).unwrap();
     std::fs::copy(d.join("in.mcap"), d.join("logs/in.mcap")).unwrap();
-    let c3 = json(&run(eval, &["--gt", "logs", "--pred", "out.mcap", "--json"], d));
+    let c3 = json(&run(
+        eval,
+        &["--gt", "logs", "--pred", "out.mcap", "--json"],
+        d,
+    ));
     assert_eq!(a["combined"], c3["combined"]);
     // 4. ratrack2024: unlifted boxes give other GT objects; unmatched tracks are never FP.
-    let r = json(&run(eval, &["--gt", "out.mcap", "--protocol", "ratrack2024", "--json"], d));
+    let r = json(&run(
+        eval,
+        &["--gt", "out.mcap", "--protocol", "ratrack2024", "--json"],
+        d,
+    ));
     assert_eq!(r["all_tracks"]["FP"], 0);
     assert_eq!(r["config"]["lift_boxes"], false);
-    assert_ne!(r["all_tracks"]["TP"], a["all_tracks"]["TP"], "unlifted boxes should change the GT");
+    assert_ne!(
+        r["all_tracks"]["TP"], a["all_tracks"]["TP"],
+        "unlifted boxes should change the GT"
+    );
     // 5. A cut-off log: evaluated up to its last complete frame with a warning, or rejected
     //    with a message naming the file; never a panic.
     let bytes = std::fs::read(d.join("out.mcap")).unwrap();
@@ -97,10 +195,18 @@ fn evaluates_replay_logs_result_dirs_and_jsonl() {
     assert!(matches!(o.status.code(), Some(0) | Some(2)), "{err}");
     assert!(err.contains("cut.mcap"), "{err}");
     // 6. A result file with a point that is not in the cloud.
-    let f0 = std::fs::read_dir(d.join("res").join(&clip)).unwrap().next().unwrap().unwrap().path();
+    let f0 = std::fs::read_dir(d.join("res").join(&clip))
+        .unwrap()
+        .next()
+        .unwrap()
+        .unwrap()
+        .path();
     std::fs::write(&f0, "NA 1 -1 -1 0.5 1 999.0 999.0 999.0\n").unwrap();
     let o = run(eval, &["--gt", "in.mcap", "--pred", "res"], d);
     assert_eq!(o.status.code(), Some(2));
     let err = String::from_utf8_lossy(&o.stderr);
-    assert!(err.contains(":1:") && err.contains("not in the frame"), "{err}");
+    assert!(
+        err.contains(":1:") && err.contains("not in the frame"),
+        "{err}"
+    );
 }

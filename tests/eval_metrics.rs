@@ -10,11 +10,26 @@ const EPS: f64 = 1e-12;
 fn case(g: &[(u32, i64, Vec<u32>)], p: &[(u32, i64, f64, Vec<u32>)]) -> (GroundTruth, Predictions) {
     let mut gt = GroundTruth::new();
     for (f, id, pts) in g {
-        gt.push("s", *f, GtObject { id: *id, points: pts.clone() });
+        gt.push(
+            "s",
+            *f,
+            GtObject {
+                id: *id,
+                points: pts.clone(),
+            },
+        );
     }
     let mut pred = Predictions::new();
     for (f, t, c, pts) in p {
-        pred.push("s", *f, PredObject { track_id: *t, confidence: *c, points: pts.clone() });
+        pred.push(
+            "s",
+            *f,
+            PredObject {
+                track_id: *t,
+                confidence: *c,
+                points: pts.clone(),
+            },
+        );
     }
     (gt, pred)
 }
@@ -24,7 +39,10 @@ fn r(a: u32, b: u32) -> Vec<u32> {
 }
 
 fn cfg1() -> EvalConfig {
-    EvalConfig { min_points: 1, ..EvalConfig::standard() }
+    EvalConfig {
+        min_points: 1,
+        ..EvalConfig::standard()
+    }
 }
 
 fn run(g: &[(u32, i64, Vec<u32>)], p: &[(u32, i64, f64, Vec<u32>)], cfg: &EvalConfig) -> RunResult {
@@ -63,7 +81,11 @@ fn perfect_tracking() {
 fn id_switch_and_best_threshold() {
     // GT 1 in frames 0..3; track 1 (conf 0.9) in frames 0, 1; track 2 (conf 0.6) in frame 2.
     let g: Vec<_> = (0..3).map(|f| (f, 1, r(0, 5))).collect();
-    let p = vec![(0, 1, 0.9, r(0, 5)), (1, 1, 0.9, r(0, 5)), (2, 2, 0.6, r(0, 5))];
+    let p = vec![
+        (0, 1, 0.9, r(0, 5)),
+        (1, 1, 0.9, r(0, 5)),
+        (2, 2, 0.6, r(0, 5)),
+    ];
     let res = run(&g, &p, &cfg1());
     // All tracks: trajectory [1, 1, 2] → IDS 1, FRAG 1 (KITTI rules).
     let a = &res.all_tracks;
@@ -96,7 +118,11 @@ fn id_switch_and_best_threshold() {
 fn fragmentation_after_a_miss() {
     // Trajectory [5, –, 5, 5]: IDS 0, FRAG 1, tracked 3/4 → PT.
     let g: Vec<_> = (0..4).map(|f| (f, 1, r(0, 6))).collect();
-    let p = vec![(0, 5, 1.0, r(0, 6)), (2, 5, 1.0, r(0, 6)), (3, 5, 1.0, r(0, 6))];
+    let p = vec![
+        (0, 5, 1.0, r(0, 6)),
+        (2, 5, 1.0, r(0, 6)),
+        (3, 5, 1.0, r(0, 6)),
+    ];
     let a = run(&g, &p, &cfg1()).all_tracks;
     assert_eq!((a.tp, a.fp, a.fn_, a.ids, a.frag), (3, 0, 1, 0, 1));
     assert!(close(a.mota.unwrap(), 0.75));
@@ -149,12 +175,20 @@ fn merge_gives_one_tp_and_one_fn() {
 fn id_that_disappears_for_a_frame() {
     // GT 1 in frames 0 and 2 only: the trajectory skips frame 1 (no FRAG for the absence).
     let g = vec![(0, 1, r(0, 5)), (1, 2, r(10, 15)), (2, 1, r(0, 5))];
-    let p = vec![(0, 3, 1.0, r(0, 5)), (1, 4, 1.0, r(10, 15)), (2, 3, 1.0, r(0, 5))];
+    let p = vec![
+        (0, 3, 1.0, r(0, 5)),
+        (1, 4, 1.0, r(10, 15)),
+        (2, 3, 1.0, r(0, 5)),
+    ];
     let a = run(&g, &p, &cfg1()).all_tracks;
     assert_eq!((a.tp, a.ids, a.frag), (3, 0, 0));
     assert_eq!(a.mt, 1.0);
     // Relabelled after the gap: the two entries are consecutive → IDS 1 and FRAG 1.
-    let p = vec![(0, 3, 1.0, r(0, 5)), (1, 4, 1.0, r(10, 15)), (2, 5, 1.0, r(0, 5))];
+    let p = vec![
+        (0, 3, 1.0, r(0, 5)),
+        (1, 4, 1.0, r(10, 15)),
+        (2, 5, 1.0, r(0, 5)),
+    ];
     let a = run(&g, &p, &cfg1()).all_tracks;
     assert_eq!((a.tp, a.ids, a.frag), (3, 1, 1));
 }
@@ -186,7 +220,15 @@ fn iou_gate_is_inclusive() {
     let p = vec![(0, 1, 1.0, r(0, 1))];
     let a = run(&g, &p, &cfg1()).all_tracks;
     assert_eq!(a.tp, 1);
-    let a = run(&g, &p, &EvalConfig { iou_threshold: 0.3, ..cfg1() }).all_tracks;
+    let a = run(
+        &g,
+        &p,
+        &EvalConfig {
+            iou_threshold: 0.3,
+            ..cfg1()
+        },
+    )
+    .all_tracks;
     assert_eq!(a.tp, 0);
 }
 
@@ -217,7 +259,10 @@ fn no_gt_at_all() {
     let c = &res.combined;
     assert_eq!((c.mota, c.moda, c.best_threshold), (None, None, None));
     assert_eq!((c.samota, c.amota, c.amotp), (0.0, 0.0, 0.0));
-    assert_eq!((c.fp, c.precision, c.recall, c.mt, c.ml), (1, 0.0, 0.0, 0.0, 0.0));
+    assert_eq!(
+        (c.fp, c.precision, c.recall, c.mt, c.ml),
+        (1, 0.0, 0.0, 0.0, 0.0)
+    );
 }
 
 #[test]
@@ -263,7 +308,14 @@ fn ratrack2024_fp_only_from_earlier_matches() {
         g.push((f, 2, r(0, 5)));
         p.push((f, 2, 0.5, r(0, 5)));
     }
-    let rr = run(&g, &p, &EvalConfig { min_points: 1, ..EvalConfig::ratrack2024() });
+    let rr = run(
+        &g,
+        &p,
+        &EvalConfig {
+            min_points: 1,
+            ..EvalConfig::ratrack2024()
+        },
+    );
     let thr: Vec<f64> = rr.sweep.iter().map(|x| x.threshold).collect();
     assert_eq!(thr, vec![0.5, 0.5, 0.25]);
     assert_eq!(rr.all_tracks.fp, 0);
@@ -282,9 +334,31 @@ fn per_clip_and_combined() {
     let mut gt = GroundTruth::new();
     let mut pred = Predictions::new();
     for f in 0..4 {
-        gt.push("a", f, GtObject { id: 1, points: r(0, 5) });
-        pred.push("a", f, PredObject { track_id: 1, confidence: 1.0, points: r(0, 5) });
-        gt.push("b", f, GtObject { id: 1, points: r(0, 5) });
+        gt.push(
+            "a",
+            f,
+            GtObject {
+                id: 1,
+                points: r(0, 5),
+            },
+        );
+        pred.push(
+            "a",
+            f,
+            PredObject {
+                track_id: 1,
+                confidence: 1.0,
+                points: r(0, 5),
+            },
+        );
+        gt.push(
+            "b",
+            f,
+            GtObject {
+                id: 1,
+                points: r(0, 5),
+            },
+        );
     }
     let res = evaluate(&gt, &pred, &EvalConfig::standard()).unwrap();
     assert_eq!(res.per_clip["a"].mota, Some(1.0));

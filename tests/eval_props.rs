@@ -4,7 +4,12 @@ use proptest::prelude::*;
 use ratrack::eval::{evaluate, synth, EvalConfig, GroundTruth, PredObject, Predictions};
 
 fn data(seqs: usize, frames: usize, objects: usize, seed: u64) -> (GroundTruth, Predictions) {
-    synth::generate(&synth::SynthSpec { sequences: seqs, frames_per_sequence: frames, objects, seed })
+    synth::generate(&synth::SynthSpec {
+        sequences: seqs,
+        frames_per_sequence: frames,
+        objects,
+        seed,
+    })
 }
 
 fn perfect(gt: &GroundTruth) -> Predictions {
@@ -13,7 +18,11 @@ fn perfect(gt: &GroundTruth) -> Predictions {
         for (&f, objs) in frames {
             let v = p.frame_mut(seq, f);
             for o in objs {
-                v.push(PredObject { track_id: o.id + 500, confidence: 1.0, points: o.points.clone() });
+                v.push(PredObject {
+                    track_id: o.id + 500,
+                    confidence: 1.0,
+                    points: o.points.clone(),
+                });
             }
         }
     }

@@ -46,7 +46,10 @@ fn compare(path: &str, a: &Value, b: &Value, diffs: &mut Vec<String>) {
             }
         }
         (Value::Number(x), Value::Number(y)) => {
-            let (p, q) = (x.as_f64().unwrap_or(f64::NAN), y.as_f64().unwrap_or(f64::NAN));
+            let (p, q) = (
+                x.as_f64().unwrap_or(f64::NAN),
+                y.as_f64().unwrap_or(f64::NAN),
+            );
             if (p - q).abs() > 1e-9 {
                 diffs.push(format!("{path}: {p} vs {q}"));
             }
@@ -69,7 +72,11 @@ fn run_python(py: &str, gt: &Path, pred: &Path, args: &[&str]) -> Value {
         .args(args)
         .output()
         .expect("run python");
-    assert!(out.status.success(), "reference failed: {}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "reference failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     serde_json::from_slice(&out.stdout).expect("reference JSON")
 }
 
@@ -77,7 +84,12 @@ fn run_python(py: &str, gt: &Path, pred: &Path, args: &[&str]) -> Value {
 fn rust_matches_python_reference() {
     let Some(py) = python() else { return };
     let dir = tempfile::tempdir().unwrap();
-    let spec = synth::SynthSpec { sequences: 2, frames_per_sequence: 40, objects: 4, seed: 11 };
+    let spec = synth::SynthSpec {
+        sequences: 2,
+        frames_per_sequence: 40,
+        objects: 4,
+        seed: 11,
+    };
     let (gt, pred) = synth::generate(&spec);
     let (gp, pp) = (dir.path().join("gt.jsonl"), dir.path().join("pred.jsonl"));
     let mut buf = Vec::new();
@@ -88,11 +100,16 @@ fn rust_matches_python_reference() {
     std::fs::write(&pp, &buf).unwrap();
 
     let mut diffs = Vec::new();
-    for (proto, cfg) in
-        [("standard", EvalConfig::standard()), ("ratrack2024", EvalConfig::ratrack2024())]
-    {
+    for (proto, cfg) in [
+        ("standard", EvalConfig::standard()),
+        ("ratrack2024", EvalConfig::ratrack2024()),
+    ] {
         for (mp, iou) in [(5usize, 0.25f64), (3, 0.5)] {
-            let cfg = EvalConfig { min_points: mp, iou_threshold: iou, ..cfg.clone() };
+            let cfg = EvalConfig {
+                min_points: mp,
+                iou_threshold: iou,
+                ..cfg.clone()
+            };
             let rust = serde_json::to_value(eval::evaluate(&gt, &pred, &cfg).unwrap()).unwrap();
             let (m, i) = (mp.to_string(), iou.to_string());
             let pyv = run_python(
@@ -101,7 +118,10 @@ fn rust_matches_python_reference() {
                 &pp,
                 &["--protocol", proto, "--min-points", &m, "--iou", &i],
             );
-            assert!(rust["sweep"].as_array().is_some_and(|s| s.len() > 10), "sweep too short");
+            assert!(
+                rust["sweep"].as_array().is_some_and(|s| s.len() > 10),
+                "sweep too short"
+            );
             compare(&format!("{proto}/{mp}/{iou}"), &rust, &pyv, &mut diffs);
         }
     }
@@ -109,7 +129,17 @@ fn rust_matches_python_reference() {
     let cfg = EvalConfig::standard();
     let grid = eval::sweep_grid(&gt, &pred, &cfg, &[2, 6], &[0.1, 0.45]).unwrap();
     let rust = serde_json::json!({ "grid": grid });
-    let pyv = run_python(&py, &gp, &pp, &["--grid-min-points", "2:6:4", "--grid-iou", "0.1:0.45:0.35"]);
+    let pyv = run_python(
+        &py,
+        &gp,
+        &pp,
+        &["--grid-min-points", "2:6:4", "--grid-iou", "0.1:0.45:0.35"],
+    );
     compare("grid", &rust, &pyv, &mut diffs);
-    assert!(diffs.is_empty(), "{} differences:\n{}", diffs.len(), diffs.join("\n"));
+    assert!(
+        diffs.is_empty(),
+        "{} differences:\n{}",
+        diffs.len(),
+        diffs.join("\n")
+    );
 }

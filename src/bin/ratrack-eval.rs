@@ -73,11 +73,17 @@ fn main() -> ExitCode {
 }
 
 fn input_error(path: &Path, msg: impl Into<String>) -> anyhow::Error {
-    EvalError::Input { path: path.display().to_string(), msg: msg.into() }.into()
+    EvalError::Input {
+        path: path.display().to_string(),
+        msg: msg.into(),
+    }
+    .into()
 }
 
 fn is_mcap(p: &Path) -> bool {
-    p.extension().and_then(|e| e.to_str()).is_some_and(|e| e.eq_ignore_ascii_case("mcap"))
+    p.extension()
+        .and_then(|e| e.to_str())
+        .is_some_and(|e| e.eq_ignore_ascii_case("mcap"))
 }
 
 /// A directory that directly holds `.mcap` files.
@@ -145,27 +151,26 @@ fn load_gt(paths: &[PathBuf], opts: GtBuildOptions) -> Result<GtSource> {
 
 fn load_pred(path: &Path, src: &GtSource, opts: GtBuildOptions) -> Result<Predictions> {
     let name = path.display().to_string();
-    let pred = if is_mcap(path) || is_mcap_dir(path) {
-        read_logs(&[path.to_path_buf()], opts)?
-            .tracks
-            .ok_or_else(|| input_error(path, "this log has no /ratrack/tracks messages"))?
-    } else if path.is_dir() {
-        let results = eval::ratrack_format::read_dir(path)?;
-        match src {
-            GtSource::Mcap(m) => {
-                eval::ratrack_format::to_predictions(&results, path, |c, f| m.cloud(c, f))?
-            }
-            GtSource::Jsonl(_) => {
-                return Err(input_error(
+    let pred =
+        if is_mcap(path) || is_mcap_dir(path) {
+            read_logs(&[path.to_path_buf()], opts)?
+                .tracks
+                .ok_or_else(|| input_error(path, "this log has no /ratrack/tracks messages"))?
+        } else if path.is_dir() {
+            let results = eval::ratrack_format::read_dir(path)?;
+            match src {
+                GtSource::Mcap(m) => {
+                    eval::ratrack_format::to_predictions(&results, path, |c, f| m.cloud(c, f))?
+                }
+                GtSource::Jsonl(_) => return Err(input_error(
                     path,
                     "a RaTrack result directory holds point coordinates; matching them to point \
                      indices needs an MCAP ground truth with the radar points, not JSON-lines",
-                ))
+                )),
             }
-        }
-    } else {
-        eval::jsonl::read_predictions(path)?
-    };
+        } else {
+            eval::jsonl::read_predictions(path)?
+        };
     eval::validate_predictions(&pred, &name)?;
     Ok(pred)
 }
@@ -233,11 +238,20 @@ fn labels(args: &Args) -> Result<Vec<String>> {
         .pred
         .iter()
         .map(|p| {
-            p.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| p.display().to_string())
+            p.file_stem()
+                .map(|s| s.to_string_lossy().into_owned())
+                .unwrap_or_else(|| p.display().to_string())
         })
         .collect();
-    let unique = stems.iter().enumerate().all(|(i, s)| !stems[..i].contains(s));
-    Ok(if unique { stems } else { args.pred.iter().map(|p| p.display().to_string()).collect() })
+    let unique = stems
+        .iter()
+        .enumerate()
+        .all(|(i, s)| !stems[..i].contains(s));
+    Ok(if unique {
+        stems
+    } else {
+        args.pred.iter().map(|p| p.display().to_string()).collect()
+    })
 }
 
 fn run(args: Args) -> Result<()> {
@@ -260,10 +274,17 @@ fn run(args: Args) -> Result<()> {
     let mut src = load_gt(&args.gt, opts)?;
     // Runs: each --pred, or the tracks stored in the GT logs.
     let mut inputs: Vec<(String, Predictions)> = Vec::new();
-    let labels = if args.pred.is_empty() { Vec::new() } else { labels(&args)? };
+    let labels = if args.pred.is_empty() {
+        Vec::new()
+    } else {
+        labels(&args)?
+    };
     if args.pred.is_empty() {
         if args.label.len() > 1 {
-            return Err(EvalError::Config("one run (the tracks of the --gt logs): give at most one --label".into()).into());
+            return Err(EvalError::Config(
+                "one run (the tracks of the --gt logs): give at most one --label".into(),
+            )
+            .into());
         }
         let tracks = match &mut src {
             GtSource::Mcap(m) => m.tracks.take(),
@@ -277,7 +298,9 @@ fn run(args: Args) -> Result<()> {
             .into());
         };
         let label = args.label.first().cloned().unwrap_or_else(|| {
-            args.gt[0].file_stem().map_or("tracks".into(), |s| s.to_string_lossy().into_owned())
+            args.gt[0]
+                .file_stem()
+                .map_or("tracks".into(), |s| s.to_string_lossy().into_owned())
         });
         inputs.push((label, t));
     } else {
@@ -294,7 +317,10 @@ fn run(args: Args) -> Result<()> {
     if !args.clip.is_empty() {
         for c in &args.clip {
             if !gt.sequences.contains_key(c) {
-                return Err(input_error(&args.gt[0], format!("no clip '{c}' in the ground truth")));
+                return Err(input_error(
+                    &args.gt[0],
+                    format!("no clip '{c}' in the ground truth"),
+                ));
             }
         }
         gt.retain_sequences(&args.clip);
@@ -302,10 +328,18 @@ fn run(args: Args) -> Result<()> {
     let gt = src.gt();
     let (mp_sweep, iou_sweep) = if args.out.is_some() {
         (
-            Some(sweeps.min_points.clone().unwrap_or_else(|| (1..=10).collect())),
-            Some(sweeps.iou.clone().unwrap_or_else(|| {
-                eval::parse_range("0.05:0.95:0.05").unwrap_or_default()
-            })),
+            Some(
+                sweeps
+                    .min_points
+                    .clone()
+                    .unwrap_or_else(|| (1..=10).collect()),
+            ),
+            Some(
+                sweeps
+                    .iou
+                    .clone()
+                    .unwrap_or_else(|| eval::parse_range("0.05:0.95:0.05").unwrap_or_default()),
+            ),
         )
     } else {
         (sweeps.min_points.clone(), sweeps.iou.clone())
@@ -313,7 +347,11 @@ fn run(args: Args) -> Result<()> {
 
     let mut rc = ReportConfig::new(
         cfg.clone(),
-        args.gt.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", "),
+        args.gt
+            .iter()
+            .map(|p| p.display().to_string())
+            .collect::<Vec<_>>()
+            .join(", "),
         pred_names,
         inputs.iter().map(|i| i.0.clone()).collect(),
     );
@@ -325,8 +363,11 @@ fn run(args: Args) -> Result<()> {
     let mut runs = Vec::new();
     for (label, mut pred) in inputs {
         pb.set_message(label.clone());
-        let unknown: Vec<&String> =
-            pred.sequences.keys().filter(|k| !gt.sequences.contains_key(*k)).collect();
+        let unknown: Vec<&String> = pred
+            .sequences
+            .keys()
+            .filter(|k| !gt.sequences.contains_key(*k))
+            .collect();
         if !unknown.is_empty() && args.clip.is_empty() {
             eprintln!(
                 "ratrack-eval: warning: run {label}: sequences not in the ground truth are ignored: {}",
@@ -345,7 +386,12 @@ fn run(args: Args) -> Result<()> {
             Some(v) => eval::sweep_grid(gt, &pred, &cfg, &[cfg.min_points], v)?,
             None => Vec::new(),
         };
-        runs.push(RunReport { label, result, sweep_min_points, sweep_iou });
+        runs.push(RunReport {
+            label,
+            result,
+            sweep_min_points,
+            sweep_iou,
+        });
         pb.inc(1);
     }
     pb.finish_and_clear();
@@ -353,7 +399,11 @@ fn run(args: Args) -> Result<()> {
     if let Some(dir) = &args.out {
         let files = report::write_dir(dir, &rep)
             .with_context(|| format!("writing the report to {}", dir.display()))?;
-        eprintln!("ratrack-eval: wrote {} files to {}", files.len(), dir.display());
+        eprintln!(
+            "ratrack-eval: wrote {} files to {}",
+            files.len(),
+            dir.display()
+        );
     }
     if args.json {
         print!("{}", report::json_text(&rep));

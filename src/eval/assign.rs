@@ -17,7 +17,7 @@ pub fn min_cost_assignment(cost: &[f64], rows: usize, cols: usize) -> Vec<(usize
     }
     if rows <= cols {
         let a = solve(rows, cols, |i, j| cost[i * cols + j]);
-        a.into_iter().enumerate().map(|(i, j)| (i, j)).collect()
+        a.into_iter().enumerate().collect()
     } else {
         let a = solve(cols, rows, |i, j| cost[j * cols + i]);
         let mut pairs: Vec<(usize, usize)> =
@@ -107,7 +107,10 @@ pub fn match_most_then_iou(
     allowed: impl Fn(f64) -> bool,
 ) -> Vec<(usize, usize)> {
     let big = rows.min(cols) as f64 + 1.0;
-    let cost: Vec<f64> = iou.iter().map(|&x| if allowed(x) { 1.0 - x } else { big }).collect();
+    let cost: Vec<f64> = iou
+        .iter()
+        .map(|&x| if allowed(x) { 1.0 - x } else { big })
+        .collect();
     min_cost_assignment(&cost, rows, cols)
         .into_iter()
         .filter(|&(r, c)| allowed(iou[r * cols + c]))
@@ -144,7 +147,15 @@ mod tests {
             for c in 0..cols {
                 if !used[c] {
                     used[c] = true;
-                    rec(cost, rows, cols, r + 1, used, acc + cost[r * cols + c], best);
+                    rec(
+                        cost,
+                        rows,
+                        cols,
+                        r + 1,
+                        used,
+                        acc + cost[r * cols + c],
+                        best,
+                    );
                     used[c] = false;
                 }
             }

@@ -16,8 +16,8 @@ use serde::Serialize;
 use super::assign::match_most_then_iou;
 use super::hota::{hota_for, HotaResult};
 use super::{
-    intersection_len, point_set, EvalConfig, EvalError, FpRule, GroundTruth, Predictions,
-    ML_RATIO, MT_RATIO, RECALL_STEPS,
+    intersection_len, point_set, EvalConfig, EvalError, FpRule, GroundTruth, Predictions, ML_RATIO,
+    MT_RATIO, RECALL_STEPS,
 };
 
 const NONE: u32 = u32::MAX;
@@ -57,7 +57,9 @@ fn build_raw(gt: &GroundTruth, pred: &Predictions, cfg: &EvalConfig) -> Vec<RawS
             let d: Vec<(i64, f64, Vec<u32>)> = pframes
                 .get(&f)
                 .map(|v| {
-                    v.iter().map(|o| (o.track_id, o.confidence, point_set(&o.points))).collect()
+                    v.iter()
+                        .map(|o| (o.track_id, o.confidence, point_set(&o.points)))
+                        .collect()
                 })
                 .unwrap_or_default();
             let mut pairs = Vec::new();
@@ -76,7 +78,10 @@ fn build_raw(gt: &GroundTruth, pred: &Predictions, cfg: &EvalConfig) -> Vec<RawS
                 pairs,
             });
         }
-        out.push(RawSeq { name: name.clone(), frames });
+        out.push(RawSeq {
+            name: name.clone(),
+            frames,
+        });
     }
     out
 }
@@ -192,8 +197,11 @@ impl PSeq {
                 pair_keys,
             });
         }
-        let track_mean =
-            track_sum.iter().zip(&track_count).map(|(s, &c)| s / c as f64).collect();
+        let track_mean = track_sum
+            .iter()
+            .zip(&track_count)
+            .map(|(s, &c)| s / c as f64)
+            .collect();
         PSeq {
             name: raw.name.clone(),
             gt_traj,
@@ -240,8 +248,12 @@ impl<'a> GSeq<'a> {
         let mut ddeg: Vec<u32> = Vec::new();
         let mut parent: Vec<usize> = Vec::new();
         for f in &p.frames {
-            let edges: Vec<(u32, u32, f64)> =
-                f.pairs.iter().copied().filter(|&(_, _, iou)| iou >= thr).collect();
+            let edges: Vec<(u32, u32, f64)> = f
+                .pairs
+                .iter()
+                .copied()
+                .filter(|&(_, _, iou)| iou >= thr)
+                .collect();
             if edges.is_empty() {
                 continue;
             }
@@ -272,30 +284,34 @@ impl<'a> GSeq<'a> {
             }
             // Group component nodes by root, in index order (deterministic).
             let mut groups: BTreeMap<usize, (Vec<u32>, Vec<u32>)> = BTreeMap::new();
-            for node in 0..ng + nd {
-                if in_comp[node] {
-                    let r = find(&mut parent, node);
-                    let e = groups.entry(r).or_default();
-                    if node < ng {
-                        e.0.push(f.gt0 + node as u32);
-                    } else {
-                        e.1.push(f.det0 + (node - ng) as u32);
-                    }
+            for (node, _) in in_comp.iter().enumerate().filter(|(_, &c)| c) {
+                let r = find(&mut parent, node);
+                let e = groups.entry(r).or_default();
+                if node < ng {
+                    e.0.push(f.gt0 + node as u32);
+                } else {
+                    e.1.push(f.det0 + (node - ng) as u32);
                 }
             }
             for (_, (gts, dets)) in groups {
                 let mut iou = vec![0.0; gts.len() * dets.len()];
                 for &(g, d, v) in &f.pairs {
-                    if let (Some(r), Some(c)) =
-                        (gts.iter().position(|&x| x == g), dets.iter().position(|&x| x == d))
-                    {
+                    if let (Some(r), Some(c)) = (
+                        gts.iter().position(|&x| x == g),
+                        dets.iter().position(|&x| x == d),
+                    ) {
                         iou[r * dets.len() + c] = v;
                     }
                 }
                 comps.push(Comp { gts, dets, iou });
             }
         }
-        GSeq { p, thr, singles, comps }
+        GSeq {
+            p,
+            thr,
+            singles,
+            comps,
+        }
     }
 }
 
@@ -347,8 +363,7 @@ impl Counts {
         self.n_pred += o.n_pred;
     }
     pub fn mota(&self) -> Option<f64> {
-        (self.n_gt > 0)
-            .then(|| 1.0 - (self.fn_ + self.fp + self.ids) as f64 / self.n_gt as f64)
+        (self.n_gt > 0).then(|| 1.0 - (self.fn_ + self.fp + self.ids) as f64 / self.n_gt as f64)
     }
     pub fn moda(&self) -> Option<f64> {
         (self.n_gt > 0).then(|| 1.0 - (self.fn_ + self.fp) as f64 / self.n_gt as f64)
@@ -417,7 +432,13 @@ impl PassState {
             gt_match: gseqs.iter().map(|g| vec![NONE; g.p.n_gt()]).collect(),
             det_matched: gseqs
                 .iter()
-                .map(|g| if track_dets { vec![false; g.p.n_det()] } else { Vec::new() })
+                .map(|g| {
+                    if track_dets {
+                        vec![false; g.p.n_det()]
+                    } else {
+                        Vec::new()
+                    }
+                })
                 .collect(),
             ever_matched: track_dets
                 .then(|| gseqs.iter().map(|g| vec![false; g.p.n_det()]).collect()),
@@ -452,7 +473,10 @@ fn run_pass(
         if track_dets {
             dm.iter_mut().for_each(|x| *x = false);
         }
-        let mut c = Counts { n_gt: p.n_gt() as u64, ..Counts::default() };
+        let mut c = Counts {
+            n_gt: p.n_gt() as u64,
+            ..Counts::default()
+        };
         for &(gi, di, iou) in &g.singles {
             let t = p.det_track[di as usize];
             if act[t as usize] {
@@ -472,7 +496,11 @@ fn run_pass(
         let cache = &mut st.comp_cache[si];
         for (ci, comp) in g.comps.iter().enumerate() {
             sub_mask.clear();
-            sub_mask.extend(comp.dets.iter().map(|&d| act[p.det_track[d as usize] as usize]));
+            sub_mask.extend(
+                comp.dets
+                    .iter()
+                    .map(|&d| act[p.det_track[d as usize] as usize]),
+            );
             let (mask, result) = &mut cache[ci];
             if *mask != sub_mask {
                 mask.clone_from(&sub_mask);
@@ -489,7 +517,11 @@ fn run_pass(
                     }
                     let thr = g.thr;
                     for (r, cc) in match_most_then_iou(&sub_iou, nr, nc, |x| x >= thr) {
-                        result.push((comp.gts[r], comp.dets[sub_dets[cc] as usize], sub_iou[r * nc + cc]));
+                        result.push((
+                            comp.gts[r],
+                            comp.dets[sub_dets[cc] as usize],
+                            sub_iou[r * nc + cc],
+                        ));
                     }
                 }
             }
@@ -858,7 +890,10 @@ pub struct RunResult {
 }
 
 fn evaluate_prepared(pseqs: &[PSeq], cfg: &EvalConfig, per_clip: bool) -> RunResult {
-    let gseqs: Vec<GSeq<'_>> = pseqs.iter().map(|p| GSeq::build(p, cfg.iou_threshold)).collect();
+    let gseqs: Vec<GSeq<'_>> = pseqs
+        .iter()
+        .map(|p| GSeq::build(p, cfg.iou_threshold))
+        .collect();
     let pr = run_procedure(&gseqs, cfg);
     let prefs: Vec<&PSeq> = pseqs.iter().collect();
     let h_best = hota_for(&prefs, &pr.best_active);
@@ -900,8 +935,10 @@ pub fn evaluate(
 ) -> Result<RunResult, EvalError> {
     cfg.validate()?;
     let raw = build_raw(gt, pred, cfg);
-    let pseqs: Vec<PSeq> =
-        raw.iter().map(|r| PSeq::build(r, cfg.min_points, cfg.filter_predictions)).collect();
+    let pseqs: Vec<PSeq> = raw
+        .iter()
+        .map(|r| PSeq::build(r, cfg.min_points, cfg.filter_predictions))
+        .collect();
     Ok(evaluate_prepared(&pseqs, cfg, true))
 }
 
@@ -924,15 +961,25 @@ pub fn sweep_grid(
     ious: &[f64],
 ) -> Result<Vec<GridPoint>, EvalError> {
     for &t in ious {
-        EvalConfig { iou_threshold: t, ..cfg.clone() }.validate()?;
+        EvalConfig {
+            iou_threshold: t,
+            ..cfg.clone()
+        }
+        .validate()?;
     }
     let raw = build_raw(gt, pred, cfg);
     let mut out = Vec::with_capacity(min_points.len() * ious.len());
     for &m in min_points {
-        let pseqs: Vec<PSeq> =
-            raw.iter().map(|r| PSeq::build(r, m, cfg.filter_predictions)).collect();
+        let pseqs: Vec<PSeq> = raw
+            .iter()
+            .map(|r| PSeq::build(r, m, cfg.filter_predictions))
+            .collect();
         for &t in ious {
-            let c = EvalConfig { min_points: m, iou_threshold: t, ..cfg.clone() };
+            let c = EvalConfig {
+                min_points: m,
+                iou_threshold: t,
+                ..cfg.clone()
+            };
             let r = evaluate_prepared(&pseqs, &c, false);
             out.push(GridPoint {
                 min_points: m,
@@ -950,21 +997,31 @@ pub fn sweep_grid(
 pub fn parse_range(spec: &str) -> Result<Vec<f64>, String> {
     let parts: Vec<&str> = spec.split(':').collect();
     let num = |s: &str| -> Result<f64, String> {
-        s.trim().parse::<f64>().map_err(|_| format!("'{s}' is not a number in range '{spec}'"))
+        s.trim()
+            .parse::<f64>()
+            .map_err(|_| format!("'{s}' is not a number in range '{spec}'"))
     };
     let (a, b, step) = match parts.as_slice() {
         [a, b] => (num(a)?, num(b)?, 1.0),
         [a, b, s] => (num(a)?, num(b)?, num(s)?),
-        _ => return Err(format!("range '{spec}' must be start:end or start:end:step")),
+        _ => {
+            return Err(format!(
+                "range '{spec}' must be start:end or start:end:step"
+            ))
+        }
     };
     if !(a.is_finite() && b.is_finite() && step.is_finite() && step > 0.0 && b >= a) {
-        return Err(format!("range '{spec}' needs start <= end and a positive step"));
+        return Err(format!(
+            "range '{spec}' needs start <= end and a positive step"
+        ));
     }
     let n = ((b - a) / step + 1e-9).floor() as usize + 1;
     if n > 10_000 {
         return Err(format!("range '{spec}' has more than 10000 values"));
     }
-    Ok((0..n).map(|i| ((a + i as f64 * step) * 1e12).round() / 1e12).collect())
+    Ok((0..n)
+        .map(|i| ((a + i as f64 * step) * 1e12).round() / 1e12)
+        .collect())
 }
 
 #[cfg(test)]

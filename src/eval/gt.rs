@@ -49,7 +49,14 @@ pub enum RiderRule {
 /// Largest BEV centre distance between a rider and the vehicle it rides (m).
 pub const RIDER_MAX_DIST: f64 = 2.0;
 
-const RIDEABLE: [&str; 6] = ["Cyclist", "bicycle", "motor", "moped_scooter", "ride_other", "ride_uncertain"];
+const RIDEABLE: [&str; 6] = [
+    "Cyclist",
+    "bicycle",
+    "motor",
+    "moped_scooter",
+    "ride_other",
+    "ride_uncertain",
+];
 
 /// Options of the GT builder.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -60,10 +67,16 @@ pub struct GtBuildOptions {
 
 impl GtBuildOptions {
     pub fn standard() -> Self {
-        Self { lift_boxes: true, rider_rule: RiderRule::NearestRideable }
+        Self {
+            lift_boxes: true,
+            rider_rule: RiderRule::NearestRideable,
+        }
     }
     pub fn ratrack2024() -> Self {
-        Self { lift_boxes: false, rider_rule: RiderRule::LastOtherLine }
+        Self {
+            lift_boxes: false,
+            rider_rule: RiderRule::LastOtherLine,
+        }
     }
 }
 
@@ -79,23 +92,34 @@ impl LabeledBox {
 
     /// The box with its geometric centre (lifted or not), in the dataset's type.
     pub fn radar_box(&self, lift: bool) -> RadarBox {
-        RadarBox { center: self.center(lift).into(), lwh: self.lwh, heading: self.heading }
+        RadarBox {
+            center: self.center(lift).into(),
+            lwh: self.lwh,
+            heading: self.heading,
+        }
     }
 
     /// Inclusive point-in-box test (upright box, heading about +z), as
     /// [`RadarBox::contains_xyz`] (Open3D's rule).
     pub fn contains(&self, p: [f32; 3], lift: bool) -> bool {
-        self.radar_box(lift).contains_xyz(&Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64))
+        self.radar_box(lift)
+            .contains_xyz(&Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64))
     }
 }
 
 /// GT objects of one frame.
-pub fn frame_gt_objects(points: &[[f32; 3]], boxes: &[LabeledBox], opts: GtBuildOptions) -> Vec<GtObject> {
+pub fn frame_gt_objects(
+    points: &[[f32; 3]],
+    boxes: &[LabeledBox],
+    opts: GtBuildOptions,
+) -> Vec<GtObject> {
     let moving: Vec<&LabeledBox> = boxes.iter().filter(|b| b.moving).collect();
     let mut pts: Vec<Vec<u32>> = moving
         .iter()
         .map(|b| {
-            (0..points.len() as u32).filter(|&i| b.contains(points[i as usize], opts.lift_boxes)).collect()
+            (0..points.len() as u32)
+                .filter(|&i| b.contains(points[i as usize], opts.lift_boxes))
+                .collect()
         })
         .collect();
     let mut alive = vec![true; moving.len()];
@@ -134,7 +158,10 @@ pub fn frame_gt_objects(points: &[[f32; 3]], boxes: &[LabeledBox], opts: GtBuild
         .zip(pts)
         .zip(alive)
         .filter(|((_, p), a)| *a && !p.is_empty())
-        .map(|((b, p), _)| GtObject { id: b.track_id, points: p })
+        .map(|((b, p), _)| GtObject {
+            id: b.track_id,
+            points: p,
+        })
         .collect()
 }
 
@@ -143,17 +170,39 @@ mod tests {
     use super::*;
 
     fn b(class: &str, moving: bool, id: i64, c: [f64; 3], lwh: [f64; 3]) -> LabeledBox {
-        LabeledBox { class: class.into(), moving, track_id: id, bottom_center: c, lwh, heading: 0.0 }
+        LabeledBox {
+            class: class.into(),
+            moving,
+            track_id: id,
+            bottom_center: c,
+            lwh,
+            heading: 0.0,
+        }
     }
 
     #[test]
     fn lift_and_moving_flag() {
         let pts = [[0.0, 0.0, 0.5], [0.0, 0.0, -0.5], [5.0, 0.0, 0.5]];
-        let boxes = [b("Car", true, 1, [0.0, 0.0, 0.0], [2.0, 2.0, 1.2]), b("Car", false, 2, [5.0, 0.0, 0.0], [2.0, 2.0, 1.2])];
+        let boxes = [
+            b("Car", true, 1, [0.0, 0.0, 0.0], [2.0, 2.0, 1.2]),
+            b("Car", false, 2, [5.0, 0.0, 0.0], [2.0, 2.0, 1.2]),
+        ];
         let lifted = frame_gt_objects(&pts, &boxes, GtBuildOptions::standard());
-        assert_eq!(lifted, vec![GtObject { id: 1, points: vec![0] }]);
+        assert_eq!(
+            lifted,
+            vec![GtObject {
+                id: 1,
+                points: vec![0]
+            }]
+        );
         let low = frame_gt_objects(&pts, &boxes, GtBuildOptions::ratrack2024());
-        assert_eq!(low, vec![GtObject { id: 1, points: vec![0, 1] }]);
+        assert_eq!(
+            low,
+            vec![GtObject {
+                id: 1,
+                points: vec![0, 1]
+            }]
+        );
     }
 
     #[test]
@@ -179,7 +228,14 @@ mod tests {
         assert_eq!(ids, vec![4, 5]);
         assert_eq!(objs[0].points, vec![0, 1]);
         // ratrack2024: the partner is the last other line (the Pedestrian).
-        let objs = frame_gt_objects(&pts, &boxes, GtBuildOptions { lift_boxes: true, rider_rule: RiderRule::LastOtherLine });
+        let objs = frame_gt_objects(
+            &pts,
+            &boxes,
+            GtBuildOptions {
+                lift_boxes: true,
+                rider_rule: RiderRule::LastOtherLine,
+            },
+        );
         assert_eq!(objs.iter().find(|o| o.id == 5).unwrap().points, vec![0, 2]);
     }
 }

@@ -47,7 +47,11 @@ struct Acc {
 /// HOTA over the given sequences with `active[seq][track]` kept.
 pub(crate) fn hota_for(seqs: &[&PSeq], active: &[Vec<bool>]) -> HotaResult {
     let al = alphas();
-    let accs: Vec<Acc> = seqs.iter().zip(active).map(|(p, a)| hota_seq(p, a, &al)).collect();
+    let accs: Vec<Acc> = seqs
+        .iter()
+        .zip(active)
+        .map(|(p, a)| hota_seq(p, a, &al))
+        .collect();
     let mut tot = Acc::default();
     for a in &accs {
         for i in 0..NUM_ALPHAS {
@@ -66,7 +70,11 @@ pub(crate) fn hota_for(seqs: &[&PSeq], active: &[Vec<bool>]) -> HotaResult {
         as_ += assa;
     }
     let n = NUM_ALPHAS as f64;
-    HotaResult { hota: hs / n, deta: ds / n, assa: as_ / n }
+    HotaResult {
+        hota: hs / n,
+        deta: ds / n,
+        assa: as_ / n,
+    }
 }
 
 fn hota_seq(p: &PSeq, active: &[bool], al: &[f64; NUM_ALPHAS]) -> Acc {
@@ -163,8 +171,7 @@ fn hota_seq(p: &PSeq, active: &[bool], al: &[f64; NUM_ALPHAS]) -> Acc {
         );
         // Components of the positive-similarity graph; zero-similarity pairs can never pass
         // α ≥ 0.05, so solving each component alone gives the same matches.
-        for (gts, dts) in components(&frame_pairs, f.gt0, f.ngt as usize, f.det0, f.ndet as usize)
-        {
+        for (gts, dts) in components(&frame_pairs, f.gt0, f.ngt as usize, f.det0, f.ndet as usize) {
             if gts.len() == 1 && dts.len() == 1 {
                 if let Some(e) = frame_pairs.iter().find(|e| e.0 == gts[0] && e.1 == dts[0]) {
                     record(e.3, e.2, &mut nm);
@@ -175,15 +182,22 @@ fn hota_seq(p: &PSeq, active: &[bool], al: &[f64; NUM_ALPHAS]) -> Acc {
             let mut sim = vec![0.0; r * c];
             let mut key = vec![u32::MAX; r * c];
             for &(g, d, s, k) in &frame_pairs {
-                if let (Some(i), Some(j)) =
-                    (gts.iter().position(|&x| x == g), dts.iter().position(|&x| x == d))
-                {
+                if let (Some(i), Some(j)) = (
+                    gts.iter().position(|&x| x == g),
+                    dts.iter().position(|&x| x == d),
+                ) {
                     sim[i * c + j] = s;
                     key[i * c + j] = k;
                 }
             }
             let score: Vec<f64> = (0..r * c)
-                .map(|q| if key[q] == u32::MAX { 0.0 } else { align(key[q]) * sim[q] })
+                .map(|q| {
+                    if key[q] == u32::MAX {
+                        0.0
+                    } else {
+                        align(key[q]) * sim[q]
+                    }
+                })
                 .collect();
             for (i, j) in max_weight_assignment(&score, r, c) {
                 if key[i * c + j] != u32::MAX {
@@ -191,10 +205,10 @@ fn hota_seq(p: &PSeq, active: &[bool], al: &[f64; NUM_ALPHAS]) -> Acc {
                 }
             }
         }
-        for i in 0..NUM_ALPHAS {
-            acc.tp[i] += nm[i] as f64;
-            acc.fn_[i] += ng - nm[i] as f64;
-            acc.fp[i] += nd - nm[i] as f64;
+        for (i, &m) in nm.iter().enumerate() {
+            acc.tp[i] += m as f64;
+            acc.fn_[i] += ng - m as f64;
+            acc.fp[i] += nd - m as f64;
         }
     }
     for i in 0..NUM_ALPHAS {
@@ -202,7 +216,8 @@ fn hota_seq(p: &PSeq, active: &[bool], al: &[f64; NUM_ALPHAS]) -> Acc {
         for (k, m) in matches.iter().enumerate() {
             let mc = m[i] as f64;
             if mc > 0.0 {
-                let den = gt_count[p.key_traj[k] as usize] + trk_count[p.key_track[k] as usize] - mc;
+                let den =
+                    gt_count[p.key_traj[k] as usize] + trk_count[p.key_track[k] as usize] - mc;
                 sum += mc * (mc / den.max(1.0));
             }
         }
@@ -238,15 +253,13 @@ fn components(
         }
     }
     let mut groups: BTreeMap<usize, (Vec<u32>, Vec<u32>)> = BTreeMap::new();
-    for node in 0..ngt + ndet {
-        if used[node] {
-            let r = find(&mut parent, node);
-            let e = groups.entry(r).or_default();
-            if node < ngt {
-                e.0.push(gt0 + node as u32);
-            } else {
-                e.1.push(det0 + (node - ngt) as u32);
-            }
+    for (node, _) in used.iter().enumerate().filter(|(_, &u)| u) {
+        let r = find(&mut parent, node);
+        let e = groups.entry(r).or_default();
+        if node < ngt {
+            e.0.push(gt0 + node as u32);
+        } else {
+            e.1.push(det0 + (node - ngt) as u32);
         }
     }
     groups.into_values().collect()

@@ -29,12 +29,17 @@ struct Line {
 
 fn lines(path: &Path) -> Result<Vec<(usize, Line)>, EvalError> {
     let name = path.display().to_string();
-    let f = std::fs::File::open(path)
-        .map_err(|e| EvalError::Io { path: name.clone(), source: e })?;
+    let f = std::fs::File::open(path).map_err(|e| EvalError::Io {
+        path: name.clone(),
+        source: e,
+    })?;
     let mut out = Vec::new();
     for (i, l) in BufReader::new(f).lines().enumerate() {
         let lineno = i + 1;
-        let l = l.map_err(|e| EvalError::Io { path: format!("{name}:{lineno}"), source: e })?;
+        let l = l.map_err(|e| EvalError::Io {
+            path: format!("{name}:{lineno}"),
+            source: e,
+        })?;
         if l.trim().is_empty() {
             continue;
         }
@@ -85,7 +90,10 @@ pub fn read_gt(path: &Path) -> Result<GroundTruth, EvalError> {
                 msg: format!("duplicate gt_id {id} in sequence '{seq}' frame {}", l.frame),
             });
         }
-        frame.push(GtObject { id, points: pts(&l.points) });
+        frame.push(GtObject {
+            id,
+            points: pts(&l.points),
+        });
     }
     Ok(gt)
 }
@@ -95,9 +103,17 @@ pub fn read_predictions(path: &Path) -> Result<Predictions, EvalError> {
     let name = path.display().to_string();
     let mut pred = Predictions::new();
     for (lineno, l) in lines(path)? {
-        let err = |msg: String| EvalError::Parse { path: name.clone(), line: lineno, msg };
-        let id = l.track_id.ok_or_else(|| err("prediction line without \"track_id\"".into()))?;
-        let conf = l.confidence.ok_or_else(|| err("prediction line without \"confidence\"".into()))?;
+        let err = |msg: String| EvalError::Parse {
+            path: name.clone(),
+            line: lineno,
+            msg,
+        };
+        let id = l
+            .track_id
+            .ok_or_else(|| err("prediction line without \"track_id\"".into()))?;
+        let conf = l
+            .confidence
+            .ok_or_else(|| err("prediction line without \"confidence\"".into()))?;
         if !conf.is_finite() {
             return Err(err(format!("confidence {conf} is not finite")));
         }
@@ -109,7 +125,11 @@ pub fn read_predictions(path: &Path) -> Result<Predictions, EvalError> {
                 l.frame
             )));
         }
-        frame.push(PredObject { track_id: id, confidence: conf, points: pts(&l.points) });
+        frame.push(PredObject {
+            track_id: id,
+            confidence: conf,
+            points: pts(&l.points),
+        });
     }
     Ok(pred)
 }
@@ -136,7 +156,12 @@ pub fn write_gt(w: &mut impl Write, gt: &GroundTruth) -> std::io::Result<()> {
     for (seq, frames) in &gt.sequences {
         for (&frame, objs) in frames {
             for o in objs {
-                let l = GtOut { seq, frame, gt_id: o.id, points: &o.points };
+                let l = GtOut {
+                    seq,
+                    frame,
+                    gt_id: o.id,
+                    points: &o.points,
+                };
                 serde_json::to_writer(&mut *w, &l)?;
                 w.write_all(b"\n")?;
             }
@@ -199,8 +224,11 @@ mod tests {
         .unwrap();
         let e = read_predictions(&p).unwrap_err().to_string();
         assert!(e.contains("p.jsonl:2") && e.contains("duplicate"), "{e}");
-        std::fs::write(&p, "{\"frame\": 0, \"track_id\": 7, \"confidence\": 1, \"points\": [1]\n")
-            .unwrap();
+        std::fs::write(
+            &p,
+            "{\"frame\": 0, \"track_id\": 7, \"confidence\": 1, \"points\": [1]\n",
+        )
+        .unwrap();
         let e = read_predictions(&p).unwrap_err().to_string();
         assert!(e.contains("p.jsonl:1"), "{e}");
     }

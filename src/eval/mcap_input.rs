@@ -32,7 +32,10 @@ impl McapInput {
     /// Read one log and add its clip.
     pub fn add_log(&mut self, path: &Path, opts: GtBuildOptions) -> Result<(), EvalError> {
         let name = path.display().to_string();
-        let err = |e: crate::log::LogError| EvalError::Input { path: name.clone(), msg: e.to_string() };
+        let err = |e: crate::log::LogError| EvalError::Input {
+            path: name.clone(),
+            msg: e.to_string(),
+        };
         let reader = LogReader::open(path).map_err(err)?;
         let (frames, trunc) = reader.read_all().map_err(err)?;
         if let Some(t) = trunc {
@@ -43,10 +46,18 @@ impl McapInput {
         }
         let (mut unlabelled, mut no_moving, mut no_id) = (0usize, 0usize, 0usize);
         for f in &frames {
-            if self.gt.sequences.get(&f.clip).is_some_and(|s| s.contains_key(&f.frame_id)) {
+            if self
+                .gt
+                .sequences
+                .get(&f.clip)
+                .is_some_and(|s| s.contains_key(&f.frame_id))
+            {
                 return Err(EvalError::Input {
                     path: name.clone(),
-                    msg: format!("clip '{}' frame {} appears in more than one log", f.clip, f.frame_id),
+                    msg: format!(
+                        "clip '{}' frame {} appears in more than one log",
+                        f.clip, f.frame_id
+                    ),
                 });
             }
             let xyz: Vec<[f32; 3]> = f.points.iter().map(|p| p.xyz()).collect();
@@ -92,7 +103,9 @@ impl McapInput {
             self.clouds.insert((f.clip.clone(), f.frame_id), xyz);
         }
         if unlabelled > 0 {
-            self.warnings.push(format!("{name}: {unlabelled} frames without labels are not evaluated"));
+            self.warnings.push(format!(
+                "{name}: {unlabelled} frames without labels are not evaluated"
+            ));
         }
         if no_moving > 0 {
             self.warnings.push(format!(
@@ -109,7 +122,9 @@ impl McapInput {
 
     /// The cloud of (clip, frame), if that frame was read.
     pub fn cloud(&self, clip: &str, frame: u32) -> Option<&[[f32; 3]]> {
-        self.clouds.get(&(clip.to_string(), frame)).map(Vec::as_slice)
+        self.clouds
+            .get(&(clip.to_string(), frame))
+            .map(Vec::as_slice)
     }
 }
 
@@ -119,15 +134,24 @@ pub fn mcap_files(path: &Path) -> Result<Vec<std::path::PathBuf>, EvalError> {
     if !path.is_dir() {
         return Ok(vec![path.to_path_buf()]);
     }
-    let rd = std::fs::read_dir(path)
-        .map_err(|e| EvalError::Io { path: path.display().to_string(), source: e })?;
+    let rd = std::fs::read_dir(path).map_err(|e| EvalError::Io {
+        path: path.display().to_string(),
+        source: e,
+    })?;
     let mut v: Vec<std::path::PathBuf> = rd
         .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.extension().and_then(|e| e.to_str()).is_some_and(|e| e.eq_ignore_ascii_case("mcap")))
+        .filter(|p| {
+            p.extension()
+                .and_then(|e| e.to_str())
+                .is_some_and(|e| e.eq_ignore_ascii_case("mcap"))
+        })
         .collect();
     v.sort();
     if v.is_empty() {
-        return Err(EvalError::Input { path: path.display().to_string(), msg: "no .mcap files in this directory".into() });
+        return Err(EvalError::Input {
+            path: path.display().to_string(),
+            msg: "no .mcap files in this directory".into(),
+        });
     }
     Ok(v)
 }

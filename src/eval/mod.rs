@@ -34,8 +34,7 @@ use std::collections::BTreeMap;
 use serde::{Deserialize, Serialize};
 
 pub use engine::{
-    evaluate, parse_range, sweep_grid, BlockMetrics, Counts, GridPoint, RunResult,
-    SweepRow,
+    evaluate, parse_range, sweep_grid, BlockMetrics, Counts, GridPoint, RunResult, SweepRow,
 };
 
 /// Number of recall steps of the AB3DMOT sweep (`num_sample_pts = 41`, step 1/40).
@@ -79,7 +78,9 @@ pub type Predictions = ObjectSet<PredObject>;
 
 impl<T> ObjectSet<T> {
     pub fn new() -> Self {
-        Self { sequences: BTreeMap::new() }
+        Self {
+            sequences: BTreeMap::new(),
+        }
     }
     /// Add an object to (seq, frame).
     pub fn push(&mut self, seq: &str, frame: u32, obj: T) {
@@ -88,11 +89,19 @@ impl<T> ObjectSet<T> {
     /// The object list of (seq, frame), created empty if absent (an empty frame still counts
     /// as a frame of the sequence, e.g. for the ratrack2024 "skip the first two frames" rule).
     pub fn frame_mut(&mut self, seq: &str, frame: u32) -> &mut Vec<T> {
-        self.sequences.entry(seq.to_string()).or_default().entry(frame).or_default()
+        self.sequences
+            .entry(seq.to_string())
+            .or_default()
+            .entry(frame)
+            .or_default()
     }
     /// Total number of objects.
     pub fn num_objects(&self) -> usize {
-        self.sequences.values().flat_map(|f| f.values()).map(Vec::len).sum()
+        self.sequences
+            .values()
+            .flat_map(|f| f.values())
+            .map(Vec::len)
+            .sum()
     }
     /// Keep only the named sequences.
     pub fn retain_sequences(&mut self, keep: &[String]) {
@@ -104,9 +113,19 @@ impl<T> ObjectSet<T> {
 #[derive(Debug, thiserror::Error)]
 pub enum EvalError {
     #[error("{source_name}: sequence '{seq}' frame {frame}: duplicate {what} id {id}")]
-    DuplicateId { source_name: String, seq: String, frame: u32, what: &'static str, id: i64 },
+    DuplicateId {
+        source_name: String,
+        seq: String,
+        frame: u32,
+        what: &'static str,
+        id: i64,
+    },
     #[error("{path}:{line}: {msg}")]
-    Parse { path: String, line: usize, msg: String },
+    Parse {
+        path: String,
+        line: usize,
+        msg: String,
+    },
     #[error("{path}: {msg}")]
     Input { path: String, msg: String },
     #[error("{path}: {source}")]
@@ -145,7 +164,9 @@ impl std::str::FromStr for Protocol {
         match s {
             "standard" => Ok(Protocol::Standard),
             "ratrack2024" => Ok(Protocol::Ratrack2024),
-            _ => Err(format!("unknown protocol '{s}' (expected standard or ratrack2024)")),
+            _ => Err(format!(
+                "unknown protocol '{s}' (expected standard or ratrack2024)"
+            )),
         }
     }
 }
@@ -218,7 +239,9 @@ impl EvalConfig {
         }
     }
     pub fn validate(&self) -> Result<(), EvalError> {
-        if !(self.iou_threshold.is_finite() && self.iou_threshold > 0.0 && self.iou_threshold <= 1.0)
+        if !(self.iou_threshold.is_finite()
+            && self.iou_threshold > 0.0
+            && self.iou_threshold <= 1.0)
         {
             return Err(EvalError::Config(format!(
                 "IoU threshold must be in (0, 1], got {}",
@@ -335,8 +358,22 @@ mod tests {
     #[test]
     fn duplicate_ids_rejected() {
         let mut gt = GroundTruth::new();
-        gt.push("s", 0, GtObject { id: 1, points: vec![1] });
-        gt.push("s", 0, GtObject { id: 1, points: vec![2] });
+        gt.push(
+            "s",
+            0,
+            GtObject {
+                id: 1,
+                points: vec![1],
+            },
+        );
+        gt.push(
+            "s",
+            0,
+            GtObject {
+                id: 1,
+                points: vec![2],
+            },
+        );
         let e = validate_gt(&gt, "gt.jsonl").unwrap_err();
         assert!(e.to_string().contains("duplicate gt id 1"), "{e}");
     }

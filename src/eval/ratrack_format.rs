@@ -34,35 +34,48 @@ pub fn parse_file(text: &str, name: &str) -> Result<Vec<RaTrackObject>, EvalErro
     let mut out = Vec::new();
     for (i, line) in text.lines().enumerate() {
         let lineno = i + 1;
-        let err = |msg: String| EvalError::Parse { path: name.to_string(), line: lineno, msg };
+        let err = |msg: String| EvalError::Parse {
+            path: name.to_string(),
+            line: lineno,
+            msg,
+        };
         let f: Vec<&str> = line.split_whitespace().collect();
         if f.is_empty() {
             continue;
         }
-        if f.len() < 6 || (f.len() - 6) % 3 != 0 {
+        if f.len() < 6 || !(f.len() - 6).is_multiple_of(3) {
             return Err(err(format!(
                 "expected 'NA 1 -1 -1 <conf> <id>' followed by x y z triples, got {} fields",
                 f.len()
             )));
         }
-        let conf: f64 =
-            f[4].parse().map_err(|_| err(format!("confidence '{}' is not a number", f[4])))?;
+        let conf: f64 = f[4]
+            .parse()
+            .map_err(|_| err(format!("confidence '{}' is not a number", f[4])))?;
         if !conf.is_finite() {
             return Err(err(format!("confidence '{}' is not finite", f[4])));
         }
-        let track_id = parse_id(f[5]).ok_or_else(|| err(format!("track id '{}' is not an integer", f[5])))?;
+        let track_id =
+            parse_id(f[5]).ok_or_else(|| err(format!("track id '{}' is not an integer", f[5])))?;
         let mut points = Vec::with_capacity((f.len() - 6) / 3);
         for c in f[6..].chunks(3) {
             let mut p = [0.0f64; 3];
             for (k, s) in c.iter().enumerate() {
-                p[k] = s.parse().map_err(|_| err(format!("coordinate '{s}' is not a number")))?;
+                p[k] = s
+                    .parse()
+                    .map_err(|_| err(format!("coordinate '{s}' is not a number")))?;
                 if !p[k].is_finite() {
                     return Err(err(format!("coordinate '{s}' is not finite")));
                 }
             }
             points.push(p);
         }
-        out.push(RaTrackObject { track_id, confidence: conf, points, line: lineno });
+        out.push(RaTrackObject {
+            track_id,
+            confidence: conf,
+            points,
+            line: lineno,
+        });
     }
     Ok(out)
 }
@@ -79,7 +92,10 @@ fn parse_id(s: &str) -> Option<i64> {
 /// Read a result directory: every sub-directory is a clip, every `<number>.txt` a frame.
 /// Other files are ignored; a `.txt` file whose stem is not a number is an error.
 pub fn read_dir(root: &Path) -> Result<RaTrackResults, EvalError> {
-    let io = |p: &Path, e| EvalError::Io { path: p.display().to_string(), source: e };
+    let io = |p: &Path, e| EvalError::Io {
+        path: p.display().to_string(),
+        source: e,
+    };
     let mut out = RaTrackResults::new();
     let mut clips: Vec<_> = std::fs::read_dir(root)
         .map_err(|e| io(root, e))?
@@ -123,10 +139,15 @@ pub struct CloudIndex {
 
 impl CloudIndex {
     pub fn new(cloud: &[[f32; 3]]) -> Self {
-        let xyz: Vec<[f64; 3]> =
-            cloud.iter().map(|p| [p[0] as f64, p[1] as f64, p[2] as f64]).collect();
-        let mut by_x: Vec<(f64, u32)> =
-            xyz.iter().enumerate().map(|(i, p)| (p[0], i as u32)).collect();
+        let xyz: Vec<[f64; 3]> = cloud
+            .iter()
+            .map(|p| [p[0] as f64, p[1] as f64, p[2] as f64])
+            .collect();
+        let mut by_x: Vec<(f64, u32)> = xyz
+            .iter()
+            .enumerate()
+            .map(|(i, p)| (p[0], i as u32))
+            .collect();
         by_x.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
         Self { by_x, xyz }
     }
@@ -178,7 +199,11 @@ pub fn match_to_cloud(
         }
         idx.sort_unstable();
         idx.dedup();
-        out.push(PredObject { track_id: o.track_id, confidence: o.confidence, points: idx });
+        out.push(PredObject {
+            track_id: o.track_id,
+            confidence: o.confidence,
+            points: idx,
+        });
     }
     Ok(out)
 }
@@ -193,7 +218,11 @@ pub fn to_predictions<'c>(
     let mut pred = Predictions::new();
     for (clip, frames) in results {
         for (&frame, objs) in frames {
-            let name = root.join(clip).join(format!("{frame:05}.txt")).display().to_string();
+            let name = root
+                .join(clip)
+                .join(format!("{frame:05}.txt"))
+                .display()
+                .to_string();
             let pts = cloud(clip, frame).ok_or_else(|| EvalError::Input {
                 path: name.clone(),
                 msg: format!("the ground truth has no radar frame {frame} in clip '{clip}'"),
@@ -247,13 +276,18 @@ NA 1 -1 -1 0.0 11 30.110000610351562 4.019999980926514 1.0\n";
         assert_eq!(objs[0].track_id, 3);
         assert_eq!(objs[0].confidence, 0.8734512329101562);
         assert_eq!(objs[0].points.len(), 2);
-        assert_eq!(objs[1].points, vec![[30.110000610351562, 4.019999980926514, 1.0]]);
+        assert_eq!(
+            objs[1].points,
+            vec![[30.110000610351562, 4.019999980926514, 1.0]]
+        );
         assert!(parse_file("", "e.txt").unwrap().is_empty());
     }
 
     #[test]
     fn bad_lines_name_file_and_line() {
-        let e = parse_file("NA 1 -1 -1 0.5 3 1.0 2.0\n", "x/00001.txt").unwrap_err().to_string();
+        let e = parse_file("NA 1 -1 -1 0.5 3 1.0 2.0\n", "x/00001.txt")
+            .unwrap_err()
+            .to_string();
         assert!(e.starts_with("x/00001.txt:1:"), "{e}");
         let e = parse_file("NA 1 -1 -1 0.5 3 1 2 3\nNA 1 -1 -1 nan 4 1 2 3\n", "f")
             .unwrap_err()
@@ -277,8 +311,13 @@ NA 1 -1 -1 0.0 11 30.110000610351562 4.019999980926514 1.0\n";
         assert_eq!(p[1].points, vec![0]);
         assert_eq!(p[1].confidence, 0.0);
         let far = parse_file("NA 1 -1 -1 0.5 3 1 2 3\n", "f.txt").unwrap();
-        let e = match_to_cloud(&far, &idx, MATCH_TOLERANCE, "f.txt").unwrap_err().to_string();
-        assert!(e.contains("f.txt:1") && e.contains("not in the frame"), "{e}");
+        let e = match_to_cloud(&far, &idx, MATCH_TOLERANCE, "f.txt")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("f.txt:1") && e.contains("not in the frame"),
+            "{e}"
+        );
     }
 
     #[test]
@@ -287,8 +326,14 @@ NA 1 -1 -1 0.0 11 30.110000610351562 4.019999980926514 1.0\n";
         let clip = dir.path().join("delft_1");
         std::fs::create_dir_all(&clip).unwrap();
         let cloud: Vec<[f32; 3]> = vec![[1.5, 2.25, -0.125], [3.1, 4.2, 5.3], [7.0, 8.0, 9.0]];
-        let text = format_frame(&[(5, 0.25, vec![cloud[0], cloud[2]]), (6, 1.0, vec![cloud[1]])]);
-        assert!(text.starts_with("NA 1 -1 -1 0.25 5 1.5 2.25 -0.125 7.0 8.0 9.0\n"), "{text}");
+        let text = format_frame(&[
+            (5, 0.25, vec![cloud[0], cloud[2]]),
+            (6, 1.0, vec![cloud[1]]),
+        ]);
+        assert!(
+            text.starts_with("NA 1 -1 -1 0.25 5 1.5 2.25 -0.125 7.0 8.0 9.0\n"),
+            "{text}"
+        );
         std::fs::write(clip.join("00100.txt"), &text).unwrap();
         std::fs::write(clip.join("00101.txt"), "").unwrap();
         std::fs::write(clip.join("notes.md"), "ignored").unwrap();
@@ -299,7 +344,9 @@ NA 1 -1 -1 0.0 11 30.110000610351562 4.019999980926514 1.0\n";
         assert_eq!(f[0].points, vec![0, 2]);
         assert_eq!(f[1].points, vec![1]);
         assert!(pred.sequences["delft_1"][&101].is_empty());
-        let e = to_predictions(&res, dir.path(), |_, _| None).unwrap_err().to_string();
+        let e = to_predictions(&res, dir.path(), |_, _| None)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("00100.txt"), "{e}");
     }
 }

@@ -21,7 +21,12 @@ pub struct SynthSpec {
 impl SynthSpec {
     /// The benchmark run: 4 clips, 1,300 frames in all.
     pub fn bench() -> Self {
-        Self { sequences: 4, frames_per_sequence: 325, objects: 8, seed: 2024 }
+        Self {
+            sequences: 4,
+            frames_per_sequence: 325,
+            objects: 8,
+            seed: 2024,
+        }
     }
 }
 
@@ -60,7 +65,14 @@ pub fn generate(spec: &SynthSpec) -> (GroundTruth, Predictions) {
                 let n = (t.4 as i64 + rng.gen_range(-2i64..=2)).max(1) as u32;
                 let pts: Vec<u32> = (next_point..next_point + n).collect();
                 next_point += n + rng.gen_range(0..4);
-                gt.push(&seq, frame, GtObject { id: t.0, points: pts.clone() });
+                gt.push(
+                    &seq,
+                    frame,
+                    GtObject {
+                        id: t.0,
+                        points: pts.clone(),
+                    },
+                );
                 // Tracker behaviour.
                 if rng.gen_bool(0.12) {
                     continue; // miss
@@ -80,15 +92,27 @@ pub fn generate(spec: &SynthSpec) -> (GroundTruth, Predictions) {
                     continue;
                 }
                 let conf = *track_conf.entry(t.3).or_insert_with(|| quantised(&mut rng));
-                let c = if rng.gen_bool(0.1) { 0.0 } else { (conf + rng.gen_range(-0.1..0.1)).clamp(0.0, 1.0) };
+                let c = if rng.gen_bool(0.1) {
+                    0.0
+                } else {
+                    (conf + rng.gen_range(-0.1..0.1)).clamp(0.0, 1.0)
+                };
                 let c = (c * 100.0).round() / 100.0;
                 if cl.len() >= 6 && rng.gen_bool(0.05) {
                     // split into two clusters
                     let half = cl.split_off(cl.len() / 2);
                     next_track += 1;
-                    frame_preds.push(PredObject { track_id: next_track, confidence: c, points: half });
+                    frame_preds.push(PredObject {
+                        track_id: next_track,
+                        confidence: c,
+                        points: half,
+                    });
                 }
-                frame_preds.push(PredObject { track_id: t.3, confidence: c, points: cl });
+                frame_preds.push(PredObject {
+                    track_id: t.3,
+                    confidence: c,
+                    points: cl,
+                });
             }
             // Clutter clusters, short-lived tracks.
             for _ in 0..rng.gen_range(0..3) {
@@ -123,7 +147,12 @@ mod tests {
 
     #[test]
     fn deterministic() {
-        let s = SynthSpec { sequences: 2, frames_per_sequence: 20, objects: 3, seed: 7 };
+        let s = SynthSpec {
+            sequences: 2,
+            frames_per_sequence: 20,
+            objects: 3,
+            seed: 7,
+        };
         assert_eq!(generate(&s), generate(&s));
         let (gt, pred) = generate(&s);
         assert!(gt.num_objects() > 20 && pred.num_objects() > 20);

@@ -140,8 +140,27 @@ pub fn json_text(rep: &Report) -> String {
 }
 
 const BLOCK_COLS: [&str; 22] = [
-    "sAMOTA", "AMOTA", "AMOTP", "MOTA", "MODA", "MOTP", "MT", "PT", "ML", "IDS", "FRAG", "TP",
-    "FP", "FN", "precision", "recall", "F1", "HOTA", "DetA", "AssA", "best_threshold",
+    "sAMOTA",
+    "AMOTA",
+    "AMOTP",
+    "MOTA",
+    "MODA",
+    "MOTP",
+    "MT",
+    "PT",
+    "ML",
+    "IDS",
+    "FRAG",
+    "TP",
+    "FP",
+    "FN",
+    "precision",
+    "recall",
+    "F1",
+    "HOTA",
+    "DetA",
+    "AssA",
+    "best_threshold",
     "num_sweep_points",
 ];
 
@@ -207,13 +226,20 @@ pub fn summary_csv(rep: &Report) -> Result<Vec<u8>, csv::Error> {
     csv_bytes(&header, &rows)
 }
 
-fn sweep_csv(rep: &Report, pick: impl Fn(&RunReport) -> &Vec<GridPoint>) -> Result<Vec<u8>, csv::Error> {
+fn sweep_csv(
+    rep: &Report,
+    pick: impl Fn(&RunReport) -> &Vec<GridPoint>,
+) -> Result<Vec<u8>, csv::Error> {
     let mut header = vec!["run", "min_points", "iou_threshold"];
     header.extend(BLOCK_COLS);
     let mut rows = Vec::new();
     for r in &rep.runs {
         for g in pick(r) {
-            let mut row = vec![r.label.clone(), g.min_points.to_string(), f(g.iou_threshold)];
+            let mut row = vec![
+                r.label.clone(),
+                g.min_points.to_string(),
+                f(g.iou_threshold),
+            ];
             row.extend(block_fields(&g.combined));
             rows.push(row);
         }
@@ -224,8 +250,23 @@ fn sweep_csv(rep: &Report, pick: impl Fn(&RunReport) -> &Vec<GridPoint>) -> Resu
 /// `recall_curve.csv`: the recall sweep rows of every run.
 pub fn recall_curve_csv(rep: &Report) -> Result<Vec<u8>, csv::Error> {
     let header = [
-        "run", "threshold", "recall_target", "sMOTA", "MOTA", "MODA", "MOTP", "MT", "ML", "IDS",
-        "FRAG", "TP", "FP", "FN", "precision", "recall", "F1",
+        "run",
+        "threshold",
+        "recall_target",
+        "sMOTA",
+        "MOTA",
+        "MODA",
+        "MOTP",
+        "MT",
+        "ML",
+        "IDS",
+        "FRAG",
+        "TP",
+        "FP",
+        "FN",
+        "precision",
+        "recall",
+        "F1",
     ];
     let mut rows = Vec::new();
     for r in &rep.runs {
@@ -267,7 +308,8 @@ fn pcto(v: Option<f64>) -> String {
 }
 
 fn thr(v: Option<f64>) -> String {
-    v.map(|t| format!("{t:.6}")).unwrap_or_else(|| "none (all tracks)".into())
+    v.map(|t| format!("{t:.6}"))
+        .unwrap_or_else(|| "none (all tracks)".into())
 }
 
 fn md_block_table(out: &mut String, first_col: &str, rows: &[(String, &BlockMetrics)]) {
@@ -305,13 +347,22 @@ fn md_block_table(out: &mut String, first_col: &str, rows: &[(String, &BlockMetr
     out.push('\n');
 }
 
-fn md_sweep_table(out: &mut String, key: &str, rep: &Report, pick: impl Fn(&RunReport) -> &Vec<GridPoint>) {
+fn md_sweep_table(
+    out: &mut String,
+    key: &str,
+    rep: &Report,
+    pick: impl Fn(&RunReport) -> &Vec<GridPoint>,
+) {
     let _ = writeln!(out, "| run | {key} | sAMOTA | AMOTA | MOTA | MODA | HOTA | MT | ML | IDS | FP | FN | best thr. |");
     let _ = writeln!(out, "|---|---:|{}", "---:|".repeat(11));
     for r in &rep.runs {
         for g in pick(r) {
             let b = &g.combined;
-            let x = if key == "min points" { g.min_points.to_string() } else { format!("{}", g.iou_threshold) };
+            let x = if key == "min points" {
+                g.min_points.to_string()
+            } else {
+                format!("{}", g.iou_threshold)
+            };
             let _ = writeln!(
                 out,
                 "| {} | {x} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
@@ -326,7 +377,9 @@ fn md_sweep_table(out: &mut String, key: &str, rep: &Report, pick: impl Fn(&RunR
                 b.ids,
                 b.fp,
                 b.fn_,
-                b.best_threshold.map(|t| format!("{t:.4}")).unwrap_or_else(|| "–".into())
+                b.best_threshold
+                    .map(|t| format!("{t:.4}"))
+                    .unwrap_or_else(|| "–".into())
             );
         }
     }
@@ -374,23 +427,42 @@ pub fn report_md(rep: &Report) -> String {
     }
     o.push('\n');
 
-    let _ = writeln!(o, "## Results at the operating point (all clips combined)\n");
-    let rows: Vec<(String, &BlockMetrics)> =
-        rep.runs.iter().map(|r| (r.label.clone(), &r.result.combined)).collect();
+    let _ = writeln!(
+        o,
+        "## Results at the operating point (all clips combined)\n"
+    );
+    let rows: Vec<(String, &BlockMetrics)> = rep
+        .runs
+        .iter()
+        .map(|r| (r.label.clone(), &r.result.combined))
+        .collect();
     md_block_table(&mut o, "run", &rows);
-    let _ = writeln!(o, "## Results with every track kept (no confidence threshold)\n");
-    let rows: Vec<(String, &BlockMetrics)> =
-        rep.runs.iter().map(|r| (r.label.clone(), &r.result.all_tracks)).collect();
+    let _ = writeln!(
+        o,
+        "## Results with every track kept (no confidence threshold)\n"
+    );
+    let rows: Vec<(String, &BlockMetrics)> = rep
+        .runs
+        .iter()
+        .map(|r| (r.label.clone(), &r.result.all_tracks))
+        .collect();
     md_block_table(&mut o, "run", &rows);
 
     let _ = writeln!(o, "## Per clip\n");
-    let _ = writeln!(o, "Each clip is evaluated on its own (its own recall sweep and best threshold).\n");
+    let _ = writeln!(
+        o,
+        "Each clip is evaluated on its own (its own recall sweep and best threshold).\n"
+    );
     for r in &rep.runs {
         if rep.runs.len() > 1 {
             let _ = writeln!(o, "### {}\n", r.label);
         }
-        let mut rows: Vec<(String, &BlockMetrics)> =
-            r.result.per_clip.iter().map(|(k, b)| (k.clone(), b)).collect();
+        let mut rows: Vec<(String, &BlockMetrics)> = r
+            .result
+            .per_clip
+            .iter()
+            .map(|(k, b)| (k.clone(), b))
+            .collect();
         rows.push(("**COMBINED**".into(), &r.result.combined));
         md_block_table(&mut o, "clip", &rows);
     }
@@ -403,11 +475,18 @@ pub fn report_md(rep: &Report) -> String {
     );
     let _ = writeln!(o, "![recall curve](recall_curve.svg)\n");
     if rep.runs.iter().any(|r| !r.sweep_min_points.is_empty()) {
-        let _ = writeln!(o, "## Sensitivity to the validity threshold (minimum points per object)\n");
+        let _ = writeln!(
+            o,
+            "## Sensitivity to the validity threshold (minimum points per object)\n"
+        );
         let _ = writeln!(
             o,
             "Objects with fewer points are removed before matching (GT{}). IoU threshold {}.\n",
-            if c.eval.filter_predictions { " and predictions" } else { " only" },
+            if c.eval.filter_predictions {
+                " and predictions"
+            } else {
+                " only"
+            },
             c.eval.iou_threshold
         );
         let _ = writeln!(o, "![metrics vs min points](sweep_min_points.svg)\n");
@@ -455,13 +534,15 @@ fn protocol_text(c: &EvalConfig) -> String {
              false positive; objects below the validity threshold are removed from GT and \
              predictions alike; each track's mean confidence is computed once."
             .into(),
-        crate::eval::Protocol::Ratrack2024 => "Protocol `ratrack2024` reproduces the deleted RaTrack \
+        crate::eval::Protocol::Ratrack2024 => {
+            "Protocol `ratrack2024` reproduces the deleted RaTrack \
              evaluator: the first two frames of each clip are skipped, GT boxes are not lifted by \
              h/2, predictions are not filtered by size, an unmatched prediction is only a false \
              positive if it was matched in an earlier pass of the sweep (the KITTI 25-px height \
              rule ignores every other point-only prediction), and track means are re-averaged \
              in every pass. Its numbers are not comparable with `standard` ones: FP is close to 0."
-            .into(),
+                .into()
+        }
     }
 }
 
@@ -472,7 +553,10 @@ pub fn write_dir(dir: &Path, rep: &Report) -> anyhow::Result<Vec<std::path::Path
     use anyhow::Context;
     let mut files: Vec<(String, Vec<u8>)> = vec![
         ("summary.csv".into(), summary_csv(rep)?),
-        ("sweep_min_points.csv".into(), sweep_csv(rep, |r| &r.sweep_min_points)?),
+        (
+            "sweep_min_points.csv".into(),
+            sweep_csv(rep, |r| &r.sweep_min_points)?,
+        ),
         ("sweep_iou.csv".into(), sweep_csv(rep, |r| &r.sweep_iou)?),
         ("recall_curve.csv".into(), recall_curve_csv(rep)?),
         ("metrics.json".into(), json_text(rep).into_bytes()),
@@ -506,11 +590,27 @@ pub fn text_summary(rep: &Report) -> String {
     let _ = writeln!(
         o,
         "{:<16} {:>7} {:>7} {:>7} {:>7} {:>7} {:>7} {:>7} {:>6} {:>6} {:>6} {:>7} {:>7}  best thr",
-        "run/clip", "sAMOTA", "AMOTA", "AMOTP", "MOTA", "MODA", "HOTA", "MT", "ML", "IDS", "FRAG", "FP", "FN"
+        "run/clip",
+        "sAMOTA",
+        "AMOTA",
+        "AMOTP",
+        "MOTA",
+        "MODA",
+        "HOTA",
+        "MT",
+        "ML",
+        "IDS",
+        "FRAG",
+        "FP",
+        "FN"
     );
     for r in &rep.runs {
-        let mut rows: Vec<(String, &BlockMetrics)> =
-            r.result.per_clip.iter().map(|(k, b)| (format!("  {k}"), b)).collect();
+        let mut rows: Vec<(String, &BlockMetrics)> = r
+            .result
+            .per_clip
+            .iter()
+            .map(|(k, b)| (format!("  {k}"), b))
+            .collect();
         rows.insert(0, (r.label.clone(), &r.result.combined));
         for (name, b) in rows {
             let _ = writeln!(

@@ -44,8 +44,12 @@ struct Panel {
 
 fn bounds(p: &Panel) -> (f64, f64, f64, f64) {
     let pts = p.series.iter().flat_map(|s| s.1.iter());
-    let (mut x0, mut x1, mut y0, mut y1) =
-        (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+    let (mut x0, mut x1, mut y0, mut y1) = (
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+    );
     for &(x, y) in pts {
         x0 = x0.min(x);
         x1 = x1.max(x);
@@ -97,7 +101,9 @@ fn draw<DB: DrawingBackend>(
             chart
                 .draw_series(LineSeries::new(pts.iter().copied(), color.stroke_width(2)))?
                 .label(label.as_str())
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2)));
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2))
+                });
             chart.draw_series(pts.iter().map(|&q| Circle::new(q, 3, color.filled())))?;
         }
         if !p.series.is_empty() {
@@ -132,8 +138,12 @@ fn render(
         let root = BitMapBackend::new(&png_path, size).into_drawing_area();
         draw(&root, title, panels, cols).map_err(|e| anyhow!("drawing {name}.png: {e}"))?;
     }
-    let png = std::fs::read(&png_path).with_context(|| format!("reading {}", png_path.display()))?;
-    Ok(vec![(format!("{name}.svg"), svg.into_bytes()), (format!("{name}.png"), png)])
+    let png =
+        std::fs::read(&png_path).with_context(|| format!("reading {}", png_path.display()))?;
+    Ok(vec![
+        (format!("{name}.svg"), svg.into_bytes()),
+        (format!("{name}.png"), png),
+    ])
 }
 
 fn pct(v: f64) -> f64 {
@@ -146,7 +156,8 @@ fn sweep_panels(
     x: impl Fn(&GridPoint) -> f64,
     xlabel: &str,
 ) -> Vec<Panel> {
-    let metrics: [(&str, fn(&BlockMetrics) -> f64); 4] = [
+    type Getter = fn(&BlockMetrics) -> f64;
+    let metrics: [(&str, Getter); 4] = [
         ("sAMOTA", |b| pct(b.samota)),
         ("AMOTA", |b| pct(b.amota)),
         ("MOTA (best threshold)", |b| b.mota.map_or(0.0, pct)),
@@ -162,7 +173,10 @@ fn sweep_panels(
                 .runs
                 .iter()
                 .map(|r| {
-                    (r.label.clone(), pick(r).iter().map(|g| (x(g), get(&g.combined))).collect())
+                    (
+                        r.label.clone(),
+                        pick(r).iter().map(|g| (x(g), get(&g.combined))).collect(),
+                    )
                 })
                 .collect(),
         })
@@ -207,9 +221,31 @@ pub(super) fn render_all(rep: &Report, scratch: &Path) -> anyhow::Result<Vec<(St
     })
     .collect();
     out.extend(render("recall_curve", "Recall sweep", &recall, 3, scratch)?);
-    let mp = sweep_panels(rep, |r| &r.sweep_min_points, |g| g.min_points as f64, "min points per object");
-    out.extend(render("sweep_min_points", "Sensitivity to the validity threshold", &mp, 2, scratch)?);
-    let iou = sweep_panels(rep, |r| &r.sweep_iou, |g| g.iou_threshold, "point-IoU threshold");
-    out.extend(render("sweep_iou", "Sensitivity to the IoU threshold", &iou, 2, scratch)?);
+    let mp = sweep_panels(
+        rep,
+        |r| &r.sweep_min_points,
+        |g| g.min_points as f64,
+        "min points per object",
+    );
+    out.extend(render(
+        "sweep_min_points",
+        "Sensitivity to the validity threshold",
+        &mp,
+        2,
+        scratch,
+    )?);
+    let iou = sweep_panels(
+        rep,
+        |r| &r.sweep_iou,
+        |g| g.iou_threshold,
+        "point-IoU threshold",
+    );
+    out.extend(render(
+        "sweep_iou",
+        "Sensitivity to the IoU threshold",
+        &iou,
+        2,
+        scratch,
+    )?);
     Ok(out)
 }
