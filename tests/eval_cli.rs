@@ -156,6 +156,7 @@ fn json_output_shape() {
     );
     let v: Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v["sweep_min_points"].as_array().unwrap().len(), 3);
+    assert_eq!(v["sweep_grid"].as_array().unwrap().len(), 9);
     let ious: Vec<f64> = v["sweep_iou"]
         .as_array()
         .unwrap()
@@ -223,6 +224,7 @@ fn report_directory_and_several_runs() {
         "sweep_min_points.png",
         "sweep_iou.svg",
         "sweep_iou.png",
+        "sweep_grid.csv",
     ];
     let first: Vec<Vec<u8>> = names
         .iter()
@@ -237,6 +239,12 @@ fn report_directory_and_several_runs() {
     assert!(lines.iter().any(|l| l.starts_with("B,COMBINED,")));
     let mp = String::from_utf8(first[1].clone()).unwrap();
     assert_eq!(mp.lines().count(), 1 + 2 * 3);
+    let grid = String::from_utf8(first[12].clone()).unwrap();
+    assert_eq!(
+        grid.lines().count(),
+        1 + 2 * 3 * 3,
+        "2 runs × 3 min points × 3 IoU"
+    );
     let md = String::from_utf8(first[5].clone()).unwrap();
     for needle in [
         "## Operating point",

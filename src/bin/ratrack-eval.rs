@@ -43,7 +43,8 @@ struct Args {
     #[arg(long, value_name = "T")]
     iou: Option<f64>,
     /// Parameter sweep: min-points=A:B[:STEP] or iou=A:B:STEP (repeatable). With --out, both
-    /// default to min-points=1:10 and iou=0.05:0.95:0.05.
+    /// default to min-points=1:10 and iou=0.05:0.95:0.05. Giving both also evaluates every
+    /// combination (sweep_grid.csv, `sweep_grid` in --json).
     #[arg(long, value_name = "PARAM=A:B[:STEP]")]
     sweep: Vec<String>,
     /// Evaluate only these clips (repeatable).
@@ -386,11 +387,16 @@ fn run(args: Args) -> Result<()> {
             Some(v) => eval::sweep_grid(gt, &pred, &cfg, &[cfg.min_points], v)?,
             None => Vec::new(),
         };
+        let sweep_grid = match (&sweeps.min_points, &sweeps.iou) {
+            (Some(m), Some(i)) => eval::sweep_grid(gt, &pred, &cfg, m, i)?,
+            _ => Vec::new(),
+        };
         runs.push(RunReport {
             label,
             result,
             sweep_min_points,
             sweep_iou,
+            sweep_grid,
         });
         pb.inc(1);
     }

@@ -42,7 +42,12 @@ pub enum RiderRule {
     /// object of its own.
     NearestRideable,
     /// The deleted RaTrack evaluator's bug (ratrack-model.md §5.2): `best_dist` is never
-    /// updated, so the partner is the last other moving object in the file.
+    /// updated, so the partner is the last other line of the label file, moving or not. A
+    /// moving partner gets the rider's points; a non-moving partner is skipped by the
+    /// moving-only filter, so the rider's points are lost with it. (One deviation: when the
+    /// rider is itself the last line, the partner precedes it; the original then seems to emit
+    /// the partner twice under one id, which this evaluator rejects as a duplicate, so the
+    /// partner is emitted once, with the rider's points.)
     LastOtherLine,
 }
 
@@ -107,30 +112,33 @@ impl LabeledBox {
     }
 }
 
-/// GT objects of one frame.
+/// GT objects of one frame, in label order.
 pub fn frame_gt_objects(
     points: &[[f32; 3]],
     boxes: &[LabeledBox],
     opts: GtBuildOptions,
 ) -> Vec<GtObject> {
-    let moving: Vec<&LabeledBox> = boxes.iter().filter(|b| b.moving).collect();
-    let mut pts: Vec<Vec<u32>> = moving
+    // Points of every moving box (indices follow `boxes`; non-moving boxes stay empty).
+    let mut pts: Vec<Vec<u32>> = boxes
         .iter()
         .map(|b| {
+            if !b.moving {
+                return Vec::new();
+            }
             (0..points.len() as u32)
                 .filter(|&i| b.contains(points[i as usize], opts.lift_boxes))
                 .collect()
         })
         .collect();
-    let mut alive = vec![true; moving.len()];
-    for r in 0..moving.len() {
-        if moving[r].class != "rider" {
+    let mut alive: Vec<bool> = boxes.iter().map(|b| b.moving).collect();
+    for r in 0..boxes.len() {
+        if !alive[r] || boxes[r].class != "rider" {
             continue;
         }
         let partner = match opts.rider_rule {
             RiderRule::NearestRideable => {
-                let rc = moving[r].bottom_center;
-                moving
+                let rc = boxes[r].bottom_center;
+                boxes
                     .iter()
                     .enumerate()
                     .filter(|(i, b)| *i != r && alive[*i] && RIDEABLE.contains(&b.class.as_str()))
@@ -142,18 +150,19 @@ pub fn frame_gt_objects(
                     .min_by(|a, b| a.1.total_cmp(&b.1).then(a.0.cmp(&b.0)))
                     .map(|(i, _)| i)
             }
-            RiderRule::LastOtherLine => (0..moving.len()).rev().find(|&i| i != r && alive[i]),
+            RiderRule::LastOtherLine => (0..boxes.len()).rev().find(|&i| i != r),
         };
-        if let Some(pi) = partner {
-            let mut merged = std::mem::take(&mut pts[r]);
-            merged.extend_from_slice(&pts[pi]);
+        let Some(pi) = partner else { continue };
+        let rider_pts = std::mem::take(&mut pts[r]);
+        alive[r] = false;
+        if alive[pi] {
+            let merged = &mut pts[pi];
+            merged.extend_from_slice(&rider_pts);
             merged.sort_unstable();
             merged.dedup();
-            pts[pi] = merged;
-            alive[r] = false;
         }
     }
-    moving
+    boxes
         .iter()
         .zip(pts)
         .zip(alive)
@@ -237,5 +246,12 @@ mod tests {
             },
         );
         assert_eq!(objs.iter().find(|o| o.id == 5).unwrap().points, vec![0, 2]);
+        // A parked car as the last line: the rider's points go with it (lost).
+        let mut more = boxes.to_vec();
+        more.push(b("Car", false, 8, [30.0, 0.0, 0.0], [4.0, 2.0, 1.5]));
+        let objs = frame_gt_objects(&pts, &more, GtBuildOptions::ratrack2024());
+        let ids: Vec<i64> = objs.iter().map(|o| o.id).collect();
+        assert_eq!(ids, vec![4, 5]);
+        assert_eq!(objs[1].points, vec![2]);
     }
 }

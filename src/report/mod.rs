@@ -64,6 +64,8 @@ pub struct RunReport {
     pub sweep_min_points: Vec<GridPoint>,
     /// Combined metrics per IoU threshold (at the configured validity threshold).
     pub sweep_iou: Vec<GridPoint>,
+    /// Every (validity threshold, IoU threshold) combination, when both sweeps were asked for.
+    pub sweep_grid: Vec<GridPoint>,
 }
 
 /// The input of every output writer.
@@ -87,6 +89,8 @@ struct RunJson<'a> {
     #[serde(skip_serializing_if = "Option::is_none")]
     sweep_iou: Option<&'a [GridPoint]>,
     #[serde(skip_serializing_if = "Option::is_none")]
+    sweep_grid: Option<&'a [GridPoint]>,
+    #[serde(skip_serializing_if = "Option::is_none")]
     config: Option<&'a ReportConfig>,
 }
 
@@ -99,6 +103,7 @@ fn run_json<'a>(r: &'a RunReport, label: bool, config: Option<&'a ReportConfig>)
         sweep: &r.result.sweep,
         sweep_min_points: (!r.sweep_min_points.is_empty()).then_some(&r.sweep_min_points[..]),
         sweep_iou: (!r.sweep_iou.is_empty()).then_some(&r.sweep_iou[..]),
+        sweep_grid: (!r.sweep_grid.is_empty()).then_some(&r.sweep_grid[..]),
         config,
     }
 }
@@ -498,6 +503,13 @@ pub fn report_md(rep: &Report) -> String {
         let _ = writeln!(o, "![metrics vs IoU threshold](sweep_iou.svg)\n");
         md_sweep_table(&mut o, "IoU thr.", rep, |r| &r.sweep_iou);
     }
+    if rep.runs.iter().any(|r| !r.sweep_grid.is_empty()) {
+        let _ = writeln!(
+            o,
+            "Every combination of the two sweeps is in `sweep_grid.csv` (one row per run, validity \
+             threshold and IoU threshold).\n"
+        );
+    }
 
     let _ = writeln!(o, "## Configuration\n");
     let _ = writeln!(o, "| parameter | value |");
@@ -559,9 +571,14 @@ pub fn write_dir(dir: &Path, rep: &Report) -> anyhow::Result<Vec<std::path::Path
         ),
         ("sweep_iou.csv".into(), sweep_csv(rep, |r| &r.sweep_iou)?),
         ("recall_curve.csv".into(), recall_curve_csv(rep)?),
+    ];
+    if rep.runs.iter().any(|r| !r.sweep_grid.is_empty()) {
+        files.push(("sweep_grid.csv".into(), sweep_csv(rep, |r| &r.sweep_grid)?));
+    }
+    files.extend([
         ("metrics.json".into(), json_text(rep).into_bytes()),
         ("report.md".into(), report_md(rep).into_bytes()),
-    ];
+    ]);
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     let scratch = tempfile::Builder::new()
         .prefix(".ratrack-eval-plots.")
