@@ -34,6 +34,7 @@ MT_RATIO = 0.8
 ML_RATIO = 0.2
 ALPHAS = [0.05 + i * 0.05 for i in range(19)]
 EPS = sys.float_info.epsilon
+cfg_rules = ["kitti"]  # ID-switch/fragmentation rules, set from --id-rules
 
 
 def read_jsonl(path, kind):
@@ -271,6 +272,21 @@ def run_pass(seqs, gated, thr, active, scores, ever, tp_scores):
             if all(x is None for x in g):
                 tot["ml"] += 1
                 continue
+            if cfg_rules[0] == "clear":
+                # py-motmetrics: switch against the last partner however long ago; FRAG = runs - 1
+                partner, runs, tracked, prev = None, 0, 0, None
+                for x in g:
+                    if x is not None:
+                        if partner is not None and partner != x:
+                            tot["ids"] += 1
+                        if prev is None:
+                            runs += 1
+                        partner = x
+                        tracked += 1
+                    prev = x
+                tot["frag"] += max(0, runs - 1)
+                classify(tot, tracked, len(g))
+                continue
             last = g[0]
             tracked = 1 if g[0] is not None else 0
             n = len(g)
@@ -285,14 +301,18 @@ def run_pass(seqs, gated, thr, active, scores, ever, tp_scores):
                     last = g[f]
             if n > 1 and g[n - 2] != g[n - 1] and last is not None and g[n - 1] is not None:
                 tot["frag"] += 1
-            ratio = tracked / n
-            if ratio > MT_RATIO:
-                tot["mt"] += 1
-            elif ratio < ML_RATIO:
-                tot["ml"] += 1
-            else:
-                tot["pt"] += 1
+            classify(tot, tracked, n)
     return tot
+
+
+def classify(tot, tracked, n):
+    ratio = tracked / n
+    if ratio > MT_RATIO:
+        tot["mt"] += 1
+    elif ratio < ML_RATIO:
+        tot["ml"] += 1
+    else:
+        tot["pt"] += 1
 
 
 def get_thresholds(scores, n_gt):
@@ -507,11 +527,13 @@ def main():
     ap.add_argument("--protocol", default="standard", choices=["standard", "ratrack2024"])
     ap.add_argument("--min-points", type=int, default=5)
     ap.add_argument("--iou", type=float, default=0.25)
+    ap.add_argument("--id-rules", default="kitti", choices=["kitti", "clear"])
     ap.add_argument("--grid-min-points")
     ap.add_argument("--grid-iou")
     ap.add_argument("--time", action="store_true", help="print the evaluation time on stderr")
     a = ap.parse_args()
     rr = a.protocol == "ratrack2024"
+    cfg_rules[0] = a.id_rules
     cfg = {"skip": 2 if rr else 0, "filter_preds": not rr, "ever_rule": rr, "reaverage": rr}
     gt = read_jsonl(a.gt, "gt")
     pred = read_jsonl(a.pred, "pred")

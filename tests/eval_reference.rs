@@ -125,6 +125,14 @@ fn rust_matches_python_reference() {
             compare(&format!("{proto}/{mp}/{iou}"), &rust, &pyv, &mut diffs);
         }
     }
+    // The CLEAR (py-motmetrics) ID rules.
+    let cfg = EvalConfig {
+        id_rules: eval::IdRules::Clear,
+        ..EvalConfig::standard()
+    };
+    let rust = serde_json::to_value(eval::evaluate(&gt, &pred, &cfg).unwrap()).unwrap();
+    let pyv = run_python(&py, &gp, &pp, &["--id-rules", "clear"]);
+    compare("clear", &rust, &pyv, &mut diffs);
     // A small grid.
     let cfg = EvalConfig::standard();
     let grid = eval::sweep_grid(&gt, &pred, &cfg, &[2, 6], &[0.1, 0.45]).unwrap();

@@ -9,7 +9,7 @@ use anyhow::{Context, Result};
 use clap::Parser;
 use ratrack::eval::gt::{GtBuildOptions, RiderRule};
 use ratrack::eval::mcap_input::{mcap_files, McapInput};
-use ratrack::eval::{self, EvalConfig, EvalError, GroundTruth, Predictions, Protocol};
+use ratrack::eval::{self, EvalConfig, EvalError, GroundTruth, IdRules, Predictions, Protocol};
 use ratrack::report::{self, Report, ReportConfig, RunReport};
 
 #[derive(Parser, Debug)]
@@ -36,6 +36,9 @@ struct Args {
     /// standard (every unmatched prediction is an FP) or ratrack2024 (the deleted RaTrack evaluator).
     #[arg(long, default_value = "standard")]
     protocol: Protocol,
+    /// ID-switch/fragmentation rules: kitti (AB3DMOT, the default) or clear (py-motmetrics).
+    #[arg(long, value_name = "kitti|clear", default_value = "kitti")]
+    id_rules: IdRules,
     /// Validity threshold: objects with fewer distinct points are removed [default: 5].
     #[arg(long, value_name = "N")]
     min_points: Option<usize>,
@@ -263,6 +266,7 @@ fn run(args: Args) -> Result<()> {
     if let Some(t) = args.iou {
         cfg.iou_threshold = t;
     }
+    cfg.id_rules = args.id_rules;
     cfg.validate()?;
     let sweeps = parse_sweeps(&args.sweep)?;
     let opts = GtBuildOptions {

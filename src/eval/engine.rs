@@ -16,8 +16,8 @@ use serde::Serialize;
 use super::assign::match_most_then_iou;
 use super::hota::{hota_for, HotaResult};
 use super::{
-    intersection_len, point_set, EvalConfig, EvalError, FpRule, GroundTruth, Predictions, ML_RATIO,
-    MT_RATIO, RECALL_STEPS,
+    intersection_len, point_set, EvalConfig, EvalError, FpRule, GroundTruth, IdRules, Predictions,
+    ML_RATIO, MT_RATIO, RECALL_STEPS,
 };
 
 const NONE: u32 = u32::MAX;
@@ -421,14 +421,16 @@ struct PassState {
     /// Per sequence, per component: the surviving-prediction mask of the last solve and its
     /// matches (gt, det, IoU).
     comp_cache: Vec<Vec<CompSolution>>,
+    id_rules: IdRules,
 }
 
 type CompSolution = (Vec<bool>, Vec<(u32, u32, f64)>);
 
 impl PassState {
-    fn new(gseqs: &[GSeq<'_>], fp_rule: FpRule) -> Self {
+    fn new(gseqs: &[GSeq<'_>], fp_rule: FpRule, id_rules: IdRules) -> Self {
         let track_dets = fp_rule == FpRule::MatchedInEarlierPass;
         PassState {
+            id_rules,
             gt_match: gseqs.iter().map(|g| vec![NONE; g.p.n_gt()]).collect(),
             det_matched: gseqs
                 .iter()
@@ -460,6 +462,7 @@ fn run_pass(
     mut tp_scores: Option<&mut Vec<f64>>,
 ) -> Counts {
     let mut total = Counts::default();
+    let id_rules = st.id_rules;
     let mut sub_iou: Vec<f64> = Vec::new();
     let mut sub_dets: Vec<u32> = Vec::new();
     let mut sub_mask: Vec<bool> = Vec::new();
@@ -560,7 +563,7 @@ fn run_pass(
                 fp
             }
         };
-        trajectory_counts(&p.traj_objs, gm, &mut c);
+        trajectory_counts(&p.traj_objs, gm, id_rules, &mut c);
         total.add(&c);
     }
     total
@@ -570,13 +573,33 @@ fn run_pass(
 /// quirks included: an id switch needs two consecutive matched entries (`[1, –, 2]` is no
 /// IDS), and the last entry is a fragmentation whenever it is matched and differs from the one
 /// before (`[–, 5]` is one FRAG).
-fn trajectory_counts(traj_objs: &[Vec<u32>], gm: &[u32], c: &mut Counts) {
+fn trajectory_counts(traj_objs: &[Vec<u32>], gm: &[u32], rules: IdRules, c: &mut Counts) {
     for objs in traj_objs {
         c.n_traj += 1;
         let n = objs.len();
         let g = |i: usize| gm[objs[i] as usize];
         if (0..n).all(|i| g(i) == NONE) {
             c.ml += 1;
+            continue;
+        }
+        if rules == IdRules::Clear {
+            let (mut partner, mut runs, mut tracked, mut prev) = (NONE, 0u64, 0usize, NONE);
+            for i in 0..n {
+                let cur = g(i);
+                if cur != NONE {
+                    if partner != NONE && partner != cur {
+                        c.ids += 1;
+                    }
+                    if prev == NONE {
+                        runs += 1;
+                    }
+                    partner = cur;
+                    tracked += 1;
+                }
+                prev = cur;
+            }
+            c.frag += runs.saturating_sub(1);
+            classify(tracked, n, c);
             continue;
         }
         let mut last = g(0);
@@ -597,14 +620,19 @@ fn trajectory_counts(traj_objs: &[Vec<u32>], gm: &[u32], c: &mut Counts) {
         if n > 1 && g(n - 2) != g(n - 1) && last != NONE && g(n - 1) != NONE {
             c.frag += 1;
         }
-        let ratio = tracked as f64 / n as f64;
-        if ratio > MT_RATIO {
-            c.mt += 1;
-        } else if ratio < ML_RATIO {
-            c.ml += 1;
-        } else {
-            c.pt += 1;
-        }
+        classify(tracked, n, c);
+    }
+}
+
+/// MT if tracked in more than 80 % of its frames, ML if less than 20 %, PT otherwise (§6).
+fn classify(tracked: usize, n: usize, c: &mut Counts) {
+    let ratio = tracked as f64 / n as f64;
+    if ratio > MT_RATIO {
+        c.mt += 1;
+    } else if ratio < ML_RATIO {
+        c.ml += 1;
+    } else {
+        c.pt += 1;
     }
 }
 
@@ -791,7 +819,7 @@ struct Procedure {
 }
 
 fn run_procedure(gseqs: &[GSeq<'_>], cfg: &EvalConfig) -> Procedure {
-    let mut st = PassState::new(gseqs, cfg.fp_rule);
+    let mut st = PassState::new(gseqs, cfg.fp_rule, cfg.id_rules);
     let mut scores: Vec<Vec<f64>> = gseqs.iter().map(|g| g.p.track_mean.clone()).collect();
     // Pass 0: every track.
     let all_active = active_at(&scores, None);
@@ -1073,8 +1101,24 @@ mod tests {
         for &(g, ids, frag) in cases {
             let objs: Vec<Vec<u32>> = vec![(0..g.len() as u32).collect()];
             let mut c = Counts::default();
-            trajectory_counts(&objs, g, &mut c);
+            trajectory_counts(&objs, g, IdRules::Kitti, &mut c);
             assert_eq!((c.ids, c.frag), (ids, frag), "trajectory {g:?}");
+        }
+        // The py-motmetrics column of the same table.
+        let clear: &[(&[u32], u64, u64)] = &[
+            (&[1, 1, 2], 1, 0),
+            (&[1, NONE, 2], 1, 1),
+            (&[1, NONE, 2, 2], 1, 1),
+            (&[NONE, 5], 0, 0),
+            (&[5, 7, NONE], 1, 0),
+            (&[5, NONE, 5], 0, 1),
+            (&[1, 2, 1], 2, 0),
+        ];
+        for &(g, ids, frag) in clear {
+            let objs: Vec<Vec<u32>> = vec![(0..g.len() as u32).collect()];
+            let mut c = Counts::default();
+            trajectory_counts(&objs, g, IdRules::Clear, &mut c);
+            assert_eq!((c.ids, c.frag), (ids, frag), "CLEAR trajectory {g:?}");
         }
     }
 }

@@ -205,6 +205,32 @@ pub struct EvalConfig {
     pub reaverage_quirk: bool,
     /// GT boxes lifted by h/2 (label location is the bottom centre). Used by the GT builder.
     pub lift_boxes: bool,
+    /// How ID switches and fragmentations are counted.
+    pub id_rules: IdRules,
+}
+
+/// ID-switch and fragmentation counting rules (metrics.md §5).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum IdRules {
+    /// KITTI/AB3DMOT trajectory rules (§5.1), quirks included: the default.
+    #[default]
+    Kitti,
+    /// CLEAR MOT as py-motmetrics counts them (§5.2): a switch is a matched frame whose id
+    /// differs from the GT's last partner however long ago; FRAG = matched runs − 1. Only the
+    /// counting differs: the per-frame matching stays the same.
+    Clear,
+}
+
+impl std::str::FromStr for IdRules {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "kitti" => Ok(IdRules::Kitti),
+            "clear" => Ok(IdRules::Clear),
+            _ => Err(format!("unknown id rules '{s}' (expected kitti or clear)")),
+        }
+    }
 }
 
 impl EvalConfig {
@@ -218,6 +244,7 @@ impl EvalConfig {
             fp_rule: FpRule::AllUnmatched,
             reaverage_quirk: false,
             lift_boxes: true,
+            id_rules: IdRules::Kitti,
         }
     }
     pub fn ratrack2024() -> Self {
@@ -230,6 +257,7 @@ impl EvalConfig {
             fp_rule: FpRule::MatchedInEarlierPass,
             reaverage_quirk: true,
             lift_boxes: false,
+            id_rules: IdRules::Kitti,
         }
     }
     pub fn for_protocol(p: Protocol) -> Self {
