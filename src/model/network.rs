@@ -1,0 +1,430 @@
+//! `Track4D`: the whole network and its tracker, one frame pair per step.
+
+use std::path::Path;
+
+
+use nalgebra::{DMatrix, Matrix4};
+
+use super::association::{object_vector, Affinity, AFFINITY_GATE, OBJ, SINKHORN_ALPHA, SINKHORN_ITERS};
+use super::capture::{idx_i64, Capture};
+use super::classifier::ClsPredictor;
+use super::cluster::{dbscan_features, DbscanSlice, DBSCAN_EPS, DBSCAN_MIN_SAMPLES, DESC};
+use super::cost_volume::CostVolume;
+use super::dense::Mat;
+use super::error::{ModelError, Result};
+use super::flow::FlowDecoder;
+use super::geometry::Geometry;
+use super::gru::{HIDDEN, LAYERS};
+use super::ops::Xyz;
+use super::params::{load_params, Params};
+use super::pointnet::{with_global_max, PnHead};
+use crate::tracker::features::ClusterFeatures;
+use crate::tracker::sinkhorn::{log_optimal_transport, mutual_best};
+use crate::tracker::config::ManagementConfig;
+use crate::tracker::{CoastingManager, Dbscan, Detection, RatrackManager, TrackManager, TrackReport};
+
+/// A radar cloud as the network sees it: xyz and the two features `[RCS, v_r]`.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct RadarCloud {
+    pub xyz: Vec<Xyz>,
+    pub feat: Vec<[f32; 2]>,
+    /// Ego-compensated radial velocity per point, when known (empty otherwise). The network
+    /// does not read it; it only feeds the track manager's cluster features.
+    pub v_comp: Vec<f32>,
+}
+
+impl RadarCloud {
+    pub fn len(&self) -> usize {
+        self.xyz.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.xyz.is_empty()
+    }
+}
+
+/// Options beyond the original. All off (the default) reproduces it exactly.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct NetOptions {
+    /// Reuse the previous step's pc1 backbone output for this step's pc2 (the same frame),
+    /// instead of recomputing it: identical numbers, half the backbone cost.
+    pub reuse_backbone: bool,
+    /// DBSCAN on `[xyz, flow, RCS, v_r]` instead of the original `[xyz, flow, v_r, prop0]`.
+    pub dbscan_slice: DbscanSlice,
+    /// Track management: `None` = RaTrack's rules ([`RatrackManager`]); `Some(cfg)` = coasting
+    /// tracks ([`CoastingManager`]) from `ratrack::tracker`.
+    pub coasting: Option<ManagementConfig>,
+}
+
+/// A cloud's backbone pass, kept for reuse as the next step's pc2.
+#[derive(Clone)]
+pub struct Backbone {
+    pub xyz: Vec<Xyz>,
+    pub geom: Geometry,
+    /// `pc*_features` `(N, 256)`: l0 and its global max.
+    pub features: Mat,
+}
+
+/// What persists between steps: the GRU state, the tracks (the previous objects with their
+/// 141-d vectors as embeddings, and the id counter `max_id`, which is never reset).
+pub struct NetState {
+    /// `(5, 128)`; zeros at a clip start.
+    pub h: Vec<f32>,
+    pub manager: Box<dyn TrackManager>,
+    /// The previous step's pc1 backbone, reused as pc2 when [`NetOptions::reuse_backbone`].
+    pub cached: Option<Backbone>,
+    /// `T_prev←curr` and the frame period for the track manager's prediction (coasting only;
+    /// RaTrack's rules ignore them). Set by the caller before each step.
+    pub ego_motion: Option<Matrix4<f64>>,
+    pub dt: f64,
+}
+
+impl Default for NetState {
+    fn default() -> Self {
+        Self::new(&NetOptions::default())
+    }
+}
+
+impl NetState {
+    pub fn new(options: &NetOptions) -> Self {
+        let manager: Box<dyn TrackManager> = match &options.coasting {
+            None => Box::new(RatrackManager::new()),
+            Some(cfg) => Box::new(CoastingManager::new(cfg.clone())),
+        };
+        Self { h: vec![0.0; LAYERS * HIDDEN], manager, cached: None, ego_motion: None, dt: 0.1 }
+    }
+
+    /// A clip boundary: zero the GRU state and forget the previous objects (not `max_id`).
+    pub fn reset_clip(&mut self) {
+        self.h.iter_mut().for_each(|x| *x = 0.0);
+        self.manager.reset();
+        self.cached = None;
+    }
+
+    /// The next new track id (`Track4D.max_id`).
+    pub fn max_id(&self) -> i64 {
+        self.manager.next_id() as i64
+    }
+}
+
+/// One step's results, per current-frame point and per current object.
+#[derive(Clone, Debug, Default)]
+pub struct StepOutput {
+    pub cls: Vec<f32>,
+    pub flow: Vec<Xyz>,
+    pub moving_idx: Vec<usize>,
+    /// Point indices (into the current frame, ascending) of each object.
+    pub clusters: Vec<Vec<usize>>,
+    pub track_ids: Vec<i64>,
+    pub confs: Vec<f32>,
+    /// The track manager's reports (id, confidence, points, centroid, ...) in cluster order.
+    pub tracks: Vec<TrackReport>,
+    pub timings: StageTimes,
+}
+
+/// Wall time per stage in seconds, for the benchmark's split.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct StageTimes {
+    pub geometry: f64,
+    pub backbone: f64,
+    pub cost_volume: f64,
+    pub classifier: f64,
+    pub flow_decoder: f64,
+    pub clustering: f64,
+    pub association: f64,
+}
+
+impl StageTimes {
+    pub fn add(&mut self, o: &StageTimes) {
+        self.geometry += o.geometry;
+        self.backbone += o.backbone;
+        self.cost_volume += o.cost_volume;
+        self.classifier += o.classifier;
+        self.flow_decoder += o.flow_decoder;
+        self.clustering += o.clustering;
+        self.association += o.association;
+    }
+    pub fn total(&self) -> f64 {
+        self.geometry + self.backbone + self.cost_volume + self.classifier + self.flow_decoder + self.clustering + self.association
+    }
+    pub fn rows(&self) -> [(&'static str, f64); 7] {
+        [
+            ("geometry (FPS, ball query, 3-NN)", self.geometry),
+            ("backbone pn_head", self.backbone),
+            ("cost volume", self.cost_volume),
+            ("motion classifier", self.classifier),
+            ("flow decoder (mse, GRU, flow)", self.flow_decoder),
+            ("clustering (DBSCAN)", self.clustering),
+            ("association (affinity, Sinkhorn)", self.association),
+        ]
+    }
+}
+
+/// The RaTrack network with its weights.
+pub struct RatrackNet {
+    pn_head: PnHead,
+    fc_layer: CostVolume,
+    classifier: ClsPredictor,
+    fd_layer: FlowDecoder,
+    affinity: Affinity,
+    pub options: NetOptions,
+}
+
+fn cloud_features(c: &RadarCloud) -> Mat {
+    Mat::from_vec(c.len(), 2, c.feat.iter().flatten().copied().collect())
+}
+
+fn timed<T>(acc: &mut f64, f: impl FnOnce() -> Result<T>) -> Result<T> {
+    let t = std::time::Instant::now();
+    let r = f();
+    *acc += t.elapsed().as_secs_f64();
+    r
+}
+
+impl RatrackNet {
+    pub fn from_params(p: &Params, options: NetOptions) -> Result<Self> {
+        Ok(Self {
+            pn_head: PnHead::load(p, "pn_head", 5)?,
+            fc_layer: CostVolume::load(p, "fc_layer")?,
+            classifier: ClsPredictor::load(p, "fd_layer.cp")?,
+            fd_layer: FlowDecoder::load(p, "fd_layer")?,
+            affinity: Affinity::load(p, "affinity.affinity")?,
+            options,
+        })
+    }
+
+    /// Load a checkpoint (`.t7`/`.pt` zip-pickle or safetensors), refusing one whose keys or
+    /// shapes do not match the architecture.
+    pub fn from_weights(path: &Path, options: NetOptions) -> Result<Self> {
+        Self::from_weights_partial(path, options, false)
+    }
+
+    /// As [`from_weights`](Self::from_weights); with `allow_partial` a mismatching file is
+    /// accepted as long as every tensor the forward pass uses is present with its shape.
+    pub fn from_weights_partial(path: &Path, options: NetOptions, allow_partial: bool) -> Result<Self> {
+        Self::from_params(&load_params(path, allow_partial)?, options)
+    }
+
+    fn backbone(&self, cloud: &RadarCloud, times: &mut StageTimes, cap: Option<(&mut Capture, usize)>) -> Result<Backbone> {
+        let geom = timed(&mut times.geometry, || Ok(Geometry::new(&cloud.xyz)))?;
+        let keep = cap.as_ref().is_some_and(|(c, _)| c.internals);
+        let out = timed(&mut times.backbone, || self.pn_head.forward(&geom, &cloud_features(cloud), keep))?;
+        let features = timed(&mut times.backbone, || Ok(with_global_max(&out.l0)))?;
+        if let Some((cap, k)) = cap {
+            cap.channels_first(format!("frame{k}.l0"), &out.l0)?;
+            for (s, sa) in geom.sa.iter().enumerate() {
+                cap.i64(format!("frame{k}.fps_sa{}", s + 1), vec![sa.fps.len()], idx_i64(&sa.fps));
+            }
+            if let Some(int) = &out.internals {
+                let per_pos = |t: &Mat, lvl: &super::geometry::Level| -> Result<Mat> { Ok(t.gather(lvl.pos_slot.iter().map(|&s| s as usize))) };
+                for s in 0..3 {
+                    cap.channels_first(format!("frame{k}.pc1_sa{}", s + 1), &per_pos(&int.sa[s], &geom.sa[s].level)?)?;
+                }
+                cap.channels_first(format!("frame{k}.pc1_fp3"), &per_pos(&int.fp3, &geom.sa[1].level)?)?;
+                cap.channels_first(format!("frame{k}.pc1_fp2"), &per_pos(&int.fp2, &geom.sa[0].level)?)?;
+            }
+        }
+        Ok(Backbone { xyz: cloud.xyz.clone(), geom, features })
+    }
+
+    /// One forward call `net(pc1, pc2, feat1, feat2, h, objects_prev)`: `pc1` is the current
+    /// frame, `pc2` the previous one (of the same clip). `capture` records the golden tensors
+    /// under `frame{k}` where `k` is pc1's frame index (pc2's under `frame{k-1}`).
+    ///
+    /// An empty pc1 gives no objects (the previous objects are then forgotten, since the
+    /// original's `objects` would be empty too); an empty pc2 gives a zero cost volume.
+    pub fn step(&self, state: &mut NetState, pc1: &RadarCloud, pc2: &RadarCloud, mut capture: Option<(&mut Capture, usize)>) -> Result<StepOutput> {
+        for (name, c) in [("pc1", pc1), ("pc2", pc2)] {
+            if c.feat.len() != c.xyz.len() {
+                return Err(ModelError::BadInput(format!("{name}: {} points but {} feature rows", c.xyz.len(), c.feat.len())));
+            }
+            if c.xyz.iter().flatten().chain(c.feat.iter().flatten()).any(|x| !x.is_finite()) {
+                return Err(ModelError::BadInput(format!("{name}: non-finite coordinate or feature")));
+            }
+        }
+        let mut out = StepOutput::default();
+        let mut t = StageTimes::default();
+        if pc1.is_empty() {
+            state.manager.begin_frame(state.ego_motion.as_ref(), state.dt);
+            out.tracks = state.manager.update(Vec::new(), &[], &DMatrix::zeros(state.manager.tracks().len(), 0));
+            state.cached = None;
+            return Ok(out);
+        }
+        let k = capture.as_ref().map_or(0, |(_, k)| *k);
+        let bb1 = self.backbone(pc1, &mut t, capture.as_mut().map(|(c, k)| (&mut **c, *k)))?;
+        let reuse = match &state.cached {
+            Some(c) if self.options.reuse_backbone && c.xyz == pc2.xyz => state.cached.take(),
+            _ => None,
+        };
+        let f2 = if pc2.is_empty() {
+            None
+        } else if let Some(bb) = reuse {
+            Some(bb.features)
+        } else {
+            let prev_cap = match capture.as_mut() {
+                Some((c, k)) if *k > 0 && !c.contains(&format!("frame{}.l0", *k - 1)) => Some((&mut **c, *k - 1)),
+                _ => None,
+            };
+            Some(self.backbone(pc2, &mut t, prev_cap)?.features)
+        };
+        let f1 = &bb1.features;
+        let f2 = match f2 {
+            Some(f) => f,
+            None => Mat::zeros(0, 256),
+        };
+        let cv = timed(&mut t.cost_volume, || self.fc_layer.forward(&pc1.xyz, f1, &pc2.xyz, &f2))?;
+        let cls = timed(&mut t.classifier, || self.classifier.forward(&cv.cor))?;
+        let fl = timed(&mut t.flow_decoder, || {
+            let emb = Mat::hcat(&[&cloud_features(pc1), f1, &cv.cor]);
+            self.fd_layer.forward(&bb1.geom, &emb, &mut state.h)
+        })?;
+        let n1 = pc1.len();
+        let flow: Vec<f32> = fl.flow.data.clone();
+        let prop: Vec<f32> = fl.prop.data.clone();
+
+        // Clustering of the moving points.
+        let t0 = std::time::Instant::now();
+        let moving: Vec<usize> = (0..n1).filter(|&i| cls.cls[i] > 0.5).collect();
+        let mut desc = Vec::with_capacity(moving.len() * DESC);
+        for &i in &moving {
+            let (p, f) = (pc1.xyz[i], &flow[i * 3..i * 3 + 3]);
+            desc.extend_from_slice(&[p[0] + f[0], p[1] + f[1], p[2] + f[2], p[0], p[1], p[2], f[0], f[1], f[2]]);
+            desc.extend_from_slice(&pc1.feat[i]);
+            desc.extend_from_slice(&prop[i * 128..(i + 1) * 128]);
+        }
+        let feats = dbscan_features(&desc, self.options.dbscan_slice);
+        let db = Dbscan::new(DBSCAN_EPS, DBSCAN_MIN_SAMPLES)?.fit::<8>(&feats)?;
+        let labels: Vec<i64> = db.labels.iter().map(|&l| l as i64).collect();
+        let members = db.clusters();
+        let objects: Vec<[f32; OBJ]> = members
+            .iter()
+            .map(|mem| object_vector(&mem.iter().map(|&r| &desc[r * DESC..(r + 1) * DESC]).collect::<Vec<_>>()))
+            .collect();
+        let clusters: Vec<Vec<usize>> = members.iter().map(|mem| mem.iter().map(|&r| moving[r]).collect()).collect();
+        t.clustering += t0.elapsed().as_secs_f64();
+
+        // Association with the previous objects (the live tracks' embeddings, in order).
+        let t0 = std::time::Instant::now();
+        state.manager.begin_frame(state.ego_motion.as_ref(), state.dt);
+        let prev_vecs: Vec<[f32; OBJ]> = state
+            .manager
+            .tracks()
+            .iter()
+            .map(|tr| <[f32; OBJ]>::try_from(tr.embedding.as_slice()))
+            .collect::<std::result::Result<_, _>>()
+            .map_err(|_| ModelError::BadInput("a live track has no 141-d object vector".into()))?;
+        let (m, n) = (prev_vecs.len(), objects.len());
+        let aff = self.affinity.matrix(&prev_vecs, &objects)?;
+        let aff64 = DMatrix::from_fn(m, n, |i, j| aff[i * n + j] as f64);
+        let mut assoc = None;
+        let matches: Vec<Option<usize>> = if m > 0 && n > 0 {
+            let plan = log_optimal_transport(&aff64, SINKHORN_ALPHA as f64, SINKHORN_ITERS);
+            let ind = mutual_best(&plan, m, n);
+            let gated = ind
+                .iter()
+                .enumerate()
+                .map(|(j, mi)| mi.filter(|&i| aff[i * n + j] >= AFFINITY_GATE))
+                .collect();
+            assoc = Some((plan, ind));
+            gated
+        } else {
+            vec![None; n]
+        };
+        let detections: Vec<Detection> = clusters
+            .iter()
+            .zip(&objects)
+            .map(|(pts, v)| Detection { points: pts.clone(), features: cluster_features(pc1, pts, &flow), embedding: v.to_vec() })
+            .collect();
+        let reports = state.manager.update(detections, &matches, &aff64);
+        let mut ids = vec![-1i64; n];
+        let mut confs = vec![0f32; n];
+        for r in &reports {
+            if r.cluster < n {
+                ids[r.cluster] = r.id as i64;
+                confs[r.cluster] = r.confidence as f32;
+            }
+        }
+        t.association += t0.elapsed().as_secs_f64();
+
+        if let Some((cap, _)) = capture.as_mut() {
+            let cap = &mut **cap;
+            let f = |s: &str| format!("frame{k}.{s}");
+            cap.channels_first(f("pc1_features"), f1)?;
+            cap.channels_first(f("cor_features"), &cv.cor)?;
+            cap.channels_first(f("cls_conv2"), &cls.conv2)?;
+            cap.f32(f("cls"), vec![n1], cls.cls.clone());
+            cap.channels_first(f("prop_features"), &fl.prop)?;
+            cap.f32(f("h"), vec![LAYERS, HIDDEN], state.h.clone());
+            cap.channels_first(f("flow"), &fl.flow)?;
+            let warp: Vec<f32> = (0..3).flat_map(|c| (0..n1).map(move |i| (c, i))).map(|(c, i)| pc1.xyz[i][c] + flow[i * 3 + c]).collect();
+            cap.f32(f("pc1_warp"), vec![3, n1], warp);
+            let mv = moving.len();
+            cap.i64(f("moving_idx"), vec![mv], idx_i64(&moving));
+            let desc_cf: Vec<f32> = (0..DESC).flat_map(|c| (0..mv).map(move |r| (c, r))).map(|(c, r)| desc[r * DESC + c]).collect();
+            cap.f32(f("moving_desc"), vec![DESC, mv], desc_cf);
+            cap.f32(f("dbscan_features"), vec![mv, 8], feats.iter().flatten().map(|&x| x as f32).collect());
+            cap.i64(f("dbscan_labels"), vec![mv], labels.clone());
+            cap.f32(f("obj_vec"), vec![n, OBJ], objects.iter().flatten().copied().collect());
+            if let Some((plan, ind)) = &assoc {
+                cap.f32(f("aff_mat"), vec![m, n], aff.clone());
+                let z: Vec<f32> = (0..=m).flat_map(|i| (0..=n).map(move |j| (i, j))).map(|(i, j)| plan[(i, j)] as f32).collect();
+                cap.f32(f("sinkhorn"), vec![m + 1, n + 1], z);
+                cap.i64(f("indices1"), vec![n], ind.iter().map(|i| i.map_or(-1, |i| i as i64)).collect());
+            }
+            cap.i64(f("track_ids"), vec![n], ids.clone());
+            cap.f32(f("confs"), vec![n], confs.clone());
+            cap.i64(f("max_id"), vec![], vec![state.max_id()]);
+            if cap.internals {
+                cap.channels_first(f("cost_p2p"), &cv.p2p)?;
+                for (name, sets) in [("knn_p2p", &cv.knn_p2p), ("knn_self", &cv.knn_self)] {
+                    let kk = sets.first().map_or(0, Vec::len);
+                    let mut flat = Vec::with_capacity(n1 * kk);
+                    for s in sets.iter() {
+                        let mut s = s.clone();
+                        s.sort_unstable();
+                        flat.extend(idx_i64(&s));
+                    }
+                    cap.i64(f(name), vec![n1, kk], flat);
+                }
+            }
+        }
+
+        state.cached = Some(bb1);
+        out.cls = cls.cls;
+        out.flow = flow.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
+        out.clusters = clusters;
+        out.moving_idx = moving;
+        out.tracks = reports;
+        out.track_ids = ids;
+        out.confs = confs;
+        out.timings = t;
+        Ok(out)
+    }
+}
+
+/// The track manager's summary of a cluster: population statistics of its points, the mean
+/// (backward, t → t−1) flow, and the compensated radial velocity when the cloud has it.
+fn cluster_features(c: &RadarCloud, pts: &[usize], flow: &[f32]) -> ClusterFeatures {
+    let n = pts.len().max(1) as f64;
+    let mean = |f: &dyn Fn(usize) -> f64| pts.iter().map(|&i| f(i)).sum::<f64>() / n;
+    let var = |f: &dyn Fn(usize) -> f64, m: f64| pts.iter().map(|&i| (f(i) - m).powi(2)).sum::<f64>() / n;
+    let mut centroid = [0.0; 3];
+    let mut variance = [0.0; 3];
+    let mut mflow = [0.0; 3];
+    for k in 0..3 {
+        centroid[k] = mean(&|i| c.xyz[i][k] as f64);
+        variance[k] = var(&|i| c.xyz[i][k] as f64, centroid[k]);
+        mflow[k] = mean(&|i| flow[i * 3 + k] as f64);
+    }
+    let vc = |i: usize| c.v_comp.get(i).copied().unwrap_or(0.0) as f64;
+    let mean_v_comp = mean(&vc);
+    ClusterFeatures {
+        centroid,
+        variance,
+        mean_v_r: mean(&|i| c.feat[i][1] as f64),
+        mean_v_comp,
+        var_v_comp: var(&vc, mean_v_comp),
+        mean_rcs: mean(&|i| c.feat[i][0] as f64),
+        mean_flow: Some(mflow),
+        n_points: pts.len(),
+    }
+}
