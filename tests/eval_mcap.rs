@@ -194,13 +194,22 @@ fn evaluates_replay_logs_result_dirs_and_jsonl() {
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(matches!(o.status.code(), Some(0) | Some(2)), "{err}");
     assert!(err.contains("cut.mcap"), "{err}");
-    // 6. A result file with a point that is not in the cloud.
-    let f0 = std::fs::read_dir(d.join("res").join(&clip))
+    // 6. Result files of frames the GT does not have are skipped with a warning.
+    std::fs::write(
+        d.join("res").join(&clip).join("99999.txt"),
+        "NA 1 -1 -1 0.5 1 1.0 2.0 3.0\n",
+    )
+    .unwrap();
+    let o = run(eval, &["--gt", "in.mcap", "--pred", "res", "--json"], d);
+    assert!(String::from_utf8_lossy(&o.stderr).contains("1 result files have no radar frame"));
+    assert_eq!(json(&o)["combined"], a["combined"]);
+    // 7. A result file with a point that is not in the cloud.
+    let mut files: Vec<_> = std::fs::read_dir(d.join("res").join(&clip))
         .unwrap()
-        .next()
-        .unwrap()
-        .unwrap()
-        .path();
+        .map(|e| e.unwrap().path())
+        .collect();
+    files.sort();
+    let f0 = files[0].clone();
     std::fs::write(&f0, "NA 1 -1 -1 0.5 1 999.0 999.0 999.0\n").unwrap();
     let o = run(eval, &["--gt", "in.mcap", "--pred", "res"], d);
     assert_eq!(o.status.code(), Some(2));

@@ -155,26 +155,35 @@ fn load_gt(paths: &[PathBuf], opts: GtBuildOptions) -> Result<GtSource> {
 
 fn load_pred(path: &Path, src: &GtSource, opts: GtBuildOptions) -> Result<Predictions> {
     let name = path.display().to_string();
-    let pred =
-        if is_mcap(path) || is_mcap_dir(path) {
-            read_logs(&[path.to_path_buf()], opts)?
-                .tracks
-                .ok_or_else(|| input_error(path, "this log has no /ratrack/tracks messages"))?
-        } else if path.is_dir() {
-            let results = eval::ratrack_format::read_dir(path)?;
-            match src {
-                GtSource::Mcap(m) => {
-                    eval::ratrack_format::to_predictions(&results, path, |c, f| m.cloud(c, f))?
+    let pred = if is_mcap(path) || is_mcap_dir(path) {
+        read_logs(&[path.to_path_buf()], opts)?
+            .tracks
+            .ok_or_else(|| input_error(path, "this log has no /ratrack/tracks messages"))?
+    } else if path.is_dir() {
+        let results = eval::ratrack_format::read_dir(path)?;
+        match src {
+            GtSource::Mcap(m) => {
+                let (pred, skipped) =
+                    eval::ratrack_format::to_predictions(&results, path, |c, f| m.cloud(c, f))?;
+                if let Some(first) = skipped.first() {
+                    eprintln!(
+                        "ratrack-eval: warning: {} result files have no radar frame in the ground truth and are ignored (first: {first})",
+                        skipped.len()
+                    );
                 }
-                GtSource::Jsonl(_) => return Err(input_error(
+                pred
+            }
+            GtSource::Jsonl(_) => {
+                return Err(input_error(
                     path,
                     "a RaTrack result directory holds point coordinates; matching them to point \
                      indices needs an MCAP ground truth with the radar points, not JSON-lines",
-                )),
+                ))
             }
-        } else {
-            eval::jsonl::read_predictions(path)?
-        };
+        }
+    } else {
+        eval::jsonl::read_predictions(path)?
+    };
     eval::validate_predictions(&pred, &name)?;
     Ok(pred)
 }

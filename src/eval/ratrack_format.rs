@@ -209,13 +209,16 @@ pub fn match_to_cloud(
 }
 
 /// Convert a whole result directory with the GT's clouds. `cloud(clip, frame)` returns the
-/// frame's radar points; a result frame without a cloud is an error.
+/// frame's radar points. Result files of frames the GT does not have (another clip, a frame
+/// outside the converted range) cannot be matched and are skipped: their paths are returned
+/// so that the caller can warn.
 pub fn to_predictions<'c>(
     results: &RaTrackResults,
     root: &Path,
     mut cloud: impl FnMut(&str, u32) -> Option<&'c [[f32; 3]]>,
-) -> Result<Predictions, EvalError> {
+) -> Result<(Predictions, Vec<String>), EvalError> {
     let mut pred = Predictions::new();
+    let mut skipped = Vec::new();
     for (clip, frames) in results {
         for (&frame, objs) in frames {
             let name = root
@@ -223,16 +226,16 @@ pub fn to_predictions<'c>(
                 .join(format!("{frame:05}.txt"))
                 .display()
                 .to_string();
-            let pts = cloud(clip, frame).ok_or_else(|| EvalError::Input {
-                path: name.clone(),
-                msg: format!("the ground truth has no radar frame {frame} in clip '{clip}'"),
-            })?;
+            let Some(pts) = cloud(clip, frame) else {
+                skipped.push(name);
+                continue;
+            };
             let idx = CloudIndex::new(pts);
             let objs = match_to_cloud(objs, &idx, MATCH_TOLERANCE, &name)?;
             *pred.frame_mut(clip, frame) = objs;
         }
     }
-    Ok(pred)
+    Ok((pred, skipped))
 }
 
 /// Python's float repr for the values we write (shortest round-trip, with a `.0` on integers).
@@ -339,14 +342,15 @@ NA 1 -1 -1 0.0 11 30.110000610351562 4.019999980926514 1.0\n";
         std::fs::write(clip.join("notes.md"), "ignored").unwrap();
         let res = read_dir(dir.path()).unwrap();
         assert_eq!(res["delft_1"].len(), 2);
-        let pred = to_predictions(&res, dir.path(), |_, _| Some(&cloud[..])).unwrap();
+        let (pred, skipped) = to_predictions(&res, dir.path(), |_, _| Some(&cloud[..])).unwrap();
+        assert!(skipped.is_empty());
         let f = &pred.sequences["delft_1"][&100];
         assert_eq!(f[0].points, vec![0, 2]);
         assert_eq!(f[1].points, vec![1]);
         assert!(pred.sequences["delft_1"][&101].is_empty());
-        let e = to_predictions(&res, dir.path(), |_, _| None)
-            .unwrap_err()
-            .to_string();
-        assert!(e.contains("00100.txt"), "{e}");
+        let (pred, skipped) = to_predictions(&res, dir.path(), |_, _| None).unwrap();
+        assert_eq!(pred.num_objects(), 0);
+        assert_eq!(skipped.len(), 2);
+        assert!(skipped[0].ends_with("00100.txt"), "{skipped:?}");
     }
 }
