@@ -151,7 +151,10 @@ fn split_gives_one_tp_and_one_fp() {
     // One GT of 10 points, two clusters of 5: IoU 0.5 each; one is matched, the other is FP.
     let g = vec![(0, 1, r(0, 10))];
     let p = vec![(0, 1, 1.0, r(0, 5)), (0, 2, 1.0, r(5, 10))];
-    let a = run(&g, &p, &cfg1()).all_tracks;
+    let res = run(&g, &p, &cfg1());
+    // Either cluster is an optimal match: the frame is reported as tied.
+    assert_eq!((res.tied_frames, res.tie_unchecked_frames), (1, 0));
+    let a = res.all_tracks;
     assert_eq!((a.tp, a.fp, a.fn_), (1, 1, 0));
     assert_eq!(a.mota, Some(0.0));
     assert!(close(a.motp, 0.5));
@@ -208,7 +211,9 @@ fn most_matches_first() {
     // Greedy/max-weight would take A-P1 alone; most matches first gives A-P2, B-P1.
     let g = vec![(0, 1, r(0, 8)), (0, 2, r(8, 12))];
     let p = vec![(0, 1, 1.0, r(0, 12)), (0, 2, 1.0, r(0, 3))];
-    let a = run(&g, &p, &cfg1()).all_tracks;
+    let res = run(&g, &p, &cfg1());
+    assert_eq!(res.tied_frames, 0);
+    let a = res.all_tracks;
     assert_eq!((a.tp, a.fp, a.fn_), (2, 0, 0));
     assert!(close(a.motp, (3.0 / 8.0 + 4.0 / 12.0) / 2.0));
 }

@@ -225,6 +225,8 @@ impl PSeq {
 
 /// A connected component (more than one GT or prediction) of a frame's gated match graph.
 struct Comp {
+    /// Index of the frame in its sequence.
+    frame: u32,
     gts: Vec<u32>,
     dets: Vec<u32>,
     /// `gts × dets` row-major, 0 where the pair shares no point.
@@ -247,7 +249,7 @@ impl<'a> GSeq<'a> {
         let mut gdeg: Vec<u32> = Vec::new();
         let mut ddeg: Vec<u32> = Vec::new();
         let mut parent: Vec<usize> = Vec::new();
-        for f in &p.frames {
+        for (fi, f) in p.frames.iter().enumerate() {
             let edges: Vec<(u32, u32, f64)> = f
                 .pairs
                 .iter()
@@ -303,7 +305,12 @@ impl<'a> GSeq<'a> {
                         iou[r * dets.len() + c] = v;
                     }
                 }
-                comps.push(Comp { gts, dets, iou });
+                comps.push(Comp {
+                    frame: fi as u32,
+                    gts,
+                    dets,
+                    iou,
+                });
             }
         }
         GSeq {
@@ -891,6 +898,86 @@ fn run_procedure(gseqs: &[GSeq<'_>], cfg: &EvalConfig) -> Procedure {
     }
 }
 
+/// (frames with a tied optimum, frames with a component too large to check), all tracks kept.
+fn count_ties(gseqs: &[GSeq<'_>]) -> (usize, usize) {
+    let (mut tied, mut unchecked) = (0, 0);
+    for g in gseqs {
+        let mut last_tied = None;
+        let mut last_unchecked = None;
+        for c in &g.comps {
+            match optimum_is_unique(c, g.thr) {
+                Some(true) => {}
+                Some(false) => {
+                    if last_tied != Some(c.frame) {
+                        tied += 1;
+                        last_tied = Some(c.frame);
+                    }
+                }
+                None => {
+                    if last_unchecked != Some(c.frame) {
+                        unchecked += 1;
+                        last_unchecked = Some(c.frame);
+                    }
+                }
+            }
+        }
+    }
+    (tied, unchecked)
+}
+
+/// Whether exactly one matching reaches the optimum (most pairs, then largest IoU sum) by
+/// enumeration; `None` for components too large to enumerate.
+fn optimum_is_unique(c: &Comp, thr: f64) -> Option<bool> {
+    let (r, n) = (c.gts.len(), c.dets.len());
+    if r > 6 || n > 6 {
+        return None;
+    }
+    struct Best {
+        count: usize,
+        sum: f64,
+        ways: usize,
+    }
+    fn rec(
+        c: &Comp,
+        thr: f64,
+        row: usize,
+        used: &mut [bool],
+        count: usize,
+        sum: f64,
+        b: &mut Best,
+    ) {
+        let (r, n) = (c.gts.len(), c.dets.len());
+        if row == r {
+            if count > b.count || (count == b.count && sum > b.sum + 1e-12) {
+                *b = Best {
+                    count,
+                    sum,
+                    ways: 1,
+                };
+            } else if count == b.count && (sum - b.sum).abs() <= 1e-12 {
+                b.ways += 1;
+            }
+            return;
+        }
+        rec(c, thr, row + 1, used, count, sum, b);
+        for j in 0..n {
+            let v = c.iou[row * n + j];
+            if !used[j] && v >= thr {
+                used[j] = true;
+                rec(c, thr, row + 1, used, count + 1, sum + v, b);
+                used[j] = false;
+            }
+        }
+    }
+    let mut b = Best {
+        count: 0,
+        sum: f64::NEG_INFINITY,
+        ways: 0,
+    };
+    rec(c, thr, 0, &mut vec![false; n], 0, 0.0, &mut b);
+    Some(b.ways == 1)
+}
+
 // ---------------------------------------------------------------------------------------------
 // Public API
 
@@ -915,6 +1002,13 @@ pub struct RunResult {
     /// Frames evaluated (after any protocol skip).
     #[serde(skip)]
     pub num_frames: usize,
+    /// Frames whose optimal assignment (all tracks kept) is not unique, so that the result
+    /// depends on the solver's tie-breaking (metrics.md §3.1, §13); `tie_unchecked` counts
+    /// frames with a component too large to check by enumeration.
+    #[serde(skip)]
+    pub tied_frames: usize,
+    #[serde(skip)]
+    pub tie_unchecked_frames: usize,
 }
 
 fn evaluate_prepared(pseqs: &[PSeq], cfg: &EvalConfig, per_clip: bool) -> RunResult {
@@ -923,6 +1017,7 @@ fn evaluate_prepared(pseqs: &[PSeq], cfg: &EvalConfig, per_clip: bool) -> RunRes
         .map(|p| GSeq::build(p, cfg.iou_threshold))
         .collect();
     let pr = run_procedure(&gseqs, cfg);
+    let ties = if per_clip { count_ties(&gseqs) } else { (0, 0) };
     let prefs: Vec<&PSeq> = pseqs.iter().collect();
     let h_best = hota_for(&prefs, &pr.best_active);
     let h_all = hota_for(&prefs, &pr.all_active);
@@ -951,6 +1046,8 @@ fn evaluate_prepared(pseqs: &[PSeq], cfg: &EvalConfig, per_clip: bool) -> RunRes
         all_counts: pr.all_counts,
         per_clip_counts: clip_counts,
         num_frames: pseqs.iter().map(|p| p.frames.len()).sum(),
+        tied_frames: ties.0,
+        tie_unchecked_frames: ties.1,
     }
 }
 

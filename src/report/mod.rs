@@ -432,6 +432,24 @@ pub fn report_md(rep: &Report) -> String {
     }
     o.push('\n');
 
+    for r in &rep.runs {
+        if r.result.tied_frames > 0 || r.result.tie_unchecked_frames > 0 {
+            let unchecked = if r.result.tie_unchecked_frames > 0 {
+                format!(
+                    "; {} frames had a component too large to check",
+                    r.result.tie_unchecked_frames
+                )
+            } else {
+                String::new()
+            };
+            let _ = writeln!(
+                o,
+                "Run {}: in {} of {} frames the optimal GT–prediction assignment is not unique \
+                 (all tracks kept), so the matches there depend on the solver's tie-breaking{unchecked}.\n",
+                r.label, r.result.tied_frames, r.result.num_frames
+            );
+        }
+    }
     let _ = writeln!(
         o,
         "## Results at the operating point (all clips combined)\n"
