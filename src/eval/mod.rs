@@ -196,7 +196,9 @@ pub struct EvalConfig {
     /// Apply the validity threshold to predictions too (standard: yes; ratrack2024: no,
     /// "trackers are not filtered by point count").
     pub filter_predictions: bool,
-    /// Frames skipped at the start of every sequence (ratrack2024: the first 2 files).
+    /// Frames skipped at the start of every sequence (ratrack2024: the first 2 files). The
+    /// frames of a sequence are the union of its GT and prediction frames (an MCAP GT lists
+    /// every labelled frame, even one without objects).
     pub skip_first_frames: usize,
     pub fp_rule: FpRule,
     /// metrics.md §8.6: AB3DMOT writes track means back into the detections and re-averages
