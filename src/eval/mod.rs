@@ -25,6 +25,7 @@ mod engine;
 pub mod gt;
 pub mod hota;
 pub mod jsonl;
+pub mod mcap_input;
 pub mod ratrack_format;
 pub mod synth;
 
@@ -33,8 +34,7 @@ use std::collections::BTreeMap;
 use serde::{Deserialize, Serialize};
 
 pub use engine::{
-    evaluate, parse_range, sweep_grid, BlockMetrics, Counts, GridPoint, RunResult,
-    SweepRow,
+    evaluate, parse_range, sweep_grid, BlockMetrics, Counts, GridPoint, RunResult, SweepRow,
 };
 
 /// Number of recall steps of the AB3DMOT sweep (`num_sample_pts = 41`, step 1/40).
@@ -62,9 +62,15 @@ pub struct PredObject {
 
 /// Objects per sequence and frame. Sequences and frames are kept sorted (BTreeMap), so every
 /// result is independent of input order; the order of objects inside a frame is kept.
-#[derive(Debug, Clone, PartialEq, Default)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct ObjectSet<T> {
     pub sequences: BTreeMap<String, BTreeMap<u32, Vec<T>>>,
+}
+
+impl<T> Default for ObjectSet<T> {
+    fn default() -> Self {
+        Self::new()
+    }
 }
 
 pub type GroundTruth = ObjectSet<GtObject>;
@@ -72,7 +78,9 @@ pub type Predictions = ObjectSet<PredObject>;
 
 impl<T> ObjectSet<T> {
     pub fn new() -> Self {
-        Self { sequences: BTreeMap::new() }
+        Self {
+            sequences: BTreeMap::new(),
+        }
     }
     /// Add an object to (seq, frame).
     pub fn push(&mut self, seq: &str, frame: u32, obj: T) {
@@ -81,11 +89,19 @@ impl<T> ObjectSet<T> {
     /// The object list of (seq, frame), created empty if absent (an empty frame still counts
     /// as a frame of the sequence, e.g. for the ratrack2024 "skip the first two frames" rule).
     pub fn frame_mut(&mut self, seq: &str, frame: u32) -> &mut Vec<T> {
-        self.sequences.entry(seq.to_string()).or_default().entry(frame).or_default()
+        self.sequences
+            .entry(seq.to_string())
+            .or_default()
+            .entry(frame)
+            .or_default()
     }
     /// Total number of objects.
     pub fn num_objects(&self) -> usize {
-        self.sequences.values().flat_map(|f| f.values()).map(Vec::len).sum()
+        self.sequences
+            .values()
+            .flat_map(|f| f.values())
+            .map(Vec::len)
+            .sum()
     }
     /// Keep only the named sequences.
     pub fn retain_sequences(&mut self, keep: &[String]) {
@@ -97,9 +113,19 @@ impl<T> ObjectSet<T> {
 #[derive(Debug, thiserror::Error)]
 pub enum EvalError {
     #[error("{source_name}: sequence '{seq}' frame {frame}: duplicate {what} id {id}")]
-    DuplicateId { source_name: String, seq: String, frame: u32, what: &'static str, id: i64 },
+    DuplicateId {
+        source_name: String,
+        seq: String,
+        frame: u32,
+        what: &'static str,
+        id: i64,
+    },
     #[error("{path}:{line}: {msg}")]
-    Parse { path: String, line: usize, msg: String },
+    Parse {
+        path: String,
+        line: usize,
+        msg: String,
+    },
     #[error("{path}: {msg}")]
     Input { path: String, msg: String },
     #[error("{path}: {source}")]
@@ -138,7 +164,9 @@ impl std::str::FromStr for Protocol {
         match s {
             "standard" => Ok(Protocol::Standard),
             "ratrack2024" => Ok(Protocol::Ratrack2024),
-            _ => Err(format!("unknown protocol '{s}' (expected standard or ratrack2024)")),
+            _ => Err(format!(
+                "unknown protocol '{s}' (expected standard or ratrack2024)"
+            )),
         }
     }
 }
@@ -168,7 +196,9 @@ pub struct EvalConfig {
     /// Apply the validity threshold to predictions too (standard: yes; ratrack2024: no,
     /// "trackers are not filtered by point count").
     pub filter_predictions: bool,
-    /// Frames skipped at the start of every sequence (ratrack2024: the first 2 files).
+    /// Frames skipped at the start of every sequence (ratrack2024: the first 2 files). The
+    /// frames of a sequence are the union of its GT and prediction frames (an MCAP GT lists
+    /// every labelled frame, even one without objects).
     pub skip_first_frames: usize,
     pub fp_rule: FpRule,
     /// metrics.md §8.6: AB3DMOT writes track means back into the detections and re-averages
@@ -177,6 +207,32 @@ pub struct EvalConfig {
     pub reaverage_quirk: bool,
     /// GT boxes lifted by h/2 (label location is the bottom centre). Used by the GT builder.
     pub lift_boxes: bool,
+    /// How ID switches and fragmentations are counted.
+    pub id_rules: IdRules,
+}
+
+/// ID-switch and fragmentation counting rules (metrics.md §5).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum IdRules {
+    /// KITTI/AB3DMOT trajectory rules (§5.1), quirks included: the default.
+    #[default]
+    Kitti,
+    /// CLEAR MOT as py-motmetrics counts them (§5.2): a switch is a matched frame whose id
+    /// differs from the GT's last partner however long ago; FRAG = matched runs − 1. Only the
+    /// counting differs: the per-frame matching stays the same.
+    Clear,
+}
+
+impl std::str::FromStr for IdRules {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "kitti" => Ok(IdRules::Kitti),
+            "clear" => Ok(IdRules::Clear),
+            _ => Err(format!("unknown id rules '{s}' (expected kitti or clear)")),
+        }
+    }
 }
 
 impl EvalConfig {
@@ -190,6 +246,7 @@ impl EvalConfig {
             fp_rule: FpRule::AllUnmatched,
             reaverage_quirk: false,
             lift_boxes: true,
+            id_rules: IdRules::Kitti,
         }
     }
     pub fn ratrack2024() -> Self {
@@ -202,6 +259,7 @@ impl EvalConfig {
             fp_rule: FpRule::MatchedInEarlierPass,
             reaverage_quirk: true,
             lift_boxes: false,
+            id_rules: IdRules::Kitti,
         }
     }
     pub fn for_protocol(p: Protocol) -> Self {
@@ -211,7 +269,9 @@ impl EvalConfig {
         }
     }
     pub fn validate(&self) -> Result<(), EvalError> {
-        if !(self.iou_threshold.is_finite() && self.iou_threshold > 0.0 && self.iou_threshold <= 1.0)
+        if !(self.iou_threshold.is_finite()
+            && self.iou_threshold > 0.0
+            && self.iou_threshold <= 1.0)
         {
             return Err(EvalError::Config(format!(
                 "IoU threshold must be in (0, 1], got {}",
@@ -328,8 +388,22 @@ mod tests {
     #[test]
     fn duplicate_ids_rejected() {
         let mut gt = GroundTruth::new();
-        gt.push("s", 0, GtObject { id: 1, points: vec![1] });
-        gt.push("s", 0, GtObject { id: 1, points: vec![2] });
+        gt.push(
+            "s",
+            0,
+            GtObject {
+                id: 1,
+                points: vec![1],
+            },
+        );
+        gt.push(
+            "s",
+            0,
+            GtObject {
+                id: 1,
+                points: vec![2],
+            },
+        );
         let e = validate_gt(&gt, "gt.jsonl").unwrap_err();
         assert!(e.to_string().contains("duplicate gt id 1"), "{e}");
     }
