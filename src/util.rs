@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 /// into place. Dropping without committing removes the temporary file, so a failed run never
 /// leaves a half-written output behind.
 pub struct AtomicFile {
-    tmp: Option<tempfile::NamedTempFile>,
+    tmp: tempfile::NamedTempFile,
     dest: PathBuf,
 }
 
@@ -30,7 +30,7 @@ impl AtomicFile {
             .prefix(&format!(".{name}."))
             .suffix(".tmp")
             .tempfile_in(&dir)?;
-        Ok(Self { tmp: Some(tmp), dest })
+        Ok(Self { tmp, dest })
     }
 
     pub fn path(&self) -> &Path {
@@ -39,14 +39,20 @@ impl AtomicFile {
 
     /// The open temporary file.
     pub fn file(&mut self) -> &mut fs::File {
-        self.tmp.as_mut().expect("AtomicFile used after commit").as_file_mut()
+        self.tmp.as_file_mut()
     }
 
     /// Flush, fsync and rename the temporary file to its destination.
-    pub fn commit(mut self) -> io::Result<()> {
-        let tmp = self.tmp.take().expect("AtomicFile committed twice");
+    pub fn commit(self) -> io::Result<()> {
+        let Self { tmp, dest } = self;
+        // tempfile creates files 0600; outputs are ordinary files, readable like any other.
+        #[cfg(unix)]
+        {
+            use std::os::unix::fs::PermissionsExt;
+            tmp.as_file().set_permissions(fs::Permissions::from_mode(0o644))?;
+        }
         tmp.as_file().sync_all()?;
-        tmp.persist(&self.dest).map_err(|e| e.error)?;
+        tmp.persist(&dest).map_err(|e| e.error)?;
         Ok(())
     }
 }
@@ -105,5 +111,11 @@ mod tests {
         assert_eq!(fs::read_dir(dir.path()).unwrap().count(), 0, "temp file left behind");
         write_atomic(&dest, b"done").unwrap();
         assert_eq!(fs::read(&dest).unwrap(), b"done");
+        #[cfg(unix)]
+        {
+            use std::os::unix::fs::PermissionsExt;
+            let mode = fs::metadata(&dest).unwrap().permissions().mode() & 0o777;
+            assert_eq!(mode, 0o644);
+        }
     }
 }
