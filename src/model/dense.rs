@@ -30,15 +30,21 @@ pub struct Dense {
     pub cout: usize,
     pub act: Act,
     wt: Tensor,
+    /// `Wᵀ` `(cin, cout)` row-major, for the small-K kernel.
+    w_t: Vec<f32>,
 }
+
+/// Products with at most this many input channels run in a plain loop: gemm is inefficient
+/// for tiny inner dimensions (the WeightNets' 3→8→8→256, the xyz blocks of split layers).
+const SMALL_K: usize = 16;
 
 impl Dense {
     pub fn from_parts(w: Vec<f32>, b: Option<Vec<f32>>, cout: usize, cin: usize, act: Act) -> Result<Self> {
         let has_bias = b.is_some();
         let b = b.unwrap_or_else(|| vec![0.0; cout]);
         let wt = Tensor::from_slice(&w, (cout, cin), &Device::Cpu)?.t()?.contiguous()?;
-
-        Ok(Self { w, b, has_bias, cin, cout, act, wt })
+        let w_t = (0..cin).flat_map(|i| (0..cout).map(move |o| (o, i))).map(|(o, i)| w[o * cin + i]).collect();
+        Ok(Self { w, b, has_bias, cin, cout, act, wt, w_t })
     }
 
     /// A `Conv2d(cin, cout, 1, bias=False)` at `conv_key` followed by `BatchNorm` at
@@ -90,6 +96,18 @@ impl Dense {
         if x.rows == 0 {
             return Ok(Mat::zeros(0, self.cout));
         }
+        if self.cin <= SMALL_K {
+            let (k, c) = (self.cin, self.cout);
+            let mut y = Mat::zeros(x.rows, c);
+            for r in 0..x.rows {
+                let xr = &x.data[r * k..(r + 1) * k];
+                let out = &mut y.data[r * c..(r + 1) * c];
+                for (i, &xi) in xr.iter().enumerate() {
+                    out.iter_mut().zip(&self.w_t[i * c..(i + 1) * c]).for_each(|(o, &w)| *o += xi * w);
+                }
+            }
+            return Ok(y);
+        }
         let t = Tensor::from_slice(&x.data, (x.rows, x.cols), &Device::Cpu)?;
         let y = t.matmul(&self.wt)?.flatten_all()?.to_vec1::<f32>()?;
         Ok(Mat { rows: x.rows, cols: self.cout, data: y })
@@ -100,13 +118,26 @@ impl Dense {
         let mut y = self.matmul(x)?;
         let b = &self.b;
         let c = self.cout;
+        // One tight loop per activation (a `match` per element defeats vectorisation).
         match (self.has_bias, self.act) {
             (false, Act::Identity) => {}
-            (_, act) => {
+            (_, Act::Identity) => {
                 for row in y.data.chunks_exact_mut(c) {
-                    for (v, &bb) in row.iter_mut().zip(b) {
-                        *v = act.apply(*v + bb);
-                    }
+                    row.iter_mut().zip(b).for_each(|(v, &bb)| *v += bb);
+                }
+            }
+            (_, Act::Relu) => {
+                for row in y.data.chunks_exact_mut(c) {
+                    row.iter_mut().zip(b).for_each(|(v, &bb)| *v = (*v + bb).max(0.0));
+                }
+            }
+            (_, Act::Leaky(slope)) => {
+                let s = slope as f32;
+                for row in y.data.chunks_exact_mut(c) {
+                    row.iter_mut().zip(b).for_each(|(v, &bb)| {
+                        let x = *v + bb;
+                        *v = if x >= 0.0 { x } else { x * s };
+                    });
                 }
             }
         }
