@@ -5,7 +5,7 @@
 //! neighbour). Its weight is split into the three column blocks, so `W_a f1_i + b` is computed
 //! once per pc1 point, `W_b f2_j` once per pc2 point, and only the 3-column block per pair.
 
-use super::dense::{chain, Act, Dense, Mat};
+use super::dense::{chain, chain_owned, Act, Dense, Mat};
 use super::error::Result;
 use super::ops::{knn, Xyz};
 use super::params::Params;
@@ -121,7 +121,7 @@ impl CostVolume {
                     }
                 }
             }
-            let h = chain(&self.rest, &h)?;
+            let h = chain_owned(&self.rest, h)?;
             let w = chain(&self.wn1.layers, &dir)?;
             weighted_sum(&w, &h, n1, k)
         };

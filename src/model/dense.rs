@@ -92,15 +92,27 @@ impl Dense {
 
     /// `x Wᵀ` only (no bias, no activation).
     pub fn matmul(&self, x: &Mat) -> Result<Mat> {
+        self.matmul_impl(x, None)
+    }
+
+    /// [`matmul`](Self::matmul) consuming `x`, whose buffer then moves into candle unchanged.
+    pub fn matmul_owned(&self, x: Mat) -> Result<Mat> {
+        let rows = x.rows;
+        let shell = Mat { rows, cols: x.cols, data: Vec::new() };
+        self.matmul_impl(&shell, Some(x.data))
+    }
+
+    fn matmul_impl(&self, x: &Mat, owned: Option<Vec<f32>>) -> Result<Mat> {
         debug_assert_eq!(x.cols, self.cin);
         if x.rows == 0 {
             return Ok(Mat::zeros(0, self.cout));
         }
         if self.cin <= SMALL_K {
+            let data = owned.as_deref().unwrap_or(&x.data);
             let (k, c) = (self.cin, self.cout);
             let mut y = Mat::zeros(x.rows, c);
             for r in 0..x.rows {
-                let xr = &x.data[r * k..(r + 1) * k];
+                let xr = &data[r * k..(r + 1) * k];
                 let out = &mut y.data[r * c..(r + 1) * c];
                 for (i, &xi) in xr.iter().enumerate() {
                     out.iter_mut().zip(&self.w_t[i * c..(i + 1) * c]).for_each(|(o, &w)| *o += xi * w);
@@ -108,14 +120,28 @@ impl Dense {
             }
             return Ok(y);
         }
-        let t = Tensor::from_slice(&x.data, (x.rows, x.cols), &Device::Cpu)?;
+        let t = match owned {
+            Some(v) => Tensor::from_vec(v, (x.rows, x.cols), &Device::Cpu)?,
+            None => Tensor::from_slice(&x.data, (x.rows, x.cols), &Device::Cpu)?,
+        };
         let y = t.matmul(&self.wt)?.flatten_all()?.to_vec1::<f32>()?;
         Ok(Mat { rows: x.rows, cols: self.cout, data: y })
     }
 
     /// `act(x Wᵀ + b)` for `x` of shape `(rows, cin)`.
     pub fn forward(&self, x: &Mat) -> Result<Mat> {
-        let mut y = self.matmul(x)?;
+        let y = self.matmul(x)?;
+        Ok(self.finish(y))
+    }
+
+    /// [`forward`](Self::forward) consuming `x`.
+    pub fn forward_owned(&self, x: Mat) -> Result<Mat> {
+        let y = self.matmul_owned(x)?;
+        Ok(self.finish(y))
+    }
+
+    /// Bias and activation in place.
+    fn finish(&self, mut y: Mat) -> Mat {
         let b = &self.b;
         let c = self.cout;
         // One tight loop per activation (a `match` per element defeats vectorisation).
@@ -141,7 +167,7 @@ impl Dense {
                 }
             }
         }
-        Ok(y)
+        y
     }
 }
 
@@ -168,7 +194,16 @@ pub fn chain(layers: &[Dense], x: &Mat) -> Result<Mat> {
     let Some(first) = it.next() else { return Ok(x.clone()) };
     let mut y = first.forward(x)?;
     for l in it {
-        y = l.forward(&y)?;
+        y = l.forward_owned(y)?;
+    }
+    Ok(y)
+}
+
+/// [`chain`] consuming its input.
+pub fn chain_owned(layers: &[Dense], x: Mat) -> Result<Mat> {
+    let mut y = x;
+    for l in layers {
+        y = l.forward_owned(y)?;
     }
     Ok(y)
 }
