@@ -28,11 +28,24 @@ fn synthetic_drive(frames: usize, seed: u64) -> Vec<RadarCloud> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     // A world of static reflectors along a road; the ego drives +x at 4.5 m/s (0.45 m/frame).
     let world: Vec<[f32; 3]> = (0..4000)
-        .map(|_| [rng.gen_range(0.0..400.0), rng.gen_range(-25.0..25.0), rng.gen_range(-1.5..3.0)])
+        .map(|_| {
+            [
+                rng.gen_range(0.0..400.0),
+                rng.gen_range(-25.0..25.0),
+                rng.gen_range(-1.5..3.0),
+            ]
+        })
         .collect();
-    let rcs_world: Vec<f32> = (0..world.len()).map(|_| rng.gen_range(-25.0..10.0)).collect();
+    let rcs_world: Vec<f32> = (0..world.len())
+        .map(|_| rng.gen_range(-25.0..10.0))
+        .collect();
     let objs: Vec<([f32; 2], [f32; 2])> = (0..4)
-        .map(|_| ([rng.gen_range(10.0..40.0), rng.gen_range(-8.0..8.0)], [rng.gen_range(-1.5..1.5), rng.gen_range(-0.5..0.5)]))
+        .map(|_| {
+            (
+                [rng.gen_range(10.0..40.0), rng.gen_range(-8.0..8.0)],
+                [rng.gen_range(-1.5..1.5), rng.gen_range(-0.5..0.5)],
+            )
+        })
         .collect();
     let v_ego = 4.5f32;
     (0..frames)
@@ -47,20 +60,32 @@ fn synthetic_drive(frames: usize, seed: u64) -> Vec<RadarCloud> {
                 .collect();
             for _ in 0..POINTS - 80 {
                 let i = visible[rng.gen_range(0..visible.len())];
-                let p = [world[i][0] - ego_x + rng.gen_range(-0.05..0.05), world[i][1] + rng.gen_range(-0.05..0.05), world[i][2]];
+                let p = [
+                    world[i][0] - ego_x + rng.gen_range(-0.05..0.05),
+                    world[i][1] + rng.gen_range(-0.05..0.05),
+                    world[i][2],
+                ];
                 let r = (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt();
                 c.xyz.push(p);
-                c.feat.push([rcs_world[i], -v_ego * p[0] / r + rng.gen_range(-0.1..0.1)]);
+                c.feat
+                    .push([rcs_world[i], -v_ego * p[0] / r + rng.gen_range(-0.1..0.1)]);
             }
             for (o, v) in &objs {
                 // v in m/frame over ground; positions relative to the ego, wrapped to stay in view.
                 let ox = 10.0 + (o[0] - 10.0 + (v[0] - 0.45) * f as f32).rem_euclid(30.0);
                 let oy = o[1] + v[1] * (f % 10) as f32;
                 for _ in 0..20 {
-                    let p = [ox + rng.gen_range(-2.0..2.0), oy + rng.gen_range(-0.9..0.9), rng.gen_range(-1.0..0.7)];
+                    let p = [
+                        ox + rng.gen_range(-2.0..2.0),
+                        oy + rng.gen_range(-0.9..0.9),
+                        rng.gen_range(-1.0..0.7),
+                    ];
                     let r = (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt();
                     c.xyz.push(p);
-                    c.feat.push([rng.gen_range(-5.0..15.0), ((v[0] * 10.0 - v_ego) * p[0] + v[1] * 10.0 * p[1]) / r]);
+                    c.feat.push([
+                        rng.gen_range(-5.0..15.0),
+                        ((v[0] * 10.0 - v_ego) * p[0] + v[1] * 10.0 * p[1]) / r,
+                    ]);
                 }
             }
             c
@@ -159,51 +184,92 @@ fn run_interleaved(runs: &mut [Run], frames: &[RadarCloud], warm: usize) -> Vec<
 fn main() {
     let dir = default_golden_dir(Path::new(env!("CARGO_MANIFEST_DIR")));
     let weights = dir.join("weights.safetensors");
-    let n: usize = std::env::var("RATRACK_BENCH_FRAMES").ok().and_then(|s| s.parse().ok()).unwrap_or(60);
+    let n: usize = std::env::var("RATRACK_BENCH_FRAMES")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(60);
     let frames = synthetic_drive(n + 4, 7);
-    let threads = std::env::var("RAYON_NUM_THREADS").ok().and_then(|s| s.parse::<usize>().ok()).unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |p| p.get()));
-    println!("RaTrack network, {} timed frames of {POINTS} points, {threads} core(s) available to gemm", n);
+    let threads = std::env::var("RAYON_NUM_THREADS")
+        .ok()
+        .and_then(|s| s.parse::<usize>().ok())
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |p| p.get()));
+    println!(
+        "RaTrack network, {} timed frames of {POINTS} points, {threads} core(s) available to gemm",
+        n
+    );
     // Calibration: the cost volume's dominant product, (16·300 × 256) · (256 × 256).
     let probe = |label: &str| {
-        let layer = ratrack::model::dense::Dense::from_parts(vec![0.01; 256 * 256], None, 256, 256, ratrack::model::dense::Act::Identity).unwrap();
-        let x = ratrack::model::dense::Mat::from_vec(4800, 256, (0..4800 * 256).map(|i| (i % 7) as f32 * 0.1).collect());
+        let layer = ratrack::model::dense::Dense::from_parts(
+            vec![0.01; 256 * 256],
+            None,
+            256,
+            256,
+            ratrack::model::dense::Act::Identity,
+        )
+        .unwrap();
+        let x = ratrack::model::dense::Mat::from_vec(
+            4800,
+            256,
+            (0..4800 * 256).map(|i| (i % 7) as f32 * 0.1).collect(),
+        );
         let t = Instant::now();
         let reps = 20;
         for _ in 0..reps {
             std::hint::black_box(layer.matmul(&x).unwrap());
         }
         let s = t.elapsed().as_secs_f64() / reps as f64;
-        println!("gemm probe{label}: 4800x256x256 in {:.2} ms = {:.1} GFLOP/s", s * 1e3, 2.0 * 4800.0 * 256.0 * 256.0 / s / 1e9);
+        println!(
+            "gemm probe{label}: 4800x256x256 in {:.2} ms = {:.1} GFLOP/s",
+            s * 1e3,
+            2.0 * 4800.0 * 256.0 * 256.0 / s / 1e9
+        );
     };
     probe("");
     let mut results = Vec::new();
     std::env::set_var("RAYON_NUM_THREADS", "1");
     probe(" [1 thread]");
     std::env::remove_var("RAYON_NUM_THREADS");
-    let load = |reuse: bool| match RatrackNet::from_weights(&weights, NetOptions { reuse_backbone: reuse, ..NetOptions::default() }) {
+    let load = |reuse: bool| match RatrackNet::from_weights(
+        &weights,
+        NetOptions {
+            reuse_backbone: reuse,
+            ..NetOptions::default()
+        },
+    ) {
         Ok(n) => n,
         Err(e) => panic!("{}: {e}", weights.display()),
     };
     let (parity, reuse) = (load(false), load(true));
-    let mut runs: Vec<Run> = [("parity", &parity, false), ("reuse", &reuse, false), ("parity [gemm 1 thread]", &parity, true), ("reuse [gemm 1 thread]", &reuse, true)]
-        .into_iter()
-        .map(|(name, net, one_thread)| Run {
-            name: name.to_string(),
-            net,
-            one_thread,
-            state: NetState::new(&net.options),
-            stages: StageTimes::default(),
-            wall: Vec::new(),
-            cpu_ns: Some(0),
-            objects: 0,
-            moving: 0,
-        })
-        .collect();
+    let mut runs: Vec<Run> = [
+        ("parity", &parity, false),
+        ("reuse", &reuse, false),
+        ("parity [gemm 1 thread]", &parity, true),
+        ("reuse [gemm 1 thread]", &reuse, true),
+    ]
+    .into_iter()
+    .map(|(name, net, one_thread)| Run {
+        name: name.to_string(),
+        net,
+        one_thread,
+        state: NetState::new(&net.options),
+        stages: StageTimes::default(),
+        wall: Vec::new(),
+        cpu_ns: Some(0),
+        objects: 0,
+        moving: 0,
+    })
+    .collect();
     results.extend(run_interleaved(&mut runs, &frames, 3));
     let base = results[0].median_ms;
     println!(
         "\n{:<28} {:>9} {:>10} {:>10} {:>8} {:>11} {:>10}",
-        "configuration", "frames/s", "mean ms", "median ms", "min ms", "vs parity", "main-thread CPU ms"
+        "configuration",
+        "frames/s",
+        "mean ms",
+        "median ms",
+        "min ms",
+        "vs parity",
+        "main-thread CPU ms"
     );
     for r in &results {
         println!(
@@ -219,10 +285,19 @@ fn main() {
     }
     println!("(frames/s = 1000 / mean wall ms; 'vs parity' compares medians with the first row. With gemm on");
     println!(" 1 thread all work runs on the main thread, so its CPU ms is the frame's compute time even when");
-    println!(" other processes share the cores; load average now: {})", std::fs::read_to_string("/proc/loadavg").unwrap_or_default().trim());
+    println!(
+        " other processes share the cores; load average now: {})",
+        std::fs::read_to_string("/proc/loadavg")
+            .unwrap_or_default()
+            .trim()
+    );
     for r in &results {
         if let (true, Some(c)) = (r.name.contains("1 thread"), r.cpu_ms) {
-            println!("  {}: {:.1} frames/s of compute on one core (1000 / CPU ms)", r.name, 1000.0 / c);
+            println!(
+                "  {}: {:.1} frames/s of compute on one core (1000 / CPU ms)",
+                r.name,
+                1000.0 / c
+            );
         }
     }
     println!("(PyTorch eager on the original code, same kind of 2-core machine, per the model doc: ~660 ms/frame, 1.5 frames/s)");

@@ -18,8 +18,15 @@ fn check(weights: &str, options: NetOptions) {
     println!("{weights}:\n{}", format_table(&rows));
     // 116 tensors + 8 step-3 internals + 5 cluster lists + max_id.
     assert!(rows.len() >= 130, "only {} rows compared", rows.len());
-    let failed: Vec<_> = rows.iter().filter(|r| !r.pass).map(|r| format!("{} ({:.3e})", r.name, r.scaled)).collect();
-    assert!(failed.is_empty(), "parity failures with {weights}: {failed:?}");
+    let failed: Vec<_> = rows
+        .iter()
+        .filter(|r| !r.pass)
+        .map(|r| format!("{} ({:.3e})", r.name, r.scaled))
+        .collect();
+    assert!(
+        failed.is_empty(),
+        "parity failures with {weights}: {failed:?}"
+    );
 }
 
 #[test]
@@ -36,7 +43,13 @@ fn golden_sequence_from_the_t7_checkpoint() {
 /// Reusing the previous frame's backbone for pc2 changes no number.
 #[test]
 fn backbone_reuse_keeps_parity() {
-    check("weights.safetensors", NetOptions { reuse_backbone: true, ..NetOptions::default() });
+    check(
+        "weights.safetensors",
+        NetOptions {
+            reuse_backbone: true,
+            ..NetOptions::default()
+        },
+    );
 }
 
 /// The network behind the `Tracker` trait (what `ratrack-replay --tracker ratrack` runs)
@@ -49,33 +62,78 @@ fn tracker_trait_reproduces_golden_ids() {
     let dir = default_golden_dir(Path::new(env!("CARGO_MANIFEST_DIR")));
     let set = GoldenSet::load(&dir).unwrap();
     let weights = dir.join("weights.t7");
-    let mut tracker = build_tracker(TrackerKind::Ratrack, TrackerConfig::ratrack_rules(), &TrackerOptions { weights: Some(&weights) }).unwrap();
+    let mut tracker = build_tracker(
+        TrackerKind::Ratrack,
+        TrackerConfig::ratrack_rules(),
+        &TrackerOptions {
+            weights: Some(&weights),
+        },
+    )
+    .unwrap();
     assert_eq!(tracker.name(), "ratrack");
     for (k, f) in set.frames.iter().enumerate() {
         let pts: Vec<RadarPoint> = f
             .xyz
             .iter()
             .zip(&f.feat)
-            .map(|(p, q)| RadarPoint { x: p[0], y: p[1], z: p[2], rcs: q[0], v_r: q[1], v_r_compensated: 0.0, time: 0.0 })
+            .map(|(p, q)| RadarPoint {
+                x: p[0],
+                y: p[1],
+                z: p[2],
+                rcs: q[0],
+                v_r: q[1],
+                v_r_compensated: 0.0,
+                time: 0.0,
+            })
             .collect();
-        let input = FrameInput { points: &pts, ego_motion: None, new_sequence: k == 0, dt_s: None };
+        let input = FrameInput {
+            points: &pts,
+            ego_motion: None,
+            new_sequence: k == 0,
+            dt_s: None,
+        };
         let r = tracker.process(&input).unwrap();
         assert_eq!(r.moving_score.len(), pts.len());
         if k == 0 {
             assert!(r.tracks.is_empty() && r.clusters.is_empty());
             continue;
         }
-        let want: Vec<u64> = set.expected[&format!("frame{k}.track_ids")].to_vec1::<i64>().unwrap().into_iter().map(|x| x as u64).collect();
-        assert_eq!(r.tracks.iter().map(|t| t.id).collect::<Vec<_>>(), want, "frame {k}");
-        assert_eq!(r.clusters, set.clusters.iter().find(|(kk, _)| *kk == k).unwrap().1, "frame {k}");
+        let want: Vec<u64> = set.expected[&format!("frame{k}.track_ids")]
+            .to_vec1::<i64>()
+            .unwrap()
+            .into_iter()
+            .map(|x| x as u64)
+            .collect();
+        assert_eq!(
+            r.tracks.iter().map(|t| t.id).collect::<Vec<_>>(),
+            want,
+            "frame {k}"
+        );
+        assert_eq!(
+            r.clusters,
+            set.clusters.iter().find(|(kk, _)| *kk == k).unwrap().1,
+            "frame {k}"
+        );
         assert_eq!(r.scene_flow.as_ref().map(Vec::len), Some(pts.len()));
     }
     // A clip boundary resets the GRU and the objects: the next frame is again only a seed.
     let pts: Vec<RadarPoint> = Vec::new();
-    let r = tracker.process(&FrameInput { points: &pts, ego_motion: None, new_sequence: true, dt_s: None }).unwrap();
+    let r = tracker
+        .process(&FrameInput {
+            points: &pts,
+            ego_motion: None,
+            new_sequence: true,
+            dt_s: None,
+        })
+        .unwrap();
     assert!(r.tracks.is_empty());
     // Without weights the ratrack tracker is a clear error, not a panic.
-    assert!(build_tracker(TrackerKind::Ratrack, TrackerConfig::ratrack_rules(), &TrackerOptions { weights: None }).is_err());
+    assert!(build_tracker(
+        TrackerKind::Ratrack,
+        TrackerConfig::ratrack_rules(),
+        &TrackerOptions { weights: None }
+    )
+    .is_err());
 }
 
 /// `ratrack-model check` prints the table and exits 0 on the golden set, and exits 4 naming
@@ -85,27 +143,59 @@ fn ratrack_model_check_cli() {
     use std::process::Command;
     let dir = default_golden_dir(Path::new(env!("CARGO_MANIFEST_DIR")));
     let bin = env!("CARGO_BIN_EXE_ratrack-model");
-    let out = Command::new(bin).args(["check", "--weights"]).arg(dir.join("weights.safetensors")).arg("--golden").arg(&dir).output().unwrap();
+    let out = Command::new(bin)
+        .args(["check", "--weights"])
+        .arg(dir.join("weights.safetensors"))
+        .arg("--golden")
+        .arg(&dir)
+        .output()
+        .unwrap();
     let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(out.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
-    assert!(stdout.contains("frame3.knn_p2p") && stdout.contains("all within tolerance"), "{stdout}");
+    assert!(
+        out.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        stdout.contains("frame3.knn_p2p") && stdout.contains("all within tolerance"),
+        "{stdout}"
+    );
 
     let tmp = tempfile::tempdir().unwrap();
     for f in ["frames.safetensors", "expected.json"] {
         std::fs::copy(dir.join(f), tmp.path().join(f)).unwrap();
     }
-    let mut exp = candle_core::safetensors::load(dir.join("expected.safetensors"), &candle_core::Device::Cpu).unwrap();
+    let mut exp =
+        candle_core::safetensors::load(dir.join("expected.safetensors"), &candle_core::Device::Cpu)
+            .unwrap();
     let cls = exp["frame2.cls"].affine(1.0, 1e-3).unwrap();
     exp.insert("frame2.cls".into(), cls);
     candle_core::safetensors::save(&exp, tmp.path().join("expected.safetensors")).unwrap();
-    let out = Command::new(bin).args(["check", "--weights"]).arg(dir.join("weights.safetensors")).arg("--golden").arg(tmp.path()).output().unwrap();
+    let out = Command::new(bin)
+        .args(["check", "--weights"])
+        .arg(dir.join("weights.safetensors"))
+        .arg("--golden")
+        .arg(tmp.path())
+        .output()
+        .unwrap();
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert_eq!(out.status.code(), Some(4), "{stdout}");
-    assert!(stdout.lines().any(|l| l.starts_with("frame2.cls ") && l.contains("FAIL")), "{stdout}");
+    assert!(
+        stdout
+            .lines()
+            .any(|l| l.starts_with("frame2.cls ") && l.contains("FAIL")),
+        "{stdout}"
+    );
     assert!(stdout.contains("1 above tolerance"), "{stdout}");
 
     // A missing golden directory is a clear error (exit 3), not a panic.
-    let out = Command::new(bin).args(["check", "--weights"]).arg(dir.join("weights.safetensors")).arg("--golden").arg(tmp.path().join("nope")).output().unwrap();
+    let out = Command::new(bin)
+        .args(["check", "--weights"])
+        .arg(dir.join("weights.safetensors"))
+        .arg("--golden")
+        .arg(tmp.path().join("nope"))
+        .output()
+        .unwrap();
     assert_eq!(out.status.code(), Some(3));
     assert!(String::from_utf8_lossy(&out.stderr).contains("frames.safetensors"));
 }
@@ -119,7 +209,11 @@ fn options_beyond_the_original() {
     use ratrack::tracker::config::ManagementConfig;
     let dir = default_golden_dir(Path::new(env!("CARGO_MANIFEST_DIR")));
     let set = GoldenSet::load(&dir).unwrap();
-    let opts = NetOptions { dbscan_slice: DbscanSlice::RcsVr, coasting: Some(ManagementConfig::default()), ..NetOptions::default() };
+    let opts = NetOptions {
+        dbscan_slice: DbscanSlice::RcsVr,
+        coasting: Some(ManagementConfig::default()),
+        ..NetOptions::default()
+    };
     let net = RatrackNet::from_weights(&dir.join("weights.safetensors"), opts).unwrap();
     let run = set.run(&net).unwrap();
     let rows = compare(&set, &run).unwrap();
@@ -131,7 +225,9 @@ fn options_beyond_the_original() {
     }
     let mut state = NetState::new(&net.options);
     for k in 1..set.frames.len() {
-        let out = net.step(&mut state, &set.frames[k], &set.frames[k - 1], None).unwrap();
+        let out = net
+            .step(&mut state, &set.frames[k], &set.frames[k - 1], None)
+            .unwrap();
         let mut ids = out.track_ids.clone();
         ids.sort_unstable();
         ids.dedup();

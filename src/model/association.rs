@@ -23,7 +23,13 @@ pub const AFFINITY_GATE: f32 = 0.01;
 pub fn object_vector(desc_rows: &[&[f32]]) -> [f32; OBJ] {
     let k = desc_rows.len().max(1) as f64;
     let mean = |c: usize| desc_rows.iter().map(|d| d[c] as f64).sum::<f64>() / k;
-    let var = |c: usize, m: f64| desc_rows.iter().map(|d| (d[c] as f64 - m).powi(2)).sum::<f64>() / k;
+    let var = |c: usize, m: f64| {
+        desc_rows
+            .iter()
+            .map(|d| (d[c] as f64 - m).powi(2))
+            .sum::<f64>()
+            / k
+    };
     let mut v = [0f32; OBJ];
     for c in 0..3 {
         let m = mean(3 + c);
@@ -32,7 +38,10 @@ pub fn object_vector(desc_rows: &[&[f32]]) -> [f32; OBJ] {
         v[134 + c] = mean(6 + c) as f32;
     }
     for c in 0..128 {
-        v[6 + c] = desc_rows.iter().map(|d| d[11 + c]).fold(f32::NEG_INFINITY, f32::max);
+        v[6 + c] = desc_rows
+            .iter()
+            .map(|d| d[11 + c])
+            .fold(f32::NEG_INFINITY, f32::max);
     }
     for c in 0..2 {
         let m = mean(9 + c);
@@ -72,7 +81,8 @@ impl Affinity {
             return Ok(Vec::new());
         }
         let first = &self.layers[0];
-        let flat = |v: &[[f32; OBJ]]| Mat::from_vec(v.len(), OBJ, v.iter().flatten().copied().collect());
+        let flat =
+            |v: &[[f32; OBJ]]| Mat::from_vec(v.len(), OBJ, v.iter().flatten().copied().collect());
         let wp = first.matmul(&flat(prev))?;
         let wc = first.matmul(&flat(curr))?;
         let c1 = first.cout;
@@ -80,12 +90,18 @@ impl Affinity {
         for i in 0..m {
             for j in 0..n {
                 let out = h.row_mut(i * n + j);
-                for (((o, a), b), bias) in out.iter_mut().zip(wc.row(j)).zip(wp.row(i)).zip(&first.b) {
+                for (((o, a), b), bias) in
+                    out.iter_mut().zip(wc.row(j)).zip(wp.row(i)).zip(&first.b)
+                {
                     *o = first.act.apply(a - b + bias);
                 }
             }
         }
         let logit = self.last.forward(&chain(&self.layers[1..], &h)?)?;
-        Ok(logit.data.into_iter().map(super::classifier::sigmoid).collect())
+        Ok(logit
+            .data
+            .into_iter()
+            .map(super::classifier::sigmoid)
+            .collect())
     }
 }

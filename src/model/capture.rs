@@ -29,21 +29,39 @@ pub struct Capture {
 
 impl Capture {
     pub fn new(internals: bool) -> Self {
-        Self { tensors: BTreeMap::new(), internals }
+        Self {
+            tensors: BTreeMap::new(),
+            internals,
+        }
     }
 
     pub fn f32(&mut self, name: String, shape: Vec<usize>, data: Vec<f32>) {
-        self.tensors.insert(name, Captured { shape, data: CapData::F32(data) });
+        self.tensors.insert(
+            name,
+            Captured {
+                shape,
+                data: CapData::F32(data),
+            },
+        );
     }
 
     pub fn i64(&mut self, name: String, shape: Vec<usize>, data: Vec<i64>) {
-        self.tensors.insert(name, Captured { shape, data: CapData::I64(data) });
+        self.tensors.insert(
+            name,
+            Captured {
+                shape,
+                data: CapData::I64(data),
+            },
+        );
     }
 
     /// A `(rows, C)` tensor stored transposed as `(C, rows)`.
     pub fn channels_first(&mut self, name: String, t: &Mat) -> Result<()> {
         let (r, c) = (t.rows, t.cols);
-        let data = (0..c).flat_map(|ch| (0..r).map(move |i| (ch, i))).map(|(ch, i)| t.data[i * c + ch]).collect();
+        let data = (0..c)
+            .flat_map(|ch| (0..r).map(move |i| (ch, i)))
+            .map(|(ch, i)| t.data[i * c + ch])
+            .collect();
         self.f32(name, vec![c, r], data);
         Ok(())
     }

@@ -49,6 +49,9 @@ impl ClsPredictor {
     pub fn forward(&self, cor: &Mat) -> Result<ClsOutput> {
         let conv2 = self.conv2.forward(&chain(&self.mlp, cor)?)?;
         let logit = self.linear.forward(&conv2)?.data;
-        Ok(ClsOutput { conv2, cls: logit.into_iter().map(sigmoid).collect() })
+        Ok(ClsOutput {
+            conv2,
+            cls: logit.into_iter().map(sigmoid).collect(),
+        })
     }
 }

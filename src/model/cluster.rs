@@ -28,7 +28,12 @@ pub fn dbscan_features(desc: &[f32], slice: DbscanSlice) -> Vec<[f64; 8]> {
     desc.chunks_exact(DESC)
         .map(|d| {
             let mut f = [0f64; 8];
-            for (k, &c) in (3..9).chain(extra..extra + 2).collect::<Vec<_>>().iter().enumerate() {
+            for (k, &c) in (3..9)
+                .chain(extra..extra + 2)
+                .collect::<Vec<_>>()
+                .iter()
+                .enumerate()
+            {
                 f[k] = d[c] as f64;
             }
             f

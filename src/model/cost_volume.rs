@@ -24,7 +24,14 @@ impl WeightNet {
     fn load(p: &Params, prefix: &str) -> Result<Self> {
         let mut layers = Vec::new();
         for (i, (o, c)) in [(8, 3), (8, 8), (256, 8)].into_iter().enumerate() {
-            layers.push(Dense::conv(p, &format!("{prefix}.mlp_convs.{i}"), o, c, true, Act::Relu)?);
+            layers.push(Dense::conv(
+                p,
+                &format!("{prefix}.mlp_convs.{i}"),
+                o,
+                c,
+                true,
+                Act::Relu,
+            )?);
         }
         Ok(Self { layers })
     }
@@ -53,7 +60,10 @@ pub struct CostVolume {
 
 fn knn_all(cloud: &[Xyz], queries: &[Xyz]) -> Vec<Vec<usize>> {
     let mut scratch = Vec::new();
-    queries.iter().map(|q| knn(cloud, q, NSAMPLE, &mut scratch)).collect()
+    queries
+        .iter()
+        .map(|q| knn(cloud, q, NSAMPLE, &mut scratch))
+        .collect()
 }
 
 /// Directions `cloud[nb] − centre` per (query, neighbour), flat `(rows, 3)`.
@@ -89,7 +99,13 @@ impl CostVolume {
     /// `xyz1`/`f1`: the current cloud and its `(N1, 256)` features; `xyz2`/`f2` the previous.
     /// With fewer than 16 points in a cloud the sums run over the neighbours that exist (the
     /// original crashed); with an empty pc2 the cost is 0.
-    pub fn forward(&self, xyz1: &[Xyz], f1: &Mat, xyz2: &[Xyz], f2: &Mat) -> Result<CostVolumeOutput> {
+    pub fn forward(
+        &self,
+        xyz1: &[Xyz],
+        f1: &Mat,
+        xyz2: &[Xyz],
+        f2: &Mat,
+    ) -> Result<CostVolumeOutput> {
         const C: usize = 256;
         let n1 = xyz1.len();
         let knn_p2p = knn_all(xyz2, xyz1);
@@ -100,17 +116,26 @@ impl CostVolume {
         } else {
             // First layer: W_a f1_i + W_b f2_j + W_d (p2_j − p1_i) + b
             //           = (W_a f1_i − W_d p1_i + b) + (W_b f2_j + W_d p2_j) = α_i + β_j.
-            let xyz_mat = |x: &[Xyz]| Mat::from_vec(x.len(), 3, x.iter().flatten().copied().collect());
+            let xyz_mat =
+                |x: &[Xyz]| Mat::from_vec(x.len(), 3, x.iter().flatten().copied().collect());
             let mut alpha = self.first_f1.matmul(f1)?;
             let d1 = self.first_dir.matmul(&xyz_mat(xyz1))?;
             for i in 0..n1 {
-                for ((a, d), b) in alpha.row_mut(i).iter_mut().zip(d1.row(i)).zip(&self.first_bias) {
+                for ((a, d), b) in alpha
+                    .row_mut(i)
+                    .iter_mut()
+                    .zip(d1.row(i))
+                    .zip(&self.first_bias)
+                {
                     *a = *a - d + b;
                 }
             }
             let mut beta = self.first_f2.matmul(f2)?;
             let d2 = self.first_dir.matmul(&xyz_mat(xyz2))?;
-            beta.data.iter_mut().zip(&d2.data).for_each(|(b, d)| *b += d);
+            beta.data
+                .iter_mut()
+                .zip(&d2.data)
+                .for_each(|(b, d)| *b += d);
             let dir = Mat::from_vec(n1 * k, 3, directions(xyz2, xyz1, &knn_p2p));
             let mut h = Mat::zeros(n1 * k, C);
             for (i, nb) in knn_p2p.iter().enumerate() {
@@ -134,7 +159,12 @@ impl CostVolume {
             let g = p2p.gather(knn_self.iter().flatten().copied());
             weighted_sum(&w, &g, n1, ks)
         };
-        Ok(CostVolumeOutput { p2p, cor, knn_p2p, knn_self })
+        Ok(CostVolumeOutput {
+            p2p,
+            cor,
+            knn_p2p,
+            knn_self,
+        })
     }
 }
 

@@ -39,17 +39,44 @@ pub struct Dense {
 const SMALL_K: usize = 16;
 
 impl Dense {
-    pub fn from_parts(w: Vec<f32>, b: Option<Vec<f32>>, cout: usize, cin: usize, act: Act) -> Result<Self> {
+    pub fn from_parts(
+        w: Vec<f32>,
+        b: Option<Vec<f32>>,
+        cout: usize,
+        cin: usize,
+        act: Act,
+    ) -> Result<Self> {
         let has_bias = b.is_some();
         let b = b.unwrap_or_else(|| vec![0.0; cout]);
-        let wt = Tensor::from_slice(&w, (cout, cin), &Device::Cpu)?.t()?.contiguous()?;
-        let w_t = (0..cin).flat_map(|i| (0..cout).map(move |o| (o, i))).map(|(o, i)| w[o * cin + i]).collect();
-        Ok(Self { w, b, has_bias, cin, cout, act, wt, w_t })
+        let wt = Tensor::from_slice(&w, (cout, cin), &Device::Cpu)?
+            .t()?
+            .contiguous()?;
+        let w_t = (0..cin)
+            .flat_map(|i| (0..cout).map(move |o| (o, i)))
+            .map(|(o, i)| w[o * cin + i])
+            .collect();
+        Ok(Self {
+            w,
+            b,
+            has_bias,
+            cin,
+            cout,
+            act,
+            wt,
+            w_t,
+        })
     }
 
     /// A `Conv2d(cin, cout, 1, bias=False)` at `conv_key` followed by `BatchNorm` at
     /// `bn_prefix` (eval mode) and `act`.
-    pub fn conv_bn(p: &Params, conv_key: &str, bn_prefix: &str, cout: usize, cin: usize, act: Act) -> Result<Self> {
+    pub fn conv_bn(
+        p: &Params,
+        conv_key: &str,
+        bn_prefix: &str,
+        cout: usize,
+        cin: usize,
+        act: Act,
+    ) -> Result<Self> {
         let w = p.vec(conv_key, &[cout, cin, 1, 1])?;
         let gamma = p.vec(&format!("{bn_prefix}.weight"), &[cout])?;
         let beta = p.vec(&format!("{bn_prefix}.bias"), &[cout])?;
@@ -68,9 +95,20 @@ impl Dense {
     }
 
     /// A `Conv2d(cin, cout, 1)` with or without bias at `prefix.{weight,bias}`.
-    pub fn conv(p: &Params, prefix: &str, cout: usize, cin: usize, bias: bool, act: Act) -> Result<Self> {
+    pub fn conv(
+        p: &Params,
+        prefix: &str,
+        cout: usize,
+        cin: usize,
+        bias: bool,
+        act: Act,
+    ) -> Result<Self> {
         let w = p.vec(&format!("{prefix}.weight"), &[cout, cin, 1, 1])?;
-        let b = if bias { Some(p.vec(&format!("{prefix}.bias"), &[cout])?) } else { None };
+        let b = if bias {
+            Some(p.vec(&format!("{prefix}.bias"), &[cout])?)
+        } else {
+            None
+        };
         Self::from_parts(w, b, cout, cin, act)
     }
 
@@ -98,7 +136,11 @@ impl Dense {
     /// [`matmul`](Self::matmul) consuming `x`, whose buffer then moves into candle unchanged.
     pub fn matmul_owned(&self, x: Mat) -> Result<Mat> {
         let rows = x.rows;
-        let shell = Mat { rows, cols: x.cols, data: Vec::new() };
+        let shell = Mat {
+            rows,
+            cols: x.cols,
+            data: Vec::new(),
+        };
         self.matmul_impl(&shell, Some(x.data))
     }
 
@@ -115,7 +157,9 @@ impl Dense {
                 let xr = &data[r * k..(r + 1) * k];
                 let out = &mut y.data[r * c..(r + 1) * c];
                 for (i, &xi) in xr.iter().enumerate() {
-                    out.iter_mut().zip(&self.w_t[i * c..(i + 1) * c]).for_each(|(o, &w)| *o += xi * w);
+                    out.iter_mut()
+                        .zip(&self.w_t[i * c..(i + 1) * c])
+                        .for_each(|(o, &w)| *o += xi * w);
                 }
             }
             return Ok(y);
@@ -125,7 +169,11 @@ impl Dense {
             None => Tensor::from_slice(&x.data, (x.rows, x.cols), &Device::Cpu)?,
         };
         let y = t.matmul(&self.wt)?.flatten_all()?.to_vec1::<f32>()?;
-        Ok(Mat { rows: x.rows, cols: self.cout, data: y })
+        Ok(Mat {
+            rows: x.rows,
+            cols: self.cout,
+            data: y,
+        })
     }
 
     /// `act(x Wᵀ + b)` for `x` of shape `(rows, cin)`.
@@ -154,7 +202,9 @@ impl Dense {
             }
             (_, Act::Relu) => {
                 for row in y.data.chunks_exact_mut(c) {
-                    row.iter_mut().zip(b).for_each(|(v, &bb)| *v = (*v + bb).max(0.0));
+                    row.iter_mut()
+                        .zip(b)
+                        .for_each(|(v, &bb)| *v = (*v + bb).max(0.0));
                 }
             }
             (_, Act::Leaky(slope)) => {
@@ -191,7 +241,9 @@ impl Act {
 /// Run a chain of layers.
 pub fn chain(layers: &[Dense], x: &Mat) -> Result<Mat> {
     let mut it = layers.iter();
-    let Some(first) = it.next() else { return Ok(x.clone()) };
+    let Some(first) = it.next() else {
+        return Ok(x.clone());
+    };
     let mut y = first.forward(x)?;
     for l in it {
         y = l.forward_owned(y)?;
@@ -218,7 +270,11 @@ pub struct Mat {
 
 impl Mat {
     pub fn zeros(rows: usize, cols: usize) -> Self {
-        Self { rows, cols, data: vec![0.0; rows * cols] }
+        Self {
+            rows,
+            cols,
+            data: vec![0.0; rows * cols],
+        }
     }
 
     pub fn from_vec(rows: usize, cols: usize, data: Vec<f32>) -> Self {
@@ -244,7 +300,11 @@ impl Mat {
             data.extend_from_slice(self.row(i));
             rows += 1;
         }
-        Mat { rows, cols: self.cols, data }
+        Mat {
+            rows,
+            cols: self.cols,
+            data,
+        }
     }
 
     /// `[a | b | …]` column-wise (every part has the same rows).
@@ -273,6 +333,10 @@ impl Mat {
 
     /// As a candle tensor `(rows, cols)`.
     pub fn to_tensor(&self) -> Result<Tensor> {
-        Ok(Tensor::from_slice(&self.data, (self.rows, self.cols), &Device::Cpu)?)
+        Ok(Tensor::from_slice(
+            &self.data,
+            (self.rows, self.cols),
+            &Device::Cpu,
+        )?)
     }
 }

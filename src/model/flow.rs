@@ -41,7 +41,15 @@ impl FlowDecoder {
         let prop = self.mse.forward(geom, embeddings, false)?.l0;
         let gfeat = prop.col_max();
         let out = self.gru.step(&gfeat, h);
-        let g = Mat::from_vec(prop.rows, HIDDEN, out.iter().copied().cycle().take(prop.rows * HIDDEN).collect());
+        let g = Mat::from_vec(
+            prop.rows,
+            HIDDEN,
+            out.iter()
+                .copied()
+                .cycle()
+                .take(prop.rows * HIDDEN)
+                .collect(),
+        );
         let x = Mat::hcat(&[&prop, &g]);
         let flow = self.fp_conv2.forward(&chain(&self.fp_mlp, &x)?)?;
         Ok(FlowOutput { prop, flow })

@@ -59,7 +59,12 @@ impl Level {
             });
             pos_slot.push(s as u32);
         }
-        Self { xyz, orig, pos_slot, slot_pos }
+        Self {
+            xyz,
+            orig,
+            pos_slot,
+            slot_pos,
+        }
     }
 
     pub fn slots(&self) -> usize {
@@ -138,7 +143,11 @@ impl Geometry {
             fp_geom(&s1.level, &s2.level),
             fp_geom(&l0, &s1.level),
         ];
-        Self { l0, sa: [s1, s2, s3], fp }
+        Self {
+            l0,
+            sa: [s1, s2, s3],
+            fp,
+        }
     }
 
     /// The input level of SA layer `k` (0-based).

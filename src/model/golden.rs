@@ -22,7 +22,10 @@ pub struct GoldenSet {
 }
 
 fn gerr(path: &Path, message: impl ToString) -> ModelError {
-    ModelError::Golden { path: path.to_path_buf(), message: message.to_string() }
+    ModelError::Golden {
+        path: path.to_path_buf(),
+        message: message.to_string(),
+    }
 }
 
 fn load_st(path: &Path) -> Result<HashMap<String, Tensor>> {
@@ -37,13 +40,31 @@ impl GoldenSet {
         let fr = load_st(&fpath)?;
         let mut frames = Vec::new();
         for k in 0.. {
-            let (Some(x), Some(f)) = (fr.get(&format!("frame{k}.xyz")), fr.get(&format!("frame{k}.feat"))) else { break };
-            let x: Vec<Vec<f32>> = x.to_dtype(DType::F32)?.to_vec2().map_err(|e| gerr(&fpath, e))?;
-            let f: Vec<Vec<f32>> = f.to_dtype(DType::F32)?.to_vec2().map_err(|e| gerr(&fpath, e))?;
-            if x.len() != f.len() || x.iter().any(|r| r.len() != 3) || f.iter().any(|r| r.len() != 2) {
+            let (Some(x), Some(f)) = (
+                fr.get(&format!("frame{k}.xyz")),
+                fr.get(&format!("frame{k}.feat")),
+            ) else {
+                break;
+            };
+            let x: Vec<Vec<f32>> = x
+                .to_dtype(DType::F32)?
+                .to_vec2()
+                .map_err(|e| gerr(&fpath, e))?;
+            let f: Vec<Vec<f32>> = f
+                .to_dtype(DType::F32)?
+                .to_vec2()
+                .map_err(|e| gerr(&fpath, e))?;
+            if x.len() != f.len()
+                || x.iter().any(|r| r.len() != 3)
+                || f.iter().any(|r| r.len() != 2)
+            {
                 return Err(gerr(&fpath, format!("frame{k}: xyz/feat shapes disagree")));
             }
-            frames.push(RadarCloud { xyz: x.iter().map(|r| [r[0], r[1], r[2]]).collect(), feat: f.iter().map(|r| [r[0], r[1]]).collect(), v_comp: Vec::new() });
+            frames.push(RadarCloud {
+                xyz: x.iter().map(|r| [r[0], r[1], r[2]]).collect(),
+                feat: f.iter().map(|r| [r[0], r[1]]).collect(),
+                v_comp: Vec::new(),
+            });
         }
         if frames.len() < 2 {
             return Err(gerr(&fpath, "needs at least two frames"));
@@ -59,22 +80,48 @@ impl GoldenSet {
         if jpath.exists() {
             let text = std::fs::read_to_string(&jpath).map_err(|e| gerr(&jpath, e))?;
             // Python's json writes the non-standard Infinity/NaN (in the margins block).
-            let text = text.replace("-Infinity", "null").replace("Infinity", "null").replace("NaN", "null");
+            let text = text
+                .replace("-Infinity", "null")
+                .replace("Infinity", "null")
+                .replace("NaN", "null");
             let j: serde_json::Value = serde_json::from_str(&text).map_err(|e| gerr(&jpath, e))?;
             max_id_final = j.get("max_id_final").and_then(|v| v.as_i64());
-            for (i, s) in j.get("steps").and_then(|s| s.as_array()).into_iter().flatten().enumerate() {
-                let k = s.get("frame").and_then(|v| v.as_u64()).map_or(i + 1, |v| v as usize);
+            for (i, s) in j
+                .get("steps")
+                .and_then(|s| s.as_array())
+                .into_iter()
+                .flatten()
+                .enumerate()
+            {
+                let k = s
+                    .get("frame")
+                    .and_then(|v| v.as_u64())
+                    .map_or(i + 1, |v| v as usize);
                 let c: Vec<Vec<usize>> = s
                     .get("clusters")
                     .and_then(|c| c.as_array())
                     .ok_or_else(|| gerr(&jpath, format!("steps[{i}] has no clusters")))?
                     .iter()
-                    .map(|m| m.as_array().map(|a| a.iter().filter_map(|x| x.as_u64().map(|x| x as usize)).collect()).unwrap_or_default())
+                    .map(|m| {
+                        m.as_array()
+                            .map(|a| {
+                                a.iter()
+                                    .filter_map(|x| x.as_u64().map(|x| x as usize))
+                                    .collect()
+                            })
+                            .unwrap_or_default()
+                    })
                     .collect();
                 clusters.push((k, c));
             }
         }
-        Ok(Self { dir: dir.to_path_buf(), frames, expected, clusters, max_id_final })
+        Ok(Self {
+            dir: dir.to_path_buf(),
+            frames,
+            expected,
+            clusters,
+            max_id_final,
+        })
     }
 
     /// Run the sequence as the original eval loop does: steps k = 1.. with pc1 = frame k,
@@ -84,10 +131,19 @@ impl GoldenSet {
         let mut cap = Capture::new(true);
         let mut clusters = Vec::new();
         for k in 1..self.frames.len() {
-            let out = net.step(&mut state, &self.frames[k], &self.frames[k - 1], Some((&mut cap, k)))?;
+            let out = net.step(
+                &mut state,
+                &self.frames[k],
+                &self.frames[k - 1],
+                Some((&mut cap, k)),
+            )?;
             clusters.push((k, out.clusters));
         }
-        Ok(GoldenRun { capture: cap, clusters, max_id: state.max_id() })
+        Ok(GoldenRun {
+            capture: cap,
+            clusters,
+            max_id: state.max_id(),
+        })
     }
 }
 
@@ -115,7 +171,8 @@ pub enum Rule {
 pub fn rule_for(name: &str) -> Rule {
     let base = name.split_once('.').map_or(name, |(_, b)| b);
     match base {
-        "fps_sa1" | "fps_sa2" | "fps_sa3" | "moving_idx" | "dbscan_labels" | "indices1" | "track_ids" | "max_id" => Rule::Exact,
+        "fps_sa1" | "fps_sa2" | "fps_sa3" | "moving_idx" | "dbscan_labels" | "indices1"
+        | "track_ids" | "max_id" => Rule::Exact,
         "knn_p2p" | "knn_self" => Rule::RowSets,
         "cls" => Rule::Absolute(1e-4),
         "aff_mat" | "confs" => Rule::Absolute(1e-5),
@@ -146,7 +203,14 @@ fn golden_values(t: &Tensor) -> Result<(Vec<f64>, bool)> {
 
 fn compare_one(name: &str, golden: &Tensor, got: Option<&Captured>) -> Result<Row> {
     let rule = rule_for(name);
-    let mut row = Row { name: name.to_string(), rule, error: f64::INFINITY, scaled: f64::INFINITY, pass: false, note: String::new() };
+    let mut row = Row {
+        name: name.to_string(),
+        rule,
+        error: f64::INFINITY,
+        scaled: f64::INFINITY,
+        pass: false,
+        note: String::new(),
+    };
     let Some(got) = got else {
         row.note = "not produced by the port".into();
         return Ok(row);
@@ -185,9 +249,24 @@ fn compare_one(name: &str, golden: &Tensor, got: Option<&Captured>) -> Result<Ro
             row.pass = bad == 0;
         }
         Rule::Relative(tol) | Rule::Absolute(tol) => {
-            let err = g.iter().zip(&p).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
-            let err = if g.iter().zip(&p).any(|(a, b)| a.is_nan() != b.is_nan()) { f64::INFINITY } else { err };
-            let scale = if matches!(rule, Rule::Relative(_)) { g.iter().map(|a| a.abs()).fold(0.0, f64::max).max(f64::MIN_POSITIVE) } else { 1.0 };
+            let err = g
+                .iter()
+                .zip(&p)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0, f64::max);
+            let err = if g.iter().zip(&p).any(|(a, b)| a.is_nan() != b.is_nan()) {
+                f64::INFINITY
+            } else {
+                err
+            };
+            let scale = if matches!(rule, Rule::Relative(_)) {
+                g.iter()
+                    .map(|a| a.abs())
+                    .fold(0.0, f64::max)
+                    .max(f64::MIN_POSITIVE)
+            } else {
+                1.0
+            };
             row.error = err;
             row.scaled = err / scale;
             row.pass = row.scaled <= tol;
@@ -201,11 +280,20 @@ pub fn compare(set: &GoldenSet, run: &GoldenRun) -> Result<Vec<Row>> {
     let mut names: Vec<&String> = set.expected.keys().collect();
     names.sort_by_key(|n| {
         let (f, b) = n.split_once('.').unwrap_or((n, ""));
-        (f.trim_start_matches("frame").parse::<usize>().unwrap_or(usize::MAX), b.to_string())
+        (
+            f.trim_start_matches("frame")
+                .parse::<usize>()
+                .unwrap_or(usize::MAX),
+            b.to_string(),
+        )
     });
     let mut rows = Vec::new();
     for name in names {
-        rows.push(compare_one(name, &set.expected[name], run.capture.tensors.get(name))?);
+        rows.push(compare_one(
+            name,
+            &set.expected[name],
+            run.capture.tensors.get(name),
+        )?);
     }
     for (k, want) in &set.clusters {
         let got = run.clusters.iter().find(|(kk, _)| kk == k).map(|(_, c)| c);
@@ -216,7 +304,11 @@ pub fn compare(set: &GoldenSet, run: &GoldenRun) -> Result<Vec<Row>> {
             error: if pass { 0.0 } else { 1.0 },
             scaled: if pass { 0.0 } else { 1.0 },
             pass,
-            note: if pass { String::new() } else { format!("got {got:?}") },
+            note: if pass {
+                String::new()
+            } else {
+                format!("got {got:?}")
+            },
         });
     }
     if let Some(want) = set.max_id_final {
@@ -236,7 +328,11 @@ pub fn compare(set: &GoldenSet, run: &GoldenRun) -> Result<Vec<Row>> {
 /// A fixed-width table of the rows.
 pub fn format_table(rows: &[Row]) -> String {
     let mut s = String::new();
-    let _ = writeln!(s, "{:<34} {:<14} {:>12} {:>12}  result", "tensor", "rule", "max |Δ|", "scaled");
+    let _ = writeln!(
+        s,
+        "{:<34} {:<14} {:>12} {:>12}  result",
+        "tensor", "rule", "max |Δ|", "scaled"
+    );
     for r in rows {
         let rule = match r.rule {
             Rule::Exact => "exact".to_string(),
@@ -252,7 +348,11 @@ pub fn format_table(rows: &[Row]) -> String {
             r.error,
             r.scaled,
             if r.pass { "ok" } else { "FAIL" },
-            if r.note.is_empty() { String::new() } else { format!(" ({})", r.note) }
+            if r.note.is_empty() {
+                String::new()
+            } else {
+                format!(" ({})", r.note)
+            }
         );
     }
     s

@@ -30,7 +30,12 @@ impl RatrackNetTracker {
         }
         let net = RatrackNet::from_weights(path, options)?;
         let state = NetState::new(&net.options);
-        Ok(Self { net, state, prev: None, config })
+        Ok(Self {
+            net,
+            state,
+            prev: None,
+            config,
+        })
     }
 
     /// The network configured from a tracker config: `management.mode = "ratrack"` gives the
@@ -39,12 +44,18 @@ impl RatrackNetTracker {
     /// do not apply (the network has its own).
     pub fn from_config(path: &Path, config: TrackerConfig) -> Result<Self> {
         let options = NetOptions {
-            coasting: (config.management.mode == ManagementMode::Coasting).then(|| config.management.clone()),
+            coasting: (config.management.mode == ManagementMode::Coasting)
+                .then(|| config.management.clone()),
             ..NetOptions::default()
         };
         let net = RatrackNet::from_weights(path, options)?;
         let state = NetState::new(&net.options);
-        Ok(Self { net, state, prev: None, config })
+        Ok(Self {
+            net,
+            state,
+            prev: None,
+            config,
+        })
     }
 
     pub fn network(&self) -> &RatrackNet {
@@ -73,7 +84,10 @@ impl Tracker for RatrackNetTracker {
             v_comp: pts.iter().map(|p| p.v_r_compensated).collect(),
         };
         self.state.ego_motion = frame.ego_motion;
-        self.state.dt = frame.dt_s.filter(|d| d.is_finite() && *d > 0.0).unwrap_or(self.config.management.default_dt_s);
+        self.state.dt = frame
+            .dt_s
+            .filter(|d| d.is_finite() && *d > 0.0)
+            .unwrap_or(self.config.management.default_dt_s);
         let n = cloud.len();
         let result = match self.prev.take() {
             None => FrameResult {
@@ -83,7 +97,10 @@ impl Tracker for RatrackNetTracker {
                 ..FrameResult::default()
             },
             Some(prev) => {
-                let out = self.net.step(&mut self.state, &cloud, &prev, None).map_err(|e| TrackerError::Other(format!("ratrack network: {e}")))?;
+                let out = self
+                    .net
+                    .step(&mut self.state, &cloud, &prev, None)
+                    .map_err(|e| TrackerError::Other(format!("ratrack network: {e}")))?;
                 FrameResult {
                     moving: out.cls.iter().map(|&c| c > 0.5).collect(),
                     moving_score: out.cls,

@@ -2,10 +2,11 @@
 
 use std::path::Path;
 
-
 use nalgebra::{DMatrix, Matrix4};
 
-use super::association::{object_vector, Affinity, AFFINITY_GATE, OBJ, SINKHORN_ALPHA, SINKHORN_ITERS};
+use super::association::{
+    object_vector, Affinity, AFFINITY_GATE, OBJ, SINKHORN_ALPHA, SINKHORN_ITERS,
+};
 use super::capture::{idx_i64, Capture};
 use super::classifier::ClsPredictor;
 use super::cluster::{dbscan_features, DbscanSlice, DBSCAN_EPS, DBSCAN_MIN_SAMPLES, DESC};
@@ -18,10 +19,12 @@ use super::gru::{HIDDEN, LAYERS};
 use super::ops::Xyz;
 use super::params::{load_params, Params};
 use super::pointnet::{with_global_max, PnHead};
+use crate::tracker::config::ManagementConfig;
 use crate::tracker::features::ClusterFeatures;
 use crate::tracker::sinkhorn::{log_optimal_transport, mutual_best};
-use crate::tracker::config::ManagementConfig;
-use crate::tracker::{CoastingManager, Dbscan, Detection, RatrackManager, TrackManager, TrackReport};
+use crate::tracker::{
+    CoastingManager, Dbscan, Detection, RatrackManager, TrackManager, TrackReport,
+};
 
 /// A radar cloud as the network sees it: xyz and the two features `[RCS, v_r]`.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -90,7 +93,13 @@ impl NetState {
             None => Box::new(RatrackManager::new()),
             Some(cfg) => Box::new(CoastingManager::new(cfg.clone())),
         };
-        Self { h: vec![0.0; LAYERS * HIDDEN], manager, cached: None, ego_motion: None, dt: 0.1 }
+        Self {
+            h: vec![0.0; LAYERS * HIDDEN],
+            manager,
+            cached: None,
+            ego_motion: None,
+            dt: 0.1,
+        }
     }
 
     /// A clip boundary: zero the GRU state and forget the previous objects (not `max_id`).
@@ -144,7 +153,13 @@ impl StageTimes {
         self.association += o.association;
     }
     pub fn total(&self) -> f64 {
-        self.geometry + self.backbone + self.cost_volume + self.classifier + self.flow_decoder + self.clustering + self.association
+        self.geometry
+            + self.backbone
+            + self.cost_volume
+            + self.classifier
+            + self.flow_decoder
+            + self.clustering
+            + self.association
     }
     pub fn rows(&self) -> [(&'static str, f64); 7] {
         [
@@ -200,30 +215,60 @@ impl RatrackNet {
 
     /// As [`from_weights`](Self::from_weights); with `allow_partial` a mismatching file is
     /// accepted as long as every tensor the forward pass uses is present with its shape.
-    pub fn from_weights_partial(path: &Path, options: NetOptions, allow_partial: bool) -> Result<Self> {
+    pub fn from_weights_partial(
+        path: &Path,
+        options: NetOptions,
+        allow_partial: bool,
+    ) -> Result<Self> {
         Self::from_params(&load_params(path, allow_partial)?, options)
     }
 
-    fn backbone(&self, cloud: &RadarCloud, times: &mut StageTimes, cap: Option<(&mut Capture, usize)>) -> Result<Backbone> {
+    fn backbone(
+        &self,
+        cloud: &RadarCloud,
+        times: &mut StageTimes,
+        cap: Option<(&mut Capture, usize)>,
+    ) -> Result<Backbone> {
         let geom = timed(&mut times.geometry, || Ok(Geometry::new(&cloud.xyz)))?;
         let keep = cap.as_ref().is_some_and(|(c, _)| c.internals);
-        let out = timed(&mut times.backbone, || self.pn_head.forward(&geom, &cloud_features(cloud), keep))?;
+        let out = timed(&mut times.backbone, || {
+            self.pn_head.forward(&geom, &cloud_features(cloud), keep)
+        })?;
         let features = timed(&mut times.backbone, || Ok(with_global_max(&out.l0)))?;
         if let Some((cap, k)) = cap {
             cap.channels_first(format!("frame{k}.l0"), &out.l0)?;
             for (s, sa) in geom.sa.iter().enumerate() {
-                cap.i64(format!("frame{k}.fps_sa{}", s + 1), vec![sa.fps.len()], idx_i64(&sa.fps));
+                cap.i64(
+                    format!("frame{k}.fps_sa{}", s + 1),
+                    vec![sa.fps.len()],
+                    idx_i64(&sa.fps),
+                );
             }
             if let Some(int) = &out.internals {
-                let per_pos = |t: &Mat, lvl: &super::geometry::Level| -> Result<Mat> { Ok(t.gather(lvl.pos_slot.iter().map(|&s| s as usize))) };
+                let per_pos = |t: &Mat, lvl: &super::geometry::Level| -> Result<Mat> {
+                    Ok(t.gather(lvl.pos_slot.iter().map(|&s| s as usize)))
+                };
                 for s in 0..3 {
-                    cap.channels_first(format!("frame{k}.pc1_sa{}", s + 1), &per_pos(&int.sa[s], &geom.sa[s].level)?)?;
+                    cap.channels_first(
+                        format!("frame{k}.pc1_sa{}", s + 1),
+                        &per_pos(&int.sa[s], &geom.sa[s].level)?,
+                    )?;
                 }
-                cap.channels_first(format!("frame{k}.pc1_fp3"), &per_pos(&int.fp3, &geom.sa[1].level)?)?;
-                cap.channels_first(format!("frame{k}.pc1_fp2"), &per_pos(&int.fp2, &geom.sa[0].level)?)?;
+                cap.channels_first(
+                    format!("frame{k}.pc1_fp3"),
+                    &per_pos(&int.fp3, &geom.sa[1].level)?,
+                )?;
+                cap.channels_first(
+                    format!("frame{k}.pc1_fp2"),
+                    &per_pos(&int.fp2, &geom.sa[0].level)?,
+                )?;
             }
         }
-        Ok(Backbone { xyz: cloud.xyz.clone(), geom, features })
+        Ok(Backbone {
+            xyz: cloud.xyz.clone(),
+            geom,
+            features,
+        })
     }
 
     /// One forward call `net(pc1, pc2, feat1, feat2, h, objects_prev)`: `pc1` is the current
@@ -232,20 +277,43 @@ impl RatrackNet {
     ///
     /// An empty pc1 gives no objects (the previous objects are then forgotten, since the
     /// original's `objects` would be empty too); an empty pc2 gives a zero cost volume.
-    pub fn step(&self, state: &mut NetState, pc1: &RadarCloud, pc2: &RadarCloud, mut capture: Option<(&mut Capture, usize)>) -> Result<StepOutput> {
+    pub fn step(
+        &self,
+        state: &mut NetState,
+        pc1: &RadarCloud,
+        pc2: &RadarCloud,
+        mut capture: Option<(&mut Capture, usize)>,
+    ) -> Result<StepOutput> {
         for (name, c) in [("pc1", pc1), ("pc2", pc2)] {
             if c.feat.len() != c.xyz.len() {
-                return Err(ModelError::BadInput(format!("{name}: {} points but {} feature rows", c.xyz.len(), c.feat.len())));
+                return Err(ModelError::BadInput(format!(
+                    "{name}: {} points but {} feature rows",
+                    c.xyz.len(),
+                    c.feat.len()
+                )));
             }
-            if c.xyz.iter().flatten().chain(c.feat.iter().flatten()).any(|x| !x.is_finite()) {
-                return Err(ModelError::BadInput(format!("{name}: non-finite coordinate or feature")));
+            if c.xyz
+                .iter()
+                .flatten()
+                .chain(c.feat.iter().flatten())
+                .any(|x| !x.is_finite())
+            {
+                return Err(ModelError::BadInput(format!(
+                    "{name}: non-finite coordinate or feature"
+                )));
             }
         }
         let mut out = StepOutput::default();
         let mut t = StageTimes::default();
         if pc1.is_empty() {
-            state.manager.begin_frame(state.ego_motion.as_ref(), state.dt);
-            out.tracks = state.manager.update(Vec::new(), &[], &DMatrix::zeros(state.manager.tracks().len(), 0));
+            state
+                .manager
+                .begin_frame(state.ego_motion.as_ref(), state.dt);
+            out.tracks = state.manager.update(
+                Vec::new(),
+                &[],
+                &DMatrix::zeros(state.manager.tracks().len(), 0),
+            );
             state.cached = None;
             return Ok(out);
         }
@@ -261,7 +329,9 @@ impl RatrackNet {
             Some(bb.features)
         } else {
             let prev_cap = match capture.as_mut() {
-                Some((c, k)) if *k > 0 && !c.contains(&format!("frame{}.l0", *k - 1)) => Some((&mut **c, *k - 1)),
+                Some((c, k)) if *k > 0 && !c.contains(&format!("frame{}.l0", *k - 1)) => {
+                    Some((&mut **c, *k - 1))
+                }
                 _ => None,
             };
             Some(self.backbone(pc2, &mut t, prev_cap)?.features)
@@ -271,7 +341,9 @@ impl RatrackNet {
             Some(f) => f,
             None => Mat::zeros(0, 256),
         };
-        let cv = timed(&mut t.cost_volume, || self.fc_layer.forward(&pc1.xyz, f1, &pc2.xyz, &f2))?;
+        let cv = timed(&mut t.cost_volume, || {
+            self.fc_layer.forward(&pc1.xyz, f1, &pc2.xyz, &f2)
+        })?;
         let cls = timed(&mut t.classifier, || self.classifier.forward(&cv.cor))?;
         let fl = timed(&mut t.flow_decoder, || {
             let emb = Mat::hcat(&[&cloud_features(pc1), f1, &cv.cor]);
@@ -287,7 +359,17 @@ impl RatrackNet {
         let mut desc = Vec::with_capacity(moving.len() * DESC);
         for &i in &moving {
             let (p, f) = (pc1.xyz[i], &flow[i * 3..i * 3 + 3]);
-            desc.extend_from_slice(&[p[0] + f[0], p[1] + f[1], p[2] + f[2], p[0], p[1], p[2], f[0], f[1], f[2]]);
+            desc.extend_from_slice(&[
+                p[0] + f[0],
+                p[1] + f[1],
+                p[2] + f[2],
+                p[0],
+                p[1],
+                p[2],
+                f[0],
+                f[1],
+                f[2],
+            ]);
             desc.extend_from_slice(&pc1.feat[i]);
             desc.extend_from_slice(&prop[i * 128..(i + 1) * 128]);
         }
@@ -297,14 +379,25 @@ impl RatrackNet {
         let members = db.clusters();
         let objects: Vec<[f32; OBJ]> = members
             .iter()
-            .map(|mem| object_vector(&mem.iter().map(|&r| &desc[r * DESC..(r + 1) * DESC]).collect::<Vec<_>>()))
+            .map(|mem| {
+                object_vector(
+                    &mem.iter()
+                        .map(|&r| &desc[r * DESC..(r + 1) * DESC])
+                        .collect::<Vec<_>>(),
+                )
+            })
             .collect();
-        let clusters: Vec<Vec<usize>> = members.iter().map(|mem| mem.iter().map(|&r| moving[r]).collect()).collect();
+        let clusters: Vec<Vec<usize>> = members
+            .iter()
+            .map(|mem| mem.iter().map(|&r| moving[r]).collect())
+            .collect();
         t.clustering += t0.elapsed().as_secs_f64();
 
         // Association with the previous objects (the live tracks' embeddings, in order).
         let t0 = std::time::Instant::now();
-        state.manager.begin_frame(state.ego_motion.as_ref(), state.dt);
+        state
+            .manager
+            .begin_frame(state.ego_motion.as_ref(), state.dt);
         let prev_vecs: Vec<[f32; OBJ]> = state
             .manager
             .tracks()
@@ -332,7 +425,11 @@ impl RatrackNet {
         let detections: Vec<Detection> = clusters
             .iter()
             .zip(&objects)
-            .map(|(pts, v)| Detection { points: pts.clone(), features: cluster_features(pc1, pts, &flow), embedding: v.to_vec() })
+            .map(|(pts, v)| Detection {
+                points: pts.clone(),
+                features: cluster_features(pc1, pts, &flow),
+                embedding: v.to_vec(),
+            })
             .collect();
         let reports = state.manager.update(detections, &matches, &aff64);
         let mut ids = vec![-1i64; n];
@@ -355,20 +452,41 @@ impl RatrackNet {
             cap.channels_first(f("prop_features"), &fl.prop)?;
             cap.f32(f("h"), vec![LAYERS, HIDDEN], state.h.clone());
             cap.channels_first(f("flow"), &fl.flow)?;
-            let warp: Vec<f32> = (0..3).flat_map(|c| (0..n1).map(move |i| (c, i))).map(|(c, i)| pc1.xyz[i][c] + flow[i * 3 + c]).collect();
+            let warp: Vec<f32> = (0..3)
+                .flat_map(|c| (0..n1).map(move |i| (c, i)))
+                .map(|(c, i)| pc1.xyz[i][c] + flow[i * 3 + c])
+                .collect();
             cap.f32(f("pc1_warp"), vec![3, n1], warp);
             let mv = moving.len();
             cap.i64(f("moving_idx"), vec![mv], idx_i64(&moving));
-            let desc_cf: Vec<f32> = (0..DESC).flat_map(|c| (0..mv).map(move |r| (c, r))).map(|(c, r)| desc[r * DESC + c]).collect();
+            let desc_cf: Vec<f32> = (0..DESC)
+                .flat_map(|c| (0..mv).map(move |r| (c, r)))
+                .map(|(c, r)| desc[r * DESC + c])
+                .collect();
             cap.f32(f("moving_desc"), vec![DESC, mv], desc_cf);
-            cap.f32(f("dbscan_features"), vec![mv, 8], feats.iter().flatten().map(|&x| x as f32).collect());
+            cap.f32(
+                f("dbscan_features"),
+                vec![mv, 8],
+                feats.iter().flatten().map(|&x| x as f32).collect(),
+            );
             cap.i64(f("dbscan_labels"), vec![mv], labels.clone());
-            cap.f32(f("obj_vec"), vec![n, OBJ], objects.iter().flatten().copied().collect());
+            cap.f32(
+                f("obj_vec"),
+                vec![n, OBJ],
+                objects.iter().flatten().copied().collect(),
+            );
             if let Some((plan, ind)) = &assoc {
                 cap.f32(f("aff_mat"), vec![m, n], aff.clone());
-                let z: Vec<f32> = (0..=m).flat_map(|i| (0..=n).map(move |j| (i, j))).map(|(i, j)| plan[(i, j)] as f32).collect();
+                let z: Vec<f32> = (0..=m)
+                    .flat_map(|i| (0..=n).map(move |j| (i, j)))
+                    .map(|(i, j)| plan[(i, j)] as f32)
+                    .collect();
                 cap.f32(f("sinkhorn"), vec![m + 1, n + 1], z);
-                cap.i64(f("indices1"), vec![n], ind.iter().map(|i| i.map_or(-1, |i| i as i64)).collect());
+                cap.i64(
+                    f("indices1"),
+                    vec![n],
+                    ind.iter().map(|i| i.map_or(-1, |i| i as i64)).collect(),
+                );
             }
             cap.i64(f("track_ids"), vec![n], ids.clone());
             cap.f32(f("confs"), vec![n], confs.clone());
@@ -406,7 +524,8 @@ impl RatrackNet {
 fn cluster_features(c: &RadarCloud, pts: &[usize], flow: &[f32]) -> ClusterFeatures {
     let n = pts.len().max(1) as f64;
     let mean = |f: &dyn Fn(usize) -> f64| pts.iter().map(|&i| f(i)).sum::<f64>() / n;
-    let var = |f: &dyn Fn(usize) -> f64, m: f64| pts.iter().map(|&i| (f(i) - m).powi(2)).sum::<f64>() / n;
+    let var =
+        |f: &dyn Fn(usize) -> f64, m: f64| pts.iter().map(|&i| (f(i) - m).powi(2)).sum::<f64>() / n;
     let mut centroid = [0.0; 3];
     let mut variance = [0.0; 3];
     let mut mflow = [0.0; 3];

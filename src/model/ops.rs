@@ -172,7 +172,13 @@ pub fn three_nn_weights(known: &[Xyz], query: &Xyz) -> ([usize; 3], [f32; 3]) {
 
 /// `three_interpolate`: `out[c] = Σ_k w_k · feat[idx_k][c]` over rows of a row-major
 /// `(n, channels)` matrix.
-pub fn three_interpolate(feat: &[f32], channels: usize, idx: &[usize; 3], w: &[f32; 3], out: &mut [f32]) {
+pub fn three_interpolate(
+    feat: &[f32],
+    channels: usize,
+    idx: &[usize; 3],
+    w: &[f32; 3],
+    out: &mut [f32],
+) {
     let (a, b, c) = (
         &feat[idx[0] * channels..(idx[0] + 1) * channels],
         &feat[idx[1] * channels..(idx[1] + 1) * channels],
@@ -226,7 +232,9 @@ mod tests {
     fn fps_matches_documented_kernel_emulation() {
         // §2.8 of the model doc: an exact kernel emulation with N=10, npoint=16 gives this
         // order for its points; here we only check the structural rules on a fixed cloud.
-        let pts: Vec<Xyz> = (0..10).map(|i| [i as f32, (i * i) as f32 * 0.1, 0.0]).collect();
+        let pts: Vec<Xyz> = (0..10)
+            .map(|i| [i as f32, (i * i) as f32 * 0.1, 0.0])
+            .collect();
         let idx = farthest_point_sample(&pts, 16);
         assert_eq!(idx.len(), 16);
         assert_eq!(idx[0], 0);
@@ -239,7 +247,12 @@ mod tests {
 
     #[test]
     fn ball_query_pads_with_first_hit() {
-        let pts: Vec<Xyz> = vec![[10.0, 0.0, 0.0], [0.5, 0.0, 0.0], [0.0, 0.0, 0.0], [1.0, 0.0, 0.0]];
+        let pts: Vec<Xyz> = vec![
+            [10.0, 0.0, 0.0],
+            [0.5, 0.0, 0.0],
+            [0.0, 0.0, 0.0],
+            [1.0, 0.0, 0.0],
+        ];
         let mut out = Vec::new();
         ball_query(&pts, &[0.0, 0.0, 0.0], 1.0, 4, &mut out);
         // [1.0,0,0] is at d² = 1 = r²: excluded by the strict test.
@@ -248,7 +261,12 @@ mod tests {
 
     #[test]
     fn three_nn_earliest_wins_ties() {
-        let known: Vec<Xyz> = vec![[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]];
+        let known: Vec<Xyz> = vec![
+            [1.0, 0.0, 0.0],
+            [0.0, 1.0, 0.0],
+            [-1.0, 0.0, 0.0],
+            [0.0, -1.0, 0.0],
+        ];
         let (idx, w) = three_nn_weights(&known, &[0.0, 0.0, 0.0]);
         assert_eq!(idx, [0, 1, 2]);
         for x in w {

@@ -25,7 +25,13 @@ pub struct SetAbstraction {
 }
 
 impl SetAbstraction {
-    fn load(p: &Params, prefix: &str, cin: usize, mlps: [&[usize]; 2], nsamples: [usize; 2]) -> Result<Self> {
+    fn load(
+        p: &Params,
+        prefix: &str,
+        cin: usize,
+        mlps: [&[usize]; 2],
+        nsamples: [usize; 2],
+    ) -> Result<Self> {
         let mut scales = Vec::new();
         for (s, widths) in mlps.iter().enumerate() {
             let mut layers = Vec::new();
@@ -68,11 +74,19 @@ impl SetAbstraction {
         for (s, sc) in self.scales.iter().enumerate() {
             let mut per_point = sc.first_feat.matmul(feat)?;
             let px = sc.first_xyz.matmul(&in_xyz)?;
-            per_point.data.iter_mut().zip(&px.data).for_each(|(a, b)| *a += b);
+            per_point
+                .data
+                .iter_mut()
+                .zip(&px.data)
+                .for_each(|(a, b)| *a += b);
             let mut per_centre = sc.first_xyz.matmul(&out_xyz)?;
             let c1 = per_centre.cols;
             for r in 0..u {
-                per_centre.row_mut(r).iter_mut().zip(&sc.first_bias).for_each(|(a, b)| *a -= b);
+                per_centre
+                    .row_mut(r)
+                    .iter_mut()
+                    .zip(&sc.first_bias)
+                    .for_each(|(a, b)| *a -= b);
             }
             // Distinct members of each group, in order, and the segment boundaries.
             let mut seg = Vec::with_capacity(u + 1);
@@ -141,7 +155,11 @@ impl FeaturePropagation {
         let mut interp = Mat::zeros(u, c);
         for r in 0..u {
             let (i, w) = (&fp.idx[r * 3..r * 3 + 3], &fp.w[r * 3..r * 3 + 3]);
-            let (a, b, d) = (known.row(i[0] as usize), known.row(i[1] as usize), known.row(i[2] as usize));
+            let (a, b, d) = (
+                known.row(i[0] as usize),
+                known.row(i[1] as usize),
+                known.row(i[2] as usize),
+            );
             for (ch, o) in interp.row_mut(r).iter_mut().enumerate() {
                 *o = w[0] * a[ch] + w[1] * b[ch] + w[2] * d[ch];
             }
@@ -180,9 +198,27 @@ pub struct PnHead {
 impl PnHead {
     /// `in_channels` counts the 3 xyz channels (5 for `pn_head`, 517 for `fd_layer.mse`).
     pub fn load(p: &Params, prefix: &str, in_channels: usize) -> Result<Self> {
-        let sa1 = SetAbstraction::load(p, &format!("{prefix}.sa1"), in_channels, [&[16, 16, 32], &[16, 16, 32]], [4, 8])?;
-        let sa2 = SetAbstraction::load(p, &format!("{prefix}.sa2"), 35, [&[32, 32], &[32, 64]], [8, 16])?;
-        let sa3 = SetAbstraction::load(p, &format!("{prefix}.sa3"), 67, [&[64, 64], &[64, 64]], [16, 32])?;
+        let sa1 = SetAbstraction::load(
+            p,
+            &format!("{prefix}.sa1"),
+            in_channels,
+            [&[16, 16, 32], &[16, 16, 32]],
+            [4, 8],
+        )?;
+        let sa2 = SetAbstraction::load(
+            p,
+            &format!("{prefix}.sa2"),
+            35,
+            [&[32, 32], &[32, 64]],
+            [8, 16],
+        )?;
+        let sa3 = SetAbstraction::load(
+            p,
+            &format!("{prefix}.sa3"),
+            67,
+            [&[64, 64], &[64, 64]],
+            [16, 32],
+        )?;
         Ok(Self {
             sa: [sa1, sa2, sa3],
             fp3: FeaturePropagation::load(p, &format!("{prefix}.fp3"), 128, 128)?,
@@ -197,7 +233,12 @@ impl PnHead {
     }
 
     /// Run on a cloud's geometry with per-point input features `(N, in_channels − 3)`.
-    pub fn forward(&self, geom: &Geometry, feat: &Mat, keep_internals: bool) -> Result<PnHeadOutput> {
+    pub fn forward(
+        &self,
+        geom: &Geometry,
+        feat: &Mat,
+        keep_internals: bool,
+    ) -> Result<PnHeadOutput> {
         let sa1 = self.sa[0].forward(geom, 0, feat)?;
         let l1 = self.linear[0].forward(&sa1)?;
         let sa2 = self.sa[1].forward(geom, 1, &l1)?;
@@ -207,7 +248,11 @@ impl PnHead {
         let fp3 = self.fp3.forward(geom, 0, &l3, Some(&l2))?;
         let fp2 = self.fp2.forward(geom, 1, &fp3, Some(&l1))?;
         let l0 = self.fp1.forward(geom, 2, &fp2, None)?;
-        let internals = keep_internals.then_some(PnInternals { sa: [sa1, sa2, sa3], fp3, fp2 });
+        let internals = keep_internals.then_some(PnInternals {
+            sa: [sa1, sa2, sa3],
+            fp3,
+            fp2,
+        });
         Ok(PnHeadOutput { l0, internals })
     }
 }
