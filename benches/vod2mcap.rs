@@ -19,7 +19,7 @@ use std::process::Command;
 use std::time::{Duration, Instant};
 
 use ratrack::dataset::{RadarVariant, VodRoot};
-use ratrack::log::{CHUNK_SIZE, ZSTD_LEVEL};
+use ratrack::log::{ConvertJob, ConvertOptions, LogWriterOptions, CHUNK_SIZE, ZSTD_LEVEL};
 
 const RADAR_CALIB: &str = "P0: 1495.468642 0.0 961.272442 0.0 0.0 1495.468642 624.89592 0.0 0.0 0.0 1.0 0.0
 P1: 1495.468642 0.0 961.272442 0.0 0.0 1495.468642 624.89592 0.0 0.0 0.0 1.0 0.0
@@ -147,14 +147,22 @@ fn baseline(files: &[PathBuf], out: &Path) -> (u64, u64) {
     (read, written)
 }
 
+/// What `vod2mcap --vod ROOT --frames 0..99999 --out-dir OUT` does, in process (so the
+/// measured code is this checkout's, whatever else writes to the shared target directory).
 fn convert(root: &Path, out_dir: &Path) {
     let _ = fs::remove_dir_all(out_dir);
-    let o = Command::new(env!("CARGO_BIN_EXE_vod2mcap"))
-        .args(["--vod", root.to_str().unwrap(), "--frames", "0..99999", "--out-dir", out_dir.to_str().unwrap()])
-        .env("RATRACK_QUIET", "1")
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "vod2mcap failed: {}", String::from_utf8_lossy(&o.stderr));
+    let vod = VodRoot::open(root).unwrap();
+    let jobs: Vec<ConvertJob> = vod
+        .clips()
+        .clips()
+        .iter()
+        .map(|c| ConvertJob { clip: c.clone(), frames: vod.frame_ids_in(c), out: out_dir.join(format!("{}.mcap", c.name)) })
+        .filter(|j| !j.frames.is_empty())
+        .collect();
+    let options = ConvertOptions { variant: RadarVariant::Single, source_root: root.display().to_string(), writer: LogWriterOptions::default() };
+    for p in ratrack::log::convert(&vod, &jobs, &options, |_, _, _| {}).unwrap() {
+        p.commit().unwrap();
+    }
 }
 
 /// For the breakdown only: the dataset reader alone (parse every frame, write nothing).

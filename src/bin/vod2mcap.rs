@@ -11,7 +11,7 @@ use anyhow::{anyhow, bail, Context, Result};
 use clap::{ArgGroup, Parser};
 
 use ratrack::dataset::{Clip, RadarVariant, Split, VodRoot};
-use ratrack::log::{ClipInfo, LogReader, LogWriterOptions, PendingLog, VodLogWriter, CHUNK_SIZE};
+use ratrack::log::{ConvertJob, ConvertOptions, LogReader, LogWriterOptions, CHUNK_SIZE};
 use ratrack::util::progress_bar;
 
 #[derive(Parser, Debug)]
@@ -221,10 +221,23 @@ fn select(root: &VodRoot, cli: &Cli) -> Result<Vec<(Clip, Vec<u32>)>> {
 
 fn convert(root: &VodRoot, vod: &Path, cli: &Cli, selection: Vec<(Clip, Vec<u32>)>) -> Result<()> {
     let total: usize = selection.iter().map(|(_, ids)| ids.len()).sum();
-    let options = LogWriterOptions {
-        library: format!("vod2mcap {}", env!("CARGO_PKG_VERSION")),
-        chunk_size: cli.chunk_size.max(1),
-        ..Default::default()
+    let mut jobs = Vec::with_capacity(selection.len());
+    for (clip, frames) in selection {
+        let out = match (&cli.out, &cli.out_dir) {
+            (Some(f), _) => f.clone(),
+            (None, Some(d)) => d.join(format!("{}.mcap", clip.name)),
+            (None, None) => return Err(usage("no output given")),
+        };
+        jobs.push(ConvertJob { clip, frames, out });
+    }
+    let options = ConvertOptions {
+        variant: cli.radar,
+        source_root: vod.display().to_string(),
+        writer: LogWriterOptions {
+            library: format!("vod2mcap {}", env!("CARGO_PKG_VERSION")),
+            chunk_size: cli.chunk_size.max(1),
+            ..Default::default()
+        },
     };
     // Remember whether the output directory exists, to remove it again if we fail.
     let created_dir = match &cli.out_dir {
@@ -232,75 +245,27 @@ fn convert(root: &VodRoot, vod: &Path, cli: &Cli, selection: Vec<(Clip, Vec<u32>
         _ => None,
     };
     let pb = progress_bar(total as u64, "vod2mcap");
-    let mut pending: Vec<(PendingLog, String, usize)> = Vec::new();
-    let result = (|| -> Result<()> {
-        for (clip, ids) in &selection {
-            let path = match (&cli.out, &cli.out_dir) {
-                (Some(f), _) => f.clone(),
-                (None, Some(d)) => d.join(format!("{}.mcap", clip.name)),
-                (None, None) => return Err(usage("no output given")),
-            };
-            let (first, last) = match (ids.first(), ids.last()) {
-                (Some(&a), Some(&b)) => (a, b),
-                _ => continue,
-            };
-            let info = ClipInfo {
-                dataset: "View-of-Delft".into(),
-                clip: clip.name.clone(),
-                split: Some(clip.split),
-                first_frame: first,
-                last_frame: last,
-                frame_count: ids.len(),
-                radar_variant: cli.radar,
-                source_root: vod.display().to_string(),
-            };
-            pb.set_message(clip.name.clone());
-            let mut w = VodLogWriter::create(&path, info, &options)?;
-            // Reading and parsing the files overlaps with encoding and compressing: a loader
-            // thread runs a few frames ahead (the output order is unchanged).
-            std::thread::scope(|scope| -> Result<()> {
-                let (tx, rx) = std::sync::mpsc::sync_channel(16);
-                scope.spawn(move || {
-                    for &id in ids {
-                        let mut warnings = Vec::new();
-                        let frame = root.load_frame_with_warnings(id, cli.radar, &mut warnings);
-                        let failed = frame.is_err();
-                        if tx.send((frame, warnings)).is_err() || failed {
-                            break;
-                        }
-                    }
-                });
-                for (frame, warnings) in rx {
-                    for wn in &warnings {
-                        pb.suspend(|| eprintln!("{wn}"));
-                    }
-                    let frame = frame?;
-                    let texts: Vec<String> =
-                        warnings.iter().map(|w| format!("{}: {}", w.path.display(), w.reason)).collect();
-                    w.write_frame(&frame, &texts)?;
-                    pb.inc(1);
-                }
-                Ok(())
-            })?;
-            if w.frames_written() != ids.len() {
-                bail!("{}: {} of {} frames converted", path.display(), w.frames_written(), ids.len());
-            }
-            pending.push((w.finish_pending()?, clip.name.clone(), ids.len()));
+    let result = ratrack::log::convert(root, &jobs, &options, |job, _, warnings| {
+        pb.set_message(job.clip.name.clone());
+        for w in warnings {
+            pb.suspend(|| eprintln!("{w}"));
         }
-        Ok(())
-    })();
+        pb.inc(1);
+    });
     pb.finish_and_clear();
-    if let Err(e) = result {
-        drop(pending); // removes the temporary files
-        if let Some(d) = created_dir {
-            let _ = std::fs::remove_dir(d); // only if still empty
+    let pending = match result {
+        Ok(p) => p,
+        Err(e) => {
+            if let Some(d) = created_dir {
+                let _ = std::fs::remove_dir(d); // only if still empty
+            }
+            return Err(e.into());
         }
-        return Err(e);
-    }
-    for (p, clip, n) in pending {
+    };
+    for (p, job) in pending.into_iter().zip(&jobs) {
         let path = p.path().to_path_buf();
         p.commit().with_context(|| format!("committing {}", path.display()))?;
-        println!("{}: {n} frames of {clip} ({})", path.display(), cli.radar.name());
+        println!("{}: {} frames of {} ({})", path.display(), job.frames.len(), job.clip.name, cli.radar.name());
     }
     Ok(())
 }

@@ -32,14 +32,16 @@
 //! that viewers show a plausible date and the same input always gives the same bytes. Never the
 //! wall clock.
 
+mod convert;
 mod error;
 mod json;
 mod reader;
-mod records;
+pub mod records;
 pub mod tracks;
 mod vod;
 mod writer;
 
+pub use convert::{convert, ConvertError, ConvertJob, ConvertOptions};
 pub use error::LogError;
 pub use reader::{Frames, LogFrame, LogMetadata, LogReader, RawMessage, Truncation};
 pub use records::{FrameInfo, LabelObject, LabelObjects, PoseStatus, RadarBoxRecord};
