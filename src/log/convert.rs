@@ -64,22 +64,27 @@ pub fn convert(
         std::thread::scope(|scope| -> Result<(), ConvertError> {
             let (tx, rx) = std::sync::mpsc::sync_channel(16);
             let variant = options.variant;
+            let mut encoder = w.encoder();
+            let path = job.out.clone();
+            // The loader reads, parses and encodes; this thread writes and compresses.
             scope.spawn(move || {
                 for &id in &job.frames {
                     let mut warnings = Vec::new();
-                    let frame = root.load_frame_with_warnings(id, variant, &mut warnings);
-                    let failed = frame.is_err();
-                    if tx.send((id, frame, warnings)).is_err() || failed {
+                    let encoded = root.load_frame_with_warnings(id, variant, &mut warnings).map_err(ConvertError::from).and_then(|frame| {
+                        let texts: Vec<String> =
+                            warnings.iter().map(|w| format!("{}: {}", w.path.display(), w.reason)).collect();
+                        encoder.encode(&frame, &texts).map_err(|reason| LogError::Write { path: path.clone(), reason }.into())
+                    });
+                    let failed = encoded.is_err();
+                    if tx.send((id, encoded, warnings)).is_err() || failed {
                         break;
                     }
                 }
             });
             // Dropping `rx` on an early return stops the loader.
-            for (id, frame, warnings) in rx {
+            for (id, encoded, warnings) in rx {
                 on_frame(job, id, &warnings);
-                let frame = frame?;
-                let texts: Vec<String> = warnings.iter().map(|w| format!("{}: {}", w.path.display(), w.reason)).collect();
-                w.write_frame(&frame, &texts)?;
+                w.write_encoded(&encoded?)?;
             }
             Ok(())
         })?;

@@ -45,7 +45,7 @@ pub use convert::{convert, ConvertError, ConvertJob, ConvertOptions};
 pub use error::LogError;
 pub use reader::{Frames, LogFrame, LogMetadata, LogReader, RawMessage, Truncation};
 pub use records::{FrameInfo, LabelObject, LabelObjects, PoseStatus, RadarBoxRecord};
-pub use vod::{ClipInfo, VodLogWriter, CONVERTER_NAME, CONVERTER_VERSION};
+pub use vod::{ClipInfo, EncodedFrame, FrameEncoder, VodLogWriter, VodTopic, CONVERTER_NAME, CONVERTER_VERSION};
 pub use writer::{ChannelDef, ChannelId, LogWriter, LogWriterOptions, PendingLog, CHUNK_SIZE, ZSTD_LEVEL};
 
 /// Fixed epoch of the synthetic time base: 2021-01-01T00:00:00Z in ns since the Unix epoch.

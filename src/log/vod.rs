@@ -48,9 +48,7 @@ pub struct VodLogWriter {
     info: ClipInfo,
     channels: Option<Channels>,
     frames_written: usize,
-    /// The extrinsic `/tf` edges of the last calibration (VoD's calib is the same in every
-    /// frame): recomputed only when it changes.
-    extrinsics: Option<(Calib, Vec<FrameTransform>)>,
+    encoder: FrameEncoder,
 }
 
 impl VodLogWriter {
@@ -77,7 +75,8 @@ impl VodLogWriter {
             "VoD has no timestamps: t = 2021-01-01T00:00:00Z + frame x 100 ms (nominal 10 Hz); sequence = frame".into(),
         );
         w.write_metadata(METADATA_NAME, &md)?;
-        Ok(Self { w, info, channels: None, frames_written: 0, extrinsics: None })
+        let encoder = FrameEncoder::new(&info);
+        Ok(Self { w, info, channels: None, frames_written: 0, encoder })
     }
 
     /// The underlying generic writer (to add channels or metadata of your own).
@@ -118,58 +117,22 @@ impl VodLogWriter {
 
     /// Write every message of one frame. `warnings` are the dataset's warnings about it.
     pub fn write_frame(&mut self, frame: &Frame, warnings: &[String]) -> Result<(), LogError> {
-        let ch = self.channels(Some(&frame.calib))?;
-        let (c_frame, c_points, c_tf, c_boxes, c_objects) = (ch.frame, ch.points, ch.tf, ch.boxes, ch.objects);
-        let id = frame.id;
-        let t = frame_time_ns(id);
-        let t_odom_radar = frame.pose.as_ref().map(|p| p.odom_camera * frame.calib.t_camera_radar);
-        let objects: Option<Vec<LabelObject>> = match &frame.labels {
-            None => None,
-            Some(labels) => {
-                let mut v = Vec::with_capacity(labels.len());
-                for (index, label) in labels.iter().enumerate() {
-                    let b = label.radar_box(&frame.calib);
-                    v.push(LabelObject { index, label: label.clone(), box_radar: RadarBoxRecord::from(&b) });
-                }
-                Some(v)
-            }
-        };
-        let info = FrameInfo {
-            clip: self.info.clip.clone(),
-            frame: id,
-            frame_name: format!("{id:05}"),
-            radar_variant: self.info.radar_variant,
-            n_points: frame.points.len(),
-            labelled: objects.is_some(),
-            n_labels: objects.as_ref().map_or(0, Vec::len),
-            pose_status: if frame.pose.is_some() { PoseStatus::Valid } else { PoseStatus::Missing },
-            pose: frame.pose.as_ref().map(PoseRecord::from_pose),
-            t_odom_radar: t_odom_radar.as_ref().map(records::mat4_to_row_major),
-            calib: CalibRecord::from_calib(&frame.calib),
-            warnings: warnings.to_vec(),
-        };
-        let w = &mut self.w;
-        w.write_json(c_frame, id, &info)?;
-        w.write_protobuf(c_points, id, &records::point_cloud(&frame.points, t))?;
-        if let Some(t_or) = &t_odom_radar {
-            w.write_protobuf(c_tf, id, &records::frame_transform(FRAME_ODOM, FRAME_RADAR, t_or, t))?;
-        }
-        if self.extrinsics.as_ref().is_none_or(|(c, _)| *c != frame.calib) {
-            let mut tfs = vec![records::frame_transform(FRAME_RADAR, FRAME_CAMERA, &frame.calib.t_radar_camera(), t)];
-            if let Some(t_camera_lidar) = &frame.calib.t_camera_lidar {
-                tfs.push(records::frame_transform(FRAME_CAMERA, FRAME_LIDAR, t_camera_lidar, t));
-            }
-            self.extrinsics = Some((frame.calib.clone(), tfs));
-        }
-        if let Some((_, tfs)) = &mut self.extrinsics {
-            for tf in tfs.iter_mut() {
-                tf.timestamp = Some(records::fg_timestamp(t));
-                w.write_protobuf(c_tf, id, tf)?;
-            }
-        }
-        if let Some(objects) = objects {
-            w.write_protobuf(c_boxes, id, &records::scene_update(&objects, t))?;
-            w.write_json(c_objects, id, &LabelObjects { clip: self.info.clip.clone(), frame: id, objects })?;
+        let enc = self.encoder.encode(frame, warnings).map_err(|reason| LogError::Write { path: self.w.path().to_path_buf(), reason })?;
+        self.write_encoded(&enc)
+    }
+
+    /// A frame encoder for this log, to encode frames on another thread
+    /// ([`FrameEncoder::encode`]) and write them here with [`VodLogWriter::write_encoded`].
+    pub fn encoder(&self) -> FrameEncoder {
+        FrameEncoder::new(&self.info)
+    }
+
+    /// Write a frame encoded by [`FrameEncoder::encode`].
+    pub fn write_encoded(&mut self, enc: &EncodedFrame) -> Result<(), LogError> {
+        let ch = self.channels(Some(&enc.calib))?;
+        let ids = [ch.frame, ch.points, ch.tf, ch.boxes, ch.objects];
+        for (topic, data) in &enc.messages {
+            self.w.write(ids[*topic as usize], enc.id, data)?;
         }
         self.frames_written += 1;
         Ok(())
@@ -188,5 +151,107 @@ impl VodLogWriter {
     pub fn finish_pending(mut self) -> Result<PendingLog, LogError> {
         self.channels(None)?;
         self.w.finish_pending()
+    }
+}
+
+/// The channel of an encoded message (index into the log's five VoD channels).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum VodTopic {
+    Frame = 0,
+    Points = 1,
+    Tf = 2,
+    Boxes = 3,
+    Objects = 4,
+}
+
+/// All messages of one frame, encoded, in write order.
+#[derive(Debug, Clone)]
+pub struct EncodedFrame {
+    pub id: u32,
+    /// The frame's calibration (for the log's `calibration` metadata record).
+    pub calib: Calib,
+    pub messages: Vec<(VodTopic, Vec<u8>)>,
+}
+
+/// Encodes VoD frames into their log messages; holds no file, so it can run on a loader
+/// thread while the writer compresses the previous frames.
+#[derive(Debug, Clone)]
+pub struct FrameEncoder {
+    clip: String,
+    variant: RadarVariant,
+    /// The extrinsic `/tf` edges of the last calibration (VoD's calib is the same in every
+    /// frame): recomputed only when it changes.
+    extrinsics: Option<(Calib, Vec<FrameTransform>)>,
+}
+
+fn protobuf<T: foxglove::Encode>(msg: &T) -> Result<Vec<u8>, String> {
+    let mut buf = Vec::with_capacity(msg.encoded_len().unwrap_or(256));
+    msg.encode(&mut buf).map_err(|e| format!("encoding protobuf: {e}"))?;
+    Ok(buf)
+}
+
+fn json<T: serde::Serialize>(msg: &T) -> Result<Vec<u8>, String> {
+    serde_json::to_vec(msg).map_err(|e| format!("encoding JSON: {e}"))
+}
+
+impl FrameEncoder {
+    pub fn new(info: &ClipInfo) -> Self {
+        Self { clip: info.clip.clone(), variant: info.radar_variant, extrinsics: None }
+    }
+
+    /// Encode every message of `frame` (see the [module docs](super) for the channels).
+    pub fn encode(&mut self, frame: &Frame, warnings: &[String]) -> Result<EncodedFrame, String> {
+        let id = frame.id;
+        let t = frame_time_ns(id);
+        let t_odom_radar = frame.pose.as_ref().map(|p| p.odom_camera * frame.calib.t_camera_radar);
+        let objects: Option<Vec<LabelObject>> = frame.labels.as_ref().map(|labels| {
+            labels
+                .iter()
+                .enumerate()
+                .map(|(index, label)| LabelObject {
+                    index,
+                    label: label.clone(),
+                    box_radar: RadarBoxRecord::from(&label.radar_box(&frame.calib)),
+                })
+                .collect()
+        });
+        let info = FrameInfo {
+            clip: self.clip.clone(),
+            frame: id,
+            frame_name: format!("{id:05}"),
+            radar_variant: self.variant,
+            n_points: frame.points.len(),
+            labelled: objects.is_some(),
+            n_labels: objects.as_ref().map_or(0, Vec::len),
+            pose_status: if frame.pose.is_some() { PoseStatus::Valid } else { PoseStatus::Missing },
+            pose: frame.pose.as_ref().map(PoseRecord::from_pose),
+            t_odom_radar: t_odom_radar.as_ref().map(records::mat4_to_row_major),
+            calib: CalibRecord::from_calib(&frame.calib),
+            warnings: warnings.to_vec(),
+        };
+        let mut messages = Vec::with_capacity(7);
+        messages.push((VodTopic::Frame, json(&info)?));
+        messages.push((VodTopic::Points, protobuf(&records::point_cloud(&frame.points, t))?));
+        if let Some(t_or) = &t_odom_radar {
+            messages.push((VodTopic::Tf, protobuf(&records::frame_transform(FRAME_ODOM, FRAME_RADAR, t_or, t))?));
+        }
+        if self.extrinsics.as_ref().is_none_or(|(c, _)| *c != frame.calib) {
+            let mut tfs = vec![records::frame_transform(FRAME_RADAR, FRAME_CAMERA, &frame.calib.t_radar_camera(), t)];
+            if let Some(t_camera_lidar) = &frame.calib.t_camera_lidar {
+                tfs.push(records::frame_transform(FRAME_CAMERA, FRAME_LIDAR, t_camera_lidar, t));
+            }
+            self.extrinsics = Some((frame.calib.clone(), tfs));
+        }
+        if let Some((_, tfs)) = &mut self.extrinsics {
+            for tf in tfs.iter_mut() {
+                tf.timestamp = Some(records::fg_timestamp(t));
+                messages.push((VodTopic::Tf, protobuf(tf)?));
+            }
+        }
+        if let Some(objects) = objects {
+            messages.push((VodTopic::Boxes, protobuf(&records::scene_update(&objects, t))?));
+            messages.push((VodTopic::Objects, json(&LabelObjects { clip: self.clip.clone(), frame: id, objects })?));
+        }
+        Ok(EncodedFrame { id, calib: frame.calib.clone(), messages })
     }
 }
