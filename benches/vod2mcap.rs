@@ -19,7 +19,7 @@ use std::process::Command;
 use std::time::{Duration, Instant};
 
 use ratrack::dataset::{RadarVariant, VodRoot};
-use ratrack::log::{ConvertJob, ConvertOptions, LogWriterOptions, CHUNK_SIZE, ZSTD_LEVEL};
+use ratrack::log::{ClipInfo, ConvertJob, ConvertOptions, LogWriterOptions, VodLogWriter, CHUNK_SIZE, ZSTD_LEVEL};
 
 const RADAR_CALIB: &str = "P0: 1495.468642 0.0 961.272442 0.0 0.0 1495.468642 624.89592 0.0 0.0 0.0 1.0 0.0
 P1: 1495.468642 0.0 961.272442 0.0 0.0 1495.468642 624.89592 0.0 0.0 0.0 1.0 0.0
@@ -165,6 +165,31 @@ fn convert(root: &Path, out_dir: &Path) {
     }
 }
 
+/// For the breakdown only: the same conversion on one thread (load, encode, compress in turn).
+fn convert_serial(root: &Path, out_dir: &Path) {
+    let _ = fs::remove_dir_all(out_dir);
+    let vod = VodRoot::open(root).unwrap();
+    for c in vod.clips().clips() {
+        let ids = vod.frame_ids_in(c);
+        let (Some(&first), Some(&last)) = (ids.first(), ids.last()) else { continue };
+        let info = ClipInfo {
+            dataset: "View-of-Delft".into(),
+            clip: c.name.clone(),
+            split: Some(c.split),
+            first_frame: first,
+            last_frame: last,
+            frame_count: ids.len(),
+            radar_variant: RadarVariant::Single,
+            source_root: root.display().to_string(),
+        };
+        let mut w = VodLogWriter::create(out_dir.join(format!("{}.mcap", c.name)), info, &LogWriterOptions::default()).unwrap();
+        for id in ids {
+            w.write_frame(&vod.load_frame(id, RadarVariant::Single).unwrap(), &[]).unwrap();
+        }
+        w.finish().unwrap();
+    }
+}
+
 /// For the breakdown only: the dataset reader alone (parse every frame, write nothing).
 fn read_only(root: &Path) -> usize {
     let vod = VodRoot::open(root).unwrap();
@@ -223,7 +248,7 @@ fn main() {
     let base_out = tmp.path().join("baseline.zst");
     let conv_out = tmp.path().join("logs");
     baseline(&files, &base_out); // warm the page cache
-    let (mut best_b, mut best_c, mut best_r) = (Duration::MAX, Duration::MAX, Duration::MAX);
+    let (mut best_b, mut best_c, mut best_r, mut best_s) = (Duration::MAX, Duration::MAX, Duration::MAX, Duration::MAX);
     let mut bytes = (0, 0);
     for _ in 0..reps {
         let t = Instant::now();
@@ -235,6 +260,9 @@ fn main() {
         let t = Instant::now();
         std::hint::black_box(read_only(&root));
         best_r = best_r.min(t.elapsed());
+        let t = Instant::now();
+        convert_serial(&root, &tmp.path().join("serial"));
+        best_s = best_s.min(t.elapsed());
     }
     let (read, zst) = bytes;
     let mcap = dir_size(&conv_out);
@@ -244,6 +272,8 @@ fn main() {
     println!("baseline (read + zstd level {ZSTD_LEVEL}): {tb:.3} s  {:.0} frames/s  {:.1} MB/s", frames as f64 / tb, mb / tb);
     println!("vod2mcap:                        {tc:.3} s  {:.0} frames/s  {:.1} MB/s", frames as f64 / tc, mb / tc);
     let tr = best_r.as_secs_f64();
-    println!("(breakdown: the dataset reader alone, parsing every frame: {tr:.3} s = {:.2}x baseline)", tr / tb);
+    let ts = best_s.as_secs_f64();
+    println!("(breakdown: the dataset reader alone, parsing every frame: {tr:.3} s = {:.2}x baseline;", tr / tb);
+    println!("  the same conversion on one thread: {ts:.3} s = {:.2}x baseline; vod2mcap runs a loader thread)", ts / tb);
     println!("ratio vod2mcap / baseline time: {:.2}x (target <= 2x); best of {reps}", tc / tb);
 }

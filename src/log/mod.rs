@@ -44,7 +44,7 @@ mod writer;
 pub use convert::{convert, ConvertError, ConvertJob, ConvertOptions};
 pub use error::LogError;
 pub use reader::{Frames, LogFrame, LogMetadata, LogReader, RawMessage, Truncation};
-pub use records::{FrameInfo, LabelObject, LabelObjects, PoseStatus, RadarBoxRecord};
+pub use records::{FrameInfo, LabelObject, LabelObjects, PoseStatus};
 pub use vod::{ClipInfo, EncodedFrame, FrameEncoder, VodLogWriter, VodTopic, CONVERTER_NAME, CONVERTER_VERSION};
 pub use writer::{ChannelDef, ChannelId, LogWriter, LogWriterOptions, PendingLog, CHUNK_SIZE, ZSTD_LEVEL};
 

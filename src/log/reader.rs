@@ -607,13 +607,14 @@ fn decode_frame(path: &Path, msgs: Vec<RawMessage>) -> Result<LogFrame, LogError
         return Err(bad(TOPIC_POINTS, format!("{} points, /vod/frame says {}", points.len(), info.n_points)));
     }
 
+    let calib = info.calib.to_calib();
     let (labels, label_boxes) = match one(TOPIC_OBJECTS)? {
         Some(m) => {
             let lo: LabelObjects = from_slice_exact(&m.data).map_err(|e| bad(TOPIC_OBJECTS, e))?;
             if !info.labelled || lo.objects.len() != info.n_labels {
                 return Err(bad(TOPIC_OBJECTS, format!("{} objects, /vod/frame says {}", lo.objects.len(), info.n_labels)));
             }
-            let boxes = lo.objects.iter().map(|o| RadarBox::from(&o.box_radar)).collect();
+            let boxes = lo.objects.iter().map(|o| o.label.radar_box(&calib)).collect();
             (lo.objects.into_iter().map(|o| o.label).collect(), boxes)
         }
         None if info.labelled => return Err(bad(TOPIC_OBJECTS, "missing although the frame is labelled".into())),
@@ -655,7 +656,7 @@ fn decode_frame(path: &Path, msgs: Vec<RawMessage>) -> Result<LogFrame, LogError
         points,
         pose: info.t_odom_radar.as_ref().map(records::mat4_from_row_major),
         camera_pose,
-        calib: info.calib.to_calib(),
+        calib,
         labelled: info.labelled,
         labels,
         label_boxes,

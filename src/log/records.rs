@@ -63,37 +63,17 @@ pub struct FrameInfo {
     pub warnings: Vec<String>,
 }
 
-/// An upright box in the radar frame.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct RadarBoxRecord {
-    /// Geometric centre (m).
-    pub center: [f64; 3],
-    /// Length, width, height (m).
-    pub lwh: [f64; 3],
-    /// Counter-clockwise about +z from +x (rad).
-    pub heading: f64,
-}
-
-impl From<&RadarBox> for RadarBoxRecord {
-    fn from(b: &RadarBox) -> Self {
-        Self { center: [b.center.x, b.center.y, b.center.z], lwh: b.lwh, heading: b.heading }
-    }
-}
-
-impl From<&RadarBoxRecord> for RadarBox {
-    fn from(b: &RadarBoxRecord) -> Self {
-        RadarBox { center: b.center.into(), lwh: b.lwh, heading: b.heading }
-    }
-}
-
-/// One object of `/labels/objects`: every label field, plus its line index and radar-frame box.
+/// One object of `/labels/objects`: every label field, plus its line index.
+///
+/// The radar-frame box is not repeated here: it follows exactly from the label and the frame's
+/// calibration ([`ObjectLabel::radar_box`], which [`LogReader`](super::LogReader) applies), and
+/// `/labels/boxes` carries it for viewers and other languages.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct LabelObject {
     /// Line index in the label file (pairs `label_2` with `label_2_tracking`).
     pub index: usize,
     #[serde(flatten)]
     pub label: ObjectLabel,
-    pub box_radar: RadarBoxRecord,
 }
 
 /// `/labels/objects`: the lossless labels of one frame.
@@ -119,7 +99,7 @@ pub fn frame_info_schema() -> String {
 pub fn label_objects_schema() -> String {
     let v3 = r#"{"type":"array","items":{"type":"number"},"minItems":3,"maxItems":3}"#;
     format!(
-        r#"{{"$schema":"https://json-schema.org/draft/2020-12/schema","title":"ratrack.LabelObjects","description":"Every label of a VoD frame: the label_2 line (moving flag) paired by line index with label_2_tracking (track id); KITTI camera-frame fields as in the files, plus the upright box in the radar frame (centre = T_radar_camera*location + (0,0,h/2), heading = -(rot_y + pi/2)).","type":"object","required":["clip","frame","objects"],"properties":{{"clip":{{"type":"string"}},"frame":{{"type":"integer","minimum":0}},"objects":{{"type":"array","items":{{"type":"object","required":["index","class","moving","track_id","occluded","alpha","bbox","hwl","location","rot_y","score","box_radar"],"properties":{{"index":{{"type":"integer","minimum":0}},"class":{{"type":"string"}},"moving":{{"type":["boolean","null"]}},"track_id":{{"type":["integer","null"]}},"occluded":{{"type":"integer"}},"alpha":{{"type":"number"}},"bbox":{{"type":"array","items":{{"type":"number"}},"minItems":4,"maxItems":4}},"hwl":{v3},"location":{v3},"rot_y":{{"type":"number"}},"score":{{"type":["number","null"]}},"box_radar":{{"type":"object","required":["center","lwh","heading"],"properties":{{"center":{v3},"lwh":{v3},"heading":{{"type":"number"}}}}}}}}}}}}}}}}"#
+        r#"{{"$schema":"https://json-schema.org/draft/2020-12/schema","title":"ratrack.LabelObjects","description":"Every label of a VoD frame: the label_2 line (moving flag) paired by line index with label_2_tracking (track id); KITTI camera-frame fields as in the files. The upright radar-frame box (centre = T_radar_camera*location + (0,0,h/2), heading = -(rot_y + pi/2), size l w h) is in /labels/boxes.","type":"object","required":["clip","frame","objects"],"properties":{{"clip":{{"type":"string"}},"frame":{{"type":"integer","minimum":0}},"objects":{{"type":"array","items":{{"type":"object","required":["index","class","moving","track_id","occluded","alpha","bbox","hwl","location","rot_y","score"],"properties":{{"index":{{"type":"integer","minimum":0}},"class":{{"type":"string"}},"moving":{{"type":["boolean","null"]}},"track_id":{{"type":["integer","null"]}},"occluded":{{"type":"integer"}},"alpha":{{"type":"number"}},"bbox":{{"type":"array","items":{{"type":"number"}},"minItems":4,"maxItems":4}},"hwl":{v3},"location":{v3},"rot_y":{{"type":"number"}},"score":{{"type":["number","null"]}}}}}}}}}}}}"#
     )
 }
 
@@ -298,13 +278,15 @@ pub fn entity_id(obj: &LabelObject) -> String {
     }
 }
 
-/// `/labels/boxes`: delete everything of the previous frame, then one cube entity per object.
-pub fn scene_update(objects: &[LabelObject], t_ns: u64) -> SceneUpdate {
+/// `/labels/boxes`: delete everything of the previous frame, then one cube entity per object
+/// (`boxes[i]` is the radar-frame box of `objects[i]`).
+pub fn scene_update(objects: &[LabelObject], boxes: &[RadarBox], t_ns: u64) -> SceneUpdate {
     let ts = fg_timestamp(t_ns);
     let entities = objects
         .iter()
-        .map(|o| {
-            let b = &o.box_radar;
+        .zip(boxes)
+        .map(|(o, b)| {
+            let c = [b.center.x, b.center.y, b.center.z];
             let q = UnitQuaternion::from_axis_angle(&nalgebra::Vector3::z_axis(), b.heading);
             let kv = |k: &str, v: String| KeyValuePair { key: k.to_string(), value: v };
             SceneEntity {
@@ -320,7 +302,7 @@ pub fn scene_update(objects: &[LabelObject], t_ns: u64) -> SceneUpdate {
                 ],
                 cubes: vec![CubePrimitive {
                     pose: Some(FgPose {
-                        position: Some(FgVector3 { x: b.center[0], y: b.center[1], z: b.center[2] }),
+                        position: Some(FgVector3 { x: c[0], y: c[1], z: c[2] }),
                         orientation: Some(Quaternion { x: q.i, y: q.j, z: q.k, w: q.w }),
                     }),
                     size: Some(FgVector3 { x: b.lwh[0], y: b.lwh[1], z: b.lwh[2] }),

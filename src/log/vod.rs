@@ -7,7 +7,7 @@ use foxglove::messages::{FrameTransform, PointCloud, SceneUpdate};
 
 use super::records::{
     self, frame_info_schema, label_objects_schema, CalibRecord, FrameInfo, LabelObject, LabelObjects, PoseRecord,
-    PoseStatus, RadarBoxRecord, FRAME_INFO_SCHEMA_NAME, LABEL_OBJECTS_SCHEMA_NAME,
+    PoseStatus, FRAME_INFO_SCHEMA_NAME, LABEL_OBJECTS_SCHEMA_NAME,
 };
 use super::{
     frame_time_ns, ChannelId, LogError, LogWriter, LogWriterOptions, PendingLog, FORMAT, FRAME_CAMERA, FRAME_LIDAR, FRAME_ODOM,
@@ -204,17 +204,10 @@ impl FrameEncoder {
         let id = frame.id;
         let t = frame_time_ns(id);
         let t_odom_radar = frame.pose.as_ref().map(|p| p.odom_camera * frame.calib.t_camera_radar);
-        let objects: Option<Vec<LabelObject>> = frame.labels.as_ref().map(|labels| {
-            labels
-                .iter()
-                .enumerate()
-                .map(|(index, label)| LabelObject {
-                    index,
-                    label: label.clone(),
-                    box_radar: RadarBoxRecord::from(&label.radar_box(&frame.calib)),
-                })
-                .collect()
-        });
+        let objects: Option<Vec<LabelObject>> = frame
+            .labels
+            .as_ref()
+            .map(|labels| labels.iter().enumerate().map(|(index, label)| LabelObject { index, label: label.clone() }).collect());
         let info = FrameInfo {
             clip: self.clip.clone(),
             frame: id,
@@ -249,7 +242,8 @@ impl FrameEncoder {
             }
         }
         if let Some(objects) = objects {
-            messages.push((VodTopic::Boxes, protobuf(&records::scene_update(&objects, t))?));
+            let boxes: Vec<_> = objects.iter().map(|o| o.label.radar_box(&frame.calib)).collect();
+            messages.push((VodTopic::Boxes, protobuf(&records::scene_update(&objects, &boxes, t))?));
             messages.push((VodTopic::Objects, json(&LabelObjects { clip: self.clip.clone(), frame: id, objects })?));
         }
         Ok(EncodedFrame { id, calib: frame.calib.clone(), messages })
