@@ -14,7 +14,7 @@
 //! | [`TOPIC_POINTS`] `/radar/points` | `foxglove.PointCloud` (protobuf) | frame_id `radar`, fields x,y,z,rcs,v_r,v_r_compensated,time FLOAT32, stride 28: `data` is the exact `.bin` bytes |
 //! | [`TOPIC_TF`] `/tf` | `foxglove.FrameTransform` (protobuf) | `odom→radar` (ego pose, when valid), `radar→camera` (inverse of `Tr_velo_to_cam` of the radar calib), `camera→lidar` (the lidar calib's `Tr_velo_to_cam`), every frame |
 //! | [`TOPIC_BOXES`] `/labels/boxes` | `foxglove.SceneUpdate` (protobuf) | one cube per labelled object in the radar frame, entity id = track id, metadata class/moving/track_id (Foxglove only: Rerun does not draw SceneUpdate) |
-//! | [`TOPIC_OBJECTS`] `/labels/objects` | `ratrack.LabelObjects` (jsonschema/json) | lossless: every label field, moving flag, track id, plus the radar-frame box |
+//! | [`TOPIC_OBJECTS`] `/labels/objects` | `ratrack.LabelObjects` (jsonschema/json) | lossless: every label field (as in the files), moving flag, track id, line index; the radar-frame box follows from label + calib (the reader computes it) |
 //! | [`tracks::TOPIC_SEGMENTATION`], [`tracks::TOPIC_TRACKS`], [`tracks::TOPIC_CONFIG`] | JSON | tracker output, written by `ratrack-replay` |
 //!
 //! Labelled frames (train/val) carry `/labels/*` messages even when they have zero objects;
@@ -24,6 +24,31 @@
 //! dataset, clip, split, frame range, radar variant, source root, converter and version, time
 //! base) and [`METADATA_CALIBRATION`] `calibration` (P2, radar→camera, lidar→camera of the first
 //! frame, as JSON arrays; the per-frame values are in `/vod/frame`).
+//!
+//! # Reading and writing
+//! ```no_run
+//! use ratrack::log::tracks::{TrackChannels, TrackedObject, TrackerKind, TracksRecord};
+//! use ratrack::log::{LogReader, LogWriter, LogWriterOptions};
+//! # fn main() -> Result<(), ratrack::log::LogError> {
+//! let input = LogReader::open("delft_1.mcap")?;
+//! let mut out = LogWriter::create("delft_1.tracked.mcap", &LogWriterOptions::default())?;
+//! out.copy_metadata(&input)?;
+//! out.copy_channels(&input)?;
+//! let tc = TrackChannels::register(&mut out)?;
+//! tc.write_config(&mut out, input.metadata().first_frame, &serde_json::json!({"eps_m": 1.5}))?;
+//! let mut frames = input.frames();
+//! for frame in frames.by_ref() {
+//!     let frame = frame?; // points, pose (odom <- radar), calib, labels, label_boxes, ...
+//!     out.copy_frame(&frame)?;
+//!     let objects = vec![TrackedObject { track_id: 1, confidence: 0.9, points: vec![0, 1], centroid: [0.0; 3] }];
+//!     tc.write_tracks(&mut out, &TracksRecord { clip: frame.clip.clone(), frame: frame.frame_id, tracker: TrackerKind::Classical, objects })?;
+//! }
+//! if let Some(t) = frames.truncation() {
+//!     eprintln!("warning: {t}");
+//! }
+//! out.finish()?;
+//! # Ok(()) }
+//! ```
 //!
 //! # Time
 //!

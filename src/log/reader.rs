@@ -175,7 +175,8 @@ impl<'a> RecordIter<'a> {
         let reader = LinearReader::new_with_options(
             LinearReaderOptions::default()
                 .with_record_length_limit(limit)
-                .with_validate_chunk_crcs(true),
+                .with_validate_chunk_crcs(true)
+                .with_validate_data_section_crc(true),
         );
         Self { buf, pos: 0, reader }
     }
@@ -199,8 +200,10 @@ impl<'a> RecordIter<'a> {
     }
 }
 
+/// The file ends inside a record: cut off. (`UnexpectedEoc`, a chunk whose records do not
+/// fill it, is damage, not a cut.)
 fn is_truncation(e: &McapError) -> bool {
-    matches!(e, McapError::UnexpectedEof | McapError::UnexpectedEoc)
+    matches!(e, McapError::UnexpectedEof)
 }
 
 /// Schemas and channels as they are read.
@@ -646,7 +649,7 @@ fn decode_frame(path: &Path, msgs: Vec<RawMessage>) -> Result<LogFrame, LogError
     };
 
     let camera_pose = info.pose.as_ref().map(records::PoseRecord::to_pose);
-    if (info.pose_status == PoseStatus::Valid) != camera_pose.is_some() || camera_pose.is_some() != info.t_odom_radar.is_some() {
+    if (info.pose_status == PoseStatus::Valid) != camera_pose.is_some() {
         return Err(bad(TOPIC_FRAME, "pose_status contradicts the pose field".into()));
     }
     Ok(LogFrame {
@@ -654,7 +657,8 @@ fn decode_frame(path: &Path, msgs: Vec<RawMessage>) -> Result<LogFrame, LogError
         frame_id: frame,
         timestamp_ns: info_msg.log_time,
         points,
-        pose: info.t_odom_radar.as_ref().map(records::mat4_from_row_major),
+        // The same product as the converter's, so the same bits.
+        pose: camera_pose.map(|p| p.odom_camera * calib.t_camera_radar),
         camera_pose,
         calib,
         labelled: info.labelled,
@@ -666,3 +670,4 @@ fn decode_frame(path: &Path, msgs: Vec<RawMessage>) -> Result<LogFrame, LogError
         raw: msgs,
     })
 }
+

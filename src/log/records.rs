@@ -53,10 +53,9 @@ pub struct FrameInfo {
     pub labelled: bool,
     pub n_labels: usize,
     pub pose_status: PoseStatus,
-    /// The three camera poses, exactly as read.
+    /// The three camera poses, exactly as read. The ego pose odom ← radar is
+    /// `odom_camera · t_camera_radar` (the `/tf` odom→radar edge; the reader computes it).
     pub pose: Option<PoseRecord>,
-    /// odom ← radar (`odom_camera · t_camera_radar`), row-major: the `/tf` odom→radar edge.
-    pub t_odom_radar: Option<[f64; 16]>,
     pub calib: CalibRecord,
     /// Dataset warnings about this frame (file + reason).
     #[serde(default)]
@@ -91,7 +90,7 @@ const MAT16: &str = r#"{"type":"array","items":{"type":"number"},"minItems":16,"
 
 pub fn frame_info_schema() -> String {
     format!(
-        r#"{{"$schema":"https://json-schema.org/draft/2020-12/schema","title":"ratrack.FrameInfo","description":"One VoD frame: clip, frame id, ego pose status, exact calibration and poses (row-major, t_a_b maps b into a). Time = 2021-01-01T00:00:00Z + frame x 100 ms.","type":"object","required":["clip","frame","frame_name","radar_variant","n_points","labelled","n_labels","pose_status","pose","t_odom_radar","calib"],"properties":{{"clip":{{"type":"string"}},"frame":{{"type":"integer","minimum":0}},"frame_name":{{"type":"string"}},"radar_variant":{{"enum":["single","accumulated3","accumulated5"]}},"n_points":{{"type":"integer","minimum":0}},"labelled":{{"type":"boolean"}},"n_labels":{{"type":"integer","minimum":0}},"pose_status":{{"enum":["valid","missing"]}},"pose":{{"oneOf":[{{"type":"null"}},{{"type":"object","required":["odom_camera","map_camera","utm_camera"],"properties":{{"odom_camera":{m},"map_camera":{m},"utm_camera":{m}}}}}]}},"t_odom_radar":{{"oneOf":[{{"type":"null"}},{m}]}},"calib":{{"type":"object","required":["p2","t_camera_radar","t_camera_lidar"],"properties":{{"p2":{{"type":"array","items":{{"type":"number"}},"minItems":12,"maxItems":12}},"t_camera_radar":{m},"t_camera_lidar":{{"oneOf":[{{"type":"null"}},{m}]}}}}}},"warnings":{{"type":"array","items":{{"type":"string"}}}}}}}}"#,
+        r#"{{"$schema":"https://json-schema.org/draft/2020-12/schema","title":"ratrack.FrameInfo","description":"One VoD frame: clip, frame id, ego pose status, exact calibration and camera poses (row-major, t_a_b maps b into a; the ego pose odom<-radar = pose.odom_camera * calib.t_camera_radar). Time = 2021-01-01T00:00:00Z + frame x 100 ms.","type":"object","required":["clip","frame","frame_name","radar_variant","n_points","labelled","n_labels","pose_status","pose","calib"],"properties":{{"clip":{{"type":"string"}},"frame":{{"type":"integer","minimum":0}},"frame_name":{{"type":"string"}},"radar_variant":{{"enum":["single","accumulated3","accumulated5"]}},"n_points":{{"type":"integer","minimum":0}},"labelled":{{"type":"boolean"}},"n_labels":{{"type":"integer","minimum":0}},"pose_status":{{"enum":["valid","missing"]}},"pose":{{"oneOf":[{{"type":"null"}},{{"type":"object","required":["odom_camera","map_camera","utm_camera"],"properties":{{"odom_camera":{m},"map_camera":{m},"utm_camera":{m}}}}}]}},"calib":{{"type":"object","required":["p2","t_camera_radar","t_camera_lidar"],"properties":{{"p2":{{"type":"array","items":{{"type":"number"}},"minItems":12,"maxItems":12}},"t_camera_radar":{m},"t_camera_lidar":{{"oneOf":[{{"type":"null"}},{m}]}}}}}},"warnings":{{"type":"array","items":{{"type":"string"}}}}}}}}"#,
         m = MAT16
     )
 }

@@ -289,17 +289,24 @@ fn not_mcap_and_corrupt_files_are_errors() {
     // Damage the middle of the file: a CRC or parse error, reported, never a panic.
     let path = dir.path().join("ok.mcap");
     write_log(&path, &(0..40).map(frame).collect::<Vec<_>>(), CHUNK_SIZE_FOR_TESTS);
-    let mut bytes = std::fs::read(&path).unwrap();
-    let mid = bytes.len() / 2;
-    for b in &mut bytes[mid..mid + 64] {
-        *b ^= 0x5a;
+    let good = std::fs::read(&path).unwrap();
+    let data_end = mcap::read::footer(&good).unwrap().summary_start as usize;
+    for frac in [0.3, 0.5, 0.7, 0.9] {
+        let mut bytes = good.clone();
+        let at = (data_end as f64 * frac) as usize;
+        for b in &mut bytes[at..at + 64] {
+            *b ^= 0x5a;
+        }
+        let bad = dir.path().join("bad.mcap");
+        std::fs::write(&bad, &bytes).unwrap();
+        // Damage inside the data section is an error (chunk/data CRC or a broken record),
+        // never a silent success nor a mere cut-off warning.
+        let e = match LogReader::open(&bad) {
+            Err(e) => e,
+            Ok(r) => r.read_all().map(|(f, t)| (f.len(), t)).expect_err("damage must be an error"),
+        };
+        assert!(e.to_string().contains("bad.mcap"), "{e}");
     }
-    let bad = dir.path().join("bad.mcap");
-    std::fs::write(&bad, &bytes).unwrap();
-    let r = LogReader::open(&bad).unwrap();
-    let res: Result<Vec<_>, _> = r.frames().collect();
-    let e = res.expect_err("damage in the middle must be an error");
-    assert!(e.to_string().contains("bad.mcap"), "{e}");
 }
 
 #[test]

@@ -218,7 +218,6 @@ impl FrameEncoder {
             n_labels: objects.as_ref().map_or(0, Vec::len),
             pose_status: if frame.pose.is_some() { PoseStatus::Valid } else { PoseStatus::Missing },
             pose: frame.pose.as_ref().map(PoseRecord::from_pose),
-            t_odom_radar: t_odom_radar.as_ref().map(records::mat4_to_row_major),
             calib: CalibRecord::from_calib(&frame.calib),
             warnings: warnings.to_vec(),
         };
