@@ -175,7 +175,8 @@ impl<'a> RecordIter<'a> {
         let reader = LinearReader::new_with_options(
             LinearReaderOptions::default()
                 .with_record_length_limit(limit)
-                .with_validate_chunk_crcs(true),
+                .with_validate_chunk_crcs(true)
+                .with_validate_data_section_crc(true),
         );
         Self { buf, pos: 0, reader }
     }
@@ -199,8 +200,10 @@ impl<'a> RecordIter<'a> {
     }
 }
 
+/// The file ends inside a record: cut off. (`UnexpectedEoc`, a chunk whose records do not
+/// fill it, is damage, not a cut.)
 fn is_truncation(e: &McapError) -> bool {
-    matches!(e, McapError::UnexpectedEof | McapError::UnexpectedEoc)
+    matches!(e, McapError::UnexpectedEof)
 }
 
 /// Schemas and channels as they are read.
@@ -607,13 +610,14 @@ fn decode_frame(path: &Path, msgs: Vec<RawMessage>) -> Result<LogFrame, LogError
         return Err(bad(TOPIC_POINTS, format!("{} points, /vod/frame says {}", points.len(), info.n_points)));
     }
 
+    let calib = info.calib.to_calib();
     let (labels, label_boxes) = match one(TOPIC_OBJECTS)? {
         Some(m) => {
             let lo: LabelObjects = from_slice_exact(&m.data).map_err(|e| bad(TOPIC_OBJECTS, e))?;
             if !info.labelled || lo.objects.len() != info.n_labels {
                 return Err(bad(TOPIC_OBJECTS, format!("{} objects, /vod/frame says {}", lo.objects.len(), info.n_labels)));
             }
-            let boxes = lo.objects.iter().map(|o| RadarBox::from(&o.box_radar)).collect();
+            let boxes = lo.objects.iter().map(|o| o.label.radar_box(&calib)).collect();
             (lo.objects.into_iter().map(|o| o.label).collect(), boxes)
         }
         None if info.labelled => return Err(bad(TOPIC_OBJECTS, "missing although the frame is labelled".into())),
@@ -645,7 +649,7 @@ fn decode_frame(path: &Path, msgs: Vec<RawMessage>) -> Result<LogFrame, LogError
     };
 
     let camera_pose = info.pose.as_ref().map(records::PoseRecord::to_pose);
-    if (info.pose_status == PoseStatus::Valid) != camera_pose.is_some() || camera_pose.is_some() != info.t_odom_radar.is_some() {
+    if (info.pose_status == PoseStatus::Valid) != camera_pose.is_some() {
         return Err(bad(TOPIC_FRAME, "pose_status contradicts the pose field".into()));
     }
     Ok(LogFrame {
@@ -653,9 +657,10 @@ fn decode_frame(path: &Path, msgs: Vec<RawMessage>) -> Result<LogFrame, LogError
         frame_id: frame,
         timestamp_ns: info_msg.log_time,
         points,
-        pose: info.t_odom_radar.as_ref().map(records::mat4_from_row_major),
+        // The same product as the converter's, so the same bits.
+        pose: camera_pose.map(|p| p.odom_camera * calib.t_camera_radar),
         camera_pose,
-        calib: info.calib.to_calib(),
+        calib,
         labelled: info.labelled,
         labels,
         label_boxes,
@@ -665,3 +670,4 @@ fn decode_frame(path: &Path, msgs: Vec<RawMessage>) -> Result<LogFrame, LogError
         raw: msgs,
     })
 }
+
