@@ -27,17 +27,33 @@ fn frames() -> Vec<Vec<RadarPoint>> {
         })
         .collect();
     let objs: Vec<([f64; 2], [f64; 2])> = (0..5)
-        .map(|k| ([12.0 + 6.0 * k as f64, -8.0 + 4.0 * k as f64], [rng.gen_range(-6.0..6.0), rng.gen_range(-3.0..3.0)]))
+        .map(|k| {
+            (
+                [12.0 + 6.0 * k as f64, -8.0 + 4.0 * k as f64],
+                [rng.gen_range(-6.0..6.0), rng.gen_range(-3.0..3.0)],
+            )
+        })
         .collect();
     (0..FRAMES)
         .map(|f| {
             let t = f as f64 * 0.1;
             let mut pts = Vec::with_capacity(POINTS);
-            let push = |pts: &mut Vec<RadarPoint>, p: [f64; 3], v_obj: [f64; 2], rng: &mut rand_chacha::ChaCha8Rng| {
+            let push = |pts: &mut Vec<RadarPoint>,
+                        p: [f64; 3],
+                        v_obj: [f64; 2],
+                        rng: &mut rand_chacha::ChaCha8Rng| {
                 let r = (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt();
                 let v_rc = (p[0] * v_obj[0] + p[1] * v_obj[1]) / r + rng.gen_range(-0.05..0.05);
                 let v_r = v_rc - (p[0] * ego[0] + p[1] * ego[1]) / r;
-                pts.push(RadarPoint { x: p[0] as f32, y: p[1] as f32, z: p[2] as f32, rcs: 1.0, v_r: v_r as f32, v_r_compensated: v_rc as f32, time: 0.0 });
+                pts.push(RadarPoint {
+                    x: p[0] as f32,
+                    y: p[1] as f32,
+                    z: p[2] as f32,
+                    rcs: 1.0,
+                    v_r: v_r as f32,
+                    v_r_compensated: v_rc as f32,
+                    time: 0.0,
+                });
             };
             for s in &statics {
                 // Static world seen from the moving ego: shift by the travelled distance.
@@ -47,7 +63,11 @@ fn frames() -> Vec<Vec<RadarPoint>> {
             while pts.len() < POINTS {
                 let k = pts.len() % objs.len();
                 let (c0, v) = objs[k];
-                let p = [c0[0] + v[0] * t % 20.0 + rng.gen_range(-1.0..1.0), c0[1] + rng.gen_range(-0.8..0.8), rng.gen_range(0.0..1.5)];
+                let p = [
+                    c0[0] + v[0] * t % 20.0 + rng.gen_range(-1.0..1.0),
+                    c0[1] + rng.gen_range(-0.8..0.8),
+                    rng.gen_range(0.0..1.5),
+                ];
                 push(&mut pts, p, v, &mut rng);
             }
             pts
@@ -88,7 +108,10 @@ fn bench(c: &mut Criterion) {
         b.iter(|| {
             let mut n = 0;
             for f in &frames {
-                n += seg.segment(&FrameInput::new(f)).map(|s| s.moving.len()).unwrap_or(0);
+                n += seg
+                    .segment(&FrameInput::new(f))
+                    .map(|s| s.moving.len())
+                    .unwrap_or(0);
             }
             black_box(n)
         })
@@ -97,7 +120,18 @@ fn bench(c: &mut Criterion) {
         let db = Dbscan::new(1.5, 2).unwrap();
         let feats: Vec<Vec<[f64; 4]>> = frames
             .iter()
-            .map(|f| f.iter().map(|p| [p.x as f64, p.y as f64, 0.5 * p.z as f64, 0.5 * p.v_r_compensated as f64]).collect())
+            .map(|f| {
+                f.iter()
+                    .map(|p| {
+                        [
+                            p.x as f64,
+                            p.y as f64,
+                            0.5 * p.z as f64,
+                            0.5 * p.v_r_compensated as f64,
+                        ]
+                    })
+                    .collect()
+            })
             .collect();
         b.iter(|| {
             let mut n = 0;

@@ -31,7 +31,15 @@ impl Obj {
                 let r = (x * x + y * y).sqrt();
                 // Static ego: v_r = v_r_compensated = û·v_object.
                 let v_r = (x * self.v[0] + y * self.v[1]) / r;
-                out.push(RadarPoint { x: x as f32, y: y as f32, z: 0.0, rcs: 5.0, v_r: v_r as f32, v_r_compensated: v_r as f32, time: 0.0 });
+                out.push(RadarPoint {
+                    x: x as f32,
+                    y: y as f32,
+                    z: 0.0,
+                    rcs: 5.0,
+                    v_r: v_r as f32,
+                    v_r_compensated: v_r as f32,
+                    time: 0.0,
+                });
             }
         }
     }
@@ -41,7 +49,15 @@ fn clutter(out: &mut Vec<RadarPoint>) {
     for i in 0..80 {
         let az = -0.9 + 1.8 * i as f64 / 79.0;
         let r = 8.0 + (i * 7 % 40) as f64;
-        out.push(RadarPoint { x: (r * az.cos()) as f32, y: (r * az.sin()) as f32, z: 0.5, rcs: 0.0, v_r: 0.0, v_r_compensated: 0.0, time: 0.0 });
+        out.push(RadarPoint {
+            x: (r * az.cos()) as f32,
+            y: (r * az.sin()) as f32,
+            z: 0.5,
+            rcs: 0.0,
+            v_r: 0.0,
+            v_r_compensated: 0.0,
+            time: 0.0,
+        });
     }
 }
 
@@ -76,15 +92,34 @@ fn id_near(r: &FrameResult, c: [f64; 2]) -> Option<u64> {
 fn crossing(matcher: MatcherKind, mode: ManagementMode) {
     // A moves up-right, B down-right 4 m further out; their lateral paths cross at frame 10
     // (y = 0), 4 m apart in x, and both have a clear radial velocity.
-    let a = Obj { c0: [14.0, -6.0], v: [4.0, 6.0], half: 0.3 };
-    let b = Obj { c0: [18.0, 6.0], v: [4.0, -6.0], half: 0.3 };
+    let a = Obj {
+        c0: [14.0, -6.0],
+        v: [4.0, 6.0],
+        half: 0.3,
+    };
+    let b = Obj {
+        c0: [18.0, 6.0],
+        v: [4.0, -6.0],
+        half: 0.3,
+    };
     let mut cfg = TrackerConfig::default();
     cfg.association.matcher = matcher;
     cfg.management.mode = mode;
     let res = run(cfg, 20, |_| vec![a, b]);
-    let ida: Vec<_> = res.iter().enumerate().map(|(f, r)| id_near(r, a.centre(f))).collect();
-    let idb: Vec<_> = res.iter().enumerate().map(|(f, r)| id_near(r, b.centre(f))).collect();
-    assert!(ida.iter().all(|x| x.is_some()) && idb.iter().all(|x| x.is_some()), "{ida:?} {idb:?}");
+    let ida: Vec<_> = res
+        .iter()
+        .enumerate()
+        .map(|(f, r)| id_near(r, a.centre(f)))
+        .collect();
+    let idb: Vec<_> = res
+        .iter()
+        .enumerate()
+        .map(|(f, r)| id_near(r, b.centre(f)))
+        .collect();
+    assert!(
+        ida.iter().all(|x| x.is_some()) && idb.iter().all(|x| x.is_some()),
+        "{ida:?} {idb:?}"
+    );
     assert!(ida.iter().all(|x| *x == ida[0]), "A keeps one id: {ida:?}");
     assert!(idb.iter().all(|x| *x == idb[0]), "B keeps one id: {idb:?}");
     assert_ne!(ida[0], idb[0]);
@@ -102,28 +137,62 @@ fn lateral_crossing_at_close_range_uses_the_prediction() {
     // Two objects moving laterally towards each other at 0.8 m per frame each, passing 2.6 m
     // apart in range: the nearest previous centroid is the wrong one for no frame only because
     // the prediction moves each track along its own velocity.
-    let a = Obj { c0: [20.0, -4.0], v: [6.0, 8.0], half: 0.25 };
-    let b = Obj { c0: [22.6, 4.0], v: [6.0, -8.0], half: 0.25 };
+    let a = Obj {
+        c0: [20.0, -4.0],
+        v: [6.0, 8.0],
+        half: 0.25,
+    };
+    let b = Obj {
+        c0: [22.6, 4.0],
+        v: [6.0, -8.0],
+        half: 0.25,
+    };
     let res = run(TrackerConfig::default(), 10, |_| vec![a, b]);
-    let ida: Vec<_> = res.iter().enumerate().map(|(f, r)| id_near(r, a.centre(f))).collect();
-    let idb: Vec<_> = res.iter().enumerate().map(|(f, r)| id_near(r, b.centre(f))).collect();
+    let ida: Vec<_> = res
+        .iter()
+        .enumerate()
+        .map(|(f, r)| id_near(r, a.centre(f)))
+        .collect();
+    let idb: Vec<_> = res
+        .iter()
+        .enumerate()
+        .map(|(f, r)| id_near(r, b.centre(f)))
+        .collect();
     assert!(ida.iter().all(|x| x.is_some() && *x == ida[0]), "{ida:?}");
     assert!(idb.iter().all(|x| x.is_some() && *x == idb[0]), "{idb:?}");
 }
 
 #[test]
 fn object_missing_for_one_frame_keeps_its_id_when_coasting() {
-    let a = Obj { c0: [15.0, 2.0], v: [5.0, 1.0], half: 0.3 };
+    let a = Obj {
+        c0: [15.0, 2.0],
+        v: [5.0, 1.0],
+        half: 0.3,
+    };
     let present = |f: usize| if f == 5 { vec![] } else { vec![a] };
     let res = run(TrackerConfig::default(), 12, present);
     assert!(res[5].tracks.is_empty());
     assert_eq!(res[5].coasting.len(), 1, "the track coasts through the gap");
-    let ids: Vec<_> = res.iter().enumerate().filter(|(f, _)| *f != 5).map(|(f, r)| id_near(r, a.centre(f))).collect();
-    assert!(ids.iter().all(|x| x.is_some() && *x == ids[0]), "one id across the gap: {ids:?}");
+    let ids: Vec<_> = res
+        .iter()
+        .enumerate()
+        .filter(|(f, _)| *f != 5)
+        .map(|(f, r)| id_near(r, a.centre(f)))
+        .collect();
+    assert!(
+        ids.iter().all(|x| x.is_some() && *x == ids[0]),
+        "one id across the gap: {ids:?}"
+    );
     // Confidence grows with age.
     let c = |f: usize| res[f].tracks[0].confidence;
     assert_eq!(c(0), 0.0);
-    assert!(c(1) > 0.0 && c(4) > c(1) && c(11) > c(4), "{} {} {}", c(1), c(4), c(11));
+    assert!(
+        c(1) > 0.0 && c(4) > c(1) && c(11) > c(4),
+        "{} {} {}",
+        c(1),
+        c(4),
+        c(11)
+    );
 
     // RaTrack's rules: the gap is an id switch (documented behaviour of the original).
     let res = run(TrackerConfig::ratrack_rules(), 12, present);
@@ -134,16 +203,25 @@ fn object_missing_for_one_frame_keeps_its_id_when_coasting() {
 
 #[test]
 fn object_splitting_into_two_clusters() {
-    // One object for 6 frames, then it separates into two parts drifting apart laterally;
-    // the track continues on one part and the other part gets a new id.
-    let whole = Obj { c0: [15.0, 0.0], v: [5.0, 0.0], half: 0.4 };
-    let part = Obj { c0: [15.0, 0.0], v: [5.0, 0.0], half: 0.2 };
+    // One object for 6 frames, then it separates into two parts (3.2 m apart, then drifting
+    // further apart laterally, beyond the fragment-merge gap); the track continues on one
+    // part and the other part gets a new id.
+    let whole = Obj {
+        c0: [15.0, 0.0],
+        v: [5.0, 0.0],
+        half: 0.4,
+    };
+    let part = Obj {
+        c0: [15.0, 0.0],
+        v: [5.0, 0.0],
+        half: 0.2,
+    };
     let split_at = 6;
     let res = run(TrackerConfig::default(), 14, |f| {
         if f < split_at {
             vec![whole]
         } else {
-            let d = 1.2 + 0.6 * (f - split_at) as f64;
+            let d = 1.6 + 0.6 * (f - split_at) as f64;
             let mut l = part;
             let mut r = part;
             let c = whole.centre(f);
@@ -158,21 +236,35 @@ fn object_splitting_into_two_clusters() {
         assert_eq!(r.tracks[0].id, id0);
     }
     for (f, r) in res.iter().enumerate().skip(split_at) {
-        assert_eq!(r.clusters.len(), 2, "frame {f}: two clusters after the split");
+        assert_eq!(
+            r.clusters.len(),
+            2,
+            "frame {f}: two clusters after the split"
+        );
         let ids: Vec<u64> = r.tracks.iter().map(|t| t.id).collect();
         assert_eq!(ids.len(), 2);
-        assert!(ids.contains(&id0), "frame {f}: the original id continues on one part: {ids:?}");
+        assert!(
+            ids.contains(&id0),
+            "frame {f}: the original id continues on one part: {ids:?}"
+        );
         assert_ne!(ids[0], ids[1]);
     }
     // The new part keeps one id from its birth on.
-    let new_ids: std::collections::BTreeSet<u64> =
-        res[split_at..].iter().flat_map(|r| r.tracks.iter().map(|t| t.id)).filter(|&i| i != id0).collect();
+    let new_ids: std::collections::BTreeSet<u64> = res[split_at..]
+        .iter()
+        .flat_map(|r| r.tracks.iter().map(|t| t.id))
+        .filter(|&i| i != id0)
+        .collect();
     assert_eq!(new_ids.len(), 1, "{new_ids:?}");
 }
 
 #[test]
 fn same_input_same_output() {
-    let a = Obj { c0: [15.0, 2.0], v: [5.0, 1.0], half: 0.3 };
+    let a = Obj {
+        c0: [15.0, 2.0],
+        v: [5.0, 1.0],
+        half: 0.3,
+    };
     let r1 = run(TrackerConfig::default(), 6, |_| vec![a]);
     let r2 = run(TrackerConfig::default(), 6, |_| vec![a]);
     assert_eq!(r1, r2);

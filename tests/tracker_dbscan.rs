@@ -15,7 +15,9 @@ fn reference<const D: usize>(p: &[[f64; D]], eps: f64, min_samples: usize) -> Ve
         let s: f64 = p[a].iter().zip(&p[b]).map(|(x, y)| (x - y) * (x - y)).sum();
         s <= eps * eps
     };
-    let core: Vec<bool> = (0..n).map(|i| (0..n).filter(|&j| near(i, j)).count() >= min_samples).collect();
+    let core: Vec<bool> = (0..n)
+        .map(|i| (0..n).filter(|&j| near(i, j)).count() >= min_samples)
+        .collect();
     // Union-find over core points.
     let mut parent: Vec<usize> = (0..n).collect();
     fn find(parent: &mut [usize], x: usize) -> usize {
@@ -49,7 +51,11 @@ fn reference<const D: usize>(p: &[[f64; D]], eps: f64, min_samples: usize) -> Ve
     }
     for i in 0..n {
         if !core[i] {
-            labels[i] = (0..n).filter(|&j| core[j] && near(i, j)).map(|j| labels[j]).min().unwrap_or(NOISE);
+            labels[i] = (0..n)
+                .filter(|&j| core[j] && near(i, j))
+                .map(|j| labels[j])
+                .min()
+                .unwrap_or(NOISE);
         }
     }
     labels

@@ -1,1 +1,198 @@
-fn main() {}
+//! `ratrack-replay`: replay a ratrack MCAP log through a tracker (see `ratrack::tracker::replay`).
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::Context;
+use clap::Parser;
+use ratrack::tracker::config::{
+    ManagementMode, MatcherKind, TrackerConfig, TrackerKind, VelocitySource,
+};
+use ratrack::tracker::replay::{replay, ReplayOptions};
+
+/// Replay a ratrack MCAP log (from vod2mcap) frame by frame through a tracker, and write the
+/// tracker output as an MCAP (input channels + /ratrack/* channels), as RaTrack-format result
+/// files and/or as a Rerun recording.
+#[derive(Debug, Parser)]
+#[command(
+    name = "ratrack-replay",
+    version,
+    after_help = "Examples:\n  ratrack-replay logs/delft_1.mcap --out out/delft_1.mcap --results results --rerun out.rrd\n  \
+                  ratrack-replay logs/delft_1.mcap --config tracker.toml --matcher hungarian --results results\n  \
+                  ratrack-replay --print-config > tracker.toml\n\nOpen the recording with `rerun out.rrd`."
+)]
+struct Args {
+    /// Input ratrack MCAP log (one clip, as written by vod2mcap).
+    #[arg(value_name = "INPUT.mcap", required_unless_present = "print_config")]
+    input: Option<PathBuf>,
+    /// Tracker: classical (no weights) or ratrack (the RaTrack network, needs --weights).
+    #[arg(long, value_name = "classical|ratrack", default_value = "classical")]
+    tracker: TrackerKind,
+    /// Weights for --tracker ratrack (.safetensors or the original .t7).
+    #[arg(long, value_name = "FILE")]
+    weights: Option<PathBuf>,
+    /// Tracker configuration (TOML; missing keys take defaults; see --print-config).
+    #[arg(long, value_name = "FILE")]
+    config: Option<PathBuf>,
+    /// Output MCAP: the input plus /ratrack/segmentation, /ratrack/tracks, /ratrack/config, /ratrack/scene.
+    #[arg(long, value_name = "OUT.mcap")]
+    out: Option<PathBuf>,
+    /// RaTrack-format result files DIR/<clip>/<frame:05>.txt.
+    #[arg(long, value_name = "DIR")]
+    results: Option<PathBuf>,
+    /// Rerun recording (.rrd, rerun 0.36.3).
+    #[arg(long, value_name = "OUT.rrd")]
+    rerun: Option<PathBuf>,
+    /// Print the effective configuration as TOML and exit.
+    #[arg(long)]
+    print_config: bool,
+
+    // Overrides of the most-tuned config keys (applied after --config).
+    /// segmentation.moving_threshold_mps
+    #[arg(long, value_name = "M/S")]
+    moving_threshold: Option<f64>,
+    /// segmentation.velocity_source
+    #[arg(long, value_name = "auto|data|estimated", value_parser = parse_velocity_source)]
+    velocity_source: Option<VelocitySource>,
+    /// clustering.eps
+    #[arg(long)]
+    eps: Option<f64>,
+    /// clustering.min_samples
+    #[arg(long)]
+    min_samples: Option<usize>,
+    /// clustering.velocity_weight
+    #[arg(long)]
+    velocity_weight: Option<f64>,
+    /// association.matcher
+    #[arg(long, value_name = "sinkhorn|hungarian", value_parser = parse_matcher)]
+    matcher: Option<MatcherKind>,
+    /// association.gate_distance_m
+    #[arg(long, value_name = "M")]
+    gate_distance: Option<f64>,
+    /// association.min_affinity
+    #[arg(long)]
+    min_affinity: Option<f64>,
+    /// management.mode
+    #[arg(long, value_name = "coasting|ratrack", value_parser = parse_mode)]
+    management: Option<ManagementMode>,
+    /// management.max_age
+    #[arg(long)]
+    max_age: Option<u32>,
+    /// management.min_hits
+    #[arg(long)]
+    min_hits: Option<u32>,
+}
+
+fn parse_velocity_source(s: &str) -> Result<VelocitySource, String> {
+    match s {
+        "auto" => Ok(VelocitySource::Auto),
+        "data" => Ok(VelocitySource::Data),
+        "estimated" => Ok(VelocitySource::Estimated),
+        _ => Err(format!(
+            "unknown velocity source '{s}' (auto, data, estimated)"
+        )),
+    }
+}
+fn parse_matcher(s: &str) -> Result<MatcherKind, String> {
+    match s {
+        "sinkhorn" => Ok(MatcherKind::Sinkhorn),
+        "hungarian" => Ok(MatcherKind::Hungarian),
+        _ => Err(format!("unknown matcher '{s}' (sinkhorn, hungarian)")),
+    }
+}
+fn parse_mode(s: &str) -> Result<ManagementMode, String> {
+    match s {
+        "coasting" => Ok(ManagementMode::Coasting),
+        "ratrack" => Ok(ManagementMode::Ratrack),
+        _ => Err(format!("unknown management mode '{s}' (coasting, ratrack)")),
+    }
+}
+
+fn config(a: &Args) -> anyhow::Result<TrackerConfig> {
+    let mut c = match &a.config {
+        Some(p) => TrackerConfig::from_toml_file(p)?,
+        None => TrackerConfig::default(),
+    };
+    c.tracker = a.tracker;
+    macro_rules! set {
+        ($flag:expr, $field:expr) => {
+            if let Some(v) = $flag {
+                $field = v;
+            }
+        };
+    }
+    set!(a.moving_threshold, c.segmentation.moving_threshold_mps);
+    set!(a.velocity_source, c.segmentation.velocity_source);
+    set!(a.eps, c.clustering.eps);
+    set!(a.min_samples, c.clustering.min_samples);
+    set!(a.velocity_weight, c.clustering.velocity_weight);
+    set!(a.matcher, c.association.matcher);
+    set!(a.gate_distance, c.association.gate_distance_m);
+    set!(a.min_affinity, c.association.min_affinity);
+    set!(a.management, c.management.mode);
+    set!(a.max_age, c.management.max_age);
+    set!(a.min_hits, c.management.min_hits);
+    c.validate()
+        .map_err(|m| anyhow::anyhow!("invalid tracker config (after command-line flags): {m}"))?;
+    Ok(c)
+}
+
+fn run(a: Args) -> anyhow::Result<()> {
+    let cfg = config(&a)?;
+    if a.print_config {
+        print!("{}", cfg.to_toml_string());
+        return Ok(());
+    }
+    let input = a.input.clone().context("missing INPUT.mcap")?;
+    if a.out.is_none() && a.results.is_none() && a.rerun.is_none() {
+        eprintln!(
+            "warning: no --out, --results or --rerun given: the replay only prints a summary"
+        );
+    }
+    if let Some(out) = &a.out {
+        if out == &input {
+            anyhow::bail!("{}: --out must differ from the input", out.display());
+        }
+    }
+    let opts = ReplayOptions {
+        input,
+        tracker: a.tracker,
+        weights: a.weights.clone(),
+        config: cfg,
+        out: a.out.clone(),
+        results: a.results.clone(),
+        rerun: a.rerun.clone(),
+        progress: true,
+    };
+    let s = replay(&opts)?;
+    if let Some(t) = &s.truncation {
+        eprintln!("warning: {t}");
+    }
+    eprintln!(
+        "{}: {} frames, {} objects, {} track ids{}",
+        s.clip,
+        s.frames,
+        s.objects,
+        s.track_ids,
+        if s.frames_without_ego_motion > 0 {
+            format!(
+                ", {} frames without usable ego motion (Doppler estimate used)",
+                s.frames_without_ego_motion
+            )
+        } else {
+            String::new()
+        }
+    );
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    let a = Args::parse();
+    match run(a) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(1)
+        }
+    }
+}

@@ -211,11 +211,20 @@ mod tests {
     fn hungarian_matcher_prefers_global_optimum_and_gates() {
         // Greedy would take (0,0)=0.9 then (1,1)=0.1; optimal is (0,1)+(1,0) = 0.8+0.8.
         let aff = DMatrix::from_row_slice(2, 2, &[0.9, 0.8, 0.8, 0.1]);
-        assert_eq!(HungarianMatcher { min_affinity: 0.01 }.match_affinity(&aff), vec![Some(1), Some(0)]);
+        assert_eq!(
+            HungarianMatcher { min_affinity: 0.01 }.match_affinity(&aff),
+            vec![Some(1), Some(0)]
+        );
         // Gate: (1,1) is below the gate and must not be used.
         let aff = DMatrix::from_row_slice(2, 2, &[0.9, 0.0, 0.0, 0.005]);
-        assert_eq!(HungarianMatcher { min_affinity: 0.01 }.match_affinity(&aff), vec![Some(0), None]);
+        assert_eq!(
+            HungarianMatcher { min_affinity: 0.01 }.match_affinity(&aff),
+            vec![Some(0), None]
+        );
         let aff = DMatrix::from_row_slice(3, 1, &[0.2, 0.7, 0.3]);
-        assert_eq!(HungarianMatcher { min_affinity: 0.01 }.match_affinity(&aff), vec![Some(1)]);
+        assert_eq!(
+            HungarianMatcher { min_affinity: 0.01 }.match_affinity(&aff),
+            vec![Some(1)]
+        );
     }
 }

@@ -18,7 +18,8 @@ pub trait AffinityModel: Send {
 /// Classical affinity: agreement of the cluster centroid with the track's constant-velocity
 /// prediction and of the cluster's mean compensated radial velocity with the track's last one:
 ///
-/// `a = exp(−½ (d²/σ_pos² + Δv²/σ_vel²))`, and 0 when `d > gate_distance_m`,
+/// `a = exp(−½ (d²/σ_pos² + Δv²/σ_vel²))`, and 0 when `d > gate_distance_m`, with
+/// `σ_pos = position_sigma_m · (1 + position_sigma_growth · misses)` for a coasting track,
 ///
 /// where d is the Euclidean distance between the cluster centroid and the predicted centroid
 /// (both in the current radar frame) and Δv the difference of the mean compensated radial
@@ -44,7 +45,8 @@ impl MotionAffinity {
             return 0.0;
         }
         let dv = d.features.mean_v_comp - t.features.mean_v_comp;
-        let sp = self.cfg.position_sigma_m;
+        let sp =
+            self.cfg.position_sigma_m * (1.0 + self.cfg.position_sigma_growth * t.misses as f64);
         let sv = self.cfg.velocity_sigma_mps;
         let e = 0.5 * (d2 / (sp * sp) + dv * dv / (sv * sv));
         let a = (-e).exp();
@@ -58,6 +60,8 @@ impl MotionAffinity {
 
 impl AffinityModel for MotionAffinity {
     fn affinity(&self, tracks: &[Track], detections: &[Detection]) -> DMatrix<f64> {
-        DMatrix::from_fn(tracks.len(), detections.len(), |i, j| self.pair(&tracks[i], &detections[j]))
+        DMatrix::from_fn(tracks.len(), detections.len(), |i, j| {
+            self.pair(&tracks[i], &detections[j])
+        })
     }
 }

@@ -17,16 +17,31 @@ pub struct WeightedDbscanClusterer {
 }
 
 impl Clusterer for WeightedDbscanClusterer {
-    fn cluster(&self, frame: &FrameInput, seg: &Segmentation) -> Result<Vec<Vec<usize>>, TrackerError> {
+    fn cluster(
+        &self,
+        frame: &FrameInput,
+        seg: &Segmentation,
+    ) -> Result<Vec<Vec<usize>>, TrackerError> {
         let c = &self.cfg;
         let w = c.position_weights;
-        let idx: Vec<usize> = (0..frame.points.len()).filter(|&i| seg.moving.get(i).copied().unwrap_or(false)).collect();
+        let idx: Vec<usize> = (0..frame.points.len())
+            .filter(|&i| seg.moving.get(i).copied().unwrap_or(false))
+            .collect();
         let feats: Vec<[f64; 4]> = idx
             .iter()
             .map(|&i| {
                 let p = &frame.points[i];
-                let v = seg.radial_velocity.get(i).copied().unwrap_or(p.v_r_compensated) as f64;
-                [p.x as f64 * w[0], p.y as f64 * w[1], p.z as f64 * w[2], v * c.velocity_weight]
+                let v = seg
+                    .radial_velocity
+                    .get(i)
+                    .copied()
+                    .unwrap_or(p.v_r_compensated) as f64;
+                [
+                    p.x as f64 * w[0],
+                    p.y as f64 * w[1],
+                    p.z as f64 * w[2],
+                    v * c.velocity_weight,
+                ]
             })
             .collect();
         let r = Dbscan::new(c.eps, c.min_samples)?.fit(&feats)?;
@@ -49,7 +64,9 @@ pub fn matcher_from_config(cfg: &TrackerConfig) -> Box<dyn Matcher + Send> {
             temperature: a.temperature,
             min_affinity: a.min_affinity,
         }),
-        MatcherKind::Hungarian => Box::new(HungarianMatcher { min_affinity: a.min_affinity }),
+        MatcherKind::Hungarian => Box::new(HungarianMatcher {
+            min_affinity: a.min_affinity,
+        }),
     }
 }
 
@@ -66,7 +83,9 @@ pub fn classical_tracker(cfg: TrackerConfig) -> Pipeline {
     Pipeline {
         name: "classical".into(),
         segmenter: Box::new(DopplerSegmenter::new(cfg.segmentation.clone())),
-        clusterer: Box::new(WeightedDbscanClusterer { cfg: cfg.clustering.clone() }),
+        clusterer: Box::new(WeightedDbscanClusterer {
+            cfg: cfg.clustering.clone(),
+        }),
         affinity: Box::new(MotionAffinity::new(cfg.association.clone())),
         matcher: matcher_from_config(&cfg),
         manager: manager_from_config(&cfg),

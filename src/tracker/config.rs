@@ -37,7 +37,9 @@ impl std::str::FromStr for TrackerKind {
         match s {
             "classical" => Ok(TrackerKind::Classical),
             "ratrack" => Ok(TrackerKind::Ratrack),
-            _ => Err(format!("unknown tracker '{s}' (expected classical or ratrack)")),
+            _ => Err(format!(
+                "unknown tracker '{s}' (expected classical or ratrack)"
+            )),
         }
     }
 }
@@ -141,6 +143,9 @@ pub struct AssociationConfig {
     /// Scale of the centroid distance to the predicted centroid (m): affinity =
     /// exp(−½ (d²/σ_pos² + Δv²/σ_vel²)).
     pub position_sigma_m: f64,
+    /// σ_pos grows by this fraction per frame a track has coasted (its prediction gets less
+    /// certain): σ = position_sigma_m · (1 + growth · misses).
+    pub position_sigma_growth: f64,
     /// Scale of the radial-velocity disagreement (m/s).
     pub velocity_sigma_mps: f64,
     /// Pairs whose centroid is farther than this from the prediction get affinity 0 (m).
@@ -158,6 +163,12 @@ pub struct AssociationConfig {
     /// Scores fed to Sinkhorn are affinity / temperature (RaTrack: 1, i.e. the affinities are
     /// used directly as log-potentials).
     pub temperature: f64,
+    /// After matching, an unmatched cluster whose nearest point is within this distance (m)
+    /// of a matched cluster's points, with a similar velocity, is merged into it instead of
+    /// starting a new track (one object seen as two fragments). 0 = off (RaTrack).
+    pub merge_gap_m: f64,
+    /// Largest difference of mean compensated radial velocity for such a merge (m/s).
+    pub merge_velocity_mps: f64,
 }
 
 impl Default for AssociationConfig {
@@ -165,6 +176,7 @@ impl Default for AssociationConfig {
         Self {
             matcher: MatcherKind::Sinkhorn,
             position_sigma_m: 1.5,
+            position_sigma_growth: 0.3,
             velocity_sigma_mps: 1.5,
             gate_distance_m: 5.0,
             min_affinity: 0.01,
@@ -172,6 +184,8 @@ impl Default for AssociationConfig {
             sinkhorn_iterations: 100,
             sinkhorn_tolerance: 1e-6,
             temperature: 0.1,
+            merge_gap_m: 2.0,
+            merge_velocity_mps: 1.0,
         }
     }
 }
@@ -196,9 +210,10 @@ pub struct ManagementConfig {
     pub mode: ManagementMode,
     /// Frames a confirmed track may go unmatched before it dies (coasting).
     pub max_age: u32,
-    /// Matches needed before a track is confirmed (coasting); an unconfirmed track dies on
-    /// its first miss.
+    /// Matches needed before a track is confirmed (coasting).
     pub min_hits: u32,
+    /// Frames an unconfirmed track may go unmatched before it dies (0 = on its first miss).
+    pub max_age_tentative: u32,
     /// Whether unconfirmed tracks appear in the outputs (with their low confidence).
     pub report_tentative: bool,
     /// Confidence = (1 − exp(−hits / confidence_hits)) · smoothed match affinity (coasting).
@@ -207,6 +222,8 @@ pub struct ManagementConfig {
     pub affinity_smoothing: f64,
     /// Smoothing factor of the velocity estimate (weight of the newest displacement).
     pub velocity_smoothing: f64,
+    /// Largest change of a track's velocity estimate per matched frame (m/s; 0 = unbounded).
+    pub max_velocity_change_mps: f64,
     /// Frame period used when the input gives none (s; VoD is ~10 Hz).
     pub default_dt_s: f64,
     /// Reset track state (not the id counter) at a new sequence.
@@ -217,12 +234,14 @@ impl Default for ManagementConfig {
     fn default() -> Self {
         Self {
             mode: ManagementMode::Coasting,
-            max_age: 2,
+            max_age: 5,
             min_hits: 2,
+            max_age_tentative: 1,
             report_tentative: true,
             confidence_hits: 3.0,
             affinity_smoothing: 0.5,
             velocity_smoothing: 0.5,
+            max_velocity_change_mps: 2.0,
             default_dt_s: 0.1,
             reset_on_new_sequence: true,
         }
@@ -252,6 +271,7 @@ impl TrackerConfig {
         c.association.temperature = 1.0;
         c.association.min_affinity = 0.01;
         c.association.matcher = MatcherKind::Sinkhorn;
+        c.association.merge_gap_m = 0.0;
         c.management.mode = ManagementMode::Ratrack;
         c
     }
@@ -262,7 +282,10 @@ impl TrackerConfig {
             origin: origin.to_string(),
             message: e.to_string(),
         })?;
-        cfg.validate().map_err(|message| TrackerError::Config { origin: origin.to_string(), message })?;
+        cfg.validate().map_err(|message| TrackerError::Config {
+            origin: origin.to_string(),
+            message,
+        })?;
         Ok(cfg)
     }
 
@@ -312,7 +335,10 @@ impl TrackerConfig {
         nonneg("segmentation.moving_threshold_mps", s.moving_threshold_mps)?;
         pos("segmentation.ransac_inlier_mps", s.ransac_inlier_mps)?;
         unit("segmentation.min_inlier_fraction", s.min_inlier_fraction)?;
-        nonneg("segmentation.max_compensation_error_mps", s.max_compensation_error_mps)?;
+        nonneg(
+            "segmentation.max_compensation_error_mps",
+            s.max_compensation_error_mps,
+        )?;
         nonneg("segmentation.min_range_m", s.min_range_m)?;
         let c = &self.clustering;
         pos("clustering.eps", c.eps)?;
@@ -326,6 +352,7 @@ impl TrackerConfig {
         let a = &self.association;
         pos("association.position_sigma_m", a.position_sigma_m)?;
         pos("association.velocity_sigma_mps", a.velocity_sigma_mps)?;
+        nonneg("association.position_sigma_growth", a.position_sigma_growth)?;
         pos("association.gate_distance_m", a.gate_distance_m)?;
         nonneg("association.min_affinity", a.min_affinity)?;
         if !a.dustbin_score.is_finite() {
@@ -333,11 +360,17 @@ impl TrackerConfig {
         }
         nonneg("association.sinkhorn_tolerance", a.sinkhorn_tolerance)?;
         pos("association.temperature", a.temperature)?;
+        nonneg("association.merge_gap_m", a.merge_gap_m)?;
+        nonneg("association.merge_velocity_mps", a.merge_velocity_mps)?;
         let m = &self.management;
         pos("management.confidence_hits", m.confidence_hits)?;
         unit("management.affinity_smoothing", m.affinity_smoothing)?;
         unit("management.velocity_smoothing", m.velocity_smoothing)?;
         pos("management.default_dt_s", m.default_dt_s)?;
+        nonneg(
+            "management.max_velocity_change_mps",
+            m.max_velocity_change_mps,
+        )?;
         Ok(())
     }
 }
@@ -362,8 +395,12 @@ mod tests {
     fn bad_values_and_unknown_keys_name_the_key() {
         let e = TrackerConfig::from_toml_str("[clustering]\neps = -1.0\n", "bad.toml").unwrap_err();
         let s = e.to_string();
-        assert!(s.contains("bad.toml") && s.contains("clustering.eps"), "{s}");
-        let e = TrackerConfig::from_toml_str("[clustering]\nepsilon = 1.0\n", "typo.toml").unwrap_err();
+        assert!(
+            s.contains("bad.toml") && s.contains("clustering.eps"),
+            "{s}"
+        );
+        let e =
+            TrackerConfig::from_toml_str("[clustering]\nepsilon = 1.0\n", "typo.toml").unwrap_err();
         assert!(e.to_string().contains("epsilon"), "{e}");
     }
 }

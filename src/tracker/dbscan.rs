@@ -129,7 +129,11 @@ impl Dbscan {
         };
         let query_r2 = eps2 * (1.0 + 1e-9) + f64::MIN_POSITIVE;
         for a in points {
-            let found = tree.query(a).within::<SquaredEuclidean<f64>>(query_r2).unsorted().execute();
+            let found = tree
+                .query(a)
+                .within::<SquaredEuclidean<f64>>(query_r2)
+                .unsorted()
+                .execute();
             let mut nb: Vec<u32> = found
                 .into_iter()
                 .map(|r| r.item)
@@ -177,7 +181,11 @@ impl Dbscan {
             }
             label += 1;
         }
-        DbscanResult { labels, core, n_clusters: label as usize }
+        DbscanResult {
+            labels,
+            core,
+            n_clusters: label as usize,
+        }
     }
 }
 
@@ -205,7 +213,11 @@ fn brute_neighbourhoods<const D: usize>(points: &[[f64; D]], eps2: f64) -> Vec<V
     let n = points.len();
     points
         .iter()
-        .map(|a| (0..n as u32).filter(|&j| squared_distance(a, &points[j as usize]) <= eps2).collect())
+        .map(|a| {
+            (0..n as u32)
+                .filter(|&j| squared_distance(a, &points[j as usize]) <= eps2)
+                .collect()
+        })
         .collect()
 }
 
@@ -285,8 +297,15 @@ mod tests {
     fn tree_and_brute_paths_agree() {
         use rand::{Rng, SeedableRng};
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
-        let pts: Vec<[f64; 3]> =
-            (0..300).map(|_| [rng.gen_range(0.0..20.0), rng.gen_range(0.0..20.0), rng.gen_range(0.0..2.0)]).collect();
+        let pts: Vec<[f64; 3]> = (0..300)
+            .map(|_| {
+                [
+                    rng.gen_range(0.0..20.0),
+                    rng.gen_range(0.0..20.0),
+                    rng.gen_range(0.0..2.0),
+                ]
+            })
+            .collect();
         let d = Dbscan::new(1.0, 3).unwrap();
         let a = d.neighbourhoods(&pts).unwrap();
         let b = brute_neighbourhoods(&pts, 1.0);

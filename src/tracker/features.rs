@@ -103,7 +103,15 @@ mod tests {
 
     #[test]
     fn population_statistics() {
-        let p = |x: f32, v: f32| RadarPoint { x, y: 1.0, z: 0.0, rcs: 2.0, v_r: v, v_r_compensated: v, time: 0.0 };
+        let p = |x: f32, v: f32| RadarPoint {
+            x,
+            y: 1.0,
+            z: 0.0,
+            rcs: 2.0,
+            v_r: v,
+            v_r_compensated: v,
+            time: 0.0,
+        };
         let pts = [p(0.0, 1.0), p(2.0, 3.0), p(100.0, 0.0)];
         let f = cluster_features(&pts, &[0, 1], &[1.0, 3.0, 0.0], None);
         assert_eq!(f.centroid, [1.0, 1.0, 0.0]);

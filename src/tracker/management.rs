@@ -14,8 +14,8 @@
 //!   starts at 0 and is never reset (not at a new sequence either).
 //! * [`CoastingManager`]: the default. A confirmed track that goes unmatched coasts on its
 //!   constant-velocity prediction for up to `max_age` frames and keeps its id when it is
-//!   matched again; a track is confirmed after `min_hits` matches (an unconfirmed one dies on
-//!   its first miss); confidence = (1 − exp(−(hits − 1)/confidence_hits)) · smoothed match
+//!   matched again; a track is confirmed after `min_hits` matches (an unconfirmed one coasts
+//!   for at most `max_age_tentative` frames, 0 = dies on its first miss); confidence = (1 − exp(−(hits − 1)/confidence_hits)) · smoothed match
 //!   affinity, so it is 0 at birth as in RaTrack and grows with age and match quality.
 //!
 //! Both keep an opaque per-track `embedding` (copied from the detection), so a learned
@@ -115,7 +115,11 @@ pub trait TrackManager: Send {
 /// Apply T_curr←prev (the inverse of `t_prev_curr`) to a track's state.
 fn to_current_frame(t: &mut Track, t_prev_curr: &Matrix4<f64>) {
     let r = t_prev_curr.fixed_view::<3, 3>(0, 0).into_owned();
-    let tr = Vector3::new(t_prev_curr[(0, 3)], t_prev_curr[(1, 3)], t_prev_curr[(2, 3)]);
+    let tr = Vector3::new(
+        t_prev_curr[(0, 3)],
+        t_prev_curr[(1, 3)],
+        t_prev_curr[(2, 3)],
+    );
     let rt = r.transpose();
     let c = rt * (Vector3::from(t.centroid) - tr);
     let v = rt * Vector3::from(t.velocity);
@@ -170,7 +174,10 @@ impl RatrackManager {
     }
     /// Start the id counter elsewhere (RaTrack's fresh module starts at 0).
     pub fn with_next_id(max_id: u64) -> Self {
-        Self { max_id, ..Self::default() }
+        Self {
+            max_id,
+            ..Self::default()
+        }
     }
 }
 
@@ -201,7 +208,11 @@ impl TrackManager for RatrackManager {
         let mut out = Vec::with_capacity(detections.len());
         let mut used = vec![false; prev.len()];
         for (j, d) in detections.into_iter().enumerate() {
-            let m = matches.get(j).copied().flatten().filter(|&i| i < prev.len() && !used[i]);
+            let m = matches
+                .get(j)
+                .copied()
+                .flatten()
+                .filter(|&i| i < prev.len() && !used[i]);
             let t = match m {
                 Some(i) => {
                     used[i] = true;
@@ -264,7 +275,12 @@ pub struct CoastingManager {
 
 impl CoastingManager {
     pub fn new(cfg: ManagementConfig) -> Self {
-        Self { cfg, tracks: Vec::new(), next_id: 0, dt: 0.0 }
+        Self {
+            cfg,
+            tracks: Vec::new(),
+            next_id: 0,
+            dt: 0.0,
+        }
     }
 
     fn confidence(&self, hits: u32, affinity: f64) -> f64 {
@@ -321,12 +337,28 @@ impl TrackManager for CoastingManager {
                     let span = self.dt * (t.misses as f64 + 1.0);
                     if span > 0.0 {
                         // t.centroid is the prediction; the residual corrects the velocity.
-                        for k in 0..3 {
-                            let meas_v = t.velocity[k] + (d.features.centroid[k] - t.centroid[k]) / span;
-                            t.velocity[k] = (1.0 - v_s) * t.velocity[k] + v_s * meas_v;
+                        // Radar centroids jump by metres when a different part of an object
+                        // reflects, so the correction is bounded (`max_velocity_change_mps`).
+                        let mut dv = [0.0; 3];
+                        for (k, x) in dv.iter_mut().enumerate() {
+                            *x = v_s * (d.features.centroid[k] - t.centroid[k]) / span;
+                        }
+                        let norm = (dv[0] * dv[0] + dv[1] * dv[1] + dv[2] * dv[2]).sqrt();
+                        let cap = self.cfg.max_velocity_change_mps;
+                        let scale = if cap > 0.0 && norm > cap {
+                            cap / norm
+                        } else {
+                            1.0
+                        };
+                        for (v, d) in t.velocity.iter_mut().zip(dv) {
+                            *v += d * scale;
                         }
                     }
-                    t.affinity = if t.hits <= 1 { a } else { (1.0 - a_s) * t.affinity + a_s * a };
+                    t.affinity = if t.hits <= 1 {
+                        a
+                    } else {
+                        (1.0 - a_s) * t.affinity + a_s * a
+                    };
                     t.hits += 1;
                     t.age += 1;
                     t.misses = 0;
@@ -341,8 +373,14 @@ impl TrackManager for CoastingManager {
                 None => {
                     t.age += 1;
                     t.misses += 1;
-                    let confirmed = t.hits >= min_hits;
-                    if confirmed && t.misses <= self.cfg.max_age {
+                    // Confirmed tracks coast up to max_age frames, tentative ones up to
+                    // max_age_tentative (sparse far objects flicker before they confirm).
+                    let limit = if t.hits >= min_hits {
+                        self.cfg.max_age
+                    } else {
+                        self.cfg.max_age_tentative
+                    };
+                    if t.misses <= limit {
                         survivors.push(t);
                     }
                 }
@@ -377,7 +415,11 @@ impl TrackManager for CoastingManager {
         self.tracks
             .iter()
             .filter(|t| t.misses > 0)
-            .map(|t| CoastingTrack { id: t.id, predicted_centroid: t.centroid, misses: t.misses })
+            .map(|t| CoastingTrack {
+                id: t.id,
+                predicted_centroid: t.centroid,
+                misses: t.misses,
+            })
             .collect()
     }
 
@@ -397,7 +439,11 @@ mod tests {
     fn det(x: f64) -> Detection {
         Detection {
             points: vec![0],
-            features: ClusterFeatures { centroid: [x, 0.0, 0.0], n_points: 1, ..Default::default() },
+            features: ClusterFeatures {
+                centroid: [x, 0.0, 0.0],
+                n_points: 1,
+                ..Default::default()
+            },
             embedding: vec![],
         }
     }
@@ -406,7 +452,11 @@ mod tests {
     fn ratrack_rules() {
         let mut m = RatrackManager::new();
         m.begin_frame(None, 0.1);
-        let r = m.update(vec![det(0.0), det(5.0)], &[None, None], &DMatrix::zeros(0, 2));
+        let r = m.update(
+            vec![det(0.0), det(5.0)],
+            &[None, None],
+            &DMatrix::zeros(0, 2),
+        );
         assert_eq!(r.iter().map(|t| t.id).collect::<Vec<_>>(), vec![0, 1]);
         assert!(r.iter().all(|t| t.confidence == 0.0));
         m.begin_frame(None, 0.1);
@@ -422,7 +472,11 @@ mod tests {
 
     #[test]
     fn coasting_survives_a_missed_frame() {
-        let cfg = ManagementConfig { min_hits: 2, max_age: 1, ..Default::default() };
+        let cfg = ManagementConfig {
+            min_hits: 2,
+            max_age: 1,
+            ..Default::default()
+        };
         let mut m = CoastingManager::new(cfg);
         let one = |m: &mut CoastingManager, dets: Vec<Detection>, matches: &[Option<usize>]| {
             let aff = DMatrix::from_element(m.tracks().len(), dets.len(), 0.9);
@@ -454,7 +508,10 @@ mod tests {
 
     #[test]
     fn tentative_tracks_die_on_first_miss() {
-        let mut m = CoastingManager::new(ManagementConfig::default());
+        let mut m = CoastingManager::new(ManagementConfig {
+            max_age_tentative: 0,
+            ..Default::default()
+        });
         m.begin_frame(None, 0.1);
         m.update(vec![det(0.0)], &[None], &DMatrix::zeros(0, 1));
         m.begin_frame(None, 0.1);

@@ -34,6 +34,8 @@ pub mod config;
 pub mod dbscan;
 pub mod features;
 pub mod management;
+pub mod replay;
+pub mod results;
 pub mod segmentation;
 pub mod sinkhorn;
 
@@ -46,7 +48,9 @@ pub use assignment::{HungarianMatcher, Matcher};
 pub use association::{AffinityModel, MotionAffinity};
 pub use config::{TrackerConfig, TrackerKind};
 pub use dbscan::{Dbscan, DbscanResult};
-pub use management::{CoastingManager, CoastingTrack, Detection, RatrackManager, Track, TrackManager, TrackReport};
+pub use management::{
+    CoastingManager, CoastingTrack, Detection, RatrackManager, Track, TrackManager, TrackReport,
+};
 pub use sinkhorn::SinkhornMatcher;
 
 /// Errors of the tracking stage.
@@ -78,7 +82,12 @@ pub struct FrameInput<'a> {
 impl<'a> FrameInput<'a> {
     /// A frame with no ego motion, not a new sequence, default dt.
     pub fn new(points: &'a [RadarPoint]) -> Self {
-        Self { points, ego_motion: None, new_sequence: false, dt_s: None }
+        Self {
+            points,
+            ego_motion: None,
+            new_sequence: false,
+            dt_s: None,
+        }
     }
 }
 
@@ -139,7 +148,11 @@ pub trait MotionSegmenter: Send {
 
 /// Stage 2: clusters of moving points (ascending point indices, in cluster order).
 pub trait Clusterer: Send {
-    fn cluster(&self, frame: &FrameInput, seg: &Segmentation) -> Result<Vec<Vec<usize>>, TrackerError>;
+    fn cluster(
+        &self,
+        frame: &FrameInput,
+        seg: &Segmentation,
+    ) -> Result<Vec<Vec<usize>>, TrackerError>;
 }
 
 /// A [`Tracker`] made of the four stages.
@@ -177,21 +190,45 @@ impl Tracker for Pipeline {
         if frame.new_sequence && self.config.management.reset_on_new_sequence {
             self.manager.reset();
         }
-        let dt = frame.dt_s.filter(|d| d.is_finite() && *d > 0.0).unwrap_or(self.config.management.default_dt_s);
+        let dt = frame
+            .dt_s
+            .filter(|d| d.is_finite() && *d > 0.0)
+            .unwrap_or(self.config.management.default_dt_s);
         let seg = self.segmenter.segment(frame)?;
         let clusters = self.clusterer.cluster(frame, &seg)?;
         let detections: Vec<Detection> = clusters
             .iter()
             .map(|idx| Detection {
                 points: idx.clone(),
-                features: features::cluster_features(frame.points, idx, &seg.radial_velocity, seg.flow.as_deref()),
+                features: features::cluster_features(
+                    frame.points,
+                    idx,
+                    &seg.radial_velocity,
+                    seg.flow.as_deref(),
+                ),
                 embedding: Vec::new(),
             })
             .collect();
-        let ego = frame.ego_motion.or_else(|| seg.ego_velocity.map(|v| ego_motion_from_velocity(&v, dt)));
+        let ego = frame
+            .ego_motion
+            .or_else(|| seg.ego_velocity.map(|v| ego_motion_from_velocity(&v, dt)));
         self.manager.begin_frame(ego.as_ref(), dt);
         let aff: DMatrix<f64> = self.affinity.affinity(self.manager.tracks(), &detections);
         let matches = self.matcher.match_affinity(&aff);
+        let a = &self.config.association;
+        let (detections, matches, aff, clusters) = if a.merge_gap_m > 0.0 {
+            merge_fragments(
+                frame,
+                &seg,
+                detections,
+                matches,
+                aff,
+                a.merge_gap_m,
+                a.merge_velocity_mps,
+            )
+        } else {
+            (detections, matches, aff, clusters)
+        };
         let tracks = self.manager.update(detections, &matches, &aff);
         Ok(FrameResult {
             moving_score: seg.score,
@@ -204,6 +241,94 @@ impl Tracker for Pipeline {
             ego_velocity: seg.ego_velocity,
         })
     }
+}
+
+/// Detections, matches, affinity columns and clusters after [`merge_fragments`].
+pub type MergedDetections = (Vec<Detection>, Vec<Option<usize>>, DMatrix<f64>, Vec<Vec<usize>>);
+
+/// Merge each unmatched detection into the matched detection whose points come closest (gap
+/// <= `gap_m`, mean compensated radial velocities within `dv_mps`); returns the detections,
+/// matches, affinity columns and clusters without the merged fragments (cluster order kept).
+pub fn merge_fragments(
+    frame: &FrameInput,
+    seg: &Segmentation,
+    mut detections: Vec<Detection>,
+    matches: Vec<Option<usize>>,
+    aff: DMatrix<f64>,
+    gap_m: f64,
+    dv_mps: f64,
+) -> MergedDetections {
+    let n = detections.len();
+    let xyz = |i: usize| {
+        let p = &frame.points[i];
+        [p.x as f64, p.y as f64, p.z as f64]
+    };
+    let gap2 = |a: &[usize], b: &[usize]| {
+        let mut best = f64::INFINITY;
+        for &i in a {
+            let p = xyz(i);
+            for &j in b {
+                let q = xyz(j);
+                let d = (p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2);
+                best = best.min(d);
+            }
+        }
+        best
+    };
+    let mut into: Vec<Option<usize>> = vec![None; n];
+    for j in 0..n {
+        if matches.get(j).copied().flatten().is_some() {
+            continue;
+        }
+        let mut best: Option<(usize, f64)> = None;
+        for k in 0..n {
+            if matches.get(k).copied().flatten().is_none() {
+                continue;
+            }
+            let dv =
+                (detections[j].features.mean_v_comp - detections[k].features.mean_v_comp).abs();
+            if dv > dv_mps {
+                continue;
+            }
+            let g = gap2(&detections[j].points, &detections[k].points);
+            if g <= gap_m * gap_m && best.is_none_or(|(_, bg)| g < bg) {
+                best = Some((k, g));
+            }
+        }
+        into[j] = best.map(|(k, _)| k);
+    }
+    if into.iter().all(Option::is_none) {
+        let clusters = detections.iter().map(|d| d.points.clone()).collect();
+        return (detections, matches, aff, clusters);
+    }
+    for j in 0..n {
+        if let Some(k) = into[j] {
+            let pts = std::mem::take(&mut detections[j].points);
+            detections[k].points.extend(pts);
+        }
+    }
+    let keep: Vec<usize> = (0..n).filter(|&j| into[j].is_none()).collect();
+    let mut out = Vec::with_capacity(keep.len());
+    for &j in &keep {
+        let mut d = std::mem::take(&mut detections[j]);
+        if into.contains(&Some(j)) {
+            d.points.sort_unstable();
+            d.features = features::cluster_features(
+                frame.points,
+                &d.points,
+                &seg.radial_velocity,
+                seg.flow.as_deref(),
+            );
+        }
+        out.push(d);
+    }
+    let new_matches = keep
+        .iter()
+        .map(|&j| matches.get(j).copied().flatten())
+        .collect();
+    let new_aff = aff.select_columns(keep.iter());
+    let clusters = out.iter().map(|d| d.points.clone()).collect();
+    (out, new_matches, new_aff, clusters)
 }
 
 /// Options for [`build_tracker`] beyond the config.
@@ -229,7 +354,8 @@ pub fn build_tracker(
             let _ = opts.weights;
             Err(TrackerError::Unavailable(
                 "ratrack".into(),
-                "the RaTrack network is not wired into ratrack-replay yet; use --tracker classical".into(),
+                "the RaTrack network is not wired into ratrack-replay yet; use --tracker classical"
+                    .into(),
             ))
         }
     }

@@ -86,7 +86,11 @@ pub fn estimate_ego_velocity(
         return None;
     }
     let thr = cfg.ransac_inlier_mps;
-    let count = |v: [f64; 2]| data.iter().filter(|d| (d[2] + d[0] * v[0] + d[1] * v[1]).abs() <= thr).count();
+    let count = |v: [f64; 2]| {
+        data.iter()
+            .filter(|d| (d[2] + d[0] * v[0] + d[1] * v[1]).abs() <= thr)
+            .count()
+    };
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0x05ee_de90);
     let mut best: Option<([f64; 2], usize)> = None;
     // Adaptive RANSAC: stop once a two-point all-inlier sample has been drawn with 99.9 %
@@ -101,7 +105,9 @@ pub fn estimate_ego_velocity(
             b += 1;
         }
         let (p, q) = (data[a], data[b]);
-        let Some(v) = solve2(p[0], p[1], q[0], q[1], -p[2], -q[2]) else { continue };
+        let Some(v) = solve2(p[0], p[1], q[0], q[1], -p[2], -q[2]) else {
+            continue;
+        };
         let c = count(v);
         if best.is_none_or(|(_, bc)| c > bc) {
             best = Some((v, c));
@@ -142,7 +148,11 @@ pub fn estimate_ego_velocity(
             None => break,
         }
     }
-    Some(EgoVelocityEstimate { velocity: [v[0], v[1], 0.0], inliers: inl, candidates: n })
+    Some(EgoVelocityEstimate {
+        velocity: [v[0], v[1], 0.0],
+        inliers: inl,
+        candidates: n,
+    })
 }
 
 /// Moving score in [0, 1] from |v| and the threshold: 0.5 exactly at the threshold.
@@ -194,7 +204,10 @@ impl MotionSegmenter for DopplerSegmenter {
             }
         };
         let velocity: Vec<f32> = match (use_estimate, trusted) {
-            (true, Some(e)) => pts.iter().map(|p| compensate(p, &e.velocity) as f32).collect(),
+            (true, Some(e)) => pts
+                .iter()
+                .map(|p| compensate(p, &e.velocity) as f32)
+                .collect(),
             _ => data_v.iter().map(|&v| v as f32).collect(),
         };
         let thr = cfg.moving_threshold_mps;
@@ -230,7 +243,15 @@ mod tests {
             let (x, y, z) = (r * az.cos(), r * az.sin(), 0.3 * ((i % 5) as f64 - 2.0));
             let n = (x * x + y * y + z * z).sqrt();
             let v_r = -(x * v[0] + y * v[1] + z * v[2]) / n;
-            out.push(RadarPoint { x: x as f32, y: y as f32, z: z as f32, rcs: 0.0, v_r: v_r as f32, v_r_compensated: 0.0, time: 0.0 });
+            out.push(RadarPoint {
+                x: x as f32,
+                y: y as f32,
+                z: z as f32,
+                rcs: 0.0,
+                v_r: v_r as f32,
+                v_r_compensated: 0.0,
+                time: 0.0,
+            });
         }
         for k in 0..movers {
             let (x, y) = (15.0 + k as f64, -3.0 + k as f64);
@@ -238,7 +259,15 @@ mod tests {
             let v_obj = [5.0, 0.0];
             let v_rc = (x * v_obj[0] + y * v_obj[1]) / n;
             let v_r = v_rc - (x * v[0] + y * v[1]) / n;
-            out.push(RadarPoint { x: x as f32, y: y as f32, z: 0.0, rcs: 5.0, v_r: v_r as f32, v_r_compensated: v_rc as f32, time: 0.0 });
+            out.push(RadarPoint {
+                x: x as f32,
+                y: y as f32,
+                z: 0.0,
+                rcs: 5.0,
+                v_r: v_r as f32,
+                v_r_compensated: v_rc as f32,
+                time: 0.0,
+            });
         }
         out
     }
@@ -248,7 +277,10 @@ mod tests {
         let truth = [8.0, 0.7, 0.0];
         let pts = scene(truth, 30);
         let e = estimate_ego_velocity(&pts, &SegmentationConfig::default()).unwrap();
-        assert!((e.velocity[0] - truth[0]).abs() < 0.05 && (e.velocity[1] - truth[1]).abs() < 0.05, "{e:?}");
+        assert!(
+            (e.velocity[0] - truth[0]).abs() < 0.05 && (e.velocity[1] - truth[1]).abs() < 0.05,
+            "{e:?}"
+        );
         assert!(e.inliers >= 120);
     }
 
@@ -269,7 +301,10 @@ mod tests {
         assert_eq!(n_moving, 5, "only the movers");
         assert!(s.moving[120..].iter().all(|m| *m));
         // With the data's compensation forced, the mask floods.
-        let cfg = SegmentationConfig { velocity_source: VelocitySource::Data, ..Default::default() };
+        let cfg = SegmentationConfig {
+            velocity_source: VelocitySource::Data,
+            ..Default::default()
+        };
         let s = DopplerSegmenter::new(cfg).segment(&input).unwrap();
         assert!(s.moving.iter().filter(|m| **m).count() > 60);
     }

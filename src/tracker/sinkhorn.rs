@@ -64,13 +64,20 @@ pub fn log_optimal_transport_with_stats(
     z.view_mut((0, 0), (m, n)).copy_from(scores);
     let norm = -((m + n) as f64).ln();
     if m + n == 0 {
-        return Transport { log_plan: z, iterations: 0 };
+        return Transport {
+            log_plan: z,
+            iterations: 0,
+        };
     }
     let mut log_mu = vec![norm; rows];
     log_mu[m] = (n as f64).ln() + norm;
     let mut log_nu = vec![norm; cols];
     log_nu[n] = (m as f64).ln() + norm;
-    let (lo, hi) = z.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), &x| (l.min(x), h.max(x)));
+    let (lo, hi) = z
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), &x| {
+            (l.min(x), h.max(x))
+        });
     let (u, v, done) = if hi - lo <= SCALING_RANGE {
         scaling_iterations(&z, hi, &log_mu, &log_nu, iters, tolerance)
     } else {
@@ -81,7 +88,10 @@ pub fn log_optimal_transport_with_stats(
             z[(i, j)] += u[i] + v[j] - norm;
         }
     }
-    Transport { log_plan: z, iterations: done }
+    Transport {
+        log_plan: z,
+        iterations: done,
+    }
 }
 
 /// Score ranges up to this use the multiplicative form of the same iterations.
@@ -135,7 +145,10 @@ fn scaling_iterations(
     tolerance: f64,
 ) -> (Vec<f64>, Vec<f64>, usize) {
     let (rows, cols) = z.shape();
-    let k: Vec<f64> = (0..rows).flat_map(|i| (0..cols).map(move |j| (i, j))).map(|(i, j)| (z[(i, j)] - c).exp()).collect();
+    let k: Vec<f64> = (0..rows)
+        .flat_map(|i| (0..cols).map(move |j| (i, j)))
+        .map(|(i, j)| (z[(i, j)] - c).exp())
+        .collect();
     let mu: Vec<f64> = log_mu.iter().map(|x| x.exp()).collect();
     let nu: Vec<f64> = log_nu.iter().map(|x| x.exp()).collect();
     // Start from u = v = 0, i.e. a = e^c·1 absorbed: b = 1.
@@ -201,7 +214,9 @@ pub fn mutual_best(plan: &DMatrix<f64>, m: usize, n: usize) -> Vec<Option<usize>
     if m == 0 || n == 0 {
         return vec![None; n];
     }
-    let max0: Vec<Option<usize>> = (0..m).map(|i| first_argmax((0..n).map(|j| plan[(i, j)]))).collect();
+    let max0: Vec<Option<usize>> = (0..m)
+        .map(|i| first_argmax((0..n).map(|j| plan[(i, j)])))
+        .collect();
     (0..n)
         .map(|j| {
             let i = first_argmax((0..m).map(|i| plan[(i, j)]))?;
@@ -293,7 +308,10 @@ mod tests {
         let aff = DMatrix::from_row_slice(2, 1, &[0.95, 0.02]);
         let plan = log_optimal_transport(&(&aff / 0.05), 0.5 / 0.05, 200).map(f64::exp);
         assert!(plan[(0, 0)] > 0.9, "{plan}");
-        assert!(plan[(1, 1)] > 0.9, "unmatched row should go to the dustbin: {plan}");
+        assert!(
+            plan[(1, 1)] > 0.9,
+            "unmatched row should go to the dustbin: {plan}"
+        );
         // A high dustbin score pushes everything into the dustbins.
         let plan = log_optimal_transport(&aff, 50.0, 200).map(f64::exp);
         assert!(plan[(0, 0)] < 1e-6 && plan[(0, 1)] > 0.99);
@@ -348,8 +366,14 @@ mod tests {
         let aff = DMatrix::from_row_slice(1, 2, &[0.005, 0.004]);
         let m = SinkhornMatcher::RATRACK.match_affinity(&aff);
         assert_eq!(m, vec![None, None], "gated at 0.01");
-        assert_eq!(SinkhornMatcher::RATRACK.match_affinity(&DMatrix::zeros(0, 3)), vec![None; 3]);
-        assert_eq!(SinkhornMatcher::RATRACK.match_affinity(&DMatrix::zeros(2, 0)), vec![]);
+        assert_eq!(
+            SinkhornMatcher::RATRACK.match_affinity(&DMatrix::zeros(0, 3)),
+            vec![None; 3]
+        );
+        assert_eq!(
+            SinkhornMatcher::RATRACK.match_affinity(&DMatrix::zeros(2, 0)),
+            vec![]
+        );
     }
 
     #[test]

@@ -1,0 +1,400 @@
+//! `ratrack-replay`: feed a ratrack MCAP log frame by frame through a tracker and write the
+//! results (an output MCAP with the tracker channels, RaTrack-format result files, a Rerun
+//! recording).
+//!
+//! Per frame: the ego motion `T_prev←curr` comes from the two frames' odom ← radar poses
+//! (`inv(pose_prev) · pose_curr`), checked by the dataset's [`EgoGate`] (a re-anchored odom or
+//! a broken pose gives `None`, and the classical tracker then falls back to the ego velocity
+//! it estimates from the Doppler); `dt` from the frames' timestamps; a new sequence starts at
+//! the first frame and whenever the clip changes.
+//!
+//! Outputs (each optional):
+//! * `--out OUT.mcap`: every input channel and message, plus `/ratrack/config` (once),
+//!   `/ratrack/segmentation` and `/ratrack/tracks` per frame (records of
+//!   [`crate::log::tracks`]) and [`TOPIC_SCENE`] `/ratrack/scene` (`foxglove.SceneUpdate`: a
+//!   box around each track's points with its id and confidence, for Foxglove).
+//! * `--results DIR`: [`super::results`] files `DIR/<clip>/<frame:05>.txt`, and the config
+//!   echo `DIR/ratrack_replay_config.json`.
+//! * `--rerun OUT.rrd`: [`crate::viz`].
+//!
+//! The MCAP and the recording appear only once complete; result files are written one by one,
+//! each atomically.
+
+use std::path::{Path, PathBuf};
+
+use foxglove::messages::{
+    Color, CubePrimitive, KeyValuePair, Pose as FgPose, Quaternion, SceneEntity,
+    SceneEntityDeletion, SceneUpdate, TextPrimitive, Timestamp, Vector3 as FgVector3,
+};
+use nalgebra::Matrix4;
+
+use super::config::{TrackerConfig, TrackerKind};
+use super::results::write_frame_results;
+use super::{build_tracker, FrameInput, FrameResult, TrackerError, TrackerOptions};
+use crate::dataset::geometry::ego_step;
+use crate::dataset::EgoGate;
+use crate::log::tracks::{
+    self as lt, SegmentationRecord, TrackChannels, TrackedObject, TracksRecord,
+};
+use crate::log::{LogError, LogFrame, LogReader, LogWriter, LogWriterOptions};
+use crate::viz::{GtObject, RerunRecorder, VizError, VizFrame};
+
+/// Topic of the Foxglove view of the tracks.
+pub const TOPIC_SCENE: &str = "/ratrack/scene";
+/// File name of the config echo in a results directory.
+pub const RESULTS_CONFIG_FILE: &str = "ratrack_replay_config.json";
+
+/// Errors of a replay run.
+#[derive(Debug, thiserror::Error)]
+pub enum ReplayError {
+    #[error(transparent)]
+    Log(#[from] LogError),
+    #[error(transparent)]
+    Tracker(#[from] TrackerError),
+    #[error(transparent)]
+    Viz(#[from] VizError),
+    #[error("{path}: {message}")]
+    Io { path: PathBuf, message: String },
+    #[error("{path}: frame {frame}: {source}")]
+    Frame {
+        path: PathBuf,
+        frame: u32,
+        source: TrackerError,
+    },
+}
+
+/// What to run and where the outputs go.
+#[derive(Debug, Clone, Default)]
+pub struct ReplayOptions {
+    pub input: PathBuf,
+    pub tracker: TrackerKind,
+    pub weights: Option<PathBuf>,
+    pub config: TrackerConfig,
+    pub out: Option<PathBuf>,
+    pub results: Option<PathBuf>,
+    pub rerun: Option<PathBuf>,
+    /// Show a progress bar (still hidden under `RATRACK_QUIET`).
+    pub progress: bool,
+}
+
+/// What a replay did.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct ReplaySummary {
+    pub clip: String,
+    pub frames: usize,
+    /// Distinct track ids reported.
+    pub track_ids: usize,
+    /// Object lines written (sum over frames of the reported tracks).
+    pub objects: usize,
+    /// Frames whose ego motion was unknown or rejected by the gate.
+    pub frames_without_ego_motion: usize,
+    /// The input's truncation warning, if it was cut off.
+    pub truncation: Option<String>,
+}
+
+/// The JSON object echoed into every output: the tracker and its full config.
+pub fn config_echo(kind: TrackerKind, cfg: &TrackerConfig, input: &Path) -> serde_json::Value {
+    serde_json::json!({
+        "tool": "ratrack-replay",
+        "version": env!("CARGO_PKG_VERSION"),
+        "tracker": kind.name(),
+        "input": input.display().to_string(),
+        "config": cfg,
+    })
+}
+
+fn fg_time(ns: u64) -> Timestamp {
+    Timestamp::new((ns / 1_000_000_000) as u32, (ns % 1_000_000_000) as u32)
+}
+
+/// The Foxglove scene of one frame's tracks: an axis-aligned box around each track's points
+/// (at least 0.3 m a side), coloured by id, with a text label; all previous entities deleted.
+pub fn tracks_scene(
+    points: &[crate::dataset::RadarPoint],
+    res: &FrameResult,
+    t_ns: u64,
+) -> SceneUpdate {
+    let ts = fg_time(t_ns);
+    let entities = res
+        .tracks
+        .iter()
+        .map(|t| {
+            let mut lo = [f64::INFINITY; 3];
+            let mut hi = [f64::NEG_INFINITY; 3];
+            for p in t.points.iter().filter_map(|&i| points.get(i)) {
+                for (k, v) in p.xyz().iter().enumerate() {
+                    lo[k] = lo[k].min(*v as f64);
+                    hi[k] = hi[k].max(*v as f64);
+                }
+            }
+            if !lo[0].is_finite() {
+                lo = t.centroid;
+                hi = t.centroid;
+            }
+            let c: [f64; 3] = std::array::from_fn(|k| (lo[k] + hi[k]) / 2.0);
+            let s: [f64; 3] = std::array::from_fn(|k| (hi[k] - lo[k]).max(0.3));
+            let [r, g, b] = crate::viz::track_color(t.id);
+            let color = Color {
+                r: r as f64 / 255.0,
+                g: g as f64 / 255.0,
+                b: b as f64 / 255.0,
+                a: 0.6,
+            };
+            let pose = |p: [f64; 3]| FgPose {
+                position: Some(FgVector3 {
+                    x: p[0],
+                    y: p[1],
+                    z: p[2],
+                }),
+                orientation: Some(Quaternion {
+                    x: 0.0,
+                    y: 0.0,
+                    z: 0.0,
+                    w: 1.0,
+                }),
+            };
+            let kv = |k: &str, v: String| KeyValuePair {
+                key: k.to_string(),
+                value: v,
+            };
+            SceneEntity {
+                timestamp: Some(ts),
+                frame_id: crate::log::FRAME_RADAR.to_string(),
+                id: format!("track/{}", t.id),
+                lifetime: None,
+                frame_locked: true,
+                metadata: vec![
+                    kv("track_id", t.id.to_string()),
+                    kv("confidence", format!("{:.4}", t.confidence)),
+                    kv("points", t.points.len().to_string()),
+                ],
+                cubes: vec![CubePrimitive {
+                    pose: Some(pose(c)),
+                    size: Some(FgVector3 {
+                        x: s[0],
+                        y: s[1],
+                        z: s[2],
+                    }),
+                    color: Some(color),
+                }],
+                texts: vec![TextPrimitive {
+                    pose: Some(pose([c[0], c[1], hi[2] + 0.5])),
+                    billboard: true,
+                    font_size: 14.0,
+                    scale_invariant: true,
+                    color: Some(Color {
+                        r: 1.0,
+                        g: 1.0,
+                        b: 1.0,
+                        a: 1.0,
+                    }),
+                    text: format!("{} ({:.2})", t.id, t.confidence),
+                }],
+                ..Default::default()
+            }
+        })
+        .collect();
+    SceneUpdate {
+        deletions: vec![SceneEntityDeletion {
+            timestamp: Some(ts),
+            r#type: foxglove::messages::scene_entity_deletion::Type::All as i32,
+            id: String::new(),
+        }],
+        entities,
+    }
+}
+
+fn tracks_record(clip: &str, frame: u32, kind: TrackerKind, res: &FrameResult) -> TracksRecord {
+    TracksRecord {
+        clip: clip.to_string(),
+        frame,
+        tracker: match kind {
+            TrackerKind::Classical => lt::TrackerKind::Classical,
+            TrackerKind::Ratrack => lt::TrackerKind::Ratrack,
+        },
+        objects: res
+            .tracks
+            .iter()
+            .map(|t| TrackedObject {
+                track_id: t.id as i64,
+                confidence: t.confidence as f32,
+                points: t.points.iter().map(|&i| i as u32).collect(),
+                centroid: [
+                    t.centroid[0] as f32,
+                    t.centroid[1] as f32,
+                    t.centroid[2] as f32,
+                ],
+            })
+            .collect(),
+    }
+}
+
+/// `T_prev←curr` from two odom ← radar poses, or `None` when either is missing or the step
+/// fails the gate.
+pub fn ego_motion_between(
+    prev: Option<&Matrix4<f64>>,
+    curr: Option<&Matrix4<f64>>,
+    frames_apart: u32,
+) -> Option<Matrix4<f64>> {
+    let (p, c) = (prev?, curr?);
+    let t_prev_curr = p.try_inverse()? * c;
+    let t_curr_prev = t_prev_curr.try_inverse()?;
+    let step = ego_step(t_curr_prev, frames_apart);
+    let g = EgoGate::default();
+    let k = f64::from(frames_apart.max(1));
+    let ok =
+        step.translation_m <= g.max_translation_m * k && step.yaw_rad.abs() <= g.max_yaw_rad * k;
+    ok.then_some(t_prev_curr)
+}
+
+/// Ground-truth objects of a log frame.
+pub fn gt_objects(f: &LogFrame) -> Vec<GtObject> {
+    f.labelled_boxes()
+        .map(|(l, b)| GtObject {
+            class: l.class.clone(),
+            track_id: l.track_id,
+            moving: l.moving,
+            radar_box: *b,
+        })
+        .collect()
+}
+
+/// Run a replay (see the module docs).
+pub fn replay(opts: &ReplayOptions) -> Result<ReplaySummary, ReplayError> {
+    let reader = LogReader::open(&opts.input)?;
+    let meta = reader.metadata().clone();
+    let mut tracker = build_tracker(
+        opts.tracker,
+        opts.config.clone(),
+        &TrackerOptions {
+            weights: opts.weights.as_deref(),
+        },
+    )?;
+    let echo = config_echo(opts.tracker, tracker.config(), &opts.input);
+
+    let mut out = match &opts.out {
+        Some(path) => {
+            let wopts = LogWriterOptions {
+                library: format!("ratrack-replay {}", env!("CARGO_PKG_VERSION")),
+                ..LogWriterOptions::default()
+            };
+            let mut w = LogWriter::create(path, &wopts)?;
+            w.copy_metadata(&reader)?;
+            w.copy_channels(&reader)?;
+            let tc = TrackChannels::register(&mut w)?;
+            let scene = w.add_protobuf_channel::<SceneUpdate>(TOPIC_SCENE)?;
+            tc.write_config(&mut w, meta.first_frame, &echo)?;
+            Some((w, tc, scene))
+        }
+        None => None,
+    };
+    if let Some(dir) = &opts.results {
+        let text = serde_json::to_string_pretty(&echo).unwrap_or_default() + "\n";
+        let path = dir.join(RESULTS_CONFIG_FILE);
+        crate::util::write_atomic(&path, text.as_bytes()).map_err(|e| ReplayError::Io {
+            path: path.clone(),
+            message: e.to_string(),
+        })?;
+    }
+    let mut rrd = match &opts.rerun {
+        Some(path) => Some(RerunRecorder::create(path, &meta.clip)?),
+        None => None,
+    };
+
+    let pb = crate::util::progress_bar(meta.frame_count as u64, "replay");
+    if !opts.progress {
+        pb.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    let mut summary = ReplaySummary {
+        clip: meta.clip.clone(),
+        ..Default::default()
+    };
+    let mut ids = std::collections::BTreeSet::new();
+    let mut prev: Option<(String, u32, u64, Option<Matrix4<f64>>)> = None;
+    let mut frames = reader.frames();
+    for f in frames.by_ref() {
+        let f = f?;
+        let (new_sequence, ego, dt) = match &prev {
+            Some((clip, id, ts, pose)) if *clip == f.clip && f.frame_id > *id => {
+                let apart = f.frame_id - id;
+                let dt = (f.timestamp_ns.saturating_sub(*ts)) as f64 * 1e-9;
+                (
+                    false,
+                    ego_motion_between(pose.as_ref(), f.pose.as_ref(), apart),
+                    (dt > 0.0).then_some(dt),
+                )
+            }
+            _ => (true, None, None),
+        };
+        if !new_sequence && ego.is_none() {
+            summary.frames_without_ego_motion += 1;
+        }
+        let input = FrameInput {
+            points: &f.points,
+            ego_motion: ego,
+            new_sequence,
+            dt_s: dt,
+        };
+        let res = tracker
+            .process(&input)
+            .map_err(|source| ReplayError::Frame {
+                path: opts.input.clone(),
+                frame: f.frame_id,
+                source,
+            })?;
+        for t in &res.tracks {
+            ids.insert(t.id);
+        }
+        summary.objects += res.tracks.len();
+        if let Some((w, tc, scene)) = out.as_mut() {
+            w.copy_frame(&f)?;
+            tc.write_segmentation(
+                w,
+                &SegmentationRecord {
+                    clip: f.clip.clone(),
+                    frame: f.frame_id,
+                    scores: res.moving_score.clone(),
+                    moving: res.moving.clone(),
+                },
+            )?;
+            tc.write_tracks(w, &tracks_record(&f.clip, f.frame_id, opts.tracker, &res))?;
+            w.write_protobuf(
+                *scene,
+                f.frame_id,
+                &tracks_scene(&f.points, &res, f.timestamp_ns),
+            )?;
+        }
+        if let Some(dir) = &opts.results {
+            write_frame_results(dir, &f.clip, f.frame_id, &f.points, &res.tracks).map_err(|e| {
+                ReplayError::Io {
+                    path: super::results::result_path(dir, &f.clip, f.frame_id),
+                    message: e.to_string(),
+                }
+            })?;
+        }
+        if let Some(r) = rrd.as_mut() {
+            let gt = gt_objects(&f);
+            r.log_frame(&VizFrame {
+                frame: f.frame_id,
+                timestamp_ns: f.timestamp_ns,
+                points: &f.points,
+                pose: f.pose.as_ref(),
+                result: &res,
+                gt: &gt,
+            })?;
+        }
+        summary.frames += 1;
+        pb.inc(1);
+        prev = Some((f.clip.clone(), f.frame_id, f.timestamp_ns, f.pose));
+    }
+    pb.finish_and_clear();
+    summary.truncation = frames.truncation().map(|t| t.to_string());
+    summary.track_ids = ids.len();
+    if let Some((w, _, _)) = out {
+        w.finish()?;
+    }
+    if let Some(r) = rrd {
+        r.finish()?;
+    }
+    Ok(summary)
+}
