@@ -244,15 +244,12 @@ fn replay_tracks_moving_objects_and_outputs_agree() {
 }
 
 #[test]
-fn ratrack_tracker_is_a_clear_error_until_wired_in() {
+fn ratrack_tracker_without_weights_is_a_clear_error() {
     let (_dir, log) = synthetic_log(5, 1);
     let o = run(REPLAY, &[log.to_str().unwrap(), "--tracker", "ratrack"]);
     assert_eq!(o.status.code(), Some(1));
     let e = String::from_utf8_lossy(&o.stderr);
-    assert!(
-        e.contains("not available yet") && e.contains("--tracker classical"),
-        "{e}"
-    );
+    assert!(e.contains("ratrack") && e.contains("--weights"), "{e}");
 }
 
 #[test]

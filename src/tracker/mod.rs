@@ -340,9 +340,9 @@ pub struct TrackerOptions<'a> {
 
 /// The constructor hook per tracker kind, used by `ratrack-replay --tracker`.
 ///
-/// `classical` needs no weights. `ratrack` is the RaTrack network: its constructor lives in
-/// `crate::model` and is wired in here by the model engineer (replace the `Unavailable`
-/// error with e.g. `crate::model::RatrackTracker::new(cfg, weights)`).
+/// `classical` needs no weights ([`classical::classical_tracker`]). `ratrack` is the RaTrack
+/// network, `crate::model::RatrackNetTracker::from_config(weights, cfg)`; it needs
+/// `opts.weights` and reuses this module's DBSCAN, Sinkhorn matcher and track managers.
 pub fn build_tracker(
     kind: TrackerKind,
     cfg: TrackerConfig,
@@ -351,12 +351,11 @@ pub fn build_tracker(
     match kind {
         TrackerKind::Classical => Ok(Box::new(classical::classical_tracker(cfg))),
         TrackerKind::Ratrack => {
-            let _ = opts.weights;
-            Err(TrackerError::Unavailable(
-                "ratrack".into(),
-                "the RaTrack network is not wired into ratrack-replay yet; use --tracker classical"
-                    .into(),
-            ))
+            let weights = opts.weights.ok_or_else(|| {
+                TrackerError::Unavailable("ratrack".into(), "the RaTrack network needs a weights file (--weights FILE)".into())
+            })?;
+            let t = crate::model::RatrackNetTracker::from_config(weights, cfg).map_err(|e| TrackerError::Other(e.to_string()))?;
+            Ok(Box::new(t))
         }
     }
 }
