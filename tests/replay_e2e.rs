@@ -252,6 +252,34 @@ fn ratrack_tracker_without_weights_is_a_clear_error() {
     assert!(e.contains("ratrack") && e.contains("--weights"), "{e}");
 }
 
+/// `--tracker ratrack` runs the RaTrack network (model module) through the same replay path,
+/// here with the shared golden (random, untrained) weights: outputs are written and tagged.
+#[test]
+fn ratrack_network_replays_through_the_same_outputs() {
+    let shared = std::env::var_os("RATRACK_SHARED")
+        .map(std::path::PathBuf::from)
+        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared"));
+    let weights = shared.join("golden/ratrack-forward/weights.safetensors");
+    if !weights.exists() {
+        println!("skipped: {} not found", weights.display());
+        return;
+    }
+    let (dir, log) = synthetic_log(4, 3);
+    let out = dir.path().join("net.mcap");
+    let res = dir.path().join("res");
+    ok(REPLAY, &[log.to_str().unwrap(), "--tracker", "ratrack", "--weights", weights.to_str().unwrap(), "--out", out.to_str().unwrap(), "--results", res.to_str().unwrap()]);
+    let r = LogReader::open(&out).unwrap();
+    assert_eq!(r.tracker_config().unwrap()["tracker"], "ratrack");
+    let (frames, _) = r.read_all().unwrap();
+    assert_eq!(frames.len(), 4);
+    for f in &frames {
+        let tr = f.tracks.as_ref().unwrap();
+        assert_eq!(tr.tracker, ratrack::log::tracks::TrackerKind::Ratrack);
+        let text = std::fs::read_to_string(result_path(&res, &f.clip, f.frame_id)).unwrap();
+        assert_eq!(parse_results(&text).unwrap().len(), tr.objects.len());
+    }
+}
+
 #[test]
 fn bad_config_and_bad_input_are_clear_errors_and_leave_no_output() {
     let (dir, log) = synthetic_log(5, 2);
