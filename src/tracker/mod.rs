@@ -60,7 +60,7 @@ pub enum TrackerError {
     Config { origin: String, message: String },
     #[error(transparent)]
     Dbscan(#[from] dbscan::DbscanError),
-    #[error("tracker '{0}' is not available yet: {1}")]
+    #[error("tracker '{0}' is not available: {1}")]
     Unavailable(String, String),
     #[error("tracker: {0}")]
     Other(String),
