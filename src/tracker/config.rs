@@ -224,6 +224,9 @@ pub struct ManagementConfig {
     pub velocity_smoothing: f64,
     /// Largest change of a track's velocity estimate per matched frame (m/s; 0 = unbounded).
     pub max_velocity_change_mps: f64,
+    /// Replace the radial component of a track's velocity by the cluster's mean compensated
+    /// Doppler velocity at every match (coasting).
+    pub doppler_velocity: bool,
     /// Frame period used when the input gives none (s; VoD is ~10 Hz).
     pub default_dt_s: f64,
     /// Reset track state (not the id counter) at a new sequence.
@@ -242,6 +245,7 @@ impl Default for ManagementConfig {
             affinity_smoothing: 0.5,
             velocity_smoothing: 0.5,
             max_velocity_change_mps: 2.0,
+            doppler_velocity: true,
             default_dt_s: 0.1,
             reset_on_new_sequence: true,
         }

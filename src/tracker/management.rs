@@ -354,6 +354,16 @@ impl TrackManager for CoastingManager {
                             *v += d * scale;
                         }
                     }
+                    if self.cfg.doppler_velocity {
+                        // The Doppler measures the radial part of the ground velocity directly
+                        // and with little noise: take it, keep the tangential estimate.
+                        let u = d.features.direction();
+                        let along: f64 = (0..3).map(|k| u[k] * t.velocity[k]).sum();
+                        let vr = d.features.mean_v_comp;
+                        for k in 0..3 {
+                            t.velocity[k] += (vr - along) * u[k];
+                        }
+                    }
                     t.affinity = if t.hits <= 1 {
                         a
                     } else {
