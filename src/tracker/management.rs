@@ -360,8 +360,8 @@ impl TrackManager for CoastingManager {
                         let u = d.features.direction();
                         let along: f64 = (0..3).map(|k| u[k] * t.velocity[k]).sum();
                         let vr = d.features.mean_v_comp;
-                        for k in 0..3 {
-                            t.velocity[k] += (vr - along) * u[k];
+                        for (v, uk) in t.velocity.iter_mut().zip(u) {
+                            *v += (vr - along) * uk;
                         }
                     }
                     t.affinity = if t.hits <= 1 {
