@@ -17,7 +17,6 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use crate::dataset::RadarPoint;
-use crate::util::write_atomic;
 
 use super::management::TrackReport;
 
@@ -131,7 +130,13 @@ pub fn result_path(dir: &Path, clip: &str, frame: u32) -> PathBuf {
     dir.join(clip).join(format!("{frame:05}.txt"))
 }
 
-/// Write one frame's result file atomically.
+/// Write one frame's result file atomically (temporary file in the same directory, then
+/// rename: a reader never sees a partial file).
+///
+/// Unlike [`crate::util::write_atomic`] this does not fsync each file: a replay writes one
+/// small file per frame (8,682 for VoD) and a per-file fsync made `--results` the slowest
+/// output by far. The rename keeps every file whole; durability against a power cut is left to
+/// the OS, as for any batch of small outputs.
 pub fn write_frame_results(
     dir: &Path,
     clip: &str,
@@ -140,7 +145,11 @@ pub fn write_frame_results(
     tracks: &[TrackReport],
 ) -> std::io::Result<PathBuf> {
     let path = result_path(dir, clip, frame);
-    write_atomic(&path, frame_results(points, tracks).as_bytes())?;
+    let parent = dir.join(clip);
+    std::fs::create_dir_all(&parent)?;
+    let mut tmp = tempfile::Builder::new().prefix(".result.").suffix(".tmp").tempfile_in(&parent)?;
+    std::io::Write::write_all(&mut tmp, frame_results(points, tracks).as_bytes())?;
+    tmp.persist(&path).map_err(|e| e.error)?;
     Ok(path)
 }
 
