@@ -91,5 +91,9 @@ fn main() {
     for (name, t) in rows {
         println!("  {name:<46} {:>8.1} frames/s  {:>7.3} s  {:>5.2}x baseline time", fps(t), t, t / copy);
     }
-    println!("target: replay --out --rerun >= 500 frames/s: {}", if fps(t_out_rrd) >= 500.0 { "met" } else { "NOT met" });
+    if smoke {
+        println!("(smoke run under `cargo test`: unoptimised, 60 frames; run `cargo bench --bench replay` for figures)");
+    } else {
+        println!("target: replay --out --rerun >= 500 frames/s: {}", if fps(t_out_rrd) >= 500.0 { "met" } else { "NOT met" });
+    }
 }
