@@ -16,7 +16,7 @@ use serde::Serialize;
 use super::assign::match_most_then_iou;
 use super::hota::{hota_for, HotaResult};
 use super::{
-    intersection_len, point_set, EvalConfig, EvalError, FpRule, GroundTruth, Predictions,
+    intersection_len, point_set, EvalConfig, EvalError, FpRule, GroundTruth, IdRules, Predictions,
     ML_RATIO, MT_RATIO, RECALL_STEPS,
 };
 
@@ -57,7 +57,9 @@ fn build_raw(gt: &GroundTruth, pred: &Predictions, cfg: &EvalConfig) -> Vec<RawS
             let d: Vec<(i64, f64, Vec<u32>)> = pframes
                 .get(&f)
                 .map(|v| {
-                    v.iter().map(|o| (o.track_id, o.confidence, point_set(&o.points))).collect()
+                    v.iter()
+                        .map(|o| (o.track_id, o.confidence, point_set(&o.points)))
+                        .collect()
                 })
                 .unwrap_or_default();
             let mut pairs = Vec::new();
@@ -76,7 +78,10 @@ fn build_raw(gt: &GroundTruth, pred: &Predictions, cfg: &EvalConfig) -> Vec<RawS
                 pairs,
             });
         }
-        out.push(RawSeq { name: name.clone(), frames });
+        out.push(RawSeq {
+            name: name.clone(),
+            frames,
+        });
     }
     out
 }
@@ -89,6 +94,8 @@ pub(crate) struct PFrame {
     pub ndet: u32,
     /// (gt, det, IoU > 0) with sequence-global indices.
     pub pairs: Vec<(u32, u32, f64)>,
+    /// For each pair, the dense index of its (trajectory, track) combination.
+    pub pair_keys: Vec<u32>,
 }
 
 /// A sequence ready for evaluation at one validity threshold.
@@ -105,6 +112,10 @@ pub(crate) struct PSeq {
     /// Track → mean confidence of its valid detections, summed in frame order (§13).
     pub track_mean: Vec<f64>,
     pub frames: Vec<PFrame>,
+    /// Dense (trajectory, track) combinations that share a point somewhere: key → trajectory.
+    pub key_traj: Vec<u32>,
+    /// key → track.
+    pub key_track: Vec<u32>,
 }
 
 impl PSeq {
@@ -118,6 +129,8 @@ impl PSeq {
         let mut track_sum: Vec<f64> = Vec::new();
         let mut frames = Vec::with_capacity(raw.frames.len());
         let mut gmap: Vec<u32> = Vec::new();
+        let mut key_of: HashMap<(u32, u32), u32> = HashMap::new();
+        let (mut key_traj, mut key_track) = (Vec::new(), Vec::new());
         let mut dmap: Vec<u32> = Vec::new();
         for f in &raw.frames {
             let gt0 = gt_traj.len() as u32;
@@ -154,12 +167,25 @@ impl PSeq {
                     dmap.push(NONE);
                 }
             }
-            let pairs = f
+            let pairs: Vec<(u32, u32, f64)> = f
                 .pairs
                 .iter()
                 .filter_map(|&(g, d, iou)| {
                     let (g, d) = (gmap[g as usize], dmap[d as usize]);
                     (g != NONE && d != NONE).then_some((g, d, iou))
+                })
+                .collect();
+            let pair_keys = pairs
+                .iter()
+                .map(|&(g, d, _)| {
+                    let k = (gt_traj[g as usize], det_track[d as usize]);
+                    let next = key_traj.len() as u32;
+                    let id = *key_of.entry(k).or_insert(next);
+                    if id == next {
+                        key_traj.push(k.0);
+                        key_track.push(k.1);
+                    }
+                    id
                 })
                 .collect();
             frames.push(PFrame {
@@ -168,11 +194,25 @@ impl PSeq {
                 det0,
                 ndet: det_track.len() as u32 - det0,
                 pairs,
+                pair_keys,
             });
         }
-        let track_mean =
-            track_sum.iter().zip(&track_count).map(|(s, &c)| s / c as f64).collect();
-        PSeq { name: raw.name.clone(), gt_traj, traj_objs, det_track, track_count, track_mean, frames }
+        let track_mean = track_sum
+            .iter()
+            .zip(&track_count)
+            .map(|(s, &c)| s / c as f64)
+            .collect();
+        PSeq {
+            name: raw.name.clone(),
+            gt_traj,
+            traj_objs,
+            det_track,
+            track_count,
+            track_mean,
+            frames,
+            key_traj,
+            key_track,
+        }
     }
 
     pub fn n_gt(&self) -> usize {
@@ -185,6 +225,8 @@ impl PSeq {
 
 /// A connected component (more than one GT or prediction) of a frame's gated match graph.
 struct Comp {
+    /// Index of the frame in its sequence.
+    frame: u32,
     gts: Vec<u32>,
     dets: Vec<u32>,
     /// `gts × dets` row-major, 0 where the pair shares no point.
@@ -207,9 +249,13 @@ impl<'a> GSeq<'a> {
         let mut gdeg: Vec<u32> = Vec::new();
         let mut ddeg: Vec<u32> = Vec::new();
         let mut parent: Vec<usize> = Vec::new();
-        for f in &p.frames {
-            let edges: Vec<(u32, u32, f64)> =
-                f.pairs.iter().copied().filter(|&(_, _, iou)| iou >= thr).collect();
+        for (fi, f) in p.frames.iter().enumerate() {
+            let edges: Vec<(u32, u32, f64)> = f
+                .pairs
+                .iter()
+                .copied()
+                .filter(|&(_, _, iou)| iou >= thr)
+                .collect();
             if edges.is_empty() {
                 continue;
             }
@@ -240,30 +286,39 @@ impl<'a> GSeq<'a> {
             }
             // Group component nodes by root, in index order (deterministic).
             let mut groups: BTreeMap<usize, (Vec<u32>, Vec<u32>)> = BTreeMap::new();
-            for node in 0..ng + nd {
-                if in_comp[node] {
-                    let r = find(&mut parent, node);
-                    let e = groups.entry(r).or_default();
-                    if node < ng {
-                        e.0.push(f.gt0 + node as u32);
-                    } else {
-                        e.1.push(f.det0 + (node - ng) as u32);
-                    }
+            for (node, _) in in_comp.iter().enumerate().filter(|(_, &c)| c) {
+                let r = find(&mut parent, node);
+                let e = groups.entry(r).or_default();
+                if node < ng {
+                    e.0.push(f.gt0 + node as u32);
+                } else {
+                    e.1.push(f.det0 + (node - ng) as u32);
                 }
             }
             for (_, (gts, dets)) in groups {
                 let mut iou = vec![0.0; gts.len() * dets.len()];
                 for &(g, d, v) in &f.pairs {
-                    if let (Some(r), Some(c)) =
-                        (gts.iter().position(|&x| x == g), dets.iter().position(|&x| x == d))
-                    {
+                    if let (Some(r), Some(c)) = (
+                        gts.iter().position(|&x| x == g),
+                        dets.iter().position(|&x| x == d),
+                    ) {
                         iou[r * dets.len() + c] = v;
                     }
                 }
-                comps.push(Comp { gts, dets, iou });
+                comps.push(Comp {
+                    frame: fi as u32,
+                    gts,
+                    dets,
+                    iou,
+                });
             }
         }
-        GSeq { p, thr, singles, comps }
+        GSeq {
+            p,
+            thr,
+            singles,
+            comps,
+        }
     }
 }
 
@@ -315,8 +370,7 @@ impl Counts {
         self.n_pred += o.n_pred;
     }
     pub fn mota(&self) -> Option<f64> {
-        (self.n_gt > 0)
-            .then(|| 1.0 - (self.fn_ + self.fp + self.ids) as f64 / self.n_gt as f64)
+        (self.n_gt > 0).then(|| 1.0 - (self.fn_ + self.fp + self.ids) as f64 / self.n_gt as f64)
     }
     pub fn moda(&self) -> Option<f64> {
         (self.n_gt > 0).then(|| 1.0 - (self.fn_ + self.fp) as f64 / self.n_gt as f64)
@@ -371,19 +425,36 @@ struct PassState {
     det_matched: Vec<Vec<bool>>,
     /// `Some` under [`FpRule::MatchedInEarlierPass`].
     ever_matched: Option<Vec<Vec<bool>>>,
+    /// Per sequence, per component: the surviving-prediction mask of the last solve and its
+    /// matches (gt, det, IoU).
+    comp_cache: Vec<Vec<CompSolution>>,
+    id_rules: IdRules,
 }
 
+type CompSolution = (Vec<bool>, Vec<(u32, u32, f64)>);
+
 impl PassState {
-    fn new(gseqs: &[GSeq<'_>], fp_rule: FpRule) -> Self {
+    fn new(gseqs: &[GSeq<'_>], fp_rule: FpRule, id_rules: IdRules) -> Self {
         let track_dets = fp_rule == FpRule::MatchedInEarlierPass;
         PassState {
+            id_rules,
             gt_match: gseqs.iter().map(|g| vec![NONE; g.p.n_gt()]).collect(),
             det_matched: gseqs
                 .iter()
-                .map(|g| if track_dets { vec![false; g.p.n_det()] } else { Vec::new() })
+                .map(|g| {
+                    if track_dets {
+                        vec![false; g.p.n_det()]
+                    } else {
+                        Vec::new()
+                    }
+                })
                 .collect(),
             ever_matched: track_dets
                 .then(|| gseqs.iter().map(|g| vec![false; g.p.n_det()]).collect()),
+            comp_cache: gseqs
+                .iter()
+                .map(|g| vec![(Vec::new(), Vec::new()); g.comps.len()])
+                .collect(),
         }
     }
 }
@@ -398,8 +469,10 @@ fn run_pass(
     mut tp_scores: Option<&mut Vec<f64>>,
 ) -> Counts {
     let mut total = Counts::default();
+    let id_rules = st.id_rules;
     let mut sub_iou: Vec<f64> = Vec::new();
     let mut sub_dets: Vec<u32> = Vec::new();
+    let mut sub_mask: Vec<bool> = Vec::new();
     for (si, g) in gseqs.iter().enumerate() {
         let p = g.p;
         let act = &active[si];
@@ -410,7 +483,10 @@ fn run_pass(
         if track_dets {
             dm.iter_mut().for_each(|x| *x = false);
         }
-        let mut c = Counts { n_gt: p.n_gt() as u64, ..Counts::default() };
+        let mut c = Counts {
+            n_gt: p.n_gt() as u64,
+            ..Counts::default()
+        };
         for &(gi, di, iou) in &g.singles {
             let t = p.det_track[di as usize];
             if act[t as usize] {
@@ -425,30 +501,45 @@ fn run_pass(
                 }
             }
         }
-        for comp in &g.comps {
-            sub_dets.clear();
-            sub_dets.extend(
-                (0..comp.dets.len() as u32)
-                    .filter(|&c| act[p.det_track[comp.dets[c as usize] as usize] as usize]),
+        // Components: re-solved only when the set of their surviving predictions changes
+        // (the sweep removes tracks in order, so that happens rarely).
+        let cache = &mut st.comp_cache[si];
+        for (ci, comp) in g.comps.iter().enumerate() {
+            sub_mask.clear();
+            sub_mask.extend(
+                comp.dets
+                    .iter()
+                    .map(|&d| act[p.det_track[d as usize] as usize]),
             );
-            if sub_dets.is_empty() {
-                continue;
-            }
-            let (nr, nc) = (comp.gts.len(), sub_dets.len());
-            sub_iou.clear();
-            for r in 0..nr {
-                for &cc in &sub_dets {
-                    sub_iou.push(comp.iou[r * comp.dets.len() + cc as usize]);
+            let (mask, result) = &mut cache[ci];
+            if *mask != sub_mask {
+                mask.clone_from(&sub_mask);
+                result.clear();
+                sub_dets.clear();
+                sub_dets.extend((0..comp.dets.len() as u32).filter(|&c| sub_mask[c as usize]));
+                if !sub_dets.is_empty() {
+                    let (nr, nc) = (comp.gts.len(), sub_dets.len());
+                    sub_iou.clear();
+                    for r in 0..nr {
+                        for &cc in &sub_dets {
+                            sub_iou.push(comp.iou[r * comp.dets.len() + cc as usize]);
+                        }
+                    }
+                    let thr = g.thr;
+                    for (r, cc) in match_most_then_iou(&sub_iou, nr, nc, |x| x >= thr) {
+                        result.push((
+                            comp.gts[r],
+                            comp.dets[sub_dets[cc] as usize],
+                            sub_iou[r * nc + cc],
+                        ));
+                    }
                 }
             }
-            let thr = g.thr;
-            for (r, cc) in match_most_then_iou(&sub_iou, nr, nc, |x| x >= thr) {
-                let gi = comp.gts[r];
-                let di = comp.dets[sub_dets[cc] as usize];
+            for &(gi, di, iou) in result.iter() {
                 let t = p.det_track[di as usize];
                 gm[gi as usize] = t;
                 c.tp += 1;
-                c.sum_iou += sub_iou[r * nc + cc];
+                c.sum_iou += iou;
                 if track_dets {
                     dm[di as usize] = true;
                 }
@@ -479,7 +570,7 @@ fn run_pass(
                 fp
             }
         };
-        trajectory_counts(&p.traj_objs, gm, &mut c);
+        trajectory_counts(&p.traj_objs, gm, id_rules, &mut c);
         total.add(&c);
     }
     total
@@ -489,13 +580,33 @@ fn run_pass(
 /// quirks included: an id switch needs two consecutive matched entries (`[1, –, 2]` is no
 /// IDS), and the last entry is a fragmentation whenever it is matched and differs from the one
 /// before (`[–, 5]` is one FRAG).
-fn trajectory_counts(traj_objs: &[Vec<u32>], gm: &[u32], c: &mut Counts) {
+fn trajectory_counts(traj_objs: &[Vec<u32>], gm: &[u32], rules: IdRules, c: &mut Counts) {
     for objs in traj_objs {
         c.n_traj += 1;
         let n = objs.len();
         let g = |i: usize| gm[objs[i] as usize];
         if (0..n).all(|i| g(i) == NONE) {
             c.ml += 1;
+            continue;
+        }
+        if rules == IdRules::Clear {
+            let (mut partner, mut runs, mut tracked, mut prev) = (NONE, 0u64, 0usize, NONE);
+            for i in 0..n {
+                let cur = g(i);
+                if cur != NONE {
+                    if partner != NONE && partner != cur {
+                        c.ids += 1;
+                    }
+                    if prev == NONE {
+                        runs += 1;
+                    }
+                    partner = cur;
+                    tracked += 1;
+                }
+                prev = cur;
+            }
+            c.frag += runs.saturating_sub(1);
+            classify(tracked, n, c);
             continue;
         }
         let mut last = g(0);
@@ -516,14 +627,19 @@ fn trajectory_counts(traj_objs: &[Vec<u32>], gm: &[u32], c: &mut Counts) {
         if n > 1 && g(n - 2) != g(n - 1) && last != NONE && g(n - 1) != NONE {
             c.frag += 1;
         }
-        let ratio = tracked as f64 / n as f64;
-        if ratio > MT_RATIO {
-            c.mt += 1;
-        } else if ratio < ML_RATIO {
-            c.ml += 1;
-        } else {
-            c.pt += 1;
-        }
+        classify(tracked, n, c);
+    }
+}
+
+/// MT if tracked in more than 80 % of its frames, ML if less than 20 %, PT otherwise (§6).
+fn classify(tracked: usize, n: usize, c: &mut Counts) {
+    let ratio = tracked as f64 / n as f64;
+    if ratio > MT_RATIO {
+        c.mt += 1;
+    } else if ratio < ML_RATIO {
+        c.ml += 1;
+    } else {
+        c.pt += 1;
     }
 }
 
@@ -710,7 +826,7 @@ struct Procedure {
 }
 
 fn run_procedure(gseqs: &[GSeq<'_>], cfg: &EvalConfig) -> Procedure {
-    let mut st = PassState::new(gseqs, cfg.fp_rule);
+    let mut st = PassState::new(gseqs, cfg.fp_rule, cfg.id_rules);
     let mut scores: Vec<Vec<f64>> = gseqs.iter().map(|g| g.p.track_mean.clone()).collect();
     // Pass 0: every track.
     let all_active = active_at(&scores, None);
@@ -782,6 +898,86 @@ fn run_procedure(gseqs: &[GSeq<'_>], cfg: &EvalConfig) -> Procedure {
     }
 }
 
+/// (frames with a tied optimum, frames with a component too large to check), all tracks kept.
+fn count_ties(gseqs: &[GSeq<'_>]) -> (usize, usize) {
+    let (mut tied, mut unchecked) = (0, 0);
+    for g in gseqs {
+        let mut last_tied = None;
+        let mut last_unchecked = None;
+        for c in &g.comps {
+            match optimum_is_unique(c, g.thr) {
+                Some(true) => {}
+                Some(false) => {
+                    if last_tied != Some(c.frame) {
+                        tied += 1;
+                        last_tied = Some(c.frame);
+                    }
+                }
+                None => {
+                    if last_unchecked != Some(c.frame) {
+                        unchecked += 1;
+                        last_unchecked = Some(c.frame);
+                    }
+                }
+            }
+        }
+    }
+    (tied, unchecked)
+}
+
+/// Whether exactly one matching reaches the optimum (most pairs, then largest IoU sum) by
+/// enumeration; `None` for components too large to enumerate.
+fn optimum_is_unique(c: &Comp, thr: f64) -> Option<bool> {
+    let (r, n) = (c.gts.len(), c.dets.len());
+    if r > 6 || n > 6 {
+        return None;
+    }
+    struct Best {
+        count: usize,
+        sum: f64,
+        ways: usize,
+    }
+    fn rec(
+        c: &Comp,
+        thr: f64,
+        row: usize,
+        used: &mut [bool],
+        count: usize,
+        sum: f64,
+        b: &mut Best,
+    ) {
+        let (r, n) = (c.gts.len(), c.dets.len());
+        if row == r {
+            if count > b.count || (count == b.count && sum > b.sum + 1e-12) {
+                *b = Best {
+                    count,
+                    sum,
+                    ways: 1,
+                };
+            } else if count == b.count && (sum - b.sum).abs() <= 1e-12 {
+                b.ways += 1;
+            }
+            return;
+        }
+        rec(c, thr, row + 1, used, count, sum, b);
+        for j in 0..n {
+            let v = c.iou[row * n + j];
+            if !used[j] && v >= thr {
+                used[j] = true;
+                rec(c, thr, row + 1, used, count + 1, sum + v, b);
+                used[j] = false;
+            }
+        }
+    }
+    let mut b = Best {
+        count: 0,
+        sum: f64::NEG_INFINITY,
+        ways: 0,
+    };
+    rec(c, thr, 0, &mut vec![false; n], 0, 0.0, &mut b);
+    Some(b.ways == 1)
+}
+
 // ---------------------------------------------------------------------------------------------
 // Public API
 
@@ -806,11 +1002,22 @@ pub struct RunResult {
     /// Frames evaluated (after any protocol skip).
     #[serde(skip)]
     pub num_frames: usize,
+    /// Frames whose optimal assignment (all tracks kept) is not unique, so that the result
+    /// depends on the solver's tie-breaking (metrics.md §3.1, §13); `tie_unchecked` counts
+    /// frames with a component too large to check by enumeration.
+    #[serde(skip)]
+    pub tied_frames: usize,
+    #[serde(skip)]
+    pub tie_unchecked_frames: usize,
 }
 
 fn evaluate_prepared(pseqs: &[PSeq], cfg: &EvalConfig, per_clip: bool) -> RunResult {
-    let gseqs: Vec<GSeq<'_>> = pseqs.iter().map(|p| GSeq::build(p, cfg.iou_threshold)).collect();
+    let gseqs: Vec<GSeq<'_>> = pseqs
+        .iter()
+        .map(|p| GSeq::build(p, cfg.iou_threshold))
+        .collect();
     let pr = run_procedure(&gseqs, cfg);
+    let ties = if per_clip { count_ties(&gseqs) } else { (0, 0) };
     let prefs: Vec<&PSeq> = pseqs.iter().collect();
     let h_best = hota_for(&prefs, &pr.best_active);
     let h_all = hota_for(&prefs, &pr.all_active);
@@ -839,6 +1046,8 @@ fn evaluate_prepared(pseqs: &[PSeq], cfg: &EvalConfig, per_clip: bool) -> RunRes
         all_counts: pr.all_counts,
         per_clip_counts: clip_counts,
         num_frames: pseqs.iter().map(|p| p.frames.len()).sum(),
+        tied_frames: ties.0,
+        tie_unchecked_frames: ties.1,
     }
 }
 
@@ -851,8 +1060,10 @@ pub fn evaluate(
 ) -> Result<RunResult, EvalError> {
     cfg.validate()?;
     let raw = build_raw(gt, pred, cfg);
-    let pseqs: Vec<PSeq> =
-        raw.iter().map(|r| PSeq::build(r, cfg.min_points, cfg.filter_predictions)).collect();
+    let pseqs: Vec<PSeq> = raw
+        .iter()
+        .map(|r| PSeq::build(r, cfg.min_points, cfg.filter_predictions))
+        .collect();
     Ok(evaluate_prepared(&pseqs, cfg, true))
 }
 
@@ -875,15 +1086,25 @@ pub fn sweep_grid(
     ious: &[f64],
 ) -> Result<Vec<GridPoint>, EvalError> {
     for &t in ious {
-        EvalConfig { iou_threshold: t, ..cfg.clone() }.validate()?;
+        EvalConfig {
+            iou_threshold: t,
+            ..cfg.clone()
+        }
+        .validate()?;
     }
     let raw = build_raw(gt, pred, cfg);
     let mut out = Vec::with_capacity(min_points.len() * ious.len());
     for &m in min_points {
-        let pseqs: Vec<PSeq> =
-            raw.iter().map(|r| PSeq::build(r, m, cfg.filter_predictions)).collect();
+        let pseqs: Vec<PSeq> = raw
+            .iter()
+            .map(|r| PSeq::build(r, m, cfg.filter_predictions))
+            .collect();
         for &t in ious {
-            let c = EvalConfig { min_points: m, iou_threshold: t, ..cfg.clone() };
+            let c = EvalConfig {
+                min_points: m,
+                iou_threshold: t,
+                ..cfg.clone()
+            };
             let r = evaluate_prepared(&pseqs, &c, false);
             out.push(GridPoint {
                 min_points: m,
@@ -901,21 +1122,31 @@ pub fn sweep_grid(
 pub fn parse_range(spec: &str) -> Result<Vec<f64>, String> {
     let parts: Vec<&str> = spec.split(':').collect();
     let num = |s: &str| -> Result<f64, String> {
-        s.trim().parse::<f64>().map_err(|_| format!("'{s}' is not a number in range '{spec}'"))
+        s.trim()
+            .parse::<f64>()
+            .map_err(|_| format!("'{s}' is not a number in range '{spec}'"))
     };
     let (a, b, step) = match parts.as_slice() {
         [a, b] => (num(a)?, num(b)?, 1.0),
         [a, b, s] => (num(a)?, num(b)?, num(s)?),
-        _ => return Err(format!("range '{spec}' must be start:end or start:end:step")),
+        _ => {
+            return Err(format!(
+                "range '{spec}' must be start:end or start:end:step"
+            ))
+        }
     };
     if !(a.is_finite() && b.is_finite() && step.is_finite() && step > 0.0 && b >= a) {
-        return Err(format!("range '{spec}' needs start <= end and a positive step"));
+        return Err(format!(
+            "range '{spec}' needs start <= end and a positive step"
+        ));
     }
     let n = ((b - a) / step + 1e-9).floor() as usize + 1;
     if n > 10_000 {
         return Err(format!("range '{spec}' has more than 10000 values"));
     }
-    Ok((0..n).map(|i| ((a + i as f64 * step) * 1e12).round() / 1e12).collect())
+    Ok((0..n)
+        .map(|i| ((a + i as f64 * step) * 1e12).round() / 1e12)
+        .collect())
 }
 
 #[cfg(test)]
@@ -967,8 +1198,24 @@ mod tests {
         for &(g, ids, frag) in cases {
             let objs: Vec<Vec<u32>> = vec![(0..g.len() as u32).collect()];
             let mut c = Counts::default();
-            trajectory_counts(&objs, g, &mut c);
+            trajectory_counts(&objs, g, IdRules::Kitti, &mut c);
             assert_eq!((c.ids, c.frag), (ids, frag), "trajectory {g:?}");
+        }
+        // The py-motmetrics column of the same table.
+        let clear: &[(&[u32], u64, u64)] = &[
+            (&[1, 1, 2], 1, 0),
+            (&[1, NONE, 2], 1, 1),
+            (&[1, NONE, 2, 2], 1, 1),
+            (&[NONE, 5], 0, 0),
+            (&[5, 7, NONE], 1, 0),
+            (&[5, NONE, 5], 0, 1),
+            (&[1, 2, 1], 2, 0),
+        ];
+        for &(g, ids, frag) in clear {
+            let objs: Vec<Vec<u32>> = vec![(0..g.len() as u32).collect()];
+            let mut c = Counts::default();
+            trajectory_counts(&objs, g, IdRules::Clear, &mut c);
+            assert_eq!((c.ids, c.frag), (ids, frag), "CLEAR trajectory {g:?}");
         }
     }
 }

@@ -13,7 +13,10 @@
 //!   disappears and its points join the partner object (under the partner's id);
 //! * objects with no point are not emitted (the validity threshold is the evaluator's job).
 
+use nalgebra::Vector3;
+
 use super::GtObject;
+use crate::dataset::RadarBox;
 
 /// A labelled box in the radar frame.
 #[derive(Debug, Clone, PartialEq)]
@@ -39,14 +42,26 @@ pub enum RiderRule {
     /// object of its own.
     NearestRideable,
     /// The deleted RaTrack evaluator's bug (ratrack-model.md §5.2): `best_dist` is never
-    /// updated, so the partner is the last other moving object in the file.
+    /// updated, so the partner is the last other line of the label file, moving or not. A
+    /// moving partner gets the rider's points; a non-moving partner is skipped by the
+    /// moving-only filter, so the rider's points are lost with it. (One deviation: when the
+    /// rider is itself the last line, the partner precedes it; the original then seems to emit
+    /// the partner twice under one id, which this evaluator rejects as a duplicate, so the
+    /// partner is emitted once, with the rider's points.)
     LastOtherLine,
 }
 
 /// Largest BEV centre distance between a rider and the vehicle it rides (m).
 pub const RIDER_MAX_DIST: f64 = 2.0;
 
-const RIDEABLE: [&str; 6] = ["Cyclist", "bicycle", "motor", "moped_scooter", "ride_other", "ride_uncertain"];
+const RIDEABLE: [&str; 6] = [
+    "Cyclist",
+    "bicycle",
+    "motor",
+    "moped_scooter",
+    "ride_other",
+    "ride_uncertain",
+];
 
 /// Options of the GT builder.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -57,10 +72,16 @@ pub struct GtBuildOptions {
 
 impl GtBuildOptions {
     pub fn standard() -> Self {
-        Self { lift_boxes: true, rider_rule: RiderRule::NearestRideable }
+        Self {
+            lift_boxes: true,
+            rider_rule: RiderRule::NearestRideable,
+        }
     }
     pub fn ratrack2024() -> Self {
-        Self { lift_boxes: false, rider_rule: RiderRule::LastOtherLine }
+        Self {
+            lift_boxes: false,
+            rider_rule: RiderRule::LastOtherLine,
+        }
     }
 }
 
@@ -74,37 +95,50 @@ impl LabeledBox {
         c
     }
 
-    /// Inclusive point-in-box test (upright box, heading about +z).
+    /// The box with its geometric centre (lifted or not), in the dataset's type.
+    pub fn radar_box(&self, lift: bool) -> RadarBox {
+        RadarBox {
+            center: self.center(lift).into(),
+            lwh: self.lwh,
+            heading: self.heading,
+        }
+    }
+
+    /// Inclusive point-in-box test (upright box, heading about +z), as
+    /// [`RadarBox::contains_xyz`] (Open3D's rule).
     pub fn contains(&self, p: [f32; 3], lift: bool) -> bool {
-        let c = self.center(lift);
-        let (dx, dy, dz) = (p[0] as f64 - c[0], p[1] as f64 - c[1], p[2] as f64 - c[2]);
-        let (s, co) = self.heading.sin_cos();
-        let along = dx * co + dy * s;
-        let across = -dx * s + dy * co;
-        along.abs() <= self.lwh[0] / 2.0
-            && across.abs() <= self.lwh[1] / 2.0
-            && dz.abs() <= self.lwh[2] / 2.0
+        self.radar_box(lift)
+            .contains_xyz(&Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64))
     }
 }
 
-/// GT objects of one frame.
-pub fn frame_gt_objects(points: &[[f32; 3]], boxes: &[LabeledBox], opts: GtBuildOptions) -> Vec<GtObject> {
-    let moving: Vec<&LabeledBox> = boxes.iter().filter(|b| b.moving).collect();
-    let mut pts: Vec<Vec<u32>> = moving
+/// GT objects of one frame, in label order.
+pub fn frame_gt_objects(
+    points: &[[f32; 3]],
+    boxes: &[LabeledBox],
+    opts: GtBuildOptions,
+) -> Vec<GtObject> {
+    // Points of every moving box (indices follow `boxes`; non-moving boxes stay empty).
+    let mut pts: Vec<Vec<u32>> = boxes
         .iter()
         .map(|b| {
-            (0..points.len() as u32).filter(|&i| b.contains(points[i as usize], opts.lift_boxes)).collect()
+            if !b.moving {
+                return Vec::new();
+            }
+            (0..points.len() as u32)
+                .filter(|&i| b.contains(points[i as usize], opts.lift_boxes))
+                .collect()
         })
         .collect();
-    let mut alive = vec![true; moving.len()];
-    for r in 0..moving.len() {
-        if moving[r].class != "rider" {
+    let mut alive: Vec<bool> = boxes.iter().map(|b| b.moving).collect();
+    for r in 0..boxes.len() {
+        if !alive[r] || boxes[r].class != "rider" {
             continue;
         }
         let partner = match opts.rider_rule {
             RiderRule::NearestRideable => {
-                let rc = moving[r].bottom_center;
-                moving
+                let rc = boxes[r].bottom_center;
+                boxes
                     .iter()
                     .enumerate()
                     .filter(|(i, b)| *i != r && alive[*i] && RIDEABLE.contains(&b.class.as_str()))
@@ -116,23 +150,27 @@ pub fn frame_gt_objects(points: &[[f32; 3]], boxes: &[LabeledBox], opts: GtBuild
                     .min_by(|a, b| a.1.total_cmp(&b.1).then(a.0.cmp(&b.0)))
                     .map(|(i, _)| i)
             }
-            RiderRule::LastOtherLine => (0..moving.len()).rev().find(|&i| i != r && alive[i]),
+            RiderRule::LastOtherLine => (0..boxes.len()).rev().find(|&i| i != r),
         };
-        if let Some(pi) = partner {
-            let mut merged = std::mem::take(&mut pts[r]);
-            merged.extend_from_slice(&pts[pi]);
+        let Some(pi) = partner else { continue };
+        let rider_pts = std::mem::take(&mut pts[r]);
+        alive[r] = false;
+        if alive[pi] {
+            let merged = &mut pts[pi];
+            merged.extend_from_slice(&rider_pts);
             merged.sort_unstable();
             merged.dedup();
-            pts[pi] = merged;
-            alive[r] = false;
         }
     }
-    moving
+    boxes
         .iter()
         .zip(pts)
         .zip(alive)
         .filter(|((_, p), a)| *a && !p.is_empty())
-        .map(|((b, p), _)| GtObject { id: b.track_id, points: p })
+        .map(|((b, p), _)| GtObject {
+            id: b.track_id,
+            points: p,
+        })
         .collect()
 }
 
@@ -141,17 +179,39 @@ mod tests {
     use super::*;
 
     fn b(class: &str, moving: bool, id: i64, c: [f64; 3], lwh: [f64; 3]) -> LabeledBox {
-        LabeledBox { class: class.into(), moving, track_id: id, bottom_center: c, lwh, heading: 0.0 }
+        LabeledBox {
+            class: class.into(),
+            moving,
+            track_id: id,
+            bottom_center: c,
+            lwh,
+            heading: 0.0,
+        }
     }
 
     #[test]
     fn lift_and_moving_flag() {
         let pts = [[0.0, 0.0, 0.5], [0.0, 0.0, -0.5], [5.0, 0.0, 0.5]];
-        let boxes = [b("Car", true, 1, [0.0, 0.0, 0.0], [2.0, 2.0, 1.2]), b("Car", false, 2, [5.0, 0.0, 0.0], [2.0, 2.0, 1.2])];
+        let boxes = [
+            b("Car", true, 1, [0.0, 0.0, 0.0], [2.0, 2.0, 1.2]),
+            b("Car", false, 2, [5.0, 0.0, 0.0], [2.0, 2.0, 1.2]),
+        ];
         let lifted = frame_gt_objects(&pts, &boxes, GtBuildOptions::standard());
-        assert_eq!(lifted, vec![GtObject { id: 1, points: vec![0] }]);
+        assert_eq!(
+            lifted,
+            vec![GtObject {
+                id: 1,
+                points: vec![0]
+            }]
+        );
         let low = frame_gt_objects(&pts, &boxes, GtBuildOptions::ratrack2024());
-        assert_eq!(low, vec![GtObject { id: 1, points: vec![0, 1] }]);
+        assert_eq!(
+            low,
+            vec![GtObject {
+                id: 1,
+                points: vec![0, 1]
+            }]
+        );
     }
 
     #[test]
@@ -177,7 +237,21 @@ mod tests {
         assert_eq!(ids, vec![4, 5]);
         assert_eq!(objs[0].points, vec![0, 1]);
         // ratrack2024: the partner is the last other line (the Pedestrian).
-        let objs = frame_gt_objects(&pts, &boxes, GtBuildOptions { lift_boxes: true, rider_rule: RiderRule::LastOtherLine });
+        let objs = frame_gt_objects(
+            &pts,
+            &boxes,
+            GtBuildOptions {
+                lift_boxes: true,
+                rider_rule: RiderRule::LastOtherLine,
+            },
+        );
         assert_eq!(objs.iter().find(|o| o.id == 5).unwrap().points, vec![0, 2]);
+        // A parked car as the last line: the rider's points go with it (lost).
+        let mut more = boxes.to_vec();
+        more.push(b("Car", false, 8, [30.0, 0.0, 0.0], [4.0, 2.0, 1.5]));
+        let objs = frame_gt_objects(&pts, &more, GtBuildOptions::ratrack2024());
+        let ids: Vec<i64> = objs.iter().map(|o| o.id).collect();
+        assert_eq!(ids, vec![4, 5]);
+        assert_eq!(objs[1].points, vec![2]);
     }
 }
