@@ -5,7 +5,8 @@
 //! classifier was fitted to call ~40% of synthetic points moving). Frames: a synthetic drive,
 //! 220 static points of a persistent world plus 4 moving objects of 20 points.
 //!
-//! Configurations, all measured in the same run on the same frames:
+//! Configurations, all measured in the same run on the same frames, interleaved frame by frame
+//! (so that they share the machine load):
 //! * `parity`: every option off (the original's computation, golden-exact);
 //! * `reuse`: pc2's backbone taken from the previous step (identical numbers);
 //! * each again with matmuls forced single-threaded (`RAYON_NUM_THREADS=1` for candle's gemm).
@@ -67,33 +68,92 @@ fn synthetic_drive(frames: usize, seed: u64) -> Vec<RadarCloud> {
         .collect()
 }
 
+/// CPU time of the calling thread (ns), from `/proc/thread-self/schedstat` (Linux). On a
+/// shared machine this measures the work done regardless of time spent waiting for a core.
+fn thread_cpu_ns() -> Option<u64> {
+    let s = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
+    s.split_whitespace().next()?.parse().ok()
+}
+
 struct Result {
     name: String,
     fps: f64,
     ms: f64,
     stages: StageTimes,
     frames: usize,
+    cpu_ms: Option<f64>,
+    median_ms: f64,
+    min_ms: f64,
+    objects: f64,
+    moving: f64,
 }
 
-fn run(net: &RatrackNet, frames: &[RadarCloud], name: &str) -> Result {
-    let mut state = NetState::new(&net.options);
-    let warm = 3;
-    let mut stages = StageTimes::default();
-    let mut t0 = Instant::now();
+/// One configuration's accumulators.
+struct Run<'a> {
+    name: String,
+    net: &'a RatrackNet,
+    one_thread: bool,
+    state: NetState,
+    stages: StageTimes,
+    wall: Vec<f64>,
+    cpu_ns: Option<u64>,
+    objects: usize,
+    moving: usize,
+}
+
+/// All configurations step through the same frames in lockstep (frame k of every
+/// configuration, then frame k+1), so that they see the same machine load: on a shared
+/// machine, running them one after the other makes their ratios meaningless.
+fn run_interleaved(runs: &mut [Run], frames: &[RadarCloud], warm: usize) -> Vec<Result> {
     for k in 1..frames.len() {
-        if k == warm + 1 {
-            t0 = Instant::now();
-            stages = StageTimes::default();
+        for r in runs.iter_mut() {
+            // candle reads this per matmul to pick its gemm parallelism.
+            if r.one_thread {
+                std::env::set_var("RAYON_NUM_THREADS", "1");
+            } else {
+                std::env::remove_var("RAYON_NUM_THREADS");
+            }
+            let c0 = thread_cpu_ns();
+            let t = Instant::now();
+            let out = match r.net.step(&mut r.state, &frames[k], &frames[k - 1], None) {
+                Ok(o) => o,
+                Err(e) => panic!("{} step {k}: {e}", r.name),
+            };
+            let wall = t.elapsed().as_secs_f64();
+            let c1 = thread_cpu_ns();
+            if k > warm {
+                r.wall.push(wall);
+                r.stages.add(&out.timings);
+                r.objects += out.clusters.len();
+                r.moving += out.moving_idx.len();
+                r.cpu_ns = match (r.cpu_ns, c0, c1) {
+                    (Some(acc), Some(a), Some(b)) => Some(acc + (b - a)),
+                    _ => None,
+                };
+            }
         }
-        let out = match net.step(&mut state, &frames[k], &frames[k - 1], None) {
-            Ok(o) => o,
-            Err(e) => panic!("step {k}: {e}"),
-        };
-        stages.add(&out.timings);
     }
-    let n = frames.len() - 1 - warm;
-    let secs = t0.elapsed().as_secs_f64();
-    Result { name: name.to_string(), fps: n as f64 / secs, ms: secs * 1e3 / n as f64, stages, frames: n }
+    std::env::remove_var("RAYON_NUM_THREADS");
+    runs.iter_mut()
+        .map(|r| {
+            let n = r.wall.len();
+            let total: f64 = r.wall.iter().sum();
+            let mut w = r.wall.clone();
+            w.sort_by(f64::total_cmp);
+            Result {
+                name: r.name.clone(),
+                fps: n as f64 / total,
+                ms: total * 1e3 / n as f64,
+                stages: r.stages,
+                frames: n,
+                cpu_ms: r.cpu_ns.map(|c| c as f64 / 1e6 / n as f64),
+                median_ms: w[n / 2] * 1e3,
+                min_ms: w[0] * 1e3,
+                objects: r.objects as f64 / n as f64,
+                moving: r.moving as f64 / n as f64,
+            }
+        })
+        .collect()
 }
 
 fn main() {
@@ -103,28 +163,77 @@ fn main() {
     let frames = synthetic_drive(n + 4, 7);
     let threads = std::env::var("RAYON_NUM_THREADS").ok().and_then(|s| s.parse::<usize>().ok()).unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |p| p.get()));
     println!("RaTrack network, {} timed frames of {POINTS} points, {threads} core(s) available to gemm", n);
+    // Calibration: the cost volume's dominant product, (16·300 × 256) · (256 × 256).
+    let probe = |label: &str| {
+        let layer = ratrack::model::dense::Dense::from_parts(vec![0.01; 256 * 256], None, 256, 256, ratrack::model::dense::Act::Identity).unwrap();
+        let x = ratrack::model::dense::Mat::from_vec(4800, 256, (0..4800 * 256).map(|i| (i % 7) as f32 * 0.1).collect());
+        let t = Instant::now();
+        let reps = 20;
+        for _ in 0..reps {
+            std::hint::black_box(layer.matmul(&x).unwrap());
+        }
+        let s = t.elapsed().as_secs_f64() / reps as f64;
+        println!("gemm probe{label}: 4800x256x256 in {:.2} ms = {:.1} GFLOP/s", s * 1e3, 2.0 * 4800.0 * 256.0 * 256.0 / s / 1e9);
+    };
+    probe("");
     let mut results = Vec::new();
-    for (tag, one_thread) in [("", false), (" [gemm 1 thread]", true)] {
-        if one_thread {
-            // candle reads this per matmul to pick its gemm parallelism.
-            std::env::set_var("RAYON_NUM_THREADS", "1");
-        }
-        for (name, reuse) in [("parity", false), ("reuse", true)] {
-            let net = match RatrackNet::from_weights(&weights, NetOptions { reuse_backbone: reuse, ..NetOptions::default() }) {
-                Ok(n) => n,
-                Err(e) => panic!("{}: {e}", weights.display()),
-            };
-            results.push(run(&net, &frames, &format!("{name}{tag}")));
-        }
-    }
-    let base = results[0].ms;
-    println!("\n{:<28} {:>9} {:>10} {:>16}", "configuration", "frames/s", "ms/frame", "vs parity (2 thr)");
+    std::env::set_var("RAYON_NUM_THREADS", "1");
+    probe(" [1 thread]");
+    std::env::remove_var("RAYON_NUM_THREADS");
+    let load = |reuse: bool| match RatrackNet::from_weights(&weights, NetOptions { reuse_backbone: reuse, ..NetOptions::default() }) {
+        Ok(n) => n,
+        Err(e) => panic!("{}: {e}", weights.display()),
+    };
+    let (parity, reuse) = (load(false), load(true));
+    let mut runs: Vec<Run> = [("parity", &parity, false), ("reuse", &reuse, false), ("parity [gemm 1 thread]", &parity, true), ("reuse [gemm 1 thread]", &reuse, true)]
+        .into_iter()
+        .map(|(name, net, one_thread)| Run {
+            name: name.to_string(),
+            net,
+            one_thread,
+            state: NetState::new(&net.options),
+            stages: StageTimes::default(),
+            wall: Vec::new(),
+            cpu_ns: Some(0),
+            objects: 0,
+            moving: 0,
+        })
+        .collect();
+    results.extend(run_interleaved(&mut runs, &frames, 3));
+    let base = results[0].median_ms;
+    println!(
+        "\n{:<28} {:>9} {:>10} {:>10} {:>8} {:>11} {:>10}",
+        "configuration", "frames/s", "mean ms", "median ms", "min ms", "vs parity", "main-thread CPU ms"
+    );
     for r in &results {
-        println!("{:<28} {:>9.1} {:>10.2} {:>15.2}x", r.name, r.fps, r.ms, base / r.ms);
+        println!(
+            "{:<28} {:>9.1} {:>10.2} {:>10.2} {:>8.2} {:>10.2}x {:>10}",
+            r.name,
+            r.fps,
+            r.ms,
+            r.median_ms,
+            r.min_ms,
+            base / r.median_ms,
+            r.cpu_ms.map_or("n/a".to_string(), |c| format!("{c:.2}"))
+        );
+    }
+    println!("(frames/s = 1000 / mean wall ms; 'vs parity' compares medians with the first row. With gemm on");
+    println!(" 1 thread all work runs on the main thread, so its CPU ms is the frame's compute time even when");
+    println!(" other processes share the cores; load average now: {})", std::fs::read_to_string("/proc/loadavg").unwrap_or_default().trim());
+    for r in &results {
+        if let (true, Some(c)) = (r.name.contains("1 thread"), r.cpu_ms) {
+            println!("  {}: {:.1} frames/s of compute on one core (1000 / CPU ms)", r.name, 1000.0 / c);
+        }
     }
     println!("(PyTorch eager on the original code, same kind of 2-core machine, per the model doc: ~660 ms/frame, 1.5 frames/s)");
     for r in &results {
-        println!("\nstage split, {} (ms/frame; untimed glue {:.2} ms):", r.name, r.ms - r.stages.total() * 1e3 / r.frames as f64);
+        println!(
+            "\nstage split, {} (ms/frame; untimed glue {:.2} ms; {:.0} moving points and {:.1} objects per frame):",
+            r.name,
+            r.ms - r.stages.total() * 1e3 / r.frames as f64,
+            r.moving,
+            r.objects
+        );
         for (stage, s) in r.stages.rows() {
             println!("  {:<36} {:>8.2}", stage, s * 1e3 / r.frames as f64);
         }

@@ -1,8 +1,8 @@
 //! Association (`affinity_module`): the 141-d object vectors and the affinity MLP on
 //! `(curr − prev)`. Sinkhorn with the fixed 0.9 dustbin, the mutual argmax and the 0.01 gate
 //! are [`crate::tracker::sinkhorn`]'s, and the id and confidence rules
-//! [`crate::tracker::RatrackManager`]'s (the same algorithms; their f64 Sinkhorn is within
-//! 1e-6 of the golden f32 one).
+//! [`crate::tracker::RatrackManager`]'s (the same algorithms; their f64 Sinkhorn, which runs the
+//! iterations in the multiplicative form for bounded scores, is within 1e-6 of the golden f32 one).
 
 use super::cluster::DESC;
 use super::dense::{chain, Act, Dense, Mat};
@@ -62,19 +62,30 @@ impl Affinity {
     }
 
     /// `aff[i][j]` = affinity(curr_j − prev_i), row-major `(m, n)`.
+    ///
+    /// The first layer is linear in the difference, `W (c_j − p_i) + b = W c_j − W p_i + b`,
+    /// so it runs once per object instead of once per pair; only the pair sum and the later
+    /// layers are per pair.
     pub fn matrix(&self, prev: &[[f32; OBJ]], curr: &[[f32; OBJ]]) -> Result<Vec<f32>> {
         let (m, n) = (prev.len(), curr.len());
         if m == 0 || n == 0 {
             return Ok(Vec::new());
         }
-        let mut x = Vec::with_capacity(m * n * OBJ);
-        for p in prev {
-            for c in curr {
-                x.extend(c.iter().zip(p).map(|(a, b)| a - b));
+        let first = &self.layers[0];
+        let flat = |v: &[[f32; OBJ]]| Mat::from_vec(v.len(), OBJ, v.iter().flatten().copied().collect());
+        let wp = first.matmul(&flat(prev))?;
+        let wc = first.matmul(&flat(curr))?;
+        let c1 = first.cout;
+        let mut h = Mat::zeros(m * n, c1);
+        for i in 0..m {
+            for j in 0..n {
+                let out = h.row_mut(i * n + j);
+                for (((o, a), b), bias) in out.iter_mut().zip(wc.row(j)).zip(wp.row(i)).zip(&first.b) {
+                    *o = first.act.apply(a - b + bias);
+                }
             }
         }
-        let x = Mat::from_vec(m * n, OBJ, x);
-        let logit = self.last.forward(&chain(&self.layers, &x)?)?;
+        let logit = self.last.forward(&chain(&self.layers[1..], &h)?)?;
         Ok(logit.data.into_iter().map(super::classifier::sigmoid).collect())
     }
 }
