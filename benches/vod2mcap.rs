@@ -19,7 +19,7 @@ use std::process::Command;
 use std::time::{Duration, Instant};
 
 use ratrack::dataset::{RadarVariant, VodRoot};
-use ratrack::log::{CHUNK_SIZE, ZSTD_LEVEL};
+use ratrack::log::{ClipInfo, ConvertJob, ConvertOptions, LogWriterOptions, VodLogWriter, CHUNK_SIZE, ZSTD_LEVEL};
 
 const RADAR_CALIB: &str = "P0: 1495.468642 0.0 961.272442 0.0 0.0 1495.468642 624.89592 0.0 0.0 0.0 1.0 0.0
 P1: 1495.468642 0.0 961.272442 0.0 0.0 1495.468642 624.89592 0.0 0.0 0.0 1.0 0.0
@@ -147,14 +147,47 @@ fn baseline(files: &[PathBuf], out: &Path) -> (u64, u64) {
     (read, written)
 }
 
+/// What `vod2mcap --vod ROOT --frames 0..99999 --out-dir OUT` does, in process (so the
+/// measured code is this checkout's, whatever else writes to the shared target directory).
 fn convert(root: &Path, out_dir: &Path) {
     let _ = fs::remove_dir_all(out_dir);
-    let o = Command::new(env!("CARGO_BIN_EXE_vod2mcap"))
-        .args(["--vod", root.to_str().unwrap(), "--frames", "0..99999", "--out-dir", out_dir.to_str().unwrap()])
-        .env("RATRACK_QUIET", "1")
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "vod2mcap failed: {}", String::from_utf8_lossy(&o.stderr));
+    let vod = VodRoot::open(root).unwrap();
+    let jobs: Vec<ConvertJob> = vod
+        .clips()
+        .clips()
+        .iter()
+        .map(|c| ConvertJob { clip: c.clone(), frames: vod.frame_ids_in(c), out: out_dir.join(format!("{}.mcap", c.name)) })
+        .filter(|j| !j.frames.is_empty())
+        .collect();
+    let options = ConvertOptions { variant: RadarVariant::Single, source_root: root.display().to_string(), writer: LogWriterOptions::default() };
+    for p in ratrack::log::convert(&vod, &jobs, &options, |_, _, _| {}).unwrap() {
+        p.commit().unwrap();
+    }
+}
+
+/// For the breakdown only: the same conversion on one thread (load, encode, compress in turn).
+fn convert_serial(root: &Path, out_dir: &Path) {
+    let _ = fs::remove_dir_all(out_dir);
+    let vod = VodRoot::open(root).unwrap();
+    for c in vod.clips().clips() {
+        let ids = vod.frame_ids_in(c);
+        let (Some(&first), Some(&last)) = (ids.first(), ids.last()) else { continue };
+        let info = ClipInfo {
+            dataset: "View-of-Delft".into(),
+            clip: c.name.clone(),
+            split: Some(c.split),
+            first_frame: first,
+            last_frame: last,
+            frame_count: ids.len(),
+            radar_variant: RadarVariant::Single,
+            source_root: root.display().to_string(),
+        };
+        let mut w = VodLogWriter::create(out_dir.join(format!("{}.mcap", c.name)), info, &LogWriterOptions::default()).unwrap();
+        for id in ids {
+            w.write_frame(&vod.load_frame(id, RadarVariant::Single).unwrap(), &[]).unwrap();
+        }
+        w.finish().unwrap();
+    }
 }
 
 /// For the breakdown only: the dataset reader alone (parse every frame, write nothing).
@@ -215,7 +248,7 @@ fn main() {
     let base_out = tmp.path().join("baseline.zst");
     let conv_out = tmp.path().join("logs");
     baseline(&files, &base_out); // warm the page cache
-    let (mut best_b, mut best_c, mut best_r) = (Duration::MAX, Duration::MAX, Duration::MAX);
+    let (mut best_b, mut best_c, mut best_r, mut best_s) = (Duration::MAX, Duration::MAX, Duration::MAX, Duration::MAX);
     let mut bytes = (0, 0);
     for _ in 0..reps {
         let t = Instant::now();
@@ -227,6 +260,9 @@ fn main() {
         let t = Instant::now();
         std::hint::black_box(read_only(&root));
         best_r = best_r.min(t.elapsed());
+        let t = Instant::now();
+        convert_serial(&root, &tmp.path().join("serial"));
+        best_s = best_s.min(t.elapsed());
     }
     let (read, zst) = bytes;
     let mcap = dir_size(&conv_out);
@@ -236,6 +272,8 @@ fn main() {
     println!("baseline (read + zstd level {ZSTD_LEVEL}): {tb:.3} s  {:.0} frames/s  {:.1} MB/s", frames as f64 / tb, mb / tb);
     println!("vod2mcap:                        {tc:.3} s  {:.0} frames/s  {:.1} MB/s", frames as f64 / tc, mb / tc);
     let tr = best_r.as_secs_f64();
-    println!("(breakdown: the dataset reader alone, parsing every frame: {tr:.3} s = {:.2}x baseline)", tr / tb);
+    let ts = best_s.as_secs_f64();
+    println!("(breakdown: the dataset reader alone, parsing every frame: {tr:.3} s = {:.2}x baseline;", tr / tb);
+    println!("  the same conversion on one thread: {ts:.3} s = {:.2}x baseline; vod2mcap runs a loader thread)", ts / tb);
     println!("ratio vod2mcap / baseline time: {:.2}x (target <= 2x); best of {reps}", tc / tb);
 }
