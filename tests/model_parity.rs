@@ -234,3 +234,105 @@ fn options_beyond_the_original() {
         assert_eq!(ids.len(), out.track_ids.len(), "ids unique within a frame");
     }
 }
+
+/// `vod-synth` → `vod2mcap` → `ratrack-replay --tracker ratrack --weights weights.t7`: the
+/// network runs inside the replay pipeline and writes result files, the MCAP and a recording;
+/// the first frame of the clip only seeds pc2, as in the original.
+#[test]
+fn replay_with_the_network() {
+    use std::process::Command;
+    let golden = default_golden_dir(Path::new(env!("CARGO_MANIFEST_DIR")));
+    let dir = tempfile::tempdir().unwrap();
+    let (root, logs) = (dir.path().join("vod"), dir.path().join("logs"));
+    let run = |exe: &str, args: &[&str]| {
+        let o = Command::new(exe)
+            .args(args)
+            .env("RATRACK_QUIET", "1")
+            .output()
+            .unwrap();
+        assert!(
+            o.status.success(),
+            "{exe} {args:?}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        o
+    };
+    let r = root.to_str().unwrap();
+    run(
+        env!("CARGO_BIN_EXE_vod-synth"),
+        &[
+            "--out",
+            r,
+            "--seed",
+            "3",
+            "--clips",
+            "1",
+            "--frames-per-clip",
+            "8",
+        ],
+    );
+    run(
+        env!("CARGO_BIN_EXE_vod2mcap"),
+        &[
+            "--vod",
+            r,
+            "--frames",
+            "0..99999",
+            "--out-dir",
+            logs.to_str().unwrap(),
+        ],
+    );
+    let log = std::fs::read_dir(&logs)
+        .unwrap()
+        .next()
+        .unwrap()
+        .unwrap()
+        .path();
+    let (out, res, rrd) = (
+        dir.path().join("out.mcap"),
+        dir.path().join("results"),
+        dir.path().join("out.rrd"),
+    );
+    let weights = golden.join("weights.t7");
+    run(
+        env!("CARGO_BIN_EXE_ratrack-replay"),
+        &[
+            log.to_str().unwrap(),
+            "--tracker",
+            "ratrack",
+            "--weights",
+            weights.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--results",
+            res.to_str().unwrap(),
+            "--rerun",
+            rrd.to_str().unwrap(),
+        ],
+    );
+    assert!(out.exists() && rrd.exists());
+    let files: Vec<_> = walk(&res)
+        .into_iter()
+        .filter(|p| p.extension().is_some_and(|e| e == "txt"))
+        .collect();
+    assert!(files.len() >= 7, "result files: {files:?}");
+    // The random golden weights call a large share of points moving, so objects appear.
+    let lines: usize = files
+        .iter()
+        .map(|f| std::fs::read_to_string(f).unwrap().lines().count())
+        .sum();
+    assert!(lines > 0, "no objects in any result file");
+}
+
+fn walk(d: &Path) -> Vec<std::path::PathBuf> {
+    let mut v = Vec::new();
+    for e in std::fs::read_dir(d).unwrap() {
+        let p = e.unwrap().path();
+        if p.is_dir() {
+            v.extend(walk(&p));
+        } else {
+            v.push(p);
+        }
+    }
+    v
+}

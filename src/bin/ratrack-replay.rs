@@ -111,6 +111,9 @@ fn parse_mode(s: &str) -> Result<ManagementMode, String> {
 fn config(a: &Args) -> anyhow::Result<TrackerConfig> {
     let mut c = match &a.config {
         Some(p) => TrackerConfig::from_toml_file(p)?,
+        // The network runs the original's track rules unless asked otherwise (--management
+        // coasting): coasting is an option beyond the original, off for parity.
+        None if a.tracker == TrackerKind::Ratrack => TrackerConfig::ratrack_rules(),
         None => TrackerConfig::default(),
     };
     c.tracker = a.tracker;
