@@ -6,7 +6,7 @@ use std::process::ExitCode;
 use anyhow::Context;
 use clap::Parser;
 use ratrack::tracker::config::{
-    ManagementMode, MatcherKind, TrackerConfig, TrackerKind, VelocitySource,
+    ManagementMode, MatcherKind, TrackerConfig, TrackerKind, VelocitySource, NetDbscanFeatures,
 };
 use ratrack::tracker::replay::{replay, ReplayOptions};
 
@@ -81,6 +81,24 @@ struct Args {
     /// management.min_hits
     #[arg(long)]
     min_hits: Option<u32>,
+    /// network.reuse_backbone: reuse the previous frame's backbone pass (identical numbers)
+    #[arg(long)]
+    reuse_backbone: bool,
+    /// network.dbscan_features: the original slice, or the corrected (RCS, v_r) one
+    #[arg(long, value_name = "original|rcs-vr", value_parser = parse_dbscan_features)]
+    dbscan_features: Option<NetDbscanFeatures>,
+    /// network.allow_partial: accept weights with missing/unexpected/mis-shaped keys when every
+    /// tensor the forward pass uses is there
+    #[arg(long)]
+    allow_partial: bool,
+}
+
+fn parse_dbscan_features(s: &str) -> Result<NetDbscanFeatures, String> {
+    match s {
+        "original" => Ok(NetDbscanFeatures::Original),
+        "rcs-vr" | "rcs_vr" => Ok(NetDbscanFeatures::RcsVr),
+        _ => Err(format!("unknown DBSCAN feature slice '{s}' (original, rcs-vr)")),
+    }
 }
 
 fn parse_velocity_source(s: &str) -> Result<VelocitySource, String> {
@@ -135,6 +153,9 @@ fn config(a: &Args) -> anyhow::Result<TrackerConfig> {
     set!(a.management, c.management.mode);
     set!(a.max_age, c.management.max_age);
     set!(a.min_hits, c.management.min_hits);
+    set!(a.dbscan_features, c.network.dbscan_features);
+    c.network.reuse_backbone |= a.reuse_backbone;
+    c.network.allow_partial |= a.allow_partial;
     c.validate()
         .map_err(|m| anyhow::anyhow!("invalid tracker config (after command-line flags): {m}"))?;
     Ok(c)

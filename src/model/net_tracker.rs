@@ -10,7 +10,8 @@ use std::path::Path;
 
 use super::error::Result;
 use super::network::{NetOptions, NetState, RadarCloud, RatrackNet};
-use crate::tracker::config::ManagementMode;
+use super::cluster::DbscanSlice;
+use crate::tracker::config::{ManagementMode, NetDbscanFeatures};
 use crate::tracker::{FrameInput, FrameResult, Tracker, TrackerConfig, TrackerError};
 
 pub struct RatrackNetTracker {
@@ -46,9 +47,13 @@ impl RatrackNetTracker {
         let options = NetOptions {
             coasting: (config.management.mode == ManagementMode::Coasting)
                 .then(|| config.management.clone()),
-            ..NetOptions::default()
+            reuse_backbone: config.network.reuse_backbone,
+            dbscan_slice: match config.network.dbscan_features {
+                NetDbscanFeatures::Original => DbscanSlice::Original,
+                NetDbscanFeatures::RcsVr => DbscanSlice::RcsVr,
+            },
         };
-        let net = RatrackNet::from_weights(path, options)?;
+        let net = RatrackNet::from_weights_partial(path, options, config.network.allow_partial)?;
         let state = NetState::new(&net.options);
         Ok(Self {
             net,

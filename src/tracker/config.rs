@@ -252,6 +252,32 @@ impl Default for ManagementConfig {
     }
 }
 
+/// Which 8 descriptor channels the RaTrack network clusters on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum NetDbscanFeatures {
+    /// The original slice `[x, y, z, fx, fy, fz, v_r, prop_features[0]]` (parity).
+    #[default]
+    Original,
+    /// The probably intended `[x, y, z, fx, fy, fz, RCS, v_r]`.
+    RcsVr,
+}
+
+/// Options of the RaTrack network (`tracker = "ratrack"`) beyond the original; all off for
+/// parity with the original code.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(default, deny_unknown_fields)]
+pub struct NetworkConfig {
+    /// Reuse the previous frame's backbone output as this frame's pc2: identical numbers,
+    /// half the backbone cost.
+    pub reuse_backbone: bool,
+    /// The DBSCAN feature slice.
+    pub dbscan_features: NetDbscanFeatures,
+    /// Run on a weight file with missing, unexpected or mis-shaped keys, as long as every
+    /// tensor the forward pass uses is present with its shape.
+    pub allow_partial: bool,
+}
+
 /// The whole tracker configuration.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 #[serde(default, deny_unknown_fields)]
@@ -261,6 +287,8 @@ pub struct TrackerConfig {
     pub clustering: ClusteringConfig,
     pub association: AssociationConfig,
     pub management: ManagementConfig,
+    /// Used by the RaTrack network only.
+    pub network: NetworkConfig,
 }
 
 impl TrackerConfig {
