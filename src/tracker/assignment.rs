@@ -24,19 +24,38 @@ pub trait Matcher {
 /// Costs must be finite.
 pub fn linear_assignment(cost: &DMatrix<f64>) -> Vec<Option<usize>> {
     let (r, c) = cost.shape();
-    if r == 0 || c == 0 {
-        return vec![None; r];
+    let mut out = vec![None; r];
+    for (row, col) in assignment_pairs(r, c, |i, j| cost[(i, j)]) {
+        out[row] = Some(col);
     }
-    if r <= c {
-        let cols = hungarian_rows_le_cols(r, c, |i, j| cost[(i, j)]);
-        cols.into_iter().map(Some).collect()
+    out
+}
+
+/// The same on a dense row-major `rows × cols` slice; returns `(row, col)` pairs sorted by
+/// row (the evaluator's per-frame matching uses this).
+pub fn min_cost_assignment(cost: &[f64], rows: usize, cols: usize) -> Vec<(usize, usize)> {
+    debug_assert_eq!(cost.len(), rows * cols);
+    assignment_pairs(rows, cols, |i, j| cost[i * cols + j])
+}
+
+fn assignment_pairs(
+    rows: usize,
+    cols: usize,
+    cost: impl Fn(usize, usize) -> f64,
+) -> Vec<(usize, usize)> {
+    if rows == 0 || cols == 0 {
+        return Vec::new();
+    }
+    if rows <= cols {
+        hungarian_rows_le_cols(rows, cols, cost).into_iter().enumerate().collect()
     } else {
-        let rows_of_col = hungarian_rows_le_cols(c, r, |i, j| cost[(j, i)]);
-        let mut out = vec![None; r];
-        for (col, row) in rows_of_col.into_iter().enumerate() {
-            out[row] = Some(col);
-        }
-        out
+        let mut pairs: Vec<(usize, usize)> = hungarian_rows_le_cols(cols, rows, |i, j| cost(j, i))
+            .into_iter()
+            .enumerate()
+            .map(|(c, r)| (r, c))
+            .collect();
+        pairs.sort_unstable();
+        pairs
     }
 }
 
@@ -47,11 +66,14 @@ fn hungarian_rows_le_cols(n: usize, m: usize, a: impl Fn(usize, usize) -> f64) -
     let mut v = vec![0.0; m + 1];
     let mut p = vec![0usize; m + 1]; // p[j] = row (1-based) assigned to column j, 0 = none
     let mut way = vec![0usize; m + 1];
+    // Scratch reused across rows: the evaluator calls this once per frame and component.
+    let mut minv = vec![INF; m + 1];
+    let mut used = vec![false; m + 1];
     for i in 1..=n {
         p[0] = i;
         let mut j0 = 0usize;
-        let mut minv = vec![INF; m + 1];
-        let mut used = vec![false; m + 1];
+        minv.iter_mut().for_each(|x| *x = INF);
+        used.iter_mut().for_each(|x| *x = false);
         loop {
             used[j0] = true;
             let i0 = p[j0];
