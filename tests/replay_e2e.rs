@@ -233,14 +233,17 @@ fn replay_tracks_moving_objects_and_outputs_agree() {
             s.frames, s.tracked, s.ids
         );
     }
+    // Default config on this clip: 9/9 tracked in >= 50% of their frames, 7/9 keep one id,
+    // mean coverage 0.98 (before `absorb_radius_m` and the 0.3 m/s threshold: 9/9, 6/9, 0.87).
     assert!(
-        mostly_tracked as f64 >= 0.6 * objs.len() as f64,
+        mostly_tracked as f64 >= 0.8 * objs.len() as f64,
         "most moving objects get tracked"
     );
     assert!(
-        one_id as f64 >= 0.5 * objs.len() as f64,
+        one_id as f64 >= 0.7 * objs.len() as f64,
         "most keep one id over their life"
     );
+    assert!(coverage >= 0.9, "moving objects are tracked in most of their frames");
 }
 
 #[test]

@@ -45,11 +45,60 @@ impl Clusterer for WeightedDbscanClusterer {
             })
             .collect();
         let r = Dbscan::new(c.eps, c.min_samples)?.fit(&feats)?;
-        Ok(clusters_from_labels(&r.labels, r.n_clusters)
+        let mut clusters: Vec<Vec<usize>> = clusters_from_labels(&r.labels, r.n_clusters)
             .into_iter()
             .filter(|cl| cl.len() >= c.min_cluster_points.max(1))
             .map(|cl| cl.into_iter().map(|k| idx[k]).collect())
-            .collect())
+            .collect();
+        if c.absorb_radius_m > 0.0 && !clusters.is_empty() {
+            absorb_nearby(frame, &mut clusters, w, c.absorb_radius_m);
+        }
+        Ok(clusters)
+    }
+}
+
+/// Add every point not in a cluster to the cluster with the nearest member point, if that
+/// point is within `radius` (weighted xyz). Only the original members attract points, so a
+/// cluster cannot creep along a wall; the clusters stay ascending.
+fn absorb_nearby(frame: &FrameInput, clusters: &mut [Vec<usize>], w: [f64; 3], radius: f64) {
+    let n = frame.points.len();
+    let pos = |i: usize| {
+        let p = &frame.points[i];
+        [p.x as f64 * w[0], p.y as f64 * w[1], p.z as f64 * w[2]]
+    };
+    let mut taken = vec![false; n];
+    let mut members: Vec<(usize, [f64; 3])> = Vec::new();
+    for (c, cl) in clusters.iter().enumerate() {
+        for &i in cl {
+            if i < n {
+                taken[i] = true;
+                members.push((c, pos(i)));
+            }
+        }
+    }
+    let r2 = radius * radius;
+    let mut added = false;
+    for i in 0..n {
+        if taken[i] {
+            continue;
+        }
+        let q = pos(i);
+        let mut best: Option<(usize, f64)> = None;
+        for &(c, m) in &members {
+            let d = (q[0] - m[0]).powi(2) + (q[1] - m[1]).powi(2) + (q[2] - m[2]).powi(2);
+            if d <= r2 && best.is_none_or(|(_, bd)| d < bd) {
+                best = Some((c, d));
+            }
+        }
+        if let Some((c, _)) = best {
+            clusters[c].push(i);
+            added = true;
+        }
+    }
+    if added {
+        for cl in clusters.iter_mut() {
+            cl.sort_unstable();
+        }
     }
 }
 
@@ -90,5 +139,42 @@ pub fn classical_tracker(cfg: TrackerConfig) -> Pipeline {
         matcher: matcher_from_config(&cfg),
         manager: manager_from_config(&cfg),
         config: cfg,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dataset::RadarPoint;
+
+    fn pt(x: f32, y: f32, v: f32) -> RadarPoint {
+        RadarPoint {
+            x,
+            y,
+            v_r_compensated: v,
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn absorb_adds_only_near_points_to_the_nearest_cluster() {
+        // Two moving clusters; a static point beside each, one far away, one between.
+        let pts = vec![
+            pt(10.0, 0.0, 2.0),
+            pt(10.3, 0.0, 2.0),
+            pt(10.6, 0.2, 0.0), // 0.36 m from point 1: joins cluster 0
+            pt(20.0, 0.0, 2.0),
+            pt(20.2, 0.0, 2.0),
+            pt(20.2, 0.4, 0.0), // joins cluster 1
+            pt(15.0, 0.0, 0.0), // far from both
+        ];
+        let frame = FrameInput::new(&pts);
+        let mut clusters = vec![vec![0, 1], vec![3, 4]];
+        absorb_nearby(&frame, &mut clusters, [1.0, 1.0, 0.5], 0.5);
+        assert_eq!(clusters, vec![vec![0, 1, 2], vec![3, 4, 5]]);
+        // Off at radius 0.1.
+        let mut c = vec![vec![0, 1], vec![3, 4]];
+        absorb_nearby(&frame, &mut c, [1.0, 1.0, 0.5], 0.1);
+        assert_eq!(c, vec![vec![0, 1], vec![3, 4]]);
     }
 }

@@ -84,7 +84,7 @@ pub struct SegmentationConfig {
 impl Default for SegmentationConfig {
     fn default() -> Self {
         Self {
-            moving_threshold_mps: 0.5,
+            moving_threshold_mps: 0.3,
             velocity_source: VelocitySource::Auto,
             ransac_iterations: 48,
             ransac_inlier_mps: 0.25,
@@ -110,6 +110,11 @@ pub struct ClusteringConfig {
     pub velocity_weight: f64,
     /// Clusters with fewer points are dropped as noise.
     pub min_cluster_points: usize,
+    /// After DBSCAN, every point left out (static, or moving noise) whose weighted position
+    /// is within this distance of a cluster's moving points joins the nearest such cluster:
+    /// parts of an object that move across the beam have almost no Doppler, and a sparse
+    /// object's edge returns are DBSCAN noise (m in weighted position space; 0 = off).
+    pub absorb_radius_m: f64,
 }
 
 impl Default for ClusteringConfig {
@@ -120,6 +125,7 @@ impl Default for ClusteringConfig {
             position_weights: [1.0, 1.0, 0.5],
             velocity_weight: 0.5,
             min_cluster_points: 2,
+            absorb_radius_m: 0.5,
         }
     }
 }
@@ -218,6 +224,10 @@ pub struct ManagementConfig {
     pub report_tentative: bool,
     /// Confidence = (1 − exp(−hits / confidence_hits)) · smoothed match affinity (coasting).
     pub confidence_hits: f64,
+    /// Confidence is also multiplied by 1 − exp(−n / confidence_points), n = the track's
+    /// smoothed cluster size (points): a track built from two or three returns is more often
+    /// clutter or a fragment than one built from ten (coasting; 0 = off).
+    pub confidence_points: f64,
     /// Smoothing factor of the match affinity (weight of the newest match).
     pub affinity_smoothing: f64,
     /// Smoothing factor of the velocity estimate (weight of the newest displacement).
@@ -242,6 +252,7 @@ impl Default for ManagementConfig {
             max_age_tentative: 1,
             report_tentative: true,
             confidence_hits: 3.0,
+            confidence_points: 0.0,
             affinity_smoothing: 0.5,
             velocity_smoothing: 0.5,
             max_velocity_change_mps: 2.0,
@@ -353,6 +364,7 @@ impl TrackerConfig {
             nonneg(&format!("clustering.position_weights[{i}]"), *w)?;
         }
         nonneg("clustering.velocity_weight", c.velocity_weight)?;
+        nonneg("clustering.absorb_radius_m", c.absorb_radius_m)?;
         let a = &self.association;
         pos("association.position_sigma_m", a.position_sigma_m)?;
         pos("association.velocity_sigma_mps", a.velocity_sigma_mps)?;
@@ -368,6 +380,7 @@ impl TrackerConfig {
         nonneg("association.merge_velocity_mps", a.merge_velocity_mps)?;
         let m = &self.management;
         pos("management.confidence_hits", m.confidence_hits)?;
+        nonneg("management.confidence_points", m.confidence_points)?;
         unit("management.affinity_smoothing", m.affinity_smoothing)?;
         unit("management.velocity_smoothing", m.velocity_smoothing)?;
         pos("management.default_dt_s", m.default_dt_s)?;

@@ -61,6 +61,8 @@ pub struct Track {
     pub embedding: Vec<f32>,
     /// Point indices of the last matched detection (into the frame it was seen in).
     pub points: Vec<usize>,
+    /// Smoothed cluster size (points) of the matched detections (coasting confidence).
+    pub mean_points: f64,
 }
 
 /// One tracked object of a frame, as written to the outputs.
@@ -143,6 +145,7 @@ fn new_track(id: u64, d: &Detection) -> Track {
         features: d.features.clone(),
         embedding: d.embedding.clone(),
         points: d.points.clone(),
+        mean_points: d.features.n_points as f64,
     }
 }
 
@@ -237,6 +240,7 @@ impl TrackManager for RatrackManager {
                         features: d.features,
                         embedding: d.embedding,
                         points: d.points,
+                        mean_points: p.mean_points,
                     }
                 }
                 None => {
@@ -283,9 +287,14 @@ impl CoastingManager {
         }
     }
 
-    fn confidence(&self, hits: u32, affinity: f64) -> f64 {
+    fn confidence(&self, hits: u32, affinity: f64, points: f64) -> f64 {
         let h = hits.saturating_sub(1) as f64;
-        (1.0 - (-h / self.cfg.confidence_hits).exp()) * affinity
+        let size = if self.cfg.confidence_points > 0.0 {
+            1.0 - (-points / self.cfg.confidence_points).exp()
+        } else {
+            1.0
+        };
+        (1.0 - (-h / self.cfg.confidence_hits).exp()) * affinity * size
     }
 }
 
@@ -376,7 +385,13 @@ impl TrackManager for CoastingManager {
                     t.features = d.features;
                     t.embedding = d.embedding;
                     t.points = d.points;
-                    t.confidence = self.confidence(t.hits, t.affinity);
+                    let n = t.features.n_points as f64;
+                    t.mean_points = if t.hits <= 1 {
+                        n
+                    } else {
+                        (1.0 - a_s) * t.mean_points + a_s * n
+                    };
+                    t.confidence = self.confidence(t.hits, t.affinity, t.mean_points);
                     let confirmed = t.hits >= min_hits;
                     slots[j] = Some((t, confirmed));
                 }

@@ -113,7 +113,8 @@ pub struct Segmentation {
 pub struct FrameResult {
     /// Per point moving score in [0, 1].
     pub moving_score: Vec<f32>,
-    /// Per point moving mask.
+    /// Per point moving mask: the segmenter's, plus the points a clusterer added to a moving
+    /// object (`clustering.absorb_radius_m`).
     pub moving: Vec<bool>,
     /// Per point scene flow (m per frame), when the tracker predicts it.
     pub scene_flow: Option<Vec<[f32; 3]>>,
@@ -194,8 +195,15 @@ impl Tracker for Pipeline {
             .dt_s
             .filter(|d| d.is_finite() && *d > 0.0)
             .unwrap_or(self.config.management.default_dt_s);
-        let seg = self.segmenter.segment(frame)?;
+        let mut seg = self.segmenter.segment(frame)?;
         let clusters = self.clusterer.cluster(frame, &seg)?;
+        // A clusterer may add points the segmenter left static (`clustering.absorb_radius_m`):
+        // they belong to a moving object, so the output mask says moving.
+        for &i in clusters.iter().flatten() {
+            if let Some(m) = seg.moving.get_mut(i) {
+                *m = true;
+            }
+        }
         let detections: Vec<Detection> = clusters
             .iter()
             .map(|idx| Detection {
