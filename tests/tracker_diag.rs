@@ -33,6 +33,7 @@ fn diagnose() {
     let (mut fp_n, mut fp_clutter, mut fp_partial, mut fp_small_gt) = (0, 0, 0, 0);
     // per track: (sum conf, n, matched frames)
     let mut tp_small_pred = 0usize;
+    let mut gt_overlap = 0usize;
     let mut clutter_where: BTreeMap<(i32, i32), usize> = BTreeMap::new();
     let mut low_detail: Vec<(usize, usize, usize, f64)> = Vec::new();
     let mut tracks: BTreeMap<(String, i64), (f64, usize, usize)> = BTreeMap::new();
@@ -47,6 +48,16 @@ fn diagnose() {
             let gsets: Vec<Vec<u32>> = gts.iter().map(|g| point_set(&g.points)).collect();
             let psets: Vec<Vec<u32>> = preds.iter().map(|p| point_set(&p.points)).collect();
             let mut pmatched = vec![false; preds.len()];
+            for a in 0..gsets.len() {
+                for b in a + 1..gsets.len() {
+                    if gsets[a].len() >= min_points
+                        && gsets[b].len() >= min_points
+                        && point_iou(&gsets[a], &gsets[b]) >= 0.25
+                    {
+                        gt_overlap += 1;
+                    }
+                }
+            }
             for g in &gsets {
                 if g.len() < min_points {
                     continue;
@@ -134,6 +145,7 @@ fn diagnose() {
     }
     println!("GT objects (>= {min_points} pts): {gt_n}, matched (greedy best IoU>=0.25): {tp}");
     println!("of these, matched by a prediction of < {min_points} points (the evaluator drops it): {tp_small_pred}");
+    println!("pairs of GT objects (both >= {min_points} points) with point IoU >= 0.25 to each other (only one can be matched): {gt_overlap}");
     println!("FN: no predicted point {fn_none}, split over >1 tracks {fn_split}, inside a much larger track {fn_merged}, one low-IoU track {fn_low}");
     println!("FN share by GT size (bucket: n, missed): {fn_by_size:?}");
     println!("unmatched predictions: {fp_n} (clutter, no GT point: {fp_clutter}; partial: {fp_partial}); on sub-threshold objects (dropped): {fp_small_gt}");

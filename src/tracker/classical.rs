@@ -50,6 +50,17 @@ impl Clusterer for WeightedDbscanClusterer {
             .filter(|cl| cl.len() >= c.min_cluster_points.max(1))
             .map(|cl| cl.into_iter().map(|k| idx[k]).collect())
             .collect();
+        if c.max_azimuth_deg > 0.0 {
+            let lim = c.max_azimuth_deg.to_radians();
+            clusters.retain(|cl| {
+                let (mut x, mut y) = (0.0f64, 0.0f64);
+                for &i in cl {
+                    x += frame.points[i].x as f64;
+                    y += frame.points[i].y as f64;
+                }
+                y.atan2(x).abs() <= lim
+            });
+        }
         if c.absorb_radius_m > 0.0 && !clusters.is_empty() {
             absorb_nearby(frame, &mut clusters, w, c.absorb_radius_m);
         }
@@ -78,10 +89,7 @@ fn absorb_nearby(frame: &FrameInput, clusters: &mut [Vec<usize>], w: [f64; 3], r
     }
     let r2 = radius * radius;
     let mut added = false;
-    for i in 0..n {
-        if taken[i] {
-            continue;
-        }
+    for (i, _) in taken.iter().enumerate().filter(|(_, t)| !**t) {
         let q = pos(i);
         let mut best: Option<(usize, f64)> = None;
         for &(c, m) in &members {
@@ -176,5 +184,28 @@ mod tests {
         let mut c = vec![vec![0, 1], vec![3, 4]];
         absorb_nearby(&frame, &mut c, [1.0, 1.0, 0.5], 0.1);
         assert_eq!(c, vec![vec![0, 1], vec![3, 4]]);
+    }
+
+    #[test]
+    fn region_of_interest_drops_wide_azimuth_clusters() {
+        // Two moving pairs: one straight ahead, one at 45 degrees.
+        let pts = vec![
+            pt(10.0, 0.0, 2.0),
+            pt(10.2, 0.0, 2.0),
+            pt(10.0, 10.0, 2.0),
+            pt(10.2, 10.0, 2.0),
+        ];
+        let frame = FrameInput::new(&pts);
+        let seg = Segmentation {
+            moving: vec![true; 4],
+            radial_velocity: vec![2.0; 4],
+            ..Default::default()
+        };
+        let mut cfg = ClusteringConfig::default();
+        let all = WeightedDbscanClusterer { cfg: cfg.clone() }.cluster(&frame, &seg).unwrap();
+        assert_eq!(all.len(), 2);
+        cfg.max_azimuth_deg = 32.0;
+        let roi = WeightedDbscanClusterer { cfg }.cluster(&frame, &seg).unwrap();
+        assert_eq!(roi, vec![vec![0, 1]]);
     }
 }

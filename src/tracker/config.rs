@@ -115,6 +115,10 @@ pub struct ClusteringConfig {
     /// parts of an object that move across the beam have almost no Doppler, and a sparse
     /// object's edge returns are DBSCAN noise (m in weighted position space; 0 = off).
     pub absorb_radius_m: f64,
+    /// Region of interest: clusters whose centroid azimuth |atan2(y, x)| exceeds this (degrees)
+    /// are dropped, e.g. 32 to track only inside VoD's annotated area (the camera field of
+    /// view); radar returns outside it carry no labels (0 = off, the whole radar field).
+    pub max_azimuth_deg: f64,
 }
 
 impl Default for ClusteringConfig {
@@ -126,6 +130,7 @@ impl Default for ClusteringConfig {
             velocity_weight: 0.5,
             min_cluster_points: 2,
             absorb_radius_m: 0.5,
+            max_azimuth_deg: 0.0,
         }
     }
 }
@@ -365,6 +370,7 @@ impl TrackerConfig {
         }
         nonneg("clustering.velocity_weight", c.velocity_weight)?;
         nonneg("clustering.absorb_radius_m", c.absorb_radius_m)?;
+        nonneg("clustering.max_azimuth_deg", c.max_azimuth_deg)?;
         let a = &self.association;
         pos("association.position_sigma_m", a.position_sigma_m)?;
         pos("association.velocity_sigma_mps", a.velocity_sigma_mps)?;
