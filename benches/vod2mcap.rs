@@ -19,7 +19,7 @@ use std::process::Command;
 use std::time::{Duration, Instant};
 
 use ratrack::dataset::{RadarVariant, VodRoot};
-use ratrack::log::{ClipInfo, ConvertJob, ConvertOptions, LogWriterOptions, VodLogWriter, CHUNK_SIZE, ZSTD_LEVEL};
+use ratrack::log::{ConvertJob, ConvertOptions, LogWriterOptions, CHUNK_SIZE, ZSTD_LEVEL};
 
 const RADAR_CALIB: &str = "P0: 1495.468642 0.0 961.272442 0.0 0.0 1495.468642 624.89592 0.0 0.0 0.0 1.0 0.0
 P1: 1495.468642 0.0 961.272442 0.0 0.0 1495.468642 624.89592 0.0 0.0 0.0 1.0 0.0
@@ -149,7 +149,8 @@ fn baseline(files: &[PathBuf], out: &Path) -> (u64, u64) {
 
 /// What `vod2mcap --vod ROOT --frames 0..99999 --out-dir OUT` does, in process (so the
 /// measured code is this checkout's, whatever else writes to the shared target directory).
-fn convert(root: &Path, out_dir: &Path) {
+/// `prefetch = false`: the same on one thread.
+fn convert_with(root: &Path, out_dir: &Path, prefetch: bool) {
     let _ = fs::remove_dir_all(out_dir);
     let vod = VodRoot::open(root).unwrap();
     let jobs: Vec<ConvertJob> = vod
@@ -159,35 +160,20 @@ fn convert(root: &Path, out_dir: &Path) {
         .map(|c| ConvertJob { clip: c.clone(), frames: vod.frame_ids_in(c), out: out_dir.join(format!("{}.mcap", c.name)) })
         .filter(|j| !j.frames.is_empty())
         .collect();
-    let options = ConvertOptions { variant: RadarVariant::Single, source_root: root.display().to_string(), writer: LogWriterOptions::default() };
+    let options =
+        ConvertOptions { variant: RadarVariant::Single, source_root: root.display().to_string(), writer: LogWriterOptions::default(), prefetch };
     for p in ratrack::log::convert(&vod, &jobs, &options, |_, _, _| {}).unwrap() {
         p.commit().unwrap();
     }
 }
 
+fn convert(root: &Path, out_dir: &Path) {
+    convert_with(root, out_dir, true)
+}
+
 /// For the breakdown only: the same conversion on one thread (load, encode, compress in turn).
 fn convert_serial(root: &Path, out_dir: &Path) {
-    let _ = fs::remove_dir_all(out_dir);
-    let vod = VodRoot::open(root).unwrap();
-    for c in vod.clips().clips() {
-        let ids = vod.frame_ids_in(c);
-        let (Some(&first), Some(&last)) = (ids.first(), ids.last()) else { continue };
-        let info = ClipInfo {
-            dataset: "View-of-Delft".into(),
-            clip: c.name.clone(),
-            split: Some(c.split),
-            first_frame: first,
-            last_frame: last,
-            frame_count: ids.len(),
-            radar_variant: RadarVariant::Single,
-            source_root: root.display().to_string(),
-        };
-        let mut w = VodLogWriter::create(out_dir.join(format!("{}.mcap", c.name)), info, &LogWriterOptions::default()).unwrap();
-        for id in ids {
-            w.write_frame(&vod.load_frame(id, RadarVariant::Single).unwrap(), &[]).unwrap();
-        }
-        w.finish().unwrap();
-    }
+    convert_with(root, out_dir, false)
 }
 
 /// For the breakdown only: the dataset reader alone (parse every frame, write nothing).
@@ -240,6 +226,19 @@ fn main() {
             root
         }
     };
+    if let Ok(only) = std::env::var("RATRACK_BENCH_ONLY") {
+        // For profiling one side: `RATRACK_BENCH_ONLY=serial|convert|baseline|reader`.
+        let out = tmp.path().join("only");
+        let t = Instant::now();
+        match only.as_str() {
+            "serial" => convert_serial(&root, &out),
+            "convert" => convert(&root, &out),
+            "baseline" => drop(baseline(&input_files(&root), &out)),
+            _ => drop(std::hint::black_box(read_only(&root))),
+        }
+        println!("{only}: {:.3} s", t.elapsed().as_secs_f64());
+        return;
+    }
     let files = input_files(&root);
     let vod = VodRoot::open(&root).unwrap();
     let frames: usize = vod.clips().clips().iter().map(|c| vod.frame_ids_in(c).len()).sum();

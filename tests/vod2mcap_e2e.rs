@@ -135,3 +135,38 @@ fn list_and_inspect_convert_nothing() {
     let text = stdout(&o);
     assert!(text.contains("10 frames (00000..00009)") && text.contains("/radar/points"), "{text}");
 }
+
+#[test]
+fn library_conversion_is_the_same_with_and_without_the_loader_thread() {
+    use ratrack::log::{convert, ConvertJob, ConvertOptions, LogWriterOptions};
+    let dir = tempfile::tempdir().unwrap();
+    let vod = write_vod(dir.path());
+    let root = VodRoot::open(&vod.root).unwrap();
+    let mut outputs = Vec::new();
+    for prefetch in [true, false] {
+        let jobs: Vec<ConvertJob> = root
+            .clips()
+            .clips()
+            .iter()
+            .map(|c| ConvertJob { clip: c.clone(), frames: root.frame_ids_in(c), out: dir.path().join(format!("{prefetch}/{}.mcap", c.name)) })
+            .collect();
+        let options = ConvertOptions {
+            variant: RadarVariant::Single,
+            source_root: vod.root.display().to_string(),
+            writer: LogWriterOptions { library: format!("vod2mcap {}", env!("CARGO_PKG_VERSION")), ..Default::default() },
+            prefetch,
+        };
+        let mut n = 0;
+        for p in convert(&root, &jobs, &options, |_, _, _| n += 1).unwrap() {
+            p.commit().unwrap();
+        }
+        assert_eq!(n, 18);
+        outputs.push(jobs.iter().map(|j| std::fs::read(&j.out).unwrap()).collect::<Vec<_>>());
+    }
+    assert_eq!(outputs[0], outputs[1]);
+    // ... and the same bytes as the binary writes.
+    let out = dir.path().join("bin");
+    let o = vod2mcap(&["--vod", s(&vod.root), "--clip", "clip_a", "--out-dir", s(&out)]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(std::fs::read(out.join("clip_a.mcap")).unwrap(), outputs[0][0]);
+}

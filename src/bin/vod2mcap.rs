@@ -238,6 +238,7 @@ fn convert(root: &VodRoot, vod: &Path, cli: &Cli, selection: Vec<(Clip, Vec<u32>
             chunk_size: cli.chunk_size.max(1),
             ..Default::default()
         },
+        prefetch: true,
     };
     // Remember whether the output directory exists, to remove it again if we fail.
     let created_dir = match &cli.out_dir {

@@ -3,7 +3,74 @@
 use std::path::PathBuf;
 
 use super::{ClipInfo, LogError, LogWriterOptions, PendingLog, VodLogWriter};
-use crate::dataset::{Clip, DatasetError, DatasetWarning, RadarVariant, VodRoot};
+use crate::dataset::{Calib, CalibFile, Clip, DatasetError, DatasetWarning, Frame, RadarVariant, VodRoot};
+
+/// Loads frames like [`VodRoot::load_frame_with_warnings`] (same checks, same order), but
+/// parses the two calib files only when their text differs from the previous frame's: VoD
+/// ships the same calibration in every frame, and parsing it was a tenth of the conversion.
+struct FrameLoader<'a> {
+    root: &'a VodRoot,
+    variant: RadarVariant,
+    last_calib: Option<(String, Option<String>, Calib)>,
+}
+
+impl<'a> FrameLoader<'a> {
+    fn new(root: &'a VodRoot, variant: RadarVariant) -> Self {
+        Self {
+            root,
+            variant,
+            last_calib: None,
+        }
+    }
+
+    fn calib(&mut self, id: u32) -> Result<Calib, DatasetError> {
+        let read = |p: &std::path::Path| {
+            std::fs::read_to_string(p).map_err(|source| DatasetError::Io {
+                path: p.to_path_buf(),
+                source,
+            })
+        };
+        let rp = self.root.radar_calib_path(id, self.variant);
+        if !rp.is_file() {
+            return Err(DatasetError::Missing {
+                path: rp,
+                what: "radar calib file",
+            });
+        }
+        let radar = read(&rp)?;
+        let lidar = match self.root.lidar_calib_path(id).filter(|p| p.is_file()) {
+            Some(lp) => Some((read(&lp)?, lp)),
+            None => None,
+        };
+        if let Some((r, l, c)) = &self.last_calib {
+            if *r == radar && l.as_deref() == lidar.as_ref().map(|(t, _)| t.as_str()) {
+                return Ok(c.clone());
+            }
+        }
+        let rf = CalibFile::parse(&rp, &radar)?;
+        let lf = match &lidar {
+            Some((text, lp)) => Some(CalibFile::parse(lp, text)?),
+            None => None,
+        };
+        let calib = Calib::from_files(&rf, lf.as_ref())?;
+        self.last_calib = Some((radar, lidar.map(|(t, _)| t), calib.clone()));
+        Ok(calib)
+    }
+
+    fn load(&mut self, id: u32, warnings: &mut Vec<DatasetWarning>) -> Result<Frame, DatasetError> {
+        let points = self.root.load_points(id, self.variant)?;
+        let calib = self.calib(id)?;
+        let labels = self.root.load_labels(id, warnings)?;
+        let pose = self.root.load_pose(id, warnings);
+        Ok(Frame {
+            id,
+            points,
+            labels,
+            calib,
+            pose,
+        })
+    }
+}
 
 /// One output log: the frames of one clip.
 #[derive(Debug, Clone)]
@@ -20,6 +87,9 @@ pub struct ConvertOptions {
     /// Recorded as the `source_root` metadata.
     pub source_root: String,
     pub writer: LogWriterOptions,
+    /// Load and encode on a second thread (the default in `vod2mcap`); `false` does all the
+    /// work on the calling thread (same output bytes).
+    pub prefetch: bool,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -47,7 +117,11 @@ pub fn convert(
         let (first, last) = match (job.frames.first(), job.frames.last()) {
             (Some(&a), Some(&b)) => (a, b),
             _ => {
-                return Err(LogError::Usage { path: job.out.clone(), reason: format!("no frames to convert for {}", job.clip.name) }.into())
+                return Err(LogError::Usage {
+                    path: job.out.clone(),
+                    reason: format!("no frames to convert for {}", job.clip.name),
+                }
+                .into())
             }
         };
         let info = ClipInfo {
@@ -61,33 +135,67 @@ pub fn convert(
             source_root: options.source_root.clone(),
         };
         let mut w = VodLogWriter::create(&job.out, info, &options.writer)?;
-        std::thread::scope(|scope| -> Result<(), ConvertError> {
-            let (tx, rx) = std::sync::mpsc::sync_channel(16);
-            let variant = options.variant;
+        let encode_err = |reason: String| {
+            ConvertError::from(LogError::Write {
+                path: job.out.clone(),
+                reason,
+            })
+        };
+        if !options.prefetch {
+            let mut loader = FrameLoader::new(root, options.variant);
             let mut encoder = w.encoder();
-            let path = job.out.clone();
-            // The loader reads, parses and encodes; this thread writes and compresses.
-            scope.spawn(move || {
-                for &id in &job.frames {
-                    let mut warnings = Vec::new();
-                    let encoded = root.load_frame_with_warnings(id, variant, &mut warnings).map_err(ConvertError::from).and_then(|frame| {
-                        let texts: Vec<String> =
-                            warnings.iter().map(|w| format!("{}: {}", w.path.display(), w.reason)).collect();
-                        encoder.encode(&frame, &texts).map_err(|reason| LogError::Write { path: path.clone(), reason }.into())
-                    });
-                    let failed = encoded.is_err();
-                    if tx.send((id, encoded, warnings)).is_err() || failed {
-                        break;
-                    }
-                }
-            });
-            // Dropping `rx` on an early return stops the loader.
-            for (id, encoded, warnings) in rx {
+            for &id in &job.frames {
+                let mut warnings = Vec::new();
+                let frame = loader.load(id, &mut warnings);
                 on_frame(job, id, &warnings);
-                w.write_encoded(&encoded?)?;
+                let texts: Vec<String> = warnings
+                    .iter()
+                    .map(|w| format!("{}: {}", w.path.display(), w.reason))
+                    .collect();
+                let enc = encoder.encode(&frame?, &texts).map_err(encode_err)?;
+                w.write_encoded(&enc)?;
             }
-            Ok(())
-        })?;
+        } else {
+            std::thread::scope(|scope| -> Result<(), ConvertError> {
+                let (tx, rx) = std::sync::mpsc::sync_channel(16);
+                let variant = options.variant;
+                let mut encoder = w.encoder();
+                let path = job.out.clone();
+                // The loader reads, parses and encodes; this thread writes and compresses.
+                scope.spawn(move || {
+                    let mut loader = FrameLoader::new(root, variant);
+                    for &id in &job.frames {
+                        let mut warnings = Vec::new();
+                        let encoded = loader
+                            .load(id, &mut warnings)
+                            .map_err(ConvertError::from)
+                            .and_then(|frame| {
+                                let texts: Vec<String> = warnings
+                                    .iter()
+                                    .map(|w| format!("{}: {}", w.path.display(), w.reason))
+                                    .collect();
+                                encoder.encode(&frame, &texts).map_err(|reason| {
+                                    LogError::Write {
+                                        path: path.clone(),
+                                        reason,
+                                    }
+                                    .into()
+                                })
+                            });
+                        let failed = encoded.is_err();
+                        if tx.send((id, encoded, warnings)).is_err() || failed {
+                            break;
+                        }
+                    }
+                });
+                // Dropping `rx` on an early return stops the loader.
+                for (id, encoded, warnings) in rx {
+                    on_frame(job, id, &warnings);
+                    w.write_encoded(&encoded?)?;
+                }
+                Ok(())
+            })?;
+        }
         if w.frames_written() != job.frames.len() {
             return Err(LogError::Write {
                 path: job.out.clone(),

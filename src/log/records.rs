@@ -270,34 +270,87 @@ fn class_color(class: &str, moving: Option<bool>) -> Color {
 }
 
 /// The entity id of a label: its track id when known, else `label-<index>`.
-pub fn entity_id(obj: &LabelObject) -> String {
-    match obj.label.track_id {
+pub fn entity_id(index: usize, label: &ObjectLabel) -> String {
+    match label.track_id {
         Some(id) => id.to_string(),
-        None => format!("label-{}", obj.index),
+        None => format!("label-{index}"),
+    }
+}
+
+/// Serializes exactly like [`LabelObjects`] (same bytes), from borrowed labels: the
+/// converter's path, without cloning every label.
+pub(crate) struct LabelObjectsRef<'a> {
+    pub clip: &'a str,
+    pub frame: u32,
+    pub labels: &'a [ObjectLabel],
+}
+
+struct LabelObjectRef<'a>(usize, &'a ObjectLabel);
+
+impl Serialize for LabelObjectRef<'_> {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        use serde::ser::SerializeStruct;
+        let l = self.1;
+        // Field order of `LabelObject`: index, then `ObjectLabel`'s fields in declaration order.
+        let mut st = s.serialize_struct("LabelObject", 11)?;
+        st.serialize_field("index", &self.0)?;
+        st.serialize_field("class", &l.class)?;
+        st.serialize_field("moving", &l.moving)?;
+        st.serialize_field("track_id", &l.track_id)?;
+        st.serialize_field("occluded", &l.occluded)?;
+        st.serialize_field("alpha", &l.alpha)?;
+        st.serialize_field("bbox", &l.bbox)?;
+        st.serialize_field("hwl", &l.hwl)?;
+        st.serialize_field("location", &l.location)?;
+        st.serialize_field("rot_y", &l.rot_y)?;
+        st.serialize_field("score", &l.score)?;
+        st.end()
+    }
+}
+
+impl Serialize for LabelObjectsRef<'_> {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        use serde::ser::{SerializeSeq, SerializeStruct};
+        struct Objects<'a>(&'a [ObjectLabel]);
+        impl Serialize for Objects<'_> {
+            fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+                let mut seq = s.serialize_seq(Some(self.0.len()))?;
+                for (i, l) in self.0.iter().enumerate() {
+                    seq.serialize_element(&LabelObjectRef(i, l))?;
+                }
+                seq.end()
+            }
+        }
+        let mut st = s.serialize_struct("LabelObjects", 3)?;
+        st.serialize_field("clip", self.clip)?;
+        st.serialize_field("frame", &self.frame)?;
+        st.serialize_field("objects", &Objects(self.labels))?;
+        st.end()
     }
 }
 
 /// `/labels/boxes`: delete everything of the previous frame, then one cube entity per object
-/// (`boxes[i]` is the radar-frame box of `objects[i]`).
-pub fn scene_update(objects: &[LabelObject], boxes: &[RadarBox], t_ns: u64) -> SceneUpdate {
+/// (`boxes[i]` is the radar-frame box of `labels[i]`).
+pub fn scene_update(labels: &[ObjectLabel], boxes: &[RadarBox], t_ns: u64) -> SceneUpdate {
     let ts = fg_timestamp(t_ns);
-    let entities = objects
+    let entities = labels
         .iter()
         .zip(boxes)
-        .map(|(o, b)| {
+        .enumerate()
+        .map(|(index, (label, b))| {
             let c = [b.center.x, b.center.y, b.center.z];
             let q = UnitQuaternion::from_axis_angle(&nalgebra::Vector3::z_axis(), b.heading);
             let kv = |k: &str, v: String| KeyValuePair { key: k.to_string(), value: v };
             SceneEntity {
                 timestamp: Some(ts),
                 frame_id: super::FRAME_RADAR.to_string(),
-                id: entity_id(o),
+                id: entity_id(index, label),
                 lifetime: None,
                 frame_locked: true,
                 metadata: vec![
-                    kv("class", o.label.class.clone()),
-                    kv("moving", o.label.moving.map_or("unknown".into(), |m| m.to_string())),
-                    kv("track_id", o.label.track_id.map_or("none".into(), |t| t.to_string())),
+                    kv("class", label.class.clone()),
+                    kv("moving", label.moving.map_or("unknown".into(), |m| m.to_string())),
+                    kv("track_id", label.track_id.map_or("none".into(), |t| t.to_string())),
                 ],
                 cubes: vec![CubePrimitive {
                     pose: Some(FgPose {
@@ -305,7 +358,7 @@ pub fn scene_update(objects: &[LabelObject], boxes: &[RadarBox], t_ns: u64) -> S
                         orientation: Some(Quaternion { x: q.i, y: q.j, z: q.k, w: q.w }),
                     }),
                     size: Some(FgVector3 { x: b.lwh[0], y: b.lwh[1], z: b.lwh[2] }),
-                    color: Some(class_color(&o.label.class, o.label.moving)),
+                    color: Some(class_color(&label.class, label.moving)),
                 }],
                 ..Default::default()
             }

@@ -411,3 +411,17 @@ proptest::proptest! {
         proptest::prop_assert_eq!(&msg.data[..], &bytes[..]);
     }
 }
+
+#[test]
+fn borrowed_label_serialization_matches_the_record_type() {
+    let labels: Vec<ObjectLabel> = (0..4).map(|i| label(i, 7)).collect();
+    let owned = LabelObjects {
+        clip: "delft_9".into(),
+        frame: 7,
+        objects: labels.iter().enumerate().map(|(index, l)| LabelObject { index, label: l.clone() }).collect(),
+    };
+    let borrowed = records::LabelObjectsRef { clip: "delft_9", frame: 7, labels: &labels };
+    assert_eq!(serde_json::to_string(&borrowed).unwrap(), serde_json::to_string(&owned).unwrap());
+    let back: LabelObjects = super::json::from_slice_exact(serde_json::to_string(&borrowed).unwrap().as_bytes()).unwrap();
+    assert_eq!(back, owned);
+}

@@ -6,7 +6,7 @@ use std::path::Path;
 use foxglove::messages::{FrameTransform, PointCloud, SceneUpdate};
 
 use super::records::{
-    self, frame_info_schema, label_objects_schema, CalibRecord, FrameInfo, LabelObject, LabelObjects, PoseRecord,
+    self, frame_info_schema, label_objects_schema, CalibRecord, FrameInfo, PoseRecord,
     PoseStatus, FRAME_INFO_SCHEMA_NAME, LABEL_OBJECTS_SCHEMA_NAME,
 };
 use super::{
@@ -204,18 +204,14 @@ impl FrameEncoder {
         let id = frame.id;
         let t = frame_time_ns(id);
         let t_odom_radar = frame.pose.as_ref().map(|p| p.odom_camera * frame.calib.t_camera_radar);
-        let objects: Option<Vec<LabelObject>> = frame
-            .labels
-            .as_ref()
-            .map(|labels| labels.iter().enumerate().map(|(index, label)| LabelObject { index, label: label.clone() }).collect());
         let info = FrameInfo {
             clip: self.clip.clone(),
             frame: id,
             frame_name: format!("{id:05}"),
             radar_variant: self.variant,
             n_points: frame.points.len(),
-            labelled: objects.is_some(),
-            n_labels: objects.as_ref().map_or(0, Vec::len),
+            labelled: frame.labels.is_some(),
+            n_labels: frame.labels.as_ref().map_or(0, Vec::len),
             pose_status: if frame.pose.is_some() { PoseStatus::Valid } else { PoseStatus::Missing },
             pose: frame.pose.as_ref().map(PoseRecord::from_pose),
             calib: CalibRecord::from_calib(&frame.calib),
@@ -240,10 +236,10 @@ impl FrameEncoder {
                 messages.push((VodTopic::Tf, protobuf(tf)?));
             }
         }
-        if let Some(objects) = objects {
-            let boxes: Vec<_> = objects.iter().map(|o| o.label.radar_box(&frame.calib)).collect();
-            messages.push((VodTopic::Boxes, protobuf(&records::scene_update(&objects, &boxes, t))?));
-            messages.push((VodTopic::Objects, json(&LabelObjects { clip: self.clip.clone(), frame: id, objects })?));
+        if let Some(labels) = &frame.labels {
+            let boxes: Vec<_> = labels.iter().map(|l| l.radar_box(&frame.calib)).collect();
+            messages.push((VodTopic::Boxes, protobuf(&records::scene_update(labels, &boxes, t))?));
+            messages.push((VodTopic::Objects, json(&records::LabelObjectsRef { clip: &self.clip, frame: id, labels })?));
         }
         Ok(EncodedFrame { id, calib: frame.calib.clone(), messages })
     }
