@@ -249,13 +249,19 @@ fn main() {
     baseline(&files, &base_out); // warm the page cache
     let (mut best_b, mut best_c, mut best_r, mut best_s) = (Duration::MAX, Duration::MAX, Duration::MAX, Duration::MAX);
     let mut bytes = (0, 0);
+    // The machine is shared: pair each conversion with a baseline run right before it and
+    // report the median of the per-pair ratios besides the best times.
+    let mut ratios = Vec::new();
     for _ in 0..reps {
         let t = Instant::now();
         bytes = baseline(&files, &base_out);
-        best_b = best_b.min(t.elapsed());
+        let b = t.elapsed();
+        best_b = best_b.min(b);
         let t = Instant::now();
         convert(&root, &conv_out);
-        best_c = best_c.min(t.elapsed());
+        let c = t.elapsed();
+        best_c = best_c.min(c);
+        ratios.push(c.as_secs_f64() / b.as_secs_f64());
         let t = Instant::now();
         std::hint::black_box(read_only(&root));
         best_r = best_r.min(t.elapsed());
@@ -274,5 +280,10 @@ fn main() {
     let ts = best_s.as_secs_f64();
     println!("(breakdown: the dataset reader alone, parsing every frame: {tr:.3} s = {:.2}x baseline;", tr / tb);
     println!("  the same conversion on one thread: {ts:.3} s = {:.2}x baseline; vod2mcap runs a loader thread)", ts / tb);
-    println!("ratio vod2mcap / baseline time: {:.2}x (target <= 2x); best of {reps}", tc / tb);
+    ratios.sort_by(f64::total_cmp);
+    let median = ratios[ratios.len() / 2];
+    println!(
+        "ratio vod2mcap / baseline time: {:.2}x best vs best, {median:.2}x median of {reps} paired runs (target <= 2x)",
+        tc / tb
+    );
 }
