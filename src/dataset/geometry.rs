@@ -233,6 +233,36 @@ pub fn ego_step(t_curr_prev: Matrix4<f64>, frames_apart: u32) -> EgoStep {
     EgoStep { t_curr_prev, translation_m, yaw_rad, frames_apart }
 }
 
+/// Interpolate between two rigid transforms (translation linearly, rotation by slerp);
+/// `t` = 0 gives `a`, 1 gives `b`.
+pub fn interpolate_transform(a: &Matrix4<f64>, b: &Matrix4<f64>, t: f64) -> Matrix4<f64> {
+    use nalgebra::{Rotation3, UnitQuaternion};
+    let rot = |m: &Matrix4<f64>| {
+        UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix(&m.fixed_view::<3, 3>(0, 0).into_owned()))
+    };
+    let (qa, qb) = (rot(a), rot(b));
+    let q = qa.try_slerp(&qb, t, 1e-12).unwrap_or(if t < 0.5 { qa } else { qb });
+    let ta = a.fixed_view::<3, 1>(0, 3).into_owned();
+    let tb = b.fixed_view::<3, 1>(0, 3).into_owned();
+    let mut out = Matrix4::identity();
+    out.fixed_view_mut::<3, 3>(0, 0).copy_from(q.to_rotation_matrix().matrix());
+    out.fixed_view_mut::<3, 1>(0, 3).copy_from(&(ta + (tb - ta) * t));
+    out
+}
+
+impl Pose {
+    /// The pose a fraction `t` of the way from `self` to `other` (each of odom, map, UTM), for
+    /// filling a missing or broken pose between two good ones. Do not interpolate across an
+    /// odom re-anchoring (check the [`EgoGate`] first).
+    pub fn interpolate(&self, other: &Pose, t: f64) -> Pose {
+        Pose {
+            odom_camera: interpolate_transform(&self.odom_camera, &other.odom_camera, t),
+            map_camera: interpolate_transform(&self.map_camera, &other.map_camera, t),
+            utm_camera: interpolate_transform(&self.utm_camera, &other.utm_camera, t),
+        }
+    }
+}
+
 /// A planar pose (x, y, yaw about +z) at height z as a 4×4 transform.
 pub fn planar(x: f64, y: f64, z: f64, yaw: f64) -> Matrix4<f64> {
     let (s, c) = yaw.sin_cos();
@@ -316,6 +346,20 @@ mod tests {
     }
 
     #[test]
+    fn pose_interpolation() {
+        let c = calib();
+        let a = pose_at(&c, 10.0, 5.0, 0.3);
+        let b = pose_at(&c, 11.0, 5.4, 0.5);
+        let m = a.interpolate(&b, 0.5);
+        let g = EgoGate::default();
+        let s1 = *g.ego_motion(Some((&a, &c)), Some((&m, &c)), 1).valid().unwrap();
+        let s2 = *g.ego_motion(Some((&m, &c)), Some((&b, &c)), 1).valid().unwrap();
+        assert!((s1.yaw_rad - 0.1).abs() < 1e-6 && (s2.yaw_rad - 0.1).abs() < 1e-6, "{s1:?} {s2:?}");
+        assert!((a.interpolate(&b, 0.0).odom_camera - a.odom_camera).abs().max() < 1e-6);
+        assert!((a.interpolate(&b, 1.0).utm_camera - b.utm_camera).abs().max() < 1e-6);
+    }
+
+    #[test]
     fn ego_motion_and_gate() {
         let c = calib();
         let g = EgoGate::default();
@@ -343,5 +387,29 @@ mod tests {
         assert!(g.ego_motion(Some((&p1b, &c)), Some((&p3, &c)), 2).valid().is_some());
         assert_eq!(g.ego_motion(None, Some((&p1, &c)), 1), EgoMotion::Missing(EgoMissing::PreviousPose));
         assert_eq!(g.ego_motion(Some((&p1, &c)), None, 1), EgoMotion::Missing(EgoMissing::CurrentPose));
+    }
+
+    proptest::proptest! {
+        #[test]
+        fn label_box_round_trip_and_containment(
+            x in 2.0f64..60.0, y in -30.0f64..30.0, heading in -3.2f64..3.2,
+            l in 0.4f64..9.0, w in 0.4f64..3.0, h in 0.5f64..4.0,
+            u in -0.49f64..0.49, v in -0.49f64..0.49, t in -0.49f64..0.49,
+        ) {
+            let c = calib();
+            let b = RadarBox { center: Vector3::new(x, y, h / 2.0 - 0.48), lwh: [l, w, h], heading };
+            // Box → label → box.
+            let bottom = b.center - Vector3::new(0.0, 0.0, h / 2.0);
+            let loc = transform_point(&c.t_camera_radar, &bottom);
+            let back = label([loc.x, loc.y, loc.z], [h, w, l], b.rot_y()).radar_box(&c);
+            proptest::prop_assert!((back.center - b.center).norm() < 1e-6);
+            proptest::prop_assert!(wrap_angle(back.heading - b.heading).abs() < 1e-9);
+            // Points strictly inside in box coordinates are inside; just outside are not.
+            let inside = b.to_radar(&Vector3::new(u * l, v * w, t * h));
+            proptest::prop_assert!(b.contains_xyz(&inside));
+            let outside = b.to_radar(&Vector3::new(0.5 * l + 0.01, v * w, t * h));
+            proptest::prop_assert!(!b.contains_xyz(&outside));
+            proptest::prop_assert!((b.to_local(&inside) - Vector3::new(u * l, v * w, t * h)).norm() < 1e-9);
+        }
     }
 }
