@@ -45,12 +45,7 @@ impl AtomicFile {
     /// Flush, fsync and rename the temporary file to its destination.
     pub fn commit(self) -> io::Result<()> {
         let Self { tmp, dest } = self;
-        // tempfile creates files 0600; outputs are ordinary files, readable like any other.
-        #[cfg(unix)]
-        {
-            use std::os::unix::fs::PermissionsExt;
-            tmp.as_file().set_permissions(fs::Permissions::from_mode(0o644))?;
-        }
+        make_readable(tmp.path())?;
         tmp.as_file().sync_all()?;
         tmp.persist(&dest).map_err(|e| e.error)?;
         Ok(())
@@ -64,6 +59,18 @@ impl Write for AtomicFile {
     fn flush(&mut self) -> io::Result<()> {
         self.file().flush()
     }
+}
+
+/// Temporary files are created owner-only (0600); an output gets the usual 0644.
+pub fn make_readable(path: &Path) -> io::Result<()> {
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        fs::set_permissions(path, fs::Permissions::from_mode(0o644))?;
+    }
+    #[cfg(not(unix))]
+    let _ = path;
+    Ok(())
 }
 
 /// Write `bytes` to `dest` atomically.

@@ -12,7 +12,7 @@ use ratrack::eval::{intersection_len, point_iou, point_set};
 use std::collections::BTreeMap;
 
 #[test]
-#[ignore]
+#[ignore = "a diagnostic printout, not a check: needs RATRACK_DIAG_DIR (see the module docs)"]
 fn diagnose() {
     let Ok(dir) = std::env::var("RATRACK_DIAG_DIR") else {
         println!("skipped: RATRACK_DIAG_DIR not set");

@@ -607,13 +607,6 @@ pub fn write_dir(dir: &Path, rep: &Report) -> anyhow::Result<Vec<std::path::Path
     for (name, bytes) in &files {
         let p = dir.join(name);
         crate::util::write_atomic(&p, bytes).with_context(|| format!("writing {}", p.display()))?;
-        // The temporary file was created 0600; reports are meant to be read by others.
-        #[cfg(unix)]
-        {
-            use std::os::unix::fs::PermissionsExt;
-            std::fs::set_permissions(&p, std::fs::Permissions::from_mode(0o644))
-                .with_context(|| format!("setting permissions of {}", p.display()))?;
-        }
         written.push(p);
     }
     Ok(written)

@@ -149,7 +149,7 @@ pub fn write_frame_results(
     std::fs::create_dir_all(&parent)?;
     let mut tmp = tempfile::Builder::new().prefix(".result.").suffix(".tmp").tempfile_in(&parent)?;
     std::io::Write::write_all(&mut tmp, frame_results(points, tracks).as_bytes())?;
-    crate::viz::make_readable(tmp.path())?;
+    crate::util::make_readable(tmp.path())?;
     tmp.persist(&path).map_err(|e| e.error)?;
     Ok(path)
 }

@@ -126,17 +126,6 @@ fn description() -> String {
     s
 }
 
-/// Temporary files are created owner-only (0600); an output should get the usual 0644.
-pub fn make_readable(path: &Path) -> std::io::Result<()> {
-    #[cfg(unix)]
-    {
-        use std::os::unix::fs::PermissionsExt;
-        std::fs::set_permissions(path, std::fs::Permissions::from_mode(0o644))?;
-    }
-    #[cfg(not(unix))]
-    let _ = path;
-    Ok(())
-}
 
 /// Writes a `.rrd` recording frame by frame; the file appears only after [`Self::finish`].
 pub struct RerunRecorder {
@@ -451,7 +440,7 @@ impl RerunRecorder {
         })?;
         drop(rec);
         if let Some(tmp) = tmp {
-            make_readable(&tmp).map_err(|e| VizError::Write { path: dest.clone(), message: e.to_string() })?;
+            crate::util::make_readable(&tmp).map_err(|e| VizError::Write { path: dest.clone(), message: e.to_string() })?;
             tmp.persist(&dest).map_err(|e| VizError::Write {
                 path: dest.clone(),
                 message: e.error.to_string(),
