@@ -2,14 +2,14 @@
 //!
 //! Exit codes: 0 success, 2 bad input or usage, 1 any other failure.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::{Context, Result};
 use clap::Parser;
 use ratrack::eval::gt::{GtBuildOptions, RiderRule};
-use ratrack::eval::mcap_input::{mcap_files, McapInput};
-use ratrack::eval::{self, EvalConfig, EvalError, GroundTruth, IdRules, Predictions, Protocol};
+use ratrack::eval::inputs::{load_gt, load_pred, parse_sweeps, GtSource};
+use ratrack::eval::{self, EvalConfig, EvalError, IdRules, Predictions, Protocol};
 use ratrack::report::{self, Report, ReportConfig, RunReport};
 
 #[derive(Parser, Debug)]
@@ -76,165 +76,6 @@ fn main() -> ExitCode {
     }
 }
 
-fn input_error(path: &Path, msg: impl Into<String>) -> anyhow::Error {
-    EvalError::Input {
-        path: path.display().to_string(),
-        msg: msg.into(),
-    }
-    .into()
-}
-
-fn is_mcap(p: &Path) -> bool {
-    p.extension()
-        .and_then(|e| e.to_str())
-        .is_some_and(|e| e.eq_ignore_ascii_case("mcap"))
-}
-
-/// A directory that directly holds `.mcap` files.
-fn is_mcap_dir(p: &Path) -> bool {
-    p.is_dir()
-        && std::fs::read_dir(p)
-            .map(|rd| rd.filter_map(|e| e.ok()).any(|e| is_mcap(&e.path())))
-            .unwrap_or(false)
-}
-
-enum GtSource {
-    Jsonl(GroundTruth),
-    Mcap(McapInput),
-}
-
-impl GtSource {
-    fn gt(&self) -> &GroundTruth {
-        match self {
-            GtSource::Jsonl(g) => g,
-            GtSource::Mcap(m) => &m.gt,
-        }
-    }
-    fn gt_mut(&mut self) -> &mut GroundTruth {
-        match self {
-            GtSource::Jsonl(g) => g,
-            GtSource::Mcap(m) => &mut m.gt,
-        }
-    }
-}
-
-fn read_logs(paths: &[PathBuf], opts: GtBuildOptions) -> Result<McapInput> {
-    let mut m = McapInput::default();
-    for p in paths {
-        for f in mcap_files(p)? {
-            m.add_log(&f, opts)?;
-        }
-    }
-    for w in &m.warnings {
-        eprintln!("ratrack-eval: warning: {w}");
-    }
-    Ok(m)
-}
-
-fn load_gt(paths: &[PathBuf], opts: GtBuildOptions) -> Result<GtSource> {
-    let mcap: Vec<bool> = paths.iter().map(|p| is_mcap(p) || is_mcap_dir(p)).collect();
-    if mcap.iter().all(|&m| m) {
-        let m = read_logs(paths, opts)?;
-        eval::validate_gt(&m.gt, &paths[0].display().to_string())?;
-        return Ok(GtSource::Mcap(m));
-    }
-    if paths.len() > 1 {
-        return Err(input_error(
-            &paths[0],
-            "several --gt are only supported for MCAP logs (one per clip); give one JSON-lines file",
-        ));
-    }
-    let path = &paths[0];
-    if path.is_dir() {
-        return Err(input_error(path, "--gt directory holds no .mcap files"));
-    }
-    let gt = eval::jsonl::read_gt(path)?;
-    eval::validate_gt(&gt, &path.display().to_string())?;
-    Ok(GtSource::Jsonl(gt))
-}
-
-fn load_pred(path: &Path, src: &GtSource, opts: GtBuildOptions) -> Result<Predictions> {
-    let name = path.display().to_string();
-    let pred = if is_mcap(path) || is_mcap_dir(path) {
-        read_logs(&[path.to_path_buf()], opts)?
-            .tracks
-            .ok_or_else(|| input_error(path, "this log has no /ratrack/tracks messages"))?
-    } else if path.is_dir() {
-        let results = eval::ratrack_format::read_dir(path)?;
-        match src {
-            GtSource::Mcap(m) => {
-                let (pred, skipped) =
-                    eval::ratrack_format::to_predictions(&results, path, |c, f| m.cloud(c, f))?;
-                if let Some(first) = skipped.first() {
-                    eprintln!(
-                        "ratrack-eval: warning: {} result files have no radar frame in the ground truth and are ignored (first: {first})",
-                        skipped.len()
-                    );
-                }
-                pred
-            }
-            GtSource::Jsonl(_) => {
-                return Err(input_error(
-                    path,
-                    "a RaTrack result directory holds point coordinates; matching them to point \
-                     indices needs an MCAP ground truth with the radar points, not JSON-lines",
-                ))
-            }
-        }
-    } else {
-        eval::jsonl::read_predictions(path)?
-    };
-    eval::validate_predictions(&pred, &name)?;
-    Ok(pred)
-}
-
-#[derive(Default)]
-struct Sweeps {
-    min_points: Option<Vec<usize>>,
-    iou: Option<Vec<f64>>,
-}
-
-fn parse_sweeps(specs: &[String]) -> Result<Sweeps> {
-    let mut s = Sweeps::default();
-    for spec in specs {
-        let Some((name, range)) = spec.split_once('=') else {
-            return Err(EvalError::Config(format!(
-                "--sweep '{spec}': expected min-points=A:B[:STEP] or iou=A:B:STEP"
-            ))
-            .into());
-        };
-        let values = eval::parse_range(range)
-            .map_err(|e| EvalError::Config(format!("--sweep '{spec}': {e}")))?;
-        match name.trim() {
-            "min-points" | "min_points" => {
-                if values.iter().any(|v| v.fract() != 0.0 || *v < 0.0) {
-                    return Err(EvalError::Config(format!(
-                        "--sweep '{spec}': min points must be non-negative integers"
-                    ))
-                    .into());
-                }
-                s.min_points = Some(values.iter().map(|&v| v as usize).collect());
-            }
-            "iou" => {
-                if values.iter().any(|&v| v <= 0.0 || v > 1.0) {
-                    return Err(EvalError::Config(format!(
-                        "--sweep '{spec}': IoU thresholds must be in (0, 1]"
-                    ))
-                    .into());
-                }
-                s.iou = Some(values);
-            }
-            other => {
-                return Err(EvalError::Config(format!(
-                    "--sweep '{spec}': unknown parameter '{other}' (expected min-points or iou)"
-                ))
-                .into())
-            }
-        }
-    }
-    Ok(s)
-}
-
 fn labels(args: &Args) -> Result<Vec<String>> {
     if !args.label.is_empty() && args.label.len() != args.pred.len() {
         return Err(EvalError::Config(format!(
@@ -285,7 +126,8 @@ fn run(args: Args) -> Result<()> {
             Protocol::Ratrack2024 => RiderRule::LastOtherLine,
         },
     };
-    let mut src = load_gt(&args.gt, opts)?;
+    let mut warn = |w: String| eprintln!("ratrack-eval: warning: {w}");
+    let mut src = load_gt(&args.gt, opts, &mut warn)?;
     // Runs: each --pred, or the tracks stored in the GT logs.
     let mut inputs: Vec<(String, Predictions)> = Vec::new();
     let labels = if args.pred.is_empty() {
@@ -319,7 +161,7 @@ fn run(args: Args) -> Result<()> {
         inputs.push((label, t));
     } else {
         for (path, label) in args.pred.iter().zip(&labels) {
-            inputs.push((label.clone(), load_pred(path, &src, opts)?));
+            inputs.push((label.clone(), load_pred(path, &src, opts, &mut warn)?));
         }
     }
     let pred_names: Vec<String> = if args.pred.is_empty() {
@@ -331,10 +173,11 @@ fn run(args: Args) -> Result<()> {
     if !args.clip.is_empty() {
         for c in &args.clip {
             if !gt.sequences.contains_key(c) {
-                return Err(input_error(
-                    &args.gt[0],
-                    format!("no clip '{c}' in the ground truth"),
-                ));
+                return Err(EvalError::Input {
+                    path: args.gt[0].display().to_string(),
+                    msg: format!("no clip '{c}' in the ground truth"),
+                }
+                .into());
             }
         }
         gt.retain_sequences(&args.clip);

@@ -24,6 +24,7 @@ pub mod assign;
 mod engine;
 pub mod gt;
 pub mod hota;
+pub mod inputs;
 pub mod jsonl;
 pub mod mcap_input;
 pub mod ratrack_format;
