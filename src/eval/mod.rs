@@ -289,20 +289,25 @@ impl Default for EvalConfig {
     }
 }
 
+/// The smallest id that occurs more than once.
+fn first_duplicate(ids: impl Iterator<Item = i64>) -> Option<i64> {
+    let mut ids: Vec<i64> = ids.collect();
+    ids.sort_unstable();
+    ids.windows(2).find(|w| w[0] == w[1]).map(|w| w[0])
+}
+
 /// Check that ids are unique per (sequence, frame) (metrics.md §10: a duplicate id is an input
 /// error) and that confidences are finite.
 pub fn validate_gt(gt: &GroundTruth, source_name: &str) -> Result<(), EvalError> {
     for (seq, frames) in &gt.sequences {
         for (&frame, objs) in frames {
-            let mut ids: Vec<i64> = objs.iter().map(|o| o.id).collect();
-            ids.sort_unstable();
-            if let Some(w) = ids.windows(2).find(|w| w[0] == w[1]) {
+            if let Some(id) = first_duplicate(objs.iter().map(|o| o.id)) {
                 return Err(EvalError::DuplicateId {
                     source_name: source_name.to_string(),
                     seq: seq.clone(),
                     frame,
                     what: "gt",
-                    id: w[0],
+                    id,
                 });
             }
         }
@@ -314,15 +319,13 @@ pub fn validate_gt(gt: &GroundTruth, source_name: &str) -> Result<(), EvalError>
 pub fn validate_predictions(pred: &Predictions, source_name: &str) -> Result<(), EvalError> {
     for (seq, frames) in &pred.sequences {
         for (&frame, objs) in frames {
-            let mut ids: Vec<i64> = objs.iter().map(|o| o.track_id).collect();
-            ids.sort_unstable();
-            if let Some(w) = ids.windows(2).find(|w| w[0] == w[1]) {
+            if let Some(id) = first_duplicate(objs.iter().map(|o| o.track_id)) {
                 return Err(EvalError::DuplicateId {
                     source_name: source_name.to_string(),
                     seq: seq.clone(),
                     frame,
                     what: "track",
-                    id: w[0],
+                    id,
                 });
             }
             if let Some(o) = objs.iter().find(|o| !o.confidence.is_finite()) {

@@ -184,17 +184,22 @@ impl RatrackManager {
     }
 }
 
+/// Constant-velocity prediction of every track into the current frame (both managers).
+fn predict(tracks: &mut [Track], ego_motion: Option<&Matrix4<f64>>, dt: f64) {
+    for t in tracks {
+        if let Some(m) = ego_motion {
+            to_current_frame(t, m);
+        }
+        for k in 0..3 {
+            t.centroid[k] += t.velocity[k] * dt;
+        }
+    }
+}
+
 impl TrackManager for RatrackManager {
     fn begin_frame(&mut self, ego_motion: Option<&Matrix4<f64>>, dt: f64) {
         self.dt = dt;
-        for t in &mut self.tracks {
-            if let Some(m) = ego_motion {
-                to_current_frame(t, m);
-            }
-            for k in 0..3 {
-                t.centroid[k] += t.velocity[k] * dt;
-            }
-        }
+        predict(&mut self.tracks, ego_motion, dt);
     }
 
     fn tracks(&self) -> &[Track] {
@@ -301,14 +306,7 @@ impl CoastingManager {
 impl TrackManager for CoastingManager {
     fn begin_frame(&mut self, ego_motion: Option<&Matrix4<f64>>, dt: f64) {
         self.dt = dt;
-        for t in &mut self.tracks {
-            if let Some(m) = ego_motion {
-                to_current_frame(t, m);
-            }
-            for k in 0..3 {
-                t.centroid[k] += t.velocity[k] * dt;
-            }
-        }
+        predict(&mut self.tracks, ego_motion, dt);
     }
 
     fn tracks(&self) -> &[Track] {
