@@ -4,7 +4,7 @@
 //! Setup (not timed): `vod-synth --clips 2 --frames-per-clip 544` (delft_1 + delft_2, frame ids
 //! 0..1087 contiguous), the clip table rewritten to one 1,088-frame clip, `vod2mcap --frames
 //! 0..999 --out` → one 1,000-frame MCAP (~256 points per scan). Then each configuration runs
-//! `ratrack::tracker::replay::replay` (what the binary calls, minus process start-up) 5 times;
+//! `ratrack::pipeline::replay::replay` (what the binary calls, minus process start-up) 5 times;
 //! the median is reported. Baseline in the same run: reading the log and writing it back
 //! unchanged (`LogWriter::copy_log`), i.e. the MCAP I/O every replay with --out pays anyway.
 
@@ -13,7 +13,7 @@ use std::process::Command;
 use std::time::Instant;
 
 use ratrack::log::{LogReader, LogWriter, LogWriterOptions};
-use ratrack::tracker::replay::{replay, ReplayOptions};
+use ratrack::pipeline::replay::{replay, ReplayOptions};
 use ratrack::tracker::TrackerConfig;
 
 fn ok(exe: &str, args: &[&str]) {

@@ -9,14 +9,20 @@
 //! * [`model`]: the RaTrack network on candle, checkpoint-compatible with the original;
 //! * [`eval`]: point-IoU tracking metrics and sweeps;
 //! * [`report`]: CSV, plots and the readable report;
-//! * [`viz`]: the Rerun recording.
+//! * [`viz`]: the Rerun recording;
+//! * [`pipeline`]: the application layer above them all (building the tracker a tool asked
+//!   for, the replay loop and its outputs).
 //!
-//! The binaries under `src/bin/` are thin command-line front ends over these modules.
+//! No stage imports a later one, and nothing but [`pipeline`] imports more than the stages it
+//! consumes (`tests/module_graph.rs` fails on a cycle). The binaries under `src/bin/` are thin
+//! command-line front ends over these modules.
 
 pub mod dataset;
 pub mod eval;
 pub mod log;
+#[cfg(feature = "candle")]
 pub mod model;
+pub mod pipeline;
 pub mod report;
 pub mod tracker;
 pub mod viz;

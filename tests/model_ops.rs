@@ -2,6 +2,8 @@
 //! ties, fewer than nsample neighbours), and the network on degenerate frames (fewer than 16
 //! points, which crashed the original; a single point; an empty frame).
 
+#![cfg(feature = "candle")]
+
 use std::path::Path;
 
 use rand::{Rng, SeedableRng};

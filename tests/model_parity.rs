@@ -4,6 +4,8 @@
 //! The golden directory is `$CARGO_MANIFEST_DIR/../shared/golden/ratrack-forward`, or
 //! `$RATRACK_GOLDEN`.
 
+#![cfg(feature = "candle")]
+
 use std::path::Path;
 
 use ratrack::model::golden::{compare, default_golden_dir, format_table, GoldenSet};
@@ -57,7 +59,8 @@ fn backbone_reuse_keeps_parity() {
 #[test]
 fn tracker_trait_reproduces_golden_ids() {
     use ratrack::dataset::RadarPoint;
-    use ratrack::tracker::{build_tracker, FrameInput, TrackerConfig, TrackerKind, TrackerOptions};
+    use ratrack::pipeline::{build_tracker, TrackerOptions};
+    use ratrack::tracker::{FrameInput, TrackerConfig, TrackerKind};
 
     let dir = default_golden_dir(Path::new(env!("CARGO_MANIFEST_DIR")));
     let set = GoldenSet::load(&dir).unwrap();

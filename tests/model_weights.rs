@@ -5,6 +5,8 @@
 //! The golden data lives in `$CARGO_MANIFEST_DIR/../shared/golden/ratrack-forward/`; set
 //! `RATRACK_SHARED` to the `shared/` directory to use another location.
 
+#![cfg(feature = "candle")]
+
 use std::collections::HashMap;
 use std::io::{Cursor, Read, Write};
 use std::path::{Path, PathBuf};

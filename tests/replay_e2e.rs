@@ -97,6 +97,7 @@ fn point_iou(a: &BTreeSet<u32>, b: &BTreeSet<u32>) -> f64 {
     }
 }
 
+#[cfg(feature = "rerun")]
 #[test]
 fn replay_tracks_moving_objects_and_outputs_agree() {
     let seed: u32 = std::env::var("RATRACK_E2E_SEED")
@@ -246,6 +247,7 @@ fn replay_tracks_moving_objects_and_outputs_agree() {
     assert!(coverage >= 0.9, "moving objects are tracked in most of their frames");
 }
 
+#[cfg(feature = "candle")]
 #[test]
 fn ratrack_tracker_without_weights_is_a_clear_error() {
     let (_dir, log) = synthetic_log(5, 1);
@@ -257,6 +259,7 @@ fn ratrack_tracker_without_weights_is_a_clear_error() {
 
 /// `--tracker ratrack` runs the RaTrack network (model module) through the same replay path,
 /// here with the shared golden (random, untrained) weights: outputs are written and tagged.
+#[cfg(feature = "candle")]
 #[test]
 fn ratrack_network_replays_through_the_same_outputs() {
     let shared = std::env::var_os("RATRACK_SHARED")
@@ -283,6 +286,7 @@ fn ratrack_network_replays_through_the_same_outputs() {
     }
 }
 
+#[cfg(feature = "rerun")]
 #[test]
 fn bad_config_and_bad_input_are_clear_errors_and_leave_no_output() {
     let (dir, log) = synthetic_log(5, 2);
@@ -324,6 +328,7 @@ fn bad_config_and_bad_input_are_clear_errors_and_leave_no_output() {
         .ends_with(".tmp")));
 }
 
+#[cfg(feature = "rerun")]
 #[test]
 fn same_input_same_output_bytes() {
     let (dir, log) = synthetic_log(20, 4);

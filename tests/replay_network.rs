@@ -2,6 +2,8 @@
 //! same outputs byte for byte, and the options are echoed into the output config.
 //! Uses the shared golden (random, untrained) weights.
 
+#![cfg(feature = "candle")]
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
 

@@ -2,6 +2,8 @@
 //! at the pinned version (scripts/check_rrd.py, via `RATRACK_PYTHON`), it must verify and hold
 //! the documented entity tree (src/viz) and timelines.
 
+#![cfg(feature = "rerun")]
+
 use std::path::PathBuf;
 use std::process::Command;
 

@@ -6,6 +6,8 @@
 //!
 //! The shared directory is `$CARGO_MANIFEST_DIR/../shared`, or `$RATRACK_SHARED`.
 
+#![cfg(feature = "candle")]
+
 use std::collections::HashMap;
 use std::path::PathBuf;
 

@@ -1,4 +1,4 @@
-//! `ratrack-replay`: replay a ratrack MCAP log through a tracker (see `ratrack::tracker::replay`).
+//! `ratrack-replay`: replay a ratrack MCAP log through a tracker (see `ratrack::pipeline::replay`).
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -8,7 +8,7 @@ use clap::Parser;
 use ratrack::tracker::config::{
     ManagementMode, MatcherKind, TrackerConfig, TrackerKind, VelocitySource, NetDbscanFeatures,
 };
-use ratrack::tracker::replay::{replay, ReplayOptions};
+use ratrack::pipeline::replay::{replay, ReplayOptions};
 
 /// Replay a ratrack MCAP log (from vod2mcap) frame by frame through a tracker, and write the
 /// tracker output as an MCAP (input channels + /ratrack/* channels), as RaTrack-format result
@@ -26,7 +26,7 @@ struct Args {
     #[arg(value_name = "INPUT.mcap", required_unless_present = "print_config")]
     input: Option<PathBuf>,
     /// Tracker: classical (no weights) or ratrack (the RaTrack network, needs --weights).
-    #[arg(long, value_name = "classical|ratrack", default_value = "classical")]
+    #[arg(long, value_enum, default_value_t = TrackerKind::Classical)]
     tracker: TrackerKind,
     /// Weights for --tracker ratrack (.safetensors or the original .t7).
     #[arg(long, value_name = "FILE")]
@@ -52,7 +52,7 @@ struct Args {
     #[arg(long, value_name = "M/S")]
     moving_threshold: Option<f64>,
     /// segmentation.velocity_source
-    #[arg(long, value_name = "auto|data|estimated", value_parser = parse_velocity_source)]
+    #[arg(long, value_enum)]
     velocity_source: Option<VelocitySource>,
     /// clustering.eps
     #[arg(long)]
@@ -64,7 +64,7 @@ struct Args {
     #[arg(long)]
     velocity_weight: Option<f64>,
     /// association.matcher
-    #[arg(long, value_name = "sinkhorn|hungarian", value_parser = parse_matcher)]
+    #[arg(long, value_enum)]
     matcher: Option<MatcherKind>,
     /// association.gate_distance_m
     #[arg(long, value_name = "M")]
@@ -73,7 +73,7 @@ struct Args {
     #[arg(long)]
     min_affinity: Option<f64>,
     /// management.mode
-    #[arg(long, value_name = "coasting|ratrack", value_parser = parse_mode)]
+    #[arg(long, value_enum)]
     management: Option<ManagementMode>,
     /// management.max_age
     #[arg(long)]
@@ -85,45 +85,12 @@ struct Args {
     #[arg(long)]
     reuse_backbone: bool,
     /// network.dbscan_features: the original slice, or the corrected (RCS, v_r) one
-    #[arg(long, value_name = "original|rcs-vr", value_parser = parse_dbscan_features)]
+    #[arg(long, value_enum)]
     dbscan_features: Option<NetDbscanFeatures>,
     /// network.allow_partial: accept weights with missing/unexpected/mis-shaped keys when every
     /// tensor the forward pass uses is there
     #[arg(long)]
     allow_partial: bool,
-}
-
-fn parse_dbscan_features(s: &str) -> Result<NetDbscanFeatures, String> {
-    match s {
-        "original" => Ok(NetDbscanFeatures::Original),
-        "rcs-vr" | "rcs_vr" => Ok(NetDbscanFeatures::RcsVr),
-        _ => Err(format!("unknown DBSCAN feature slice '{s}' (original, rcs-vr)")),
-    }
-}
-
-fn parse_velocity_source(s: &str) -> Result<VelocitySource, String> {
-    match s {
-        "auto" => Ok(VelocitySource::Auto),
-        "data" => Ok(VelocitySource::Data),
-        "estimated" => Ok(VelocitySource::Estimated),
-        _ => Err(format!(
-            "unknown velocity source '{s}' (auto, data, estimated)"
-        )),
-    }
-}
-fn parse_matcher(s: &str) -> Result<MatcherKind, String> {
-    match s {
-        "sinkhorn" => Ok(MatcherKind::Sinkhorn),
-        "hungarian" => Ok(MatcherKind::Hungarian),
-        _ => Err(format!("unknown matcher '{s}' (sinkhorn, hungarian)")),
-    }
-}
-fn parse_mode(s: &str) -> Result<ManagementMode, String> {
-    match s {
-        "coasting" => Ok(ManagementMode::Coasting),
-        "ratrack" => Ok(ManagementMode::Ratrack),
-        _ => Err(format!("unknown management mode '{s}' (coasting, ratrack)")),
-    }
 }
 
 fn config(a: &Args) -> anyhow::Result<TrackerConfig> {

@@ -61,6 +61,7 @@ pub mod labels;
 pub mod pose;
 pub mod radar;
 pub mod root;
+pub mod select;
 pub mod synth;
 
 pub use calib::{inverse, rigid_inverse, CalibFile};
@@ -71,6 +72,7 @@ pub use labels::{parse_label_file, parse_label_line, LabelLine};
 pub use pose::{parse_pose, PoseProblem};
 pub use radar::{encode_radar_bin, parse_radar_bin, read_radar_bin};
 pub use root::{VodLayout, VodRoot};
+pub use select::{select, FrameSelection, Inventory, SelectError, Selected};
 
 use nalgebra::{Matrix4, Vector3};
 use serde::{Deserialize, Serialize};
@@ -111,12 +113,18 @@ impl RadarPoint {
 }
 
 /// Which radar point clouds to read: the single scan or an accumulated variant.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, Default, clap::ValueEnum)]
 #[serde(rename_all = "snake_case")]
 pub enum RadarVariant {
+    /// `radar/`: one scan per frame.
     #[default]
+    #[value(name = "radar")]
     Single,
+    /// `radar_3frames/` (also spelled `radar_3_scans`).
+    #[value(name = "radar_3frames", alias = "radar_3_scans")]
     Accumulated3,
+    /// `radar_5frames/` (also spelled `radar_5_scans`).
+    #[value(name = "radar_5frames", alias = "radar_5_scans")]
     Accumulated5,
 }
 
@@ -137,10 +145,16 @@ impl RadarVariant {
             RadarVariant::Accumulated5 => "radar_5frames",
         }
     }
+    /// The variant a name or directory name stands for (`radar_3frames`, `radar_3_scans`, ...).
+    pub fn from_name(s: &str) -> Option<Self> {
+        [RadarVariant::Single, RadarVariant::Accumulated3, RadarVariant::Accumulated5]
+            .into_iter()
+            .find(|v| v.dir_names().contains(&s) || v.name() == s)
+    }
 }
 
 /// Dataset split of a clip.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum Split {
     Train,
@@ -160,13 +174,10 @@ impl Split {
 
 impl std::str::FromStr for Split {
     type Err = String;
+    /// `train`, `val`, `test`, through clap's `ValueEnum`.
     fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "train" => Ok(Split::Train),
-            "val" => Ok(Split::Val),
-            "test" => Ok(Split::Test),
-            _ => Err(format!("unknown split '{s}' (expected train, val or test)")),
-        }
+        <Self as clap::ValueEnum>::from_str(s, false)
+            .map_err(|_| format!("unknown split '{s}' (expected train, val or test)"))
     }
 }
 

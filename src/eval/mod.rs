@@ -140,7 +140,7 @@ pub enum EvalError {
 }
 
 /// Which evaluator to reproduce.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum Protocol {
     /// metrics.md's recommended defaults: every unmatched prediction is a false positive.
@@ -161,14 +161,10 @@ impl Protocol {
 
 impl std::str::FromStr for Protocol {
     type Err = String;
+    /// The command-line names (`standard`, `ratrack2024`), through clap's `ValueEnum`.
     fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "standard" => Ok(Protocol::Standard),
-            "ratrack2024" => Ok(Protocol::Ratrack2024),
-            _ => Err(format!(
-                "unknown protocol '{s}' (expected standard or ratrack2024)"
-            )),
-        }
+        <Self as clap::ValueEnum>::from_str(s, false)
+            .map_err(|_| format!("unknown protocol '{s}' (expected standard or ratrack2024)"))
     }
 }
 

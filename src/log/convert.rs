@@ -207,3 +207,69 @@ pub fn convert(
     }
     Ok(pending)
 }
+
+/// Where the logs of a selection go: one file (the selection must lie in one clip) or one
+/// `<clip>.mcap` per clip in a directory.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum OutputTarget {
+    File(PathBuf),
+    Dir(PathBuf),
+}
+
+/// One [`ConvertJob`] per selected clip. `Err` (a usage error) when a single output file is
+/// asked for a selection that spans several clips.
+pub fn plan_jobs(selected: Vec<(Clip, Vec<u32>)>, target: &OutputTarget) -> Result<Vec<ConvertJob>, String> {
+    if let OutputTarget::File(out) = target {
+        if selected.len() > 1 {
+            let names: Vec<_> = selected.iter().map(|(c, _)| c.name.as_str()).collect();
+            return Err(format!(
+                "--out {} writes one clip, but the selection spans {} clips ({}): use --out-dir",
+                out.display(),
+                names.len(),
+                names.join(", ")
+            ));
+        }
+    }
+    Ok(selected
+        .into_iter()
+        .map(|(clip, frames)| {
+            let out = match target {
+                OutputTarget::File(f) => f.clone(),
+                OutputTarget::Dir(d) => d.join(format!("{}.mcap", clip.name)),
+            };
+            ConvertJob { clip, frames, out }
+        })
+        .collect())
+}
+
+/// [`convert`], then commit every log (each appears only now, complete). When the output
+/// directory did not exist and the conversion fails, it is removed again (if still empty).
+/// Returns the committed paths, in job order.
+pub fn convert_and_commit(
+    root: &VodRoot,
+    jobs: &[ConvertJob],
+    options: &ConvertOptions,
+    target: &OutputTarget,
+    on_frame: impl FnMut(&ConvertJob, u32, &[DatasetWarning]),
+) -> Result<Vec<PathBuf>, ConvertError> {
+    let created_dir = match target {
+        OutputTarget::Dir(d) if !d.exists() => Some(d.clone()),
+        _ => None,
+    };
+    let pending = match convert(root, jobs, options, on_frame) {
+        Ok(p) => p,
+        Err(e) => {
+            if let Some(d) = created_dir {
+                let _ = std::fs::remove_dir(d); // only if still empty
+            }
+            return Err(e);
+        }
+    };
+    let mut paths = Vec::with_capacity(pending.len());
+    for p in pending {
+        let path = p.path().to_path_buf();
+        p.commit()?;
+        paths.push(path);
+    }
+    Ok(paths)
+}

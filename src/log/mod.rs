@@ -59,14 +59,15 @@
 
 mod convert;
 mod error;
-mod json;
+pub mod inspect;
 mod reader;
 pub mod records;
 pub mod tracks;
 mod vod;
 mod writer;
 
-pub use convert::{convert, ConvertError, ConvertJob, ConvertOptions};
+pub use convert::{convert, convert_and_commit, plan_jobs, ConvertError, ConvertJob, ConvertOptions, OutputTarget};
+pub use inspect::{summarize, LogSummary};
 pub use error::LogError;
 pub use reader::{Frames, LogFrame, LogMetadata, LogReader, RawMessage, Truncation};
 pub use records::{FrameInfo, LabelObject, LabelObjects, PoseStatus};

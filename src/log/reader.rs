@@ -13,13 +13,13 @@ use nalgebra::Matrix4;
 use super::records::{
     self, FrameInfo, LabelObjects, PoseStatus, FRAME_INFO_SCHEMA_NAME, LABEL_OBJECTS_SCHEMA_NAME,
 };
-use super::json::from_slice_exact;
 use super::tracks::{SegmentationRecord, TracksRecord, TOPIC_CONFIG, TOPIC_SEGMENTATION, TOPIC_TRACKS};
 use super::{
     ChannelDef, LogError, FORMAT, METADATA_CALIBRATION, METADATA_NAME, TOPIC_BOXES, TOPIC_FRAME, TOPIC_OBJECTS,
     TOPIC_POINTS, TOPIC_TF,
 };
-use crate::dataset::{Calib, Frame, ObjectLabel, Pose, RadarBox, RadarPoint, RadarVariant, Split};
+use super::vod::ClipInfo;
+use crate::dataset::{Calib, Frame, ObjectLabel, Pose, RadarBox, RadarPoint};
 
 /// The channels a ratrack log must have, with their schema names.
 const REQUIRED: [(&str, &str); 5] = [
@@ -30,18 +30,13 @@ const REQUIRED: [(&str, &str); 5] = [
     (TOPIC_OBJECTS, LABEL_OBJECTS_SCHEMA_NAME),
 ];
 
-/// The `ratrack` metadata record of a log, parsed.
+/// The `ratrack` metadata record of a log, parsed: the clip it holds (the writer's
+/// [`ClipInfo`], reachable through `Deref`: `meta.clip`, `meta.first_frame`, ...) plus what the
+/// reader learns about the file.
 #[derive(Debug, Clone, PartialEq)]
 pub struct LogMetadata {
+    pub info: ClipInfo,
     pub format: String,
-    pub dataset: String,
-    pub clip: String,
-    pub split: Option<Split>,
-    pub first_frame: u32,
-    pub last_frame: u32,
-    pub frame_count: usize,
-    pub radar_variant: RadarVariant,
-    pub source_root: String,
     pub converter: String,
     pub converter_version: String,
     /// The `calibration` record (first frame), when present.
@@ -50,6 +45,13 @@ pub struct LogMetadata {
     pub library: String,
     /// Whether the file has a summary section (false for a cut-off file).
     pub has_summary: bool,
+}
+
+impl std::ops::Deref for LogMetadata {
+    type Target = ClipInfo;
+    fn deref(&self) -> &ClipInfo {
+        &self.info
+    }
 }
 
 /// One message as stored, for copying into an output log.
@@ -240,14 +242,8 @@ impl Channels {
     }
 }
 
-fn parse_variant(s: &str) -> Option<RadarVariant> {
-    [RadarVariant::Single, RadarVariant::Accumulated3, RadarVariant::Accumulated5]
-        .into_iter()
-        .find(|v| v.dir_names().contains(&s) || v.name() == s)
-}
-
 fn parse_matrix<const N: usize>(s: &str) -> Option<[f64; N]> {
-    let v: Vec<f64> = from_slice_exact(s.as_bytes()).ok()?;
+    let v: Vec<f64> = from_json(s.as_bytes()).ok()?;
     v.try_into().ok()
 }
 
@@ -297,7 +293,7 @@ impl LogReader {
                 Record::Message { header, data } => {
                     let topic = chans.channels.get(&header.channel_id).map(|c| c.topic.clone());
                     if topic.as_deref() == Some(TOPIC_CONFIG) {
-                        let v: serde_json::Value = from_slice_exact(&data).map_err(|e| LogError::BadMessage {
+                        let v: serde_json::Value = from_json(&data).map_err(|e| LogError::BadMessage {
                             path: path.clone(),
                             frame: header.sequence,
                             topic: TOPIC_CONFIG.into(),
@@ -390,17 +386,9 @@ impl LogReader {
             let t_camera_lidar: Option<[f64; 16]> = m.get("t_camera_lidar").and_then(|s| parse_matrix(s));
             Some(records::CalibRecord { p2, t_camera_radar, t_camera_lidar }.to_calib())
         });
-        let split = get("split");
         let metadata = LogMetadata {
+            info: ClipInfo::from_metadata_record(md).map_err(bad_md)?,
             format,
-            dataset: get("dataset"),
-            clip: get("clip"),
-            split: if split.is_empty() { None } else { Some(split.parse().map_err(|_| bad_md("split"))?) },
-            first_frame: get("first_frame").parse().map_err(|_| bad_md("first_frame"))?,
-            last_frame: get("last_frame").parse().map_err(|_| bad_md("last_frame"))?,
-            frame_count: get("frame_count").parse().map_err(|_| bad_md("frame_count"))?,
-            radar_variant: parse_variant(&get("radar_variant")).ok_or_else(|| bad_md("radar_variant"))?,
-            source_root: get("source_root"),
             converter: get("converter"),
             converter_version: get("converter_version"),
             calibration,
@@ -597,7 +585,7 @@ fn decode_frame(path: &Path, msgs: Vec<RawMessage>) -> Result<LogFrame, LogError
     };
 
     let info_msg = one(TOPIC_FRAME)?.ok_or_else(|| bad(TOPIC_FRAME, "the frame has no /vod/frame message".into()))?;
-    let info: FrameInfo = from_slice_exact(&info_msg.data).map_err(|e| bad(TOPIC_FRAME, e))?;
+    let info: FrameInfo = from_json(&info_msg.data).map_err(|e| bad(TOPIC_FRAME, e))?;
     if info.frame != frame {
         return Err(bad(TOPIC_FRAME, format!("frame field {} differs from the message sequence", info.frame)));
     }
@@ -613,7 +601,7 @@ fn decode_frame(path: &Path, msgs: Vec<RawMessage>) -> Result<LogFrame, LogError
     let calib = info.calib.to_calib();
     let (labels, label_boxes) = match one(TOPIC_OBJECTS)? {
         Some(m) => {
-            let lo: LabelObjects = from_slice_exact(&m.data).map_err(|e| bad(TOPIC_OBJECTS, e))?;
+            let lo: LabelObjects = from_json(&m.data).map_err(|e| bad(TOPIC_OBJECTS, e))?;
             if !info.labelled || lo.objects.len() != info.n_labels {
                 return Err(bad(TOPIC_OBJECTS, format!("{} objects, /vod/frame says {}", lo.objects.len(), info.n_labels)));
             }
@@ -626,7 +614,7 @@ fn decode_frame(path: &Path, msgs: Vec<RawMessage>) -> Result<LogFrame, LogError
 
     let segmentation = match one(TOPIC_SEGMENTATION)? {
         Some(m) => {
-            let s: SegmentationRecord = from_slice_exact(&m.data).map_err(|e| bad(TOPIC_SEGMENTATION, e))?;
+            let s: SegmentationRecord = from_json(&m.data).map_err(|e| bad(TOPIC_SEGMENTATION, e))?;
             if s.scores.len() != points.len() || s.moving.len() != points.len() {
                 return Err(bad(
                     TOPIC_SEGMENTATION,
@@ -639,7 +627,7 @@ fn decode_frame(path: &Path, msgs: Vec<RawMessage>) -> Result<LogFrame, LogError
     };
     let tracks = match one(TOPIC_TRACKS)? {
         Some(m) => {
-            let t: TracksRecord = from_slice_exact(&m.data).map_err(|e| bad(TOPIC_TRACKS, e))?;
+            let t: TracksRecord = from_json(&m.data).map_err(|e| bad(TOPIC_TRACKS, e))?;
             if let Some(i) = t.objects.iter().flat_map(|o| &o.points).find(|&&i| i as usize >= points.len()) {
                 return Err(bad(TOPIC_TRACKS, format!("point index {i} out of range ({} points)", points.len())));
             }
@@ -671,3 +659,9 @@ fn decode_frame(path: &Path, msgs: Vec<RawMessage>) -> Result<LogFrame, LogError
     })
 }
 
+/// One JSON document of a log channel. serde_json's `float_roundtrip` feature (enabled in
+/// Cargo.toml) parses every f64 correctly rounded, so what the writer serialized comes back
+/// bit-exactly.
+fn from_json<T: serde::de::DeserializeOwned>(bytes: &[u8]) -> Result<T, String> {
+    serde_json::from_slice(bytes).map_err(|e| e.to_string())
+}

@@ -364,6 +364,12 @@ pub fn scene_update(labels: &[ObjectLabel], boxes: &[RadarBox], t_ns: u64) -> Sc
             }
         })
         .collect();
+    scene_update_replacing_all(ts, entities)
+}
+
+/// A `SceneUpdate` that first deletes every entity of earlier messages on its topic, then adds
+/// `entities`: each frame's scene stands alone (boxes of the previous frame never linger).
+pub fn scene_update_replacing_all(ts: Timestamp, entities: Vec<SceneEntity>) -> SceneUpdate {
     SceneUpdate {
         deletions: vec![SceneEntityDeletion {
             timestamp: Some(ts),

@@ -422,6 +422,27 @@ fn borrowed_label_serialization_matches_the_record_type() {
     };
     let borrowed = records::LabelObjectsRef { clip: "delft_9", frame: 7, labels: &labels };
     assert_eq!(serde_json::to_string(&borrowed).unwrap(), serde_json::to_string(&owned).unwrap());
-    let back: LabelObjects = super::json::from_slice_exact(serde_json::to_string(&borrowed).unwrap().as_bytes()).unwrap();
+    let back: LabelObjects = serde_json::from_slice(serde_json::to_string(&borrowed).unwrap().as_bytes()).unwrap();
     assert_eq!(back, owned);
+}
+
+/// The JSON channels carry computed f64 values with 17 significant digits; with serde_json's
+/// `float_roundtrip` feature they parse back to the same bits (without it serde_json's fast
+/// path can be one ulp off).
+#[test]
+fn json_floats_round_trip_exactly() {
+    let mut rng = 0x9E37_79B9_7F4A_7C15u64;
+    let mut vals = vec![-1.6072741184496555f64, 0.1, 1e-300, -0.0, 5e-324, 1.7976931348623157e308];
+    for _ in 0..20_000 {
+        rng ^= rng << 13;
+        rng ^= rng >> 7;
+        rng ^= rng << 17;
+        let v = f64::from_bits(rng);
+        if v.is_finite() {
+            vals.push(v);
+        }
+    }
+    let text = serde_json::to_string(&vals).unwrap();
+    let back: Vec<f64> = serde_json::from_str(&text).unwrap();
+    assert_eq!(back.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), vals.iter().map(|v| v.to_bits()).collect::<Vec<_>>());
 }

@@ -34,24 +34,9 @@ pub struct SegmentationRecord {
     pub moving: Vec<bool>,
 }
 
-/// Which tracker produced a [`TracksRecord`].
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum TrackerKind {
-    /// The weight-free classical tracker.
-    Classical,
-    /// The RaTrack network.
-    Ratrack,
-}
-
-impl TrackerKind {
-    pub fn name(self) -> &'static str {
-        match self {
-            TrackerKind::Classical => "classical",
-            TrackerKind::Ratrack => "ratrack",
-        }
-    }
-}
+/// Which tracker produced a [`TracksRecord`]: the tracker's own kind, so the record and the
+/// `--tracker` choice cannot drift apart.
+pub use crate::tracker::TrackerKind;
 
 /// One tracked object of a frame.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -34,6 +34,50 @@ pub struct ClipInfo {
     pub source_root: String,
 }
 
+impl ClipInfo {
+    /// The `ratrack` metadata record of a log holding this clip: the one list of its keys,
+    /// read back by [`ClipInfo::from_metadata_record`].
+    pub fn metadata_record(&self) -> BTreeMap<String, String> {
+        let mut md = BTreeMap::new();
+        let mut put = |k: &str, v: String| {
+            md.insert(k.to_string(), v);
+        };
+        put("format", FORMAT.to_string());
+        put("dataset", self.dataset.clone());
+        put("clip", self.clip.clone());
+        put("split", self.split.map_or(String::new(), |s| s.name().to_string()));
+        put("first_frame", self.first_frame.to_string());
+        put("last_frame", self.last_frame.to_string());
+        put("frame_count", self.frame_count.to_string());
+        put("radar_variant", self.radar_variant.name().to_string());
+        put("source_root", self.source_root.clone());
+        put("converter", CONVERTER_NAME.to_string());
+        put("converter_version", CONVERTER_VERSION.to_string());
+        put(
+            "time_base",
+            "VoD has no timestamps: t = 2021-01-01T00:00:00Z + frame x 100 ms (nominal 10 Hz); sequence = frame".into(),
+        );
+        md
+    }
+
+    /// The clip fields of a `ratrack` metadata record; `Err(key)` names the first missing or
+    /// invalid one. (`format`, `converter` and `converter_version` are the reader's to check.)
+    pub fn from_metadata_record(md: &BTreeMap<String, String>) -> Result<Self, &'static str> {
+        let get = |k: &str| md.get(k).cloned().unwrap_or_default();
+        let split = get("split");
+        Ok(Self {
+            dataset: get("dataset"),
+            clip: get("clip"),
+            split: if split.is_empty() { None } else { Some(split.parse().map_err(|_| "split")?) },
+            first_frame: get("first_frame").parse().map_err(|_| "first_frame")?,
+            last_frame: get("last_frame").parse().map_err(|_| "last_frame")?,
+            frame_count: get("frame_count").parse().map_err(|_| "frame_count")?,
+            radar_variant: RadarVariant::from_name(&get("radar_variant")).ok_or("radar_variant")?,
+            source_root: get("source_root"),
+        })
+    }
+}
+
 struct Channels {
     frame: ChannelId,
     points: ChannelId,
@@ -55,25 +99,7 @@ impl VodLogWriter {
     /// Start the log and write its `ratrack` metadata record.
     pub fn create(path: impl AsRef<Path>, info: ClipInfo, options: &LogWriterOptions) -> Result<Self, LogError> {
         let mut w = LogWriter::create(path, options)?;
-        let mut md = BTreeMap::new();
-        let mut put = |k: &str, v: String| {
-            md.insert(k.to_string(), v);
-        };
-        put("format", FORMAT.to_string());
-        put("dataset", info.dataset.clone());
-        put("clip", info.clip.clone());
-        put("split", info.split.map_or(String::new(), |s| s.name().to_string()));
-        put("first_frame", info.first_frame.to_string());
-        put("last_frame", info.last_frame.to_string());
-        put("frame_count", info.frame_count.to_string());
-        put("radar_variant", info.radar_variant.name().to_string());
-        put("source_root", info.source_root.clone());
-        put("converter", CONVERTER_NAME.to_string());
-        put("converter_version", CONVERTER_VERSION.to_string());
-        put(
-            "time_base",
-            "VoD has no timestamps: t = 2021-01-01T00:00:00Z + frame x 100 ms (nominal 10 Hz); sequence = frame".into(),
-        );
+        let md = info.metadata_record();
         w.write_metadata(METADATA_NAME, &md)?;
         let encoder = FrameEncoder::new(&info);
         Ok(Self { w, info, channels: None, frames_written: 0, encoder })

@@ -8,6 +8,7 @@
 //! `DejaVuSans-LICENSE.txt`) through plotters' `ab_glyph` backend, so no system font library is
 //! needed.
 
+#[cfg(feature = "plotters")]
 mod plots;
 
 use std::fmt::Write as _;
@@ -496,7 +497,9 @@ pub fn report_md(rep: &Report) -> String {
         "MOTA, false positives and false negatives at each point of the recall sweep, against \
          the nominal (normalised) recall r of that point.\n"
     );
-    let _ = writeln!(o, "![recall curve](recall_curve.svg)\n");
+    if cfg!(feature = "plotters") {
+        let _ = writeln!(o, "![recall curve](recall_curve.svg)\n");
+    }
     if rep.runs.iter().any(|r| !r.sweep_min_points.is_empty()) {
         let _ = writeln!(
             o,
@@ -512,13 +515,17 @@ pub fn report_md(rep: &Report) -> String {
             },
             c.eval.iou_threshold
         );
-        let _ = writeln!(o, "![metrics vs min points](sweep_min_points.svg)\n");
+        if cfg!(feature = "plotters") {
+            let _ = writeln!(o, "![metrics vs min points](sweep_min_points.svg)\n");
+        }
         md_sweep_table(&mut o, "min points", rep, |r| &r.sweep_min_points);
     }
     if rep.runs.iter().any(|r| !r.sweep_iou.is_empty()) {
         let _ = writeln!(o, "## Sensitivity to the point-IoU threshold\n");
         let _ = writeln!(o, "A GT object and a prediction may be matched when their point IoU is at least the threshold. Validity threshold {} points.\n", c.eval.min_points);
-        let _ = writeln!(o, "![metrics vs IoU threshold](sweep_iou.svg)\n");
+        if cfg!(feature = "plotters") {
+            let _ = writeln!(o, "![metrics vs IoU threshold](sweep_iou.svg)\n");
+        }
         md_sweep_table(&mut o, "IoU thr.", rep, |r| &r.sweep_iou);
     }
     if rep.runs.iter().any(|r| !r.sweep_grid.is_empty()) {
@@ -602,6 +609,7 @@ pub fn write_dir(dir: &Path, rep: &Report) -> anyhow::Result<Vec<std::path::Path
         .prefix(".ratrack-eval-plots.")
         .tempdir_in(dir)
         .with_context(|| format!("creating a scratch directory in {}", dir.display()))?;
+    #[cfg(feature = "plotters")]
     files.extend(plots::render_all(rep, scratch.path())?);
     let mut written = Vec::new();
     for (name, bytes) in &files {

@@ -12,13 +12,13 @@ use std::path::Path;
 use super::TrackerError;
 
 /// Which tracker implementation runs.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum TrackerKind {
     /// The weight-free classical tracker ([`super::classical::ClassicalTracker`]).
     #[default]
     Classical,
-    /// The RaTrack network (needs weights; see [`super::build_tracker`]).
+    /// The RaTrack network (needs weights; built by `crate::pipeline::build_tracker`).
     Ratrack,
 }
 
@@ -33,19 +33,15 @@ impl TrackerKind {
 
 impl std::str::FromStr for TrackerKind {
     type Err = String;
+    /// The command-line names (`classical`, `ratrack`), through clap's `ValueEnum`.
     fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "classical" => Ok(TrackerKind::Classical),
-            "ratrack" => Ok(TrackerKind::Ratrack),
-            _ => Err(format!(
-                "unknown tracker '{s}' (expected classical or ratrack)"
-            )),
-        }
+        <Self as clap::ValueEnum>::from_str(s, false)
+            .map_err(|_| format!("unknown tracker '{s}' (expected classical or ratrack)"))
     }
 }
 
 /// Where the ego-compensated radial velocity of each point comes from.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum VelocitySource {
     /// Use the file's `v_r_compensated` when it agrees with the ego velocity re-estimated from
@@ -136,7 +132,7 @@ impl Default for ClusteringConfig {
 }
 
 /// Which matcher turns the affinity matrix into matches.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum MatcherKind {
     /// Log-domain Sinkhorn with a dustbin, mutual best, affinity gate (RaTrack).
@@ -202,7 +198,7 @@ impl Default for AssociationConfig {
 }
 
 /// Track management rules.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum ManagementMode {
     /// RaTrack's rules: every unmatched cluster is born at once with confidence 0, a track dies
@@ -269,13 +265,14 @@ impl Default for ManagementConfig {
 }
 
 /// Which 8 descriptor channels the RaTrack network clusters on.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, clap::ValueEnum)]
 #[serde(rename_all = "snake_case")]
 pub enum NetDbscanFeatures {
     /// The original slice `[x, y, z, fx, fy, fz, v_r, prop_features[0]]` (parity).
     #[default]
     Original,
     /// The probably intended `[x, y, z, fx, fy, fz, RCS, v_r]`.
+    #[value(alias = "rcs_vr")]
     RcsVr,
 }
 

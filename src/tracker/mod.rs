@@ -20,8 +20,8 @@
 //! [`sinkhorn::SinkhornMatcher::RATRACK`] on its affinity matrix and
 //! [`management::RatrackManager`] for ids and confidences (it stores each object's 141-d vector
 //! in [`management::Detection::embedding`] and reads the previous ones back from
-//! [`management::TrackManager::tracks`]). It plugs into the replay tool through
-//! [`build_tracker`].
+//! [`management::TrackManager::tracks`]). The tools choose and build a tracker in
+//! `crate::pipeline` (`build_tracker`), the layer above this one.
 //!
 //! Frame conventions: everything is in the current frame's radar coordinates (x forward, y
 //! left, z up). `ego_motion` is `T_prev←curr`: it maps a point of the current radar frame into
@@ -34,14 +34,12 @@ pub mod config;
 pub mod dbscan;
 pub mod features;
 pub mod management;
-pub mod replay;
 pub mod results;
 pub mod segmentation;
 pub mod sinkhorn;
 
 use nalgebra::{DMatrix, Matrix4};
 use serde::{Deserialize, Serialize};
-use std::path::Path;
 
 use crate::dataset::RadarPoint;
 pub use assignment::{HungarianMatcher, Matcher};
@@ -337,33 +335,4 @@ pub fn merge_fragments(
     let new_aff = aff.select_columns(keep.iter());
     let clusters = out.iter().map(|d| d.points.clone()).collect();
     (out, new_matches, new_aff, clusters)
-}
-
-/// Options for [`build_tracker`] beyond the config.
-#[derive(Debug, Clone, Default)]
-pub struct TrackerOptions<'a> {
-    /// Weights file of a learned tracker.
-    pub weights: Option<&'a Path>,
-}
-
-/// The constructor hook per tracker kind, used by `ratrack-replay --tracker`.
-///
-/// `classical` needs no weights ([`classical::classical_tracker`]). `ratrack` is the RaTrack
-/// network, `crate::model::RatrackNetTracker::from_config(weights, cfg)`; it needs
-/// `opts.weights` and reuses this module's DBSCAN, Sinkhorn matcher and track managers.
-pub fn build_tracker(
-    kind: TrackerKind,
-    cfg: TrackerConfig,
-    opts: &TrackerOptions,
-) -> Result<Box<dyn Tracker>, TrackerError> {
-    match kind {
-        TrackerKind::Classical => Ok(Box::new(classical::classical_tracker(cfg))),
-        TrackerKind::Ratrack => {
-            let weights = opts.weights.ok_or_else(|| {
-                TrackerError::Unavailable("ratrack".into(), "the RaTrack network needs a weights file (--weights FILE)".into())
-            })?;
-            let t = crate::model::RatrackNetTracker::from_config(weights, cfg).map_err(|e| TrackerError::Other(e.to_string()))?;
-            Ok(Box::new(t))
-        }
-    }
 }

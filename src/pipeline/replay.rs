@@ -13,7 +13,7 @@
 //!   `/ratrack/segmentation` and `/ratrack/tracks` per frame (records of
 //!   [`crate::log::tracks`]) and [`TOPIC_SCENE`] `/ratrack/scene` (`foxglove.SceneUpdate`: a
 //!   box around each track's points with its id and confidence, for Foxglove).
-//! * `--results DIR`: [`super::results`] files `DIR/<clip>/<frame:05>.txt`, and the config
+//! * `--results DIR`: [`crate::tracker::results`] files `DIR/<clip>/<frame:05>.txt`, and the config
 //!   echo `DIR/ratrack_replay_config.json`.
 //! * `--rerun OUT.rrd`: [`crate::viz`].
 //!
@@ -23,21 +23,24 @@
 use std::path::{Path, PathBuf};
 
 use foxglove::messages::{
-    Color, CubePrimitive, KeyValuePair, Pose as FgPose, Quaternion, SceneEntity,
-    SceneEntityDeletion, SceneUpdate, TextPrimitive, Timestamp, Vector3 as FgVector3,
+    Color, CubePrimitive, KeyValuePair, Pose as FgPose, Quaternion, SceneEntity, SceneUpdate,
+    TextPrimitive, Vector3 as FgVector3,
 };
 use nalgebra::Matrix4;
 
-use super::config::{TrackerConfig, TrackerKind};
-use super::results::write_frame_results;
-use super::{build_tracker, FrameInput, FrameResult, TrackerError, TrackerOptions};
+use super::{build_tracker, TrackerOptions};
+use crate::tracker::results::write_frame_results;
+use crate::tracker::{FrameInput, FrameResult, TrackerConfig, TrackerError, TrackerKind};
 use crate::dataset::geometry::ego_step;
 use crate::dataset::EgoGate;
 use crate::log::tracks::{
-    self as lt, SegmentationRecord, TrackChannels, TrackedObject, TracksRecord,
+    SegmentationRecord, TrackChannels, TrackedObject, TracksRecord,
 };
+use crate::log::records::{fg_timestamp, scene_update_replacing_all};
 use crate::log::{LogError, LogFrame, LogReader, LogWriter, LogWriterOptions};
-use crate::viz::{GtObject, RerunRecorder, VizError, VizFrame};
+#[cfg(feature = "rerun")]
+use crate::viz::RerunRecorder;
+use crate::viz::{GtObject, VizError, VizFrame};
 
 /// Topic of the Foxglove view of the tracks.
 pub const TOPIC_SCENE: &str = "/ratrack/scene";
@@ -103,10 +106,6 @@ pub fn config_echo(kind: TrackerKind, cfg: &TrackerConfig, input: &Path) -> serd
     })
 }
 
-fn fg_time(ns: u64) -> Timestamp {
-    Timestamp::new((ns / 1_000_000_000) as u32, (ns % 1_000_000_000) as u32)
-}
-
 /// The Foxglove scene of one frame's tracks: an axis-aligned box around each track's points
 /// (at least 0.3 m a side), coloured by id, with a text label; all previous entities deleted.
 pub fn tracks_scene(
@@ -114,7 +113,7 @@ pub fn tracks_scene(
     res: &FrameResult,
     t_ns: u64,
 ) -> SceneUpdate {
-    let ts = fg_time(t_ns);
+    let ts = fg_timestamp(t_ns);
     let entities = res
         .tracks
         .iter()
@@ -194,24 +193,14 @@ pub fn tracks_scene(
             }
         })
         .collect();
-    SceneUpdate {
-        deletions: vec![SceneEntityDeletion {
-            timestamp: Some(ts),
-            r#type: foxglove::messages::scene_entity_deletion::Type::All as i32,
-            id: String::new(),
-        }],
-        entities,
-    }
+    scene_update_replacing_all(ts, entities)
 }
 
 fn tracks_record(clip: &str, frame: u32, kind: TrackerKind, res: &FrameResult) -> TracksRecord {
     TracksRecord {
         clip: clip.to_string(),
         frame,
-        tracker: match kind {
-            TrackerKind::Classical => lt::TrackerKind::Classical,
-            TrackerKind::Ratrack => lt::TrackerKind::Ratrack,
-        },
+        tracker: kind,
         objects: res
             .tracks
             .iter()
@@ -259,6 +248,25 @@ pub fn gt_objects(f: &LogFrame) -> Vec<GtObject> {
         .collect()
 }
 
+#[cfg(feature = "rerun")]
+type Recorder = RerunRecorder;
+#[cfg(not(feature = "rerun"))]
+type Recorder = NoRecorder;
+
+/// Stands in for the recorder in a build without Rerun (never constructed).
+#[cfg(not(feature = "rerun"))]
+enum NoRecorder {}
+
+#[cfg(not(feature = "rerun"))]
+impl NoRecorder {
+    fn log_frame(&mut self, _: &VizFrame) -> Result<(), VizError> {
+        match *self {}
+    }
+    fn finish(self) -> Result<(), VizError> {
+        match self {}
+    }
+}
+
 /// Run a replay (see the module docs).
 pub fn replay(opts: &ReplayOptions) -> Result<ReplaySummary, ReplayError> {
     let reader = LogReader::open(&opts.input)?;
@@ -296,8 +304,17 @@ pub fn replay(opts: &ReplayOptions) -> Result<ReplaySummary, ReplayError> {
             message: e.to_string(),
         })?;
     }
-    let mut rrd = match &opts.rerun {
+    let mut rrd: Option<Recorder> = match &opts.rerun {
+        #[cfg(feature = "rerun")]
         Some(path) => Some(RerunRecorder::create(path, &meta.clip)?),
+        #[cfg(not(feature = "rerun"))]
+        Some(path) => {
+            return Err(ReplayError::Io {
+                path: path.clone(),
+                message: "this build has no Rerun recorder (rebuild with the cargo feature `rerun`, on by default)"
+                    .into(),
+            })
+        }
         None => None,
     };
 
@@ -367,7 +384,7 @@ pub fn replay(opts: &ReplayOptions) -> Result<ReplaySummary, ReplayError> {
         if let Some(dir) = &opts.results {
             write_frame_results(dir, &f.clip, f.frame_id, &f.points, &res.tracks).map_err(|e| {
                 ReplayError::Io {
-                    path: super::results::result_path(dir, &f.clip, f.frame_id),
+                    path: crate::tracker::results::result_path(dir, &f.clip, f.frame_id),
                     message: e.to_string(),
                 }
             })?;
