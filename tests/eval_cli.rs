@@ -6,30 +6,15 @@ use std::process::{Command, Output};
 use ratrack::eval::{jsonl, synth};
 use serde_json::Value;
 
-const BLOCK_KEYS: [&str; 22] = [
-    "sAMOTA",
-    "AMOTA",
-    "AMOTP",
-    "MOTA",
-    "MODA",
-    "MOTP",
-    "MT",
-    "PT",
-    "ML",
-    "IDS",
-    "FRAG",
-    "TP",
-    "FP",
-    "FN",
-    "precision",
-    "recall",
-    "F1",
-    "HOTA",
-    "DetA",
-    "AssA",
-    "best_threshold",
-    "num_sweep_points",
-];
+/// The metric block's keys come from `BlockMetrics` itself (one list, the struct); the
+/// headline metrics the README promises must be among them.
+fn block_keys() -> Vec<String> {
+    let keys = ratrack::report::table::columns::<ratrack::eval::BlockMetrics>().unwrap();
+    for k in ["sAMOTA", "AMOTA", "AMOTP", "MOTA", "MODA", "MOTP", "MT", "PT", "ML", "IDS", "FRAG", "HOTA"] {
+        assert!(keys.iter().any(|x| x == k), "BlockMetrics lost {k}: {keys:?}");
+    }
+    keys
+}
 
 fn bin(args: &[&str], cwd: &Path) -> Output {
     Command::new(env!("CARGO_BIN_EXE_ratrack-eval"))
@@ -58,8 +43,9 @@ fn write_data(dir: &Path) {
 
 fn check_block(b: &Value) {
     let keys: Vec<&str> = b.as_object().unwrap().keys().map(String::as_str).collect();
-    assert_eq!(keys.len(), BLOCK_KEYS.len(), "{keys:?}");
-    for k in BLOCK_KEYS {
+    let expected = block_keys();
+    assert_eq!(keys.len(), expected.len(), "{keys:?}");
+    for k in &expected {
         assert!(b.get(k).is_some(), "missing {k}");
     }
     for k in ["IDS", "FRAG", "TP", "FP", "FN", "num_sweep_points"] {
@@ -235,6 +221,7 @@ fn report_directory_and_several_runs() {
     let summary = String::from_utf8(first[0].clone()).unwrap();
     let lines: Vec<&str> = summary.lines().collect();
     assert!(lines[0].starts_with("run,clip,sAMOTA,AMOTA,AMOTP,MOTA"));
+    assert_eq!(lines[0], format!("run,clip,{}", block_keys().join(",")), "summary.csv and the JSON block share their columns");
     assert_eq!(lines.len(), 1 + 2 * 3, "2 runs × (2 clips + COMBINED)");
     assert!(lines.iter().any(|l| l.starts_with("B,COMBINED,")));
     let mp = String::from_utf8(first[1].clone()).unwrap();

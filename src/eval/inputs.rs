@@ -158,7 +158,7 @@ pub fn parse_sweeps(specs: &[String]) -> Result<Sweeps> {
             ))
             .into());
         };
-        let values = super::parse_range(range)
+        let values = parse_range(range)
             .map_err(|e| EvalError::Config(format!("--sweep '{spec}': {e}")))?;
         match name.trim() {
             "min-points" | "min_points" => {
@@ -190,3 +190,34 @@ pub fn parse_sweeps(specs: &[String]) -> Result<Sweeps> {
     Ok(s)
 }
 
+/// Parse `a:b` (step 1) or `a:b:step` into the inclusive list of values. Values are rounded
+/// to 12 decimals so that `0.05:0.95:0.05` gives exactly 0.15, not 0.15000000000000002.
+pub fn parse_range(spec: &str) -> Result<Vec<f64>, String> {
+    let parts: Vec<&str> = spec.split(':').collect();
+    let num = |s: &str| -> Result<f64, String> {
+        s.trim()
+            .parse::<f64>()
+            .map_err(|_| format!("'{s}' is not a number in range '{spec}'"))
+    };
+    let (a, b, step) = match parts.as_slice() {
+        [a, b] => (num(a)?, num(b)?, 1.0),
+        [a, b, s] => (num(a)?, num(b)?, num(s)?),
+        _ => {
+            return Err(format!(
+                "range '{spec}' must be start:end or start:end:step"
+            ))
+        }
+    };
+    if !(a.is_finite() && b.is_finite() && step.is_finite() && step > 0.0 && b >= a) {
+        return Err(format!(
+            "range '{spec}' needs start <= end and a positive step"
+        ));
+    }
+    let n = ((b - a) / step + 1e-9).floor() as usize + 1;
+    if n > 10_000 {
+        return Err(format!("range '{spec}' has more than 10000 values"));
+    }
+    Ok((0..n)
+        .map(|i| ((a + i as f64 * step) * 1e12).round() / 1e12)
+        .collect())
+}

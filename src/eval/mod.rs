@@ -34,9 +34,8 @@ use std::collections::BTreeMap;
 
 use serde::{Deserialize, Serialize};
 
-pub use engine::{
-    evaluate, parse_range, sweep_grid, BlockMetrics, Counts, GridPoint, RunResult, SweepRow,
-};
+pub use engine::{evaluate, sweep_grid, BlockMetrics, CountMetrics, Counts, GridPoint, RunResult, SweepRow};
+pub use inputs::parse_range;
 
 /// Number of recall steps of the AB3DMOT sweep (`num_sample_pts = 41`, step 1/40).
 pub const RECALL_STEPS: usize = 40;

@@ -10,12 +10,15 @@
 
 #[cfg(feature = "plotters")]
 mod plots;
+pub mod table;
 
 use std::fmt::Write as _;
 use std::path::Path;
 
 use serde::Serialize;
 use serde_json::{json, Value};
+
+pub use table::{csv_table, TableError};
 
 use crate::eval::{BlockMetrics, EvalConfig, GridPoint, RunResult, SweepRow, RECALL_STEPS};
 
@@ -145,164 +148,69 @@ pub fn json_text(rep: &Report) -> String {
     s
 }
 
-const BLOCK_COLS: [&str; 22] = [
-    "sAMOTA",
-    "AMOTA",
-    "AMOTP",
-    "MOTA",
-    "MODA",
-    "MOTP",
-    "MT",
-    "PT",
-    "ML",
-    "IDS",
-    "FRAG",
-    "TP",
-    "FP",
-    "FN",
-    "precision",
-    "recall",
-    "F1",
-    "HOTA",
-    "DetA",
-    "AssA",
-    "best_threshold",
-    "num_sweep_points",
-];
-
-fn f(v: f64) -> String {
-    format!("{v}")
+/// A row of `summary.csv`.
+#[derive(Serialize, Default)]
+struct SummaryRow {
+    run: String,
+    clip: String,
+    #[serde(flatten)]
+    metrics: BlockMetrics,
 }
 
-fn fo(v: Option<f64>) -> String {
-    v.map(f).unwrap_or_default()
+/// A row of `sweep_min_points.csv`, `sweep_iou.csv` and `sweep_grid.csv`.
+#[derive(Serialize, Default)]
+struct SweepTableRow {
+    run: String,
+    min_points: usize,
+    iou_threshold: f64,
+    #[serde(flatten)]
+    metrics: BlockMetrics,
 }
 
-fn block_fields(b: &BlockMetrics) -> Vec<String> {
-    vec![
-        f(b.samota),
-        f(b.amota),
-        f(b.amotp),
-        fo(b.mota),
-        fo(b.moda),
-        f(b.motp),
-        f(b.mt),
-        f(b.pt),
-        f(b.ml),
-        b.ids.to_string(),
-        b.frag.to_string(),
-        b.tp.to_string(),
-        b.fp.to_string(),
-        b.fn_.to_string(),
-        f(b.precision),
-        f(b.recall),
-        f(b.f1),
-        f(b.hota),
-        f(b.deta),
-        f(b.assa),
-        fo(b.best_threshold),
-        b.num_sweep_points.to_string(),
-    ]
-}
-
-fn csv_bytes(header: &[&str], rows: &[Vec<String>]) -> Result<Vec<u8>, csv::Error> {
-    let mut w = csv::Writer::from_writer(Vec::new());
-    w.write_record(header)?;
-    for r in rows {
-        w.write_record(r)?;
-    }
-    w.into_inner().map_err(|e| e.into_error().into())
+/// A row of `recall_curve.csv`.
+#[derive(Serialize, Default)]
+struct RecallCurveRow {
+    run: String,
+    #[serde(flatten)]
+    row: SweepRow,
 }
 
 /// `summary.csv`: per run, one row per clip plus `COMBINED` (fractions, counts as integers).
-pub fn summary_csv(rep: &Report) -> Result<Vec<u8>, csv::Error> {
-    let mut header = vec!["run", "clip"];
-    header.extend(BLOCK_COLS);
+pub fn summary_csv(rep: &Report) -> Result<Vec<u8>, TableError> {
     let mut rows = Vec::new();
     for r in &rep.runs {
         for (clip, b) in &r.result.per_clip {
-            let mut row = vec![r.label.clone(), clip.clone()];
-            row.extend(block_fields(b));
-            rows.push(row);
+            rows.push(SummaryRow { run: r.label.clone(), clip: clip.clone(), metrics: b.clone() });
         }
-        let mut row = vec![r.label.clone(), "COMBINED".into()];
-        row.extend(block_fields(&r.result.combined));
-        rows.push(row);
+        rows.push(SummaryRow { run: r.label.clone(), clip: "COMBINED".into(), metrics: r.result.combined.clone() });
     }
-    csv_bytes(&header, &rows)
+    csv_table(&rows)
 }
 
-fn sweep_csv(
-    rep: &Report,
-    pick: impl Fn(&RunReport) -> &Vec<GridPoint>,
-) -> Result<Vec<u8>, csv::Error> {
-    let mut header = vec!["run", "min_points", "iou_threshold"];
-    header.extend(BLOCK_COLS);
+fn sweep_csv(rep: &Report, pick: impl Fn(&RunReport) -> &Vec<GridPoint>) -> Result<Vec<u8>, TableError> {
     let mut rows = Vec::new();
     for r in &rep.runs {
         for g in pick(r) {
-            let mut row = vec![
-                r.label.clone(),
-                g.min_points.to_string(),
-                f(g.iou_threshold),
-            ];
-            row.extend(block_fields(&g.combined));
-            rows.push(row);
+            rows.push(SweepTableRow {
+                run: r.label.clone(),
+                min_points: g.min_points,
+                iou_threshold: g.iou_threshold,
+                metrics: g.combined.clone(),
+            });
         }
     }
-    csv_bytes(&header, &rows)
+    csv_table(&rows)
 }
 
 /// `recall_curve.csv`: the recall sweep rows of every run.
-pub fn recall_curve_csv(rep: &Report) -> Result<Vec<u8>, csv::Error> {
-    let header = [
-        "run",
-        "threshold",
-        "recall_target",
-        "sMOTA",
-        "MOTA",
-        "MODA",
-        "MOTP",
-        "MT",
-        "ML",
-        "IDS",
-        "FRAG",
-        "TP",
-        "FP",
-        "FN",
-        "precision",
-        "recall",
-        "F1",
-    ];
+pub fn recall_curve_csv(rep: &Report) -> Result<Vec<u8>, TableError> {
     let mut rows = Vec::new();
     for r in &rep.runs {
         for s in &r.result.sweep {
-            rows.push(sweep_row_fields(&r.label, s));
+            rows.push(RecallCurveRow { run: r.label.clone(), row: s.clone() });
         }
     }
-    csv_bytes(&header, &rows)
-}
-
-fn sweep_row_fields(label: &str, s: &SweepRow) -> Vec<String> {
-    vec![
-        label.to_string(),
-        f(s.threshold),
-        f(s.recall_target),
-        f(s.smota),
-        fo(s.mota),
-        fo(s.moda),
-        f(s.motp),
-        f(s.mt),
-        f(s.ml),
-        s.ids.to_string(),
-        s.frag.to_string(),
-        s.tp.to_string(),
-        s.fp.to_string(),
-        s.fn_.to_string(),
-        f(s.precision),
-        f(s.recall),
-        f(s.f1),
-    ]
+    csv_table(&rows)
 }
 
 fn pct(v: f64) -> String {

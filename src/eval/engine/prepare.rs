@@ -1,0 +1,202 @@
+//! Preparation: GT and predictions joined per frame, the point IoU of every pair with a
+//! common point, then the validity filter and the dense trajectory/track indices of a pass.
+
+use super::*;
+
+/// One frame after joining GT and predictions; validity not yet applied.
+pub(super) struct RawFrame {
+    /// (gt id, number of distinct points)
+    pub(super) gt: Vec<(i64, usize)>,
+    /// (track id, confidence, number of distinct points)
+    pub(super) det: Vec<(i64, f64, usize)>,
+    /// (gt local, det local, IoU) for every pair with a common point.
+    pub(super) pairs: Vec<(u32, u32, f64)>,
+}
+
+pub(super) struct RawSeq {
+    pub(super) name: String,
+    pub(super) frames: Vec<RawFrame>,
+}
+
+pub(super) fn build_raw(gt: &GroundTruth, pred: &Predictions, cfg: &EvalConfig) -> Vec<RawSeq> {
+    let empty_p = BTreeMap::new();
+    let mut out = Vec::new();
+    for (name, gframes) in &gt.sequences {
+        let pframes = pred.sequences.get(name).unwrap_or(&empty_p);
+        let mut frame_ids: Vec<u32> = gframes.keys().chain(pframes.keys()).copied().collect();
+        frame_ids.sort_unstable();
+        frame_ids.dedup();
+        let mut frames = Vec::with_capacity(frame_ids.len());
+        for &f in frame_ids.iter().skip(cfg.skip_first_frames) {
+            let g: Vec<(i64, Vec<u32>)> = gframes
+                .get(&f)
+                .map(|v| v.iter().map(|o| (o.id, point_set(&o.points))).collect())
+                .unwrap_or_default();
+            let d: Vec<(i64, f64, Vec<u32>)> = pframes
+                .get(&f)
+                .map(|v| {
+                    v.iter()
+                        .map(|o| (o.track_id, o.confidence, point_set(&o.points)))
+                        .collect()
+                })
+                .unwrap_or_default();
+            let mut pairs = Vec::new();
+            for (gi, (_, gp)) in g.iter().enumerate() {
+                for (di, (_, _, dp)) in d.iter().enumerate() {
+                    let inter = intersection_len(gp, dp);
+                    if inter > 0 {
+                        let union = gp.len() + dp.len() - inter;
+                        pairs.push((gi as u32, di as u32, inter as f64 / union as f64));
+                    }
+                }
+            }
+            frames.push(RawFrame {
+                gt: g.iter().map(|(id, p)| (*id, p.len())).collect(),
+                det: d.iter().map(|(id, c, p)| (*id, *c, p.len())).collect(),
+                pairs,
+            });
+        }
+        out.push(RawSeq {
+            name: name.clone(),
+            frames,
+        });
+    }
+    out
+}
+
+/// One frame after the validity filter; indices are sequence-global.
+pub(crate) struct PFrame {
+    pub gt0: u32,
+    pub ngt: u32,
+    pub det0: u32,
+    pub ndet: u32,
+    /// (gt, det, IoU > 0) with sequence-global indices.
+    pub pairs: Vec<(u32, u32, f64)>,
+    /// For each pair, the dense index of its (trajectory, track) combination.
+    pub pair_keys: Vec<u32>,
+}
+
+/// A sequence ready for evaluation at one validity threshold.
+pub(crate) struct PSeq {
+    pub name: String,
+    /// GT object → trajectory.
+    pub gt_traj: Vec<u32>,
+    /// Trajectory → its GT objects in frame order.
+    pub traj_objs: Vec<Vec<u32>>,
+    /// Detection → track.
+    pub det_track: Vec<u32>,
+    /// Track → number of (valid) detections.
+    pub track_count: Vec<u32>,
+    /// Track → mean confidence of its valid detections, summed in frame order (§13).
+    pub track_mean: Vec<f64>,
+    pub frames: Vec<PFrame>,
+    /// Dense (trajectory, track) combinations that share a point somewhere: key → trajectory.
+    pub key_traj: Vec<u32>,
+    /// key → track.
+    pub key_track: Vec<u32>,
+}
+
+impl PSeq {
+    pub(super) fn build(raw: &RawSeq, min_points: usize, filter_predictions: bool) -> PSeq {
+        let mut traj_of: HashMap<i64, u32> = HashMap::new();
+        let mut track_of: HashMap<i64, u32> = HashMap::new();
+        let mut gt_traj = Vec::new();
+        let mut traj_objs: Vec<Vec<u32>> = Vec::new();
+        let mut det_track = Vec::new();
+        let mut track_count: Vec<u32> = Vec::new();
+        let mut track_sum: Vec<f64> = Vec::new();
+        let mut frames = Vec::with_capacity(raw.frames.len());
+        let mut gmap: Vec<u32> = Vec::new();
+        let mut key_of: HashMap<(u32, u32), u32> = HashMap::new();
+        let (mut key_traj, mut key_track) = (Vec::new(), Vec::new());
+        let mut dmap: Vec<u32> = Vec::new();
+        for f in &raw.frames {
+            let gt0 = gt_traj.len() as u32;
+            let det0 = det_track.len() as u32;
+            gmap.clear();
+            for &(id, n) in &f.gt {
+                if n >= min_points && n > 0 {
+                    let next = traj_objs.len() as u32;
+                    let t = *traj_of.entry(id).or_insert(next);
+                    if t == next {
+                        traj_objs.push(Vec::new());
+                    }
+                    traj_objs[t as usize].push(gt_traj.len() as u32);
+                    gmap.push(gt_traj.len() as u32);
+                    gt_traj.push(t);
+                } else {
+                    gmap.push(NONE);
+                }
+            }
+            dmap.clear();
+            for &(id, conf, n) in &f.det {
+                if (!filter_predictions || n >= min_points) && n > 0 {
+                    let next = track_count.len() as u32;
+                    let t = *track_of.entry(id).or_insert(next);
+                    if t == next {
+                        track_count.push(0);
+                        track_sum.push(0.0);
+                    }
+                    track_count[t as usize] += 1;
+                    track_sum[t as usize] += conf;
+                    dmap.push(det_track.len() as u32);
+                    det_track.push(t);
+                } else {
+                    dmap.push(NONE);
+                }
+            }
+            let pairs: Vec<(u32, u32, f64)> = f
+                .pairs
+                .iter()
+                .filter_map(|&(g, d, iou)| {
+                    let (g, d) = (gmap[g as usize], dmap[d as usize]);
+                    (g != NONE && d != NONE).then_some((g, d, iou))
+                })
+                .collect();
+            let pair_keys = pairs
+                .iter()
+                .map(|&(g, d, _)| {
+                    let k = (gt_traj[g as usize], det_track[d as usize]);
+                    let next = key_traj.len() as u32;
+                    let id = *key_of.entry(k).or_insert(next);
+                    if id == next {
+                        key_traj.push(k.0);
+                        key_track.push(k.1);
+                    }
+                    id
+                })
+                .collect();
+            frames.push(PFrame {
+                gt0,
+                ngt: gt_traj.len() as u32 - gt0,
+                det0,
+                ndet: det_track.len() as u32 - det0,
+                pairs,
+                pair_keys,
+            });
+        }
+        let track_mean = track_sum
+            .iter()
+            .zip(&track_count)
+            .map(|(s, &c)| s / c as f64)
+            .collect();
+        PSeq {
+            name: raw.name.clone(),
+            gt_traj,
+            traj_objs,
+            det_track,
+            track_count,
+            track_mean,
+            frames,
+            key_traj,
+            key_track,
+        }
+    }
+
+    pub fn n_gt(&self) -> usize {
+        self.gt_traj.len()
+    }
+    pub fn n_det(&self) -> usize {
+        self.det_track.len()
+    }
+}
