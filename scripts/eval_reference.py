@@ -393,7 +393,7 @@ def procedure(seqs, cfg, thr):
             best_mota, best_thr = mo, t
         p, rc, f1 = prf(c)
         rows.append({"threshold": t, "recall_target": r, "sMOTA": sm, "MOTA": mo,
-                     "MODA": moda(c), "MOTP": motp(c), "MT": frac(c, "mt"), "ML": frac(c, "ml"),
+                     "MODA": moda(c), "MOTP": motp(c), "MT": frac(c, "mt"), "PT": frac(c, "pt"), "ML": frac(c, "ml"),
                      "IDS": c["ids"], "FRAG": c["frag"], "TP": c["tp"], "FP": c["fp"],
                      "FN": c["fn"], "precision": p, "recall": rc, "F1": f1})
     if cfg["reaverage"] and best_thr is not None:

@@ -6,7 +6,7 @@ use std::process::{Command, Output};
 
 use ratrack::eval::gt::GtBuildOptions;
 use ratrack::eval::mcap_input::McapInput;
-use ratrack::eval::ratrack_format::format_frame;
+use ratrack::tracker::results::result_line;
 use ratrack::log::tracks::{TrackChannels, TrackedObject, TrackerKind, TracksRecord};
 use ratrack::log::{LogReader, LogWriter, LogWriterOptions};
 use serde_json::Value;
@@ -133,7 +133,7 @@ fn evaluates_replay_logs_result_dirs_and_jsonl() {
             d.join("res")
                 .join(&clip)
                 .join(format!("{:05}.txt", f.frame_id)),
-            format_frame(&rt),
+            rt.iter().map(|(id, conf, pts)| result_line(*id, *conf as f32, pts.iter().copied())).collect::<String>(),
         )
         .unwrap();
     }

@@ -12,7 +12,7 @@ use std::path::Path;
 use std::process::{Command, Output};
 
 use ratrack::log::LogReader;
-use ratrack::tracker::results::{parse_results, result_path};
+use ratrack::tracker::results::{parse_file, result_path};
 
 fn run(exe: &str, args: &[&str]) -> Output {
     Command::new(exe)
@@ -151,7 +151,7 @@ fn replay_tracks_moving_objects_and_outputs_agree() {
             if text.is_empty() {
                 empty_files += 1;
             }
-            let parsed = parse_results(&text).unwrap();
+            let parsed = parse_file(&text, "result file").unwrap();
             assert_eq!(parsed.len(), tr.objects.len(), "frame {}", f.frame_id);
             for (p, o) in parsed.iter().zip(&tr.objects) {
                 assert_eq!(p.track_id, o.track_id);
@@ -282,7 +282,7 @@ fn ratrack_network_replays_through_the_same_outputs() {
         let tr = f.tracks.as_ref().unwrap();
         assert_eq!(tr.tracker, ratrack::log::tracks::TrackerKind::Ratrack);
         let text = std::fs::read_to_string(result_path(&res, &f.clip, f.frame_id)).unwrap();
-        assert_eq!(parse_results(&text).unwrap().len(), tr.objects.len());
+        assert_eq!(parse_file(&text, "result file").unwrap().len(), tr.objects.len());
     }
 }
 

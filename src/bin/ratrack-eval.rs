@@ -7,10 +7,9 @@ use std::process::ExitCode;
 
 use anyhow::{Context, Result};
 use clap::Parser;
-use ratrack::eval::gt::{GtBuildOptions, RiderRule};
-use ratrack::eval::inputs::{load_gt, load_pred, parse_sweeps, GtSource};
-use ratrack::eval::{self, EvalConfig, EvalError, IdRules, Predictions, Protocol};
-use ratrack::report::{self, Report, ReportConfig, RunReport};
+use ratrack::eval::{EvalConfig, EvalError, IdRules, Protocol};
+use ratrack::pipeline::evaluate::{self, EvalRequest};
+use ratrack::report;
 
 #[derive(Parser, Debug)]
 #[command(
@@ -34,10 +33,10 @@ struct Args {
     #[arg(long, value_name = "NAME")]
     label: Vec<String>,
     /// standard (every unmatched prediction is an FP) or ratrack2024 (the deleted RaTrack evaluator).
-    #[arg(long, default_value = "standard")]
+    #[arg(long, value_enum, default_value_t = Protocol::Standard)]
     protocol: Protocol,
     /// ID-switch/fragmentation rules: kitti (AB3DMOT, the default) or clear (py-motmetrics).
-    #[arg(long, value_name = "kitti|clear", default_value = "kitti")]
+    #[arg(long, value_enum, default_value_t = IdRules::Kitti)]
     id_rules: IdRules,
     /// Validity threshold: objects with fewer distinct points are removed [default: 5].
     #[arg(long, value_name = "N")]
@@ -76,207 +75,34 @@ fn main() -> ExitCode {
     }
 }
 
-fn labels(args: &Args) -> Result<Vec<String>> {
-    if !args.label.is_empty() && args.label.len() != args.pred.len() {
-        return Err(EvalError::Config(format!(
-            "{} --label for {} --pred: give one label per run or none",
-            args.label.len(),
-            args.pred.len()
-        ))
-        .into());
-    }
-    if !args.label.is_empty() {
-        return Ok(args.label.clone());
-    }
-    let stems: Vec<String> = args
-        .pred
-        .iter()
-        .map(|p| {
-            p.file_stem()
-                .map(|s| s.to_string_lossy().into_owned())
-                .unwrap_or_else(|| p.display().to_string())
-        })
-        .collect();
-    let unique = stems
-        .iter()
-        .enumerate()
-        .all(|(i, s)| !stems[..i].contains(s));
-    Ok(if unique {
-        stems
-    } else {
-        args.pred.iter().map(|p| p.display().to_string()).collect()
-    })
-}
-
 fn run(args: Args) -> Result<()> {
-    let mut cfg = EvalConfig::for_protocol(args.protocol);
+    let mut config = EvalConfig::for_protocol(args.protocol);
     if let Some(m) = args.min_points {
-        cfg.min_points = m;
+        config.min_points = m;
     }
     if let Some(t) = args.iou {
-        cfg.iou_threshold = t;
+        config.iou_threshold = t;
     }
-    cfg.id_rules = args.id_rules;
-    cfg.validate()?;
-    let sweeps = parse_sweeps(&args.sweep)?;
-    let opts = GtBuildOptions {
-        lift_boxes: cfg.lift_boxes,
-        rider_rule: match cfg.protocol {
-            Protocol::Standard => RiderRule::NearestRideable,
-            Protocol::Ratrack2024 => RiderRule::LastOtherLine,
-        },
+    config.id_rules = args.id_rules;
+    let req = EvalRequest {
+        gt: args.gt,
+        pred: args.pred,
+        labels: args.label,
+        config,
+        sweeps: args.sweep,
+        clips: args.clip,
+        default_sweeps: args.out.is_some(),
+        progress: true,
     };
-    let mut warn = |w: String| eprintln!("ratrack-eval: warning: {w}");
-    let mut src = load_gt(&args.gt, opts, &mut warn)?;
-    // Runs: each --pred, or the tracks stored in the GT logs.
-    let mut inputs: Vec<(String, Predictions)> = Vec::new();
-    let labels = if args.pred.is_empty() {
-        Vec::new()
-    } else {
-        labels(&args)?
-    };
-    if args.pred.is_empty() {
-        if args.label.len() > 1 {
-            return Err(EvalError::Config(
-                "one run (the tracks of the --gt logs): give at most one --label".into(),
-            )
-            .into());
-        }
-        let tracks = match &mut src {
-            GtSource::Mcap(m) => m.tracks.take(),
-            GtSource::Jsonl(_) => None,
-        };
-        let Some(t) = tracks else {
-            return Err(EvalError::Config(
-                "--pred is required unless --gt is a log written by `ratrack-replay --out` (with /ratrack/tracks)"
-                    .into(),
-            )
-            .into());
-        };
-        let label = args.label.first().cloned().unwrap_or_else(|| {
-            args.gt[0]
-                .file_stem()
-                .map_or("tracks".into(), |s| s.to_string_lossy().into_owned())
-        });
-        inputs.push((label, t));
-    } else {
-        for (path, label) in args.pred.iter().zip(&labels) {
-            inputs.push((label.clone(), load_pred(path, &src, opts, &mut warn)?));
-        }
-    }
-    let pred_names: Vec<String> = if args.pred.is_empty() {
-        args.gt.iter().map(|p| p.display().to_string()).collect()
-    } else {
-        args.pred.iter().map(|p| p.display().to_string()).collect()
-    };
-    let gt = src.gt_mut();
-    if !args.clip.is_empty() {
-        for c in &args.clip {
-            if !gt.sequences.contains_key(c) {
-                return Err(EvalError::Input {
-                    path: args.gt[0].display().to_string(),
-                    msg: format!("no clip '{c}' in the ground truth"),
-                }
-                .into());
-            }
-        }
-        gt.retain_sequences(&args.clip);
-    }
-    let gt = src.gt();
-    let (mp_sweep, iou_sweep) = if args.out.is_some() {
-        (
-            Some(
-                sweeps
-                    .min_points
-                    .clone()
-                    .unwrap_or_else(|| (1..=10).collect()),
-            ),
-            Some(
-                sweeps
-                    .iou
-                    .clone()
-                    .unwrap_or_else(|| eval::parse_range("0.05:0.95:0.05").unwrap_or_default()),
-            ),
-        )
-    } else {
-        (sweeps.min_points.clone(), sweeps.iou.clone())
-    };
-
-    let mut rc = ReportConfig::new(
-        cfg.clone(),
-        args.gt
-            .iter()
-            .map(|p| p.display().to_string())
-            .collect::<Vec<_>>()
-            .join(", "),
-        pred_names,
-        inputs.iter().map(|i| i.0.clone()).collect(),
-    );
-    rc.clips = (!args.clip.is_empty()).then(|| args.clip.clone());
-    rc.sweep_min_points = mp_sweep.clone();
-    rc.sweep_iou = iou_sweep.clone();
-
-    let pb = ratrack::util::progress_bar(inputs.len() as u64, "evaluating");
-    let mut runs = Vec::new();
-    for (label, mut pred) in inputs {
-        pb.set_message(label.clone());
-        let unknown: Vec<&String> = pred
-            .sequences
-            .keys()
-            .filter(|k| !gt.sequences.contains_key(*k))
-            .collect();
-        if !unknown.is_empty() && args.clip.is_empty() {
-            eprintln!(
-                "ratrack-eval: warning: run {label}: sequences not in the ground truth are ignored: {}",
-                unknown.iter().map(|s| s.as_str()).collect::<Vec<_>>().join(", ")
-            );
-        }
-        if !args.clip.is_empty() {
-            pred.retain_sequences(&args.clip);
-        }
-        let result = eval::evaluate(gt, &pred, &cfg)?;
-        let sweep_min_points = match &mp_sweep {
-            Some(v) => eval::sweep_grid(gt, &pred, &cfg, v, &[cfg.iou_threshold])?,
-            None => Vec::new(),
-        };
-        let sweep_iou = match &iou_sweep {
-            Some(v) => eval::sweep_grid(gt, &pred, &cfg, &[cfg.min_points], v)?,
-            None => Vec::new(),
-        };
-        let sweep_grid = match (&sweeps.min_points, &sweeps.iou) {
-            (Some(m), Some(i)) => eval::sweep_grid(gt, &pred, &cfg, m, i)?,
-            _ => Vec::new(),
-        };
-        runs.push(RunReport {
-            label,
-            result,
-            sweep_min_points,
-            sweep_iou,
-            sweep_grid,
-        });
-        pb.inc(1);
-    }
-    pb.finish_and_clear();
-    let rep = Report { config: rc, runs };
+    let rep = evaluate::run(&req, &mut |w| eprintln!("ratrack-eval: warning: {w}"))?;
     if let Some(dir) = &args.out {
-        let files = report::write_dir(dir, &rep)
-            .with_context(|| format!("writing the report to {}", dir.display()))?;
-        eprintln!(
-            "ratrack-eval: wrote {} files to {}",
-            files.len(),
-            dir.display()
-        );
+        let files = report::write_dir(dir, &rep).with_context(|| format!("writing the report to {}", dir.display()))?;
+        eprintln!("ratrack-eval: wrote {} files to {}", files.len(), dir.display());
     }
     if args.json {
         print!("{}", report::json_text(&rep));
     } else if args.out.is_none() {
         print!("{}", report::text_summary(&rep));
-    }
-    if rep.runs.iter().all(|r| r.result.all_counts.n_gt == 0) {
-        eprintln!(
-            "ratrack-eval: warning: the ground truth has no valid object (min points {}): MOTA and MODA are undefined",
-            cfg.min_points
-        );
     }
     Ok(())
 }

@@ -208,7 +208,7 @@ pub struct EvalConfig {
 }
 
 /// ID-switch and fragmentation counting rules (metrics.md §5).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum IdRules {
     /// KITTI/AB3DMOT trajectory rules (§5.1), quirks included: the default.
@@ -222,12 +222,9 @@ pub enum IdRules {
 
 impl std::str::FromStr for IdRules {
     type Err = String;
+    /// `kitti`, `clear`, through clap's `ValueEnum`.
     fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "kitti" => Ok(IdRules::Kitti),
-            "clear" => Ok(IdRules::Clear),
-            _ => Err(format!("unknown id rules '{s}' (expected kitti or clear)")),
-        }
+        <Self as clap::ValueEnum>::from_str(s, false).map_err(|_| format!("unknown id rules '{s}' (expected kitti or clear)"))
     }
 }
 

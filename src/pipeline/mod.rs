@@ -7,11 +7,14 @@
 //! * [`build_tracker`]: the tracker a tool asked for ([`TrackerKind`]), the classical pipeline
 //!   of `crate::tracker` or the RaTrack network of `crate::model`;
 //! * [`replay`]: a log fed frame by frame through a tracker, with its outputs (MCAP tracker
-//!   channels, RaTrack result files, the Rerun recording of `crate::viz`).
+//!   channels, RaTrack result files, the Rerun recording of `crate::viz`);
+//! * [`evaluate`]: `ratrack-eval`'s run: inputs, runs, clip filter, default sweeps, and the
+//!   `crate::report::Report` the output writers take.
 //!
 //! A new tracker is a `crate::tracker::Tracker` implementation plus one arm in
 //! [`build_tracker`]; a new output of a replay is one more writer in [`replay`].
 
+pub mod evaluate;
 pub mod replay;
 
 use std::path::Path;

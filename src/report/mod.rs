@@ -513,12 +513,14 @@ pub fn write_dir(dir: &Path, rep: &Report) -> anyhow::Result<Vec<std::path::Path
         ("report.md".into(), report_md(rep).into_bytes()),
     ]);
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    let scratch = tempfile::Builder::new()
-        .prefix(".ratrack-eval-plots.")
-        .tempdir_in(dir)
-        .with_context(|| format!("creating a scratch directory in {}", dir.display()))?;
     #[cfg(feature = "plotters")]
-    files.extend(plots::render_all(rep, scratch.path())?);
+    {
+        let scratch = tempfile::Builder::new()
+            .prefix(".ratrack-eval-plots.")
+            .tempdir_in(dir)
+            .with_context(|| format!("creating a scratch directory in {}", dir.display()))?;
+        files.extend(plots::render_all(rep, scratch.path())?);
+    }
     let mut written = Vec::new();
     for (name, bytes) in &files {
         let p = dir.join(name);

@@ -1,4 +1,5 @@
-//! RaTrack-format result files, byte for byte as the original `main.py` writes them.
+//! RaTrack-format result files: the one definition of the format, written by
+//! `ratrack-replay --results` and read by `ratrack-eval --pred DIR`.
 //!
 //! `DIR/<clip>/<frame:05>.txt`, one line per tracked object:
 //!
@@ -6,14 +7,21 @@
 //! NA 1 -1 -1 <conf> <track_id> x1 y1 z1 x2 y2 z2 ...
 //! ```
 //!
-//! type `NA`, truncation `1` (read back as the moving flag), occlusion `-1`, alpha `-1`, the
-//! confidence and every point's radar-frame xyz as Python `repr` of a float32 value widened to
-//! a Python float (e.g. `0.0`, `0.8991849422454834`, `-1.173828125`), the integer track id;
-//! fields separated by one space, each line ending in `\n`; a frame without objects gives an
-//! empty file. (Checked against the files the authors uploaded under
-//! `result/4dmot_runthis/`.) Every file is written atomically.
+//! **Writing** is byte for byte what the original `main.py` writes: type `NA`, truncation `1`
+//! (read back as the moving flag), occlusion `-1`, alpha `-1`, the confidence and every point's
+//! radar-frame xyz as Python `repr` of a float32 value widened to a Python float (e.g. `0.0`,
+//! `0.8991849422454834`, `-1.173828125`), the integer track id; fields separated by one space,
+//! each line ending in `\n`; a frame without objects gives an empty file. (Checked against the
+//! files the authors uploaded under `result/4dmot_runthis/`.) Every file is written atomically.
+//!
+//! **Reading** ([`parse_file`], [`read_dir`]) has one strictness policy, the same for every
+//! caller: fields are split at any whitespace and blank lines are skipped (other tools write
+//! such files too); a line needs the four leading fields (not interpreted: the original's
+//! constants), a confidence, a track id and whole x y z triples; numbers must be finite; an id
+//! may be written `7` or `7.0`. Anything else is an error naming the file and line.
 
 use std::fmt::Write as _;
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use crate::dataset::RadarPoint;
@@ -154,41 +162,115 @@ pub fn write_frame_results(
     Ok(path)
 }
 
-/// One parsed result line.
+/// One object line of a result file.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ResultObject {
     pub track_id: i64,
     pub confidence: f64,
     pub points: Vec<[f64; 3]>,
+    /// 1-based line number in its file (for error messages).
+    pub line: usize,
 }
 
-/// Parse a result file (for tests and tools); errors name the line.
-pub fn parse_results(text: &str) -> Result<Vec<ResultObject>, String> {
+/// Result files of one directory: clip → frame → objects.
+pub type ResultDir = BTreeMap<String, BTreeMap<u32, Vec<ResultObject>>>;
+
+/// A result file or directory that does not read.
+#[derive(Debug, thiserror::Error)]
+pub enum ResultsError {
+    #[error("{path}:{line}: {msg}")]
+    Parse { path: String, line: usize, msg: String },
+    #[error("{path}: {msg}")]
+    Input { path: String, msg: String },
+    #[error("{path}: {source}")]
+    Io {
+        path: String,
+        #[source]
+        source: std::io::Error,
+    },
+}
+
+/// Parse the text of one result file; `name` is used in error messages.
+pub fn parse_file(text: &str, name: &str) -> Result<Vec<ResultObject>, ResultsError> {
     let mut out = Vec::new();
-    for (n, line) in text.lines().enumerate() {
-        let f: Vec<&str> = line.split(' ').collect();
-        let bad = |why: &str| format!("line {}: {why}: {line:?}", n + 1);
-        if f.len() < 6 || f[0] != "NA" || f[1] != "1" || f[2] != "-1" || f[3] != "-1" {
-            return Err(bad("not `NA 1 -1 -1 conf id xyz...`"));
+    for (i, line) in text.lines().enumerate() {
+        let lineno = i + 1;
+        let err = |msg: String| ResultsError::Parse { path: name.to_string(), line: lineno, msg };
+        let f: Vec<&str> = line.split_whitespace().collect();
+        if f.is_empty() {
+            continue;
         }
-        if !(f.len() - 6).is_multiple_of(3) {
-            return Err(bad("point coordinates are not a multiple of 3"));
+        if f.len() < 6 || !(f.len() - 6).is_multiple_of(3) {
+            return Err(err(format!(
+                "expected 'NA 1 -1 -1 <conf> <id>' followed by x y z triples, got {} fields",
+                f.len()
+            )));
         }
-        let confidence: f64 = f[4].parse().map_err(|_| bad("bad confidence"))?;
-        let track_id: i64 = f[5].parse().map_err(|_| bad("bad track id"))?;
-        let mut points = Vec::new();
+        let conf: f64 = f[4].parse().map_err(|_| err(format!("confidence '{}' is not a number", f[4])))?;
+        if !conf.is_finite() {
+            return Err(err(format!("confidence '{}' is not finite", f[4])));
+        }
+        let track_id = parse_id(f[5]).ok_or_else(|| err(format!("track id '{}' is not an integer", f[5])))?;
+        let mut points = Vec::with_capacity((f.len() - 6) / 3);
         for c in f[6..].chunks(3) {
-            let mut p = [0.0; 3];
-            for k in 0..3 {
-                p[k] = c[k].parse().map_err(|_| bad("bad coordinate"))?;
+            let mut p = [0.0f64; 3];
+            for (k, s) in c.iter().enumerate() {
+                p[k] = s.parse().map_err(|_| err(format!("coordinate '{s}' is not a number")))?;
+                if !p[k].is_finite() {
+                    return Err(err(format!("coordinate '{s}' is not finite")));
+                }
             }
             points.push(p);
         }
-        out.push(ResultObject {
-            track_id,
-            confidence,
-            points,
-        });
+        out.push(ResultObject { track_id, confidence: conf, points, line: lineno });
+    }
+    Ok(out)
+}
+
+/// Integer ids, also written as `7.0` by some tools.
+fn parse_id(s: &str) -> Option<i64> {
+    if let Ok(v) = s.parse::<i64>() {
+        return Some(v);
+    }
+    let v: f64 = s.parse().ok()?;
+    (v.fract() == 0.0 && v.abs() < 9.0e15).then_some(v as i64)
+}
+
+/// Read a result directory: every sub-directory is a clip, every `<number>.txt` a frame.
+/// Other files are ignored; a `.txt` file whose stem is not a number is an error.
+pub fn read_dir(root: &Path) -> Result<ResultDir, ResultsError> {
+    let io = |p: &Path, e| ResultsError::Io { path: p.display().to_string(), source: e };
+    let mut out = ResultDir::new();
+    let mut clips: Vec<_> = std::fs::read_dir(root)
+        .map_err(|e| io(root, e))?
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(|e| io(root, e))?;
+    clips.sort_by_key(|e| e.file_name());
+    for c in clips {
+        let cpath = c.path();
+        if !cpath.is_dir() {
+            continue;
+        }
+        let clip = c.file_name().to_string_lossy().into_owned();
+        let frames = out.entry(clip).or_default();
+        let mut files: Vec<_> = std::fs::read_dir(&cpath)
+            .map_err(|e| io(&cpath, e))?
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(|e| io(&cpath, e))?;
+        files.sort_by_key(|e| e.file_name());
+        for f in files {
+            let fpath = f.path();
+            if fpath.extension().and_then(|e| e.to_str()) != Some("txt") {
+                continue;
+            }
+            let stem = fpath.file_stem().and_then(|s| s.to_str()).unwrap_or("");
+            let frame: u32 = stem.parse().map_err(|_| ResultsError::Input {
+                path: fpath.display().to_string(),
+                msg: "result file name is not a frame number (expected <frame:05>.txt)".into(),
+            })?;
+            let text = std::fs::read_to_string(&fpath).map_err(|e| io(&fpath, e))?;
+            frames.insert(frame, parse_file(&text, &fpath.display().to_string())?);
+        }
     }
     Ok(out)
 }
@@ -241,12 +323,37 @@ mod tests {
             l,
             "NA 1 -1 -1 0.0 1026 6.055317401885986 0.4097197651863098 0.2771589457988739\n"
         );
-        let parsed = parse_results(&l).unwrap();
+        let parsed = parse_file(&l, "f").unwrap();
         assert_eq!(parsed[0].track_id, 1026);
         assert_eq!(parsed[0].points[0][0] as f32, 6.055317401885986f64 as f32);
-        assert!(parse_results("NA 1 -1 -1 0.5 3 1 2\n")
-            .unwrap_err()
-            .contains("line 1"));
+        assert!(parse_file("NA 1 -1 -1 0.5 3 1 2\n", "f").unwrap_err().to_string().starts_with("f:1:"));
         assert_eq!(frame_results(&[], &[]), "");
+    }
+
+    // Lines as the original `main_utils.py` writes them: float32 values promoted to Python
+    // floats (long reprs), integer ids, a newborn track with confidence 0.0.
+    const SAMPLE: &str = "NA 1 -1 -1 0.8734512329101562 3 12.436567306518555 -3.1180691719055176 -0.6549193859100342 12.7012939453125 -3.2493088245391846 -0.5410218834877014\n\
+NA 1 -1 -1 0.0 11 30.110000610351562 4.019999980926514 1.0\n";
+
+    #[test]
+    fn parses_original_format() {
+        let objs = parse_file(SAMPLE, "00012.txt").unwrap();
+        assert_eq!(objs.len(), 2);
+        assert_eq!(objs[0].track_id, 3);
+        assert_eq!(objs[0].confidence, 0.8734512329101562);
+        assert_eq!(objs[0].points.len(), 2);
+        assert_eq!(objs[1].points, vec![[30.110000610351562, 4.019999980926514, 1.0]]);
+        assert!(parse_file("", "e.txt").unwrap().is_empty());
+        assert_eq!(parse_file("NA 1 -1 -1 0.5 7.0 1 2 3\n\n", "f").unwrap()[0].track_id, 7);
+    }
+
+    #[test]
+    fn bad_lines_name_file_and_line() {
+        let e = parse_file("NA 1 -1 -1 0.5 3 1.0 2.0\n", "x/00001.txt").unwrap_err().to_string();
+        assert!(e.starts_with("x/00001.txt:1:"), "{e}");
+        let e = parse_file("NA 1 -1 -1 0.5 3 1 2 3\nNA 1 -1 -1 nan 4 1 2 3\n", "f").unwrap_err().to_string();
+        assert!(e.starts_with("f:2:"), "{e}");
+        assert!(parse_file("NA 1 -1 -1 0.5 abc 1 2 3\n", "f").is_err());
+        assert!(parse_file("NA 1 -1 -1 0.5 3 1 inf 3\n", "f").is_err());
     }
 }

@@ -88,9 +88,6 @@ pub mod paths {
     pub const TIMELINE_SENSOR: &str = "sensor_time";
 }
 
-/// Positions kept per trajectory.
-pub(crate) const TRAIL_LEN: usize = 200;
-pub(crate) const GT_CLASSES: [&str; 6] = ["Car", "Pedestrian", "Cyclist", "rider", "bicycle", "other"];
 
 /// A colour per track id (golden-ratio hue steps, full saturation, bright).
 pub fn track_color(id: u64) -> [u8; 3] {
@@ -111,20 +108,4 @@ pub fn track_color(id: u64) -> [u8; 3] {
     [f(r), f(g), f(b)]
 }
 
-pub(crate) fn gt_class_id(class: &str) -> u16 {
-    GT_CLASSES
-        .iter()
-        .position(|c| c.eq_ignore_ascii_case(class))
-        .unwrap_or(GT_CLASSES.len() - 1) as u16
-}
 
-pub(crate) fn description() -> String {
-    let doc = include_str!("mod.rs");
-    // The module docs are the `//!` lines at the top of this file.
-    let mut s = String::from("# ratrack-replay recording\n\n");
-    for l in doc.lines().take_while(|l| l.starts_with("//!")) {
-        s.push_str(l.trim_start_matches("//!").strip_prefix(' ').unwrap_or(""));
-        s.push('\n');
-    }
-    s
-}

@@ -9,7 +9,31 @@ use rerun::{
     RecordingStream, Scalars, TextDocument, Transform3D, ViewCoordinates,
 };
 
-use super::{description, gt_class_id, paths, track_color, VizError, VizFrame, GT_CLASSES, TRAIL_LEN};
+use super::{paths, track_color, VizError, VizFrame};
+
+/// Positions kept per trajectory.
+const TRAIL_LEN: usize = 200;
+
+const GT_CLASSES: [&str; 6] = ["Car", "Pedestrian", "Cyclist", "rider", "bicycle", "other"];
+
+fn gt_class_id(class: &str) -> u16 {
+    GT_CLASSES
+        .iter()
+        .position(|c| c.eq_ignore_ascii_case(class))
+        .unwrap_or(GT_CLASSES.len() - 1) as u16
+}
+
+fn description() -> String {
+    let doc = include_str!("mod.rs");
+    // The module docs are the `//!` lines at the top of viz/mod.rs.
+    let mut s = String::from("# ratrack-replay recording\n\n");
+    for l in doc.lines().take_while(|l| l.starts_with("//!")) {
+        s.push_str(l.trim_start_matches("//!").strip_prefix(' ').unwrap_or(""));
+        s.push('\n');
+    }
+    s
+}
+
 
 /// Writes a `.rrd` recording frame by frame; the file appears only after [`Self::finish`].
 pub struct RerunRecorder {

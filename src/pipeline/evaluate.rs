@@ -1,0 +1,183 @@
+//! `ratrack-eval`'s run: inputs chosen by path, the runs and their labels, the clip filter, the
+//! default sweeps of a report, every evaluation, and the [`Report`] the output writers take.
+//! The binary parses arguments into an [`EvalRequest`] and prints what [`run`] returns.
+
+use std::path::PathBuf;
+
+use anyhow::Result;
+
+use crate::eval::gt::{GtBuildOptions, RiderRule};
+use crate::eval::inputs::{load_gt, load_pred, parse_sweeps, GtSource};
+use crate::eval::{self, EvalConfig, EvalError, Predictions, Protocol};
+use crate::report::{Report, ReportConfig, RunReport};
+
+/// Default validity sweep of a report directory (`--out`): 1 to 10 points.
+pub const DEFAULT_MIN_POINTS_SWEEP: std::ops::RangeInclusive<usize> = 1..=10;
+/// Default IoU sweep of a report directory (`--out`).
+pub const DEFAULT_IOU_SWEEP: &str = "0.05:0.95:0.05";
+
+/// What to evaluate.
+#[derive(Debug, Clone, Default)]
+pub struct EvalRequest {
+    /// Ground truth inputs (MCAP logs, directories of them, or one JSON-lines file).
+    pub gt: Vec<PathBuf>,
+    /// One prediction input per run; empty = the tracks stored in the GT logs.
+    pub pred: Vec<PathBuf>,
+    /// One label per run, or none (then the file names).
+    pub labels: Vec<String>,
+    /// The metric configuration (protocol defaults plus overrides), validated by [`run`].
+    pub config: EvalConfig,
+    /// `--sweep` specs (`min-points=A:B[:STEP]`, `iou=A:B:STEP`).
+    pub sweeps: Vec<String>,
+    /// Evaluate only these clips (empty = all).
+    pub clips: Vec<String>,
+    /// Run the default validity and IoU sweeps where none is given (a report directory shows
+    /// them).
+    pub default_sweeps: bool,
+    /// Show a progress bar (still hidden under `RATRACK_QUIET`).
+    pub progress: bool,
+}
+
+/// The run labels: the given ones (one per `--pred`), else the file stems, else (when stems
+/// repeat) the whole paths.
+pub fn run_labels(pred: &[PathBuf], labels: &[String]) -> Result<Vec<String>, EvalError> {
+    if !labels.is_empty() && labels.len() != pred.len() {
+        return Err(EvalError::Config(format!(
+            "{} --label for {} --pred: give one label per run or none",
+            labels.len(),
+            pred.len()
+        )));
+    }
+    if !labels.is_empty() {
+        return Ok(labels.to_vec());
+    }
+    let stems: Vec<String> = pred
+        .iter()
+        .map(|p| p.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| p.display().to_string()))
+        .collect();
+    let unique = stems.iter().enumerate().all(|(i, s)| !stems[..i].contains(s));
+    Ok(if unique { stems } else { pred.iter().map(|p| p.display().to_string()).collect() })
+}
+
+/// GT building options of a protocol.
+pub fn gt_options(cfg: &EvalConfig) -> GtBuildOptions {
+    GtBuildOptions {
+        lift_boxes: cfg.lift_boxes,
+        rider_rule: match cfg.protocol {
+            Protocol::Standard => RiderRule::NearestRideable,
+            Protocol::Ratrack2024 => RiderRule::LastOtherLine,
+        },
+    }
+}
+
+/// Load the inputs and evaluate every run (with its sweeps). `warn` receives the warnings
+/// (sequences a run has but the GT lacks, result files outside the GT, an empty GT).
+pub fn run(req: &EvalRequest, warn: &mut dyn FnMut(String)) -> Result<Report> {
+    let cfg = &req.config;
+    cfg.validate()?;
+    let sweeps = parse_sweeps(&req.sweeps)?;
+    let opts = gt_options(cfg);
+    let mut src = load_gt(&req.gt, opts, &mut *warn)?;
+    // Runs: each --pred, or the tracks stored in the GT logs.
+    let mut inputs: Vec<(String, Predictions)> = Vec::new();
+    if req.pred.is_empty() {
+        if req.labels.len() > 1 {
+            return Err(EvalError::Config("one run (the tracks of the --gt logs): give at most one --label".into()).into());
+        }
+        let tracks = match &mut src {
+            GtSource::Mcap(m) => m.tracks.take(),
+            GtSource::Jsonl(_) => None,
+        };
+        let Some(t) = tracks else {
+            return Err(EvalError::Config(
+                "--pred is required unless --gt is a log written by `ratrack-replay --out` (with /ratrack/tracks)".into(),
+            )
+            .into());
+        };
+        let label = req.labels.first().cloned().unwrap_or_else(|| {
+            req.gt.first().and_then(|g| g.file_stem()).map_or("tracks".into(), |s| s.to_string_lossy().into_owned())
+        });
+        inputs.push((label, t));
+    } else {
+        let labels = run_labels(&req.pred, &req.labels)?;
+        for (path, label) in req.pred.iter().zip(&labels) {
+            inputs.push((label.clone(), load_pred(path, &src, opts, &mut *warn)?));
+        }
+    }
+    let pred_names: Vec<String> =
+        if req.pred.is_empty() { &req.gt } else { &req.pred }.iter().map(|p| p.display().to_string()).collect();
+    if !req.clips.is_empty() {
+        let gt = src.gt_mut();
+        for c in &req.clips {
+            if !gt.sequences.contains_key(c) {
+                return Err(EvalError::Input {
+                    path: req.gt.first().map(|p| p.display().to_string()).unwrap_or_default(),
+                    msg: format!("no clip '{c}' in the ground truth"),
+                }
+                .into());
+            }
+        }
+        gt.retain_sequences(&req.clips);
+    }
+    let gt = src.gt();
+    let (mp_sweep, iou_sweep) = if req.default_sweeps {
+        (
+            Some(sweeps.min_points.clone().unwrap_or_else(|| DEFAULT_MIN_POINTS_SWEEP.collect())),
+            Some(sweeps.iou.clone().unwrap_or_else(|| eval::parse_range(DEFAULT_IOU_SWEEP).unwrap_or_default())),
+        )
+    } else {
+        (sweeps.min_points.clone(), sweeps.iou.clone())
+    };
+
+    let mut rc = ReportConfig::new(
+        cfg.clone(),
+        req.gt.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", "),
+        pred_names,
+        inputs.iter().map(|i| i.0.clone()).collect(),
+    );
+    rc.clips = (!req.clips.is_empty()).then(|| req.clips.clone());
+    rc.sweep_min_points = mp_sweep.clone();
+    rc.sweep_iou = iou_sweep.clone();
+
+    let pb = crate::util::progress_bar(inputs.len() as u64, "evaluating");
+    if !req.progress {
+        pb.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    let mut runs = Vec::new();
+    for (label, mut pred) in inputs {
+        pb.set_message(label.clone());
+        let unknown: Vec<&str> =
+            pred.sequences.keys().filter(|k| !gt.sequences.contains_key(*k)).map(String::as_str).collect();
+        if !unknown.is_empty() && req.clips.is_empty() {
+            pb.suspend(|| {
+                warn(format!("run {label}: sequences not in the ground truth are ignored: {}", unknown.join(", ")))
+            });
+        }
+        if !req.clips.is_empty() {
+            pred.retain_sequences(&req.clips);
+        }
+        let result = eval::evaluate(gt, &pred, cfg)?;
+        let sweep_min_points = match &mp_sweep {
+            Some(v) => eval::sweep_grid(gt, &pred, cfg, v, &[cfg.iou_threshold])?,
+            None => Vec::new(),
+        };
+        let sweep_iou = match &iou_sweep {
+            Some(v) => eval::sweep_grid(gt, &pred, cfg, &[cfg.min_points], v)?,
+            None => Vec::new(),
+        };
+        let sweep_grid = match (&sweeps.min_points, &sweeps.iou) {
+            (Some(m), Some(i)) => eval::sweep_grid(gt, &pred, cfg, m, i)?,
+            _ => Vec::new(),
+        };
+        runs.push(RunReport { label, result, sweep_min_points, sweep_iou, sweep_grid });
+        pb.inc(1);
+    }
+    pb.finish_and_clear();
+    if runs.iter().all(|r| r.result.all_counts.n_gt == 0) {
+        warn(format!(
+            "the ground truth has no valid object (min points {}): MOTA and MODA are undefined",
+            cfg.min_points
+        ));
+    }
+    Ok(Report { config: rc, runs })
+}
