@@ -30,20 +30,20 @@ fn synthetic_drive(frames: usize, seed: u64) -> Vec<RadarCloud> {
     let world: Vec<[f32; 3]> = (0..4000)
         .map(|_| {
             [
-                rng.gen_range(0.0..400.0),
-                rng.gen_range(-25.0..25.0),
-                rng.gen_range(-1.5..3.0),
+                rng.random_range(0.0..400.0),
+                rng.random_range(-25.0..25.0),
+                rng.random_range(-1.5..3.0),
             ]
         })
         .collect();
     let rcs_world: Vec<f32> = (0..world.len())
-        .map(|_| rng.gen_range(-25.0..10.0))
+        .map(|_| rng.random_range(-25.0..10.0))
         .collect();
     let objs: Vec<([f32; 2], [f32; 2])> = (0..4)
         .map(|_| {
             (
-                [rng.gen_range(10.0..40.0), rng.gen_range(-8.0..8.0)],
-                [rng.gen_range(-1.5..1.5), rng.gen_range(-0.5..0.5)],
+                [rng.random_range(10.0..40.0), rng.random_range(-8.0..8.0)],
+                [rng.random_range(-1.5..1.5), rng.random_range(-0.5..0.5)],
             )
         })
         .collect();
@@ -59,16 +59,16 @@ fn synthetic_drive(frames: usize, seed: u64) -> Vec<RadarCloud> {
                 })
                 .collect();
             for _ in 0..POINTS - 80 {
-                let i = visible[rng.gen_range(0..visible.len())];
+                let i = visible[rng.random_range(0..visible.len())];
                 let p = [
-                    world[i][0] - ego_x + rng.gen_range(-0.05..0.05),
-                    world[i][1] + rng.gen_range(-0.05..0.05),
+                    world[i][0] - ego_x + rng.random_range(-0.05..0.05),
+                    world[i][1] + rng.random_range(-0.05..0.05),
                     world[i][2],
                 ];
                 let r = (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt();
                 c.xyz.push(p);
                 c.feat
-                    .push([rcs_world[i], -v_ego * p[0] / r + rng.gen_range(-0.1..0.1)]);
+                    .push([rcs_world[i], -v_ego * p[0] / r + rng.random_range(-0.1..0.1)]);
             }
             for (o, v) in &objs {
                 // v in m/frame over ground; positions relative to the ego, wrapped to stay in view.
@@ -76,14 +76,14 @@ fn synthetic_drive(frames: usize, seed: u64) -> Vec<RadarCloud> {
                 let oy = o[1] + v[1] * (f % 10) as f32;
                 for _ in 0..20 {
                     let p = [
-                        ox + rng.gen_range(-2.0..2.0),
-                        oy + rng.gen_range(-0.9..0.9),
-                        rng.gen_range(-1.0..0.7),
+                        ox + rng.random_range(-2.0..2.0),
+                        oy + rng.random_range(-0.9..0.9),
+                        rng.random_range(-1.0..0.7),
                     ];
                     let r = (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt();
                     c.xyz.push(p);
                     c.feat.push([
-                        rng.gen_range(-5.0..15.0),
+                        rng.random_range(-5.0..15.0),
                         ((v[0] * 10.0 - v_ego) * p[0] + v[1] * 10.0 * p[1]) / r,
                     ]);
                 }

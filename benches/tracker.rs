@@ -21,16 +21,16 @@ fn frames() -> Vec<Vec<RadarPoint>> {
     let ego = [8.0f64, 0.0];
     let statics: Vec<[f64; 3]> = (0..220)
         .map(|_| {
-            let r: f64 = rng.gen_range(3.0..60.0);
-            let az: f64 = rng.gen_range(-1.0..1.0);
-            [r * az.cos(), r * az.sin(), rng.gen_range(-1.0..2.0)]
+            let r: f64 = rng.random_range(3.0..60.0);
+            let az: f64 = rng.random_range(-1.0..1.0);
+            [r * az.cos(), r * az.sin(), rng.random_range(-1.0..2.0)]
         })
         .collect();
     let objs: Vec<([f64; 2], [f64; 2])> = (0..5)
         .map(|k| {
             (
                 [12.0 + 6.0 * k as f64, -8.0 + 4.0 * k as f64],
-                [rng.gen_range(-6.0..6.0), rng.gen_range(-3.0..3.0)],
+                [rng.random_range(-6.0..6.0), rng.random_range(-3.0..3.0)],
             )
         })
         .collect();
@@ -43,7 +43,7 @@ fn frames() -> Vec<Vec<RadarPoint>> {
                         v_obj: [f64; 2],
                         rng: &mut rand_chacha::ChaCha8Rng| {
                 let r = (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt();
-                let v_rc = (p[0] * v_obj[0] + p[1] * v_obj[1]) / r + rng.gen_range(-0.05..0.05);
+                let v_rc = (p[0] * v_obj[0] + p[1] * v_obj[1]) / r + rng.random_range(-0.05..0.05);
                 let v_r = v_rc - (p[0] * ego[0] + p[1] * ego[1]) / r;
                 pts.push(RadarPoint {
                     x: p[0] as f32,
@@ -64,9 +64,9 @@ fn frames() -> Vec<Vec<RadarPoint>> {
                 let k = pts.len() % objs.len();
                 let (c0, v) = objs[k];
                 let p = [
-                    c0[0] + v[0] * t % 20.0 + rng.gen_range(-1.0..1.0),
-                    c0[1] + rng.gen_range(-0.8..0.8),
-                    rng.gen_range(0.0..1.5),
+                    c0[0] + v[0] * t % 20.0 + rng.random_range(-1.0..1.0),
+                    c0[1] + rng.random_range(-0.8..0.8),
+                    rng.random_range(0.0..1.5),
                 ];
                 push(&mut pts, p, v, &mut rng);
             }

@@ -21,9 +21,9 @@ fn cloud(rng: &mut ChaCha8Rng, n: usize, scale: f32, grid: bool) -> Vec<Xyz> {
             let mut p = [0f32; 3];
             for c in &mut p {
                 *c = if grid {
-                    rng.gen_range(-3i32..=3) as f32
+                    rng.random_range(-3i32..=3) as f32
                 } else {
-                    rng.gen_range(-scale..scale)
+                    rng.random_range(-scale..scale)
                 };
             }
             p
@@ -133,7 +133,7 @@ fn fps_kernel_literal(xyz: &[Xyz], npoint: usize) -> Vec<usize> {
 fn fps_matches_a_literal_kernel_emulation_on_tie_heavy_grids() {
     let mut rng = ChaCha8Rng::seed_from_u64(7);
     for trial in 0..40 {
-        let n = rng.gen_range(1..120);
+        let n = rng.random_range(1..120);
         let xyz = cloud(&mut rng, n, 0.0, true); // integer grid in [-3, 3]³: many equal distances
         let npoint = [16usize, 64, 150][trial % 3];
         assert_eq!(
@@ -182,12 +182,12 @@ fn ball_query_matches_the_definition() {
     let mut out = Vec::new();
     for trial in 0..200 {
         let grid = trial % 4 == 0;
-        let n = rng.gen_range(1..200);
+        let n = rng.random_range(1..200);
         let xyz = cloud(&mut rng, n, 10.0, grid);
         let c = if trial % 3 == 0 {
             [100.0, 0.0, 0.0]
         } else {
-            xyz[rng.gen_range(0..n)]
+            xyz[rng.random_range(0..n)]
         };
         let r = [1.0f32, 2.0, 4.0, 8.0][trial % 4];
         let ns = [4usize, 8, 16, 32][(trial / 4) % 4];
@@ -203,7 +203,7 @@ fn ball_query_matches_the_definition() {
 fn three_nn_matches_a_stable_sort() {
     let mut rng = ChaCha8Rng::seed_from_u64(3);
     for trial in 0..300 {
-        let n = rng.gen_range(1..60);
+        let n = rng.random_range(1..60);
         let known = cloud(&mut rng, n, 5.0, trial % 2 == 0);
         let q = if trial % 5 == 0 {
             known[0]
@@ -263,7 +263,7 @@ fn knn_matches_a_full_sort() {
     let mut rng = ChaCha8Rng::seed_from_u64(4);
     let mut scratch = Vec::new();
     for trial in 0..100 {
-        let n = rng.gen_range(0..80);
+        let n = rng.random_range(0..80);
         let pts = cloud(&mut rng, n, 50.0, trial % 3 == 0);
         let q = cloud(&mut rng, 1, 50.0, false)[0];
         let got = knn(&pts, &q, 16, &mut scratch);
@@ -303,14 +303,14 @@ fn random_frame(rng: &mut ChaCha8Rng, n: usize) -> RadarCloud {
         xyz: (0..n)
             .map(|_| {
                 [
-                    rng.gen_range(2.0..30.0),
-                    rng.gen_range(-5.0..5.0),
-                    rng.gen_range(-1.0..2.0),
+                    rng.random_range(2.0..30.0),
+                    rng.random_range(-5.0..5.0),
+                    rng.random_range(-1.0..2.0),
                 ]
             })
             .collect(),
         feat: (0..n)
-            .map(|_| [rng.gen_range(-20.0..10.0), rng.gen_range(-5.0..5.0)])
+            .map(|_| [rng.random_range(-20.0..10.0), rng.random_range(-5.0..5.0)])
             .collect(),
         v_comp: Vec::new(),
     }

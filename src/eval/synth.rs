@@ -42,11 +42,11 @@ pub fn generate(spec: &SynthSpec) -> (GroundTruth, Predictions) {
         let n_traj = spec.objects * 3;
         let mut next_track = 1000i64 * (s as i64 + 1);
         for k in 0..n_traj {
-            let len = rng.gen_range(3..=spec.frames_per_sequence.max(4) / 2 + 3);
-            let first = rng.gen_range(0..spec.frames_per_sequence);
+            let len = rng.random_range(3..=spec.frames_per_sequence.max(4) / 2 + 3);
+            let first = rng.random_range(0..spec.frames_per_sequence);
             let last = (first + len).min(spec.frames_per_sequence - 1);
             next_track += 1;
-            trajs.push((k as i64 + 1, first, last, next_track, rng.gen_range(3..25)));
+            trajs.push((k as i64 + 1, first, last, next_track, rng.random_range(3..25)));
         }
         let mut track_conf: std::collections::HashMap<i64, f64> = Default::default();
         for f in 0..spec.frames_per_sequence {
@@ -59,12 +59,12 @@ pub fn generate(spec: &SynthSpec) -> (GroundTruth, Predictions) {
                     continue;
                 }
                 // The object sometimes vanishes for a frame (occlusion): no GT object at all.
-                if rng.gen_bool(0.03) {
+                if rng.random_bool(0.03) {
                     continue;
                 }
-                let n = (t.4 as i64 + rng.gen_range(-2i64..=2)).max(1) as u32;
+                let n = (t.4 as i64 + rng.random_range(-2i64..=2)).max(1) as u32;
                 let pts: Vec<u32> = (next_point..next_point + n).collect();
-                next_point += n + rng.gen_range(0..4);
+                next_point += n + rng.random_range(0..4);
                 gt.push(
                     &seq,
                     frame,
@@ -74,31 +74,31 @@ pub fn generate(spec: &SynthSpec) -> (GroundTruth, Predictions) {
                     },
                 );
                 // Tracker behaviour.
-                if rng.gen_bool(0.12) {
+                if rng.random_bool(0.12) {
                     continue; // miss
                 }
-                if rng.gen_bool(0.03) {
+                if rng.random_bool(0.03) {
                     next_track += 1; // id switch / re-initialisation
                     t.3 = next_track;
                 }
-                let mut cl: Vec<u32> = pts.iter().copied().filter(|_| rng.gen_bool(0.85)).collect();
-                if rng.gen_bool(0.3) {
+                let mut cl: Vec<u32> = pts.iter().copied().filter(|_| rng.random_bool(0.85)).collect();
+                if rng.random_bool(0.3) {
                     // bleed into neighbouring points
-                    for _ in 0..rng.gen_range(1..4) {
-                        cl.push(next_point + rng.gen_range(0..3));
+                    for _ in 0..rng.random_range(1..4) {
+                        cl.push(next_point + rng.random_range(0..3));
                     }
                 }
                 if cl.is_empty() {
                     continue;
                 }
                 let conf = *track_conf.entry(t.3).or_insert_with(|| quantised(&mut rng));
-                let c = if rng.gen_bool(0.1) {
+                let c = if rng.random_bool(0.1) {
                     0.0
                 } else {
-                    (conf + rng.gen_range(-0.1..0.1)).clamp(0.0, 1.0)
+                    (conf + rng.random_range(-0.1..0.1)).clamp(0.0, 1.0)
                 };
                 let c = (c * 100.0).round() / 100.0;
-                if cl.len() >= 6 && rng.gen_bool(0.05) {
+                if cl.len() >= 6 && rng.random_bool(0.05) {
                     // split into two clusters
                     let half = cl.split_off(cl.len() / 2);
                     next_track += 1;
@@ -115,9 +115,9 @@ pub fn generate(spec: &SynthSpec) -> (GroundTruth, Predictions) {
                 });
             }
             // Clutter clusters, short-lived tracks.
-            for _ in 0..rng.gen_range(0..3) {
-                let n = rng.gen_range(2..9);
-                let start = next_point + rng.gen_range(0..5);
+            for _ in 0..rng.random_range(0..3) {
+                let n = rng.random_range(2..9);
+                let start = next_point + rng.random_range(0..5);
                 next_point = start + n + 1;
                 next_track += 1;
                 frame_preds.push(PredObject {
@@ -127,7 +127,7 @@ pub fn generate(spec: &SynthSpec) -> (GroundTruth, Predictions) {
                 });
             }
             // Occasionally merge two predictions (one cluster covering two objects).
-            if frame_preds.len() >= 2 && rng.gen_bool(0.05) {
+            if frame_preds.len() >= 2 && rng.random_bool(0.05) {
                 let b = frame_preds.remove(1);
                 frame_preds[0].points.extend(b.points);
             }
@@ -138,7 +138,7 @@ pub fn generate(spec: &SynthSpec) -> (GroundTruth, Predictions) {
 }
 
 fn quantised(rng: &mut ChaCha8Rng) -> f64 {
-    (rng.gen_range(0.0..1.0f64) * 20.0).round() / 20.0
+    (rng.random_range(0.0..1.0f64) * 20.0).round() / 20.0
 }
 
 #[cfg(test)]

@@ -300,9 +300,9 @@ mod tests {
         let pts: Vec<[f64; 3]> = (0..300)
             .map(|_| {
                 [
-                    rng.gen_range(0.0..20.0),
-                    rng.gen_range(0.0..20.0),
-                    rng.gen_range(0.0..2.0),
+                    rng.random_range(0.0..20.0),
+                    rng.random_range(0.0..20.0),
+                    rng.random_range(0.0..2.0),
                 ]
             })
             .collect();

@@ -99,8 +99,8 @@ pub fn estimate_ego_velocity(
     let mut it = 0;
     while it < needed {
         it += 1;
-        let a = rng.gen_range(0..n);
-        let mut b = rng.gen_range(0..n - 1);
+        let a = rng.random_range(0..n);
+        let mut b = rng.random_range(0..n - 1);
         if b >= a {
             b += 1;
         }

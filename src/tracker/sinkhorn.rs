@@ -281,7 +281,7 @@ mod tests {
     fn random_matrix(m: usize, n: usize, seed: u64) -> DMatrix<f64> {
         use rand::{Rng, SeedableRng};
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-        DMatrix::from_fn(m, n, |_, _| rng.gen_range(0.0..1.0))
+        DMatrix::from_fn(m, n, |_, _| rng.random_range(0.0..1.0))
     }
 
     #[test]

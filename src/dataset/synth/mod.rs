@@ -237,10 +237,10 @@ fn clip_poses(rng: &mut ChaCha8Rng, rig: &Rig, world: &World, frames: usize) -> 
     let t_radar_camera = rig.calib.t_radar_camera();
     let e0 = &world.ego[0];
     let odom0 = inverse(&planar(e0.x, e0.y, 0.0, e0.yaw));
-    let jump = planar(rng.gen_range(-900.0..900.0), rng.gen_range(300.0..900.0), 0.0, rng.gen_range(-3.0..3.0));
-    let reanchor = if frames >= 100 { (frames as f64 * rng.gen_range(0.3..0.7)) as usize } else { usize::MAX };
-    let map = planar(rng.gen_range(-2000.0..2000.0), rng.gen_range(-2000.0..2000.0), 0.0, rng.gen_range(-3.1..3.1));
-    let utm = planar(593_000.0 + rng.gen_range(0.0..1000.0), 5_762_000.0 + rng.gen_range(0.0..1000.0), 0.0, 1.1f64.to_radians());
+    let jump = planar(rng.random_range(-900.0..900.0), rng.random_range(300.0..900.0), 0.0, rng.random_range(-3.0..3.0));
+    let reanchor = if frames >= 100 { (frames as f64 * rng.random_range(0.3..0.7)) as usize } else { usize::MAX };
+    let map = planar(rng.random_range(-2000.0..2000.0), rng.random_range(-2000.0..2000.0), 0.0, rng.random_range(-3.1..3.1));
+    let utm = planar(593_000.0 + rng.random_range(0.0..1000.0), 5_762_000.0 + rng.random_range(0.0..1000.0), 0.0, 1.1f64.to_radians());
     (0..frames)
         .map(|f| {
             let e = &world.ego[f];

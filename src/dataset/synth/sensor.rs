@@ -161,20 +161,20 @@ fn sample_object(rng: &mut ChaCha8Rng, o: &Placed, n: usize, out: &mut Vec<Vecto
     };
     let m = 0.03;
     for _ in 0..n {
-        let mut u = rng.gen::<f64>() * total;
+        let mut u = rng.random::<f64>() * total;
         let mut k = 0;
         while k < 3 && u > weights[k] {
             u -= weights[k];
             k += 1;
         }
         let nl = faces[k].0;
-        let inset = rng.gen::<f64>() * 0.15;
+        let inset = rng.random::<f64>() * 0.15;
         let (mut x, mut y) = if nl[0] != 0.0 {
-            (nl[0] * (l / 2.0) * (1.0 - inset), (rng.gen::<f64>() - 0.5) * w)
+            (nl[0] * (l / 2.0) * (1.0 - inset), (rng.random::<f64>() - 0.5) * w)
         } else {
-            ((rng.gen::<f64>() - 0.5) * l, nl[1] * (w / 2.0) * (1.0 - inset))
+            ((rng.random::<f64>() - 0.5) * l, nl[1] * (w / 2.0) * (1.0 - inset))
         };
-        let mut z = -h / 2.0 + h * (z_lo + (z_hi - z_lo) * rng.gen::<f64>());
+        let mut z = -h / 2.0 + h * (z_lo + (z_hi - z_lo) * rng.random::<f64>());
         x = (x + 0.04 * gauss(rng)).clamp(-l / 2.0 + m, l / 2.0 - m);
         y = (y + 0.04 * gauss(rng)).clamp(-w / 2.0 + m, w / 2.0 - m);
         z = (z + 0.06 * gauss(rng)).clamp(-h / 2.0 + m, h / 2.0 - m);
@@ -208,13 +208,13 @@ pub fn radar_scan(rng: &mut ChaCha8Rng, rig: &Rig, world: &World, frame: usize) 
             let rcs = rcs_mu + rcs_sd * gauss(rng) - 4.0 * (r / 50.0);
             raw.push(Raw { p: *p, v_comp, rcs, clutter: false });
             // Multipath ghost: the same return seen via a longer path, further out.
-            if rng.gen::<f64>() < 0.05 {
-                let k = 1.4 + 0.6 * rng.gen::<f64>();
+            if rng.random::<f64>() < 0.05 {
+                let k = 1.4 + 0.6 * rng.random::<f64>();
                 let a = p.y.atan2(p.x) + 0.01 * gauss(rng);
                 let rr = p.x.hypot(p.y) * k;
-                let g = Vector3::new(rr * a.cos(), rr * a.sin(), p.z * (1.0 + 0.5 * rng.gen::<f64>()));
+                let g = Vector3::new(rr * a.cos(), rr * a.sin(), p.z * (1.0 + 0.5 * rng.random::<f64>()));
                 if in_fov(&g) {
-                    raw.push(Raw { p: g, v_comp: v_comp * (0.9 + 0.2 * rng.gen::<f64>()), rcs: -18.0 + 5.0 * gauss(rng), clutter: false });
+                    raw.push(Raw { p: g, v_comp: v_comp * (0.9 + 0.2 * rng.random::<f64>()), rcs: -18.0 + 5.0 * gauss(rng), clutter: false });
                 }
             }
         }
@@ -233,10 +233,10 @@ pub fn radar_scan(rng: &mut ChaCha8Rng, rig: &Rig, world: &World, frame: usize) 
                 continue;
             }
             let r = x.hypot(y);
-            if rng.gen::<f64>() >= (8.0 / r).min(0.9) {
+            if rng.random::<f64>() >= (8.0 / r).min(0.9) {
                 continue;
             }
-            let z = z0 + (z1 - z0) * rng.gen::<f64>() - rig.radar_height;
+            let z = z0 + (z1 - z0) * rng.random::<f64>() - rig.radar_height;
             let p = Vector3::new(x + 0.05 * gauss(rng), y + 0.05 * gauss(rng), z);
             if in_fov(&p) && !occluded(&placed, usize::MAX, &p) {
                 raw.push(Raw { p, v_comp: 0.05 * gauss(rng), rcs: rcs_mu + 6.0 * gauss(rng), clutter: true });
@@ -251,7 +251,7 @@ pub fn radar_scan(rng: &mut ChaCha8Rng, rig: &Rig, world: &World, frame: usize) 
             continue;
         }
         for _ in 0..poisson(rng, (25.0 / r).min(6.0)) {
-            let p = Vector3::new(x + 0.04 * gauss(rng), y + 0.04 * gauss(rng), 3.0 * rng.gen::<f64>() - rig.radar_height);
+            let p = Vector3::new(x + 0.04 * gauss(rng), y + 0.04 * gauss(rng), 3.0 * rng.random::<f64>() - rig.radar_height);
             if in_fov(&p) && !occluded(&placed, usize::MAX, &p) {
                 raw.push(Raw { p, v_comp: 0.05 * gauss(rng), rcs: 3.0 + 5.0 * gauss(rng), clutter: true });
             }
@@ -260,14 +260,14 @@ pub fn radar_scan(rng: &mut ChaCha8Rng, rig: &Rig, world: &World, frame: usize) 
 
     // Ground and diffuse clutter up to this scan's budget (some of it below the road surface,
     // as in the unfiltered VoD scans).
-    let target = 170 + (rng.gen::<f64>() * 170.0) as usize;
+    let target = 170 + (rng.random::<f64>() * 170.0) as usize;
     let mut tries = 0;
     let mut n_ground = 0;
     while (raw.len() < target || n_ground < 10) && tries < 2000 {
         tries += 1;
-        let a = (2.0 * rng.gen::<f64>() - 1.0) * MAX_AZIMUTH;
-        let r = 2.0 * 40f64.powf(rng.gen::<f64>());
-        let z = if rng.gen::<f64>() < 0.1 { -rig.radar_height - 0.2 - 0.8 * rng.gen::<f64>() } else { -rig.radar_height + 0.1 * gauss(rng) };
+        let a = (2.0 * rng.random::<f64>() - 1.0) * MAX_AZIMUTH;
+        let r = 2.0 * 40f64.powf(rng.random::<f64>());
+        let z = if rng.random::<f64>() < 0.1 { -rig.radar_height - 0.2 - 0.8 * rng.random::<f64>() } else { -rig.radar_height + 0.1 * gauss(rng) };
         let p = Vector3::new(r * a.cos(), r * a.sin(), z);
         if in_fov(&p) {
             raw.push(Raw { p, v_comp: 0.08 * gauss(rng), rcs: -20.0 + 6.0 * gauss(rng), clutter: true });
@@ -280,12 +280,12 @@ pub fn radar_scan(rng: &mut ChaCha8Rng, rig: &Rig, world: &World, frame: usize) 
         if idx.is_empty() {
             break;
         }
-        let k = idx[(rng.gen::<f64>() * idx.len() as f64) as usize % idx.len()];
+        let k = idx[(rng.random::<f64>() * idx.len() as f64) as usize % idx.len()];
         raw.swap_remove(k);
     }
     // Shuffle (Fisher–Yates) so object points are not contiguous.
     for i in (1..raw.len()).rev() {
-        let j = (rng.gen::<f64>() * (i + 1) as f64) as usize % (i + 1);
+        let j = (rng.random::<f64>() * (i + 1) as f64) as usize % (i + 1);
         raw.swap(i, j);
     }
     let v_ego = [e.v_radar[0], e.v_radar[1]];

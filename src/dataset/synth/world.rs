@@ -40,7 +40,7 @@ pub fn poisson(rng: &mut ChaCha8Rng, lambda: f64) -> usize {
     let mut k = 0;
     let mut p = 1.0;
     loop {
-        p *= rng.gen::<f64>();
+        p *= rng.random::<f64>();
         if p <= l {
             return k;
         }
@@ -49,7 +49,7 @@ pub fn poisson(rng: &mut ChaCha8Rng, lambda: f64) -> usize {
 }
 
 fn uniform(rng: &mut ChaCha8Rng, a: f64, b: f64) -> f64 {
-    a + (b - a) * rng.gen::<f64>()
+    a + (b - a) * rng.random::<f64>()
 }
 
 /// A road centre line sampled every 0.5 m of arc length, starting 150 m behind the ego start.
@@ -91,7 +91,7 @@ impl Road {
             let first = plan.len() == 1;
             let straight = if first { 0.0 } else { uniform(rng, 15.0, 70.0) };
             let radius = if first { uniform(rng, 15.0, 25.0) } else { uniform(rng, 15.0, 40.0) };
-            let angle = uniform(rng, if first { 35f64 } else { 20f64 }.to_radians(), FRAC_PI_2) * if rng.gen::<bool>() { 1.0 } else { -1.0 };
+            let angle = uniform(rng, if first { 35f64 } else { 20f64 }.to_radians(), FRAC_PI_2) * if rng.random::<bool>() { 1.0 } else { -1.0 };
             plan.push((straight, 0.0));
             plan.push((radius * angle.abs(), angle.signum() / radius));
             planned += straight + radius * angle.abs();
@@ -517,14 +517,14 @@ pub fn build_world(rng: &mut ChaCha8Rng, frames: usize, id_base: i64) -> World {
         let mut s = -20.0;
         while s < s_end + 110.0 {
             s += uniform(b.rng, 10.0, 60.0);
-            if b.rng.gen::<f64>() < 0.55 {
-                let n = 2 + (b.rng.gen::<f64>() * 7.0) as usize;
+            if b.rng.random::<f64>() < 0.55 {
+                let n = 2 + (b.rng.random::<f64>() * 7.0) as usize;
                 let start = s;
                 for _ in 0..n {
-                    let class = if b.rng.gen::<f64>() < 0.08 { Class::Truck } else { Class::Car };
+                    let class = if b.rng.random::<f64>() < 0.08 { Class::Truck } else { Class::Car };
                     let rp = b.road.at(s);
                     let (x, y) = rp.offset(side * PARKING);
-                    let flip = if b.rng.gen::<f64>() < 0.2 { PI } else { 0.0 };
+                    let flip = if b.rng.random::<f64>() < 0.2 { PI } else { 0.0 };
                     let yaw = rp.heading + flip + 0.03 * gauss(b.rng);
                     b.add(class, Motion::Fixed { x, y, yaw }, 0, &ego_s);
                     // Spacing measured along the parking lane (shorter than along the centre
@@ -540,12 +540,12 @@ pub fn build_world(rng: &mut ChaCha8Rng, frames: usize, id_base: i64) -> World {
     let mut s = 0.0;
     while s < s_end + 100.0 {
         s += uniform(b.rng, 15.0, 50.0);
-        let side = if b.rng.gen::<bool>() { 1.0 } else { -1.0 };
+        let side = if b.rng.random::<bool>() { 1.0 } else { -1.0 };
         let rp = b.road.at(s);
-        if b.rng.gen::<f64>() < 0.5 {
+        if b.rng.random::<f64>() < 0.5 {
             let lat = side * (SIDEWALK + 1.8);
             let step = 0.95 / (1.0 - rp.kappa * lat).max(0.3);
-            for k in 0..(2 + (b.rng.gen::<f64>() * 4.0) as usize) {
+            for k in 0..(2 + (b.rng.random::<f64>() * 4.0) as usize) {
                 let (x, y) = b.road.at(s + step * k as f64).offset(lat);
                 b.add(Class::Bicycle, Motion::Fixed { x, y, yaw: rp.heading + FRAC_PI_2 }, 0, &ego_s);
             }
@@ -578,9 +578,9 @@ pub fn build_world(rng: &mut ChaCha8Rng, frames: usize, id_base: i64) -> World {
         crossings.push(cross_s);
         // Pedestrians walk across the ego lane while the ego waits for them, and have cleared
         // it a second before it drives on.
-        let n_ped = 1 + (b.rng.gen::<f64>() * 4.0) as usize;
+        let n_ped = 1 + (b.rng.random::<f64>() * 4.0) as usize;
         for k in 0..n_ped {
-            let dir = if b.rng.gen::<bool>() { 1.0 } else { -1.0 };
+            let dir = if b.rng.random::<bool>() { 1.0 } else { -1.0 };
             let speed = uniform(b.rng, 1.1, 1.6);
             let lat0 = -dir * (SIDEWALK + 0.5);
             // Lateral distance until the far edge of the ego lane is clear (ped half width 0.4).
@@ -592,15 +592,15 @@ pub fn build_world(rng: &mut ChaCha8Rng, frames: usize, id_base: i64) -> World {
             b.add(Class::Pedestrian, Motion::Crossing { s, lat0, dir, speed }, t0, &ego_s);
             b.block_oncoming(cross_s, s, t0, lat0, dir, speed, 0.5);
         }
-        if b.rng.gen::<f64>() < 0.7 {
-            let dir = if b.rng.gen::<bool>() { 1.0 } else { -1.0 };
+        if b.rng.random::<f64>() < 0.7 {
+            let dir = if b.rng.random::<bool>() { 1.0 } else { -1.0 };
             let t0 = (stop.first + 15).min(frames.saturating_sub(1));
             let speed = uniform(b.rng, 4.0, 6.0);
             b.add(Class::Cyclist, Motion::Crossing { s: cross_s + 3.0, lat0: -dir * 13.0, dir, speed }, t0, &ego_s);
             b.block_oncoming(cross_s, cross_s + 3.0, t0, -dir * 13.0, dir, speed, 1.0);
         }
-        if b.rng.gen::<f64>() < 0.6 {
-            let dir = if b.rng.gen::<bool>() { 1.0 } else { -1.0 };
+        if b.rng.random::<f64>() < 0.6 {
+            let dir = if b.rng.random::<bool>() { 1.0 } else { -1.0 };
             let t0 = (stop.first + 25).min(frames.saturating_sub(1));
             let speed = uniform(b.rng, 5.0, 8.0);
             b.add(Class::Car, Motion::Crossing { s: cross_s + 7.0, lat0: -dir * 13.5, dir, speed }, t0, &ego_s);
@@ -610,7 +610,7 @@ pub fn build_world(rng: &mut ChaCha8Rng, frames: usize, id_base: i64) -> World {
     // Traffic, spawned over the clip relative to the ego (and a few already there at frame 0).
     for f in 0..frames {
         let es = ego_s[f];
-        let r = b.rng.gen::<f64>();
+        let r = b.rng.random::<f64>();
         let initial = f == 0;
         let reps = if initial { 4 } else { 1 };
         for rep in 0..reps {
@@ -618,17 +618,17 @@ pub fn build_world(rng: &mut ChaCha8Rng, frames: usize, id_base: i64) -> World {
             let ahead = if initial { uniform(b.rng, 10.0 + 16.0 * rep as f64, 20.0 + 16.0 * rep as f64) } else { uniform(b.rng, 70.0, 100.0) };
             // Oncoming cars (some waiting for a while: moving flag 0 while they wait).
             if initial || r < 0.035 {
-                let wait = (b.rng.gen::<f64>() < 0.2).then(|| {
+                let wait = (b.rng.random::<f64>() < 0.2).then(|| {
                     let a = f + (uniform(b.rng, 1.0, 4.0) / DT) as usize;
                     (a, a + (uniform(b.rng, 2.0, 5.0) / DT) as usize)
                 });
-                let class = if b.rng.gen::<f64>() < 0.07 { Class::Truck } else { Class::Car };
+                let class = if b.rng.random::<f64>() < 0.07 { Class::Truck } else { Class::Car };
                 let speed = uniform(b.rng, 5.0, 12.0);
                 b.add(class, Motion::AlongRoad { s0: es + ahead, lat: LANE_ONCOMING, dir: -1.0, speed, wait, lane: Some(LANE_KEY_ONCOMING) }, f, &ego_s);
             }
             // Cyclists on the bike lanes, both directions (the ego overtakes the same-direction ones).
             if initial || (0.035..0.085).contains(&r) {
-                let same = b.rng.gen::<bool>();
+                let same = b.rng.random::<bool>();
                 let (lat, dir, s0) = if same {
                     (-BIKE_LANE, 1.0, es + uniform(b.rng, 15.0, 50.0))
                 } else {
@@ -639,8 +639,8 @@ pub fn build_world(rng: &mut ChaCha8Rng, frames: usize, id_base: i64) -> World {
             }
             // Pedestrians walking on the sidewalks.
             if initial || (0.085..0.135).contains(&r) {
-                let side = if b.rng.gen::<bool>() { 1.0 } else { -1.0 };
-                let dir = if b.rng.gen::<bool>() { 1.0 } else { -1.0 };
+                let side = if b.rng.random::<bool>() { 1.0 } else { -1.0 };
+                let dir = if b.rng.random::<bool>() { 1.0 } else { -1.0 };
                 // Walkers keep right on the sidewalk by direction, so opposite walkers pass each other.
                 let lat = side * SIDEWALK + dir * side * -0.35 + uniform(b.rng, -0.1, 0.1);
                 let s0 = es + uniform(b.rng, 8.0, 60.0);
@@ -649,7 +649,7 @@ pub fn build_world(rng: &mut ChaCha8Rng, frames: usize, id_base: i64) -> World {
             }
             // A faster car ahead in the ego lane, pulling away.
             let near_stop = drive.stops.iter().any(|st| f + 80 >= st.first && f <= st.last);
-            if ((0.135..0.145).contains(&r) || (initial && b.rng.gen::<f64>() < 0.5)) && !near_stop {
+            if ((0.135..0.145).contains(&r) || (initial && b.rng.random::<f64>() < 0.5)) && !near_stop {
                 let speed = uniform(b.rng, 12.5, 15.0);
                 let s0 = es + uniform(b.rng, 12.0, 25.0);
                 b.add(Class::Car, Motion::AlongRoad { s0, lat: LANE_EGO, dir: 1.0, speed, wait: None, lane: Some(LANE_KEY_EGO) }, f, &ego_s);
