@@ -7,7 +7,8 @@ use std::process::ExitCode;
 
 use anyhow::{Context, Result};
 use clap::Parser;
-use ratrack::eval::gt::{GtBuildOptions, RiderRule};
+use ratrack::dataset::BoxRule;
+use ratrack::eval::gt::GtBuildOptions;
 use ratrack::eval::inputs::{load_gt, load_pred, parse_sweeps, GtSource};
 use ratrack::eval::{self, EvalConfig, EvalError, IdRules, Predictions, Protocol};
 use ratrack::report::{self, Report, ReportConfig, RunReport};
@@ -36,6 +37,11 @@ struct Args {
     /// standard (every unmatched prediction is an FP) or ratrack2024 (the deleted RaTrack evaluator).
     #[arg(long, default_value = "standard")]
     protocol: Protocol,
+    /// How labels become GT boxes: standard (upright in the radar frame, lifted by h/2),
+    /// devkit (the VoD devkit's corners, upright along LiDAR z) or ratrack2024 (RaTrack's box:
+    /// not lifted, tilted with T_radar_lidar) [default: the protocol's].
+    #[arg(long, value_enum, value_name = "RULE")]
+    gt_box: Option<BoxRule>,
     /// ID-switch/fragmentation rules: kitti (AB3DMOT, the default) or clear (py-motmetrics).
     #[arg(long, value_name = "kitti|clear", default_value = "kitti")]
     id_rules: IdRules,
@@ -117,15 +123,12 @@ fn run(args: Args) -> Result<()> {
         cfg.iou_threshold = t;
     }
     cfg.id_rules = args.id_rules;
+    if let Some(b) = args.gt_box {
+        cfg.gt_box = b;
+    }
     cfg.validate()?;
     let sweeps = parse_sweeps(&args.sweep)?;
-    let opts = GtBuildOptions {
-        lift_boxes: cfg.lift_boxes,
-        rider_rule: match cfg.protocol {
-            Protocol::Standard => RiderRule::NearestRideable,
-            Protocol::Ratrack2024 => RiderRule::LastOtherLine,
-        },
-    };
+    let opts = GtBuildOptions::for_config(&cfg);
     let mut warn = |w: String| eprintln!("ratrack-eval: warning: {w}");
     let mut src = load_gt(&args.gt, opts, &mut warn)?;
     // Runs: each --pred, or the tracks stored in the GT logs.

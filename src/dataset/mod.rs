@@ -53,6 +53,7 @@
 //!   table in `ROOT/ratrack_clips.csv` if present, else the embedded real table
 //!   (`datasets/vod_clips.csv`).
 
+pub mod boxes;
 pub mod calib;
 pub mod clips;
 pub mod error;
@@ -63,6 +64,7 @@ pub mod radar;
 pub mod root;
 pub mod synth;
 
+pub use boxes::{label_box, BoxError, BoxRule, OrientedBox};
 pub use calib::{inverse, rigid_inverse, CalibFile};
 pub use clips::{ClipTable, CLIP_FILE_NAME, VOD_CLIPS_CSV};
 pub use error::{DatasetError, DatasetWarning, WarningKind};

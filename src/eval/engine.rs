@@ -15,6 +15,7 @@ use serde::Serialize;
 
 use super::assign::match_most_then_iou;
 use super::hota::{hota_for, HotaResult};
+use super::ratrack2024::{pair_iou, sorted_multiset, PointMatching};
 use super::{
     intersection_len, point_set, EvalConfig, EvalError, FpRule, GroundTruth, IdRules, Predictions,
     ML_RATIO, MT_RATIO, RECALL_STEPS,
@@ -48,27 +49,52 @@ fn build_raw(gt: &GroundTruth, pred: &Predictions, cfg: &EvalConfig) -> Vec<RawS
         let mut frame_ids: Vec<u32> = gframes.keys().chain(pframes.keys()).copied().collect();
         frame_ids.sort_unstable();
         frame_ids.dedup();
+        // The first kept frame of each side (ratrack2024 skips each side's first files).
+        let (g_from, p_from) = if cfg.skip_per_side {
+            let n = cfg.skip_first_frames;
+            let g = gframes.keys().nth(n).copied().unwrap_or(u32::MAX);
+            let p = pframes.keys().nth(n).copied().unwrap_or(u32::MAX);
+            frame_ids.retain(|f| {
+                (*f >= g && gframes.contains_key(f)) || (*f >= p && pframes.contains_key(f))
+            });
+            (g, p)
+        } else {
+            frame_ids.drain(..cfg.skip_first_frames.min(frame_ids.len()));
+            (0, 0)
+        };
+        let points = |p: &[u32]| match cfg.point_matching {
+            PointMatching::IndexSets => point_set(p),
+            PointMatching::CoordinatePairs => sorted_multiset(p),
+        };
         let mut frames = Vec::with_capacity(frame_ids.len());
-        for &f in frame_ids.iter().skip(cfg.skip_first_frames) {
+        for &f in &frame_ids {
             let g: Vec<(i64, Vec<u32>)> = gframes
                 .get(&f)
-                .map(|v| v.iter().map(|o| (o.id, point_set(&o.points))).collect())
+                .filter(|_| f >= g_from)
+                .map(|v| v.iter().map(|o| (o.id, points(&o.points))).collect())
                 .unwrap_or_default();
             let d: Vec<(i64, f64, Vec<u32>)> = pframes
                 .get(&f)
+                .filter(|_| f >= p_from)
                 .map(|v| {
                     v.iter()
-                        .map(|o| (o.track_id, o.confidence, point_set(&o.points)))
+                        .map(|o| (o.track_id, o.confidence, points(&o.points)))
                         .collect()
                 })
                 .unwrap_or_default();
             let mut pairs = Vec::new();
             for (gi, (_, gp)) in g.iter().enumerate() {
                 for (di, (_, _, dp)) in d.iter().enumerate() {
-                    let inter = intersection_len(gp, dp);
-                    if inter > 0 {
-                        let union = gp.len() + dp.len() - inter;
-                        pairs.push((gi as u32, di as u32, inter as f64 / union as f64));
+                    let iou = match cfg.point_matching {
+                        PointMatching::IndexSets => {
+                            let inter = intersection_len(gp, dp);
+                            let union = gp.len() + dp.len() - inter;
+                            (inter > 0).then(|| inter as f64 / union as f64)
+                        }
+                        PointMatching::CoordinatePairs => pair_iou(gp, dp),
+                    };
+                    if let Some(iou) = iou {
+                        pairs.push((gi as u32, di as u32, iou));
                     }
                 }
             }

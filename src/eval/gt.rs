@@ -1,22 +1,21 @@
 //! Ground-truth objects from labelled boxes: the radar points inside each moving object's box.
 //!
 //! Inputs per frame: the radar points and the frame's boxes in the radar frame (class, moving
-//! flag from `label_2`, id from `label_2_tracking`, and the box with its *bottom* centre as the
-//! label gives it). Rules:
+//! flag from `label_2`, id from `label_2_tracking`, and the box the chosen [`BoxRule`] gives,
+//! [`crate::dataset::boxes`]). Rules of the standard builder:
 //!
 //! * only moving objects (`moving == true`) are GT objects;
-//! * the box centre is lifted by h/2 (the KITTI location is the bottom centre; vod-format.md
-//!   summary item 11) unless `lift_boxes` is false (ratrack2024: RaTrack used the bottom centre
-//!   as the box centre, ratrack-model.md §3.4);
 //! * point-in-box is inclusive, as Open3D's: |(p − c)·axis_i| ≤ extent_i / 2;
-//! * `rider` boxes are merged into the vehicle they ride ([`RiderRule`]); the rider entry
-//!   disappears and its points join the partner object (under the partner's id);
+//! * `rider` boxes are merged into the vehicle they ride ([`RiderRule::NearestRideable`]); the
+//!   rider entry disappears and its points join the partner object (under the partner's id);
 //! * objects with no point are not emitted (the validity threshold is the evaluator's job).
+//!
+//! `ratrack2024` builds its GT with the original's rules instead ([`RiderRule::Ratrack2024`],
+//! [`super::ratrack2024::frame_gt_objects`]).
 
-use nalgebra::Vector3;
-
-use super::GtObject;
-use crate::dataset::RadarBox;
+use super::ratrack2024::PointMatching;
+use super::{EvalConfig, GtObject, Protocol};
+use crate::dataset::{BoxRule, OrientedBox};
 
 /// A labelled box in the radar frame.
 #[derive(Debug, Clone, PartialEq)]
@@ -24,12 +23,8 @@ pub struct LabeledBox {
     pub class: String,
     pub moving: bool,
     pub track_id: i64,
-    /// Bottom centre of the box in the radar frame (the label location mapped by T_radar_camera).
-    pub bottom_center: [f64; 3],
-    /// Length (along heading), width, height.
-    pub lwh: [f64; 3],
-    /// Counter-clockwise about +z from +x.
-    pub heading: f64,
+    /// The box under the chosen [`BoxRule`].
+    pub geometry: OrientedBox,
 }
 
 /// How `rider` boxes find the vehicle they ride.
@@ -41,14 +36,9 @@ pub enum RiderRule {
     /// nearest in bird's-eye view, if it is within [`RIDER_MAX_DIST`]; otherwise it stays an
     /// object of its own.
     NearestRideable,
-    /// The deleted RaTrack evaluator's bug (ratrack-model.md §5.2): `best_dist` is never
-    /// updated, so the partner is the last other line of the label file, moving or not. A
-    /// moving partner gets the rider's points; a non-moving partner is skipped by the
-    /// moving-only filter, so the rider's points are lost with it. (One deviation: when the
-    /// rider is itself the last line, the partner precedes it; the original then seems to emit
-    /// the partner twice under one id, which this evaluator rejects as a duplicate, so the
-    /// partner is emitted once, with the rider's points.)
-    LastOtherLine,
+    /// The deleted RaTrack evaluator's rule, exactly (ratrack-model.md §5.2; see
+    /// [`super::ratrack2024`]).
+    Ratrack2024,
 }
 
 /// Largest BEV centre distance between a rider and the vehicle it rides (m).
@@ -66,58 +56,49 @@ const RIDEABLE: [&str; 6] = [
 /// Options of the GT builder.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct GtBuildOptions {
-    pub lift_boxes: bool,
+    pub box_rule: BoxRule,
     pub rider_rule: RiderRule,
+    /// The original's size test (`omit_p`), used by [`RiderRule::Ratrack2024`] only: the
+    /// evaluator's `--min-points` (the standard builder leaves validity to the engine).
+    pub min_points: usize,
+    /// How the evaluator counts common points; with [`PointMatching::CoordinatePairs`] the
+    /// readers map point indices to canonical ones.
+    pub point_matching: PointMatching,
 }
 
 impl GtBuildOptions {
     pub fn standard() -> Self {
-        Self {
-            lift_boxes: true,
-            rider_rule: RiderRule::NearestRideable,
-        }
+        Self::for_config(&EvalConfig::standard())
     }
     pub fn ratrack2024() -> Self {
+        Self::for_config(&EvalConfig::ratrack2024())
+    }
+    /// The options an evaluation config implies: its box rule, its protocol's rider rule, its
+    /// validity threshold and its point matching.
+    pub fn for_config(cfg: &EvalConfig) -> Self {
         Self {
-            lift_boxes: false,
-            rider_rule: RiderRule::LastOtherLine,
+            box_rule: cfg.gt_box,
+            rider_rule: match cfg.protocol {
+                Protocol::Standard => RiderRule::NearestRideable,
+                Protocol::Ratrack2024 => RiderRule::Ratrack2024,
+            },
+            min_points: cfg.min_points,
+            point_matching: cfg.point_matching,
         }
     }
 }
 
-impl LabeledBox {
-    /// Geometric centre used for the point test.
-    pub fn center(&self, lift: bool) -> [f64; 3] {
-        let mut c = self.bottom_center;
-        if lift {
-            c[2] += self.lwh[2] / 2.0;
-        }
-        c
-    }
-
-    /// The box with its geometric centre (lifted or not), in the dataset's type.
-    pub fn radar_box(&self, lift: bool) -> RadarBox {
-        RadarBox {
-            center: self.center(lift).into(),
-            lwh: self.lwh,
-            heading: self.heading,
-        }
-    }
-
-    /// Inclusive point-in-box test (upright box, heading about +z), as
-    /// [`RadarBox::contains_xyz`] (Open3D's rule).
-    pub fn contains(&self, p: [f32; 3], lift: bool) -> bool {
-        self.radar_box(lift)
-            .contains_xyz(&Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64))
-    }
-}
-
-/// GT objects of one frame, in label order.
+/// GT objects of one frame, in label order ([`RiderRule::NearestRideable`]; for
+/// [`RiderRule::Ratrack2024`] use [`super::ratrack2024::frame_gt_objects`], which also reports
+/// riders the original would crash on).
 pub fn frame_gt_objects(
     points: &[[f32; 3]],
     boxes: &[LabeledBox],
     opts: GtBuildOptions,
 ) -> Vec<GtObject> {
+    if opts.rider_rule == RiderRule::Ratrack2024 {
+        return super::ratrack2024::frame_gt_objects(points, boxes, opts.min_points).objects;
+    }
     // Points of every moving box (indices follow `boxes`; non-moving boxes stay empty).
     let mut pts: Vec<Vec<u32>> = boxes
         .iter()
@@ -125,9 +106,7 @@ pub fn frame_gt_objects(
             if !b.moving {
                 return Vec::new();
             }
-            (0..points.len() as u32)
-                .filter(|&i| b.contains(points[i as usize], opts.lift_boxes))
-                .collect()
+            b.geometry.points_inside(points)
         })
         .collect();
     let mut alive: Vec<bool> = boxes.iter().map(|b| b.moving).collect();
@@ -137,20 +116,21 @@ pub fn frame_gt_objects(
         }
         let partner = match opts.rider_rule {
             RiderRule::NearestRideable => {
-                let rc = boxes[r].bottom_center;
+                let rc = boxes[r].geometry.center;
                 boxes
                     .iter()
                     .enumerate()
                     .filter(|(i, b)| *i != r && alive[*i] && RIDEABLE.contains(&b.class.as_str()))
                     .map(|(i, b)| {
-                        let c = b.bottom_center;
+                        let c = b.geometry.center;
                         (i, ((c[0] - rc[0]).powi(2) + (c[1] - rc[1]).powi(2)).sqrt())
                     })
                     .filter(|&(_, d)| d <= RIDER_MAX_DIST)
                     .min_by(|a, b| a.1.total_cmp(&b.1).then(a.0.cmp(&b.0)))
                     .map(|(i, _)| i)
             }
-            RiderRule::LastOtherLine => (0..boxes.len()).rev().find(|&i| i != r),
+            // Handled above.
+            RiderRule::Ratrack2024 => None,
         };
         let Some(pi) = partner else { continue };
         let rider_pts = std::mem::take(&mut pts[r]);
@@ -177,50 +157,60 @@ pub fn frame_gt_objects(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::dataset::RadarBox;
+    use nalgebra::Vector3;
 
+    /// An upright box with bottom centre `c` (the standard rule's geometry).
     fn b(class: &str, moving: bool, id: i64, c: [f64; 3], lwh: [f64; 3]) -> LabeledBox {
+        let rb = RadarBox {
+            center: Vector3::new(c[0], c[1], c[2] + lwh[2] / 2.0),
+            lwh,
+            heading: 0.0,
+        };
         LabeledBox {
             class: class.into(),
             moving,
             track_id: id,
-            bottom_center: c,
-            lwh,
-            heading: 0.0,
+            geometry: OrientedBox::upright(&rb),
         }
     }
 
     #[test]
-    fn lift_and_moving_flag() {
+    fn moving_flag() {
         let pts = [[0.0, 0.0, 0.5], [0.0, 0.0, -0.5], [5.0, 0.0, 0.5]];
         let boxes = [
             b("Car", true, 1, [0.0, 0.0, 0.0], [2.0, 2.0, 1.2]),
             b("Car", false, 2, [5.0, 0.0, 0.0], [2.0, 2.0, 1.2]),
         ];
-        let lifted = frame_gt_objects(&pts, &boxes, GtBuildOptions::standard());
+        let objs = frame_gt_objects(&pts, &boxes, GtBuildOptions::standard());
         assert_eq!(
-            lifted,
+            objs,
             vec![GtObject {
                 id: 1,
                 points: vec![0]
             }]
         );
-        let low = frame_gt_objects(&pts, &boxes, GtBuildOptions::ratrack2024());
-        assert_eq!(
-            low,
-            vec![GtObject {
-                id: 1,
-                points: vec![0, 1]
-            }]
-        );
+        // ratrack2024 also needs 5 points per box.
+        assert!(frame_gt_objects(&pts, &boxes, GtBuildOptions::ratrack2024()).is_empty());
+        let opts = GtBuildOptions {
+            min_points: 1,
+            ..GtBuildOptions::ratrack2024()
+        };
+        assert_eq!(frame_gt_objects(&pts, &boxes, opts).len(), 1);
     }
 
     #[test]
     fn heading_rotates_box() {
         let mut bx = b("Car", true, 1, [0.0, 0.0, 0.0], [4.0, 1.0, 2.0]);
-        assert!(bx.contains([1.9, 0.0, 1.0], true));
-        assert!(!bx.contains([0.0, 1.9, 1.0], true));
-        bx.heading = std::f64::consts::FRAC_PI_2;
-        assert!(bx.contains([0.0, 1.9, 1.0], true));
+        assert!(bx.geometry.contains_f32([1.9, 0.0, 1.0]));
+        assert!(!bx.geometry.contains_f32([0.0, 1.9, 1.0]));
+        let rb = RadarBox {
+            center: Vector3::new(0.0, 0.0, 1.0),
+            lwh: [4.0, 1.0, 2.0],
+            heading: std::f64::consts::FRAC_PI_2,
+        };
+        bx.geometry = OrientedBox::upright(&rb);
+        assert!(bx.geometry.contains_f32([0.0, 1.9, 1.0]));
     }
 
     #[test]
@@ -236,22 +226,15 @@ mod tests {
         let ids: Vec<i64> = objs.iter().map(|o| o.id).collect();
         assert_eq!(ids, vec![4, 5]);
         assert_eq!(objs[0].points, vec![0, 1]);
-        // ratrack2024: the partner is the last other line (the Pedestrian).
-        let objs = frame_gt_objects(
-            &pts,
-            &boxes,
-            GtBuildOptions {
-                lift_boxes: true,
-                rider_rule: RiderRule::LastOtherLine,
-            },
-        );
-        assert_eq!(objs.iter().find(|o| o.id == 5).unwrap().points, vec![0, 2]);
-        // A parked car as the last line: the rider's points go with it (lost).
-        let mut more = boxes.to_vec();
-        more.push(b("Car", false, 8, [30.0, 0.0, 0.0], [4.0, 2.0, 1.5]));
-        let objs = frame_gt_objects(&pts, &more, GtBuildOptions::ratrack2024());
+        // ratrack2024 (size test 1 here): the rider keeps its own id and takes the last other
+        // line (the Pedestrian), which is then skipped.
+        let opts = GtBuildOptions {
+            min_points: 1,
+            ..GtBuildOptions::ratrack2024()
+        };
+        let objs = frame_gt_objects(&pts, &boxes, opts);
         let ids: Vec<i64> = objs.iter().map(|o| o.id).collect();
-        assert_eq!(ids, vec![4, 5]);
-        assert_eq!(objs[1].points, vec![2]);
+        assert_eq!(ids, vec![4, 9]);
+        assert_eq!(objs[1].points, vec![0, 2]);
     }
 }

@@ -115,6 +115,23 @@ pub fn load_pred(
     } else if path.is_dir() {
         let results = super::ratrack_format::read_dir(path)?;
         match src {
+            GtSource::Mcap(m) if opts.point_matching == super::PointMatching::CoordinatePairs => {
+                let p = super::ratrack2024::to_pair_predictions(&results, path, |c, f| m.cloud(c, f));
+                if let Some(first) = p.skipped_files.first() {
+                    warn(format!(
+                        "{} result files have no radar frame in the ground truth and are ignored (first: {first})",
+                        p.skipped_files.len()
+                    ));
+                }
+                if let Some(first) = &p.first_unmatched {
+                    warn(format!(
+                        "{} result points are not in their frame's radar cloud; as in the original, they \
+                         count in their track's size and match no GT point (first: {first})",
+                        p.unmatched_points
+                    ));
+                }
+                p.pred
+            }
             GtSource::Mcap(m) => {
                 let (pred, skipped) =
                     super::ratrack_format::to_predictions(&results, path, |c, f| m.cloud(c, f))?;

@@ -13,8 +13,9 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use super::gt::{frame_gt_objects, GtBuildOptions, LabeledBox};
-use super::{EvalError, GroundTruth, PredObject, Predictions};
+use super::gt::{frame_gt_objects, GtBuildOptions, LabeledBox, RiderRule};
+use super::ratrack2024::{self, PointMatching};
+use super::{EvalError, GroundTruth, GtObject, PredObject, Predictions};
 use crate::log::LogReader;
 
 /// Everything the evaluator takes from MCAP logs.
@@ -61,6 +62,16 @@ impl McapInput {
                 });
             }
             let xyz: Vec<[f32; 3]> = f.points.iter().map(|p| p.xyz()).collect();
+            // Coordinate matching: coincident points share one canonical index.
+            let canon = (opts.point_matching == PointMatching::CoordinatePairs)
+                .then(|| ratrack2024::coincident_canon(&xyz, super::ratrack_format::MATCH_TOLERANCE))
+                .flatten();
+            let canonical = |mut p: Vec<u32>| {
+                if let Some(c) = &canon {
+                    ratrack2024::canonicalize(&mut p, c);
+                }
+                p
+            };
             if let Some(tr) = &f.tracks {
                 let preds = self.tracks.get_or_insert_with(Predictions::new);
                 *preds.frame_mut(&f.clip, f.frame_id) = tr
@@ -69,7 +80,7 @@ impl McapInput {
                     .map(|o| PredObject {
                         track_id: o.track_id,
                         confidence: o.confidence as f64,
-                        points: o.points.clone(),
+                        points: canonical(o.points.clone()),
                     })
                     .collect();
             }
@@ -79,9 +90,10 @@ impl McapInput {
                 continue;
             }
             let boxes: Vec<LabeledBox> = f
-                .labelled_boxes()
+                .labels
+                .iter()
                 .enumerate()
-                .map(|(i, (l, b))| {
+                .map(|(i, l)| {
                     if l.moving.is_none() {
                         no_moving += 1;
                     }
@@ -89,17 +101,37 @@ impl McapInput {
                         no_id += 1;
                         -(i as i64 + 1)
                     });
-                    LabeledBox {
+                    let geometry = crate::dataset::label_box(l, &f.calib, opts.box_rule).map_err(|e| {
+                        EvalError::Input {
+                            path: name.clone(),
+                            msg: format!("clip '{}' frame {}: {e}", f.clip, f.frame_id),
+                        }
+                    })?;
+                    Ok(LabeledBox {
                         class: l.class.clone(),
                         moving: l.moving.unwrap_or(false),
                         track_id: id,
-                        bottom_center: [b.center.x, b.center.y, b.center.z - b.lwh[2] / 2.0],
-                        lwh: b.lwh,
-                        heading: b.heading,
-                    }
+                        geometry,
+                    })
                 })
-                .collect();
-            *self.gt.frame_mut(&f.clip, f.frame_id) = frame_gt_objects(&xyz, &boxes, opts);
+                .collect::<Result<_, EvalError>>()?;
+            let objects = if opts.rider_rule == RiderRule::Ratrack2024 {
+                let fg = ratrack2024::frame_gt_objects(&xyz, &boxes, opts.min_points);
+                for i in fg.lone_riders {
+                    self.warnings.push(format!(
+                        "{name}: clip '{}' frame {:05} label line {}: a moving rider with no other id in the frame \
+                         is left out (the original evaluator crashes on it)",
+                        f.clip,
+                        f.frame_id,
+                        i + 1
+                    ));
+                }
+                fg.objects
+            } else {
+                frame_gt_objects(&xyz, &boxes, opts)
+            };
+            *self.gt.frame_mut(&f.clip, f.frame_id) =
+                objects.into_iter().map(|o| GtObject { points: canonical(o.points), ..o }).collect();
             self.clouds.insert((f.clip.clone(), f.frame_id), xyz);
         }
         if unlabelled > 0 {

@@ -27,6 +27,7 @@ pub mod hota;
 pub mod inputs;
 pub mod jsonl;
 pub mod mcap_input;
+pub mod ratrack2024;
 pub mod ratrack_format;
 pub mod synth;
 
@@ -37,6 +38,9 @@ use serde::{Deserialize, Serialize};
 pub use engine::{
     evaluate, parse_range, sweep_grid, BlockMetrics, Counts, GridPoint, RunResult, SweepRow,
 };
+pub use ratrack2024::PointMatching;
+
+use crate::dataset::BoxRule;
 
 /// Number of recall steps of the AB3DMOT sweep (`num_sample_pts = 41`, step 1/40).
 pub const RECALL_STEPS: usize = 40;
@@ -49,7 +53,8 @@ pub const ML_RATIO: f64 = 0.2;
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct GtObject {
     pub id: i64,
-    /// Indices into the frame's point cloud (duplicates are removed on use).
+    /// Indices into the frame's point cloud (duplicates are removed on use, except under
+    /// [`PointMatching::CoordinatePairs`], where every copy counts).
     pub points: Vec<u32>,
 }
 
@@ -201,13 +206,21 @@ pub struct EvalConfig {
     /// frames of a sequence are the union of its GT and prediction frames (an MCAP GT lists
     /// every labelled frame, even one without objects).
     pub skip_first_frames: usize,
+    /// Skip the first `skip_first_frames` GT frames and, separately, the first prediction
+    /// frames of each sequence, then pair the rest by frame number (ratrack2024: the original
+    /// drops the first two files of each directory); otherwise the first frames of the union.
+    pub skip_per_side: bool,
     pub fp_rule: FpRule,
     /// metrics.md §8.6: AB3DMOT writes track means back into the detections and re-averages
     /// them in every later pass, which moves means by an ulp. Off in `standard` (clean
     /// semantics), on in `ratrack2024` (its evaluator is AB3DMOT's script).
     pub reaverage_quirk: bool,
-    /// GT boxes lifted by h/2 (label location is the bottom centre). Used by the GT builder.
-    pub lift_boxes: bool,
+    /// How labels become GT boxes (`--gt-box`; standard: upright, lifted by h/2; ratrack2024:
+    /// RaTrack's unlifted, tilted box). Used by the GT builder ([`crate::dataset::boxes`]).
+    pub gt_box: BoxRule,
+    /// How common points are counted: index sets (standard) or the original's coordinate
+    /// pairs, duplicates included (ratrack2024, [`ratrack2024`]).
+    pub point_matching: PointMatching,
     /// How ID switches and fragmentations are counted.
     pub id_rules: IdRules,
 }
@@ -244,9 +257,11 @@ impl EvalConfig {
             iou_threshold: 0.25,
             filter_predictions: true,
             skip_first_frames: 0,
+            skip_per_side: false,
             fp_rule: FpRule::AllUnmatched,
             reaverage_quirk: false,
-            lift_boxes: true,
+            gt_box: BoxRule::Standard,
+            point_matching: PointMatching::IndexSets,
             id_rules: IdRules::Kitti,
         }
     }
@@ -257,9 +272,11 @@ impl EvalConfig {
             iou_threshold: 0.25,
             filter_predictions: false,
             skip_first_frames: 2,
+            skip_per_side: true,
             fp_rule: FpRule::MatchedInEarlierPass,
             reaverage_quirk: true,
-            lift_boxes: false,
+            gt_box: BoxRule::Ratrack2024,
+            point_matching: PointMatching::CoordinatePairs,
             id_rules: IdRules::Kitti,
         }
     }

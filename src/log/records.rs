@@ -8,7 +8,7 @@ use foxglove::messages::{
 use nalgebra::{Matrix3, Matrix4, Rotation3, UnitQuaternion};
 use serde::{Deserialize, Serialize};
 
-use crate::dataset::{Calib, ObjectLabel, Pose, RadarBox, RadarPoint, RadarVariant};
+use crate::dataset::{Calib, ObjectLabel, OrientedBox, Pose, RadarPoint, RadarVariant};
 
 /// Whether the frame's ego pose could be used.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -330,8 +330,9 @@ impl Serialize for LabelObjectsRef<'_> {
 }
 
 /// `/labels/boxes`: delete everything of the previous frame, then one cube entity per object
-/// (`boxes[i]` is the radar-frame box of `labels[i]`).
-pub fn scene_update(labels: &[ObjectLabel], boxes: &[RadarBox], t_ns: u64) -> SceneUpdate {
+/// (`boxes[i]` is the radar-frame box of `labels[i]`; the cube's orientation is the rotation of
+/// the box's whole transform, so a tilted rule's box is drawn tilted).
+pub fn scene_update(labels: &[ObjectLabel], boxes: &[OrientedBox], t_ns: u64) -> SceneUpdate {
     let ts = fg_timestamp(t_ns);
     let entities = labels
         .iter()
@@ -339,7 +340,7 @@ pub fn scene_update(labels: &[ObjectLabel], boxes: &[RadarBox], t_ns: u64) -> Sc
         .enumerate()
         .map(|(index, (label, b))| {
             let c = [b.center.x, b.center.y, b.center.z];
-            let q = UnitQuaternion::from_axis_angle(&nalgebra::Vector3::z_axis(), b.heading);
+            let q = b.orientation();
             let kv = |k: &str, v: String| KeyValuePair { key: k.to_string(), value: v };
             SceneEntity {
                 timestamp: Some(ts),

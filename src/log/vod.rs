@@ -237,7 +237,9 @@ impl FrameEncoder {
             }
         }
         if let Some(labels) = &frame.labels {
-            let boxes: Vec<_> = labels.iter().map(|l| l.radar_box(&frame.calib)).collect();
+            // The one box geometry (standard rule: VoD's upright radar-frame boxes).
+            let boxes = crate::dataset::boxes::label_boxes(labels, &frame.calib, crate::dataset::BoxRule::Standard)
+                .map_err(|e| e.to_string())?;
             messages.push((VodTopic::Boxes, protobuf(&records::scene_update(labels, &boxes, t))?));
             messages.push((VodTopic::Objects, json(&records::LabelObjectsRef { clip: &self.clip, frame: id, labels })?));
         }
