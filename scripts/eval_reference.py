@@ -47,7 +47,7 @@ def read_jsonl(path, kind):
             seq = o.get("seq") or "default"
             frames = seqs.setdefault(seq, {})
             objs = frames.setdefault(int(o["frame"]), [])
-            pts = frozenset(int(p) for p in o["points"])
+            pts = tuple(int(p) for p in o["points"])
             if kind == "gt":
                 objs.append((int(o["gt_id"]), 0.0, pts))
             else:
@@ -156,10 +156,24 @@ def _key(group):
     return (0, gts[0]) if gts else (1, dets[0])
 
 
+def iou_points(a, b):
+    """RaTrack's `iou_points`: every (GT point, track point) pair that coincides counts,
+    duplicates included (points are indices here, so coinciding means equal)."""
+    common = 0
+    for x in a:
+        for y in b:
+            if x == y:
+                common += 1
+    try:
+        return common / (len(a) + len(b) - common)
+    except ZeroDivisionError:
+        return 0.0
+
+
 class Seq:
     """One sequence at one validity threshold."""
 
-    def __init__(self, name, frames, min_points, filter_preds):
+    def __init__(self, name, frames, min_points, filter_preds, pairs=False):
         self.name = name
         self.frames = []  # (gt list, det list, {(g, d): iou})
         self.gt_traj = []
@@ -170,6 +184,7 @@ class Seq:
         for gts, dets in frames:
             fg, fd = [], []
             for gid, _, pts in gts:
+                pts = list(pts) if pairs else frozenset(pts)
                 if len(pts) >= min_points and len(pts) > 0:
                     if gid not in traj_of:
                         traj_of[gid] = len(self.traj_objs)
@@ -179,6 +194,7 @@ class Seq:
                     fg.append((len(self.gt_traj), pts))
                     self.gt_traj.append(t)
             for tid, conf, pts in dets:
+                pts = list(pts) if pairs else frozenset(pts)
                 if (not filter_preds or len(pts) >= min_points) and len(pts) > 0:
                     if tid not in track_of:
                         track_of[tid] = len(self.track_confs)
@@ -190,6 +206,11 @@ class Seq:
             ious = {}
             for g, gp in fg:
                 for d, dp in fd:
+                    if pairs:
+                        v = iou_points(gp, dp)
+                        if v > 0:
+                            ious[(g, d)] = v
+                        continue
                     inter = len(gp & dp)
                     if inter:
                         ious[(g, d)] = inter / (len(gp) + len(dp) - inter)
@@ -216,9 +237,17 @@ def prepare(gt, pred, cfg, min_points):
     for name in sorted(gt):
         gframes = gt[name]
         pframes = pred.get(name, {})
-        ids = sorted(set(gframes) | set(pframes))[cfg["skip"]:]
-        frames = [(gframes.get(f, []), pframes.get(f, [])) for f in ids]
-        seqs.append(Seq(name, frames, min_points, cfg["filter_preds"]))
+        if cfg["per_side"]:
+            # The original drops the first files of each directory, then pairs by frame.
+            gk = set(sorted(gframes)[cfg["skip"]:])
+            pk = set(sorted(pframes)[cfg["skip"]:])
+            ids = sorted(gk | pk)
+            frames = [(gframes.get(f, []) if f in gk else [], pframes.get(f, []) if f in pk else [])
+                      for f in ids]
+        else:
+            ids = sorted(set(gframes) | set(pframes))[cfg["skip"]:]
+            frames = [(gframes.get(f, []), pframes.get(f, [])) for f in ids]
+        seqs.append(Seq(name, frames, min_points, cfg["filter_preds"], cfg["pairs"]))
     return seqs
 
 
@@ -534,7 +563,8 @@ def main():
     a = ap.parse_args()
     rr = a.protocol == "ratrack2024"
     cfg_rules[0] = a.id_rules
-    cfg = {"skip": 2 if rr else 0, "filter_preds": not rr, "ever_rule": rr, "reaverage": rr}
+    cfg = {"skip": 2 if rr else 0, "per_side": rr, "pairs": rr, "filter_preds": not rr,
+           "ever_rule": rr, "reaverage": rr}
     gt = read_jsonl(a.gt, "gt")
     pred = read_jsonl(a.pred, "pred")
     t0 = time.perf_counter()

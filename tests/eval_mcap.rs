@@ -181,7 +181,8 @@ fn evaluates_replay_logs_result_dirs_and_jsonl() {
         d,
     ));
     assert_eq!(r["all_tracks"]["FP"], 0);
-    assert_eq!(r["config"]["lift_boxes"], false);
+    assert_eq!(r["config"]["gt_box"], "ratrack2024");
+    assert_eq!(r["config"]["point_matching"], "coordinate_pairs");
     assert_ne!(
         r["all_tracks"]["TP"], a["all_tracks"]["TP"],
         "unlifted boxes should change the GT"

@@ -280,8 +280,8 @@ fn mota_can_go_negative() {
 
 #[test]
 fn ratrack2024_protocol() {
-    // Frames 0, 1 are skipped; unmatched predictions are never FP; predictions are not
-    // filtered by size (a 3-point prediction can match a 5-point GT: IoU 3/5).
+    // The first two GT frames (0, 1) and, separately, the first two prediction frames (0, 2)
+    // are skipped; unmatched predictions are never FP; predictions are not filtered by size.
     let g: Vec<_> = (0..4).map(|f| (f, 1, r(0, 5))).collect();
     let p = vec![
         (0, 1, 1.0, r(0, 5)),
@@ -291,6 +291,16 @@ fn ratrack2024_protocol() {
     ];
     let res = run(&g, &p, &EvalConfig::ratrack2024());
     let a = &res.all_tracks;
+    // Frame 2 keeps its GT but not its predictions (FN); frame 3 matches.
+    assert_eq!((a.tp, a.fp, a.fn_), (1, 0, 1));
+    assert_eq!(res.num_frames, 2);
+    // Skipping the first two frames of the union instead (frames 0, 1) keeps frame 2's
+    // 3-point cluster, which matches (IoU 3/5).
+    let union = EvalConfig {
+        skip_per_side: false,
+        ..EvalConfig::ratrack2024()
+    };
+    let a = run(&g, &p, &union).all_tracks;
     assert_eq!((a.tp, a.fp, a.fn_), (2, 0, 0));
     let std = run(&g, &p, &EvalConfig::standard()).all_tracks;
     // Standard: 4 GT; frame 1 has no prediction (FN), frame 2's 3-point cluster is dropped
@@ -313,9 +323,12 @@ fn ratrack2024_fp_only_from_earlier_matches() {
         g.push((f, 2, r(0, 5)));
         p.push((f, 2, 0.5, r(0, 5)));
     }
+    // Predictions in the two skipped frames too (ratrack2024 skips each side's first two).
+    let mut p_rr = p.clone();
+    p_rr.extend([(0, 7, 0.1, r(200, 205)), (1, 7, 0.1, r(200, 205))]);
     let rr = run(
         &g,
-        &p,
+        &p_rr,
         &EvalConfig {
             min_points: 1,
             ..EvalConfig::ratrack2024()

@@ -98,6 +98,10 @@ fn rust_matches_python_reference() {
     buf.clear();
     eval::jsonl::write_predictions(&mut buf, &pred).unwrap();
     std::fs::write(&pp, &buf).unwrap();
+    // Both sides evaluate what the files hold: JSON-lines has no line for a frame without
+    // objects, and the ratrack2024 frame skip counts each side's frames.
+    let gt = eval::jsonl::read_gt(&gp).unwrap();
+    let pred = eval::jsonl::read_predictions(&pp).unwrap();
 
     let mut diffs = Vec::new();
     for (proto, cfg) in [
