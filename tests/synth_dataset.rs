@@ -8,7 +8,7 @@ use std::process::Command;
 
 use nalgebra::{Matrix3, Vector3};
 use ratrack::dataset::synth::{generate, SynthConfig};
-use ratrack::dataset::{EgoGate, EgoMotion, EgoRejection, Frame, RadarVariant, Split, VodRoot, WarningKind};
+use ratrack::dataset::{label_box, BoxRule, EgoGate, EgoMotion, EgoRejection, Frame, RadarVariant, Split, VodRoot, WarningKind};
 
 fn files(dir: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
     let mut out = BTreeMap::new();
@@ -74,6 +74,8 @@ fn synthetic_dataset_reads_back_and_is_realistic() {
     let (mut near_moving, mut near_moving_found, mut near_car_pts) = (0usize, 0usize, Vec::new());
     let mut near_moving_doppler = 0usize;
     let (mut moving_flags, mut static_flags, mut tall_boxes, mut riders) = (0, 0, 0, 0);
+    // Moving riders within 20 m: how many, how many with >= 5 points in their own box.
+    let (mut near_riders, mut near_riders_5) = (0usize, 0usize);
     let mut moving_vcomp = Vec::new();
     for clip in &clips {
         let mut w = Vec::new();
@@ -129,6 +131,13 @@ fn synthetic_dataset_reads_back_and_is_realistic() {
                     riders += 1;
                     // The rider box overlaps its Cyclist box.
                     assert!(boxes.iter().zip(&labels).any(|(cb, cl)| cl.class == "Cyclist" && cb.contains_xyz(&b.center)));
+                    // Riders reflect (like pedestrians): count their own returns through the
+                    // one box geometry.
+                    let rb = label_box(l, &f.calib, BoxRule::Standard).unwrap();
+                    if l.moving == Some(true) && rb.center.xy().norm() < 20.0 {
+                        near_riders += 1;
+                        near_riders_5 += usize::from(f.points.iter().filter(|p| rb.contains(p)).count() >= 5);
+                    }
                 }
                 // Nothing stands inside the ego car (radar at the front bumper, body behind it).
                 let ego = |p: &Vector3<f64>| p.x > -4.6 && p.x < 0.5 && p.y.abs() < 1.0;
@@ -169,7 +178,7 @@ fn synthetic_dataset_reads_back_and_is_realistic() {
     eprintln!(
         "{n_frames} frames, {:.0} points/scan, v_r residual {max_res:.2e}, ego fit vs pose {max_dv:.3} m/s, \
          {near_moving_found}/{near_moving} near moving objects with >= 2 points ({near_moving_doppler} with >= 2 at |v_comp| > 0.4), near moving cars: median {} points (n={}), \
-         labels: {moving_flags} moving / {static_flags} static, {riders} riders, {tall_boxes} boxes > 40 px, {} tracks, \
+         labels: {moving_flags} moving / {static_flags} static, {riders} riders ({near_riders_5}/{near_riders} moving within 20 m with >= 5 points), {tall_boxes} boxes > 40 px, {} tracks, \
          moving |v_comp| median {:.2}",
         n_points as f64 / n_frames as f64,
         med(&near_car_pts),
@@ -185,6 +194,8 @@ fn synthetic_dataset_reads_back_and_is_realistic() {
     assert!(near_moving_doppler * 10 >= near_moving * 6, "moving objects must stand out by Doppler: {near_moving_doppler}/{near_moving}");
     assert!(moving_vcomp[moving_vcomp.len() / 2] > 0.5);
     assert!(moving_flags > 100 && static_flags > 100 && riders > 0 && tall_boxes > 100);
+    // The original evaluator's rider branch needs riders with >= 5 points of their own.
+    assert!(near_riders > 10 && near_riders_5 * 5 >= near_riders, "riders with >= 5 points: {near_riders_5}/{near_riders}");
     assert!(track_class.values().any(|(c, _)| c == "Pedestrian"));
     assert!(track_class.values().any(|(c, _)| c == "Cyclist"));
     assert!(track_class.values().any(|(c, _)| c == "Car"));

@@ -57,6 +57,11 @@ fn class_radar(c: Class) -> (f64, f64, f64, f64) {
     }
 }
 
+/// The radar behaviour of a `rider`: a person on a bicycle reflects like a pedestrian.
+fn rider_radar() -> (f64, f64, f64, f64) {
+    class_radar(Class::Pedestrian)
+}
+
 /// An object placed in the radar frame of one frame.
 struct Placed<'a> {
     obj: &'a Object,
@@ -100,6 +105,19 @@ fn place<'a>(rig: &Rig, e: &EgoState, obj: &'a Object, frame: usize) -> Option<P
         rmin = rmin.min(p.x.hypot(p.y));
     }
     Some(Placed { obj, bx, vel, speed: st[3].hypot(st[4]), az, rmin, top: h - rig.radar_height })
+}
+
+/// The box of a Cyclist's rider: on the bike, slightly behind its centre, from the ground to
+/// the rider's height; it overlaps the Cyclist box (which includes the rider), as in VoD.
+fn rider_box(rig: &Rig, o: &Placed) -> Option<(i64, RadarBox)> {
+    let (rid, [rl, rw, rh]) = o.obj.rider?;
+    let back = o.bx.to_radar(&Vector3::new(-0.1, 0.0, 0.0)) - o.bx.center;
+    let bx = RadarBox {
+        center: Vector3::new(o.bx.center.x + back.x, o.bx.center.y + back.y, rh / 2.0 - rig.radar_height),
+        lwh: [rl, rw, rh],
+        heading: o.bx.heading,
+    };
+    Some((rid, bx))
 }
 
 fn occluded(placed: &[Placed], me: usize, p: &Vector3<f64>) -> bool {
@@ -189,13 +207,19 @@ pub fn radar_scan(rng: &mut ChaCha8Rng, rig: &Rig, world: &World, frame: usize) 
     let mut raw: Vec<Raw> = Vec::with_capacity(400);
     let mut pts = Vec::new();
 
-    // Objects.
-    for (i, o) in placed.iter().enumerate() {
+    // Objects; a Cyclist's rider has returns of its own (sampled on the rider's box, which
+    // lies inside the Cyclist's), so a rider box holds points as on real data.
+    let riders: Vec<Option<Placed>> = placed
+        .iter()
+        .map(|o| rider_box(rig, o).map(|(_, bx)| Placed { bx, ..*o }))
+        .collect();
+    let sources = placed.iter().enumerate().map(|(i, o)| (i, o, class_radar(o.obj.class)));
+    let rider_sources = riders.iter().enumerate().filter_map(|(i, r)| r.as_ref().map(|r| (i, r, rider_radar())));
+    for (i, o, (base, rcs_mu, rcs_sd, dopp)) in sources.chain(rider_sources) {
         let r = o.bx.center.x.hypot(o.bx.center.y);
         if o.az.0 > MAX_AZIMUTH || o.az.1 < -MAX_AZIMUTH || r > MAX_RANGE {
             continue;
         }
-        let (base, rcs_mu, rcs_sd, dopp) = class_radar(o.obj.class);
         let lambda = base * (8.0 / r.max(4.0)).powf(0.9);
         pts.clear();
         let n = poisson(rng, lambda);
@@ -408,15 +432,7 @@ pub fn frame_labels(rig: &Rig, world: &World, frame: usize) -> Vec<ObjectLabel> 
         let occ = occlusion_level(&placed, i);
         let Some(label) = make_label(rig, o.obj.class.name(), &o.bx, moving, o.obj.track_id, occ) else { continue };
         out.push(label);
-        if let Some((rid, [rl, rw, rh])) = o.obj.rider {
-            // The rider sits on the bike, slightly behind its centre; its box overlaps the
-            // Cyclist box (which includes the rider), as in VoD.
-            let back = o.bx.to_radar(&Vector3::new(-0.1, 0.0, 0.0)) - o.bx.center;
-            let rb = RadarBox {
-                center: Vector3::new(o.bx.center.x + back.x, o.bx.center.y + back.y, rh / 2.0 - rig.radar_height),
-                lwh: [rl, rw, rh],
-                heading: o.bx.heading,
-            };
+        if let Some((rid, rb)) = rider_box(rig, o) {
             if let Some(r) = make_label(rig, "rider", &rb, moving, rid, occ) {
                 out.push(r);
             }
