@@ -65,6 +65,11 @@ struct Args {
     /// Write summary.csv, sweep and recall CSVs, plots, metrics.json and report.md here.
     #[arg(long, value_name = "DIR")]
     out: Option<PathBuf>,
+    /// Instead of evaluating: build the GT of the --gt logs under each box rule (standard,
+    /// devkit, ratrack2024) and print how many GT objects change between them (Markdown, or
+    /// JSON with --json).
+    #[arg(long, conflicts_with_all = ["pred", "out", "gt_box"])]
+    compare_gt_boxes: bool,
 }
 
 fn main() -> ExitCode {
@@ -130,6 +135,15 @@ fn run(args: Args) -> Result<()> {
     let sweeps = parse_sweeps(&args.sweep)?;
     let opts = GtBuildOptions::for_config(&cfg);
     let mut warn = |w: String| eprintln!("ratrack-eval: warning: {w}");
+    if args.compare_gt_boxes {
+        let c = eval::box_compare::compare_gt_boxes(&args.gt, &cfg, &mut warn)?;
+        if args.json {
+            println!("{}", serde_json::to_string_pretty(&c)?);
+        } else {
+            print!("{}", c.markdown());
+        }
+        return Ok(());
+    }
     let mut src = load_gt(&args.gt, opts, &mut warn)?;
     // Runs: each --pred, or the tracks stored in the GT logs.
     let mut inputs: Vec<(String, Predictions)> = Vec::new();

@@ -21,6 +21,7 @@
 //! deleted RaTrack evaluator (ratrack-model.md §5.2).
 
 pub mod assign;
+pub mod box_compare;
 mod engine;
 pub mod gt;
 pub mod hota;
