@@ -94,7 +94,7 @@ impl<T> ObjectSet<T> {
         self.frame_mut(seq, frame).push(obj);
     }
     /// The object list of (seq, frame), created empty if absent (an empty frame still counts
-    /// as a frame of the sequence, e.g. for the ratrack2024 "skip the first two frames" rule).
+    /// as a frame of the sequence, e.g. for the ratrack2024 "skip the first two files" rule).
     pub fn frame_mut(&mut self, seq: &str, frame: u32) -> &mut Vec<T> {
         self.sequences
             .entry(seq.to_string())

@@ -566,11 +566,15 @@ fn protocol_text(c: &EvalConfig) -> String {
             .into(),
         crate::eval::Protocol::Ratrack2024 => {
             "Protocol `ratrack2024` reproduces the deleted RaTrack \
-             evaluator: the first two frames of each clip are skipped, GT boxes are not lifted by \
-             h/2, predictions are not filtered by size, an unmatched prediction is only a false \
-             positive if it was matched in an earlier pass of the sweep (the KITTI 25-px height \
-             rule ignores every other point-only prediction), and track means are re-averaged \
-             in every pass. Its numbers are not comparable with `standard` ones: FP is close to 0."
+             evaluator: per clip the first two GT frames and, separately, the first two result \
+             frames are skipped; GT boxes are RaTrack's (the label location as the centre, not \
+             lifted by h/2, tilted with the LiDAR extrinsics); a rider with 5 points of its own \
+             keeps its id and takes every point of the label file's last other line; common \
+             points are counted as coordinate pairs, duplicates included; predictions are not \
+             filtered by size; an unmatched prediction is only a false positive if it was \
+             matched in an earlier pass of the sweep (the KITTI 25-px height rule ignores every \
+             other point-only prediction), and track means are re-averaged in every pass. Its \
+             numbers are not comparable with `standard` ones: FP is close to 0."
                 .into()
         }
     }
