@@ -79,7 +79,10 @@ pub fn compare_gt_boxes(
     let mut per_rule = Vec::new();
     let mut frames = 0;
     for rule in BoxRule::ALL {
-        let c = EvalConfig { gt_box: rule, ..cfg.clone() };
+        let c = EvalConfig {
+            gt_box: rule,
+            ..cfg.clone()
+        };
         // Each rule's warnings, tagged with the rule.
         let mut ws = Vec::new();
         let m = read_logs(paths, GtBuildOptions::for_config(&c), &mut |w| ws.push(w))?;
@@ -95,7 +98,13 @@ pub fn compare_gt_boxes(
         for j in i + 1..per_rule.len() {
             let (a, ka) = (&per_rule[i].0, &per_rule[i].1);
             let (b, kb) = (&per_rule[j].0, &per_rule[j].1);
-            let mut pc = PairChange { a: *a, b: *b, different_points: 0, only_a: 0, only_b: 0 };
+            let mut pc = PairChange {
+                a: *a,
+                b: *b,
+                different_points: 0,
+                only_a: 0,
+                only_b: 0,
+            };
             for (key, pa) in ka {
                 match kb.get(key) {
                     Some(pb) if pb != pa => pc.different_points += 1,
@@ -135,7 +144,10 @@ impl BoxComparison {
                     s.push_str(" – |");
                     continue;
                 }
-                let pc = self.changed.iter().find(|p| (p.a == *r && p.b == other) || (p.b == *r && p.a == other));
+                let pc = self
+                    .changed
+                    .iter()
+                    .find(|p| (p.a == *r && p.b == other) || (p.b == *r && p.a == other));
                 let _ = write!(s, " {} |", pc.map_or(0, PairChange::total));
             }
             s.push('\n');

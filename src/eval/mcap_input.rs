@@ -64,7 +64,9 @@ impl McapInput {
             let xyz: Vec<[f32; 3]> = f.points.iter().map(|p| p.xyz()).collect();
             // Coordinate matching: coincident points share one canonical index.
             let canon = (opts.point_matching == PointMatching::CoordinatePairs)
-                .then(|| ratrack2024::coincident_canon(&xyz, super::ratrack_format::MATCH_TOLERANCE))
+                .then(|| {
+                    ratrack2024::coincident_canon(&xyz, super::ratrack_format::MATCH_TOLERANCE)
+                })
                 .flatten();
             let canonical = |mut p: Vec<u32>| {
                 if let Some(c) = &canon {
@@ -89,32 +91,31 @@ impl McapInput {
                 self.clouds.insert((f.clip.clone(), f.frame_id), xyz);
                 continue;
             }
-            let boxes: Vec<LabeledBox> = f
-                .labels
-                .iter()
-                .enumerate()
-                .map(|(i, l)| {
-                    if l.moving.is_none() {
-                        no_moving += 1;
-                    }
-                    let id = l.track_id.unwrap_or_else(|| {
-                        no_id += 1;
-                        -(i as i64 + 1)
-                    });
-                    let geometry = crate::dataset::label_box(l, &f.calib, opts.box_rule).map_err(|e| {
-                        EvalError::Input {
-                            path: name.clone(),
-                            msg: format!("clip '{}' frame {}: {e}", f.clip, f.frame_id),
+            let boxes: Vec<LabeledBox> =
+                f.labels
+                    .iter()
+                    .enumerate()
+                    .map(|(i, l)| {
+                        if l.moving.is_none() {
+                            no_moving += 1;
                         }
-                    })?;
-                    Ok(LabeledBox {
-                        class: l.class.clone(),
-                        moving: l.moving.unwrap_or(false),
-                        track_id: id,
-                        geometry,
+                        let id = l.track_id.unwrap_or_else(|| {
+                            no_id += 1;
+                            -(i as i64 + 1)
+                        });
+                        let geometry = crate::dataset::label_box(l, &f.calib, opts.box_rule)
+                            .map_err(|e| EvalError::Input {
+                                path: name.clone(),
+                                msg: format!("clip '{}' frame {}: {e}", f.clip, f.frame_id),
+                            })?;
+                        Ok(LabeledBox {
+                            class: l.class.clone(),
+                            moving: l.moving.unwrap_or(false),
+                            track_id: id,
+                            geometry,
+                        })
                     })
-                })
-                .collect::<Result<_, EvalError>>()?;
+                    .collect::<Result<_, EvalError>>()?;
             let objects = if opts.rider_rule == RiderRule::Ratrack2024 {
                 let fg = ratrack2024::frame_gt_objects(&xyz, &boxes, opts.min_points);
                 for i in fg.lone_riders {
@@ -130,8 +131,13 @@ impl McapInput {
             } else {
                 frame_gt_objects(&xyz, &boxes, opts)
             };
-            *self.gt.frame_mut(&f.clip, f.frame_id) =
-                objects.into_iter().map(|o| GtObject { points: canonical(o.points), ..o }).collect();
+            *self.gt.frame_mut(&f.clip, f.frame_id) = objects
+                .into_iter()
+                .map(|o| GtObject {
+                    points: canonical(o.points),
+                    ..o
+                })
+                .collect();
             self.clouds.insert((f.clip.clone(), f.frame_id), xyz);
         }
         if unlabelled > 0 {

@@ -30,6 +30,11 @@
 //! VoD's float32 scans have none in practice. A track point that is in no cloud point's
 //! tolerance counts in |B| and matches nothing ([`NO_POINT`]), as in the original.
 //!
+//! **Size test and sweeps**: `omit_p` is the evaluator's `--min-points` (5), applied while the
+//! GT is built, once. A `--sweep min-points` under this protocol therefore filters that GT
+//! further for larger values but cannot bring back objects (or riders) below `--min-points`;
+//! the rider decisions stay those of `--min-points`.
+//!
 //! **Frame skip** (`EvalConfig::skip_per_side`): per clip, the first two files of the sorted
 //! result directory and, separately, the first two files of the GT directory are dropped, and
 //! the rest are paired by frame number. The GT directory's files are the clip's labelled frames
@@ -92,7 +97,10 @@ pub fn frame_gt_objects(points: &[[f32; 3]], boxes: &[LabeledBox], omit_p: usize
             // `fields_` is the loop variable of the partner search: the file's last line.
             line_to_skip.push(last.track_id);
         }
-        out.objects.push(GtObject { id: b.track_id, points: pts });
+        out.objects.push(GtObject {
+            id: b.track_id,
+            points: pts,
+        });
     }
     out
 }
@@ -138,7 +146,11 @@ pub fn sorted_multiset(points: &[u32]) -> Vec<u32> {
 pub fn coincident_canon(cloud: &[[f32; 3]], tol: f64) -> Option<Vec<u32>> {
     let xyz: Vec<[f64; 3]> = cloud.iter().map(|p| p.map(f64::from)).collect();
     let mut by_x: Vec<u32> = (0..cloud.len() as u32).collect();
-    by_x.sort_by(|&a, &b| xyz[a as usize][0].total_cmp(&xyz[b as usize][0]).then(a.cmp(&b)));
+    by_x.sort_by(|&a, &b| {
+        xyz[a as usize][0]
+            .total_cmp(&xyz[b as usize][0])
+            .then(a.cmp(&b))
+    });
     let mut parent: Vec<u32> = (0..cloud.len() as u32).collect();
     fn root(parent: &mut [u32], mut x: u32) -> u32 {
         while parent[x as usize] != x {
@@ -165,7 +177,11 @@ pub fn coincident_canon(cloud: &[[f32; 3]], tol: f64) -> Option<Vec<u32>> {
             }
         }
     }
-    any.then(|| (0..cloud.len() as u32).map(|i| root(&mut parent, i)).collect())
+    any.then(|| {
+        (0..cloud.len() as u32)
+            .map(|i| root(&mut parent, i))
+            .collect()
+    })
 }
 
 /// Replace every index by its canonical index (indices outside `canon`, such as
@@ -200,7 +216,11 @@ pub fn to_pair_predictions<'c>(
     let mut out = PairPredictions::default();
     for (clip, frames) in results {
         for (&frame, objs) in frames {
-            let name = root.join(clip).join(format!("{frame:05}.txt")).display().to_string();
+            let name = root
+                .join(clip)
+                .join(format!("{frame:05}.txt"))
+                .display()
+                .to_string();
             let Some(pts) = cloud(clip, frame) else {
                 out.skipped_files.push(name);
                 continue;
@@ -215,12 +235,17 @@ pub fn to_pair_predictions<'c>(
                         Some(&i) => idx.push(canon.as_ref().map_or(i, |c| c[i as usize])),
                         None => {
                             out.unmatched_points += 1;
-                            out.first_unmatched.get_or_insert_with(|| format!("{name}:{}", o.line));
+                            out.first_unmatched
+                                .get_or_insert_with(|| format!("{name}:{}", o.line));
                             idx.push(NO_POINT);
                         }
                     }
                 }
-                preds.push(PredObject { track_id: o.track_id, confidence: o.confidence, points: idx });
+                preds.push(PredObject {
+                    track_id: o.track_id,
+                    confidence: o.confidence,
+                    points: idx,
+                });
             }
             *out.pred.frame_mut(clip, frame) = preds;
         }
@@ -236,8 +261,17 @@ mod tests {
 
     /// An upright box whose bottom centre is at (x, y, 0): 1 × 1 × 2 m.
     fn lb(class: &str, moving: bool, id: i64, x: f64, y: f64) -> LabeledBox {
-        let rb = RadarBox { center: Vector3::new(x, y, 1.0), lwh: [1.0, 1.0, 2.0], heading: 0.0 };
-        LabeledBox { class: class.into(), moving, track_id: id, geometry: OrientedBox::upright(&rb) }
+        let rb = RadarBox {
+            center: Vector3::new(x, y, 1.0),
+            lwh: [1.0, 1.0, 2.0],
+            heading: 0.0,
+        };
+        LabeledBox {
+            class: class.into(),
+            moving,
+            track_id: id,
+            geometry: OrientedBox::upright(&rb),
+        }
     }
 
     /// `n` points in the box at (x, y), then a marker index range.
@@ -259,12 +293,19 @@ mod tests {
     fn rider_before_its_partner_takes_the_last_line() {
         // Lines: Cyclist 1 (6 pts), rider 2 (5 pts), Pedestrian 3 (6 pts, last line).
         let pts = cloud(&[(10.0, 0.0, 6), (20.0, 0.0, 5), (30.0, 0.0, 6)]);
-        let boxes = [lb("Cyclist", true, 1, 10.0, 0.0), lb("rider", true, 2, 20.0, 0.0), lb("Pedestrian", true, 3, 30.0, 0.0)];
+        let boxes = [
+            lb("Cyclist", true, 1, 10.0, 0.0),
+            lb("rider", true, 2, 20.0, 0.0),
+            lb("Pedestrian", true, 3, 30.0, 0.0),
+        ];
         let f = frame_gt_objects(&pts, &boxes, 5);
         // The Cyclist is emitted; the rider takes the Pedestrian (the last line) as partner,
         // and the Pedestrian's id goes on the skip list, so it never appears on its own.
         assert_eq!(ids(&f), vec![1, 2]);
-        assert_eq!(f.objects[1].points, (6..11).chain(11..17).collect::<Vec<u32>>());
+        assert_eq!(
+            f.objects[1].points,
+            (6..11).chain(11..17).collect::<Vec<u32>>()
+        );
         assert!(f.lone_riders.is_empty());
     }
 
@@ -273,12 +314,19 @@ mod tests {
         // Lines: Pedestrian 3, Cyclist 1, rider 2 (last line). The partner is the Cyclist (the
         // last line with another id); the rider's own id goes on the list (no effect).
         let pts = cloud(&[(30.0, 0.0, 6), (10.0, 0.0, 7), (20.0, 0.0, 5)]);
-        let boxes = [lb("Pedestrian", true, 3, 30.0, 0.0), lb("Cyclist", true, 1, 10.0, 0.0), lb("rider", true, 2, 20.0, 0.0)];
+        let boxes = [
+            lb("Pedestrian", true, 3, 30.0, 0.0),
+            lb("Cyclist", true, 1, 10.0, 0.0),
+            lb("rider", true, 2, 20.0, 0.0),
+        ];
         let f = frame_gt_objects(&pts, &boxes, 5);
         assert_eq!(ids(&f), vec![3, 1, 2]);
         // The Cyclist's points are in two objects: its own and the rider's.
         assert_eq!(f.objects[1].points, (6..13).collect::<Vec<u32>>());
-        assert_eq!(f.objects[2].points, (13..18).chain(6..13).collect::<Vec<u32>>());
+        assert_eq!(
+            f.objects[2].points,
+            (13..18).chain(6..13).collect::<Vec<u32>>()
+        );
     }
 
     #[test]
@@ -286,16 +334,25 @@ mod tests {
         // The last line is a parked car: not a GT object of its own (flag 0), but the rider
         // before it still takes all of its points; the ≥ 5 test is not repeated.
         let pts = cloud(&[(20.0, 0.0, 5), (30.0, 0.0, 2)]);
-        let boxes = [lb("rider", true, 2, 20.0, 0.0), lb("Car", false, 8, 30.0, 0.0)];
+        let boxes = [
+            lb("rider", true, 2, 20.0, 0.0),
+            lb("Car", false, 8, 30.0, 0.0),
+        ];
         let f = frame_gt_objects(&pts, &boxes, 5);
         assert_eq!(ids(&f), vec![2]);
         assert_eq!(f.objects[0].points, vec![0, 1, 2, 3, 4, 5, 6]);
         // A rider with 4 points, or one that is not moving, is dropped and touches nothing.
         let pts = cloud(&[(20.0, 0.0, 4), (30.0, 0.0, 6)]);
-        let boxes = [lb("rider", true, 2, 20.0, 0.0), lb("Car", true, 8, 30.0, 0.0)];
+        let boxes = [
+            lb("rider", true, 2, 20.0, 0.0),
+            lb("Car", true, 8, 30.0, 0.0),
+        ];
         assert_eq!(ids(&frame_gt_objects(&pts, &boxes, 5)), vec![8]);
         let pts = cloud(&[(20.0, 0.0, 6), (30.0, 0.0, 6)]);
-        let boxes = [lb("rider", false, 2, 20.0, 0.0), lb("Car", true, 8, 30.0, 0.0)];
+        let boxes = [
+            lb("rider", false, 2, 20.0, 0.0),
+            lb("Car", true, 8, 30.0, 0.0),
+        ];
         assert_eq!(ids(&frame_gt_objects(&pts, &boxes, 5)), vec![8]);
     }
 
@@ -304,18 +361,27 @@ mod tests {
         // The rider box (x 19.5..20.5) overlaps its Cyclist's (x 20.0..21.0): the 3 points at
         // x 20.0, 20.01, 20.02 are in both.
         let pts = cloud(&[(19.6, 0.0, 3), (20.0, 0.0, 3), (20.8, 0.0, 3)]);
-        let boxes = [lb("Cyclist", true, 1, 20.5, 0.0), lb("rider", true, 2, 20.0, 0.0)];
+        let boxes = [
+            lb("Cyclist", true, 1, 20.5, 0.0),
+            lb("rider", true, 2, 20.0, 0.0),
+        ];
         let f = frame_gt_objects(&pts, &boxes, 5);
         assert_eq!(ids(&f), vec![1, 2]);
         assert_eq!(f.objects[0].points, vec![3, 4, 5, 6, 7, 8]);
-        assert_eq!(f.objects[1].points, vec![0, 1, 2, 3, 4, 5, 3, 4, 5, 6, 7, 8]);
+        assert_eq!(
+            f.objects[1].points,
+            vec![0, 1, 2, 3, 4, 5, 3, 4, 5, 6, 7, 8]
+        );
         // A track on the rider's 6 own points: 9 pairs (3 points have 2 copies), |A| = 12,
         // |B| = 6: IoU 9 / 9 = 1. A track on all 9 points: 12 / 9 > 1.
         let a = sorted_multiset(&f.objects[1].points);
         assert_eq!(pair_iou(&a, &[0, 1, 2, 3, 4, 5]), Some(1.0));
         assert_eq!(pair_iou(&a, &(0..9).collect::<Vec<_>>()), Some(12.0 / 9.0));
         // Index sets would give 6/9 for the first.
-        assert_eq!(super::super::point_iou(&super::super::point_set(&a), &[0, 1, 2, 3, 4, 5]), 6.0 / 9.0);
+        assert_eq!(
+            super::super::point_iou(&super::super::point_set(&a), &[0, 1, 2, 3, 4, 5]),
+            6.0 / 9.0
+        );
     }
 
     #[test]
@@ -326,7 +392,11 @@ mod tests {
         assert_eq!(f.lone_riders, vec![0]);
         // Two riders before a last-line rider: both take it as partner; it is skipped.
         let pts = cloud(&[(10.0, 0.0, 5), (20.0, 0.0, 5), (30.0, 0.0, 5)]);
-        let boxes = [lb("rider", true, 4, 10.0, 0.0), lb("rider", true, 5, 20.0, 0.0), lb("rider", true, 6, 30.0, 0.0)];
+        let boxes = [
+            lb("rider", true, 4, 10.0, 0.0),
+            lb("rider", true, 5, 20.0, 0.0),
+            lb("rider", true, 6, 30.0, 0.0),
+        ];
         let f = frame_gt_objects(&pts, &boxes, 5);
         assert_eq!(ids(&f), vec![4, 5]);
         assert_eq!(f.objects[0].points, vec![0, 1, 2, 3, 4, 10, 11, 12, 13, 14]);
@@ -346,7 +416,12 @@ mod tests {
 
     #[test]
     fn coincident_points_share_a_canonical_index() {
-        let c = vec![[1.0f32, 2.0, 3.0], [5.0, 5.0, 5.0], [1.0, 2.0, 3.000001], [9.0, 9.0, 9.0]];
+        let c = vec![
+            [1.0f32, 2.0, 3.0],
+            [5.0, 5.0, 5.0],
+            [1.0, 2.0, 3.000001],
+            [9.0, 9.0, 9.0],
+        ];
         let canon = coincident_canon(&c, MATCH_TOLERANCE).unwrap();
         assert_eq!(canon, vec![0, 1, 0, 3]);
         assert!(coincident_canon(&c[..2], MATCH_TOLERANCE).is_none());
@@ -362,7 +437,11 @@ mod tests {
     fn result_points_become_canonical_indices_with_duplicates() {
         use super::super::ratrack_format::parse_file;
         let c = vec![[1.5f32, 2.25, -0.125], [3.1, 4.2, 5.3], [1.5, 2.25, -0.125]];
-        let objs = parse_file("NA 1 -1 -1 0.5 7 3.1 4.2 5.3 1.5 2.25 -0.125 3.1 4.2 5.3 99.0 0.0 0.0\n", "f").unwrap();
+        let objs = parse_file(
+            "NA 1 -1 -1 0.5 7 3.1 4.2 5.3 1.5 2.25 -0.125 3.1 4.2 5.3 99.0 0.0 0.0\n",
+            "f",
+        )
+        .unwrap();
         let mut res = RaTrackResults::new();
         res.entry("s".into()).or_default().insert(4, objs.clone());
         res.entry("s".into()).or_default().insert(5, objs);
