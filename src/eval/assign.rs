@@ -17,7 +17,14 @@ pub fn match_most_then_iou(
     cols: usize,
     allowed: impl Fn(f64) -> bool,
 ) -> Vec<(usize, usize)> {
-    let big = rows.min(cols) as f64 + 1.0;
+    // ratrack2024's pair-counted IoU can exceed 1 (negative costs): widen the forbidden cost
+    // so that one more allowed pair still outweighs any change of the IoU sum. With IoU ≤ 1
+    // this is `min(rows, cols) + 1`, as before.
+    let min_cost = iou
+        .iter()
+        .filter(|&&x| allowed(x))
+        .fold(0.0f64, |m, &x| m.min(1.0 - x));
+    let big = rows.min(cols) as f64 * (1.0 - min_cost) + 1.0;
     let cost: Vec<f64> = iou
         .iter()
         .map(|&x| if allowed(x) { 1.0 - x } else { big })
