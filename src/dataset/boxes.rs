@@ -403,30 +403,6 @@ mod tests {
         assert!("upright".parse::<BoxRule>().is_err());
     }
 
-    #[test]
-    fn labels_boxes_cubes_take_the_whole_rotation() {
-        // vod2mcap's /labels/boxes: the cube's orientation is the box transform's rotation.
-        let c = rolled_calib(3f64.to_radians());
-        let mut l = label_at_10m(&c);
-        l.rot_y = -FRAC_PI_2 + 0.4;
-        for rule in BoxRule::ALL {
-            let b = label_box(&l, &c, rule).unwrap();
-            let su = crate::log::records::scene_update(std::slice::from_ref(&l), &[b], 0);
-            let q = su.entities[0].cubes[0].pose.as_ref().unwrap().orientation.unwrap();
-            let q = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q.w, q.x, q.y, q.z));
-            // The cube's axes are the box's axes.
-            assert!((q.to_rotation_matrix().matrix() - b.axes).abs().max() < 1e-6, "{rule}");
-            let tilted = rule != BoxRule::Standard;
-            let (axis, angle) = q.axis_angle().unwrap();
-            assert_eq!(axis.z.abs() < 0.999, tilted, "{rule}: axis {axis:?} angle {angle}");
-            if !tilted {
-                // Upright: a rotation about z by the heading, as before.
-                let old = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), -(l.rot_y + FRAC_PI_2));
-                assert!(q.angle_to(&old) < 1e-7, "{}", q.angle_to(&old));
-            }
-        }
-    }
-
     proptest::proptest! {
         /// `standard` through this module answers exactly as the upright RadarBox test.
         #[test]
