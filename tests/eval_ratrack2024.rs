@@ -9,8 +9,8 @@ use std::process::{Command, Output};
 
 use ratrack::eval::gt::GtBuildOptions;
 use ratrack::eval::mcap_input::McapInput;
-use ratrack::eval::ratrack_format::format_frame;
 use ratrack::log::LogReader;
+use ratrack::tracker::results::result_line;
 use serde_json::Value;
 
 fn run(exe: &str, args: &[&str], cwd: &Path) -> Output {
@@ -130,7 +130,7 @@ fn ratrack2024_end_to_end() {
             .collect();
         std::fs::write(
             d.join("res").join(&clip).join(format!("{f:05}.txt")),
-            format_frame(&objs),
+            objs.iter().map(|(id, conf, pts)| result_line(*id, *conf as f32, pts.iter().copied())).collect::<String>(),
         )
         .unwrap();
     }

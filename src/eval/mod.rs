@@ -36,9 +36,8 @@ use std::collections::BTreeMap;
 
 use serde::{Deserialize, Serialize};
 
-pub use engine::{
-    evaluate, parse_range, sweep_grid, BlockMetrics, Counts, GridPoint, RunResult, SweepRow,
-};
+pub use engine::{evaluate, sweep_grid, BlockMetrics, CountMetrics, Counts, GridPoint, RunResult, SweepRow};
+pub use inputs::parse_range;
 pub use ratrack2024::PointMatching;
 
 use crate::dataset::BoxRule;
@@ -146,7 +145,7 @@ pub enum EvalError {
 }
 
 /// Which evaluator to reproduce.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum Protocol {
     /// metrics.md's recommended defaults: every unmatched prediction is a false positive.
@@ -167,14 +166,10 @@ impl Protocol {
 
 impl std::str::FromStr for Protocol {
     type Err = String;
+    /// The command-line names (`standard`, `ratrack2024`), through clap's `ValueEnum`.
     fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "standard" => Ok(Protocol::Standard),
-            "ratrack2024" => Ok(Protocol::Ratrack2024),
-            _ => Err(format!(
-                "unknown protocol '{s}' (expected standard or ratrack2024)"
-            )),
-        }
+        <Self as clap::ValueEnum>::from_str(s, false)
+            .map_err(|_| format!("unknown protocol '{s}' (expected standard or ratrack2024)"))
     }
 }
 
@@ -227,7 +222,7 @@ pub struct EvalConfig {
 }
 
 /// ID-switch and fragmentation counting rules (metrics.md §5).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum IdRules {
     /// KITTI/AB3DMOT trajectory rules (§5.1), quirks included: the default.
@@ -241,12 +236,9 @@ pub enum IdRules {
 
 impl std::str::FromStr for IdRules {
     type Err = String;
+    /// `kitti`, `clear`, through clap's `ValueEnum`.
     fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "kitti" => Ok(IdRules::Kitti),
-            "clear" => Ok(IdRules::Clear),
-            _ => Err(format!("unknown id rules '{s}' (expected kitti or clear)")),
-        }
+        <Self as clap::ValueEnum>::from_str(s, false).map_err(|_| format!("unknown id rules '{s}' (expected kitti or clear)"))
     }
 }
 

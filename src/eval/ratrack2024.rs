@@ -46,7 +46,7 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use super::gt::LabeledBox;
-use super::ratrack_format::{CloudIndex, RaTrackResults, MATCH_TOLERANCE};
+use super::ratrack_format::{CloudIndex, ResultDir, MATCH_TOLERANCE};
 use super::{GtObject, PredObject, Predictions};
 
 /// How the common points of a GT object and a prediction are counted.
@@ -209,7 +209,7 @@ pub struct PairPredictions {
 /// per listed point, in file order and with duplicates, each the canonical index of the
 /// cloud points within 1e-5 m (the lowest such index's class), or [`NO_POINT`].
 pub fn to_pair_predictions<'c>(
-    results: &RaTrackResults,
+    results: &ResultDir,
     root: &Path,
     mut cloud: impl FnMut(&str, u32) -> Option<&'c [[f32; 3]]>,
 ) -> PairPredictions {
@@ -442,7 +442,7 @@ mod tests {
             "f",
         )
         .unwrap();
-        let mut res = RaTrackResults::new();
+        let mut res = ResultDir::new();
         res.entry("s".into()).or_default().insert(4, objs.clone());
         res.entry("s".into()).or_default().insert(5, objs);
         let p = to_pair_predictions(&res, Path::new("r"), |_, f| (f == 4).then_some(&c[..]));
