@@ -7,6 +7,7 @@ use std::process::ExitCode;
 
 use anyhow::{Context, Result};
 use clap::Parser;
+use ratrack::dataset::BoxRule;
 use ratrack::eval::{EvalConfig, EvalError, IdRules, Protocol};
 use ratrack::pipeline::evaluate::{self, EvalRequest};
 use ratrack::report;
@@ -35,6 +36,11 @@ struct Args {
     /// standard (every unmatched prediction is an FP) or ratrack2024 (the deleted RaTrack evaluator).
     #[arg(long, value_enum, default_value_t = Protocol::Standard)]
     protocol: Protocol,
+    /// How labels become GT boxes: standard (upright in the radar frame, lifted by h/2),
+    /// devkit (the VoD devkit's corners, upright along LiDAR z) or ratrack2024 (RaTrack's box:
+    /// not lifted, tilted with T_radar_lidar) [default: the protocol's].
+    #[arg(long, value_enum, value_name = "RULE")]
+    gt_box: Option<BoxRule>,
     /// ID-switch/fragmentation rules: kitti (AB3DMOT, the default) or clear (py-motmetrics).
     #[arg(long, value_enum, default_value_t = IdRules::Kitti)]
     id_rules: IdRules,
@@ -58,6 +64,11 @@ struct Args {
     /// Write summary.csv, sweep and recall CSVs, plots, metrics.json and report.md here.
     #[arg(long, value_name = "DIR")]
     out: Option<PathBuf>,
+    /// Instead of evaluating: build the GT of the --gt logs under each box rule (standard,
+    /// devkit, ratrack2024) and print how many GT objects change between them (Markdown, or
+    /// JSON with --json).
+    #[arg(long, conflicts_with_all = ["pred", "out", "gt_box"])]
+    compare_gt_boxes: bool,
 }
 
 fn main() -> ExitCode {
@@ -84,6 +95,20 @@ fn run(args: Args) -> Result<()> {
         config.iou_threshold = t;
     }
     config.id_rules = args.id_rules;
+    if let Some(b) = args.gt_box {
+        config.gt_box = b;
+    }
+    if args.compare_gt_boxes {
+        config.validate()?;
+        let mut warn = |w: String| eprintln!("ratrack-eval: warning: {w}");
+        let c = ratrack::eval::box_compare::compare_gt_boxes(&args.gt, &config, &mut warn)?;
+        if args.json {
+            println!("{}", serde_json::to_string_pretty(&c)?);
+        } else {
+            print!("{}", c.markdown());
+        }
+        return Ok(());
+    }
     let req = EvalRequest {
         gt: args.gt,
         pred: args.pred,

@@ -6,9 +6,9 @@ use std::path::PathBuf;
 
 use anyhow::Result;
 
-use crate::eval::gt::{GtBuildOptions, RiderRule};
+use crate::eval::gt::GtBuildOptions;
 use crate::eval::inputs::{load_gt, load_pred, parse_sweeps, GtSource};
-use crate::eval::{self, EvalConfig, EvalError, Predictions, Protocol};
+use crate::eval::{self, EvalConfig, EvalError, Predictions};
 use crate::report::{Report, ReportConfig, RunReport};
 
 /// Default validity sweep of a report directory (`--out`): 1 to 10 points.
@@ -59,15 +59,10 @@ pub fn run_labels(pred: &[PathBuf], labels: &[String]) -> Result<Vec<String>, Ev
     Ok(if unique { stems } else { pred.iter().map(|p| p.display().to_string()).collect() })
 }
 
-/// GT building options of a protocol.
+/// GT building options of a config: its box rule, its protocol's rider rule, its validity
+/// threshold and point matching ([`GtBuildOptions::for_config`]).
 pub fn gt_options(cfg: &EvalConfig) -> GtBuildOptions {
-    GtBuildOptions {
-        lift_boxes: cfg.lift_boxes,
-        rider_rule: match cfg.protocol {
-            Protocol::Standard => RiderRule::NearestRideable,
-            Protocol::Ratrack2024 => RiderRule::LastOtherLine,
-        },
-    }
+    GtBuildOptions::for_config(cfg)
 }
 
 /// Load the inputs and evaluate every run (with its sweeps). `warn` receives the warnings
