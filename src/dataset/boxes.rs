@@ -1,7 +1,9 @@
 //! One box geometry for every stage: a KITTI label becomes an oriented box in the radar frame
 //! under one of three named rules, and one inclusive point-in-box test decides membership.
 //! The evaluator's GT, the training GT, `vod-synth`'s checks and `vod2mcap`'s `/labels/boxes`
-//! all go through [`label_box`].
+//! all go through [`label_box`]. [`RadarBox`] is the `standard` rule's box in its compact
+//! upright form (centre, size, heading), which the log records and the viewers carry;
+//! [`OrientedBox::upright`] turns it into the general box with the same point test.
 //!
 //! The rules (shared docs: vod-format.md §3–4, ratrack-model.md §3.4):
 //!
@@ -33,13 +35,14 @@
 //! rotation (not re-orthonormalised), a point is inside when `|(p − c)·a_i| ≤ extent_i / 2` for
 //! all three axes (inclusive), the dot product summed left to right.
 
-use std::f64::consts::FRAC_PI_2;
+use std::f64::consts::{FRAC_PI_2, PI};
 
 use nalgebra::{Matrix3, Matrix4, Rotation3, UnitQuaternion, Vector3, Vector4};
 use serde::{Deserialize, Serialize};
 
 use super::calib::inverse;
-use super::{Calib, ObjectLabel, RadarBox, RadarPoint};
+use super::geometry::{transform_point, wrap_angle};
+use super::{Calib, ObjectLabel, RadarPoint};
 
 /// How a KITTI label becomes a radar-frame box (see the [module docs](self)).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize, clap::ValueEnum)]
@@ -105,6 +108,84 @@ pub struct OrientedBox {
     pub axes: Matrix3<f64>,
     /// Length, width, height (extent along the three axes).
     pub lwh: [f64; 3],
+}
+
+/// An upright 3D box in the radar frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RadarBox {
+    /// Geometric centre.
+    pub center: Vector3<f64>,
+    /// Length (along heading), width, height.
+    pub lwh: [f64; 3],
+    /// Counter-clockwise about +z from +x.
+    pub heading: f64,
+}
+
+impl ObjectLabel {
+    /// The label's box in the radar frame: centre = T_radar_camera·location + (0, 0, h/2)
+    /// (the KITTI location is the bottom centre; boxes are upright along radar z), heading =
+    /// −(rot_y + π/2) wrapped to [−π, π).
+    pub fn radar_box(&self, calib: &Calib) -> RadarBox {
+        let loc = Vector3::new(self.location[0], self.location[1], self.location[2]);
+        let bottom = transform_point(&calib.t_radar_camera(), &loc);
+        let [h, w, l] = self.hwl;
+        RadarBox {
+            center: bottom + Vector3::new(0.0, 0.0, h / 2.0),
+            lwh: [l, w, h],
+            heading: wrap_angle(-(self.rot_y + FRAC_PI_2)),
+        }
+    }
+}
+
+impl RadarBox {
+    /// rot_y of a KITTI label with this box's heading (inverse of [`ObjectLabel::radar_box`]),
+    /// in VoD's unwrapped range (−3π/2, π/2].
+    pub fn rot_y(&self) -> f64 {
+        let r = -wrap_angle(self.heading) - FRAC_PI_2;
+        if r <= -1.5 * PI {
+            r + 2.0 * PI
+        } else {
+            r
+        }
+    }
+
+    /// `p` in box coordinates (x along the length, y along the width, z up, origin at the centre).
+    pub fn to_local(&self, p: &Vector3<f64>) -> Vector3<f64> {
+        let d = p - self.center;
+        let (s, c) = self.heading.sin_cos();
+        Vector3::new(c * d.x + s * d.y, -s * d.x + c * d.y, d.z)
+    }
+
+    /// Box coordinates back to the radar frame.
+    pub fn to_radar(&self, local: &Vector3<f64>) -> Vector3<f64> {
+        let (s, c) = self.heading.sin_cos();
+        self.center + Vector3::new(c * local.x - s * local.y, s * local.x + c * local.y, local.z)
+    }
+
+    /// Inclusive point-in-box test in the radar frame.
+    pub fn contains_xyz(&self, p: &Vector3<f64>) -> bool {
+        let d = self.to_local(p);
+        d.x.abs() <= self.lwh[0] / 2.0 && d.y.abs() <= self.lwh[1] / 2.0 && d.z.abs() <= self.lwh[2] / 2.0
+    }
+
+    /// Inclusive point-in-box test for a radar point.
+    pub fn contains(&self, p: &RadarPoint) -> bool {
+        self.contains_xyz(&Vector3::new(f64::from(p.x), f64::from(p.y), f64::from(p.z)))
+    }
+
+    /// The 8 corners: bottom face first (front-left, rear-left, rear-right, front-right seen from
+    /// above with x = front, y = left), then the top face in the same order.
+    pub fn corners(&self) -> [Vector3<f64>; 8] {
+        let [l, w, h] = self.lwh;
+        let xy = [(l / 2.0, w / 2.0), (-l / 2.0, w / 2.0), (-l / 2.0, -w / 2.0), (l / 2.0, -w / 2.0)];
+        let mut out = [Vector3::zeros(); 8];
+        for (k, z) in [-h / 2.0, h / 2.0].into_iter().enumerate() {
+            for (i, (x, y)) in xy.iter().enumerate() {
+                out[4 * k + i] = self.to_radar(&Vector3::new(*x, *y, z));
+            }
+        }
+        out
+    }
 }
 
 /// Rotation by `a` about +z.

@@ -1,11 +1,12 @@
-//! Geometry in the radar frame: label boxes, point-in-box, and ego motion between frames.
+//! Geometry in the radar frame: transforms, angles and ego motion between frames. (Boxes and
+//! the point-in-box test are [`super::boxes`].)
 
-use std::f64::consts::{FRAC_PI_2, PI};
+use std::f64::consts::PI;
 
 use nalgebra::{Matrix4, Vector3, Vector4};
 
 use super::calib::inverse;
-use super::{Calib, Frame, ObjectLabel, Pose, RadarBox, RadarPoint};
+use super::{Calib, Frame, Pose};
 
 /// Wrap an angle to [−π, π).
 pub fn wrap_angle(a: f64) -> f64 {
@@ -21,73 +22,6 @@ pub fn wrap_angle(a: f64) -> f64 {
 pub fn transform_point(t: &Matrix4<f64>, p: &Vector3<f64>) -> Vector3<f64> {
     let h = t * Vector4::new(p.x, p.y, p.z, 1.0);
     Vector3::new(h.x, h.y, h.z)
-}
-
-impl ObjectLabel {
-    /// The label's box in the radar frame: centre = T_radar_camera·location + (0, 0, h/2)
-    /// (the KITTI location is the bottom centre; boxes are upright along radar z), heading =
-    /// −(rot_y + π/2) wrapped to [−π, π).
-    pub fn radar_box(&self, calib: &Calib) -> RadarBox {
-        let loc = Vector3::new(self.location[0], self.location[1], self.location[2]);
-        let bottom = transform_point(&calib.t_radar_camera(), &loc);
-        let [h, w, l] = self.hwl;
-        RadarBox {
-            center: bottom + Vector3::new(0.0, 0.0, h / 2.0),
-            lwh: [l, w, h],
-            heading: wrap_angle(-(self.rot_y + FRAC_PI_2)),
-        }
-    }
-}
-
-impl RadarBox {
-    /// rot_y of a KITTI label with this box's heading (inverse of [`ObjectLabel::radar_box`]),
-    /// in VoD's unwrapped range (−3π/2, π/2].
-    pub fn rot_y(&self) -> f64 {
-        let r = -wrap_angle(self.heading) - FRAC_PI_2;
-        if r <= -1.5 * PI {
-            r + 2.0 * PI
-        } else {
-            r
-        }
-    }
-
-    /// `p` in box coordinates (x along the length, y along the width, z up, origin at the centre).
-    pub fn to_local(&self, p: &Vector3<f64>) -> Vector3<f64> {
-        let d = p - self.center;
-        let (s, c) = self.heading.sin_cos();
-        Vector3::new(c * d.x + s * d.y, -s * d.x + c * d.y, d.z)
-    }
-
-    /// Box coordinates back to the radar frame.
-    pub fn to_radar(&self, local: &Vector3<f64>) -> Vector3<f64> {
-        let (s, c) = self.heading.sin_cos();
-        self.center + Vector3::new(c * local.x - s * local.y, s * local.x + c * local.y, local.z)
-    }
-
-    /// Inclusive point-in-box test in the radar frame.
-    pub fn contains_xyz(&self, p: &Vector3<f64>) -> bool {
-        let d = self.to_local(p);
-        d.x.abs() <= self.lwh[0] / 2.0 && d.y.abs() <= self.lwh[1] / 2.0 && d.z.abs() <= self.lwh[2] / 2.0
-    }
-
-    /// Inclusive point-in-box test for a radar point.
-    pub fn contains(&self, p: &RadarPoint) -> bool {
-        self.contains_xyz(&Vector3::new(f64::from(p.x), f64::from(p.y), f64::from(p.z)))
-    }
-
-    /// The 8 corners: bottom face first (front-left, rear-left, rear-right, front-right seen from
-    /// above with x = front, y = left), then the top face in the same order.
-    pub fn corners(&self) -> [Vector3<f64>; 8] {
-        let [l, w, h] = self.lwh;
-        let xy = [(l / 2.0, w / 2.0), (-l / 2.0, w / 2.0), (-l / 2.0, -w / 2.0), (l / 2.0, -w / 2.0)];
-        let mut out = [Vector3::zeros(); 8];
-        for (k, z) in [-h / 2.0, h / 2.0].into_iter().enumerate() {
-            for (i, (x, y)) in xy.iter().enumerate() {
-                out[4 * k + i] = self.to_radar(&Vector3::new(*x, *y, z));
-            }
-        }
-        out
-    }
 }
 
 /// The radar's pose in the odom frame: `T_odom_radar = T_odom_camera · T_camera_radar`.
@@ -273,6 +207,8 @@ pub fn planar(x: f64, y: f64, z: f64, yaw: f64) -> Matrix4<f64> {
 mod tests {
     use super::*;
     use crate::dataset::calib::{CalibFile, VOD_RADAR_CALIB};
+    use crate::dataset::{ObjectLabel, RadarBox};
+    use std::f64::consts::FRAC_PI_2;
     use std::path::Path;
 
     fn calib() -> Calib {

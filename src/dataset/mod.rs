@@ -66,6 +66,7 @@ pub mod select;
 pub mod synth;
 
 pub use boxes::{label_box, BoxError, BoxRule, OrientedBox};
+pub use boxes::RadarBox;
 pub use calib::{inverse, rigid_inverse, CalibFile};
 pub use clips::{ClipTable, CLIP_FILE_NAME, VOD_CLIPS_CSV};
 pub use error::{DatasetError, DatasetWarning, WarningKind};
@@ -76,7 +77,7 @@ pub use radar::{encode_radar_bin, parse_radar_bin, read_radar_bin};
 pub use root::{VodLayout, VodRoot};
 pub use select::{select, FrameSelection, Inventory, SelectError, Selected};
 
-use nalgebra::{Matrix4, Vector3};
+use nalgebra::Matrix4;
 use serde::{Deserialize, Serialize};
 
 /// One radar return, exactly the 7 little-endian f32 values of a VoD `.bin` record.
@@ -231,16 +232,6 @@ pub struct ObjectLabel {
     pub score: Option<f64>,
 }
 
-/// An upright 3D box in the radar frame.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct RadarBox {
-    /// Geometric centre.
-    pub center: Vector3<f64>,
-    /// Length (along heading), width, height.
-    pub lwh: [f64; 3],
-    /// Counter-clockwise about +z from +x.
-    pub heading: f64,
-}
 
 /// Calibration of one frame, parsed by key.
 #[derive(Debug, Clone, PartialEq)]
