@@ -19,5 +19,6 @@ pub mod log;
 pub mod model;
 pub mod report;
 pub mod tracker;
+pub mod train;
 pub mod viz;
 pub mod util;

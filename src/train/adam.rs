@@ -1,0 +1,143 @@
+//! Adam exactly as PyTorch's `_single_tensor_adam` (torch 2.x on CPU, `foreach` off,
+//! `amsgrad` off), with the original's `weight_decay = 1e-10` added to the gradient:
+//!
+//! ```text
+//! step += 1;  g = grad + wd·param
+//! m = m + (1 − β1)·(g − m)                  (lerp_, one FMA)
+//! v = fma((1 − β2)·g, g, v·β2)              (mul_ then addcmul_)
+//! denom = √v / √(1 − β2^step) + eps
+//! param = param + (−lr/(1 − β1^step))·m / denom   (addcdiv_)
+//! ```
+//!
+//! A parameter without a gradient (PyTorch's `.grad is None`) is skipped: no state, no weight
+//! decay, no update. Candle's own optimisers (candle-nn `AdamW`) decouple the weight decay and
+//! do not skip, so this is written by hand.
+
+use std::collections::BTreeMap;
+
+use candle_core::{backprop::GradStore, DType, Tensor};
+use serde::{Deserialize, Serialize};
+
+use super::net::TrainNet;
+use super::ops::values;
+
+type Res<T> = candle_core::Result<T>;
+
+/// The hyper-parameters (`main.py`: `Adam(lr, betas=(0.9, 0.999), eps=1e-8, weight_decay=1e-10)`).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct AdamConfig {
+    pub lr: f64,
+    pub beta1: f64,
+    pub beta2: f64,
+    pub eps: f64,
+    pub weight_decay: f64,
+}
+
+impl Default for AdamConfig {
+    fn default() -> Self {
+        Self {
+            lr: 1e-3,
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-8,
+            weight_decay: 1e-10,
+        }
+    }
+}
+
+/// One parameter's moments.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct AdamState {
+    pub exp_avg: Vec<f32>,
+    pub exp_avg_sq: Vec<f32>,
+    pub step: i64,
+}
+
+/// The optimiser: configuration, current learning rate and per-parameter state by name.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Adam {
+    pub cfg: AdamConfig,
+    pub lr: f64,
+    pub state: BTreeMap<String, AdamState>,
+}
+
+impl Adam {
+    pub fn new(cfg: AdamConfig) -> Self {
+        Self {
+            cfg,
+            lr: cfg.lr,
+            state: BTreeMap::new(),
+        }
+    }
+
+    /// One `opt.step()` over every parameter of `net` that has a gradient in `grads`.
+    /// Returns the names updated, in `state_dict` order.
+    pub fn step(&mut self, net: &TrainNet, grads: &GradStore) -> Res<Vec<String>> {
+        let mut updated = Vec::new();
+        for (name, var) in &net.params {
+            let Some(g) = grads.get(var.as_tensor()) else {
+                continue;
+            };
+            let grad = g.to_dtype(DType::F32)?.flatten_all()?.to_vec1::<f32>()?;
+            let mut p = values(var.as_tensor())?;
+            let st = self.state.entry(name.clone()).or_insert_with(|| AdamState {
+                exp_avg: vec![0.0; p.len()],
+                exp_avg_sq: vec![0.0; p.len()],
+                step: 0,
+            });
+            update(&self.cfg, self.lr, &mut p, &grad, st);
+            var.set(&Tensor::from_vec(p, var.shape(), var.device())?)?;
+            updated.push(name.clone());
+        }
+        Ok(updated)
+    }
+}
+
+/// The update of one parameter tensor (flat) with its gradient and state.
+pub fn update(c: &AdamConfig, lr: f64, p: &mut [f32], grad: &[f32], st: &mut AdamState) {
+    let w1 = (1.0 - c.beta1) as f32;
+    let b2 = c.beta2 as f32;
+    let one_m_b2 = (1.0 - c.beta2) as f32;
+    let wd = c.weight_decay as f32;
+    let eps = c.eps as f32;
+    st.step += 1;
+    let bc1 = 1.0 - c.beta1.powi(st.step as i32);
+    let bc2 = 1.0 - c.beta2.powi(st.step as i32);
+    let step_size = (-(lr / bc1)) as f32;
+    let bc2_sqrt = bc2.sqrt() as f32;
+    for i in 0..p.len() {
+        let gi = if wd != 0.0 { p[i].mul_add(wd, grad[i]) } else { grad[i] };
+        let m = &mut st.exp_avg[i];
+        *m = (gi - *m).mul_add(w1, *m);
+        let v = &mut st.exp_avg_sq[i];
+        *v = (one_m_b2 * gi).mul_add(gi, *v * b2);
+        let denom = v.sqrt() / bc2_sqrt + eps;
+        p[i] += (step_size * *m) / denom;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn first_step_moves_by_lr_in_the_gradient_sign_then_decays() {
+        // Adam's first update is lr·g/(|g| + eps) ≈ ±lr for |g| ≫ eps.
+        let cfg = AdamConfig::default();
+        let mut st = AdamState {
+            exp_avg: vec![0.0; 3],
+            exp_avg_sq: vec![0.0; 3],
+            step: 0,
+        };
+        let mut p = [1.0f32, 1.0, 1.0];
+        update(&cfg, 1e-3, &mut p, &[0.5, -2.0, 0.0], &mut st);
+        assert_eq!(st.step, 1);
+        assert!((p[0] - 0.999).abs() < 1e-6, "{p:?}");
+        assert!((p[1] - 1.001).abs() < 1e-6, "{p:?}");
+        // A zero gradient still decays the weight by wd·p: a step of lr·(1e-10)/(1e-10 + 1e-8).
+        assert!(p[2] < 1.0 && p[2] > 1.0 - 2e-5, "{p:?}");
+        // Second step with the same gradient: m and v are bias-corrected, so again ≈ lr.
+        update(&cfg, 1e-3, &mut p, &[0.5, -2.0, 0.0], &mut st);
+        assert!((p[0] - 0.998).abs() < 2e-6, "{p:?}");
+    }
+}

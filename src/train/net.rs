@@ -1,0 +1,649 @@
+//! The differentiable `Track4D` on candle autograd: every parameter a [`Var`] under its
+//! checkpoint key, BatchNorm in training mode (batch statistics, biased variance for the
+//! normalisation, running statistics updated with momentum 0.1 and the unbiased variance,
+//! `num_batches_tracked` + 1) or in eval mode (running statistics).
+//!
+//! The layers follow `ratrack::model` (same architecture table, same key names, same
+//! selections: FPS, ball query, three-NN and kNN are the inference port's exact index code in
+//! [`crate::model::ops`]), but they run on every *position* of a level, the padding copies of
+//! FPS and the ball-query repeats included, because in training mode those copies are part of
+//! every BatchNorm batch (`(1, C, 512, nsample)` in the SA layers). The fast path's slot
+//! algebra is only exact with fixed statistics, so it is not used here.
+
+use std::collections::HashMap;
+use std::path::Path;
+
+use candle_core::{DType, Device, Tensor, Var};
+
+use super::ops::{batch_norm_train, bn_batch_stats, index_tensor, leaky_relu, max_first, max_rows, relu, sigmoid, values};
+use crate::model::arch::{Architecture, ParamKind};
+use crate::model::geometry::{NPOINT, SA_NSAMPLES, SA_RADII};
+use crate::model::gru::{HIDDEN, LAYERS};
+use crate::model::ops::{ball_query, farthest_point_sample, knn, three_nn_weights, Xyz};
+use crate::model::weights::WeightStore;
+use crate::model::RadarCloud;
+
+/// BatchNorm epsilon and momentum (PyTorch defaults).
+pub const BN_EPS: f64 = 1e-5;
+pub const BN_MOMENTUM: f64 = 0.1;
+/// Neighbours of the cost volume.
+const KNN: usize = 16;
+
+type Res<T> = candle_core::Result<T>;
+
+/// One BatchNorm's buffers.
+#[derive(Clone, Debug, PartialEq)]
+pub struct BnStats {
+    pub running_mean: Vec<f32>,
+    pub running_var: Vec<f32>,
+    pub num_batches_tracked: i64,
+}
+
+/// The trainable parameters (every `Parameter` entry of the architecture, in `state_dict`
+/// order) and the BatchNorm buffers.
+pub struct TrainNet {
+    pub params: Vec<(String, Var)>,
+    index: HashMap<String, usize>,
+    /// BatchNorm prefix (`…bn.bn`, `…sf_mlp.0.1`) → buffers, in `state_dict` order.
+    pub bn: Vec<(String, BnStats)>,
+    bn_index: HashMap<String, usize>,
+    pub device: Device,
+}
+
+fn terr(m: impl std::fmt::Display) -> candle_core::Error {
+    candle_core::Error::Msg(m.to_string())
+}
+
+impl TrainNet {
+    /// From a loaded `state_dict` (every key of `Track4D` must be present).
+    pub fn from_store(store: &WeightStore) -> Res<Self> {
+        let arch = Architecture::track4d();
+        let dev = Device::Cpu;
+        let mut params = Vec::new();
+        let mut bn: Vec<(String, BnStats)> = Vec::new();
+        for spec in arch.params() {
+            let t = store
+                .tensor(&spec.name)
+                .ok_or_else(|| terr(format!("weights: missing {}", spec.name)))?;
+            if t.dims() != spec.shape.as_slice() {
+                return Err(terr(format!(
+                    "weights: {} has shape {:?}, expected {:?}",
+                    spec.name,
+                    t.dims(),
+                    spec.shape
+                )));
+            }
+            match spec.kind {
+                ParamKind::Parameter => {
+                    let v = Var::from_tensor(&t.to_dtype(DType::F32)?.to_device(&dev)?)?;
+                    params.push((spec.name.clone(), v));
+                }
+                ParamKind::Buffer => {
+                    let (prefix, field) = spec.name.rsplit_once('.').unwrap_or(("", ""));
+                    if bn.last().map(|(p, _)| p.as_str()) != Some(prefix) {
+                        bn.push((
+                            prefix.to_string(),
+                            BnStats {
+                                running_mean: Vec::new(),
+                                running_var: Vec::new(),
+                                num_batches_tracked: 0,
+                            },
+                        ));
+                    }
+                    let s = &mut bn.last_mut().expect("just pushed").1;
+                    match field {
+                        "running_mean" => s.running_mean = values(t)?,
+                        "running_var" => s.running_var = values(t)?,
+                        "num_batches_tracked" => {
+                            s.num_batches_tracked = t.to_dtype(DType::I64)?.to_scalar::<i64>()?
+                        }
+                        _ => return Err(terr(format!("unexpected buffer {}", spec.name))),
+                    }
+                }
+            }
+        }
+        let index = params.iter().enumerate().map(|(i, (n, _))| (n.clone(), i)).collect();
+        let bn_index = bn.iter().enumerate().map(|(i, (n, _))| (n.clone(), i)).collect();
+        Ok(Self {
+            params,
+            index,
+            bn,
+            bn_index,
+            device: dev,
+        })
+    }
+
+    /// Load a checkpoint file (zip-pickle `.t7` or safetensors).
+    pub fn load(path: &Path) -> anyhow::Result<Self> {
+        let store = WeightStore::load_checked(path, false)?;
+        Ok(Self::from_store(&store)?)
+    }
+
+    pub fn var(&self, name: &str) -> Res<&Var> {
+        self.index
+            .get(name)
+            .map(|&i| &self.params[i].1)
+            .ok_or_else(|| terr(format!("no parameter {name}")))
+    }
+
+    fn w(&self, name: &str) -> Res<Tensor> {
+        Ok(self.var(name)?.as_tensor().clone())
+    }
+
+    pub fn bn_stats(&self, prefix: &str) -> Option<&BnStats> {
+        self.bn_index.get(prefix).map(|&i| &self.bn[i].1)
+    }
+
+    pub fn bn_stats_mut(&mut self, prefix: &str) -> Option<&mut BnStats> {
+        self.bn_index.get(prefix).map(|&i| &mut self.bn[i].1)
+    }
+
+    /// Overwrite entries of the state dict (parameters and buffers) from named tensors;
+    /// names that are not state-dict keys are ignored. Returns how many were set.
+    pub fn overlay(&mut self, tensors: &HashMap<String, Tensor>) -> Res<usize> {
+        let mut n = 0;
+        for (k, t) in tensors {
+            if let Some(&i) = self.index.get(k) {
+                let v = &self.params[i].1;
+                if v.dims() != t.dims() {
+                    return Err(terr(format!("{k}: shape {:?} vs {:?}", t.dims(), v.dims())));
+                }
+                v.set(&t.to_dtype(DType::F32)?)?;
+                n += 1;
+            } else if let Some((prefix, field)) = k.rsplit_once('.') {
+                if let Some(s) = self.bn_stats_mut(prefix) {
+                    match field {
+                        "running_mean" => s.running_mean = values(t)?,
+                        "running_var" => s.running_var = values(t)?,
+                        "num_batches_tracked" => {
+                            s.num_batches_tracked = t.to_dtype(DType::I64)?.to_scalar::<i64>()?
+                        }
+                        _ => continue,
+                    }
+                    n += 1;
+                }
+            }
+        }
+        Ok(n)
+    }
+
+    /// The whole `state_dict` in the original's order (parameters, BatchNorm buffers,
+    /// `num_batches_tracked` as 0-d int64), the layout `ratrack-model` and `ratrack-replay
+    /// --weights` read.
+    pub fn state_dict(&self) -> Res<Vec<(String, Tensor)>> {
+        let arch = Architecture::track4d();
+        let mut out = Vec::with_capacity(arch.len());
+        for spec in arch.params() {
+            let t = match spec.kind {
+                ParamKind::Parameter => self.w(&spec.name)?.detach().copy()?,
+                ParamKind::Buffer => {
+                    let (prefix, field) = spec.name.rsplit_once('.').unwrap_or(("", ""));
+                    let s = self
+                        .bn_stats(prefix)
+                        .ok_or_else(|| terr(format!("no buffer {}", spec.name)))?;
+                    match field {
+                        "running_mean" => Tensor::from_vec(
+                            s.running_mean.clone(),
+                            s.running_mean.len(),
+                            &self.device,
+                        )?,
+                        "running_var" => Tensor::from_vec(
+                            s.running_var.clone(),
+                            s.running_var.len(),
+                            &self.device,
+                        )?,
+                        _ => Tensor::new(s.num_batches_tracked, &self.device)?,
+                    }
+                }
+            };
+            out.push((spec.name.clone(), t));
+        }
+        Ok(out)
+    }
+}
+
+/// The index structure of one cloud's PointNet++ pass on positions: the level coordinates,
+/// ball-query members (input-level positions) with their relative coordinates, and the
+/// three-NN neighbours with weights. Shared by `pn_head` and `fd_layer.mse`.
+pub struct TrainGeom {
+    /// l0 (the cloud), l1, l2, l3 (512 positions each).
+    pub levels: Vec<Vec<Xyz>>,
+    /// FPS indices of each SA layer (into the input level's positions).
+    pub fps: Vec<Vec<usize>>,
+    /// Per SA layer and scale: member positions, flat `(512·nsample)`.
+    groups: Vec<Vec<Vec<usize>>>,
+    /// Per SA layer and scale: `member − centroid`, `(512·nsample, 3)`.
+    rel: Vec<Vec<Tensor>>,
+    /// fp3 (l3 → l2), fp2 (l2 → l1), fp1 (l1 → l0): neighbours flat `(P·3)` and weights `(P·3, 1)`.
+    fp_idx: Vec<Vec<usize>>,
+    fp_w: Vec<Tensor>,
+}
+
+impl TrainGeom {
+    pub fn new(xyz: &[Xyz], dev: &Device) -> Res<Self> {
+        let l0 = xyz.to_vec();
+        let mut levels: Vec<Vec<Xyz>> = vec![l0];
+        let mut fps_all = Vec::new();
+        let mut groups = Vec::new();
+        let mut rel = Vec::new();
+        let mut hits = Vec::new();
+        for k in 0..3 {
+            let input = levels[k].clone();
+            let fps = farthest_point_sample(&input, NPOINT);
+            let out: Vec<Xyz> = fps.iter().map(|&i| input[i]).collect();
+            let mut g2 = Vec::new();
+            let mut r2 = Vec::new();
+            for s in 0..2 {
+                let ns = SA_NSAMPLES[k][s];
+                let mut g = Vec::with_capacity(out.len() * ns);
+                let mut r = Vec::with_capacity(out.len() * ns * 3);
+                for c in &out {
+                    ball_query(&input, c, SA_RADII[k][s], ns, &mut hits);
+                    for &h in &hits {
+                        g.push(h);
+                        let p = input[h];
+                        r.extend_from_slice(&[p[0] - c[0], p[1] - c[1], p[2] - c[2]]);
+                    }
+                }
+                let n = g.len();
+                g2.push(g);
+                r2.push(Tensor::from_vec(r, (n, 3), dev)?);
+            }
+            fps_all.push(fps);
+            groups.push(g2);
+            rel.push(r2);
+            levels.push(out);
+        }
+        let mut fp_idx = Vec::new();
+        let mut fp_w = Vec::new();
+        for (unknown, known) in [(2usize, 3usize), (1, 2), (0, 1)] {
+            let mut idx = Vec::new();
+            let mut w = Vec::new();
+            for q in &levels[unknown] {
+                let (i, wt) = three_nn_weights(&levels[known], q);
+                idx.extend_from_slice(&i);
+                w.extend_from_slice(&wt);
+            }
+            let n = w.len();
+            fp_idx.push(idx);
+            fp_w.push(Tensor::from_vec(w, (n, 1), dev)?);
+        }
+        Ok(Self {
+            levels,
+            fps: fps_all,
+            groups,
+            rel,
+            fp_idx,
+            fp_w,
+        })
+    }
+}
+
+/// A forward pass over the parameters, in training or eval mode. In training mode every
+/// BatchNorm it runs updates its running statistics in `net` as it goes.
+pub struct Pass<'a> {
+    pub net: &'a mut TrainNet,
+    pub training: bool,
+}
+
+/// The differentiable outputs of one `net(pc1, pc2, …)` call.
+pub struct ForwardOut {
+    /// Motion score per pc1 point `(N1)`.
+    pub cls: Tensor,
+    /// Flow `(N1, 3)`.
+    pub flow: Tensor,
+    /// `pc1 + flow` `(N1, 3)`.
+    pub warp: Tensor,
+    /// `prop_features` `(N1, 128)`.
+    pub prop: Tensor,
+    /// `l0` of pc1 `(N1, 128)`, `cor_features` `(N1, 256)`, classifier `conv2` `(N1, 3)`.
+    pub l0: Tensor,
+    pub cor: Tensor,
+    pub cls_conv2: Tensor,
+    /// GRU state after the step, `(5, 128)` row-major (detached).
+    pub h_out: Vec<f32>,
+    /// FPS indices of pc1's SA layers.
+    pub fps: Vec<Vec<usize>>,
+}
+
+impl<'a> Pass<'a> {
+    pub fn new(net: &'a mut TrainNet, training: bool) -> Self {
+        Self { net, training }
+    }
+
+    fn dev(&self) -> Device {
+        self.net.device.clone()
+    }
+
+    /// `x (R, cin) → x Wᵀ (+ b)` for a `(cout, cin[, 1, 1])` weight.
+    fn conv(&self, x: &Tensor, wkey: &str, bkey: Option<&str>) -> Res<Tensor> {
+        let w = self.net.w(wkey)?;
+        let cout = w.dim(0)?;
+        let w = w.reshape((cout, w.elem_count() / cout))?;
+        let y = x.matmul(&w.t()?)?;
+        match bkey {
+            Some(b) => y.broadcast_add(&self.net.w(b)?),
+            None => Ok(y),
+        }
+    }
+
+    fn linear(&self, x: &Tensor, prefix: &str) -> Res<Tensor> {
+        self.conv(x, &format!("{prefix}.weight"), Some(&format!("{prefix}.bias")))
+    }
+
+    /// BatchNorm over the rows of `x (R, C)`.
+    fn bn(&mut self, x: &Tensor, prefix: &str) -> Res<Tensor> {
+        let gamma = self.net.w(&format!("{prefix}.weight"))?;
+        let beta = self.net.w(&format!("{prefix}.bias"))?;
+        let (r, c) = x.dims2()?;
+        if self.training {
+            let y = batch_norm_train(x, &gamma, &beta, BN_EPS)?;
+            // Running statistics (no gradient), as PyTorch's CPU kernel: the f32 batch mean
+            // and the f64 sum of squared deviations.
+            let (m, s) = bn_batch_stats(&values(x)?, r, c);
+            let st = self
+                .net
+                .bn_stats_mut(prefix)
+                .ok_or_else(|| terr(format!("no BatchNorm {prefix}")))?;
+            let denom = (r.max(2) - 1) as f64;
+            for ch in 0..c {
+                st.running_mean[ch] = (BN_MOMENTUM * m[ch] as f64
+                    + (1.0 - BN_MOMENTUM) * st.running_mean[ch] as f64)
+                    as f32;
+                st.running_var[ch] = (BN_MOMENTUM * (s[ch] / denom)
+                    + (1.0 - BN_MOMENTUM) * st.running_var[ch] as f64)
+                    as f32;
+            }
+            st.num_batches_tracked += 1;
+            Ok(y)
+        } else {
+            let st = self
+                .net
+                .bn_stats(prefix)
+                .ok_or_else(|| terr(format!("no BatchNorm {prefix}")))?;
+            let dev = self.dev();
+            let rm = Tensor::from_vec(st.running_mean.clone(), (1, c), &dev)?;
+            let inv: Vec<f32> = st
+                .running_var
+                .iter()
+                .map(|&v| (1.0 / ((v as f64 + BN_EPS).sqrt())) as f32)
+                .collect();
+            let inv = Tensor::from_vec(inv, (1, c), &dev)?;
+            x.broadcast_sub(&rm)?
+                .broadcast_mul(&inv)?
+                .broadcast_mul(&gamma)?
+                .broadcast_add(&beta)
+        }
+    }
+
+    /// One pointnet2 SharedMLP layer: conv (no bias) → BN → ReLU.
+    fn shared_layer(&mut self, x: &Tensor, prefix: &str) -> Res<Tensor> {
+        let y = self.conv(x, &format!("{prefix}.conv.weight"), None)?;
+        relu(&self.bn(&y, &format!("{prefix}.bn.bn"))?)
+    }
+
+    /// A `PointnetSAModuleMSG` layer `k` on per-position input features.
+    fn set_abstraction(
+        &mut self,
+        prefix: &str,
+        g: &TrainGeom,
+        k: usize,
+        feat: &Tensor,
+        layers: [usize; 2],
+    ) -> Res<Tensor> {
+        let mut outs = Vec::new();
+        for (s, &nl) in layers.iter().enumerate() {
+            let ns = SA_NSAMPLES[k][s];
+            let idx = index_tensor(&g.groups[k][s], &self.dev())?;
+            let grouped = feat.index_select(&idx, 0)?;
+            let mut x = Tensor::cat(&[&g.rel[k][s], &grouped], 1)?;
+            for l in 0..nl {
+                x = self.shared_layer(&x, &format!("{prefix}.mlps.{s}.layer{l}"))?;
+            }
+            outs.push(max_first(&x, ns)?);
+        }
+        Tensor::cat(&outs, 1)
+    }
+
+    /// A `PointnetFPModule` (`j` = 0 for fp3, 1 fp2, 2 fp1).
+    fn feature_propagation(
+        &mut self,
+        prefix: &str,
+        g: &TrainGeom,
+        j: usize,
+        known: &Tensor,
+        skip: Option<&Tensor>,
+    ) -> Res<Tensor> {
+        let idx = index_tensor(&g.fp_idx[j], &self.dev())?;
+        let c = known.dim(1)?;
+        let u = g.fp_idx[j].len() / 3;
+        let interp = known
+            .index_select(&idx, 0)?
+            .broadcast_mul(&g.fp_w[j])?
+            .reshape((u, 3, c))?
+            .sum(1)?;
+        let x = match skip {
+            Some(s) => Tensor::cat(&[&interp, s], 1)?,
+            None => interp,
+        };
+        self.shared_layer(&x, &format!("{prefix}.mlp.layer0"))
+    }
+
+    /// `PNHead`: per-point input features `(N, C)` → `l0_points` `(N, 128)`.
+    pub fn pn_head(&mut self, prefix: &str, g: &TrainGeom, feat: &Tensor) -> Res<Tensor> {
+        let sa1 = self.set_abstraction(&format!("{prefix}.sa1"), g, 0, feat, [3, 3])?;
+        let l1 = self.linear(&sa1, &format!("{prefix}.linear1"))?;
+        let sa2 = self.set_abstraction(&format!("{prefix}.sa2"), g, 1, &l1, [2, 2])?;
+        let l2 = self.linear(&sa2, &format!("{prefix}.linear2"))?;
+        let sa3 = self.set_abstraction(&format!("{prefix}.sa3"), g, 2, &l2, [2, 2])?;
+        let l3 = self.linear(&sa3, &format!("{prefix}.linear3"))?;
+        let fp3 = self.feature_propagation(&format!("{prefix}.fp3"), g, 0, &l3, Some(&l2))?;
+        let fp2 = self.feature_propagation(&format!("{prefix}.fp2"), g, 1, &fp3, Some(&l1))?;
+        self.feature_propagation(&format!("{prefix}.fp1"), g, 2, &fp2, None)
+    }
+
+    /// `WeightNet`: 3 biased convs with ReLU on directions `(R, 3)`.
+    fn weight_net(&self, prefix: &str, dir: &Tensor) -> Res<Tensor> {
+        let mut x = dir.clone();
+        for i in 0..3 {
+            x = relu(&self.conv(
+                &x,
+                &format!("{prefix}.mlp_convs.{i}.weight"),
+                Some(&format!("{prefix}.mlp_convs.{i}.bias")),
+            )?)?;
+        }
+        Ok(x)
+    }
+
+    /// `FeatureCorrelator`: point-to-patch then patch-to-patch cost, `(N1, 256)`.
+    fn cost_volume(&self, xyz1: &[Xyz], f1: &Tensor, xyz2: &[Xyz], f2: &Tensor) -> Res<Tensor> {
+        let dev = self.dev();
+        let n1 = xyz1.len();
+        let mut scratch = Vec::new();
+        if xyz2.is_empty() {
+            return Tensor::zeros((n1, 256), DType::F32, &dev);
+        }
+        let nb: Vec<Vec<usize>> = xyz1.iter().map(|q| knn(xyz2, q, KNN, &mut scratch)).collect();
+        let k = nb[0].len();
+        let rep: Vec<usize> = (0..n1).flat_map(|i| std::iter::repeat(i).take(k)).collect();
+        let flat: Vec<usize> = nb.iter().flatten().copied().collect();
+        let dir = directions(xyz2, xyz1, &nb, &dev)?;
+        let x = Tensor::cat(
+            &[
+                &f1.index_select(&index_tensor(&rep, &dev)?, 0)?,
+                &f2.index_select(&index_tensor(&flat, &dev)?, 0)?,
+                &dir,
+            ],
+            1,
+        )?;
+        let mut h = x;
+        for i in 0..3 {
+            h = leaky_relu(
+                &self.conv(
+                    &h,
+                    &format!("fc_layer.mlp_convs.{i}.weight"),
+                    Some(&format!("fc_layer.mlp_convs.{i}.bias")),
+                )?,
+                0.1,
+            )?;
+        }
+        let w = self.weight_net("fc_layer.weightnet1", &dir)?;
+        let p2p = (w * h)?.reshape((n1, k, 256))?.sum(1)?;
+        let nb1: Vec<Vec<usize>> = xyz1.iter().map(|q| knn(xyz1, q, KNN, &mut scratch)).collect();
+        let ks = nb1[0].len();
+        let flat1: Vec<usize> = nb1.iter().flatten().copied().collect();
+        let dir1 = directions(xyz1, xyz1, &nb1, &dev)?;
+        let w1 = self.weight_net("fc_layer.weightnet2", &dir1)?;
+        let g = p2p.index_select(&index_tensor(&flat1, &dev)?, 0)?;
+        (w1 * g)?.reshape((n1, ks, 256))?.sum(1)
+    }
+
+    /// `sf_mlp` + `conv2` of the classifier (`fd_layer.cp`) or the flow predictor (`fd_layer.fp`).
+    fn sf_predictor(&mut self, prefix: &str, x: &Tensor) -> Res<Tensor> {
+        let mut h = x.clone();
+        for i in 0..3 {
+            let y = self.conv(&h, &format!("{prefix}.sf_mlp.{i}.0.weight"), None)?;
+            h = relu(&self.bn(&y, &format!("{prefix}.sf_mlp.{i}.1"))?)?;
+        }
+        self.conv(&h, &format!("{prefix}.conv2.weight"), None)
+    }
+
+    /// One step of the 5-layer GRU from the (constant) state `h`; returns the new state
+    /// `(5, 128)` as a tensor (row k = layer k).
+    fn gru(&self, x: &Tensor, h: &[f32]) -> Res<Tensor> {
+        let dev = self.dev();
+        let mut input = x.clone(); // (1, 128)
+        let mut rows = Vec::new();
+        for k in 0..LAYERS {
+            let hk = Tensor::from_vec(h[k * HIDDEN..(k + 1) * HIDDEN].to_vec(), (1, HIDDEN), &dev)?;
+            let p = |s: &str| format!("fd_layer.torchGRU.{s}_l{k}");
+            let gi = input
+                .matmul(&self.net.w(&p("weight_ih"))?.t()?)?
+                .broadcast_add(&self.net.w(&p("bias_ih"))?)?;
+            let gh = hk
+                .matmul(&self.net.w(&p("weight_hh"))?.t()?)?
+                .broadcast_add(&self.net.w(&p("bias_hh"))?)?;
+            let part = |t: &Tensor, i: usize| t.narrow(1, i * HIDDEN, HIDDEN);
+            let r = sigmoid(&(part(&gi, 0)? + part(&gh, 0)?)?)?;
+            let z = sigmoid(&(part(&gi, 1)? + part(&gh, 1)?)?)?;
+            let n = (part(&gi, 2)? + (r * part(&gh, 2)?)?)?.tanh()?;
+            let out = ((z.affine(-1.0, 1.0)? * n)? + (z * &hk)?)?;
+            rows.push(out.clone());
+            input = out;
+        }
+        Tensor::cat(&rows, 0)
+    }
+
+    /// `Track4D.forward` up to the flow (the differentiable part): `h` is the GRU state
+    /// `(5, 128)` (zeros at a clip start).
+    pub fn forward(&mut self, pc1: &RadarCloud, pc2: &RadarCloud, h: &[f32]) -> Res<ForwardOut> {
+        let dev = self.dev();
+        let n1 = pc1.len();
+        let feats = |c: &RadarCloud| {
+            Tensor::from_vec(
+                c.feat.iter().flatten().copied().collect::<Vec<f32>>(),
+                (c.len(), 2),
+                &dev,
+            )
+        };
+        let ft1 = feats(pc1)?;
+        let g1 = TrainGeom::new(&pc1.xyz, &dev)?;
+        let l0_1 = self.pn_head("pn_head", &g1, &ft1)?;
+        let with_max = |l0: &Tensor| -> Res<Tensor> {
+            let n = l0.dim(0)?;
+            let gmax = max_first(l0, n)?;
+            Tensor::cat(&[l0, &gmax.broadcast_as((n, l0.dim(1)?))?], 1)
+        };
+        let f1 = with_max(&l0_1)?;
+        let f2 = if pc2.is_empty() {
+            Tensor::zeros((0, 256), DType::F32, &dev)?
+        } else {
+            let g2 = TrainGeom::new(&pc2.xyz, &dev)?;
+            let l0_2 = self.pn_head("pn_head", &g2, &feats(pc2)?)?;
+            with_max(&l0_2)?
+        };
+        let cor = self.cost_volume(&pc1.xyz, &f1, &pc2.xyz, &f2)?;
+        let cls_conv2 = self.sf_predictor("fd_layer.cp", &cor)?;
+        let logit = self.linear(&cls_conv2, "fd_layer.cp.linear")?;
+        let cls = sigmoid(&logit)?.reshape(n1)?;
+        let emb = Tensor::cat(&[&ft1, &f1, &cor], 1)?;
+        let prop = self.pn_head("fd_layer.mse", &g1, &emb)?;
+        let gfeat = max_first(&prop, n1)?;
+        let hn = self.gru(&gfeat, h)?;
+        let h_out = values(&hn)?;
+        let gout = hn.narrow(0, LAYERS - 1, 1)?.broadcast_as((n1, HIDDEN))?;
+        let x = Tensor::cat(&[&prop, &gout], 1)?;
+        let flow = self.sf_predictor("fd_layer.fp", &x)?;
+        let xyz = Tensor::from_vec(
+            pc1.xyz.iter().flatten().copied().collect::<Vec<f32>>(),
+            (n1, 3),
+            &dev,
+        )?;
+        let warp = (xyz + &flow)?;
+        Ok(ForwardOut {
+            cls,
+            flow,
+            warp,
+            prop,
+            l0: l0_1,
+            cor,
+            cls_conv2,
+            h_out,
+            fps: g1.fps.clone(),
+        })
+    }
+
+    /// The 141-d vector of an object (the points `rows` of pc1) with gradient through its
+    /// max-pooled `prop_features` and mean flow; the rest (centroid, variances, mean RCS /
+    /// v_r) carries none, as in the original.
+    pub fn object_vector(
+        &self,
+        constant: &[f32; 141],
+        prop: &Tensor,
+        flow: &Tensor,
+        rows: &[usize],
+    ) -> Res<Tensor> {
+        let dev = self.dev();
+        let a = Tensor::from_vec(constant[0..6].to_vec(), (1, 6), &dev)?;
+        let b = Tensor::from_vec(constant[137..141].to_vec(), (1, 4), &dev)?;
+        let pmax = max_rows(prop, rows)?;
+        let mflow = flow
+            .index_select(&index_tensor(rows, &dev)?, 0)?
+            .mean_keepdim(0)?;
+        Tensor::cat(&[&a, &pmax, &mflow, &b], 1)
+    }
+
+    /// `Affinity` on all (prev i, curr j) pairs, previous-major: `(m·n)`.
+    pub fn affinity(&self, prev: &[[f32; 141]], curr: &Tensor) -> Res<Tensor> {
+        let dev = self.dev();
+        let n = curr.dim(0)?;
+        let m = prev.len();
+        let ci: Vec<usize> = (0..m).flat_map(|_| 0..n).collect();
+        let pv: Vec<f32> = prev
+            .iter()
+            .flat_map(|p| std::iter::repeat(p).take(n))
+            .flatten()
+            .copied()
+            .collect();
+        let p = Tensor::from_vec(pv, (m * n, 141), &dev)?;
+        let mut x = (curr.index_select(&index_tensor(&ci, &dev)?, 0)? - p)?;
+        for (i, last) in [(0, false), (2, false), (4, false), (6, false), (8, true)] {
+            x = self.linear(&x, &format!("affinity.affinity.{i}"))?;
+            x = if last { sigmoid(&x)? } else { relu(&x)? };
+        }
+        x.reshape(m * n)
+    }
+}
+
+/// `cloud[nb] − centre` per (query, neighbour) as a `(rows, 3)` tensor.
+fn directions(cloud: &[Xyz], centres: &[Xyz], nbrs: &[Vec<usize>], dev: &Device) -> Res<Tensor> {
+    let mut d = Vec::new();
+    for (c, nb) in centres.iter().zip(nbrs) {
+        for &j in nb {
+            let p = cloud[j];
+            d.extend_from_slice(&[p[0] - c[0], p[1] - c[1], p[2] - c[2]]);
+        }
+    }
+    let n = d.len() / 3;
+    Tensor::from_vec(d, (n, 3), dev)
+}

@@ -1,0 +1,493 @@
+//! Differentiable building blocks on candle's autograd with PyTorch's backward rules where
+//! candle's own differ.
+//!
+//! * [`relu`] / [`leaky_relu`]: PyTorch passes no gradient at exactly 0 (`x > 0`), candle's
+//!   `relu` does (`x >= 0`).
+//! * [`sigmoid`]: `1/(1+exp(−x))` composed from candle ops gives `0·∞ = NaN` in the backward
+//!   for saturated inputs; PyTorch's `sigmoid_backward` is `g·(1 − s)·s`.
+//! * [`bce`]: PyTorch's `binary_cross_entropy` (each log clamped at −100, backward
+//!   `g·(x − y)/max(x(1 − x), 1e-12)`), which stays finite at scores of exactly 0 or 1.
+//! * [`max_first`]: max-pooling whose gradient goes to the FIRST maximal element, as PyTorch's
+//!   `max_pool2d` and `max(dim)` do; candle's `max` backward gives it to every tied element,
+//!   and ties are the rule here (ball-query padding repeats the first neighbour).
+//!
+//! Selections (argmax positions, masks) are computed from detached values: they are index
+//! computations, exactly as in the original.
+
+use candle_core::{CpuStorage, CustomOp1, DType, Layout, Result, Shape, Tensor};
+
+fn f32_slice<'a>(s: &'a CpuStorage, l: &Layout, op: &str) -> Result<&'a [f32]> {
+    let v = match s {
+        CpuStorage::F32(v) => v,
+        _ => candle_core::bail!("{op}: expects f32"),
+    };
+    match l.contiguous_offsets() {
+        Some((a, b)) => Ok(&v[a..b]),
+        None => candle_core::bail!("{op}: expects a contiguous input"),
+    }
+}
+
+/// Elementwise `x > 0 ? x : slope·x` with PyTorch's backward (`x > 0 ? g : slope·g`).
+struct Leaky(f32);
+
+impl CustomOp1 for Leaky {
+    fn name(&self) -> &'static str {
+        "leaky-relu-torch"
+    }
+    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
+        let x = f32_slice(s, l, self.name())?;
+        let k = self.0;
+        let y: Vec<f32> = if k == 0.0 {
+            x.iter().map(|&v| if v > 0.0 { v } else { 0.0 }).collect()
+        } else {
+            x.iter().map(|&v| if v > 0.0 { v } else { v * k }).collect()
+        };
+        Ok((CpuStorage::F32(y), l.shape().clone()))
+    }
+    fn bwd(&self, arg: &Tensor, _res: &Tensor, g: &Tensor) -> Result<Option<Tensor>> {
+        let x = arg.flatten_all()?.to_vec1::<f32>()?;
+        let k = self.0;
+        let m: Vec<f32> = x.iter().map(|&v| if v > 0.0 { 1.0 } else { k }).collect();
+        let m = Tensor::from_vec(m, arg.shape(), arg.device())?;
+        Ok(Some(g.mul(&m)?))
+    }
+}
+
+/// ReLU with PyTorch's gradient rule.
+pub fn relu(x: &Tensor) -> Result<Tensor> {
+    x.contiguous()?.apply_op1(Leaky(0.0))
+}
+
+/// LeakyReLU(slope) with PyTorch's gradient rule.
+pub fn leaky_relu(x: &Tensor, slope: f32) -> Result<Tensor> {
+    x.contiguous()?.apply_op1(Leaky(slope))
+}
+
+struct Sigmoid;
+
+impl CustomOp1 for Sigmoid {
+    fn name(&self) -> &'static str {
+        "sigmoid-torch"
+    }
+    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
+        let x = f32_slice(s, l, self.name())?;
+        let y: Vec<f32> = x.iter().map(|&v| 1.0 / (1.0 + (-v).exp())).collect();
+        Ok((CpuStorage::F32(y), l.shape().clone()))
+    }
+    fn bwd(&self, _arg: &Tensor, res: &Tensor, g: &Tensor) -> Result<Option<Tensor>> {
+        // torch: grad * (1 - y) * y
+        let one_minus = res.affine(-1.0, 1.0)?;
+        Ok(Some(g.mul(&one_minus)?.mul(res)?))
+    }
+}
+
+/// The logistic sigmoid with PyTorch's backward.
+pub fn sigmoid(x: &Tensor) -> Result<Tensor> {
+    x.contiguous()?.apply_op1(Sigmoid)
+}
+
+/// Per-element binary cross-entropy against fixed targets.
+struct Bce {
+    target: Vec<f32>,
+}
+
+impl CustomOp1 for Bce {
+    fn name(&self) -> &'static str {
+        "bce-torch"
+    }
+    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
+        let x = f32_slice(s, l, self.name())?;
+        if x.len() != self.target.len() {
+            candle_core::bail!("bce: {} scores but {} targets", x.len(), self.target.len());
+        }
+        // aten: (target - 1) * max(log(1 - input), -100) - target * max(log(input), -100)
+        let y = x
+            .iter()
+            .zip(&self.target)
+            .map(|(&p, &t)| (t - 1.0) * (1.0 - p).ln().max(-100.0) - t * p.ln().max(-100.0))
+            .collect();
+        Ok((CpuStorage::F32(y), l.shape().clone()))
+    }
+    fn bwd(&self, arg: &Tensor, _res: &Tensor, g: &Tensor) -> Result<Option<Tensor>> {
+        let x = arg.flatten_all()?.to_vec1::<f32>()?;
+        let g = g.flatten_all()?.to_vec1::<f32>()?;
+        let d: Vec<f32> = x
+            .iter()
+            .zip(&self.target)
+            .zip(&g)
+            .map(|((&p, &t), &gg)| gg * (p - t) / ((1.0 - p) * p).max(1e-12))
+            .collect();
+        Ok(Some(Tensor::from_vec(d, arg.shape(), arg.device())?))
+    }
+}
+
+/// `F.binary_cross_entropy(x, target)` with mean reduction, as PyTorch computes it (NaN for
+/// an empty input, as the mean of nothing).
+pub fn bce_mean(x: &Tensor, target: &[f32]) -> Result<Tensor> {
+    let l = x.contiguous()?.apply_op1(Bce {
+        target: target.to_vec(),
+    })?;
+    if target.is_empty() {
+        return Tensor::new(f32::NAN, x.device());
+    }
+    l.mean_all()
+}
+
+/// Max over groups of `size` consecutive rows of `x` `(groups·size, C)` → `(groups, C)`, the
+/// gradient going to the first maximal row of each group and channel (PyTorch's rule).
+pub fn max_first(x: &Tensor, size: usize) -> Result<Tensor> {
+    let (rows, c) = x.dims2()?;
+    if size == 0 || rows % size != 0 {
+        candle_core::bail!("max_first: {rows} rows are not groups of {size}");
+    }
+    let groups = rows / size;
+    let v = x.detach().to_dtype(DType::F32)?.flatten_all()?.to_vec1::<f32>()?;
+    let mut idx = vec![0u32; groups * c];
+    for g in 0..groups {
+        for ch in 0..c {
+            let mut best = g * size;
+            let mut bv = v[best * c + ch];
+            for r in g * size + 1..(g + 1) * size {
+                let val = v[r * c + ch];
+                // max_pool2d: (val > maxval) || isnan(val)
+                if val > bv || val.is_nan() {
+                    bv = val;
+                    best = r;
+                    if val.is_nan() {
+                        break;
+                    }
+                }
+            }
+            idx[g * c + ch] = best as u32;
+        }
+    }
+    let idx = Tensor::from_vec(idx, (groups, c), x.device())?;
+    x.contiguous()?.gather(&idx, 0)
+}
+
+/// Max over the rows listed in `rows` (a set of points), `(1, C)`, first-maximum gradient.
+pub fn max_rows(x: &Tensor, rows: &[usize]) -> Result<Tensor> {
+    let idx = index_tensor(rows, x.device())?;
+    max_first(&x.index_select(&idx, 0)?, rows.len())
+}
+
+/// A `u32` index tensor.
+pub fn index_tensor(idx: &[usize], dev: &candle_core::Device) -> Result<Tensor> {
+    Tensor::from_vec(
+        idx.iter().map(|&i| i as u32).collect::<Vec<u32>>(),
+        idx.len(),
+        dev,
+    )
+}
+
+/// A tensor's values as a flat f32 vector (detached).
+pub fn values(t: &Tensor) -> Result<Vec<f32>> {
+    t.detach().to_dtype(DType::F32)?.flatten_all()?.to_vec1::<f32>()
+}
+
+/// Lanes of PyTorch's vectorised float reductions (`vec::reduce_all`): 8 (AVX2, the
+/// default) or 16 (AVX-512), overridable with `RATRACK_TORCH_LANES` for experiments.
+fn torch_lanes() -> usize {
+    static L: std::sync::OnceLock<usize> = std::sync::OnceLock::new();
+    *L.get_or_init(|| {
+        std::env::var("RATRACK_TORCH_LANES")
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .filter(|&l: &usize| l.is_power_of_two() && l <= 64)
+            .unwrap_or(8)
+    })
+}
+
+/// `vec::reduce_all(+)` over `n` values in PyTorch's order: lane-wise accumulation of
+/// consecutive blocks, then the butterfly `v[i] += v[i ^ step]` for step = lanes/2 … 1.
+fn torch_sum(n: usize, f: impl Fn(usize) -> f32) -> f32 {
+    let lanes = torch_lanes();
+    if n < lanes {
+        let mut acc = if n > 0 { f(0) } else { 0.0 };
+        for i in 1..n {
+            acc += f(i);
+        }
+        return acc;
+    }
+    let mut acc = vec![0f32; lanes];
+    for (l, a) in acc.iter_mut().enumerate() {
+        *a = f(l);
+    }
+    let mut d = lanes;
+    while d + lanes <= n {
+        for (l, a) in acc.iter_mut().enumerate() {
+            *a += f(d + l);
+        }
+        d += lanes;
+    }
+    for (l, a) in acc.iter_mut().enumerate().take(n - d) {
+        *a += f(d + l);
+    }
+    let mut step = lanes / 2;
+    while step >= 1 {
+        let prev = acc.clone();
+        for i in 0..lanes {
+            acc[i] = prev[i] + prev[i ^ step];
+        }
+        step /= 2;
+    }
+    acc[0]
+}
+
+/// Per-channel batch statistics of `x (R, C)` as PyTorch's CPU kernel
+/// (`batch_norm_cpu_collect_stats_contiguous_impl`): the mean summed in f64 and rounded to f32,
+/// `Σ ((x − mean)·(x − mean))` with the product in f32 and the sum in f64.
+pub fn bn_batch_stats(x: &[f32], rows: usize, c: usize) -> (Vec<f32>, Vec<f64>) {
+    let mut mean = vec![0f32; c];
+    let mut var_sum = vec![0f64; c];
+    for ch in 0..c {
+        let mut s = 0f64;
+        for r in 0..rows {
+            s += x[r * c + ch] as f64;
+        }
+        let m = (s / rows as f64) as f32;
+        mean[ch] = m;
+        let mut v = 0f64;
+        for r in 0..rows {
+            let d = x[r * c + ch] - m;
+            v += (d * d) as f64;
+        }
+        var_sum[ch] = v;
+    }
+    (mean, var_sum)
+}
+
+/// Training-mode BatchNorm over the rows of `x (R, C)` with PyTorch's CPU arithmetic:
+/// forward `x·α + β'` with `α = invstd·γ`, `β' = β − mean·α` (f32), backward
+/// `dx = (dy − Σdy/N − (x − mean)·k)·invstd·γ` with `k = Σ(x − mean)·dy · invstd² / N`, the
+/// sums in f32 in the vectorised order ([`torch_sum`]); `dγ = Σ(x − mean)·dy · invstd`,
+/// `dβ = Σdy`.
+struct BnTrain {
+    eps: f64,
+}
+
+struct BnTerms {
+    rows: usize,
+    c: usize,
+    mean: Vec<f32>,
+    invstd: Vec<f32>,
+}
+
+impl BnTrain {
+    fn terms(&self, x: &[f32], rows: usize, c: usize) -> BnTerms {
+        let (mean, var_sum) = bn_batch_stats(x, rows, c);
+        let invstd = var_sum
+            .iter()
+            .map(|&v| (1.0 / (v / rows as f64 + self.eps).sqrt()) as f32)
+            .collect();
+        BnTerms {
+            rows,
+            c,
+            mean,
+            invstd,
+        }
+    }
+}
+
+fn dims2_of(l: &Layout) -> Result<(usize, usize)> {
+    match l.shape().dims() {
+        [r, c] => Ok((*r, *c)),
+        d => candle_core::bail!("batch norm: expects (rows, channels), got {d:?}"),
+    }
+}
+
+impl candle_core::CustomOp3 for BnTrain {
+    fn name(&self) -> &'static str {
+        "batch-norm-train-torch"
+    }
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let x = f32_slice(s1, l1, self.name())?;
+        let g = f32_slice(s2, l2, self.name())?;
+        let b = f32_slice(s3, l3, self.name())?;
+        let (rows, c) = dims2_of(l1)?;
+        let t = self.terms(x, rows, c);
+        let alpha: Vec<f32> = (0..c).map(|ch| t.invstd[ch] * g[ch]).collect();
+        let beta: Vec<f32> = (0..c).map(|ch| b[ch] - t.mean[ch] * alpha[ch]).collect();
+        let mut y = vec![0f32; rows * c];
+        for r in 0..rows {
+            for ch in 0..c {
+                y[r * c + ch] = x[r * c + ch] * alpha[ch] + beta[ch];
+            }
+        }
+        Ok((CpuStorage::F32(y), l1.shape().clone()))
+    }
+    fn bwd(
+        &self,
+        x: &Tensor,
+        gamma: &Tensor,
+        _beta: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let (rows, c) = x.dims2()?;
+        let xv = values(x)?;
+        let gv = values(gamma)?;
+        let dy = values(&grad.contiguous()?)?;
+        let t = self.terms(&xv, rows, c);
+        let n = t.rows as f32;
+        let mut dx = vec![0f32; rows * c];
+        let mut dg = vec![0f32; t.c];
+        let mut db = vec![0f32; t.c];
+        for ch in 0..c {
+            let m = t.mean[ch];
+            let sum = torch_sum(rows, |r| dy[r * c + ch]);
+            let dotp = torch_sum(rows, |r| (xv[r * c + ch] - m) * dy[r * c + ch]);
+            let inv = t.invstd[ch];
+            let k = dotp * inv * inv / n;
+            let grad_mean = sum / n;
+            let w = gv[ch];
+            for r in 0..rows {
+                let d = (xv[r * c + ch] - m) * k;
+                dx[r * c + ch] = (dy[r * c + ch] - grad_mean - d) * inv * w;
+            }
+            dg[ch] = dotp * inv;
+            db[ch] = sum;
+        }
+        let dev = x.device();
+        Ok((
+            Some(Tensor::from_vec(dx, (rows, c), dev)?),
+            Some(Tensor::from_vec(dg, c, dev)?),
+            Some(Tensor::from_vec(db, c, dev)?),
+        ))
+    }
+}
+
+/// Training-mode BatchNorm of `x (R, C)` with weight and bias `(C)` ([`BnTrain`]).
+pub fn batch_norm_train(x: &Tensor, gamma: &Tensor, beta: &Tensor, eps: f64) -> Result<Tensor> {
+    x.contiguous()?
+        .apply_op3(&gamma.contiguous()?, &beta.contiguous()?, BnTrain { eps })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::{Device, Var};
+
+    /// Central finite differences of `f` at `x0` against the autograd gradient.
+    fn fd_check(x0: Vec<f32>, shape: &[usize], f: impl Fn(&Tensor) -> Result<Tensor>) {
+        let dev = Device::Cpu;
+        let xv = Var::from_tensor(
+            &Tensor::from_vec(x0.clone(), shape, &dev)
+                .unwrap()
+                .to_dtype(DType::F64)
+                .unwrap()
+                .to_dtype(DType::F32)
+                .unwrap(),
+        )
+        .unwrap();
+        let y = f(xv.as_tensor()).unwrap().sum_all().unwrap();
+        let g = y.backward().unwrap();
+        let g = g.get(xv.as_tensor()).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        let h = 1e-2f32;
+        for i in 0..x0.len() {
+            let eval = |d: f32| {
+                let mut x = x0.clone();
+                x[i] += d;
+                let t = Tensor::from_vec(x, shape, &dev).unwrap();
+                f(&t).unwrap().sum_all().unwrap().to_scalar::<f32>().unwrap() as f64
+            };
+            let fd = (eval(h) - eval(-h)) / (2.0 * h as f64);
+            assert!(
+                (fd - g[i] as f64).abs() < 2e-3 * (1.0 + fd.abs()),
+                "element {i}: finite difference {fd} vs autograd {}",
+                g[i]
+            );
+        }
+    }
+
+    #[test]
+    fn relu_has_no_gradient_at_zero() {
+        let x = Var::new(&[-1.0f32, 0.0, 2.0], &Device::Cpu).unwrap();
+        let g = relu(x.as_tensor()).unwrap().sum_all().unwrap().backward().unwrap();
+        let g = g.get(x.as_tensor()).unwrap().to_vec1::<f32>().unwrap();
+        assert_eq!(g, vec![0.0, 0.0, 1.0]);
+    }
+
+    #[test]
+    fn max_first_routes_ties_to_the_first_row() {
+        // Two groups of three rows, two channels; group 0 channel 0 is a three-way tie.
+        let x = Var::new(
+            &[[1.0f32, 0.0], [1.0, 5.0], [1.0, 2.0], [3.0, 1.0], [4.0, 1.0], [2.0, 1.0]],
+            &Device::Cpu,
+        )
+        .unwrap();
+        let y = max_first(x.as_tensor(), 3).unwrap();
+        assert_eq!(y.to_vec2::<f32>().unwrap(), vec![vec![1.0, 5.0], vec![4.0, 1.0]]);
+        let g = y.sum_all().unwrap().backward().unwrap();
+        let g = g.get(x.as_tensor()).unwrap().to_vec2::<f32>().unwrap();
+        assert_eq!(
+            g,
+            vec![vec![1.0, 0.0], vec![0.0, 1.0], vec![0.0, 0.0], vec![0.0, 1.0], vec![1.0, 0.0], vec![0.0, 0.0]]
+        );
+    }
+
+    #[test]
+    fn finite_differences_of_the_custom_ops() {
+        let x0 = vec![-1.3f32, -0.4, 0.3, 0.9, 2.1, -2.5];
+        fd_check(x0.clone(), &[6], sigmoid);
+        fd_check(x0.clone(), &[6], |x| leaky_relu(x, 0.1));
+        fd_check(x0.clone(), &[6], relu);
+        let t = [1.0f32, 0.0, 1.0, 0.0, 1.0, 0.0];
+        fd_check(x0.clone(), &[6], |x| bce_mean(&sigmoid(x)?, &t));
+        // Max pooling over groups of 3 rows (no ties: the derivative exists).
+        let m: Vec<f32> = (0..12).map(|i| ((i * 7) % 12) as f32 * 0.37 - 1.0).collect();
+        fd_check(m.clone(), &[6, 2], |x| max_first(x, 3)?.sqr());
+        // Gathers with repeated indices (ball-query padding): the gradient accumulates.
+        let idx = Tensor::new(&[0u32, 2, 2, 2, 5, 0], &Device::Cpu).unwrap();
+        fd_check(m.clone(), &[6, 2], |x| x.index_select(&idx, 0)?.sqr());
+        // Three-NN interpolation: Σ_k w_k f[idx_k] with fixed weights.
+        let nn = Tensor::new(&[1u32, 3, 4, 0, 0, 5], &Device::Cpu).unwrap();
+        let w = Tensor::new(&[[0.5f32], [0.3], [0.2], [0.6], [0.2], [0.2]], &Device::Cpu).unwrap();
+        fd_check(m, &[6, 2], |x| {
+            let g = x.index_select(&nn, 0)?.broadcast_mul(&w)?;
+            g.reshape((2, 3, 2))?.sum(1)?.sqr()
+        });
+    }
+
+    #[test]
+    fn batch_norm_train_matches_finite_differences() {
+        let x0: Vec<f32> = (0..15).map(|i| ((i * 5) % 7) as f32 * 0.3 - 0.8 + 0.01 * i as f32).collect();
+        let g = Tensor::new(&[1.3f32, -0.7, 0.4], &Device::Cpu).unwrap();
+        let b = Tensor::new(&[0.1f32, 0.2, -0.3], &Device::Cpu).unwrap();
+        let wts = Tensor::new(&[[0.3f32, -1.1, 0.7]], &Device::Cpu).unwrap();
+        // A weighted sum of the outputs (a plain sum has zero gradient through BN).
+        fd_check(x0, &[5, 3], |x| {
+            batch_norm_train(x, &g, &b, 1e-5)?.sqr()?.broadcast_mul(&wts)
+        });
+        // The batch statistics are normalised: per-channel mean β, variance γ²·(biased var/(var+eps)).
+        let x = Tensor::new(&[[1.0f32, 2.0, 3.0], [3.0, 2.0, 1.0]], &Device::Cpu).unwrap();
+        let y = batch_norm_train(&x, &g, &b, 1e-5).unwrap().to_vec2::<f32>().unwrap();
+        assert!((y[0][0] + y[1][0] - 0.2).abs() < 1e-5, "{y:?}");
+        // x·α + β' cancels for a constant channel (α = γ/√eps): PyTorch's rounding, ~1e-5.
+        assert!((y[0][1] - 0.2).abs() < 1e-4, "a constant channel maps to β: {y:?}");
+    }
+
+    #[test]
+    fn bce_is_finite_at_saturated_scores() {
+        let x = Var::new(&[0.0f32, 1.0, 0.0, 1.0], &Device::Cpu).unwrap();
+        let l = bce_mean(x.as_tensor(), &[1.0, 0.0, 0.0, 1.0]).unwrap();
+        // Two misclassified saturated scores: each adds 100 to the sum.
+        assert!((l.to_scalar::<f32>().unwrap() - 50.0).abs() < 1e-4);
+        let g = l.backward().unwrap();
+        let g = g.get(x.as_tensor()).unwrap().to_vec1::<f32>().unwrap();
+        assert!(g.iter().all(|v| v.is_finite()), "{g:?}");
+        assert!(bce_mean(&Tensor::zeros(0, DType::F32, &Device::Cpu).unwrap(), &[])
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap()
+            .is_nan());
+    }
+}
