@@ -1,0 +1,89 @@
+//! The differentiable network in eval mode (BatchNorm on running statistics) equals the fast
+//! inference path: the forward golden frames (`tests/fixtures/ratrack-forward`) through both,
+//! every output within 1e-5 relative (max |Δ| / max |ref| per tensor).
+
+use std::path::PathBuf;
+
+use candle_core::{DType, Device};
+use ratrack::model::capture::{CapData, Capture};
+use ratrack::model::{NetOptions, NetState, RadarCloud, RatrackNet};
+use ratrack::train::ops::values;
+use ratrack::train::{Pass, TrainNet};
+
+fn frames(dir: &PathBuf) -> Vec<RadarCloud> {
+    let fr = candle_core::safetensors::load(dir.join("frames.safetensors"), &Device::Cpu).unwrap();
+    let mut out = Vec::new();
+    for k in 0.. {
+        let (Some(x), Some(f)) = (fr.get(&format!("frame{k}.xyz")), fr.get(&format!("frame{k}.feat"))) else {
+            break;
+        };
+        let x: Vec<Vec<f32>> = x.to_dtype(DType::F32).unwrap().to_vec2().unwrap();
+        let f: Vec<Vec<f32>> = f.to_dtype(DType::F32).unwrap().to_vec2().unwrap();
+        out.push(RadarCloud {
+            xyz: x.iter().map(|r| [r[0], r[1], r[2]]).collect(),
+            feat: f.iter().map(|r| [r[0], r[1]]).collect(),
+            v_comp: Vec::new(),
+        });
+    }
+    out
+}
+
+fn rel(got: &[f32], want: &[f32]) -> f64 {
+    assert_eq!(got.len(), want.len());
+    let m = want.iter().fold(0f64, |a, &b| a.max(b.abs() as f64));
+    let d = got.iter().zip(want).fold(0f64, |a, (&x, &y)| a.max((x - y).abs() as f64));
+    d / m.max(f64::MIN_POSITIVE)
+}
+
+fn f32s(cap: &Capture, name: &str) -> Vec<f32> {
+    match &cap.tensors[name].data {
+        CapData::F32(v) => v.clone(),
+        CapData::I64(_) => panic!("{name} is an index tensor"),
+    }
+}
+
+/// `(N, C)` row-major → `(C, N)` as the capture stores it.
+fn channels_first(v: &[f32], n: usize) -> Vec<f32> {
+    let c = v.len() / n;
+    (0..c).flat_map(|ch| (0..n).map(move |i| v[i * c + ch])).collect()
+}
+
+#[test]
+fn eval_mode_equals_the_inference_path() {
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/ratrack-forward");
+    let weights = dir.join("weights.safetensors");
+    let fr = frames(&dir);
+    assert!(fr.len() >= 3);
+    let net = RatrackNet::from_weights(&weights, NetOptions::default()).unwrap();
+    let mut state = NetState::new(&net.options);
+    let mut tnet = TrainNet::load(&weights).unwrap();
+    let before: Vec<_> = tnet.bn.clone();
+    let mut h = vec![0f32; 5 * 128];
+    let mut worst = 0f64;
+    for k in 1..fr.len() {
+        let mut cap = Capture::new(false);
+        net.step(&mut state, &fr[k], &fr[k - 1], Some((&mut cap, k))).unwrap();
+        let out = {
+            let mut pass = Pass::new(&mut tnet, false);
+            pass.forward(&fr[k], &fr[k - 1], &h).unwrap()
+        };
+        h = out.h_out.clone();
+        let n = fr[k].len();
+        for (name, got) in [
+            ("l0", channels_first(&values(&out.l0).unwrap(), n)),
+            ("cor_features", channels_first(&values(&out.cor).unwrap(), n)),
+            ("cls_conv2", channels_first(&values(&out.cls_conv2).unwrap(), n)),
+            ("cls", values(&out.cls).unwrap()),
+            ("prop_features", channels_first(&values(&out.prop).unwrap(), n)),
+            ("h", out.h_out.clone()),
+            ("flow", channels_first(&values(&out.flow).unwrap(), n)),
+        ] {
+            let r = rel(&got, &f32s(&cap, &format!("frame{k}.{name}")));
+            println!("frame {k} {name:<14} rel {r:.2e}");
+            assert!(r <= 1e-5, "frame {k} {name}: relative deviation {r:.3e} > 1e-5");
+            worst = worst.max(r);
+        }
+    }
+    println!("worst relative deviation {worst:.2e}");
+    assert_eq!(tnet.bn, before, "eval mode must not touch the running statistics");
+}
