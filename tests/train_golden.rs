@@ -30,6 +30,38 @@ fn fixtures() -> PathBuf {
 }
 
 #[test]
+fn check_cli_reports_and_exits_by_tolerance() {
+    let f = fixtures();
+    let bin = env!("CARGO_BIN_EXE_ratrack-train");
+    let args = |extra: &[&str]| {
+        let mut v = vec![
+            "check".to_string(),
+            "--golden".into(),
+            f.join("ratrack-train").display().to_string(),
+            "--forward".into(),
+            f.join("ratrack-forward").display().to_string(),
+        ];
+        v.extend(extra.iter().map(|s| s.to_string()));
+        v
+    };
+    // With the set's own rule the known stage-1 gradient deviation fails (exit 4) ...
+    let out = std::process::Command::new(bin).args(args(&[])).output().unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(text.contains("loss.SegLoss") && text.contains("track_ids"), "{text}");
+    assert_eq!(out.status.code(), Some(4), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("grad"));
+    // ... and passes within 10x.
+    let out = std::process::Command::new(bin).args(args(&["--max-ratio", "10"])).output().unwrap();
+    assert_eq!(out.status.code(), Some(0), "{}", String::from_utf8_lossy(&out.stderr));
+    // A missing set is an input error.
+    let out = std::process::Command::new(bin)
+        .args(["check", "--golden", "/nonexistent"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(3));
+}
+
+#[test]
 fn training_steps_match_the_original() {
     let f = fixtures();
     let set = GoldenTrainSet::load(&f.join("ratrack-train"), &f.join("ratrack-forward")).unwrap();

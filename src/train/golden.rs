@@ -660,3 +660,46 @@ pub fn format_table(rows: &[Row]) -> String {
     }
     s
 }
+
+/// The rows a check fails on: an integer field (any step) that differs, or a step-1 quantity
+/// above `max_ratio` × its tolerance (1 = the README's rule). Steps 2 and 3 are reported
+/// only: the original's own trajectory diverges there under float perturbations.
+pub fn failures(rows: &[Row], max_ratio: f64) -> Vec<&Row> {
+    rows.iter()
+        .filter(|r| (r.tol == 0.0 || r.step == 1) && !(r.ratio <= max_ratio))
+        .collect()
+}
+
+/// The worst row per (quantity, sharp/trajectory) over both stages.
+pub fn summary(rows: &[Row]) -> String {
+    let mut worst: BTreeMap<(bool, String), &Row> = BTreeMap::new();
+    for r in rows {
+        let k = (r.step != 1, r.name.clone());
+        match worst.get(&k) {
+            Some(w) if !(r.ratio > w.ratio) => {}
+            _ => {
+                worst.insert(k, r);
+            }
+        }
+    }
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "{:<11} {:<34} {:>12} {:>12} {:>9}  {:<5} detail",
+        "checked at", "quantity", "worst", "tolerance", "ratio", "step"
+    );
+    for ((traj, name), r) in worst {
+        let _ = writeln!(
+            s,
+            "{:<11} {:<34} {:>12.3e} {:>12.3e} {:>9.3}  {:<5} {}",
+            if traj { "steps 2-3" } else { "step 1" },
+            name,
+            r.worst,
+            r.tol,
+            r.ratio,
+            format!("{}.{}", r.stage, r.step),
+            r.detail
+        );
+    }
+    s
+}
