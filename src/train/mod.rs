@@ -11,6 +11,7 @@
 
 pub mod adam;
 pub mod golden;
+pub mod labels;
 pub mod losses;
 pub mod net;
 pub mod ops;

@@ -1,0 +1,448 @@
+//! Training ground truth from VoD labels (`main_utils.epoch` + `models/utils/track4d_utils.py`):
+//! the moving mask, GT objects per track id, pseudo scene flow and (in [`super::losses`]) the
+//! predicted → GT mapping. Two rule sets, side by side:
+//!
+//! | | `standard` (default) | `ratrack2024` (the original code) |
+//! |---|---|---|
+//! | labels of pc1 | label file of pc1's frame | file of pc1's frame **+ 1** (off by one) |
+//! | labels of pc2 | file of pc2's frame | file of pc1's frame |
+//! | box | KITTI bottom centre lifted by h/2, upright in the radar frame ([`crate::dataset::RadarBox`]) | label location used as the centre (h/2 low), rotation `T_radar_lidar[:3,:3]·Rz(−(ry+π/2))` (Open3D box) |
+//! | rider | merged into the nearest bicycle-like object (`bicycle`, `Cyclist`, `motor`, `moped_scooter`, `ride_*`) | merged into the nearest object of any class |
+//! | mapping | point IoU > 0.25, Hungarian (most matches, then IoU) | greedy highest IoU, no fallback |
+//! | calibration / poses | as parsed (f64) | rounded to f32 as the original parses them |
+//!
+//! Common to both: only boxes with the moving flag count; a point's object is the last moving
+//! box containing it (label order); objects with fewer than `min_obj_points` (2) points after
+//! the rider merge are dropped; the flow target of a point inside a moving box whose id also has
+//! points in pc2's boxes is `T_box2·T_box1⁻¹·p` (computed in f64, applied in f32 as the
+//! original), every other point's target is its ego-compensated position
+//! `T_ego⁻¹·p` with `T_ego = T_odom_radar(pc1)⁻¹·T_odom_radar(pc2)` (radar(pc2) → radar(pc1)).
+
+use std::f64::consts::FRAC_PI_2;
+
+use nalgebra::{Matrix3, Matrix4, Vector3, Vector4};
+
+use super::step::{MappingRule, StepGt};
+use crate::dataset::{Calib, ObjectLabel, Pose};
+use crate::model::ops::Xyz;
+
+/// Which GT rules.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum GtRules {
+    #[default]
+    Standard,
+    Ratrack2024,
+}
+
+impl GtRules {
+    /// The label file the labels of a frame come from.
+    pub fn label_frame_for_pc1(self, pc1_frame: u32) -> u32 {
+        match self {
+            GtRules::Standard => pc1_frame,
+            GtRules::Ratrack2024 => pc1_frame + 1,
+        }
+    }
+    pub fn label_frame_for_pc2(self, pc1_frame: u32, pc2_frame: u32) -> u32 {
+        match self {
+            GtRules::Standard => pc2_frame,
+            GtRules::Ratrack2024 => pc1_frame,
+        }
+    }
+    pub fn mapping(self) -> MappingRule {
+        match self {
+            GtRules::Standard => MappingRule::Iou25,
+            GtRules::Ratrack2024 => MappingRule::Greedy,
+        }
+    }
+}
+
+/// An oriented box as a rigid transform (box → radar) and its extent (l, w, h).
+#[derive(Clone, Debug, PartialEq)]
+pub struct GtBox {
+    pub id: i64,
+    pub class: String,
+    pub center: Vector3<f64>,
+    /// Columns = the box axes in the radar frame.
+    pub rot: Matrix3<f64>,
+    pub extent: [f64; 3],
+}
+
+impl GtBox {
+    /// Open3D's `get_point_indices_within_bounding_box`: `|(p − c)·R[:, i]| ≤ extent_i / 2`.
+    pub fn contains(&self, p: &Xyz) -> bool {
+        let d = Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64) - self.center;
+        (0..3).all(|i| (d.dot(&self.rot.column(i))).abs() <= self.extent[i] / 2.0)
+    }
+
+    /// `T_box = [R | c]`.
+    pub fn transform(&self) -> Matrix4<f64> {
+        let mut t = Matrix4::identity();
+        t.fixed_view_mut::<3, 3>(0, 0).copy_from(&self.rot);
+        t.fixed_view_mut::<3, 1>(0, 3).copy_from(&self.center);
+        t
+    }
+}
+
+fn round_f32(m: &Matrix4<f64>) -> Matrix4<f64> {
+    m.map(|v| v as f32 as f64)
+}
+
+/// The transforms a frame's boxes need, under a rule set.
+pub struct FrameTransforms {
+    pub t_radar_camera: Matrix4<f64>,
+    pub t_radar_lidar: Matrix4<f64>,
+}
+
+impl FrameTransforms {
+    pub fn new(calib: &Calib, rules: GtRules) -> Self {
+        let (tcr, tcl) = match rules {
+            GtRules::Standard => (calib.t_camera_radar, calib.t_camera_lidar),
+            GtRules::Ratrack2024 => (
+                round_f32(&calib.t_camera_radar),
+                calib.t_camera_lidar.map(|m| round_f32(&m)),
+            ),
+        };
+        let t_radar_camera = crate::dataset::calib::inverse(&tcr);
+        let t_radar_lidar = tcl.map(|l| t_radar_camera * l).unwrap_or_else(Matrix4::identity);
+        Self {
+            t_radar_camera,
+            t_radar_lidar,
+        }
+    }
+}
+
+/// The moving boxes of a label file, in label order (the original's dict keyed by track id:
+/// a repeated id keeps its first position and its last values).
+pub fn moving_boxes(labels: &[ObjectLabel], calib: &Calib, rules: GtRules) -> Vec<GtBox> {
+    let tf = FrameTransforms::new(calib, rules);
+    let mut out: Vec<GtBox> = Vec::new();
+    for (line, l) in labels.iter().enumerate() {
+        if l.moving != Some(true) {
+            continue;
+        }
+        let id = l.track_id.unwrap_or(-(line as i64) - 1);
+        let b = match rules {
+            GtRules::Standard => {
+                let rb = radar_box(l, calib);
+                let (s, c) = rb.heading.sin_cos();
+                GtBox {
+                    id,
+                    class: l.class.clone(),
+                    center: rb.center,
+                    rot: Matrix3::new(c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0),
+                    extent: rb.lwh,
+                }
+            }
+            GtRules::Ratrack2024 => {
+                let [h, w, len] = l.hwl;
+                let c = tf.t_radar_camera * Vector4::new(l.location[0], l.location[1], l.location[2], 1.0);
+                let a = -(l.rot_y + FRAC_PI_2);
+                let (s, co) = a.sin_cos();
+                let rz = Matrix3::new(co, -s, 0.0, s, co, 0.0, 0.0, 0.0, 1.0);
+                let r = tf.t_radar_lidar.fixed_view::<3, 3>(0, 0).into_owned() * rz;
+                GtBox {
+                    id,
+                    class: l.class.clone(),
+                    center: Vector3::new(c.x, c.y, c.z),
+                    rot: r,
+                    extent: [len, w, h],
+                }
+            }
+        };
+        if let Some(e) = out.iter_mut().find(|e| e.id == id) {
+            *e = b;
+        } else {
+            out.push(b);
+        }
+    }
+    out
+}
+
+/// The project's standard box rule (`dataset::geometry`: bottom centre lifted by h/2, upright);
+/// one place to switch when the box-geometry module changes.
+fn radar_box(l: &ObjectLabel, calib: &Calib) -> crate::dataset::RadarBox {
+    l.radar_box(calib)
+}
+
+/// `filter_object_points` for one cloud.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct FrameObjects {
+    /// Per point: inside a moving box.
+    pub moving: Vec<bool>,
+    /// Per point: id of the last moving box containing it, −1 for none.
+    pub cls_obj_id: Vec<i64>,
+    /// Boxes with ≥ 1 point, in box order: (id, ascending point indices), before merging.
+    pub objs_idx: Vec<(i64, Vec<usize>)>,
+    /// GT objects after the rider merge and the size rule: (id, point indices).
+    pub objects: Vec<(i64, Vec<usize>)>,
+}
+
+fn is_bike_like(class: &str) -> bool {
+    matches!(
+        class,
+        "bicycle" | "Cyclist" | "motor" | "moped_scooter" | "ride_other" | "ride_uncertain"
+    )
+}
+
+/// Points of each moving box, the moving mask, and the GT objects.
+pub fn frame_objects(points: &[Xyz], boxes: &[GtBox], rules: GtRules, min_obj_points: usize) -> FrameObjects {
+    let n = points.len();
+    let mut moving = vec![false; n];
+    let mut cls_obj_id = vec![-1i64; n];
+    let mut objs_idx = Vec::new();
+    for b in boxes {
+        let idx: Vec<usize> = (0..n).filter(|&i| b.contains(&points[i])).collect();
+        for &i in &idx {
+            moving[i] = true;
+            cls_obj_id[i] = b.id;
+        }
+        if !idx.is_empty() {
+            objs_idx.push((b.id, idx));
+        }
+    }
+    let centre = |idx: &[usize]| -> Vector3<f64> {
+        let mut c = Vector3::zeros();
+        for &i in idx {
+            c += Vector3::new(points[i][0] as f64, points[i][1] as f64, points[i][2] as f64);
+        }
+        c / idx.len().max(1) as f64
+    };
+    let class_of = |id: i64| boxes.iter().find(|b| b.id == id).map(|b| b.class.as_str()).unwrap_or("");
+    // (id, points, centre at first sight: the original keeps stale centres after a merge).
+    let mut objs: Vec<(i64, Vec<usize>, Vector3<f64>)> =
+        objs_idx.iter().map(|(id, idx)| (*id, idx.clone(), centre(idx))).collect();
+    let riders: Vec<i64> = objs.iter().filter(|o| class_of(o.0) == "rider").map(|o| o.0).collect();
+    for rid in riders {
+        let Some(ri) = objs.iter().position(|o| o.0 == rid) else { continue };
+        let rc = objs[ri].2;
+        let mut best: Option<(usize, f64)> = None;
+        for (k, o) in objs.iter().enumerate() {
+            if k == ri {
+                continue;
+            }
+            let ok = match rules {
+                GtRules::Ratrack2024 => true,
+                GtRules::Standard => is_bike_like(class_of(o.0)),
+            };
+            let d = (o.2 - rc).norm();
+            if ok && best.is_none_or(|(_, bd)| d < bd) {
+                best = Some((k, d));
+            }
+        }
+        let Some((k, _)) = best else { continue };
+        let rider_pts = objs[ri].1.clone();
+        let merged = &mut objs[k].1;
+        merged.extend(rider_pts);
+        // torch.unique(dim=2): distinct points in lexicographic (x, y, z) order.
+        merged.sort_by(|&a, &b| {
+            let (p, q) = (points[a], points[b]);
+            p[0].total_cmp(&q[0]).then(p[1].total_cmp(&q[1])).then(p[2].total_cmp(&q[2]))
+        });
+        merged.dedup_by(|a, b| points[*a] == points[*b]);
+        objs.remove(ri);
+    }
+    let objects = objs
+        .into_iter()
+        .filter(|o| o.1.len() >= min_obj_points)
+        .map(|(id, idx, _)| (id, idx))
+        .collect();
+    FrameObjects {
+        moving,
+        cls_obj_id,
+        objs_idx,
+        objects,
+    }
+}
+
+/// `T_ego` (radar(pc2) → radar(pc1)) from the two poses and calibrations.
+pub fn ego_motion(pose1: &Pose, calib1: &Calib, pose2: &Pose, calib2: &Calib, rules: GtRules) -> Matrix4<f64> {
+    let r = |m: &Matrix4<f64>| match rules {
+        GtRules::Standard => *m,
+        GtRules::Ratrack2024 => round_f32(m),
+    };
+    let o1 = r(&pose1.odom_camera) * r(&calib1.t_camera_radar);
+    let o2 = r(&pose2.odom_camera) * r(&calib2.t_camera_radar);
+    crate::dataset::calib::inverse(&o1) * o2
+}
+
+/// pc1's points in pc2's radar frame: `T_ego⁻¹·p` (float64).
+pub fn compensated(points: &[Xyz], t_ego: &Matrix4<f64>) -> Vec<[f64; 3]> {
+    let inv = crate::dataset::calib::inverse(t_ego);
+    points
+        .iter()
+        .map(|p| {
+            let v = inv * Vector4::new(p[0] as f64, p[1] as f64, p[2] as f64, 1.0);
+            [v.x, v.y, v.z]
+        })
+        .collect()
+}
+
+/// `get_gt_flow_new`: the target position of every pc1 point.
+pub fn flow_targets(
+    points: &[Xyz],
+    obj1: &FrameObjects,
+    boxes1: &[GtBox],
+    obj2: &FrameObjects,
+    boxes2: &[GtBox],
+    comp: &[[f64; 3]],
+) -> Vec<[f64; 3]> {
+    (0..points.len())
+        .map(|i| {
+            let id = obj1.cls_obj_id[i];
+            let in_pc2 = id >= 0 && obj2.objs_idx.iter().any(|(j, _)| *j == id);
+            match (in_pc2, boxes1.iter().find(|b| b.id == id), boxes2.iter().find(|b| b.id == id)) {
+                (true, Some(b1), Some(b2)) => {
+                    let t = b2.transform() * crate::dataset::calib::inverse(&b1.transform());
+                    let t32 = t.map(|v| v as f32);
+                    let p = points[i];
+                    let mut out = [0f64; 3];
+                    for (r, o) in out.iter_mut().enumerate() {
+                        let v = t32[(r, 0)] * p[0] + t32[(r, 1)] * p[1] + t32[(r, 2)] * p[2] + t32[(r, 3)];
+                        *o = v as f64;
+                    }
+                    out
+                }
+                _ => comp[i],
+            }
+        })
+        .collect()
+}
+
+/// The inputs of one training pair's GT.
+pub struct PairInputs<'a> {
+    pub pc1: &'a [Xyz],
+    pub pc2: &'a [Xyz],
+    /// Labels and calibration for pc1's and pc2's boxes (chosen by the rule set's frames).
+    pub labels1: &'a [ObjectLabel],
+    pub calib_labels1: &'a Calib,
+    pub labels2: &'a [ObjectLabel],
+    pub calib_labels2: &'a Calib,
+    /// `T_ego` radar(pc2) → radar(pc1).
+    pub t_ego: Matrix4<f64>,
+}
+
+/// Everything the GT of a pair consists of (for the loss and for checking).
+pub struct PairGt {
+    pub step: StepGt,
+    pub boxes1: Vec<GtBox>,
+    pub boxes2: Vec<GtBox>,
+    pub obj1: FrameObjects,
+    pub obj2: FrameObjects,
+    pub compensated: Vec<[f64; 3]>,
+}
+
+/// GT of a training pair under a rule set.
+pub fn pair_gt(inp: &PairInputs<'_>, rules: GtRules, min_obj_points: usize) -> PairGt {
+    let boxes1 = moving_boxes(inp.labels1, inp.calib_labels1, rules);
+    let boxes2 = moving_boxes(inp.labels2, inp.calib_labels2, rules);
+    let obj1 = frame_objects(inp.pc1, &boxes1, rules, min_obj_points);
+    let obj2 = frame_objects(inp.pc2, &boxes2, rules, min_obj_points);
+    let comp = compensated(inp.pc1, &inp.t_ego);
+    let flow_target = flow_targets(inp.pc1, &obj1, &boxes1, &obj2, &boxes2, &comp);
+    PairGt {
+        step: StepGt {
+            moving: obj1.moving.clone(),
+            flow_target,
+            objects: obj1.objects.clone(),
+        },
+        boxes1,
+        boxes2,
+        obj1,
+        obj2,
+        compensated: comp,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn label(id: i64, class: &str, loc: [f64; 3], moving: bool) -> ObjectLabel {
+        ObjectLabel {
+            class: class.into(),
+            moving: Some(moving),
+            track_id: Some(id),
+            occluded: 0,
+            alpha: 0.0,
+            bbox: [0.0; 4],
+            hwl: [1.5, 2.0, 4.0],
+            location: loc,
+            rot_y: -FRAC_PI_2,
+            score: None,
+        }
+    }
+
+    /// Camera = radar axes permuted as KITTI (x right, y down, z forward ↔ radar x forward,
+    /// y left, z up), no offset.
+    fn calib() -> Calib {
+        let t = Matrix4::new(
+            0.0, -1.0, 0.0, 0.0, //
+            0.0, 0.0, -1.0, 0.0, //
+            1.0, 0.0, 0.0, 0.0, //
+            0.0, 0.0, 0.0, 1.0,
+        );
+        Calib {
+            p2: [[0.0; 4]; 3],
+            t_camera_radar: t,
+            t_camera_lidar: Some(t),
+        }
+    }
+
+    #[test]
+    fn a_box_moving_one_metre_gives_one_metre_of_flow_and_static_points_the_ego_target() {
+        // The box is at radar x = 10 in pc1 and x = 9 in pc2 (it moved 1 m forward); the ego
+        // moved 0.5 m forward, so a static point at radar x has target x + 0.5 in pc2's frame.
+        let c = calib();
+        // camera z = radar x; the bottom centre is h/2 below the centre (camera y down).
+        let l1 = vec![label(7, "Car", [0.0, 0.75, 10.0], true), label(8, "Car", [5.0, 0.75, 30.0], false)];
+        let l2 = vec![label(7, "Car", [0.0, 0.75, 9.0], true)];
+        let pc1: Vec<Xyz> = vec![[10.0, 0.0, 0.0], [10.5, 0.3, 0.2], [20.0, 5.0, 0.0], [30.0, -5.0, 0.0]];
+        let pc2: Vec<Xyz> = vec![[9.0, 0.0, 0.0], [9.2, 0.1, 0.0]];
+        let mut t_ego = Matrix4::identity();
+        t_ego[(0, 3)] = -0.5; // radar(pc2) → radar(pc1): points move back by the ego's 0.5 m
+        let g = pair_gt(
+            &PairInputs {
+                pc1: &pc1,
+                pc2: &pc2,
+                labels1: &l1,
+                calib_labels1: &c,
+                labels2: &l2,
+                calib_labels2: &c,
+                t_ego,
+            },
+            GtRules::Standard,
+            2,
+        );
+        assert_eq!(g.step.moving, vec![true, true, false, false], "the parked car is not moving");
+        assert_eq!(g.step.objects, vec![(7, vec![0, 1])]);
+        for i in 0..2 {
+            let d = g.step.flow_target[i][0] - pc1[i][0] as f64;
+            assert!((d + 1.0).abs() < 1e-5, "box flow: {d}");
+            assert!((g.step.flow_target[i][1] - pc1[i][1] as f64).abs() < 1e-5);
+        }
+        for i in 2..4 {
+            assert!((g.step.flow_target[i][0] - (pc1[i][0] as f64 + 0.5)).abs() < 1e-9);
+        }
+    }
+
+    #[test]
+    fn riders_merge_and_small_objects_drop() {
+        let c = calib();
+        let mut bike = label(1, "bicycle", [0.0, 0.75, 10.0], true);
+        bike.hwl = [1.5, 1.0, 2.0];
+        let mut rider = label(2, "rider", [0.0, 0.75, 10.0], true);
+        rider.hwl = [1.8, 1.0, 1.0];
+        let ped = label(3, "Pedestrian", [4.0, 0.75, 20.0], true);
+        let pts: Vec<Xyz> = vec![[10.0, 0.0, 0.0], [10.2, 0.0, 0.8], [9.7, 0.1, -0.2], [20.0, -4.0, 0.0]];
+        let boxes = moving_boxes(&[bike, rider, ped], &c, GtRules::Standard);
+        let o = frame_objects(&pts, &boxes, GtRules::Standard, 2);
+        // The rider holds 0, 1 (the top point only the rider box reaches), merged into the bicycle.
+        assert_eq!(o.objects.len(), 1, "{:?}", o.objects);
+        assert_eq!(o.objects[0].0, 1);
+        let mut m = o.objects[0].1.clone();
+        m.sort();
+        assert_eq!(m, vec![0, 1, 2]);
+        assert_eq!(o.cls_obj_id[3], 3, "a 1-point pedestrian keeps its mask but is no object");
+    }
+}
