@@ -1,6 +1,13 @@
 //! `ratrack-train`: train the RaTrack network, or check the training step against a golden
 //! training set of the original code.
 //!
+//! ```text
+//! ratrack-train --vod ROOT --out RUN_DIR [--config train.toml | --schedule paper|ratrack2024]
+//! ratrack-train --resume RUN_DIR
+//! ratrack-train --print-config [--schedule ratrack2024] > train.toml
+//! ratrack-train check --golden DIR [--forward DIR]
+//! ```
+//!
 //! Exit codes: 0 success; 2 usage error; 3 unreadable input or unwritable output; 4 `check`:
 //! a quantity above its tolerance (an integer field at any step, a float at step 1).
 
@@ -21,9 +28,41 @@ const EXIT_PARITY: u8 = 4;
     after_help = "Exit codes: 0 ok, 2 usage error, 3 unreadable input or unwritable output, \
                   4 check: a quantity above its tolerance."
 )]
+#[command(args_conflicts_with_subcommands = true)]
 struct Cli {
     #[command(subcommand)]
-    command: Command,
+    command: Option<Command>,
+    #[command(flatten)]
+    train: TrainArgs,
+}
+
+#[derive(Args)]
+struct TrainArgs {
+    /// VoD root (real or vod-synth) to train on (train split; validation on the val split).
+    #[arg(long, conflicts_with = "resume")]
+    vod: Option<PathBuf>,
+    /// Run directory (created; must not hold a run yet).
+    #[arg(long, conflicts_with = "resume")]
+    out: Option<PathBuf>,
+    /// Training configuration (TOML, see --print-config); default: the --schedule preset.
+    #[arg(long, conflicts_with = "resume")]
+    config: Option<PathBuf>,
+    /// Preset: `paper` (two stages, 16 + 8 epochs, standard GT) or `ratrack2024` (the
+    /// original code's configuration and GT rules).
+    #[arg(long, default_value = "paper")]
+    schedule: String,
+    /// Initial weights (checkpoint) instead of the seeded PyTorch-style initialisation.
+    #[arg(long, conflicts_with = "resume")]
+    init: Option<PathBuf>,
+    /// Continue the run in this directory from its last finished epoch.
+    #[arg(long)]
+    resume: Option<PathBuf>,
+    /// Stop after this many epochs (the run stays resumable).
+    #[arg(long)]
+    epochs_this_run: Option<usize>,
+    /// Print the configuration (preset or --config) as TOML and exit.
+    #[arg(long)]
+    print_config: bool,
 }
 
 #[derive(Subcommand)]
@@ -54,7 +93,57 @@ struct CheckArgs {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     match cli.command {
-        Command::Check(a) => check(&a),
+        Some(Command::Check(a)) => check(&a),
+        None => train(&cli.train),
+    }
+}
+
+fn train(a: &TrainArgs) -> ExitCode {
+    use ratrack::train::config::TrainConfig;
+    use ratrack::train::run::{resume, train, RunOptions};
+    let progress = std::io::IsTerminal::is_terminal(&std::io::stderr());
+    let result = (|| -> anyhow::Result<Option<ratrack::train::run::RunSummary>> {
+        let config = match &a.config {
+            Some(p) => TrainConfig::from_toml(&std::fs::read_to_string(p)?)
+                .map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?,
+            None => TrainConfig::by_name(&a.schedule)
+                .ok_or_else(|| anyhow::anyhow!("--schedule: unknown preset '{}' (paper, ratrack2024)", a.schedule))?,
+        };
+        if a.print_config {
+            print!("{}", config.to_toml());
+            return Ok(None);
+        }
+        if let Some(dir) = &a.resume {
+            return Ok(Some(resume(dir, a.epochs_this_run, progress)?));
+        }
+        let (Some(vod), Some(out)) = (&a.vod, &a.out) else {
+            anyhow::bail!("give --vod ROOT and --out RUN_DIR (or --resume RUN_DIR, or the check subcommand)");
+        };
+        Ok(Some(train(&RunOptions {
+            vod: vod.clone(),
+            out: out.clone(),
+            config,
+            init_weights: a.init.clone(),
+            epochs_this_run: a.epochs_this_run,
+            progress,
+        })?))
+    })();
+    match result {
+        Ok(None) => ExitCode::SUCCESS,
+        Ok(Some(s)) => {
+            for e in &s.epochs {
+                println!(
+                    "epoch {:>3} {:<12} lr {:.3e}  loss {:.4} (seg {:.4} flow {:.4} tracking {:.4})  val F1 {:.3} EPE {:.3} m",
+                    e.epoch, e.stage, e.lr, e.loss, e.seg, e.flow, e.tracking, e.val_f1, e.val_epe
+                );
+            }
+            println!("{}", if s.finished { "finished" } else { "stopped (resumable with --resume)" });
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("ratrack-train: {e:#}");
+            ExitCode::from(EXIT_ERROR)
+        }
     }
 }
 

@@ -10,11 +10,13 @@
 //! detached values.
 
 pub mod adam;
+pub mod config;
 pub mod golden;
 pub mod labels;
 pub mod losses;
 pub mod net;
 pub mod ops;
+pub mod run;
 pub mod step;
 
 pub use adam::{Adam, AdamConfig};

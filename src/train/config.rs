@@ -1,0 +1,185 @@
+//! The training configuration: one TOML file, echoed into the run directory.
+//!
+//! Two schedules ship:
+//!
+//! * `paper` (default): stage 1 = segmentation loss only (it reaches only the backbone, the
+//!   cost volume and the motion classifier), 16 epochs at lr 1e-3; stage 2 = the full loss,
+//!   8 epochs at lr 8e-4; lr × 0.97 per epoch within each stage; one Adam throughout
+//!   (its state carries over, as in the original); loss weights 0.5 / 0.5 / 1.0, β = 0.4;
+//!   `standard` GT rules.
+//! * `ratrack2024`: the original code's `configs.yaml`: 8 epochs, lr 1e-3 × 0.97^epoch, the
+//!   first 2 (`pretrain_epochs`) segmentation only; `ratrack2024` GT rules (labels one frame
+//!   late, unlifted boxes, greedy mapping).
+//!
+//! Both iterate clips explicitly, pairs sequential within a clip, the state (GRU, previous
+//! objects, mapping) reset at each clip start: the original's `num_workers: 4` loader repeated
+//! every pair 4 times and covered a quarter of the stream (ratrack-model.md §4.3), so its
+//! stream is deliberately not reproduced. No data augmentation.
+
+use serde::{Deserialize, Serialize};
+
+use super::adam::AdamConfig;
+use super::labels::GtRules;
+use super::losses::{LossWeights, Stage};
+
+/// One stage of the schedule.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StageConfig {
+    pub loss: Stage,
+    pub epochs: usize,
+    /// Learning rate of the stage's first epoch.
+    pub lr: f64,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ScheduleConfig {
+    pub name: String,
+    pub stages: Vec<StageConfig>,
+    /// Learning rate factor per epoch within a stage (StepLR(1, γ)).
+    pub lr_decay: f64,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DataConfig {
+    pub gt_rules: GtRules,
+    /// DBSCAN `min_samples` and the minimum points of a GT object.
+    pub min_obj_points: usize,
+    pub train_split: String,
+    pub val_split: String,
+    /// Use at most this many pairs per clip (0 = all), for quick runs.
+    pub max_pairs_per_clip: usize,
+    /// Shuffle the clip order every epoch (seeded by `seed` and the epoch; pairs stay in order).
+    pub shuffle_clips: bool,
+    /// Seed of the weight initialisation and of the clip shuffling.
+    pub seed: u64,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainConfig {
+    pub data: DataConfig,
+    pub schedule: ScheduleConfig,
+    pub loss: LossWeights,
+    /// Adam; its `lr` is ignored (the schedule sets it).
+    pub adam: AdamConfig,
+}
+
+impl TrainConfig {
+    /// The paper's two-stage schedule (the default).
+    pub fn paper() -> Self {
+        Self {
+            data: DataConfig {
+                gt_rules: GtRules::Standard,
+                min_obj_points: 2,
+                train_split: "train".into(),
+                val_split: "val".into(),
+                max_pairs_per_clip: 0,
+                shuffle_clips: false,
+                seed: 1234,
+            },
+            schedule: ScheduleConfig {
+                name: "paper".into(),
+                stages: vec![
+                    StageConfig {
+                        loss: Stage::Segmentation,
+                        epochs: 16,
+                        lr: 1e-3,
+                    },
+                    StageConfig {
+                        loss: Stage::Full,
+                        epochs: 8,
+                        lr: 8e-4,
+                    },
+                ],
+                lr_decay: 0.97,
+            },
+            loss: LossWeights::default(),
+            adam: AdamConfig::default(),
+        }
+    }
+
+    /// The original code's configuration (`configs.yaml`, `main.py`).
+    pub fn ratrack2024() -> Self {
+        let mut c = Self::paper();
+        c.data.gt_rules = GtRules::Ratrack2024;
+        c.schedule = ScheduleConfig {
+            name: "ratrack2024".into(),
+            stages: vec![
+                StageConfig {
+                    loss: Stage::Segmentation,
+                    epochs: 2,
+                    lr: 1e-3,
+                },
+                StageConfig {
+                    loss: Stage::Full,
+                    epochs: 6,
+                    // StepLR keeps decaying across the pretraining boundary.
+                    lr: 1e-3 * 0.97 * 0.97,
+                },
+            ],
+            lr_decay: 0.97,
+        };
+        c
+    }
+
+    pub fn by_name(name: &str) -> Option<Self> {
+        match name {
+            "paper" => Some(Self::paper()),
+            "ratrack2024" => Some(Self::ratrack2024()),
+            _ => None,
+        }
+    }
+
+    pub fn total_epochs(&self) -> usize {
+        self.schedule.stages.iter().map(|s| s.epochs).sum()
+    }
+
+    /// The stage and learning rate of a (0-based) epoch.
+    pub fn epoch_plan(&self, epoch: usize) -> Option<(Stage, f64)> {
+        let mut e = epoch;
+        for s in &self.schedule.stages {
+            if e < s.epochs {
+                return Some((s.loss, s.lr * self.schedule.lr_decay.powi(e as i32)));
+            }
+            e -= s.epochs;
+        }
+        None
+    }
+
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).expect("the configuration serialises")
+    }
+
+    pub fn from_toml(text: &str) -> Result<Self, toml::de::Error> {
+        toml::from_str(text)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn toml_round_trip_and_plan() {
+        for c in [TrainConfig::paper(), TrainConfig::ratrack2024()] {
+            let back = TrainConfig::from_toml(&c.to_toml()).unwrap();
+            assert_eq!(back, c);
+        }
+        let p = TrainConfig::paper();
+        assert_eq!(p.total_epochs(), 24);
+        assert_eq!(p.epoch_plan(0), Some((Stage::Segmentation, 1e-3)));
+        let (s, lr) = p.epoch_plan(17).unwrap();
+        assert_eq!(s, Stage::Full);
+        assert!((lr - 8e-4 * 0.97).abs() < 1e-15);
+        assert_eq!(p.epoch_plan(24), None);
+        // The original's lr at its first full-loss epoch (the golden set's stage 2).
+        let r = TrainConfig::ratrack2024();
+        let (s, lr) = r.epoch_plan(2).unwrap();
+        assert_eq!(s, Stage::Full);
+        assert!((lr - 0.0009408999999999999).abs() < 1e-18);
+        assert!(TrainConfig::from_toml("[data]\nbogus = 1").is_err());
+    }
+}

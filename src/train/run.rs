@@ -1,0 +1,501 @@
+//! The training loop over a VoD root and its run directory.
+//!
+//! ```text
+//! RUN_DIR/
+//!   config.toml              every setting of the run (the input config echoed)
+//!   model.last.safetensors   the latest weights: same keys as the original state_dict, loadable
+//!                            by `ratrack-replay --weights` and `ratrack-model`
+//!   checkpoints/epoch_NNN.safetensors
+//!   state.json               next epoch, global step, max_id, per-parameter Adam steps
+//!   state.safetensors        Adam moments (`adam.<param>.exp_avg|exp_avg_sq`)
+//!   losses.csv               one row per step
+//!   epochs.csv               one row per epoch: mean losses and validation metrics
+//! ```
+//!
+//! Every file is written atomically at the end of an epoch, so an interrupted run resumes from
+//! its last finished epoch (`--resume RUN_DIR`) and continues bit-identically to an
+//! uninterrupted run: the weights, BatchNorm buffers, Adam moments and `max_id` are restored
+//! exactly, the clip order of an epoch depends only on (seed, epoch), and the step itself is
+//! deterministic.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use anyhow::{anyhow, bail, Context, Result};
+use candle_core::{DType, Device, Tensor};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use super::adam::{Adam, AdamState};
+use super::config::TrainConfig;
+use super::labels::{ego_motion, pair_gt, GtRules, PairInputs};
+use super::net::{Pass, TrainNet};
+use super::ops::values;
+use super::step::{train_step, StepConfig, TrackState};
+use crate::dataset::{Frame, RadarVariant, Split, VodRoot};
+use crate::model::arch::{Architecture, ParamKind};
+use crate::model::weights::WeightStore;
+use crate::model::RadarCloud;
+use crate::util::write_atomic;
+
+/// PyTorch's default initialisation of `Track4D` (seeded): SharedMLP convs kaiming-normal
+/// (fan-in, gain √2), BatchNorm weight 1 / bias 0 / running mean 0 / var 1, every other weight
+/// and bias uniform(±1/√fan_in) (`kaiming_uniform(a=√5)` and the bias rule), the GRUs
+/// uniform(±1/√hidden), `bin_score` 1.
+pub fn init_store(seed: u64) -> Result<WeightStore> {
+    let arch = Architecture::track4d();
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let dev = Device::Cpu;
+    let bn_prefixes: Vec<String> = arch
+        .params()
+        .iter()
+        .filter_map(|p| p.name.strip_suffix(".running_mean").map(String::from))
+        .collect();
+    let mut tensors = Vec::new();
+    for spec in arch.params() {
+        let n = spec.numel();
+        let (prefix, field) = spec.name.rsplit_once('.').unwrap_or(("", spec.name.as_str()));
+        let is_bn = bn_prefixes.iter().any(|b| b == prefix);
+        let t = if spec.kind == ParamKind::Buffer {
+            match field {
+                "running_mean" => Tensor::zeros(n, DType::F32, &dev)?,
+                "running_var" => Tensor::ones(n, DType::F32, &dev)?,
+                _ => Tensor::new(0i64, &dev)?,
+            }
+        } else if spec.name == "bin_score" {
+            Tensor::new(1f32, &dev)?
+        } else if is_bn {
+            if field == "weight" {
+                Tensor::ones(n, DType::F32, &dev)?
+            } else {
+                Tensor::zeros(n, DType::F32, &dev)?
+            }
+        } else {
+            let gru = spec.name.contains("GRU") || spec.name.contains("gru2");
+            let fan_in = if field == "weight" || field.starts_with("weight_") {
+                spec.shape[1..].iter().product::<usize>()
+            } else {
+                // A bias takes its weight's fan-in.
+                let w = arch
+                    .get(&format!("{prefix}.weight"))
+                    .map(|w| w.shape[1..].iter().product::<usize>())
+                    .unwrap_or(n);
+                w
+            };
+            let kaiming_normal =
+                field == "weight" && (prefix.ends_with(".conv") || spec.name.contains(".sf_mlp."));
+            let v: Vec<f32> = if gru {
+                let b = 1.0 / (spec.shape[0] as f64 / 3.0).sqrt();
+                (0..n).map(|_| rng.gen_range(-b..b) as f32).collect()
+            } else if kaiming_normal {
+                let std = (2.0 / fan_in as f64).sqrt();
+                (0..n)
+                    .map(|_| (rng.sample::<f64, _>(rand_distr::StandardNormal) * std) as f32)
+                    .collect()
+            } else {
+                let b = 1.0 / (fan_in.max(1) as f64).sqrt();
+                (0..n).map(|_| rng.gen_range(-b..b) as f32).collect()
+            };
+            Tensor::from_vec(v, spec.shape.as_slice(), &dev)?
+        };
+        tensors.push((spec.name.clone(), t));
+    }
+    Ok(WeightStore::from_tensors("init", tensors)?)
+}
+
+/// What persists between epochs besides the weights (`state.json`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TrainState {
+    pub next_epoch: usize,
+    pub global_step: u64,
+    pub max_id: u64,
+    pub lr: f64,
+    pub adam_steps: BTreeMap<String, i64>,
+}
+
+/// One step's losses (a row of `losses.csv`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct StepRow {
+    pub epoch: usize,
+    pub step: u64,
+    pub stage: String,
+    pub clip: String,
+    pub frame: u32,
+    pub lr: f64,
+    pub loss: f64,
+    pub seg: f64,
+    pub flow: f64,
+    pub tracking: f64,
+}
+
+/// One epoch's summary (a row of `epochs.csv`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EpochRow {
+    pub epoch: usize,
+    pub stage: String,
+    pub lr: f64,
+    pub steps: u64,
+    pub loss: f64,
+    pub seg: f64,
+    pub flow: f64,
+    pub tracking: f64,
+    /// Validation (eval mode, standard GT): motion segmentation and scene-flow end-point error.
+    pub val_pairs: u64,
+    pub val_precision: f64,
+    pub val_recall: f64,
+    pub val_f1: f64,
+    pub val_epe: f64,
+}
+
+/// Where the data comes from and where the run goes.
+pub struct RunOptions {
+    pub vod: PathBuf,
+    pub out: PathBuf,
+    pub config: TrainConfig,
+    /// Start from these weights instead of the seeded initialisation.
+    pub init_weights: Option<PathBuf>,
+    /// Stop after this many epochs of this invocation (the run stays resumable).
+    pub epochs_this_run: Option<usize>,
+    pub progress: bool,
+}
+
+/// A clip's training pairs: (pc1 frame, pc2 frame), consecutive frames of the clip.
+struct ClipFrames {
+    name: String,
+    frames: BTreeMap<u32, Frame>,
+    pairs: Vec<(u32, u32)>,
+}
+
+fn cloud(f: &Frame) -> RadarCloud {
+    RadarCloud {
+        xyz: f.points.iter().map(|p| p.xyz()).collect(),
+        feat: f.points.iter().map(|p| [p.rcs, p.v_r]).collect(),
+        v_comp: f.points.iter().map(|p| p.v_r_compensated).collect(),
+    }
+}
+
+fn load_clips(root: &VodRoot, split: &str, rules: GtRules, max_pairs: usize) -> Result<Vec<ClipFrames>> {
+    let split: Split = split.parse().map_err(|e: String| anyhow!(e))?;
+    let mut out = Vec::new();
+    for clip in root.clips().in_split(split) {
+        let ids = root.frame_ids_in(clip);
+        let mut frames = BTreeMap::new();
+        for &id in &ids {
+            frames.insert(id, root.load_frame(id, RadarVariant::Single)?);
+        }
+        let mut pairs = Vec::new();
+        for w in ids.windows(2) {
+            let (f2, f1) = (w[0], w[1]);
+            if f1 != f2 + 1 {
+                continue;
+            }
+            let l1 = rules.label_frame_for_pc1(f1);
+            let l2 = rules.label_frame_for_pc2(f1, f2);
+            let ok = |id: u32| frames.get(&id).is_some_and(|f: &Frame| f.labels.is_some());
+            let posed = |id: u32| frames.get(&id).is_some_and(|f: &Frame| f.pose.is_some());
+            // A pair needs both scans' poses and both label files (the original skipped such
+            // frames silently; here they are skipped and counted).
+            if ok(l1) && ok(l2) && posed(f1) && posed(f2) && !frames[&f1].points.is_empty() {
+                pairs.push((f1, f2));
+            }
+            if max_pairs > 0 && pairs.len() >= max_pairs {
+                break;
+            }
+        }
+        if !pairs.is_empty() {
+            out.push(ClipFrames {
+                name: clip.name.clone(),
+                frames,
+                pairs,
+            });
+        }
+    }
+    Ok(out)
+}
+
+fn pair_step_gt(c: &ClipFrames, f1: u32, f2: u32, rules: GtRules, min_pts: usize) -> Result<super::step::StepGt> {
+    let fr1 = &c.frames[&f1];
+    let fr2 = &c.frames[&f2];
+    let lb1 = &c.frames[&rules.label_frame_for_pc1(f1)];
+    let lb2 = &c.frames[&rules.label_frame_for_pc2(f1, f2)];
+    let pc1: Vec<_> = fr1.points.iter().map(|p| p.xyz()).collect();
+    let pc2: Vec<_> = fr2.points.iter().map(|p| p.xyz()).collect();
+    let t_ego = ego_motion(
+        fr1.pose.as_ref().ok_or_else(|| anyhow!("frame {f1}: no pose"))?,
+        &fr1.calib,
+        fr2.pose.as_ref().ok_or_else(|| anyhow!("frame {f2}: no pose"))?,
+        &fr2.calib,
+        rules,
+    );
+    let g = pair_gt(
+        &PairInputs {
+            pc1: &pc1,
+            pc2: &pc2,
+            labels1: lb1.labels.as_deref().unwrap_or(&[]),
+            calib_labels1: &lb1.calib,
+            labels2: lb2.labels.as_deref().unwrap_or(&[]),
+            calib_labels2: &lb2.calib,
+            t_ego,
+        },
+        rules,
+        min_pts,
+    );
+    Ok(g.step)
+}
+
+fn save_weights(net: &TrainNet, path: &Path) -> Result<()> {
+    let store = WeightStore::from_tensors(path, net.state_dict()?)?;
+    write_atomic(path, &store.to_safetensors_bytes()?).with_context(|| format!("{}", path.display()))
+}
+
+fn save_state(dir: &Path, state: &TrainState, adam: &Adam) -> Result<()> {
+    let dev = Device::Cpu;
+    let mut tensors = Vec::new();
+    for (k, s) in &adam.state {
+        tensors.push((format!("adam.{k}.exp_avg"), Tensor::from_vec(s.exp_avg.clone(), s.exp_avg.len(), &dev)?));
+        tensors.push((format!("adam.{k}.exp_avg_sq"), Tensor::from_vec(s.exp_avg_sq.clone(), s.exp_avg_sq.len(), &dev)?));
+    }
+    let store = WeightStore::from_tensors("state", tensors)?;
+    write_atomic(dir.join("state.safetensors"), &store.to_safetensors_bytes()?)?;
+    write_atomic(dir.join("state.json"), serde_json::to_string_pretty(state)?.as_bytes())?;
+    Ok(())
+}
+
+fn load_state(dir: &Path, cfg: &TrainConfig) -> Result<(TrainState, Adam)> {
+    let st: TrainState = serde_json::from_str(&std::fs::read_to_string(dir.join("state.json"))?)
+        .with_context(|| format!("{}/state.json", dir.display()))?;
+    let t = candle_core::safetensors::load(dir.join("state.safetensors"), &Device::Cpu)?;
+    let mut adam = Adam::new(cfg.adam);
+    adam.lr = st.lr;
+    for (k, &step) in &st.adam_steps {
+        let get = |f: &str| -> Result<Vec<f32>> {
+            Ok(values(t.get(&format!("adam.{k}.{f}")).ok_or_else(|| anyhow!("state: no adam.{k}.{f}"))?)?)
+        };
+        adam.state.insert(
+            k.clone(),
+            AdamState {
+                exp_avg: get("exp_avg")?,
+                exp_avg_sq: get("exp_avg_sq")?,
+                step,
+            },
+        );
+    }
+    Ok((st, adam))
+}
+
+fn write_csv<T: Serialize>(path: &Path, rows: &[T]) -> Result<()> {
+    let mut w = csv::Writer::from_writer(Vec::new());
+    for r in rows {
+        w.serialize(r)?;
+    }
+    write_atomic(path, &w.into_inner().map_err(|e| anyhow!("{e}"))?)?;
+    Ok(())
+}
+
+fn read_csv<T: for<'de> Deserialize<'de>>(path: &Path) -> Result<Vec<T>> {
+    if !path.exists() {
+        return Ok(Vec::new());
+    }
+    let mut r = csv::Reader::from_path(path)?;
+    Ok(r.deserialize().collect::<Result<Vec<T>, _>>()?)
+}
+
+/// Validation on a split in eval mode: motion-segmentation precision / recall / F1 (cls > 0.5
+/// against the GT moving mask) and the scene-flow end-point error (mean ‖warp − target‖).
+fn validate(net: &mut TrainNet, clips: &[ClipFrames], cfg: &TrainConfig) -> Result<(u64, f64, f64, f64, f64)> {
+    let rules = GtRules::Standard;
+    let (mut tp, mut fp, mut fnn) = (0u64, 0u64, 0u64);
+    let (mut epe, mut npts, mut pairs) = (0f64, 0u64, 0u64);
+    for c in clips {
+        let mut h = vec![0f32; 5 * 128];
+        for &(f1, f2) in &c.pairs {
+            let gt = pair_step_gt(c, f1, f2, rules, cfg.data.min_obj_points)?;
+            let out = Pass::new(net, false).forward(&cloud(&c.frames[&f1]), &cloud(&c.frames[&f2]), &h)?;
+            h = out.h_out.clone();
+            let cls = values(&out.cls)?;
+            let w = values(&out.warp)?;
+            for (i, &m) in gt.moving.iter().enumerate() {
+                let p = cls[i] > 0.5;
+                match (p, m) {
+                    (true, true) => tp += 1,
+                    (true, false) => fp += 1,
+                    (false, true) => fnn += 1,
+                    _ => {}
+                }
+                let t = gt.flow_target[i];
+                epe += ((w[i * 3] as f64 - t[0]).powi(2) + (w[i * 3 + 1] as f64 - t[1]).powi(2) + (w[i * 3 + 2] as f64 - t[2]).powi(2)).sqrt();
+                npts += 1;
+            }
+            pairs += 1;
+        }
+    }
+    let prec = if tp + fp > 0 { tp as f64 / (tp + fp) as f64 } else { 0.0 };
+    let rec = if tp + fnn > 0 { tp as f64 / (tp + fnn) as f64 } else { 0.0 };
+    let f1 = if prec + rec > 0.0 { 2.0 * prec * rec / (prec + rec) } else { 0.0 };
+    Ok((pairs, prec, rec, f1, if npts > 0 { epe / npts as f64 } else { f64::NAN }))
+}
+
+/// Summary of a finished invocation.
+#[derive(Clone, Debug)]
+pub struct RunSummary {
+    pub epochs: Vec<EpochRow>,
+    pub next_epoch: usize,
+    pub finished: bool,
+}
+
+/// Start a new run in `opts.out` (which must not hold a run yet).
+pub fn train(opts: &RunOptions) -> Result<RunSummary> {
+    if opts.out.join("state.json").exists() {
+        bail!("{}: already holds a run (use --resume)", opts.out.display());
+    }
+    std::fs::create_dir_all(opts.out.join("checkpoints"))
+        .with_context(|| format!("{}", opts.out.display()))?;
+    write_atomic(opts.out.join("config.toml"), opts.config.to_toml().as_bytes())?;
+    write_atomic(opts.out.join("vod_root.txt"), format!("{}\n", opts.vod.display()).as_bytes())?;
+    let store = match &opts.init_weights {
+        Some(p) => WeightStore::load_checked(p, false)?,
+        None => init_store(opts.config.data.seed)?,
+    };
+    let mut net = TrainNet::from_store(&store)?;
+    let adam = Adam::new(opts.config.adam);
+    let state = TrainState {
+        next_epoch: 0,
+        global_step: 0,
+        max_id: 0,
+        lr: opts.config.adam.lr,
+        adam_steps: BTreeMap::new(),
+    };
+    run_epochs(opts, &mut net, adam, state)
+}
+
+/// Continue a run from its last finished epoch.
+pub fn resume(run_dir: &Path, epochs_this_run: Option<usize>, progress: bool) -> Result<RunSummary> {
+    let cfg = TrainConfig::from_toml(&std::fs::read_to_string(run_dir.join("config.toml"))?)
+        .with_context(|| format!("{}/config.toml", run_dir.display()))?;
+    let vod = PathBuf::from(std::fs::read_to_string(run_dir.join("vod_root.txt"))?.trim());
+    let (state, adam) = load_state(run_dir, &cfg)?;
+    let mut net = TrainNet::load(&run_dir.join("model.last.safetensors"))?;
+    let opts = RunOptions {
+        vod,
+        out: run_dir.to_path_buf(),
+        config: cfg,
+        init_weights: None,
+        epochs_this_run,
+        progress,
+    };
+    run_epochs(&opts, &mut net, adam, state)
+}
+
+fn run_epochs(opts: &RunOptions, net: &mut TrainNet, mut adam: Adam, mut state: TrainState) -> Result<RunSummary> {
+    let cfg = &opts.config;
+    let root = VodRoot::open(&opts.vod)?;
+    let rules = cfg.data.gt_rules;
+    let train_clips = load_clips(&root, &cfg.data.train_split, rules, cfg.data.max_pairs_per_clip)?;
+    let val_clips = load_clips(&root, &cfg.data.val_split, GtRules::Standard, cfg.data.max_pairs_per_clip)?;
+    if train_clips.is_empty() {
+        bail!("{}: no training pair in split '{}'", opts.vod.display(), cfg.data.train_split);
+    }
+    let mut steps: Vec<StepRow> = read_csv::<StepRow>(&opts.out.join("losses.csv"))?
+        .into_iter()
+        .filter(|r| r.epoch < state.next_epoch)
+        .collect();
+    let mut epochs: Vec<EpochRow> = read_csv::<EpochRow>(&opts.out.join("epochs.csv"))?
+        .into_iter()
+        .filter(|r| r.epoch < state.next_epoch)
+        .collect();
+    let total = cfg.total_epochs();
+    let pairs_per_epoch: usize = train_clips.iter().map(|c| c.pairs.len()).sum();
+    let last = match opts.epochs_this_run {
+        Some(n) => (state.next_epoch + n).min(total),
+        None => total,
+    };
+    let pb = crate::util::progress_bar(((last - state.next_epoch.min(last)) * pairs_per_epoch) as u64, "train");
+    if !opts.progress {
+        pb.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    let mut track = TrackState::with_max_id(state.max_id);
+    for epoch in state.next_epoch..last {
+        let (stage, lr) = cfg.epoch_plan(epoch).ok_or_else(|| anyhow!("epoch {epoch} beyond the schedule"))?;
+        adam.lr = lr;
+        let mut order: Vec<usize> = (0..train_clips.len()).collect();
+        if cfg.data.shuffle_clips {
+            let mut rng = ChaCha8Rng::seed_from_u64(cfg.data.seed ^ (0x9E37_79B9_7F4A_7C15u64.wrapping_mul(epoch as u64 + 1)));
+            for i in (1..order.len()).rev() {
+                order.swap(i, rng.gen_range(0..=i));
+            }
+        }
+        let step_cfg = StepConfig {
+            stage,
+            weights: cfg.loss,
+            mapping: rules.mapping(),
+            ..StepConfig::default()
+        };
+        let first_row = steps.len();
+        for &ci in &order {
+            let c = &train_clips[ci];
+            track.reset_clip();
+            for &(f1, f2) in &c.pairs {
+                let gt = pair_step_gt(c, f1, f2, rules, cfg.data.min_obj_points)?;
+                let res = {
+                    let mut pass = Pass::new(net, true);
+                    train_step(&mut pass, &mut track, &cloud(&c.frames[&f1]), &cloud(&c.frames[&f2]), &gt, &step_cfg)
+                        .with_context(|| format!("{} frame {f1}", c.name))?
+                };
+                let grads = res.losses.total.value.backward()?;
+                adam.step(net, &grads)?;
+                state.global_step += 1;
+                let l = &res.losses;
+                let row = StepRow {
+                    epoch,
+                    step: state.global_step,
+                    stage: format!("{stage:?}").to_lowercase(),
+                    clip: c.name.clone(),
+                    frame: f1,
+                    lr,
+                    loss: l.total.scalar()?,
+                    seg: l.seg.scalar()?,
+                    flow: l.flow.scalar()?,
+                    tracking: l.tracking.scalar()?,
+                };
+                pb.set_message(format!("epoch {}/{} loss {:.4}", epoch + 1, total, row.loss));
+                pb.inc(1);
+                steps.push(row);
+            }
+        }
+        let ep = &steps[first_row..];
+        let mean = |f: &dyn Fn(&StepRow) -> f64| ep.iter().map(f).sum::<f64>() / ep.len().max(1) as f64;
+        let (vp, prec, rec, f1, epe) = validate(net, &val_clips, cfg)?;
+        epochs.push(EpochRow {
+            epoch,
+            stage: format!("{stage:?}").to_lowercase(),
+            lr,
+            steps: ep.len() as u64,
+            loss: mean(&|r| r.loss),
+            seg: mean(&|r| r.seg),
+            flow: mean(&|r| r.flow),
+            tracking: mean(&|r| r.tracking),
+            val_pairs: vp,
+            val_precision: prec,
+            val_recall: rec,
+            val_f1: f1,
+            val_epe: epe,
+        });
+        // Checkpoint, then the state that points past it.
+        save_weights(net, &opts.out.join("checkpoints").join(format!("epoch_{epoch:03}.safetensors")))?;
+        save_weights(net, &opts.out.join("model.last.safetensors"))?;
+        write_csv(&opts.out.join("losses.csv"), &steps)?;
+        write_csv(&opts.out.join("epochs.csv"), &epochs)?;
+        state.next_epoch = epoch + 1;
+        state.max_id = track.max_id() as u64;
+        state.lr = lr;
+        state.adam_steps = adam.state.iter().map(|(k, s)| (k.clone(), s.step)).collect();
+        save_state(&opts.out, &state, &adam)?;
+    }
+    pb.finish_and_clear();
+    Ok(RunSummary {
+        epochs,
+        next_epoch: state.next_epoch,
+        finished: state.next_epoch >= total,
+    })
+}

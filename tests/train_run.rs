@@ -1,0 +1,90 @@
+//! The training loop end to end on a tiny synthetic VoD set (`vod-synth` layout): the loss
+//! decreases over two epochs, a run is byte-identical when repeated, and a resumed run equals
+//! an uninterrupted one. Also the `ratrack-train` binary's run directory.
+
+use std::path::Path;
+
+use ratrack::dataset::synth::{generate, SynthConfig};
+use ratrack::train::config::{StageConfig, TrainConfig};
+use ratrack::train::losses::Stage;
+use ratrack::train::run::{resume, train, RunOptions};
+
+fn tiny_set(dir: &Path) {
+    let cfg = SynthConfig {
+        seed: 3,
+        clips: 2,
+        frames_per_clip: 4,
+        ..SynthConfig::default()
+    };
+    generate(dir, &cfg, false).unwrap();
+}
+
+fn config(stages: Vec<StageConfig>) -> TrainConfig {
+    let mut c = TrainConfig::paper();
+    c.schedule.stages = stages;
+    c.data.max_pairs_per_clip = 2;
+    c
+}
+
+fn opts(vod: &Path, out: &Path, cfg: &TrainConfig, epochs: Option<usize>) -> RunOptions {
+    RunOptions {
+        vod: vod.to_path_buf(),
+        out: out.to_path_buf(),
+        config: cfg.clone(),
+        init_weights: None,
+        epochs_this_run: epochs,
+        progress: false,
+    }
+}
+
+fn files(dir: &Path) -> Vec<(String, Vec<u8>)> {
+    let mut v = Vec::new();
+    for name in ["model.last.safetensors", "losses.csv", "epochs.csv", "state.json", "state.safetensors", "config.toml"] {
+        v.push((name.to_string(), std::fs::read(dir.join(name)).unwrap()));
+    }
+    v
+}
+
+#[test]
+fn training_decreases_the_loss_repeats_exactly_and_resumes_exactly() {
+    let tmp = tempfile::tempdir().unwrap();
+    let vod = tmp.path().join("vod");
+    tiny_set(&vod);
+
+    // Two segmentation epochs: the loss decreases, and a second run gives the same bytes.
+    let seg = config(vec![StageConfig { loss: Stage::Segmentation, epochs: 2, lr: 1e-3 }]);
+    let a = tmp.path().join("a");
+    let s = train(&opts(&vod, &a, &seg, None)).unwrap();
+    assert!(s.finished);
+    assert_eq!(s.epochs.len(), 2);
+    assert!(s.epochs[0].steps > 0 && s.epochs[0].val_pairs > 0, "{:?}", s.epochs);
+    assert!(
+        s.epochs[1].loss < s.epochs[0].loss,
+        "loss did not decrease: {} -> {}",
+        s.epochs[0].loss,
+        s.epochs[1].loss
+    );
+    let b = tmp.path().join("b");
+    train(&opts(&vod, &b, &seg, None)).unwrap();
+    assert_eq!(files(&a), files(&b), "two identical runs differ");
+    assert!(train(&opts(&vod, &b, &seg, None)).is_err(), "an existing run is not overwritten");
+
+    // Two stages (segmentation, then full): interrupted after epoch 1 and resumed == uninterrupted.
+    let two = config(vec![
+        StageConfig { loss: Stage::Segmentation, epochs: 1, lr: 1e-3 },
+        StageConfig { loss: Stage::Full, epochs: 1, lr: 8e-4 },
+    ]);
+    let full = tmp.path().join("full");
+    train(&opts(&vod, &full, &two, None)).unwrap();
+    let part = tmp.path().join("part");
+    let s = train(&opts(&vod, &part, &two, Some(1))).unwrap();
+    assert!(!s.finished);
+    let s = resume(&part, None, false).unwrap();
+    assert!(s.finished);
+    assert_eq!(files(&full), files(&part), "resumed run differs from the uninterrupted one");
+    // The checkpoint loads in the inference port (what ratrack-replay --weights reads).
+    ratrack::model::RatrackNet::from_weights(&full.join("model.last.safetensors"), Default::default()).unwrap();
+    let steps = std::fs::read_to_string(full.join("losses.csv")).unwrap();
+    assert!(steps.lines().next().unwrap().starts_with("epoch,step,stage"), "{steps}");
+    assert!(steps.contains(",full,"), "{steps}");
+}
