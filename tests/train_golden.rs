@@ -6,11 +6,11 @@
 //!   mappings, affinity GT, no-grad sets, Adam steps, `num_batches_tracked`, dtypes) exact at
 //!   all six steps;
 //! * step 1 of each stage (stage 2 from `stage2_start.safetensors`) within the sharp and
-//!   per-parameter tolerances, except the quantities in [`KNOWN`], which are bounded instead:
-//!   the stage-1 gradients of the first `pn_head` layers deviate by up to ~7× their tolerance
-//!   (~3e-4 relative; stable under changes of the port's BatchNorm precision, so a systematic
-//!   difference not yet found), and one running variance differs by one float32 ulp at 192
-//!   (the tolerance, 1e-5, is below one ulp there);
+//!   per-parameter tolerances; the one exception is bounded instead of strict: the element-wise
+//!   stage-1 gradient of `pn_head.sa1.mlps.0.layer0.conv.weight` sits at the noise floor
+//!   (0.99× its tolerance on the machine that wrote this test; the tolerance is 10× the spread
+//!   of the original's own reruns, and the port's products are accumulated in f64, not in
+//!   oneDNN's order), so another CPU's kernels may push it over 1× — allowed up to 2×;
 //! * steps 2 and 3 are printed (trajectory tolerances) but only their integers are asserted.
 
 use std::path::PathBuf;
@@ -18,12 +18,7 @@ use std::path::PathBuf;
 use ratrack::train::golden::{compare, format_table, run, GoldenTrainSet};
 
 /// (stage, quantity, bound on worst/tolerance) accepted at step 1; see the module docs.
-const KNOWN: &[(u64, &str, f64)] = &[
-    (1, "grad (captured, element-wise)", 10.0),
-    (1, "grad.norm", 10.0),
-    (1, "grad.sum", 10.0),
-    (2, "bn.running_var", 2.0),
-];
+const KNOWN: &[(u64, &str, f64)] = &[(1, "grad (captured, element-wise)", 2.0)];
 
 fn fixtures() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures")
@@ -44,15 +39,15 @@ fn check_cli_reports_and_exits_by_tolerance() {
         v.extend(extra.iter().map(|s| s.to_string()));
         v
     };
-    // With the set's own rule the known stage-1 gradient deviation fails (exit 4) ...
-    let out = std::process::Command::new(bin).args(args(&[])).output().unwrap();
+    // Within the test's bound (see KNOWN) the check passes (exit 0) ...
+    let out = std::process::Command::new(bin).args(args(&["--max-ratio", "2"])).output().unwrap();
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(text.contains("loss.SegLoss") && text.contains("track_ids"), "{text}");
-    assert_eq!(out.status.code(), Some(4), "{}", String::from_utf8_lossy(&out.stderr));
-    assert!(String::from_utf8_lossy(&out.stderr).contains("grad"));
-    // ... and passes within 10x.
-    let out = std::process::Command::new(bin).args(args(&["--max-ratio", "10"])).output().unwrap();
     assert_eq!(out.status.code(), Some(0), "{}", String::from_utf8_lossy(&out.stderr));
+    // ... and a quantity above the (here artificially tight) bound is exit 4, named on stderr.
+    let out = std::process::Command::new(bin).args(args(&["--max-ratio", "0.001"])).output().unwrap();
+    assert_eq!(out.status.code(), Some(4));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("above tolerance"));
     // A missing set is an input error.
     let out = std::process::Command::new(bin)
         .args(["check", "--golden", "/nonexistent"])

@@ -15,7 +15,7 @@ use std::path::Path;
 
 use candle_core::{DType, Device, Tensor, Var};
 
-use super::ops::{batch_norm_train, bn_batch_stats, index_tensor, leaky_relu, max_first, max_rows, relu, sigmoid, values};
+use super::ops::{batch_norm_train, bn_batch_stats, bn_update_running, index_tensor, leaky_relu, max_first, max_rows, relu, sigmoid, values};
 use crate::model::arch::{Architecture, ParamKind};
 use crate::model::geometry::{NPOINT, SA_NSAMPLES, SA_RADII};
 use crate::model::gru::{HIDDEN, LAYERS};
@@ -320,7 +320,7 @@ impl<'a> Pass<'a> {
         let w = self.net.w(wkey)?;
         let cout = w.dim(0)?;
         let w = w.reshape((cout, w.elem_count() / cout))?;
-        let y = x.matmul(&w.t()?)?;
+        let y = mm(x, &w.t()?)?;
         match bkey {
             Some(b) => y.broadcast_add(&self.net.w(b)?),
             None => Ok(y),
@@ -339,21 +339,13 @@ impl<'a> Pass<'a> {
         if self.training {
             let y = batch_norm_train(x, &gamma, &beta, BN_EPS)?;
             // Running statistics (no gradient), as PyTorch's CPU kernel: the f32 batch mean
-            // and the f64 sum of squared deviations.
+            // and the sum of squared deviations.
             let (m, s) = bn_batch_stats(&values(x)?, r, c);
             let st = self
                 .net
                 .bn_stats_mut(prefix)
                 .ok_or_else(|| terr(format!("no BatchNorm {prefix}")))?;
-            let denom = (r.max(2) - 1) as f64;
-            for ch in 0..c {
-                st.running_mean[ch] = (BN_MOMENTUM * m[ch] as f64
-                    + (1.0 - BN_MOMENTUM) * st.running_mean[ch] as f64)
-                    as f32;
-                st.running_var[ch] = (BN_MOMENTUM * (s[ch] / denom)
-                    + (1.0 - BN_MOMENTUM) * st.running_var[ch] as f64)
-                    as f32;
-            }
+            bn_update_running(&mut st.running_mean, &mut st.running_var, &m, &s, r, BN_MOMENTUM);
             st.num_batches_tracked += 1;
             Ok(y)
         } else {
@@ -517,11 +509,9 @@ impl<'a> Pass<'a> {
         for k in 0..LAYERS {
             let hk = Tensor::from_vec(h[k * HIDDEN..(k + 1) * HIDDEN].to_vec(), (1, HIDDEN), &dev)?;
             let p = |s: &str| format!("fd_layer.torchGRU.{s}_l{k}");
-            let gi = input
-                .matmul(&self.net.w(&p("weight_ih"))?.t()?)?
+            let gi = mm(&input, &self.net.w(&p("weight_ih"))?.t()?)?
                 .broadcast_add(&self.net.w(&p("bias_ih"))?)?;
-            let gh = hk
-                .matmul(&self.net.w(&p("weight_hh"))?.t()?)?
+            let gh = mm(&hk, &self.net.w(&p("weight_hh"))?.t()?)?
                 .broadcast_add(&self.net.w(&p("bias_hh"))?)?;
             let part = |t: &Tensor, i: usize| t.narrow(1, i * HIDDEN, HIDDEN);
             let r = sigmoid(&(part(&gi, 0)? + part(&gh, 0)?)?)?;
@@ -633,6 +623,19 @@ impl<'a> Pass<'a> {
         }
         x.reshape(m * n)
     }
+}
+
+/// `a · b` of f32 tensors, accumulated in f64 and rounded to f32 (forward and backward).
+///
+/// Why: with candle's f32 CPU matmul the stage-1 gradients of the first `pn_head` layers
+/// deviated from the original's (oneDNN, f32) by 3–7× the golden tolerance (~3e-4 relative);
+/// with f64 accumulation every step-1 gradient is within tolerance (ratio ≤ 0.5). The products
+/// feed BatchNorms whose backward cancels most of the signal, which amplifies accumulation
+/// error.
+pub fn mm(a: &Tensor, b: &Tensor) -> Res<Tensor> {
+    a.to_dtype(DType::F64)?
+        .matmul(&b.to_dtype(DType::F64)?)?
+        .to_dtype(DType::F32)
 }
 
 /// `cloud[nb] − centre` per (query, neighbour) as a `(rows, 3)` tensor.

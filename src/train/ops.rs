@@ -236,10 +236,10 @@ fn torch_sum(n: usize, f: impl Fn(usize) -> f32) -> f32 {
 
 /// Per-channel batch statistics of `x (R, C)` as PyTorch's CPU kernel
 /// (`batch_norm_cpu_collect_stats_contiguous_impl`): the mean summed in f64 and rounded to f32,
-/// `Σ ((x − mean)·(x − mean))` with the product in f32 and the sum in f64.
-pub fn bn_batch_stats(x: &[f32], rows: usize, c: usize) -> (Vec<f32>, Vec<f64>) {
+/// `Σ ((x − mean)·(x − mean))` with the product in f32, the sum in f64, stored as f32.
+pub fn bn_batch_stats(x: &[f32], rows: usize, c: usize) -> (Vec<f32>, Vec<f32>) {
     let mut mean = vec![0f32; c];
-    let mut var_sum = vec![0f64; c];
+    let mut var_sum = vec![0f32; c];
     for ch in 0..c {
         let mut s = 0f64;
         for r in 0..rows {
@@ -252,9 +252,29 @@ pub fn bn_batch_stats(x: &[f32], rows: usize, c: usize) -> (Vec<f32>, Vec<f64>) 
             let d = x[r * c + ch] - m;
             v += (d * d) as f64;
         }
-        var_sum[ch] = v;
+        var_sum[ch] = v as f32;
     }
     (mean, var_sum)
+}
+
+/// PyTorch's running-statistics update (`batch_norm_cpu_update_stats_template`, float
+/// momentum): `rm = m·mean + (1 − m)·rm` in f32, `rv = m·(var_sum / (n − 1)) + (1 − m)·rv` with
+/// the unbiased variance in f64.
+pub fn bn_update_running(
+    running_mean: &mut [f32],
+    running_var: &mut [f32],
+    mean: &[f32],
+    var_sum: &[f32],
+    rows: usize,
+    momentum: f64,
+) {
+    let m = momentum as f32;
+    let n1 = (rows.max(2) - 1) as f64;
+    for ch in 0..mean.len() {
+        running_mean[ch] = m * mean[ch] + (1.0 - m) * running_mean[ch];
+        let unbiased = var_sum[ch] as f64 / n1;
+        running_var[ch] = (m as f64 * unbiased + ((1.0 - m) * running_var[ch]) as f64) as f32;
+    }
 }
 
 /// Training-mode BatchNorm over the rows of `x (R, C)` with PyTorch's CPU arithmetic:
@@ -276,9 +296,10 @@ struct BnTerms {
 impl BnTrain {
     fn terms(&self, x: &[f32], rows: usize, c: usize) -> BnTerms {
         let (mean, var_sum) = bn_batch_stats(x, rows, c);
+        // InvStd<double>(var_sum_f32 / n (in f32), eps), stored as f32.
         let invstd = var_sum
             .iter()
-            .map(|&v| (1.0 / (v / rows as f64 + self.eps).sqrt()) as f32)
+            .map(|&v| (1.0 / ((v / rows as f32) as f64 + self.eps).sqrt()) as f32)
             .collect();
         BnTerms {
             rows,
