@@ -11,7 +11,7 @@
 //!   (0.99× its tolerance on the machine that wrote this test; the tolerance is 10× the spread
 //!   of the original's own reruns, and the port's products are accumulated in f64, not in
 //!   oneDNN's order), so another CPU's kernels may push it over 1× — allowed up to 2×;
-//! * steps 2 and 3 are printed (trajectory tolerances) but only their integers are asserted.
+//! * steps 2 and 3 within the trajectory tolerances (observed: every ratio ≤ 0.1).
 
 use std::path::PathBuf;
 
@@ -67,9 +67,7 @@ fn training_steps_match_the_original() {
     assert!(rows.len() > 150, "only {} rows", rows.len());
     let mut failed = Vec::new();
     for r in &rows {
-        let exact = r.tol == 0.0;
-        let checked = exact || r.step == 1;
-        if !checked || r.pass {
+        if r.pass {
             continue;
         }
         let known = KNOWN

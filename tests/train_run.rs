@@ -87,4 +87,9 @@ fn training_decreases_the_loss_repeats_exactly_and_resumes_exactly() {
     let steps = std::fs::read_to_string(full.join("losses.csv")).unwrap();
     assert!(steps.lines().next().unwrap().starts_with("epoch,step,stage"), "{steps}");
     assert!(steps.contains(",full,"), "{steps}");
+    for f in ["losses.svg", "losses.png", "validation.svg", "validation.png", "report.md"] {
+        assert!(full.join(f).is_file(), "{f} missing");
+    }
+    let md = std::fs::read_to_string(full.join("report.md")).unwrap();
+    assert!(md.contains("| 2 | full |"), "{md}");
 }

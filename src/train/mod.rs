@@ -16,6 +16,7 @@ pub mod labels;
 pub mod losses;
 pub mod net;
 pub mod ops;
+pub mod report;
 pub mod run;
 pub mod step;
 

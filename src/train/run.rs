@@ -10,6 +10,7 @@
 //!   state.safetensors        Adam moments (`adam.<param>.exp_avg|exp_avg_sq`)
 //!   losses.csv               one row per step
 //!   epochs.csv               one row per epoch: mean losses and validation metrics
+//!   losses.svg|png, validation.svg|png, report.md
 //! ```
 //!
 //! Every file is written atomically at the end of an epoch, so an interrupted run resumes from
@@ -486,6 +487,7 @@ fn run_epochs(opts: &RunOptions, net: &mut TrainNet, mut adam: Adam, mut state: 
         save_weights(net, &opts.out.join("model.last.safetensors"))?;
         write_csv(&opts.out.join("losses.csv"), &steps)?;
         write_csv(&opts.out.join("epochs.csv"), &epochs)?;
+        super::report::write_report(&opts.out, cfg, &steps, &epochs)?;
         state.next_epoch = epoch + 1;
         state.max_id = track.max_id() as u64;
         state.lr = lr;
