@@ -7,7 +7,7 @@ use std::path::Path;
 use ratrack::dataset::synth::{generate, SynthConfig};
 use ratrack::train::config::{StageConfig, TrainConfig};
 use ratrack::train::losses::Stage;
-use ratrack::train::run::{resume, train, RunOptions};
+use ratrack::train::run::{resume, train, DataSource, RunOptions};
 
 fn tiny_set(dir: &Path) {
     let cfg = SynthConfig {
@@ -28,7 +28,7 @@ fn config(stages: Vec<StageConfig>) -> TrainConfig {
 
 fn opts(vod: &Path, out: &Path, cfg: &TrainConfig, epochs: Option<usize>) -> RunOptions {
     RunOptions {
-        vod: vod.to_path_buf(),
+        source: DataSource::Vod(vod.to_path_buf()),
         out: out.to_path_buf(),
         config: cfg.clone(),
         init_weights: None,
@@ -79,11 +79,30 @@ fn training_decreases_the_loss_repeats_exactly_and_resumes_exactly() {
     let part = tmp.path().join("part");
     let s = train(&opts(&vod, &part, &two, Some(1))).unwrap();
     assert!(!s.finished);
+    let after_one = std::fs::read(part.join("model.last.safetensors")).unwrap();
     let s = resume(&part, None, false).unwrap();
     assert!(s.finished);
     assert_eq!(files(&full), files(&part), "resumed run differs from the uninterrupted one");
     // The checkpoint loads in the inference port (what ratrack-replay --weights reads).
     ratrack::model::RatrackNet::from_weights(&full.join("model.last.safetensors"), Default::default()).unwrap();
+    // The same epoch from vod2mcap logs (`--logs`) gives the same weights as from the VoD tree.
+    let logs = tmp.path().join("logs");
+    for split in ["train", "val"] {
+        let st = std::process::Command::new(env!("CARGO_BIN_EXE_vod2mcap"))
+            .args(["--vod", vod.to_str().unwrap(), "--split", split, "--out-dir", logs.to_str().unwrap()])
+            .status()
+            .unwrap();
+        assert!(st.success());
+    }
+    let from_logs = tmp.path().join("from_logs");
+    let mut o = opts(&vod, &from_logs, &two, Some(1));
+    o.source = DataSource::Logs(logs.clone());
+    train(&o).unwrap();
+    assert_eq!(
+        std::fs::read(from_logs.join("model.last.safetensors")).unwrap(),
+        after_one,
+        "training from logs differs from training on the VoD tree"
+    );
     let steps = std::fs::read_to_string(full.join("losses.csv")).unwrap();
     assert!(steps.lines().next().unwrap().starts_with("epoch,step,stage"), "{steps}");
     assert!(steps.contains(",full,"), "{steps}");

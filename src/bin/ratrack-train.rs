@@ -2,7 +2,7 @@
 //! training set of the original code.
 //!
 //! ```text
-//! ratrack-train --vod ROOT --out RUN_DIR [--config train.toml | --schedule paper|ratrack2024]
+//! ratrack-train --vod ROOT | --logs DIR --out RUN_DIR [--config train.toml | --schedule paper|ratrack2024]
 //! ratrack-train --resume RUN_DIR
 //! ratrack-train --print-config [--schedule ratrack2024] > train.toml
 //! ratrack-train check --golden DIR [--forward DIR]
@@ -39,8 +39,11 @@ struct Cli {
 #[derive(Args)]
 struct TrainArgs {
     /// VoD root (real or vod-synth) to train on (train split; validation on the val split).
-    #[arg(long, conflicts_with = "resume")]
+    #[arg(long, conflicts_with_all = ["resume", "logs"])]
     vod: Option<PathBuf>,
+    /// Or a directory of vod2mcap logs (one clip per .mcap; split from the log's metadata).
+    #[arg(long, conflicts_with = "resume")]
+    logs: Option<PathBuf>,
     /// Run directory (created; must not hold a run yet).
     #[arg(long, conflicts_with = "resume")]
     out: Option<PathBuf>,
@@ -100,7 +103,7 @@ fn main() -> ExitCode {
 
 fn train(a: &TrainArgs) -> ExitCode {
     use ratrack::train::config::TrainConfig;
-    use ratrack::train::run::{resume, train, RunOptions};
+    use ratrack::train::run::{resume, train, DataSource, RunOptions};
     let progress = std::io::IsTerminal::is_terminal(&std::io::stderr());
     let result = (|| -> anyhow::Result<Option<ratrack::train::run::RunSummary>> {
         let config = match &a.config {
@@ -116,11 +119,16 @@ fn train(a: &TrainArgs) -> ExitCode {
         if let Some(dir) = &a.resume {
             return Ok(Some(resume(dir, a.epochs_this_run, progress)?));
         }
-        let (Some(vod), Some(out)) = (&a.vod, &a.out) else {
-            anyhow::bail!("give --vod ROOT and --out RUN_DIR (or --resume RUN_DIR, or the check subcommand)");
+        let source = match (&a.vod, &a.logs) {
+            (Some(v), _) => DataSource::Vod(v.clone()),
+            (None, Some(l)) => DataSource::Logs(l.clone()),
+            _ => anyhow::bail!("give --vod ROOT or --logs DIR, and --out RUN_DIR (or --resume RUN_DIR, or the check subcommand)"),
+        };
+        let Some(out) = &a.out else {
+            anyhow::bail!("give --out RUN_DIR");
         };
         Ok(Some(train(&RunOptions {
-            vod: vod.clone(),
+            source,
             out: out.clone(),
             config,
             init_weights: a.init.clone(),

@@ -3,6 +3,7 @@
 //! ```text
 //! RUN_DIR/
 //!   config.toml              every setting of the run (the input config echoed)
+//!   source.txt               `vod ROOT` or `logs DIR`
 //!   model.last.safetensors   the latest weights: same keys as the original state_dict, loadable
 //!                            by `ratrack-replay --weights` and `ratrack-model`
 //!   checkpoints/epoch_NNN.safetensors
@@ -151,7 +152,7 @@ pub struct EpochRow {
 
 /// Where the data comes from and where the run goes.
 pub struct RunOptions {
-    pub vod: PathBuf,
+    pub source: DataSource,
     pub out: PathBuf,
     pub config: TrainConfig,
     /// Start from these weights instead of the seeded initialisation.
@@ -176,15 +177,75 @@ fn cloud(f: &Frame) -> RadarCloud {
     }
 }
 
-fn load_clips(root: &VodRoot, split: &str, rules: GtRules, max_pairs: usize) -> Result<Vec<ClipFrames>> {
-    let split: Split = split.parse().map_err(|e: String| anyhow!(e))?;
-    let mut out = Vec::new();
-    for clip in root.clips().in_split(split) {
-        let ids = root.frame_ids_in(clip);
-        let mut frames = BTreeMap::new();
-        for &id in &ids {
-            frames.insert(id, root.load_frame(id, RadarVariant::Single)?);
+/// Where the training data comes from.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum DataSource {
+    /// A VoD root (real or `vod-synth`): the clip table's clips of each split.
+    Vod(PathBuf),
+    /// A directory of `vod2mcap` logs (`*.mcap`, one clip each, split from its metadata).
+    Logs(PathBuf),
+}
+
+impl DataSource {
+    fn describe(&self) -> String {
+        match self {
+            DataSource::Vod(p) => format!("vod {}", p.display()),
+            DataSource::Logs(p) => format!("logs {}", p.display()),
         }
+    }
+
+    fn parse(text: &str) -> Result<Self> {
+        let t = text.trim();
+        if let Some(p) = t.strip_prefix("vod ") {
+            Ok(DataSource::Vod(PathBuf::from(p)))
+        } else if let Some(p) = t.strip_prefix("logs ") {
+            Ok(DataSource::Logs(PathBuf::from(p)))
+        } else {
+            bail!("source.txt: expected 'vod PATH' or 'logs PATH', got '{t}'")
+        }
+    }
+
+    /// The clips of a split with their frames, in clip order.
+    fn clips(&self, split: &str) -> Result<Vec<(String, BTreeMap<u32, Frame>)>> {
+        let split: Split = split.parse().map_err(|e: String| anyhow!(e))?;
+        let mut out = Vec::new();
+        match self {
+            DataSource::Vod(dir) => {
+                let root = VodRoot::open(dir)?;
+                for clip in root.clips().in_split(split) {
+                    let mut frames = BTreeMap::new();
+                    for id in root.frame_ids_in(clip) {
+                        frames.insert(id, root.load_frame(id, RadarVariant::Single)?);
+                    }
+                    out.push((clip.name.clone(), frames));
+                }
+            }
+            DataSource::Logs(dir) => {
+                let mut paths: Vec<PathBuf> = std::fs::read_dir(dir)
+                    .with_context(|| format!("{}", dir.display()))?
+                    .filter_map(|e| e.ok().map(|e| e.path()))
+                    .filter(|p| p.extension().is_some_and(|x| x == "mcap"))
+                    .collect();
+                paths.sort();
+                for p in paths {
+                    let log = crate::log::LogReader::open(&p).with_context(|| format!("{}", p.display()))?;
+                    if log.metadata().split != Some(split) {
+                        continue;
+                    }
+                    let (frames, _trunc) = log.read_all().with_context(|| format!("{}", p.display()))?;
+                    let frames = frames.iter().map(|f| (f.frame_id, f.to_frame())).collect();
+                    out.push((log.metadata().clip.clone(), frames));
+                }
+            }
+        }
+        Ok(out)
+    }
+}
+
+fn load_clips(src: &DataSource, split: &str, rules: GtRules, max_pairs: usize) -> Result<Vec<ClipFrames>> {
+    let mut out = Vec::new();
+    for (name, frames) in src.clips(split)? {
+        let ids: Vec<u32> = frames.keys().copied().collect();
         let mut pairs = Vec::new();
         for w in ids.windows(2) {
             let (f2, f1) = (w[0], w[1]);
@@ -196,7 +257,7 @@ fn load_clips(root: &VodRoot, split: &str, rules: GtRules, max_pairs: usize) -> 
             let ok = |id: u32| frames.get(&id).is_some_and(|f: &Frame| f.labels.is_some());
             let posed = |id: u32| frames.get(&id).is_some_and(|f: &Frame| f.pose.is_some());
             // A pair needs both scans' poses and both label files (the original skipped such
-            // frames silently; here they are skipped and counted).
+            // frames silently; here they are skipped too).
             if ok(l1) && ok(l2) && posed(f1) && posed(f2) && !frames[&f1].points.is_empty() {
                 pairs.push((f1, f2));
             }
@@ -205,11 +266,7 @@ fn load_clips(root: &VodRoot, split: &str, rules: GtRules, max_pairs: usize) -> 
             }
         }
         if !pairs.is_empty() {
-            out.push(ClipFrames {
-                name: clip.name.clone(),
-                frames,
-                pairs,
-            });
+            out.push(ClipFrames { name, frames, pairs });
         }
     }
     Ok(out)
@@ -353,7 +410,7 @@ pub fn train(opts: &RunOptions) -> Result<RunSummary> {
     std::fs::create_dir_all(opts.out.join("checkpoints"))
         .with_context(|| format!("{}", opts.out.display()))?;
     write_atomic(opts.out.join("config.toml"), opts.config.to_toml().as_bytes())?;
-    write_atomic(opts.out.join("vod_root.txt"), format!("{}\n", opts.vod.display()).as_bytes())?;
+    write_atomic(opts.out.join("source.txt"), format!("{}\n", opts.source.describe()).as_bytes())?;
     let store = match &opts.init_weights {
         Some(p) => WeightStore::load_checked(p, false)?,
         None => init_store(opts.config.data.seed)?,
@@ -374,11 +431,11 @@ pub fn train(opts: &RunOptions) -> Result<RunSummary> {
 pub fn resume(run_dir: &Path, epochs_this_run: Option<usize>, progress: bool) -> Result<RunSummary> {
     let cfg = TrainConfig::from_toml(&std::fs::read_to_string(run_dir.join("config.toml"))?)
         .with_context(|| format!("{}/config.toml", run_dir.display()))?;
-    let vod = PathBuf::from(std::fs::read_to_string(run_dir.join("vod_root.txt"))?.trim());
+    let source = DataSource::parse(&std::fs::read_to_string(run_dir.join("source.txt"))?)?;
     let (state, adam) = load_state(run_dir, &cfg)?;
     let mut net = TrainNet::load(&run_dir.join("model.last.safetensors"))?;
     let opts = RunOptions {
-        vod,
+        source,
         out: run_dir.to_path_buf(),
         config: cfg,
         init_weights: None,
@@ -390,12 +447,11 @@ pub fn resume(run_dir: &Path, epochs_this_run: Option<usize>, progress: bool) ->
 
 fn run_epochs(opts: &RunOptions, net: &mut TrainNet, mut adam: Adam, mut state: TrainState) -> Result<RunSummary> {
     let cfg = &opts.config;
-    let root = VodRoot::open(&opts.vod)?;
     let rules = cfg.data.gt_rules;
-    let train_clips = load_clips(&root, &cfg.data.train_split, rules, cfg.data.max_pairs_per_clip)?;
-    let val_clips = load_clips(&root, &cfg.data.val_split, GtRules::Standard, cfg.data.max_pairs_per_clip)?;
+    let train_clips = load_clips(&opts.source, &cfg.data.train_split, rules, cfg.data.max_pairs_per_clip)?;
+    let val_clips = load_clips(&opts.source, &cfg.data.val_split, GtRules::Standard, cfg.data.max_pairs_per_clip)?;
     if train_clips.is_empty() {
-        bail!("{}: no training pair in split '{}'", opts.vod.display(), cfg.data.train_split);
+        bail!("{}: no training pair in split '{}'", opts.source.describe(), cfg.data.train_split);
     }
     let mut steps: Vec<StepRow> = read_csv::<StepRow>(&opts.out.join("losses.csv"))?
         .into_iter()
