@@ -394,6 +394,19 @@ fn validate(net: &mut TrainNet, clips: &[ClipFrames], cfg: &TrainConfig) -> Resu
     Ok((pairs, prec, rec, f1, if npts > 0 { epe / npts as f64 } else { f64::NAN }))
 }
 
+/// The clip order of an epoch: table order, or (with `shuffle`) a Fisher–Yates permutation
+/// seeded by (seed, epoch) alone, so a resumed run shuffles exactly as an uninterrupted one.
+pub fn clip_order(n: usize, shuffle: bool, seed: u64, epoch: usize) -> Vec<usize> {
+    let mut order: Vec<usize> = (0..n).collect();
+    if shuffle {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x9E37_79B9_7F4A_7C15u64.wrapping_mul(epoch as u64 + 1));
+        for i in (1..n).rev() {
+            order.swap(i, rng.gen_range(0..=i));
+        }
+    }
+    order
+}
+
 /// Summary of a finished invocation.
 #[derive(Clone, Debug)]
 pub struct RunSummary {
@@ -475,13 +488,7 @@ fn run_epochs(opts: &RunOptions, net: &mut TrainNet, mut adam: Adam, mut state: 
     for epoch in state.next_epoch..last {
         let (stage, lr) = cfg.epoch_plan(epoch).ok_or_else(|| anyhow!("epoch {epoch} beyond the schedule"))?;
         adam.lr = lr;
-        let mut order: Vec<usize> = (0..train_clips.len()).collect();
-        if cfg.data.shuffle_clips {
-            let mut rng = ChaCha8Rng::seed_from_u64(cfg.data.seed ^ (0x9E37_79B9_7F4A_7C15u64.wrapping_mul(epoch as u64 + 1)));
-            for i in (1..order.len()).rev() {
-                order.swap(i, rng.gen_range(0..=i));
-            }
-        }
+        let order = clip_order(train_clips.len(), cfg.data.shuffle_clips, cfg.data.seed, epoch);
         let step_cfg = StepConfig {
             stage,
             weights: cfg.loss,
@@ -556,4 +563,33 @@ fn run_epochs(opts: &RunOptions, net: &mut TrainNet, mut adam: Adam, mut state: 
         next_epoch: state.next_epoch,
         finished: state.next_epoch >= total,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn clip_order_is_a_seeded_permutation_per_epoch() {
+        assert_eq!(clip_order(5, false, 1, 3), vec![0, 1, 2, 3, 4]);
+        let a = clip_order(13, true, 1234, 0);
+        let mut s = a.clone();
+        s.sort_unstable();
+        assert_eq!(s, (0..13).collect::<Vec<_>>());
+        assert_eq!(a, clip_order(13, true, 1234, 0), "deterministic");
+        assert_ne!(a, clip_order(13, true, 1234, 1), "another epoch, another order");
+        assert_ne!(a, clip_order(13, true, 99, 0), "another seed, another order");
+    }
+
+    #[test]
+    fn init_is_seeded_and_complete() {
+        let a = init_store(7).unwrap();
+        let b = init_store(7).unwrap();
+        assert!(a.first_difference(&b).is_none());
+        assert!(a.first_difference(&init_store(8).unwrap()).is_some());
+        assert!(a.check(&Architecture::track4d()).is_ok());
+        let net = TrainNet::from_store(&a).unwrap();
+        let s = net.bn_stats("pn_head.sa1.mlps.0.layer0.bn.bn").unwrap();
+        assert!(s.running_var.iter().all(|&v| v == 1.0) && s.num_batches_tracked == 0);
+    }
 }
