@@ -25,5 +25,6 @@ pub mod model;
 pub mod pipeline;
 pub mod report;
 pub mod tracker;
+pub mod train;
 pub mod viz;
 pub mod util;
