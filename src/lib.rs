@@ -10,6 +10,8 @@
 //! * [`eval`]: point-IoU tracking metrics and sweeps;
 //! * [`report`]: CSV, plots and the readable report;
 //! * [`viz`]: the Rerun recording;
+//! * `train` (feature `candle`): training the RaTrack network (differentiable forward, losses,
+//!   Adam, GT from labels, the training loop and its run directory);
 //! * [`pipeline`]: the application layer above them all (building the tracker a tool asked
 //!   for, the replay loop and its outputs).
 //!
@@ -25,6 +27,7 @@ pub mod model;
 pub mod pipeline;
 pub mod report;
 pub mod tracker;
+#[cfg(feature = "candle")]
 pub mod train;
 pub mod viz;
 pub mod util;

@@ -2,6 +2,8 @@
 //! inference path: the forward golden frames (`tests/fixtures/ratrack-forward`) through both,
 //! every output within 1e-5 relative (max |Δ| / max |ref| per tensor).
 
+#![cfg(feature = "candle")]
+
 use std::path::PathBuf;
 
 use candle_core::{DType, Device};

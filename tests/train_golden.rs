@@ -13,6 +13,8 @@
 //!   oneDNN's order), so another CPU's kernels may push it over 1× — allowed up to 2×;
 //! * steps 2 and 3 within the trajectory tolerances (observed: every ratio ≤ 0.1).
 
+#![cfg(feature = "candle")]
+
 use std::path::PathBuf;
 
 use ratrack::train::golden::{compare, format_table, run, GoldenTrainSet};

@@ -2,6 +2,8 @@
 //! training step (`tests/fixtures/ratrack-train`: `fop_pc1/2`, `gt_flow`, `pc1_compensated`,
 //! `ego_motion`, the masks), read from the set's `vod/` tree through `ratrack::dataset`.
 
+#![cfg(feature = "candle")]
+
 use std::path::PathBuf;
 
 use candle_core::{DType, Device};

@@ -2,6 +2,8 @@
 //! decreases over two epochs, a run is byte-identical when repeated, and a resumed run equals
 //! an uninterrupted one. Also the `ratrack-train` binary's run directory.
 
+#![cfg(feature = "candle")]
+
 use std::path::Path;
 
 use ratrack::dataset::synth::{generate, SynthConfig};

@@ -4,16 +4,22 @@
 use std::fmt::Write as _;
 use std::path::Path;
 
-use anyhow::{anyhow, Result};
+use anyhow::Result;
+#[cfg(feature = "plotters")]
+use anyhow::anyhow;
+#[cfg(feature = "plotters")]
 use plotters::coord::Shift;
+#[cfg(feature = "plotters")]
 use plotters::prelude::*;
 
 use super::config::TrainConfig;
 use super::run::{EpochRow, StepRow};
 use crate::util::write_atomic;
 
+#[cfg(feature = "plotters")]
 static FONT: &[u8] = include_bytes!("../report/DejaVuSans.ttf");
 
+#[cfg(feature = "plotters")]
 fn ensure_font() -> Result<()> {
     static OK: std::sync::OnceLock<Result<(), String>> = std::sync::OnceLock::new();
     OK.get_or_init(|| {
@@ -24,6 +30,7 @@ fn ensure_font() -> Result<()> {
     .map_err(|e| anyhow!(e))
 }
 
+#[cfg(feature = "plotters")]
 const COLORS: [RGBColor; 4] = [
     RGBColor(31, 119, 180),
     RGBColor(214, 39, 40),
@@ -33,6 +40,7 @@ const COLORS: [RGBColor; 4] = [
 
 type Series = (String, Vec<(f64, f64)>);
 
+#[cfg(feature = "plotters")]
 fn draw<DB: DrawingBackend>(
     root: &DrawingArea<DB, Shift>,
     title: &str,
@@ -77,6 +85,7 @@ fn draw<DB: DrawingBackend>(
 }
 
 /// Write `NAME.svg` and `NAME.png` into `dir` (atomically).
+#[cfg(feature = "plotters")]
 fn figure(dir: &Path, name: &str, title: &str, xlabel: &str, series: &[Series]) -> Result<()> {
     ensure_font()?;
     let size = (720, 420);
@@ -93,6 +102,12 @@ fn figure(dir: &Path, name: &str, title: &str, xlabel: &str, series: &[Series]) 
     }
     tmp.persist(dir.join(format!("{name}.png"))).map_err(|e| anyhow!("{name}.png: {e}"))?;
     crate::util::make_readable(&dir.join(format!("{name}.png")))?;
+    Ok(())
+}
+
+/// Without the `plotters` feature a run directory has no figures (report.md says so).
+#[cfg(not(feature = "plotters"))]
+fn figure(_dir: &Path, _name: &str, _title: &str, _xlabel: &str, _series: &[Series]) -> Result<()> {
     Ok(())
 }
 
@@ -135,7 +150,11 @@ pub fn write_report(dir: &Path, cfg: &TrainConfig, steps: &[StepRow], epochs: &[
         epochs.len(),
         steps.len()
     );
-    let _ = writeln!(md, "![losses](losses.svg)\n\n![validation](validation.svg)\n");
+    if cfg!(feature = "plotters") {
+        let _ = writeln!(md, "![losses](losses.svg)\n\n![validation](validation.svg)\n");
+    } else {
+        let _ = writeln!(md, "(No figures: built without the `plotters` feature.)\n");
+    }
     let _ = writeln!(
         md,
         "| epoch | stage | lr | steps | loss | seg | flow | tracking | val pairs | precision | recall | F1 | EPE (m) |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|"

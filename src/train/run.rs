@@ -89,7 +89,7 @@ pub fn init_store(seed: u64) -> Result<WeightStore> {
                 field == "weight" && (prefix.ends_with(".conv") || spec.name.contains(".sf_mlp."));
             let v: Vec<f32> = if gru {
                 let b = 1.0 / (spec.shape[0] as f64 / 3.0).sqrt();
-                (0..n).map(|_| rng.gen_range(-b..b) as f32).collect()
+                (0..n).map(|_| rng.random_range(-b..b) as f32).collect()
             } else if kaiming_normal {
                 let std = (2.0 / fan_in as f64).sqrt();
                 (0..n)
@@ -97,7 +97,7 @@ pub fn init_store(seed: u64) -> Result<WeightStore> {
                     .collect()
             } else {
                 let b = 1.0 / (fan_in.max(1) as f64).sqrt();
-                (0..n).map(|_| rng.gen_range(-b..b) as f32).collect()
+                (0..n).map(|_| rng.random_range(-b..b) as f32).collect()
             };
             Tensor::from_vec(v, spec.shape.as_slice(), &dev)?
         };
@@ -401,7 +401,7 @@ pub fn clip_order(n: usize, shuffle: bool, seed: u64, epoch: usize) -> Vec<usize
     if shuffle {
         let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x9E37_79B9_7F4A_7C15u64.wrapping_mul(epoch as u64 + 1));
         for i in (1..n).rev() {
-            order.swap(i, rng.gen_range(0..=i));
+            order.swap(i, rng.random_range(0..=i));
         }
     }
     order
