@@ -14,6 +14,11 @@
 //! * anything else whose first 8 bytes are a plausible little-endian header length followed by
 //!   `{` is read as safetensors.
 //!
+//! [`WeightStore::to_t7_bytes`] / [`WeightStore::save_t7`] write the original format back (see
+//! [`t7`] for the layout), and [`WeightStore::to_safetensors_bytes`] /
+//! [`WeightStore::save_safetensors`] write safetensors; [`convert_checkpoint`] does either for
+//! `ratrack-model convert`.
+//!
 //! Unlike the original's `load_state_dict(strict=False)`, nothing is ignored silently:
 //! [`WeightStore::check`] lists missing, unexpected and mis-shaped keys by name, and
 //! [`WeightStore::load_checked`] refuses a mismatching file unless partial loading is allowed.
@@ -30,8 +35,9 @@ mod convert;
 mod formats;
 pub mod pickle;
 mod report;
+pub mod t7;
 
-pub use convert::{convert_to_safetensors, Conversion};
+pub use convert::{convert_checkpoint, convert_to_safetensors, Conversion, OutputFormat};
 pub use formats::detect_format;
 use formats::{read_pytorch_zip, read_safetensors};
 pub use report::{fmt_shape, ArchReport, Mismatch, TensorInfo};
@@ -103,6 +109,9 @@ pub enum WeightsError {
     },
     #[error("{}: cannot write: {reason}", path.display())]
     Write { path: PathBuf, reason: String },
+    /// A conversion whose output is its input file (it would be replaced by its own copy).
+    #[error("{}: the output is the input file; write the conversion to another path", path.display())]
+    SameFile { path: PathBuf },
 }
 
 /// A loaded `state_dict`: named CPU tensors in file order.
@@ -361,6 +370,58 @@ impl WeightStore {
 }
 
 impl WeightStore {
+    /// The PyTorch zip-pickle encoding, as `torch.save(state_dict, "<archive_name>.t7")` writes
+    /// it (the format of the original `model.last.t7`), tensors in store order under the top
+    /// folder `archive_name` (PyTorch uses the file name less its extension:
+    /// [`t7::t7_archive_name`]). Dtypes are kept (`num_batches_tracked` stays a `LongStorage`);
+    /// every storage is tagged `cpu`. Deterministic: the same tensors and name give the same
+    /// bytes.
+    pub fn to_t7_bytes(&self, archive_name: &str) -> Result<Vec<u8>, WeightsError> {
+        t7::t7_bytes(&self.tensors, archive_name).map_err(|reason| WeightsError::Write {
+            path: self.path.clone(),
+            reason,
+        })
+    }
+
+    /// Write every tensor to `dest` in the PyTorch zip-pickle format ([`to_t7_bytes`] with the
+    /// archive named after `dest`), atomically.
+    ///
+    /// [`to_t7_bytes`]: Self::to_t7_bytes
+    pub fn save_t7(&self, dest: impl AsRef<Path>) -> Result<(), WeightsError> {
+        let dest = dest.as_ref();
+        let bytes = t7::t7_bytes(&self.tensors, &t7::t7_archive_name(dest)).map_err(|reason| {
+            WeightsError::Write {
+                path: dest.into(),
+                reason,
+            }
+        })?;
+        crate::util::write_atomic(dest, &bytes).map_err(|e| WeightsError::Write {
+            path: dest.into(),
+            reason: e.to_string(),
+        })
+    }
+
+    /// The same store with its tensors in `arch` order (a PyTorch `state_dict`'s order), the
+    /// keys `arch` does not know after them in their current order. Used before writing a file
+    /// read from safetensors, whose order is by data offset.
+    pub fn in_order_of(&self, arch: &Architecture) -> WeightStore {
+        let mut tensors = self.tensors.clone();
+        // Stable: unknown keys keep their relative order.
+        tensors.sort_by_key(|(name, _)| arch.position(name).unwrap_or(usize::MAX));
+        let index = tensors
+            .iter()
+            .enumerate()
+            .map(|(i, (n, _))| (n.clone(), i))
+            .collect();
+        WeightStore {
+            path: self.path.clone(),
+            format: self.format,
+            tensors,
+            index,
+            locations: self.locations.clone(),
+        }
+    }
+
     /// The first difference from `other` (a key present in one only, or a different dtype,
     /// shape or byte content), or None when both hold bitwise-identical tensors under the same
     /// keys. Order does not matter.

@@ -703,6 +703,202 @@ fn storage_dtype(module: &str, name: &str) -> Option<DType> {
     })
 }
 
+/// The storage class `torch.save` names for `dtype` (the inverse of [`storage_dtype`]), or None
+/// for a dtype PyTorch has no typed storage for (`u32`, the 8-bit and smaller floats).
+pub fn storage_class(dtype: DType) -> Option<&'static str> {
+    Some(match dtype {
+        DType::F32 => "FloatStorage",
+        DType::F64 => "DoubleStorage",
+        DType::F16 => "HalfStorage",
+        DType::BF16 => "BFloat16Storage",
+        DType::I64 => "LongStorage",
+        DType::I32 => "IntStorage",
+        DType::I16 => "ShortStorage",
+        DType::U8 => "ByteStorage",
+        _ => return None,
+    })
+}
+
+/// The writing side: protocol-2 opcodes emitted the way CPython's pickler emits them for
+/// `torch.save`, memo numbering included, so that a `data.pkl` written here is byte for byte
+/// what PyTorch writes for the same state dict (less its `_metadata`, which a [`TensorRecord`]
+/// list does not carry).
+struct Pickler {
+    out: Vec<u8>,
+    memo: u32,
+}
+
+impl Pickler {
+    /// BINPUT / LONG_BINPUT of the value just written; returns its memo id.
+    fn put(&mut self) -> u32 {
+        let id = self.memo;
+        match u8::try_from(id) {
+            Ok(b) => self.out.extend_from_slice(&[b'q', b]),
+            Err(_) => {
+                self.out.push(b'r');
+                self.out.extend_from_slice(&id.to_le_bytes());
+            }
+        }
+        self.memo += 1;
+        id
+    }
+
+    /// BINGET / LONG_BINGET.
+    fn get(&mut self, id: u32) {
+        match u8::try_from(id) {
+            Ok(b) => self.out.extend_from_slice(&[b'h', b]),
+            Err(_) => {
+                self.out.push(b'j');
+                self.out.extend_from_slice(&id.to_le_bytes());
+            }
+        }
+    }
+
+    /// BINUNICODE, memoised.
+    fn str(&mut self, s: &str) -> u32 {
+        self.out.push(b'X');
+        // A key longer than 4 GiB cannot occur: a state_dict key is a module path.
+        self.out
+            .extend_from_slice(&u32::try_from(s.len()).unwrap_or(u32::MAX).to_le_bytes());
+        self.out.extend_from_slice(s.as_bytes());
+        self.put()
+    }
+
+    /// The memoised value `cache` holds, else `write` it and remember its memo id.
+    fn cached(&mut self, cache: &mut Option<u32>, write: impl FnOnce(&mut Self) -> u32) {
+        match *cache {
+            Some(id) => self.get(id),
+            None => *cache = Some(write(self)),
+        }
+    }
+
+    /// GLOBAL, memoised.
+    fn global(&mut self, module: &str, name: &str) -> u32 {
+        self.out.push(b'c');
+        self.out.extend_from_slice(format!("{module}\n{name}\n").as_bytes());
+        self.put()
+    }
+
+    /// BININT1 / BININT2 / BININT / LONG1, as CPython chooses for a non-negative int.
+    fn int(&mut self, v: usize) {
+        let v = v as u64;
+        if v <= 0xff {
+            self.out.extend_from_slice(&[b'K', v as u8]);
+        } else if v <= 0xffff {
+            self.out.push(b'M');
+            self.out.extend_from_slice(&(v as u16).to_le_bytes());
+        } else if v <= 0x7fff_ffff {
+            self.out.push(b'J');
+            self.out.extend_from_slice(&(v as u32).to_le_bytes());
+        } else {
+            // encode_long: the shortest two's complement, so a sign byte when the top bit is set.
+            let n = (64 - v.leading_zeros() as usize) / 8 + 1;
+            self.out.extend_from_slice(&[0x8a, n as u8]);
+            self.out
+                .extend_from_slice(&u128::from(v).to_le_bytes()[..n]);
+        }
+    }
+
+    /// A tuple of ints: EMPTY_TUPLE (not memoised), TUPLE1-3, or MARK ... TUPLE.
+    fn int_tuple(&mut self, items: &[usize]) {
+        match items.len() {
+            0 => self.out.push(b')'),
+            n @ 1..=3 => {
+                for &v in items {
+                    self.int(v);
+                }
+                self.out.push(0x84 + n as u8);
+                self.put();
+            }
+            _ => {
+                self.out.push(b'(');
+                for &v in items {
+                    self.int(v);
+                }
+                self.out.push(b't');
+                self.put();
+            }
+        }
+    }
+}
+
+/// Encode a `state_dict` as `torch.save` writes `data.pkl` (pickle protocol 2): an
+/// `OrderedDict` of `key -> torch._utils._rebuild_tensor_v2(persistent_load(('storage',
+/// torch.<T>Storage, storage_key, location, numel)), offset, size, stride, False,
+/// OrderedDict())`, items in `records` order and in SETITEMS batches of 1000 as CPython does.
+/// No `_metadata` attribute is written (`load_state_dict` then treats every module as version
+/// 1, which changes nothing for a state dict that has its `num_batches_tracked`).
+/// [`read_state_dict`] of the result gives `records` back.
+pub fn write_state_dict(records: &[TensorRecord]) -> Result<Vec<u8>, String> {
+    const BATCH: usize = 1000;
+    let mut p = Pickler {
+        out: vec![0x80, 2],
+        memo: 0,
+    };
+    let ordered_dict = p.global("collections", "OrderedDict");
+    p.out.extend_from_slice(b")R");
+    p.put();
+    let mut rebuild = None;
+    let mut storage_tag = None;
+    let mut classes: Vec<(&'static str, u32)> = Vec::new();
+    let mut locations: Vec<(&str, u32)> = Vec::new();
+    for batch in records.chunks(BATCH) {
+        if batch.len() > 1 {
+            p.out.push(b'(');
+        }
+        for r in batch {
+            let class = storage_class(r.dtype).ok_or_else(|| {
+                format!("tensor {}: PyTorch has no storage type for {:?}", r.name, r.dtype)
+            })?;
+            if r.size.len() != r.stride.len() {
+                return Err(format!(
+                    "tensor {}: size has {} dims but stride {}",
+                    r.name,
+                    r.size.len(),
+                    r.stride.len()
+                ));
+            }
+            p.str(&r.name);
+            p.cached(&mut rebuild, |p| p.global("torch._utils", "_rebuild_tensor_v2"));
+            p.out.extend_from_slice(b"((");
+            p.cached(&mut storage_tag, |p| p.str("storage"));
+            match classes.iter().find(|(c, _)| *c == class) {
+                Some(&(_, id)) => p.get(id),
+                None => {
+                    let id = p.global("torch", class);
+                    classes.push((class, id));
+                }
+            }
+            p.str(&r.storage_key);
+            match locations.iter().find(|(l, _)| *l == r.location) {
+                Some(&(_, id)) => p.get(id),
+                None => {
+                    let id = p.str(&r.location);
+                    locations.push((&r.location, id));
+                }
+            }
+            p.int(r.storage_numel);
+            p.out.push(b't');
+            p.put();
+            p.out.push(b'Q');
+            p.int(r.offset);
+            p.int_tuple(&r.size);
+            p.int_tuple(&r.stride);
+            p.out.push(0x89); // requires_grad=False
+            p.get(ordered_dict); // backward_hooks=OrderedDict()
+            p.out.extend_from_slice(b")R");
+            p.put();
+            p.out.push(b't');
+            p.put();
+            p.out.push(b'R');
+            p.put();
+        }
+        p.out.push(if batch.len() > 1 { b'u' } else { b's' });
+    }
+    p.out.push(b'.');
+    Ok(p.out)
+}
+
 /// Interpret `data.pkl` as a `state_dict`: the tensors in their true order.
 pub fn read_state_dict(pkl: &[u8]) -> Result<Vec<TensorRecord>, PickleError> {
     let mut m = Machine {
@@ -934,6 +1130,82 @@ mod tests {
         deep.push(b'.');
         let e = read_state_dict(&deep).unwrap_err();
         assert!(e.msg.contains("nested deeper"), "{e}");
+    }
+
+    fn record(i: usize, dtype: DType, size: &[usize], stride: &[usize], numel: usize) -> TensorRecord {
+        TensorRecord {
+            name: format!("m{i}.w"),
+            dtype,
+            storage_key: i.to_string(),
+            // A location first met after memo id 255 is fetched again with LONG_BINGET.
+            location: match i {
+                _ if i % 7 == 3 => "cuda:1".into(),
+                _ if i >= 1500 && i % 100 == 0 => "cuda:7".into(),
+                _ => "cpu".into(),
+            },
+            storage_numel: numel,
+            offset: i % 5,
+            size: size.to_vec(),
+            stride: stride.to_vec(),
+        }
+    }
+
+    #[test]
+    fn storage_classes_invert_storage_dtypes() {
+        for dtype in [
+            DType::U8,
+            DType::U32,
+            DType::I16,
+            DType::I32,
+            DType::I64,
+            DType::BF16,
+            DType::F16,
+            DType::F32,
+            DType::F64,
+            DType::F8E4M3,
+        ] {
+            match storage_class(dtype) {
+                Some(class) => assert_eq!(storage_dtype("torch", class), Some(dtype)),
+                None => assert!(matches!(dtype, DType::U32 | DType::F8E4M3)),
+            }
+        }
+    }
+
+    #[test]
+    fn written_state_dicts_read_back() {
+        // Every size of int (BININT1/2, BININT, LONG1), 0-d to 5-d views, several dtypes and
+        // locations, and enough entries for LONG_BINPUT/LONG_BINGET and two SETITEMS batches
+        // with a single SETITEM after them.
+        let mut recs = vec![
+            record(0, DType::F32, &[], &[], 1),
+            record(1, DType::I64, &[], &[], 1),
+            record(2, DType::F64, &[3], &[1], 3),
+            record(3, DType::F16, &[300, 2], &[2, 1], 600),
+            record(4, DType::BF16, &[70_000, 1, 1], &[1, 1, 1], 70_000),
+            record(5, DType::U8, &[2, 3, 4, 5], &[60, 20, 5, 1], 120),
+            record(6, DType::I32, &[1, 1, 1, 1, 3_000_000_000], &[0, 0, 0, 0, 1], 3_000_000_000),
+            record(7, DType::I16, &[2, 0], &[1, 1], 0),
+            record(8, DType::F32, &[5, 4], &[1, 5], 20),
+        ];
+        for n in [0, 1, 2, 999, 1000, 2001] {
+            let mut many = recs.clone();
+            many.extend((9..n).map(|i| record(i, DType::F32, &[i], &[1], i)));
+            many.truncate(n);
+            let pkl = write_state_dict(&many).unwrap();
+            assert_eq!(&pkl[..2], &[0x80, 2]);
+            assert_eq!(read_state_dict(&pkl).unwrap(), many, "{n} entries");
+            // SETITEM after the last full batch of 1000 when one entry is left over.
+            let tail = match n {
+                0 => b"R\x01.".as_slice(),
+                1 | 2001 => b"Rs.".as_slice(),
+                _ => b"Ru.".as_slice(),
+            };
+            let end = &pkl[pkl.len() - 2..];
+            assert_eq!(end, &tail[tail.len() - 2..], "{n} entries");
+        }
+        recs[0].dtype = DType::U32;
+        let e = write_state_dict(&recs).unwrap_err();
+        assert!(e.contains("m0.w") && e.contains("U32"), "{e}");
     }
 
     #[test]
