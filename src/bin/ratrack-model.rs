@@ -1,20 +1,25 @@
 //! `ratrack-model`: inspect and convert RaTrack checkpoints, and check the network port
 //! against a golden forward set.
 //!
-//! Exit codes: 0 success; 1 the file does not match the Track4D architecture; 2 usage error;
-//! 3 the file cannot be read, is corrupt or the output cannot be written; 4 `check`: some
-//! tensor is above its tolerance.
+//! `convert INPUT OUTPUT` reads either format (detected by content) and writes the format the
+//! output's extension names: `.t7`, `.pth` or `.pt` the original PyTorch zip-pickle
+//! (`torch.save(state_dict)`), anything else safetensors; `--to t7|safetensors` overrides it.
+//!
+//! Exit codes: 0 success; 1 the file does not match the Track4D architecture; 2 usage error
+//! (`convert` onto its own input included); 3 the file cannot be read, is corrupt or the output
+//! cannot be written; 4 `check`: some tensor is above its tolerance.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use clap::{Args, Parser, Subcommand};
+use clap::{Args, Parser, Subcommand, ValueEnum};
 use ratrack::model::arch::Architecture;
 use ratrack::model::golden::{compare, format_table, GoldenSet};
-use ratrack::model::weights::{convert_to_safetensors, WeightStore, WeightsError};
+use ratrack::model::weights::{convert_checkpoint, OutputFormat, WeightStore, WeightsError};
 use ratrack::model::{ModelError, NetOptions, RatrackNet};
 
 const EXIT_MISMATCH: u8 = 1;
+const EXIT_USAGE: u8 = 2;
 const EXIT_ERROR: u8 = 3;
 const EXIT_PARITY: u8 = 4;
 
@@ -23,8 +28,9 @@ const EXIT_PARITY: u8 = 4;
     name = "ratrack-model",
     version,
     about = "Inspect and convert RaTrack (Track4D) checkpoints",
-    after_help = "Exit codes: 0 ok, 1 architecture mismatch, 2 usage error, 3 unreadable or corrupt \
-                  input, or output not written, 4 check: a tensor above its tolerance."
+    after_help = "Exit codes: 0 ok, 1 architecture mismatch, 2 usage error (convert onto its own input \
+                  included), 3 unreadable or corrupt input, or output not written, 4 check: a tensor \
+                  above its tolerance."
 )]
 struct Cli {
     #[command(subcommand)]
@@ -35,7 +41,8 @@ struct Cli {
 enum Command {
     /// List a weight file's tensors (key, shape, dtype) and check them against Track4D.
     Inspect(InspectArgs),
-    /// Convert a checkpoint (PyTorch .t7/.pth zip, or safetensors) to safetensors.
+    /// Convert a checkpoint (PyTorch .t7/.pth zip, or safetensors) to safetensors or to the
+    /// original PyTorch zip-pickle format, chosen by the output's extension.
     Convert(ConvertArgs),
     /// Run a golden forward set (frames.safetensors, expected*.safetensors, expected.json)
     /// through the network and print the max error per tensor against its tolerance.
@@ -61,12 +68,28 @@ struct InspectArgs {
     file: PathBuf,
 }
 
+/// `convert --to`.
+#[derive(Clone, Copy, ValueEnum)]
+enum ToFormat {
+    /// PyTorch zip-pickle state dict, as `torch.save(state_dict)` writes it (the original .t7).
+    T7,
+    /// safetensors.
+    Safetensors,
+}
+
 #[derive(Args)]
+#[command(after_help = "The output format follows OUTPUT's extension: .t7, .pth or .pt (any case) \
+                        write the PyTorch zip-pickle format of the original model.last.t7, anything \
+                        else (.safetensors, no extension, ...) writes safetensors. --to overrides it. \
+                        What is written is read back and compared bitwise with the input first.")]
 struct ConvertArgs {
     /// Input checkpoint (format detected by content).
     input: PathBuf,
-    /// Output safetensors file (written atomically).
+    /// Output file (written atomically; must not be the input).
     output: PathBuf,
+    /// Output format, instead of the one OUTPUT's extension names.
+    #[arg(long, value_enum, value_name = "FORMAT")]
+    to: Option<ToFormat>,
     /// Convert even if keys are missing, unexpected or mis-shaped (they are listed as warnings).
     #[arg(long)]
     allow_partial: bool,
@@ -86,6 +109,7 @@ fn main() -> ExitCode {
             eprintln!("ratrack-model: error: {e}");
             ExitCode::from(match e {
                 WeightsError::ArchMismatch { .. } => EXIT_MISMATCH,
+                WeightsError::SameFile { .. } => EXIT_USAGE,
                 _ => EXIT_ERROR,
             })
         }
@@ -122,16 +146,22 @@ fn inspect(args: &InspectArgs, arch: &Architecture) -> Result<ExitCode, WeightsE
 }
 
 fn convert(args: &ConvertArgs, arch: &Architecture) -> Result<ExitCode, WeightsError> {
-    let done = convert_to_safetensors(&args.input, &args.output, arch, args.allow_partial)?;
+    let format = match args.to {
+        Some(ToFormat::T7) => OutputFormat::T7,
+        Some(ToFormat::Safetensors) => OutputFormat::SafeTensors,
+        None => OutputFormat::for_path(&args.output),
+    };
+    let done = convert_checkpoint(&args.input, &args.output, format, arch, args.allow_partial)?;
     for p in done.report.problems() {
         eprintln!("ratrack-model: warning: {}: {p}", args.input.display());
     }
     emit(&format!(
-        "{} ({}, {} tensors) -> {} (safetensors, {} bytes); {}\n",
+        "{} ({}, {} tensors) -> {} ({}, {} bytes); {}\n",
         args.input.display(),
         done.input_format,
         done.tensors,
         args.output.display(),
+        done.output_format,
         done.bytes_written,
         done.report.summary()
     ))?;
