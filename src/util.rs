@@ -100,6 +100,34 @@ pub fn progress_bar(len: u64, what: &str) -> indicatif::ProgressBar {
     pb
 }
 
+/// Cooperative interruption: the first Ctrl-C (SIGINT) or SIGTERM sets a flag that long work
+/// polls at a safe point (a training step, a frame); a second one exits at once with 130.
+pub mod interrupt {
+    use std::sync::atomic::{AtomicBool, Ordering};
+    use std::sync::{Arc, OnceLock};
+
+    static FLAG: OnceLock<Arc<AtomicBool>> = OnceLock::new();
+
+    /// Install the handler once per process and return its flag. `notice` is printed to stderr
+    /// on the first signal (what will happen now).
+    pub fn install(notice: &'static str) -> Result<Arc<AtomicBool>, String> {
+        if let Some(f) = FLAG.get() {
+            return Ok(f.clone());
+        }
+        let flag = Arc::new(AtomicBool::new(false));
+        let f = flag.clone();
+        ctrlc::set_handler(move || {
+            if f.swap(true, Ordering::SeqCst) {
+                eprintln!("\ninterrupted again: exiting now");
+                std::process::exit(130);
+            }
+            eprintln!("\n{notice} (interrupt again to exit now)");
+        })
+        .map_err(|e| format!("cannot install the Ctrl-C handler: {e}"))?;
+        Ok(FLAG.get_or_init(|| flag).clone())
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

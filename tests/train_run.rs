@@ -9,7 +9,7 @@ use std::path::Path;
 use ratrack::dataset::synth::{generate, SynthConfig};
 use ratrack::train::config::{StageConfig, TrainConfig};
 use ratrack::train::losses::Stage;
-use ratrack::train::run::{resume, train, DataSource, RunOptions};
+use ratrack::train::run::{resume, train, DataSource, RunLimits, RunOptions};
 
 fn tiny_set(dir: &Path) {
     let cfg = SynthConfig {
@@ -34,8 +34,18 @@ fn opts(vod: &Path, out: &Path, cfg: &TrainConfig, epochs: Option<usize>) -> Run
         out: out.to_path_buf(),
         config: cfg.clone(),
         init_weights: None,
-        epochs_this_run: epochs,
+        limits: RunLimits {
+            epochs_this_run: epochs,
+            ..RunLimits::default()
+        },
         progress: false,
+    }
+}
+
+fn steps(n: u64) -> RunLimits {
+    RunLimits {
+        steps_this_run: Some(n),
+        ..RunLimits::default()
     }
 }
 
@@ -82,9 +92,32 @@ fn training_decreases_the_loss_repeats_exactly_and_resumes_exactly() {
     let s = train(&opts(&vod, &part, &two, Some(1))).unwrap();
     assert!(!s.finished);
     let after_one = std::fs::read(part.join("model.last.safetensors")).unwrap();
-    let s = resume(&part, None, false).unwrap();
+    let s = resume(&part, RunLimits::default(), false).unwrap();
     assert!(s.finished);
     assert_eq!(files(&full), files(&part), "resumed run differs from the uninterrupted one");
+
+    // Stopped inside a clip (what Ctrl-C does: finish the step, save, exit), twice, once in each
+    // stage, then resumed to the end == uninterrupted.
+    let mid = tmp.path().join("mid");
+    let mut o = opts(&vod, &mid, &two, None);
+    o.limits = steps(1);
+    let s = train(&o).unwrap();
+    assert!(!s.finished && s.mid_epoch && s.global_step == 1 && s.epochs.is_empty(), "{s:?}");
+    let st = std::fs::read_to_string(mid.join("state.json")).unwrap();
+    assert!(st.contains("\"mid_epoch\"") && st.contains("\"pair\": 1"), "{st}");
+    let s = resume(&mid, steps(2), false).unwrap();
+    assert!(!s.finished && s.mid_epoch && s.global_step == 3 && s.next_epoch == 1, "{s:?}");
+    let s = resume(&mid, RunLimits::default(), false).unwrap();
+    assert!(s.finished && !s.mid_epoch);
+    assert_eq!(files(&full), files(&mid), "a run resumed mid-clip differs from the uninterrupted one");
+
+    // The interrupt flag (set by the Ctrl-C / SIGTERM handler) stops after the current step.
+    let intr = tmp.path().join("intr");
+    let mut o = opts(&vod, &intr, &two, None);
+    o.limits.interrupt = Some(std::sync::Arc::new(std::sync::atomic::AtomicBool::new(true)));
+    let s = train(&o).unwrap();
+    assert!(s.mid_epoch && s.global_step == 1, "{s:?}");
+    assert!(intr.join("model.last.safetensors").is_file() && intr.join("state.safetensors").is_file());
     // The checkpoint loads in the inference port (what ratrack-replay --weights reads).
     ratrack::model::RatrackNet::from_weights(&full.join("model.last.safetensors"), Default::default()).unwrap();
     // The same epoch from vod2mcap logs (`--logs`) gives the same weights as from the VoD tree.
@@ -113,4 +146,18 @@ fn training_decreases_the_loss_repeats_exactly_and_resumes_exactly() {
     }
     let md = std::fs::read_to_string(full.join("report.md")).unwrap();
     assert!(md.contains("| 2 | full |"), "{md}");
+
+    // The end of a run: the final weights and the classical tracker replayed on the val split
+    // and evaluated (what `ratrack-train` does after the last epoch), twice with the same bytes.
+    let t = ratrack::pipeline::train::finish_run(&full).unwrap();
+    let labels: Vec<&str> = t.report.runs.iter().map(|r| r.label.as_str()).collect();
+    assert_eq!(labels, ["ratrack", "classical"]);
+    assert!(t.report.runs[0].result.all_counts.n_gt > 0, "no GT on the val clip");
+    let tracking_md = std::fs::read(full.join("tracking/report.md")).unwrap();
+    let md = std::fs::read_to_string(full.join("report.md")).unwrap();
+    assert_eq!(md.matches("## Tracking metrics (val split)").count(), 1, "{md}");
+    assert!(md.contains("sAMOTA") && md.contains("classical"), "{md}");
+    ratrack::pipeline::train::finish_run(&full).unwrap();
+    assert_eq!(std::fs::read(full.join("tracking/report.md")).unwrap(), tracking_md, "not deterministic");
+    assert_eq!(std::fs::read_to_string(full.join("report.md")).unwrap(), md, "the section is replaced, not appended");
 }

@@ -8,8 +8,12 @@
 //! ratrack-train check --golden DIR [--forward DIR]
 //! ```
 //!
-//! Exit codes: 0 success; 2 usage error; 3 unreadable input or unwritable output; 4 `check`:
-//! a quantity above its tolerance (an integer field at any step, a float at step 1).
+//! Ctrl-C (or SIGTERM) finishes the current step, saves a resumable checkpoint and exits with
+//! 130; a second Ctrl-C exits at once (the run then resumes from its last save).
+//!
+//! Exit codes: 0 success (also a run stopped by `--epochs-this-run` / `--steps-this-run`);
+//! 2 usage error; 3 unreadable input or unwritable output; 4 `check`: a quantity above its
+//! tolerance (an integer field at any step, a float at step 1); 130 interrupted (resumable).
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -19,14 +23,16 @@ use ratrack::train::golden::{compare, failures, format_table, run, summary, Gold
 
 const EXIT_ERROR: u8 = 3;
 const EXIT_PARITY: u8 = 4;
+const EXIT_INTERRUPTED: u8 = 130;
 
 #[derive(Parser)]
 #[command(
     name = "ratrack-train",
     version,
     about = "Train the RaTrack network (Track4D) and check the training step against the original",
-    after_help = "Exit codes: 0 ok, 2 usage error, 3 unreadable input or unwritable output, \
-                  4 check: a quantity above its tolerance."
+    after_help = "Ctrl-C finishes the current step, saves a resumable checkpoint and exits (130).\n\
+                  Exit codes: 0 ok, 2 usage error, 3 unreadable input or unwritable output, \
+                  4 check: a quantity above its tolerance, 130 interrupted (resume with --resume)."
 )]
 #[command(args_conflicts_with_subcommands = true)]
 struct Cli {
@@ -63,9 +69,16 @@ struct TrainArgs {
     /// Stop after this many epochs (the run stays resumable).
     #[arg(long)]
     epochs_this_run: Option<usize>,
+    /// Stop after this many training steps, mid-epoch if need be (the run stays resumable).
+    #[arg(long)]
+    steps_this_run: Option<u64>,
     /// Print the configuration (preset or --config) as TOML and exit.
     #[arg(long)]
     print_config: bool,
+    /// Skip the end-of-training tracking evaluation (the final weights and the classical
+    /// tracker replayed on the val split into RUN_DIR/tracking/).
+    #[arg(long)]
+    no_tracking_eval: bool,
 }
 
 #[derive(Subcommand)]
@@ -103,8 +116,10 @@ fn main() -> ExitCode {
 
 fn train(a: &TrainArgs) -> ExitCode {
     use ratrack::train::config::TrainConfig;
-    use ratrack::train::run::{resume, train, DataSource, RunOptions};
+    use ratrack::train::run::{resume, train, DataSource, RunLimits, RunOptions};
     let progress = std::io::IsTerminal::is_terminal(&std::io::stderr());
+    let mut interrupt = None;
+    let run_dir = a.resume.clone().or_else(|| a.out.clone());
     let result = (|| -> anyhow::Result<Option<ratrack::train::run::RunSummary>> {
         let config = match &a.config {
             Some(p) => TrainConfig::from_toml(&std::fs::read_to_string(p)?)
@@ -116,8 +131,16 @@ fn train(a: &TrainArgs) -> ExitCode {
             print!("{}", config.to_toml());
             return Ok(None);
         }
+        let flag = ratrack::util::interrupt::install("ratrack-train: finishing the current step, then saving a resumable checkpoint")
+            .map_err(|e| anyhow::anyhow!(e))?;
+        interrupt = Some(flag.clone());
+        let limits = RunLimits {
+            epochs_this_run: a.epochs_this_run,
+            steps_this_run: a.steps_this_run,
+            interrupt: Some(flag),
+        };
         if let Some(dir) = &a.resume {
-            return Ok(Some(resume(dir, a.epochs_this_run, progress)?));
+            return Ok(Some(resume(dir, limits, progress)?));
         }
         let source = match (&a.vod, &a.logs) {
             (Some(v), _) => DataSource::Vod(v.clone()),
@@ -132,10 +155,20 @@ fn train(a: &TrainArgs) -> ExitCode {
             out: out.clone(),
             config,
             init_weights: a.init.clone(),
-            epochs_this_run: a.epochs_this_run,
+            limits,
             progress,
         })?))
     })();
+    let result = result.and_then(|s| {
+        if let (Some(s), Some(dir)) = (&s, &run_dir) {
+            if s.finished && s.global_step > 0 && !a.no_tracking_eval {
+                eprintln!("ratrack-train: tracking metrics on the val split -> {}", dir.join("tracking").display());
+                let t = ratrack::pipeline::train::finish_run(dir)?;
+                print!("{}", ratrack::report::text_summary(&t.report));
+            }
+        }
+        Ok(s)
+    });
     match result {
         Ok(None) => ExitCode::SUCCESS,
         Ok(Some(s)) => {
@@ -145,8 +178,21 @@ fn train(a: &TrainArgs) -> ExitCode {
                     e.epoch, e.stage, e.lr, e.loss, e.seg, e.flow, e.tracking, e.val_f1, e.val_epe
                 );
             }
-            println!("{}", if s.finished { "finished" } else { "stopped (resumable with --resume)" });
-            ExitCode::SUCCESS
+            let interrupted = interrupt.is_some_and(|f| f.load(std::sync::atomic::Ordering::SeqCst));
+            if s.finished {
+                println!("finished ({} steps)", s.global_step);
+            } else {
+                println!(
+                    "stopped after step {}{} (resumable with --resume)",
+                    s.global_step,
+                    if s.mid_epoch { format!(", inside epoch {}", s.next_epoch) } else { String::new() }
+                );
+            }
+            if interrupted && !s.finished {
+                ExitCode::from(EXIT_INTERRUPTED)
+            } else {
+                ExitCode::SUCCESS
+            }
         }
         Err(e) => {
             eprintln!("ratrack-train: {e:#}");

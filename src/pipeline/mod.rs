@@ -9,13 +9,17 @@
 //! * [`replay`]: a log fed frame by frame through a tracker, with its outputs (MCAP tracker
 //!   channels, RaTrack result files, the Rerun recording of `crate::viz`);
 //! * [`evaluate`]: `ratrack-eval`'s run: inputs, runs, clip filter, default sweeps, and the
-//!   `crate::report::Report` the output writers take.
+//!   `crate::report::Report` the output writers take;
+//! * `train` (feature `candle`): the end of a training run (`crate::train`), the trained
+//!   network's tracking metrics on the val split beside the classical tracker's.
 //!
 //! A new tracker is a `crate::tracker::Tracker` implementation plus one arm in
 //! [`build_tracker`]; a new output of a replay is one more writer in [`replay`].
 
 pub mod evaluate;
 pub mod replay;
+#[cfg(feature = "candle")]
+pub mod train;
 
 use std::path::Path;
 

@@ -39,7 +39,7 @@ pub struct Detection {
 }
 
 /// A live track, in the current radar frame after [`TrackManager::begin_frame`].
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Track {
     pub id: u64,
     pub confidence: f64,
@@ -163,8 +163,9 @@ fn report(t: &Track, cluster: usize, confirmed: bool) -> TrackReport {
     }
 }
 
-/// RaTrack's original rules (see the module docs).
-#[derive(Debug, Clone, Default)]
+/// RaTrack's original rules (see the module docs). Serialisable so that an interrupted
+/// training run can resume mid-clip (`ratrack-train`).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct RatrackManager {
     tracks: Vec<Track>,
     max_id: u64,

@@ -51,6 +51,10 @@ pub struct DataConfig {
     pub val_split: String,
     /// Use at most this many pairs per clip (0 = all), for quick runs.
     pub max_pairs_per_clip: usize,
+    /// Validate on at most this many pairs per val clip (0 = as `max_pairs_per_clip`), to bound
+    /// the per-epoch validation of a long run.
+    #[serde(default)]
+    pub val_max_pairs_per_clip: usize,
     /// Shuffle the clip order every epoch (seeded by `seed` and the epoch; pairs stay in order).
     pub shuffle_clips: bool,
     /// Seed of the weight initialisation and of the clip shuffling.
@@ -77,6 +81,7 @@ impl TrainConfig {
                 train_split: "train".into(),
                 val_split: "val".into(),
                 max_pairs_per_clip: 0,
+                val_max_pairs_per_clip: 0,
                 shuffle_clips: false,
                 seed: 1234,
             },

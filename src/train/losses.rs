@@ -140,7 +140,7 @@ pub fn seg_loss(cls: &Tensor, gt_moving: &[bool], beta: f64) -> Res<LossTerm> {
 
 /// A key of a `{gt_id: track_id}` mapping: a GT id, or the original's random negative key of
 /// an unmatched object (which never equals another key).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub enum MapKey {
     Gt(i64),
     Unmatched,

@@ -14,14 +14,18 @@
 //!   losses.svg|png, validation.svg|png, report.md
 //! ```
 //!
-//! Every file is written atomically at the end of an epoch, so an interrupted run resumes from
-//! its last finished epoch (`--resume RUN_DIR`) and continues bit-identically to an
-//! uninterrupted run: the weights, BatchNorm buffers, Adam moments and `max_id` are restored
-//! exactly, the clip order of an epoch depends only on (seed, epoch), and the step itself is
-//! deterministic.
+//! Every file is written atomically at the end of an epoch, and also when a run stops in the
+//! middle of one ([`RunLimits`]: Ctrl-C / SIGTERM, `--steps-this-run`): the current step is
+//! finished, then the weights, Adam state and the position in the epoch (clip, pair and the
+//! clip's tracking state: GRU state, previous objects, id mapping) are saved. `--resume RUN_DIR`
+//! continues bit-identically to an uninterrupted run: the weights, BatchNorm buffers, Adam
+//! moments and `max_id` are restored exactly, the clip order of an epoch depends only on
+//! (seed, epoch), and the step itself is deterministic.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 
 use anyhow::{anyhow, bail, Context, Result};
 use candle_core::{DType, Device, Tensor};
@@ -114,6 +118,29 @@ pub struct TrainState {
     pub max_id: u64,
     pub lr: f64,
     pub adam_steps: BTreeMap<String, i64>,
+    /// Where a run stopped inside epoch `next_epoch` (absent after a finished epoch).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mid_epoch: Option<MidEpoch>,
+}
+
+/// A position inside an epoch: the next pair is `pairs[pair]` of the clip at `order[clip]`,
+/// with the clip's tracking state as the previous step left it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct MidEpoch {
+    pub clip: usize,
+    pub pair: usize,
+    pub track: TrackState,
+}
+
+/// When an invocation stops early (the run stays resumable).
+#[derive(Clone, Debug, Default)]
+pub struct RunLimits {
+    /// Stop after this many finished epochs of this invocation.
+    pub epochs_this_run: Option<usize>,
+    /// Stop after this many steps of this invocation (mid-epoch if need be).
+    pub steps_this_run: Option<u64>,
+    /// Stop after the current step once this is set (the Ctrl-C / SIGTERM handler sets it).
+    pub interrupt: Option<Arc<AtomicBool>>,
 }
 
 /// One step's losses (a row of `losses.csv`).
@@ -157,8 +184,8 @@ pub struct RunOptions {
     pub config: TrainConfig,
     /// Start from these weights instead of the seeded initialisation.
     pub init_weights: Option<PathBuf>,
-    /// Stop after this many epochs of this invocation (the run stays resumable).
-    pub epochs_this_run: Option<usize>,
+    /// When to stop early (the run stays resumable).
+    pub limits: RunLimits,
     pub progress: bool,
 }
 
@@ -194,7 +221,8 @@ impl DataSource {
         }
     }
 
-    fn parse(text: &str) -> Result<Self> {
+    /// Parse `source.txt` (`vod PATH` or `logs PATH`).
+    pub fn parse(text: &str) -> Result<Self> {
         let t = text.trim();
         if let Some(p) = t.strip_prefix("vod ") {
             Ok(DataSource::Vod(PathBuf::from(p)))
@@ -412,7 +440,10 @@ pub fn clip_order(n: usize, shuffle: bool, seed: u64, epoch: usize) -> Vec<usize
 pub struct RunSummary {
     pub epochs: Vec<EpochRow>,
     pub next_epoch: usize,
+    pub global_step: u64,
     pub finished: bool,
+    /// Stopped inside an epoch (interrupt or `steps_this_run`).
+    pub mid_epoch: bool,
 }
 
 /// Start a new run in `opts.out` (which must not hold a run yet).
@@ -436,12 +467,13 @@ pub fn train(opts: &RunOptions) -> Result<RunSummary> {
         max_id: 0,
         lr: opts.config.adam.lr,
         adam_steps: BTreeMap::new(),
+        mid_epoch: None,
     };
     run_epochs(opts, &mut net, adam, state)
 }
 
 /// Continue a run from its last finished epoch.
-pub fn resume(run_dir: &Path, epochs_this_run: Option<usize>, progress: bool) -> Result<RunSummary> {
+pub fn resume(run_dir: &Path, limits: RunLimits, progress: bool) -> Result<RunSummary> {
     let cfg = TrainConfig::from_toml(&std::fs::read_to_string(run_dir.join("config.toml"))?)
         .with_context(|| format!("{}/config.toml", run_dir.display()))?;
     let source = DataSource::parse(&std::fs::read_to_string(run_dir.join("source.txt"))?)?;
@@ -452,7 +484,7 @@ pub fn resume(run_dir: &Path, epochs_this_run: Option<usize>, progress: bool) ->
         out: run_dir.to_path_buf(),
         config: cfg,
         init_weights: None,
-        epochs_this_run,
+        limits,
         progress,
     };
     run_epochs(&opts, &mut net, adam, state)
@@ -462,13 +494,18 @@ fn run_epochs(opts: &RunOptions, net: &mut TrainNet, mut adam: Adam, mut state: 
     let cfg = &opts.config;
     let rules = cfg.data.gt_rules;
     let train_clips = load_clips(&opts.source, &cfg.data.train_split, rules, cfg.data.max_pairs_per_clip)?;
-    let val_clips = load_clips(&opts.source, &cfg.data.val_split, GtRules::Standard, cfg.data.max_pairs_per_clip)?;
+    let val_max = match cfg.data.val_max_pairs_per_clip {
+        0 => cfg.data.max_pairs_per_clip,
+        n => n,
+    };
+    let val_clips = load_clips(&opts.source, &cfg.data.val_split, GtRules::Standard, val_max)?;
     if train_clips.is_empty() {
         bail!("{}: no training pair in split '{}'", opts.source.describe(), cfg.data.train_split);
     }
+    // Rows up to the saved step (a crash after a step but before the state could leave more).
     let mut steps: Vec<StepRow> = read_csv::<StepRow>(&opts.out.join("losses.csv"))?
         .into_iter()
-        .filter(|r| r.epoch < state.next_epoch)
+        .filter(|r| r.step <= state.global_step)
         .collect();
     let mut epochs: Vec<EpochRow> = read_csv::<EpochRow>(&opts.out.join("epochs.csv"))?
         .into_iter()
@@ -476,15 +513,25 @@ fn run_epochs(opts: &RunOptions, net: &mut TrainNet, mut adam: Adam, mut state: 
         .collect();
     let total = cfg.total_epochs();
     let pairs_per_epoch: usize = train_clips.iter().map(|c| c.pairs.len()).sum();
-    let last = match opts.epochs_this_run {
+    let limits = &opts.limits;
+    let last = match limits.epochs_this_run {
         Some(n) => (state.next_epoch + n).min(total),
         None => total,
     };
-    let pb = crate::util::progress_bar(((last - state.next_epoch.min(last)) * pairs_per_epoch) as u64, "train");
+    let done_in_epoch = steps.iter().filter(|r| r.epoch == state.next_epoch).count();
+    let todo = (last - state.next_epoch.min(last)) * pairs_per_epoch;
+    let pb = crate::util::progress_bar(todo.saturating_sub(done_in_epoch) as u64, "train");
     if !opts.progress {
         pb.set_draw_target(indicatif::ProgressDrawTarget::hidden());
     }
     let mut track = TrackState::with_max_id(state.max_id);
+    let mut mid = state.mid_epoch.take();
+    let mut steps_this_run = 0u64;
+    let stop_requested = |n: u64| {
+        limits.interrupt.as_ref().is_some_and(|f| f.load(Ordering::SeqCst))
+            || limits.steps_this_run.is_some_and(|m| n >= m)
+    };
+    let mut stop = false;
     for epoch in state.next_epoch..last {
         let (stage, lr) = cfg.epoch_plan(epoch).ok_or_else(|| anyhow!("epoch {epoch} beyond the schedule"))?;
         adam.lr = lr;
@@ -495,11 +542,19 @@ fn run_epochs(opts: &RunOptions, net: &mut TrainNet, mut adam: Adam, mut state: 
             mapping: rules.mapping(),
             ..StepConfig::default()
         };
-        let first_row = steps.len();
-        for &ci in &order {
+        let first_row = steps.iter().position(|r| r.epoch == epoch).unwrap_or(steps.len());
+        let (start_clip, start_pair) = match &mid {
+            Some(m) => (m.clip, m.pair),
+            None => (0, 0),
+        };
+        'clips: for (k, &ci) in order.iter().enumerate().skip(start_clip) {
             let c = &train_clips[ci];
-            track.reset_clip();
-            for &(f1, f2) in &c.pairs {
+            let first_pair = if k == start_clip { start_pair } else { 0 };
+            match mid.take() {
+                Some(m) if k == start_clip => track = m.track,
+                _ => track.reset_clip(),
+            }
+            for (j, &(f1, f2)) in c.pairs.iter().enumerate().skip(first_pair) {
                 let gt = pair_step_gt(c, f1, f2, rules, cfg.data.min_obj_points)?;
                 let res = {
                     let mut pass = Pass::new(net, true);
@@ -525,6 +580,40 @@ fn run_epochs(opts: &RunOptions, net: &mut TrainNet, mut adam: Adam, mut state: 
                 pb.set_message(format!("epoch {}/{} loss {:.4}", epoch + 1, total, row.loss));
                 pb.inc(1);
                 steps.push(row);
+                steps_this_run += 1;
+                if stop_requested(steps_this_run) {
+                    stop = true;
+                    // The epoch's last step: finish the epoch (validation, checkpoint) first.
+                    let (next_clip, next_pair) = if j + 1 < c.pairs.len() { (k, j + 1) } else { (k + 1, 0) };
+                    if next_clip >= order.len() {
+                        break 'clips;
+                    }
+                    state.mid_epoch = Some(MidEpoch {
+                        clip: next_clip,
+                        pair: next_pair,
+                        track: {
+                            let mut t = track.clone();
+                            if next_pair == 0 {
+                                t.reset_clip();
+                            }
+                            t
+                        },
+                    });
+                    state.max_id = track.max_id() as u64;
+                    state.lr = lr;
+                    state.adam_steps = adam.state.iter().map(|(k, s)| (k.clone(), s.step)).collect();
+                    save_weights(net, &opts.out.join("model.last.safetensors"))?;
+                    write_csv(&opts.out.join("losses.csv"), &steps)?;
+                    save_state(&opts.out, &state, &adam)?;
+                    pb.finish_and_clear();
+                    return Ok(RunSummary {
+                        epochs,
+                        next_epoch: state.next_epoch,
+                        global_step: state.global_step,
+                        finished: false,
+                        mid_epoch: true,
+                    });
+                }
             }
         }
         let ep = &steps[first_row..];
@@ -555,13 +644,19 @@ fn run_epochs(opts: &RunOptions, net: &mut TrainNet, mut adam: Adam, mut state: 
         state.max_id = track.max_id() as u64;
         state.lr = lr;
         state.adam_steps = adam.state.iter().map(|(k, s)| (k.clone(), s.step)).collect();
+        state.mid_epoch = None;
         save_state(&opts.out, &state, &adam)?;
+        if stop {
+            break;
+        }
     }
     pb.finish_and_clear();
     Ok(RunSummary {
         epochs,
         next_epoch: state.next_epoch,
+        global_step: state.global_step,
         finished: state.next_epoch >= total,
+        mid_epoch: false,
     })
 }
 

@@ -47,8 +47,9 @@ pub struct StepGt {
     pub objects: Vec<(i64, Vec<usize>)>,
 }
 
-/// What persists between steps of a clip.
-#[derive(Clone, Debug)]
+/// What persists between steps of a clip (serialisable: an interrupted run saves it and
+/// resumes mid-clip bit-identically).
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct TrackState {
     /// GRU state `(5, 128)`, zeros at a clip start.
     pub h: Vec<f32>,
