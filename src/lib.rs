@@ -31,3 +31,8 @@ pub mod tracker;
 pub mod train;
 pub mod viz;
 pub mod util;
+
+/// The skip rule of the integration tests (`tests/common/skip.rs`), for the unit tests.
+#[cfg(test)]
+#[path = "../tests/common/skip.rs"]
+pub(crate) mod test_skip;

@@ -7,14 +7,10 @@ use std::process::Command;
 use ratrack::eval::{self, synth, EvalConfig};
 use serde_json::Value;
 
+mod common;
+
 fn python() -> Option<String> {
-    match std::env::var("RATRACK_PYTHON") {
-        Ok(p) if !p.is_empty() => Some(p),
-        _ => {
-            println!("skipped: RATRACK_PYTHON not set");
-            None
-        }
-    }
+    common::python("the Python reference evaluator")
 }
 
 fn script() -> PathBuf {

@@ -7,6 +7,8 @@
 use std::path::PathBuf;
 use std::process::Command;
 
+mod common;
+
 fn ok(exe: &str, args: &[&str]) {
     let o = Command::new(exe).args(args).env("RATRACK_QUIET", "1").output().unwrap();
     assert!(o.status.success(), "{exe} {args:?}: {}", String::from_utf8_lossy(&o.stderr));
@@ -14,8 +16,7 @@ fn ok(exe: &str, args: &[&str]) {
 
 #[test]
 fn recording_loads_in_rerun_sdk_with_the_documented_tree() {
-    let Some(py) = std::env::var_os("RATRACK_PYTHON") else {
-        println!("skipped: RATRACK_PYTHON not set");
+    let Some(py) = common::python("the recording in rerun-sdk") else {
         return;
     };
     let dir = tempfile::tempdir().unwrap();

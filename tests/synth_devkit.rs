@@ -4,14 +4,10 @@
 use std::path::Path;
 use std::process::Command;
 
+mod common;
+
 fn python() -> Option<String> {
-    match std::env::var("RATRACK_PYTHON") {
-        Ok(p) if !p.is_empty() => Some(p),
-        _ => {
-            println!("skipped: RATRACK_PYTHON not set");
-            None
-        }
-    }
+    common::python("the VoD devkit")
 }
 
 fn check(py: &str, root: &Path) -> (bool, String) {

@@ -11,11 +11,13 @@ use ratrack::eval::mcap_input::{mcap_files, McapInput};
 use ratrack::eval::{intersection_len, point_iou, point_set};
 use std::collections::BTreeMap;
 
+mod common;
+
 #[test]
 #[ignore = "a diagnostic printout, not a check: needs RATRACK_DIAG_DIR (see the module docs)"]
 fn diagnose() {
     let Ok(dir) = std::env::var("RATRACK_DIAG_DIR") else {
-        println!("skipped: RATRACK_DIAG_DIR not set");
+        common::skip_or_fail("RATRACK_DIAG_DIR not set");
         return;
     };
     let min_points: usize = std::env::var("RATRACK_DIAG_MIN_POINTS")

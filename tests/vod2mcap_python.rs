@@ -9,14 +9,10 @@ use std::process::Command;
 
 use vod2mcap_fixture::*;
 
+mod common;
+
 fn python() -> Option<String> {
-    match std::env::var("RATRACK_PYTHON") {
-        Ok(p) if !p.is_empty() => Some(p),
-        _ => {
-            println!("skipped: RATRACK_PYTHON not set (run with RATRACK_PYTHON=$(scripts/py-env))");
-            None
-        }
-    }
+    common::python("the Python mcap client and Rerun's importer")
 }
 
 fn script() -> PathBuf {

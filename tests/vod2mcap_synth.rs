@@ -3,6 +3,8 @@
 
 use std::process::Command;
 
+mod common;
+
 use ratrack::dataset::{RadarPoint, RadarVariant, VodRoot};
 use ratrack::log::{frame_time_ns, LogReader};
 
@@ -17,10 +19,7 @@ fn bin_of(points: &[RadarPoint]) -> Vec<u8> {
 
 #[test]
 fn synthetic_dataset_round_trips_through_vod2mcap() {
-    let Some(synth) = option_env!("CARGO_BIN_EXE_vod-synth") else {
-        println!("skipped: the vod-synth binary is not part of this build yet");
-        return;
-    };
+    let synth = env!("CARGO_BIN_EXE_vod-synth");
     let dir = tempfile::tempdir().unwrap();
     let root = dir.path().join("vod");
     let out = dir.path().join("logs");
@@ -56,16 +55,13 @@ fn synthetic_dataset_round_trips_through_vod2mcap() {
     assert!(n_frames >= 100 && n_labels > 0, "{n_frames} frames, {n_labels} labels");
 
     // The official Python client and Rerun's importer on one converted clip.
-    match std::env::var("RATRACK_PYTHON") {
-        Ok(py) if !py.is_empty() => {
-            let clip = vod.clips().clips().iter().find(|c| !vod.frame_ids_in(c).is_empty()).unwrap();
-            let log = out.join(format!("{}.mcap", clip.name));
-            let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/check_mcap.py");
-            let o = Command::new(py).arg(script).arg(&log).arg("--rerun").env("XDG_CONFIG_HOME", dir.path()).output().unwrap();
-            let text = format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
-            assert!(o.status.success(), "check_mcap.py on {}:\n{text}", log.display());
-            println!("{text}");
-        }
-        _ => println!("skipped the Python check: RATRACK_PYTHON not set"),
+    if let Some(py) = common::python("the converted clip in the Python mcap client and Rerun") {
+        let clip = vod.clips().clips().iter().find(|c| !vod.frame_ids_in(c).is_empty()).unwrap();
+        let log = out.join(format!("{}.mcap", clip.name));
+        let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/check_mcap.py");
+        let o = Command::new(py).arg(script).arg(&log).arg("--rerun").env("XDG_CONFIG_HOME", dir.path()).output().unwrap();
+        let text = format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
+        assert!(o.status.success(), "check_mcap.py on {}:\n{text}", log.display());
+        println!("{text}");
     }
 }
