@@ -183,7 +183,7 @@ fn run_interleaved(runs: &mut [Run], frames: &[RadarCloud], warm: usize) -> Vec<
 
 fn main() {
     let dir = default_golden_dir(Path::new(env!("CARGO_MANIFEST_DIR")));
-    let weights = dir.join("weights.safetensors");
+    let weights = dir.join("weights.t7");
     let n: usize = std::env::var("RATRACK_BENCH_FRAMES")
         .ok()
         .and_then(|s| s.parse().ok())

@@ -22,7 +22,7 @@ use ratrack::train::{train_step, Adam, AdamConfig, Pass, StepConfig, TrackState,
 fn main() {
     let f = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures");
     let set = GoldenTrainSet::load(&f.join("ratrack-train"), &f.join("ratrack-forward")).expect("golden set");
-    let weights = f.join("ratrack-forward/weights.safetensors");
+    let weights = f.join("ratrack-forward/weights.t7");
     let n: usize = std::env::var("RATRACK_BENCH_STEPS").ok().and_then(|v| v.parse().ok()).unwrap_or(9);
     let steps: Vec<_> = set.json["steps"].as_array().unwrap().iter().take(3).cloned().collect();
     let gts: Vec<_> = steps.iter().map(|s| set.step_gt(1, s["step"].as_u64().unwrap(), s).unwrap()).collect();

@@ -1,17 +1,17 @@
 //! `ratrack-model convert` to the original PyTorch format and back, on the fixture weights
-//! (`tests/fixtures/ratrack-forward/weights.safetensors`): the output format follows the
-//! extension or `--to`, and converting a file onto itself is a usage error.
+//! (`tests/fixtures/ratrack-forward/weights.t7`, as safetensors: `common::golden_st`): the
+//! output format follows the extension or `--to`, and converting a file onto itself is a usage
+//! error.
 
 #![cfg(feature = "candle")]
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Command, Output};
 
 use ratrack::model::weights::{WeightFormat, WeightStore};
 
-fn golden_st() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/ratrack-forward/weights.safetensors")
-}
+mod common;
+use common::golden_st;
 
 fn run(args: &[&Path]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_ratrack-model"))

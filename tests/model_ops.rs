@@ -288,14 +288,9 @@ fn knn_matches_a_full_sort() {
     }
 }
 
-fn golden_net() -> Option<RatrackNet> {
+fn golden_net() -> RatrackNet {
     let dir = default_golden_dir(Path::new(env!("CARGO_MANIFEST_DIR")));
-    let w = dir.join("weights.safetensors");
-    if !w.exists() {
-        eprintln!("skipped: no golden weights at {}", w.display());
-        return None;
-    }
-    Some(RatrackNet::from_weights(&w, NetOptions::default()).unwrap())
+    RatrackNet::from_weights(&dir.join("weights.t7"), NetOptions::default()).unwrap()
 }
 
 fn random_frame(rng: &mut ChaCha8Rng, n: usize) -> RadarCloud {
@@ -321,7 +316,7 @@ fn random_frame(rng: &mut ChaCha8Rng, n: usize) -> RadarCloud {
 /// empty current frame gives no objects.
 #[test]
 fn degenerate_frames_run_and_keep_ids_consistent() {
-    let Some(net) = golden_net() else { return };
+    let net = golden_net();
     let mut rng = ChaCha8Rng::seed_from_u64(5);
     let mut state = NetState::default();
     let sizes = [20usize, 15, 3, 1, 0, 1, 0, 0, 40, 12];
@@ -346,7 +341,7 @@ fn degenerate_frames_run_and_keep_ids_consistent() {
 
 #[test]
 fn bad_input_is_an_error_not_a_panic() {
-    let Some(net) = golden_net() else { return };
+    let net = golden_net();
     let mut state = NetState::default();
     let mut rng = ChaCha8Rng::seed_from_u64(6);
     let good = random_frame(&mut rng, 10);

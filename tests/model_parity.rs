@@ -1,20 +1,31 @@
-//! Golden parity: the 6-frame sequence of `shared/golden/ratrack-forward` through the port,
+//! Golden parity: the 6-frame sequence of `tests/fixtures/ratrack-forward` through the port,
 //! every captured tensor within the README's tolerances, every index exact.
 //!
-//! The golden directory is `$CARGO_MANIFEST_DIR/../shared/golden/ratrack-forward`, or
-//! `$RATRACK_GOLDEN`.
+//! The golden directory is `tests/fixtures/ratrack-forward`; the safetensors weights are
+//! derived from its `weights.t7` (`common::golden_st`).
 
 #![cfg(feature = "candle")]
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use ratrack::model::golden::{compare, default_golden_dir, format_table, GoldenSet};
 use ratrack::model::{NetOptions, RatrackNet};
 
+mod common;
+
+/// The golden weights in the named format: the set's own `weights.t7`, or the safetensors
+/// copy derived from it.
+fn weights_file(dir: &Path, name: &str) -> PathBuf {
+    match name {
+        "weights.safetensors" => common::golden_st(),
+        _ => dir.join(name),
+    }
+}
+
 fn check(weights: &str, options: NetOptions) {
     let dir = default_golden_dir(Path::new(env!("CARGO_MANIFEST_DIR")));
     let set = GoldenSet::load(&dir).unwrap();
-    let net = RatrackNet::from_weights(&dir.join(weights), options).unwrap();
+    let net = RatrackNet::from_weights(&weights_file(&dir, weights), options).unwrap();
     let run = set.run(&net).unwrap();
     let rows = compare(&set, &run).unwrap();
     println!("{weights}:\n{}", format_table(&rows));
@@ -148,7 +159,7 @@ fn ratrack_model_check_cli() {
     let bin = env!("CARGO_BIN_EXE_ratrack-model");
     let out = Command::new(bin)
         .args(["check", "--weights"])
-        .arg(dir.join("weights.safetensors"))
+        .arg(common::golden_st())
         .arg("--golden")
         .arg(&dir)
         .output()
@@ -176,7 +187,7 @@ fn ratrack_model_check_cli() {
     candle_core::safetensors::save(&exp, tmp.path().join("expected.safetensors")).unwrap();
     let out = Command::new(bin)
         .args(["check", "--weights"])
-        .arg(dir.join("weights.safetensors"))
+        .arg(common::golden_st())
         .arg("--golden")
         .arg(tmp.path())
         .output()
@@ -194,7 +205,7 @@ fn ratrack_model_check_cli() {
     // A missing golden directory is a clear error (exit 3), not a panic.
     let out = Command::new(bin)
         .args(["check", "--weights"])
-        .arg(dir.join("weights.safetensors"))
+        .arg(common::golden_st())
         .arg("--golden")
         .arg(tmp.path().join("nope"))
         .output()
@@ -217,7 +228,7 @@ fn options_beyond_the_original() {
         coasting: Some(ManagementConfig::default()),
         ..NetOptions::default()
     };
-    let net = RatrackNet::from_weights(&dir.join("weights.safetensors"), opts).unwrap();
+    let net = RatrackNet::from_weights(&common::golden_st(), opts).unwrap();
     let run = set.run(&net).unwrap();
     let rows = compare(&set, &run).unwrap();
     for r in &rows {

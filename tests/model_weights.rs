@@ -2,8 +2,9 @@
 //! safetensors, the `cuda:0` variant of the released checkpoint, architecture mismatches,
 //! corrupt files, and the `ratrack-model inspect` / `convert` binary.
 //!
-//! The golden data lives in `$CARGO_MANIFEST_DIR/../shared/golden/ratrack-forward/`; set
-//! `RATRACK_SHARED` to the `shared/` directory to use another location.
+//! The golden data lives in `tests/fixtures/ratrack-forward/`: `weights.t7` as PyTorch wrote
+//! it; the safetensors copy is derived from it (`common::golden_st`), and a digest of the
+//! safetensors file PyTorch's side wrote checks what the pickle reader reads.
 
 #![cfg(feature = "candle")]
 
@@ -12,30 +13,12 @@ use std::io::{Cursor, Read, Write};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
+mod common;
+use common::{golden_st, golden_t7};
+
 use candle_core::{DType, Device, Tensor};
 use ratrack::model::arch::{Architecture, ParamKind, ParamSpec};
 use ratrack::model::weights::{convert_to_safetensors, WeightFormat, WeightStore, WeightsError};
-
-fn golden_dir() -> PathBuf {
-    let shared = std::env::var_os("RATRACK_SHARED")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared"));
-    let dir = shared.join("golden/ratrack-forward");
-    assert!(
-        dir.join("weights.t7").is_file(),
-        "golden data not found at {} (set RATRACK_SHARED to the shared/ directory)",
-        dir.display()
-    );
-    dir
-}
-
-fn golden_t7() -> PathBuf {
-    golden_dir().join("weights.t7")
-}
-
-fn golden_st() -> PathBuf {
-    golden_dir().join("weights.safetensors")
-}
 
 fn bin() -> &'static str {
     env!("CARGO_BIN_EXE_ratrack-model")
@@ -76,6 +59,43 @@ fn architecture_matches_golden_t7_in_order_and_safetensors_as_a_set() {
     assert!(report.is_ok(), "{report}");
     assert_eq!(report.matched, 361);
     assert!(t7.check(&arch).is_ok());
+}
+
+/// FNV-1a (64 bits) over every tensor in name order: the name, the dtype, the shape (decimal,
+/// comma-separated), each followed by a zero byte, then the raw little-endian data.
+fn state_dict_digest(store: &WeightStore) -> u64 {
+    use safetensors::View;
+    let mut names: Vec<&str> = store.keys().collect();
+    names.sort_unstable();
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    let mut feed = |bytes: &[u8]| {
+        for &b in bytes {
+            h = (h ^ b as u64).wrapping_mul(0x0100_0000_01b3);
+        }
+    };
+    for name in names {
+        let t = store.tensor(name).unwrap();
+        let shape: Vec<String> = t.dims().iter().map(|d| d.to_string()).collect();
+        feed(format!("{name}\0{:?}\0{}\0", t.dtype(), shape.join(",")).as_bytes());
+        feed(&t.data());
+    }
+    h
+}
+
+/// The `.t7` as our pickle reader reads it holds exactly the tensors of the safetensors file
+/// written beside it on PyTorch's side (`weights.safetensors` of the original golden set, not
+/// kept in the repository): the same digest, computed there in Python from that file's header
+/// and data as [`state_dict_digest`] computes it here.
+#[test]
+fn t7_reads_the_tensors_pytorch_exported() {
+    let t7 = WeightStore::load(golden_t7()).unwrap();
+    assert_eq!(t7.len(), 361);
+    assert_eq!(state_dict_digest(&t7), 0xbbba_d938_b2c5_1936);
+    // The derived safetensors copy too (what the other tests load).
+    assert_eq!(
+        state_dict_digest(&WeightStore::load(golden_st()).unwrap()),
+        0xbbba_d938_b2c5_1936
+    );
 }
 
 #[test]
@@ -271,10 +291,10 @@ fn released_variant(dir: &Path, location: &str, expand_memo: bool) -> PathBuf {
 }
 
 /// Independent check of the fixture itself: Python's own unpickler (stdlib only, no torch)
-/// must read 361 storages tagged `location` from it. Skipped without RATRACK_PYTHON.
+/// must read 361 storages tagged `location` from it. Needs RATRACK_PYTHON
+/// (`common::python`: a skip outside CI).
 fn python_reads_locations(path: &Path, location: &str) {
-    let Some(py) = std::env::var_os("RATRACK_PYTHON") else {
-        eprintln!("skipped: RATRACK_PYTHON not set (Python check of the {location} fixture)");
+    let Some(py) = common::python(&format!("the {location} fixture")) else {
         return;
     };
     let script = r#"

@@ -11,6 +11,8 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
 use std::process::{Command, Output};
 
+mod common;
+
 use ratrack::log::LogReader;
 use ratrack::tracker::results::{parse_file, result_path};
 
@@ -258,18 +260,12 @@ fn ratrack_tracker_without_weights_is_a_clear_error() {
 }
 
 /// `--tracker ratrack` runs the RaTrack network (model module) through the same replay path,
-/// here with the shared golden (random, untrained) weights: outputs are written and tagged.
+/// here with the golden (random, untrained) weights of `tests/fixtures/ratrack-forward`, as
+/// safetensors: outputs are written and tagged.
 #[cfg(feature = "candle")]
 #[test]
 fn ratrack_network_replays_through_the_same_outputs() {
-    let shared = std::env::var_os("RATRACK_SHARED")
-        .map(std::path::PathBuf::from)
-        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared"));
-    let weights = shared.join("golden/ratrack-forward/weights.safetensors");
-    if !weights.exists() {
-        println!("skipped: {} not found", weights.display());
-        return;
-    }
+    let weights = common::golden_st();
     let (dir, log) = synthetic_log(4, 3);
     let out = dir.path().join("net.mcap");
     let res = dir.path().join("res");

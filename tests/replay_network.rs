@@ -1,6 +1,6 @@
 //! `ratrack-replay --tracker ratrack` options beyond the original: backbone reuse must give the
 //! same outputs byte for byte, and the options are echoed into the output config.
-//! Uses the shared golden (random, untrained) weights.
+//! Uses the golden (random, untrained) weights of `tests/fixtures/ratrack-forward`.
 
 #![cfg(feature = "candle")]
 
@@ -31,14 +31,8 @@ fn files(dir: &Path) -> Vec<(PathBuf, Vec<u8>)> {
 
 #[test]
 fn backbone_reuse_is_exact_and_options_are_echoed() {
-    let shared = std::env::var_os("RATRACK_SHARED")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared"));
-    let weights = shared.join("golden/ratrack-forward/weights.t7");
-    if !weights.exists() {
-        println!("skipped: {} not found", weights.display());
-        return;
-    }
+    let weights =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/ratrack-forward/weights.t7");
     let w = weights.to_str().unwrap();
     let dir = tempfile::tempdir().unwrap();
     let root = dir.path().join("vod");

@@ -1,10 +1,8 @@
 //! The reusable RaTrack pieces against the original code's golden outputs
-//! (`shared/golden/ratrack-forward`, produced with scikit-learn 1.9.1 and torch):
+//! (`tests/fixtures/ratrack-forward`, produced with scikit-learn 1.9.1 and torch):
 //! DBSCAN(1.5, 2) labels on the exact 8-d feature arrays, `log_optimal_transport(aff, 0.9,
 //! 500)`, the mutual-argmax `indices1`, and the ids / confidences / `max_id` of RaTrack's
 //! track rules over the 5-step sequence.
-//!
-//! The shared directory is `$CARGO_MANIFEST_DIR/../shared`, or `$RATRACK_SHARED`.
 
 #![cfg(feature = "candle")]
 
@@ -19,10 +17,7 @@ use ratrack::tracker::sinkhorn::{log_optimal_transport, mutual_best, SinkhornMat
 use ratrack::tracker::Matcher;
 
 fn golden_dir() -> PathBuf {
-    let shared = std::env::var_os("RATRACK_SHARED")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared"));
-    shared.join("golden/ratrack-forward")
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/ratrack-forward")
 }
 
 struct Golden {

@@ -53,7 +53,7 @@ fn channels_first(v: &[f32], n: usize) -> Vec<f32> {
 #[test]
 fn eval_mode_equals_the_inference_path() {
     let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/ratrack-forward");
-    let weights = dir.join("weights.safetensors");
+    let weights = dir.join("weights.t7");
     let fr = frames(&dir);
     assert!(fr.len() >= 3);
     let net = RatrackNet::from_weights(&weights, NetOptions::default()).unwrap();

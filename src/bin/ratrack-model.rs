@@ -54,7 +54,7 @@ struct CheckArgs {
     /// Weights (PyTorch zip-pickle or safetensors).
     #[arg(long)]
     weights: PathBuf,
-    /// Golden directory in the layout of shared/golden/ratrack-forward.
+    /// Golden directory in the layout of tests/fixtures/ratrack-forward.
     #[arg(long)]
     golden: PathBuf,
     /// Run even if the weights have missing, unexpected or mis-shaped keys.

@@ -78,7 +78,7 @@ enum Command {
 
 #[derive(Args)]
 struct CheckArgs {
-    /// Golden training set in the layout of shared/golden/ratrack-train.
+    /// Golden training set in the layout of tests/fixtures/ratrack-train.
     #[arg(long)]
     golden: PathBuf,
     /// The forward set holding its weights (weights.safetensors or weights.t7); default: the

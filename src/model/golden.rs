@@ -1,4 +1,4 @@
-//! Golden forward sets (`shared/golden/ratrack-forward` layout): run the sequence through the
+//! Golden forward sets (`tests/fixtures/ratrack-forward` layout): run the sequence through the
 //! port and compare every captured tensor with the README's tolerances.
 
 use std::collections::HashMap;
@@ -358,9 +358,7 @@ pub fn format_table(rows: &[Row]) -> String {
     s
 }
 
-/// The golden directory: `$RATRACK_GOLDEN`, else `<manifest>/../shared/golden/ratrack-forward`.
+/// The golden forward set in the repository: `<manifest>/tests/fixtures/ratrack-forward`.
 pub fn default_golden_dir(manifest_dir: &Path) -> PathBuf {
-    std::env::var_os("RATRACK_GOLDEN")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| manifest_dir.join("../shared/golden/ratrack-forward"))
+    manifest_dir.join("tests/fixtures/ratrack-forward")
 }

@@ -12,7 +12,7 @@
 //!
 //! # Parity
 //! With [`NetOptions::default`] the port reproduces the original (golden set
-//! `shared/golden/ratrack-forward`: every tensor within ~1e-6 relative, every index exact;
+//! `tests/fixtures/ratrack-forward`: every tensor within ~1e-6 relative, every index exact;
 //! `tests/model_parity.rs`, `ratrack-model check`). The algebra that makes it fast keeps the
 //! numbers (to float rounding):
 //! * BatchNorm folded into the preceding 1×1 conv;

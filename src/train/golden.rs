@@ -1,4 +1,4 @@
-//! Golden training sets (`shared/golden/ratrack-train` layout): run the original's training
+//! Golden training sets (`tests/fixtures/ratrack-train` layout): run the original's training
 //! steps through the port and compare every recorded quantity with the README's tolerances.
 //!
 //! The run: stage 1 = three steps of the segmentation loss from the forward set's weights with

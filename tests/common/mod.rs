@@ -1,7 +1,46 @@
-//! Helpers shared by the integration tests: the skip rule ([`skip`]).
+//! Helpers shared by the integration tests: the golden forward set in
+//! `tests/fixtures/ratrack-forward` (the weights as PyTorch wrote them, `weights.t7`, and a
+//! safetensors copy derived from it) and the skip rule ([`skip`]).
 #![allow(dead_code)]
 
 pub mod skip;
 
+use std::path::PathBuf;
+
 #[allow(unused_imports)]
 pub use skip::{python, skip_or_fail};
+
+/// The golden forward set: `tests/fixtures/ratrack-forward`.
+pub fn forward_dir() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/ratrack-forward")
+}
+
+/// The golden weights as `torch.save(net.state_dict())` wrote them.
+pub fn golden_t7() -> PathBuf {
+    forward_dir().join("weights.t7")
+}
+
+/// The golden weights as safetensors, written once per test binary from [`golden_t7`] into
+/// cargo's per-target scratch directory (the repository keeps only the `.t7`).
+#[cfg(feature = "candle")]
+pub fn golden_st() -> PathBuf {
+    use std::sync::OnceLock;
+    static PATH: OnceLock<PathBuf> = OnceLock::new();
+    PATH.get_or_init(|| {
+        let t7 = golden_t7();
+        let store = ratrack::model::weights::WeightStore::load(&t7)
+            .unwrap_or_else(|e| panic!("golden weights: {e}"));
+        let bytes = store.to_safetensors_bytes().unwrap();
+        let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("ratrack-forward");
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("weights.safetensors");
+        // Test binaries run in parallel: each writes its own temporary, renamed into place.
+        if std::fs::read(&path).ok().as_deref() != Some(&bytes[..]) {
+            let mut tmp = tempfile::NamedTempFile::new_in(&dir).unwrap();
+            std::io::Write::write_all(&mut tmp, &bytes).unwrap();
+            tmp.persist(&path).unwrap();
+        }
+        path
+    })
+    .clone()
+}

@@ -173,9 +173,13 @@ mod tests {
     use super::*;
     use std::path::PathBuf;
 
-    fn golden_st() -> PathBuf {
-        Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("tests/fixtures/ratrack-forward/weights.safetensors")
+    /// The golden weights (the fixture `weights.t7`) as safetensors, written into `dir`.
+    fn golden_st(dir: &Path) -> PathBuf {
+        let t7 = Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("tests/fixtures/ratrack-forward/weights.t7");
+        let path = dir.join("golden.safetensors");
+        WeightStore::load(t7).unwrap().save_safetensors(&path).unwrap();
+        path
     }
 
     #[test]
@@ -198,8 +202,10 @@ mod tests {
     fn converts_both_ways_and_refuses_its_own_input() {
         let arch = Architecture::track4d();
         let dir = tempfile::tempdir().unwrap();
+        let src = tempfile::tempdir().unwrap();
+        let golden_st = golden_st(src.path());
         let t7 = dir.path().join("model.last.t7");
-        let done = convert_checkpoint(golden_st(), &t7, OutputFormat::T7, &arch, false).unwrap();
+        let done = convert_checkpoint(&golden_st, &t7, OutputFormat::T7, &arch, false).unwrap();
         assert_eq!(
             (done.input_format, done.output_format, done.tensors),
             (WeightFormat::SafeTensors, OutputFormat::T7, 361)
@@ -210,7 +216,7 @@ mod tests {
         // Safetensors back: the same bytes as the golden file's own encoding.
         let st = dir.path().join("back.safetensors");
         convert_checkpoint(&t7, &st, OutputFormat::SafeTensors, &arch, false).unwrap();
-        let golden = WeightStore::load(golden_st()).unwrap();
+        let golden = WeightStore::load(&golden_st).unwrap();
         assert_eq!(std::fs::read(&st).unwrap(), golden.to_safetensors_bytes().unwrap());
         // t7 -> t7 (same archive name): byte-identical.
         std::fs::create_dir(dir.path().join("sub")).unwrap();

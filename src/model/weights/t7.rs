@@ -142,10 +142,9 @@ pub(super) fn t7_bytes(tensors: &[(String, Tensor)], archive: &str) -> Result<Ve
 
 #[cfg(test)]
 mod tests {
-    //! Fixtures: `tests/fixtures/ratrack-forward/weights.safetensors` (the golden state dict)
-    //! and `weights.t7.data.pkl`, the `data.pkl` record of the golden `weights.t7` that PyTorch
-    //! wrote (the whole file, 7 MiB, stays in `shared/`; set `RATRACK_REAL_T7` to its path to
-    //! run the test that converts it).
+    //! Fixture: `tests/fixtures/ratrack-forward/weights.t7`, the golden state dict as PyTorch
+    //! wrote it (`torch.save(net.state_dict(), path)`); its `data.pkl` record is what our writer
+    //! must reproduce.
 
     use super::*;
     use crate::model::arch::Architecture;
@@ -158,9 +157,14 @@ mod tests {
         Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/ratrack-forward")
     }
 
+    /// The golden `.t7` written by PyTorch.
+    fn real_t7() -> PathBuf {
+        fixtures().join("weights.t7")
+    }
+
     /// The golden weights in state-dict order.
     fn golden() -> WeightStore {
-        WeightStore::load(fixtures().join("weights.safetensors"))
+        WeightStore::load(real_t7())
             .unwrap()
             .in_order_of(&Architecture::track4d())
     }
@@ -309,20 +313,14 @@ mod tests {
 
     #[test]
     fn data_pkl_is_pytorchs_byte_for_byte() {
-        let real = std::fs::read(fixtures().join("weights.t7.data.pkl")).unwrap();
+        let real = record(&std::fs::read(real_t7()).unwrap(), "weights/data.pkl");
         let bytes = golden().to_t7_bytes("weights").unwrap();
         assert_pytorch_pickle(&record(&bytes, "weights/data.pkl"), &real);
     }
 
     #[test]
     fn real_pytorch_t7_converts_and_reads_back_identical() {
-        let Some(real) = std::env::var_os("RATRACK_REAL_T7") else {
-            println!(
-                "skipped: set RATRACK_REAL_T7 to the golden weights.t7 written by PyTorch \
-                 (shared/golden/ratrack-forward/weights.t7) to run this test"
-            );
-            return;
-        };
+        let real = real_t7();
         let original = WeightStore::load(&real).unwrap();
         assert_eq!(original.format(), WeightFormat::PyTorchZip);
         let bytes = original.to_t7_bytes("weights").unwrap();
@@ -337,8 +335,13 @@ mod tests {
             &record(&bytes, "weights/data.pkl"),
             &record(&real_bytes, "weights/data.pkl"),
         );
-        // The same file as from the safetensors copy of the same weights.
-        assert_eq!(golden().to_t7_bytes("weights").unwrap(), bytes);
+        // The same file from a safetensors copy of the same weights (another reader).
+        let st = dir.path().join("weights.safetensors");
+        original.save_safetensors(&st).unwrap();
+        let copy = WeightStore::load(&st).unwrap();
+        assert_eq!(copy.format(), WeightFormat::SafeTensors);
+        let copy = copy.in_order_of(&Architecture::track4d());
+        assert_eq!(copy.to_t7_bytes("weights").unwrap(), bytes);
         // Record names and order as PyTorch's.
         let theirs: Vec<String> = records(&real_bytes).into_iter().map(|r| r.0).collect();
         assert_eq!(theirs, expected_names("weights", 361));
@@ -434,15 +437,24 @@ print(f'python {sys.version.split()[0]}: {len(sd)} keys ({ints} int64) read by p
 
     #[test]
     fn python_pickle_reads_our_t7() {
-        let python = std::env::var("PYTHON").unwrap_or_else(|_| "python3".into());
+        // Standard library only: the venv's interpreter, else the system's python3.
+        let python = std::env::var("RATRACK_PYTHON")
+            .ok()
+            .filter(|p| !p.is_empty())
+            .unwrap_or_else(|| "python3".into());
         if std::process::Command::new(&python).arg("--version").output().is_err() {
-            println!("skipped: {python} not found; the Python check of the .t7 writer did not run");
+            crate::test_skip::skip_or_fail(&format!(
+                "{python} not found (set RATRACK_PYTHON), the Python check of the .t7 writer \
+                 not run"
+            ));
             return;
         }
         let store = golden();
         let dir = tempfile::tempdir().unwrap();
         let t7 = dir.path().join("model.last.t7");
         store.save_t7(&t7).unwrap();
+        let st = dir.path().join("golden.safetensors");
+        store.save_safetensors(&st).unwrap();
         let keys = dir.path().join("keys.txt");
         let list: String = store.keys().map(|k| format!("{k}\n")).collect();
         std::fs::write(&keys, list).unwrap();
@@ -450,7 +462,7 @@ print(f'python {sys.version.split()[0]}: {len(sd)} keys ({ints} int64) read by p
             .arg("-c")
             .arg(PY_CHECK)
             .arg(&t7)
-            .arg(fixtures().join("weights.safetensors"))
+            .arg(&st)
             .arg("model.last")
             .arg(&keys)
             .output()
