@@ -87,7 +87,7 @@ fn training_decreases_the_loss_repeats_exactly_and_resumes_exactly() {
         StageConfig { loss: Stage::Full, epochs: 1, lr: 8e-4 },
     ]);
     let full = tmp.path().join("full");
-    train(&opts(&vod, &full, &two, None)).unwrap();
+    let full_summary = train(&opts(&vod, &full, &two, None)).unwrap();
     let part = tmp.path().join("part");
     let s = train(&opts(&vod, &part, &two, Some(1))).unwrap();
     assert!(!s.finished);
@@ -146,6 +146,12 @@ fn training_decreases_the_loss_repeats_exactly_and_resumes_exactly() {
     }
     let md = std::fs::read_to_string(full.join("report.md")).unwrap();
     assert!(md.contains("| 2 | full |"), "{md}");
+
+    // `ratrack-train validate` on the final weights reproduces the last epoch's validation.
+    let v = ratrack::train::run::validate_weights(&DataSource::Vod(vod.clone()), "val", &full.join("model.last.safetensors"), &two)
+        .unwrap();
+    let last = full_summary.epochs.last().unwrap();
+    assert_eq!((v.pairs, v.precision, v.recall, v.f1), (last.val_pairs, last.val_precision, last.val_recall, last.val_f1));
 
     // The end of a run: the final weights and the classical tracker replayed on the val split
     // and evaluated (what `ratrack-train` does after the last epoch), twice with the same bytes.

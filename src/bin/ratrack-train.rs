@@ -6,6 +6,7 @@
 //! ratrack-train --resume RUN_DIR
 //! ratrack-train --print-config [--schedule ratrack2024] > train.toml
 //! ratrack-train check --golden DIR [--forward DIR]
+//! ratrack-train validate --weights FILE --vod ROOT | --logs DIR [--split val] [--json]
 //! ```
 //!
 //! Ctrl-C (or SIGTERM) finishes the current step, saves a resumable checkpoint and exits with
@@ -87,6 +88,27 @@ enum Command {
     /// frames.safetensors) through the port's training step and print the worst deviation
     /// per quantity against its tolerance.
     Check(CheckArgs),
+    /// Motion-segmentation precision / recall / F1 and scene-flow EPE of a weight file on a
+    /// split (eval mode, standard GT): the per-epoch validation, on any VoD root or logs.
+    Validate(ValidateArgs),
+}
+
+#[derive(Args)]
+struct ValidateArgs {
+    /// Weights (safetensors or the original .t7).
+    #[arg(long)]
+    weights: PathBuf,
+    /// VoD root (real or vod-synth).
+    #[arg(long, conflicts_with = "logs")]
+    vod: Option<PathBuf>,
+    /// Or a directory of vod2mcap logs.
+    #[arg(long)]
+    logs: Option<PathBuf>,
+    #[arg(long, default_value = "val")]
+    split: String,
+    /// Print JSON instead of a line of text.
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(Args)]
@@ -110,6 +132,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     match cli.command {
         Some(Command::Check(a)) => check(&a),
+        Some(Command::Validate(a)) => validate(&a),
         None => train(&cli.train),
     }
 }
@@ -196,6 +219,42 @@ fn train(a: &TrainArgs) -> ExitCode {
         }
         Err(e) => {
             eprintln!("ratrack-train: {e:#}");
+            ExitCode::from(EXIT_ERROR)
+        }
+    }
+}
+
+fn validate(a: &ValidateArgs) -> ExitCode {
+    use ratrack::train::run::{validate_weights, DataSource};
+    let result = (|| -> anyhow::Result<_> {
+        let source = match (&a.vod, &a.logs) {
+            (Some(v), _) => DataSource::Vod(v.clone()),
+            (None, Some(l)) => DataSource::Logs(l.clone()),
+            _ => anyhow::bail!("give --vod ROOT or --logs DIR"),
+        };
+        validate_weights(&source, &a.split, &a.weights, &ratrack::train::config::TrainConfig::paper())
+    })();
+    match result {
+        Ok(v) if a.json => {
+            println!("{}", serde_json::to_string_pretty(&v).unwrap_or_default());
+            ExitCode::SUCCESS
+        }
+        Ok(v) => {
+            println!(
+                "{} split '{}': {} clips, {} pairs: motion precision {:.3} recall {:.3} F1 {:.3}, scene-flow EPE {:.3} m",
+                a.weights.display(),
+                v.split,
+                v.clips,
+                v.pairs,
+                v.precision,
+                v.recall,
+                v.f1,
+                v.epe
+            );
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("ratrack-train validate: {e:#}");
             ExitCode::from(EXIT_ERROR)
         }
     }

@@ -422,6 +422,43 @@ fn validate(net: &mut TrainNet, clips: &[ClipFrames], cfg: &TrainConfig) -> Resu
     Ok((pairs, prec, rec, f1, if npts > 0 { epe / npts as f64 } else { f64::NAN }))
 }
 
+/// Motion segmentation and scene flow of `weights` on a split (what the per-epoch validation
+/// computes, on any data): `ratrack-train validate`.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Validation {
+    pub split: String,
+    pub clips: usize,
+    pub pairs: u64,
+    pub precision: f64,
+    pub recall: f64,
+    pub f1: f64,
+    /// Mean scene-flow end-point error (m) against the standard GT.
+    pub epe: f64,
+}
+
+/// [`Validation`] of a weight file on a split of `source` (standard GT rules, eval mode).
+pub fn validate_weights(source: &DataSource, split: &str, weights: &Path, cfg: &TrainConfig) -> Result<Validation> {
+    let max = match cfg.data.val_max_pairs_per_clip {
+        0 => cfg.data.max_pairs_per_clip,
+        n => n,
+    };
+    let clips = load_clips(source, split, GtRules::Standard, max)?;
+    if clips.is_empty() {
+        bail!("{}: no pair with labels and poses in split '{split}'", source.describe());
+    }
+    let mut net = TrainNet::load(weights)?;
+    let (pairs, precision, recall, f1, epe) = validate(&mut net, &clips, cfg)?;
+    Ok(Validation {
+        split: split.to_string(),
+        clips: clips.len(),
+        pairs,
+        precision,
+        recall,
+        f1,
+        epe,
+    })
+}
+
 /// The clip order of an epoch: table order, or (with `shuffle`) a Fisher–Yates permutation
 /// seeded by (seed, epoch) alone, so a resumed run shuffles exactly as an uninterrupted one.
 pub fn clip_order(n: usize, shuffle: bool, seed: u64, epoch: usize) -> Vec<usize> {
