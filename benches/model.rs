@@ -67,8 +67,10 @@ fn synthetic_drive(frames: usize, seed: u64) -> Vec<RadarCloud> {
                 ];
                 let r = (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt();
                 c.xyz.push(p);
-                c.feat
-                    .push([rcs_world[i], -v_ego * p[0] / r + rng.random_range(-0.1..0.1)]);
+                c.feat.push([
+                    rcs_world[i],
+                    -v_ego * p[0] / r + rng.random_range(-0.1..0.1),
+                ]);
             }
             for (o, v) in &objs {
                 // v in m/frame over ground; positions relative to the ego, wrapped to stay in view.

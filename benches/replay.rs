@@ -17,8 +17,16 @@ use ratrack::pipeline::replay::{replay, ReplayOptions};
 use ratrack::tracker::TrackerConfig;
 
 fn ok(exe: &str, args: &[&str]) {
-    let o = Command::new(exe).args(args).env("RATRACK_QUIET", "1").output().expect(exe);
-    assert!(o.status.success(), "{exe} {args:?}: {}", String::from_utf8_lossy(&o.stderr));
+    let o = Command::new(exe)
+        .args(args)
+        .env("RATRACK_QUIET", "1")
+        .output()
+        .expect(exe);
+    assert!(
+        o.status.success(),
+        "{exe} {args:?}: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -46,12 +54,42 @@ fn main() {
     let root = dir.path().join("vod");
     let r = root.to_str().unwrap();
     let per_clip = if smoke { "30" } else { "544" };
-    ok(env!("CARGO_BIN_EXE_vod-synth"), &["--out", r, "--seed", "1", "--clips", "2", "--frames-per-clip", per_clip]);
+    ok(
+        env!("CARGO_BIN_EXE_vod-synth"),
+        &[
+            "--out",
+            r,
+            "--seed",
+            "1",
+            "--clips",
+            "2",
+            "--frames-per-clip",
+            per_clip,
+        ],
+    );
     let last = if smoke { 59 } else { 1087 };
-    std::fs::write(root.join("ratrack_clips.csv"), format!("name,first,last,split\nbench_1k,00000,{last:05},train\n")).unwrap();
+    std::fs::write(
+        root.join("ratrack_clips.csv"),
+        format!("name,first,last,split\nbench_1k,00000,{last:05},train\n"),
+    )
+    .unwrap();
     let log = dir.path().join("bench_1k.mcap");
-    let range = if smoke { "0..59".to_string() } else { "0..999".to_string() };
-    ok(env!("CARGO_BIN_EXE_vod2mcap"), &["--vod", r, "--frames", &range, "--out", log.to_str().unwrap()]);
+    let range = if smoke {
+        "0..59".to_string()
+    } else {
+        "0..999".to_string()
+    };
+    ok(
+        env!("CARGO_BIN_EXE_vod2mcap"),
+        &[
+            "--vod",
+            r,
+            "--frames",
+            &range,
+            "--out",
+            log.to_str().unwrap(),
+        ],
+    );
     let n_frames = LogReader::open(&log).unwrap().metadata().frame_count;
     let reps = if smoke { 1 } else { 5 };
     let out = |name: &str| dir.path().join(name);
@@ -76,8 +114,16 @@ fn main() {
     };
     let t_none = time(reps, || run(None, None, None));
     let t_out = time(reps, || run(Some(&out("o.mcap")), None, None));
-    let t_out_rrd = time(reps, || run(Some(&out("o.mcap")), Some(&out("o.rrd")), None));
-    let t_all = time(reps, || run(Some(&out("o.mcap")), Some(&out("o.rrd")), Some(&out("results"))));
+    let t_out_rrd = time(reps, || {
+        run(Some(&out("o.mcap")), Some(&out("o.rrd")), None)
+    });
+    let t_all = time(reps, || {
+        run(
+            Some(&out("o.mcap")),
+            Some(&out("o.rrd")),
+            Some(&out("results")),
+        )
+    });
 
     let fps = |t: f64| n_frames as f64 / t;
     println!("replay of a {n_frames}-frame log (median of {reps}):");
@@ -89,11 +135,23 @@ fn main() {
         ("replay --out --rerun --results", t_all),
     ];
     for (name, t) in rows {
-        println!("  {name:<46} {:>8.1} frames/s  {:>7.3} s  {:>5.2}x baseline time", fps(t), t, t / copy);
+        println!(
+            "  {name:<46} {:>8.1} frames/s  {:>7.3} s  {:>5.2}x baseline time",
+            fps(t),
+            t,
+            t / copy
+        );
     }
     if smoke {
         println!("(smoke run under `cargo test`: unoptimised, 60 frames; run `cargo bench --bench replay` for figures)");
     } else {
-        println!("target: replay --out --rerun >= 500 frames/s: {}", if fps(t_out_rrd) >= 500.0 { "met" } else { "NOT met" });
+        println!(
+            "target: replay --out --rerun >= 500 frames/s: {}",
+            if fps(t_out_rrd) >= 500.0 {
+                "met"
+            } else {
+                "NOT met"
+            }
+        );
     }
 }

@@ -21,19 +21,41 @@ use ratrack::train::{train_step, Adam, AdamConfig, Pass, StepConfig, TrackState,
 
 fn main() {
     let f = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures");
-    let set = GoldenTrainSet::load(&f.join("ratrack-train"), &f.join("ratrack-forward")).expect("golden set");
+    let set = GoldenTrainSet::load(&f.join("ratrack-train"), &f.join("ratrack-forward"))
+        .expect("golden set");
     let weights = f.join("ratrack-forward/weights.t7");
-    let n: usize = std::env::var("RATRACK_BENCH_STEPS").ok().and_then(|v| v.parse().ok()).unwrap_or(9);
-    let steps: Vec<_> = set.json["steps"].as_array().unwrap().iter().take(3).cloned().collect();
-    let gts: Vec<_> = steps.iter().map(|s| set.step_gt(1, s["step"].as_u64().unwrap(), s).unwrap()).collect();
+    let n: usize = std::env::var("RATRACK_BENCH_STEPS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(9);
+    let steps: Vec<_> = set.json["steps"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .take(3)
+        .cloned()
+        .collect();
+    let gts: Vec<_> = steps
+        .iter()
+        .map(|s| set.step_gt(1, s["step"].as_u64().unwrap(), s).unwrap())
+        .collect();
     let pair = |k: usize| {
         let s = &steps[k % 3];
-        (s["pc1_frame"].as_u64().unwrap() as usize, s["pc2_frame"].as_u64().unwrap() as usize)
+        (
+            s["pc1_frame"].as_u64().unwrap() as usize,
+            s["pc2_frame"].as_u64().unwrap() as usize,
+        )
     };
     let inf = RatrackNet::from_weights(&weights, NetOptions::default()).unwrap();
     let mut inf_state = NetState::new(&inf.options);
-    let mut nets = [TrainNet::load(&weights).unwrap(), TrainNet::load(&weights).unwrap()];
-    let mut adams = [Adam::new(AdamConfig::default()), Adam::new(AdamConfig::default())];
+    let mut nets = [
+        TrainNet::load(&weights).unwrap(),
+        TrainNet::load(&weights).unwrap(),
+    ];
+    let mut adams = [
+        Adam::new(AdamConfig::default()),
+        Adam::new(AdamConfig::default()),
+    ];
     let mut states = [TrackState::default(), TrackState::default()];
     let mut t = [0f64; 3];
     for k in 0..n + 1 {
@@ -44,7 +66,11 @@ fn main() {
         let d0 = t0.elapsed().as_secs_f64();
         let mut d = [0f64; 2];
         for (i, stage) in [Stage::Segmentation, Stage::Full].into_iter().enumerate() {
-            let cfg = StepConfig { stage, mapping: MappingRule::Greedy, ..StepConfig::default() };
+            let cfg = StepConfig {
+                stage,
+                mapping: MappingRule::Greedy,
+                ..StepConfig::default()
+            };
             let t1 = Instant::now();
             let res = {
                 let mut pass = Pass::new(&mut nets[i], true);
@@ -62,7 +88,21 @@ fn main() {
         }
     }
     let per = |x: f64| x / n as f64;
-    println!("inference frame  {:>9.1} ms  ({:.2} frames/s)", per(t[0]) * 1e3, 1.0 / per(t[0]));
-    println!("stage 1 step     {:>9.1} ms  ({:.2} steps/s)  {:.1}x an inference frame", per(t[1]) * 1e3, 1.0 / per(t[1]), t[1] / t[0]);
-    println!("stage 2 step     {:>9.1} ms  ({:.2} steps/s)  {:.1}x an inference frame", per(t[2]) * 1e3, 1.0 / per(t[2]), t[2] / t[0]);
+    println!(
+        "inference frame  {:>9.1} ms  ({:.2} frames/s)",
+        per(t[0]) * 1e3,
+        1.0 / per(t[0])
+    );
+    println!(
+        "stage 1 step     {:>9.1} ms  ({:.2} steps/s)  {:.1}x an inference frame",
+        per(t[1]) * 1e3,
+        1.0 / per(t[1]),
+        t[1] / t[0]
+    );
+    println!(
+        "stage 2 step     {:>9.1} ms  ({:.2} steps/s)  {:.1}x an inference frame",
+        per(t[2]) * 1e3,
+        1.0 / per(t[2]),
+        t[2] / t[0]
+    );
 }

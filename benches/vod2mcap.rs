@@ -58,19 +58,44 @@ fn generate(root: &Path, frames_per_clip: usize, clips: usize) {
         d("lidar/training/label_2_tracking"),
         d("lidar/training/pose"),
     );
-    let lidar_calib = RADAR_CALIB.lines().map(|l| if l.starts_with("Tr_velo") { LIDAR_TR } else { l }).collect::<Vec<_>>().join("\n") + "\n";
+    let lidar_calib = RADAR_CALIB
+        .lines()
+        .map(|l| {
+            if l.starts_with("Tr_velo") {
+                LIDAR_TR
+            } else {
+                l
+            }
+        })
+        .collect::<Vec<_>>()
+        .join("\n")
+        + "\n";
     let mut rng = Rng(0x2545_F491_4F6C_DD1D);
     let mut csv = String::from("name,first,last,split\n");
     for clip in table.clips().iter().take(clips) {
         let last = clip.last.min(clip.first + frames_per_clip as u32 - 1);
-        csv.push_str(&format!("{},{:05},{:05},{}\n", clip.name, clip.first, last, clip.split.name()));
+        csv.push_str(&format!(
+            "{},{:05},{:05},{}\n",
+            clip.name,
+            clip.first,
+            last,
+            clip.split.name()
+        ));
         for f in clip.first..=last {
             let n = 150 + (rng.f() * 250.0) as usize;
             let mut bin = Vec::with_capacity(n * 28);
             for _ in 0..n {
                 let r = 1.6 + rng.f() * 98.0;
                 let az = (rng.f() - 0.5) * 2.0 * 1.05;
-                let vals = [r * az.cos(), r * az.sin(), -1.0 + 3.0 * rng.f(), -30.0 + 50.0 * rng.f(), -8.0 + 16.0 * rng.f(), -2.0 + 4.0 * rng.f(), 0.0];
+                let vals = [
+                    r * az.cos(),
+                    r * az.sin(),
+                    -1.0 + 3.0 * rng.f(),
+                    -30.0 + 50.0 * rng.f(),
+                    -8.0 + 16.0 * rng.f(),
+                    -2.0 + 4.0 * rng.f(),
+                    0.0,
+                ];
                 for v in vals {
                     bin.extend_from_slice(&(v as f32).to_le_bytes());
                 }
@@ -110,7 +135,15 @@ fn input_files(root: &Path) -> Vec<PathBuf> {
         for id in vod.frame_ids_in(clip) {
             files.push(vod.radar_path(id, RadarVariant::Single));
             files.push(vod.radar_calib_path(id, RadarVariant::Single));
-            for p in [vod.lidar_calib_path(id), vod.label_path(id), vod.tracking_label_path(id), vod.pose_path(id)].into_iter().flatten() {
+            for p in [
+                vod.lidar_calib_path(id),
+                vod.label_path(id),
+                vod.tracking_label_path(id),
+                vod.pose_path(id),
+            ]
+            .into_iter()
+            .flatten()
+            {
                 if p.is_file() {
                     files.push(p);
                 }
@@ -157,11 +190,19 @@ fn convert_with(root: &Path, out_dir: &Path, prefetch: bool) {
         .clips()
         .clips()
         .iter()
-        .map(|c| ConvertJob { clip: c.clone(), frames: vod.frame_ids_in(c), out: out_dir.join(format!("{}.mcap", c.name)) })
+        .map(|c| ConvertJob {
+            clip: c.clone(),
+            frames: vod.frame_ids_in(c),
+            out: out_dir.join(format!("{}.mcap", c.name)),
+        })
         .filter(|j| !j.frames.is_empty())
         .collect();
-    let options =
-        ConvertOptions { variant: RadarVariant::Single, source_root: root.display().to_string(), writer: LogWriterOptions::default(), prefetch };
+    let options = ConvertOptions {
+        variant: RadarVariant::Single,
+        source_root: root.display().to_string(),
+        writer: LogWriterOptions::default(),
+        prefetch,
+    };
     for p in ratrack::log::convert(&vod, &jobs, &options, |_, _, _| {}).unwrap() {
         p.commit().unwrap();
     }
@@ -182,21 +223,36 @@ fn read_only(root: &Path) -> usize {
     let mut n = 0;
     for clip in vod.clips().clips() {
         for id in vod.frame_ids_in(clip) {
-            n += vod.load_frame(id, RadarVariant::Single).unwrap().points.len();
+            n += vod
+                .load_frame(id, RadarVariant::Single)
+                .unwrap()
+                .points
+                .len();
         }
     }
     n
 }
 
 fn dir_size(d: &Path) -> u64 {
-    fs::read_dir(d).unwrap().flatten().map(|e| e.metadata().unwrap().len()).sum()
+    fs::read_dir(d)
+        .unwrap()
+        .flatten()
+        .map(|e| e.metadata().unwrap().len())
+        .sum()
 }
 
 fn main() {
     // `cargo bench` passes `--bench`; `cargo test` does not: then only a smoke run.
     let full = std::env::args().any(|a| a == "--bench");
     let (n_clips, per_clip) = if full { (24, 10_000) } else { (1, 20) };
-    let reps: usize = if full { std::env::var("RATRACK_BENCH_REPS").ok().and_then(|s| s.parse().ok()).unwrap_or(3) } else { 1 };
+    let reps: usize = if full {
+        std::env::var("RATRACK_BENCH_REPS")
+            .ok()
+            .and_then(|s| s.parse().ok())
+            .unwrap_or(3)
+    } else {
+        1
+    };
     if !full {
         println!("smoke run (no --bench): 1 clip of 20 frames; use `cargo bench --bench vod2mcap` for figures");
     }
@@ -211,16 +267,30 @@ fn main() {
                 Some(exe) => {
                     let (c, f) = (n_clips.to_string(), per_clip.to_string());
                     let o = Command::new(exe)
-                        .args(["--out", root.to_str().unwrap(), "--clips", c.as_str(), "--frames-per-clip", f.as_str()])
+                        .args([
+                            "--out",
+                            root.to_str().unwrap(),
+                            "--clips",
+                            c.as_str(),
+                            "--frames-per-clip",
+                            f.as_str(),
+                        ])
                         .env("RATRACK_QUIET", "1")
                         .output()
                         .unwrap();
-                    assert!(o.status.success(), "vod-synth failed: {}", String::from_utf8_lossy(&o.stderr));
+                    assert!(
+                        o.status.success(),
+                        "vod-synth failed: {}",
+                        String::from_utf8_lossy(&o.stderr)
+                    );
                     println!("dataset: vod-synth --clips {n_clips} --frames-per-clip {per_clip} ({:.1} s)", t.elapsed().as_secs_f64());
                 }
                 None => {
                     generate(&root, per_clip, n_clips);
-                    println!("dataset: built-in generator, VoD clip table ({:.1} s)", t.elapsed().as_secs_f64());
+                    println!(
+                        "dataset: built-in generator, VoD clip table ({:.1} s)",
+                        t.elapsed().as_secs_f64()
+                    );
                 }
             }
             root
@@ -241,13 +311,23 @@ fn main() {
     }
     let files = input_files(&root);
     let vod = VodRoot::open(&root).unwrap();
-    let frames: usize = vod.clips().clips().iter().map(|c| vod.frame_ids_in(c).len()).sum();
-    println!("frames: {frames} in {} clips, {} input files", vod.clips().len(), files.len());
+    let frames: usize = vod
+        .clips()
+        .clips()
+        .iter()
+        .map(|c| vod.frame_ids_in(c).len())
+        .sum();
+    println!(
+        "frames: {frames} in {} clips, {} input files",
+        vod.clips().len(),
+        files.len()
+    );
 
     let base_out = tmp.path().join("baseline.zst");
     let conv_out = tmp.path().join("logs");
     baseline(&files, &base_out); // warm the page cache
-    let (mut best_b, mut best_c, mut best_r, mut best_s) = (Duration::MAX, Duration::MAX, Duration::MAX, Duration::MAX);
+    let (mut best_b, mut best_c, mut best_r, mut best_s) =
+        (Duration::MAX, Duration::MAX, Duration::MAX, Duration::MAX);
     let mut bytes = (0, 0);
     // The machine is shared: pair each conversion with a baseline run right before it and
     // report the median of the per-pair ratios besides the best times.
@@ -273,12 +353,28 @@ fn main() {
     let mcap = dir_size(&conv_out);
     let mb = read as f64 / 1e6;
     let (tb, tc) = (best_b.as_secs_f64(), best_c.as_secs_f64());
-    println!("input: {mb:.1} MB; baseline output {:.1} MB, MCAP output {:.1} MB ({} files)", zst as f64 / 1e6, mcap as f64 / 1e6, fs::read_dir(&conv_out).unwrap().count());
-    println!("baseline (read + zstd level {ZSTD_LEVEL}): {tb:.3} s  {:.0} frames/s  {:.1} MB/s", frames as f64 / tb, mb / tb);
-    println!("vod2mcap:                        {tc:.3} s  {:.0} frames/s  {:.1} MB/s", frames as f64 / tc, mb / tc);
+    println!(
+        "input: {mb:.1} MB; baseline output {:.1} MB, MCAP output {:.1} MB ({} files)",
+        zst as f64 / 1e6,
+        mcap as f64 / 1e6,
+        fs::read_dir(&conv_out).unwrap().count()
+    );
+    println!(
+        "baseline (read + zstd level {ZSTD_LEVEL}): {tb:.3} s  {:.0} frames/s  {:.1} MB/s",
+        frames as f64 / tb,
+        mb / tb
+    );
+    println!(
+        "vod2mcap:                        {tc:.3} s  {:.0} frames/s  {:.1} MB/s",
+        frames as f64 / tc,
+        mb / tc
+    );
     let tr = best_r.as_secs_f64();
     let ts = best_s.as_secs_f64();
-    println!("(breakdown: the dataset reader alone, parsing every frame: {tr:.3} s = {:.2}x baseline;", tr / tb);
+    println!(
+        "(breakdown: the dataset reader alone, parsing every frame: {tr:.3} s = {:.2}x baseline;",
+        tr / tb
+    );
     println!("  the same conversion on one thread: {ts:.3} s = {:.2}x baseline; vod2mcap runs a loader thread)", ts / tb);
     ratios.sort_by(f64::total_cmp);
     let median = ratios[ratios.len() / 2];

@@ -29,8 +29,8 @@ pub mod report;
 pub mod tracker;
 #[cfg(feature = "candle")]
 pub mod train;
-pub mod viz;
 pub mod util;
+pub mod viz;
 
 /// The skip rule of the integration tests (`tests/common/skip.rs`), for the unit tests.
 #[cfg(test)]

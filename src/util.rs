@@ -143,7 +143,11 @@ mod tests {
             // dropped without commit
         }
         assert!(!dest.exists());
-        assert_eq!(fs::read_dir(dir.path()).unwrap().count(), 0, "temp file left behind");
+        assert_eq!(
+            fs::read_dir(dir.path()).unwrap().count(),
+            0,
+            "temp file left behind"
+        );
         write_atomic(&dest, b"done").unwrap();
         assert_eq!(fs::read(&dest).unwrap(), b"done");
         #[cfg(unix)]

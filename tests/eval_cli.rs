@@ -10,8 +10,13 @@ use serde_json::Value;
 /// headline metrics the README promises must be among them.
 fn block_keys() -> Vec<String> {
     let keys = ratrack::report::table::columns::<ratrack::eval::BlockMetrics>().unwrap();
-    for k in ["sAMOTA", "AMOTA", "AMOTP", "MOTA", "MODA", "MOTP", "MT", "PT", "ML", "IDS", "FRAG", "HOTA"] {
-        assert!(keys.iter().any(|x| x == k), "BlockMetrics lost {k}: {keys:?}");
+    for k in [
+        "sAMOTA", "AMOTA", "AMOTP", "MOTA", "MODA", "MOTP", "MT", "PT", "ML", "IDS", "FRAG", "HOTA",
+    ] {
+        assert!(
+            keys.iter().any(|x| x == k),
+            "BlockMetrics lost {k}: {keys:?}"
+        );
     }
     keys
 }
@@ -221,7 +226,11 @@ fn report_directory_and_several_runs() {
     let summary = String::from_utf8(first[0].clone()).unwrap();
     let lines: Vec<&str> = summary.lines().collect();
     assert!(lines[0].starts_with("run,clip,sAMOTA,AMOTA,AMOTP,MOTA"));
-    assert_eq!(lines[0], format!("run,clip,{}", block_keys().join(",")), "summary.csv and the JSON block share their columns");
+    assert_eq!(
+        lines[0],
+        format!("run,clip,{}", block_keys().join(",")),
+        "summary.csv and the JSON block share their columns"
+    );
     assert_eq!(lines.len(), 1 + 2 * 3, "2 runs × (2 clips + COMBINED)");
     assert!(lines.iter().any(|l| l.starts_with("B,COMBINED,")));
     let mp = String::from_utf8(first[1].clone()).unwrap();

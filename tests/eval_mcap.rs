@@ -6,9 +6,9 @@ use std::process::{Command, Output};
 
 use ratrack::eval::gt::GtBuildOptions;
 use ratrack::eval::mcap_input::McapInput;
-use ratrack::tracker::results::result_line;
 use ratrack::log::tracks::{TrackChannels, TrackedObject, TrackerKind, TracksRecord};
 use ratrack::log::{LogReader, LogWriter, LogWriterOptions};
+use ratrack::tracker::results::result_line;
 use serde_json::Value;
 
 fn run(exe: &str, args: &[&str], cwd: &Path) -> Output {
@@ -133,7 +133,9 @@ fn evaluates_replay_logs_result_dirs_and_jsonl() {
             d.join("res")
                 .join(&clip)
                 .join(format!("{:05}.txt", f.frame_id)),
-            rt.iter().map(|(id, conf, pts)| result_line(*id, *conf as f32, pts.iter().copied())).collect::<String>(),
+            rt.iter()
+                .map(|(id, conf, pts)| result_line(*id, *conf as f32, pts.iter().copied()))
+                .collect::<String>(),
         )
         .unwrap();
     }

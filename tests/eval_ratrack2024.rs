@@ -130,7 +130,9 @@ fn ratrack2024_end_to_end() {
             .collect();
         std::fs::write(
             d.join("res").join(&clip).join(format!("{f:05}.txt")),
-            objs.iter().map(|(id, conf, pts)| result_line(*id, *conf as f32, pts.iter().copied())).collect::<String>(),
+            objs.iter()
+                .map(|(id, conf, pts)| result_line(*id, *conf as f32, pts.iter().copied()))
+                .collect::<String>(),
         )
         .unwrap();
     }

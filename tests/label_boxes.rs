@@ -16,7 +16,11 @@ fn rolled_calib(roll: f64) -> Calib {
         m.fixed_view_mut::<3, 3>(0, 0).copy_from(&r);
         m
     };
-    Calib { p2: [[0.0; 4]; 3], t_camera_radar: h(camera_from_radar), t_camera_lidar: Some(h(camera_from_radar * rx)) }
+    Calib {
+        p2: [[0.0; 4]; 3],
+        t_camera_radar: h(camera_from_radar),
+        t_camera_lidar: Some(h(camera_from_radar * rx)),
+    }
 }
 
 #[test]
@@ -42,14 +46,25 @@ fn cubes_take_the_whole_rotation() {
         let q = pose.orientation.unwrap();
         let q = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q.w, q.x, q.y, q.z));
         // The cube's axes are the box's axes, its position the box's centre.
-        assert!((q.to_rotation_matrix().matrix() - b.axes).abs().max() < 1e-6, "{rule}");
+        assert!(
+            (q.to_rotation_matrix().matrix() - b.axes).abs().max() < 1e-6,
+            "{rule}"
+        );
         let p = pose.position.unwrap();
-        assert!((Vector3::new(p.x, p.y, p.z) - b.center).norm() < 1e-12, "{rule}");
+        assert!(
+            (Vector3::new(p.x, p.y, p.z) - b.center).norm() < 1e-12,
+            "{rule}"
+        );
         let (axis, angle) = q.axis_angle().unwrap();
-        assert_eq!(axis.z.abs() < 0.999, rule != BoxRule::Standard, "{rule}: axis {axis:?} angle {angle}");
+        assert_eq!(
+            axis.z.abs() < 0.999,
+            rule != BoxRule::Standard,
+            "{rule}: axis {axis:?} angle {angle}"
+        );
         if rule == BoxRule::Standard {
             // Upright: a rotation about z by the heading, as before.
-            let old = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), -(label.rot_y + FRAC_PI_2));
+            let old =
+                UnitQuaternion::from_axis_angle(&Vector3::z_axis(), -(label.rot_y + FRAC_PI_2));
             assert!(q.angle_to(&old) < 1e-7, "{}", q.angle_to(&old));
         }
     }

@@ -35,7 +35,10 @@ fn convert_writes_t7_by_extension_or_flag_and_refuses_its_input() {
     let o = run(&[convert, &golden_st(), &t7]);
     assert!(o.status.success(), "{}", text(&o.stderr));
     let out = text(&o.stdout);
-    assert!(out.contains("-> ") && out.contains("(PyTorch zip-pickle, "), "{out}");
+    assert!(
+        out.contains("-> ") && out.contains("(PyTorch zip-pickle, "),
+        "{out}"
+    );
     let back = WeightStore::load(&t7).unwrap();
     assert_eq!(back.format(), WeightFormat::PyTorchZip);
     assert_eq!(golden.first_difference(&back), None);
@@ -44,16 +47,31 @@ fn convert_writes_t7_by_extension_or_flag_and_refuses_its_input() {
     let forced = dir.path().join("forced.safetensors");
     let o = run(&[convert, &t7, &forced, Path::new("--to"), Path::new("t7")]);
     assert!(o.status.success(), "{}", text(&o.stderr));
-    assert_eq!(WeightStore::load(&forced).unwrap().format(), WeightFormat::PyTorchZip);
+    assert_eq!(
+        WeightStore::load(&forced).unwrap().format(),
+        WeightFormat::PyTorchZip
+    );
     let st = dir.path().join("back.t7");
-    let o = run(&[convert, &t7, &st, Path::new("--to"), Path::new("safetensors")]);
+    let o = run(&[
+        convert,
+        &t7,
+        &st,
+        Path::new("--to"),
+        Path::new("safetensors"),
+    ]);
     assert!(o.status.success(), "{}", text(&o.stderr));
-    assert_eq!(std::fs::read(&st).unwrap(), golden.to_safetensors_bytes().unwrap());
+    assert_eq!(
+        std::fs::read(&st).unwrap(),
+        golden.to_safetensors_bytes().unwrap()
+    );
     // No extension: safetensors.
     let plain = dir.path().join("plain");
     let o = run(&[convert, &t7, &plain]);
     assert!(o.status.success(), "{}", text(&o.stderr));
-    assert_eq!(WeightStore::load(&plain).unwrap().format(), WeightFormat::SafeTensors);
+    assert_eq!(
+        WeightStore::load(&plain).unwrap().format(),
+        WeightFormat::SafeTensors
+    );
 
     // t7 -> t7 is byte-identical (same file name, so the same archive folder).
     std::fs::create_dir(dir.path().join("again")).unwrap();
@@ -66,7 +84,11 @@ fn convert_writes_t7_by_extension_or_flag_and_refuses_its_input() {
     let before = std::fs::read(&t7).unwrap();
     let o = run(&[convert, &t7, &dir.path().join("again/../model.last.t7")]);
     assert_eq!(o.status.code(), Some(2), "{}", text(&o.stderr));
-    assert!(text(&o.stderr).contains("the output is the input file"), "{}", text(&o.stderr));
+    assert!(
+        text(&o.stderr).contains("the output is the input file"),
+        "{}",
+        text(&o.stderr)
+    );
     assert_eq!(std::fs::read(&t7).unwrap(), before);
 
     // A bad --to value is a clap usage error.

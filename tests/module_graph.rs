@@ -17,13 +17,24 @@ const ALLOWED: &[(&str, &[&str])] = &[
     ("viz", &["dataset", "tracker", "util"]),
     ("eval", &["dataset", "log", "tracker", "util"]),
     ("report", &["eval", "util"]),
-    ("train", &["dataset", "log", "tracker", "model", "eval", "report", "util"]),
+    (
+        "train",
+        &[
+            "dataset", "log", "tracker", "model", "eval", "report", "util",
+        ],
+    ),
     ("pipeline", &["*"]),
 ];
 
 fn top_module(src: &Path, file: &Path) -> String {
     let rel = file.strip_prefix(src).unwrap();
-    let first = rel.components().next().unwrap().as_os_str().to_string_lossy().to_string();
+    let first = rel
+        .components()
+        .next()
+        .unwrap()
+        .as_os_str()
+        .to_string_lossy()
+        .to_string();
     first.trim_end_matches(".rs").to_string()
 }
 
@@ -49,7 +60,12 @@ fn imports(text: &str) -> BTreeSet<String> {
         })
         .collect::<Vec<_>>()
         .join("\n");
-    let ident = |s: &str| -> String { s.trim_start().chars().take_while(|c| c.is_alphanumeric() || *c == '_').collect() };
+    let ident = |s: &str| -> String {
+        s.trim_start()
+            .chars()
+            .take_while(|c| c.is_alphanumeric() || *c == '_')
+            .collect()
+    };
     let mut out = BTreeSet::new();
     let mut rest = code.as_str();
     while let Some(i) = rest.find("crate::") {
@@ -92,7 +108,10 @@ fn graph() -> BTreeMap<String, BTreeSet<String>> {
         .map(|p| top_module(&src, &p))
         .filter(|m| m != "bin" && m != "lib" && m != "main")
         .collect();
-    let mut g: BTreeMap<String, BTreeSet<String>> = modules.iter().map(|m| (m.clone(), BTreeSet::new())).collect();
+    let mut g: BTreeMap<String, BTreeSet<String>> = modules
+        .iter()
+        .map(|m| (m.clone(), BTreeSet::new()))
+        .collect();
     for f in files {
         let m = top_module(&src, &f);
         if !modules.contains(&m) {
@@ -152,7 +171,10 @@ fn find_cycle(g: &BTreeMap<String, BTreeSet<String>>) -> Option<Vec<String>> {
 #[test]
 fn no_cycle_between_top_level_modules() {
     let g = graph();
-    assert!(g.contains_key("tracker") && g.contains_key("pipeline"), "{g:?}");
+    assert!(
+        g.contains_key("tracker") && g.contains_key("pipeline"),
+        "{g:?}"
+    );
     if let Some(c) = find_cycle(&g) {
         panic!("module cycle: {}\nfull graph: {g:#?}", c.join(" -> "));
     }
@@ -173,7 +195,11 @@ fn each_stage_imports_only_what_it_consumes() {
             }
         }
     }
-    assert!(bad.is_empty(), "layering violations:\n  {}", bad.join("\n  "));
+    assert!(
+        bad.is_empty(),
+        "layering violations:\n  {}",
+        bad.join("\n  ")
+    );
 }
 
 /// The checker itself: a cycle and a grouped import are seen.

@@ -246,7 +246,10 @@ fn replay_tracks_moving_objects_and_outputs_agree() {
         one_id as f64 >= 0.7 * objs.len() as f64,
         "most keep one id over their life"
     );
-    assert!(coverage >= 0.9, "moving objects are tracked in most of their frames");
+    assert!(
+        coverage >= 0.9,
+        "moving objects are tracked in most of their frames"
+    );
 }
 
 #[cfg(feature = "candle")]
@@ -269,7 +272,20 @@ fn ratrack_network_replays_through_the_same_outputs() {
     let (dir, log) = synthetic_log(4, 3);
     let out = dir.path().join("net.mcap");
     let res = dir.path().join("res");
-    ok(REPLAY, &[log.to_str().unwrap(), "--tracker", "ratrack", "--weights", weights.to_str().unwrap(), "--out", out.to_str().unwrap(), "--results", res.to_str().unwrap()]);
+    ok(
+        REPLAY,
+        &[
+            log.to_str().unwrap(),
+            "--tracker",
+            "ratrack",
+            "--weights",
+            weights.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--results",
+            res.to_str().unwrap(),
+        ],
+    );
     let r = LogReader::open(&out).unwrap();
     assert_eq!(r.tracker_config().unwrap()["tracker"], "ratrack");
     let (frames, _) = r.read_all().unwrap();
@@ -278,7 +294,10 @@ fn ratrack_network_replays_through_the_same_outputs() {
         let tr = f.tracks.as_ref().unwrap();
         assert_eq!(tr.tracker, ratrack::log::tracks::TrackerKind::Ratrack);
         let text = std::fs::read_to_string(result_path(&res, &f.clip, f.frame_id)).unwrap();
-        assert_eq!(parse_file(&text, "result file").unwrap().len(), tr.objects.len());
+        assert_eq!(
+            parse_file(&text, "result file").unwrap().len(),
+            tr.objects.len()
+        );
     }
 }
 

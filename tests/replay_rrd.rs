@@ -10,8 +10,16 @@ use std::process::Command;
 mod common;
 
 fn ok(exe: &str, args: &[&str]) {
-    let o = Command::new(exe).args(args).env("RATRACK_QUIET", "1").output().unwrap();
-    assert!(o.status.success(), "{exe} {args:?}: {}", String::from_utf8_lossy(&o.stderr));
+    let o = Command::new(exe)
+        .args(args)
+        .env("RATRACK_QUIET", "1")
+        .output()
+        .unwrap();
+    assert!(
+        o.status.success(),
+        "{exe} {args:?}: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
 }
 
 #[test]
@@ -22,30 +30,81 @@ fn recording_loads_in_rerun_sdk_with_the_documented_tree() {
     let dir = tempfile::tempdir().unwrap();
     let root = dir.path().join("vod");
     let logs = dir.path().join("logs");
-    ok(env!("CARGO_BIN_EXE_vod-synth"), &["--out", root.to_str().unwrap(), "--seed", "3", "--clips", "1", "--frames-per-clip", "60"]);
-    ok(env!("CARGO_BIN_EXE_vod2mcap"), &["--vod", root.to_str().unwrap(), "--frames", "0..99999", "--out-dir", logs.to_str().unwrap()]);
-    let log = std::fs::read_dir(&logs).unwrap().next().unwrap().unwrap().path();
+    ok(
+        env!("CARGO_BIN_EXE_vod-synth"),
+        &[
+            "--out",
+            root.to_str().unwrap(),
+            "--seed",
+            "3",
+            "--clips",
+            "1",
+            "--frames-per-clip",
+            "60",
+        ],
+    );
+    ok(
+        env!("CARGO_BIN_EXE_vod2mcap"),
+        &[
+            "--vod",
+            root.to_str().unwrap(),
+            "--frames",
+            "0..99999",
+            "--out-dir",
+            logs.to_str().unwrap(),
+        ],
+    );
+    let log = std::fs::read_dir(&logs)
+        .unwrap()
+        .next()
+        .unwrap()
+        .unwrap()
+        .path();
     let rrd = dir.path().join("out.rrd");
-    ok(env!("CARGO_BIN_EXE_ratrack-replay"), &[log.to_str().unwrap(), "--rerun", rrd.to_str().unwrap()]);
+    ok(
+        env!("CARGO_BIN_EXE_ratrack-replay"),
+        &[log.to_str().unwrap(), "--rerun", rrd.to_str().unwrap()],
+    );
 
     let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("scripts/check_rrd.py");
     let mut cmd = Command::new(py);
     cmd.arg(&script).arg(&rrd).arg("--verify");
-    for e in ["/world", "/world/radar", "/world/radar/points", "/world/radar/velocity", "/world/radar/gt", "/description"] {
+    for e in [
+        "/world",
+        "/world/radar",
+        "/world/radar/points",
+        "/world/radar/velocity",
+        "/world/radar/gt",
+        "/description",
+    ] {
         cmd.args(["--expect-entity", e]);
     }
     for t in ["frame", "sensor_time"] {
         cmd.args(["--expect-timeline", t]);
     }
     let o = cmd.output().unwrap();
-    assert!(o.status.success(), "check_rrd.py: {}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
+    assert!(
+        o.status.success(),
+        "check_rrd.py: {}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(v["rerun_version"], "0.36.3");
     assert_eq!(v["verified"], true);
-    let tl: Vec<&str> = v["timelines"].as_array().unwrap().iter().map(|x| x.as_str().unwrap()).collect();
+    let tl: Vec<&str> = v["timelines"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_str().unwrap())
+        .collect();
     assert_eq!(tl, ["frame", "sensor_time"], "no wall-clock timeline");
     let ents = v["entities"].as_object().unwrap();
-    let has = |e: &str, arch: &str| ents.get(e).and_then(|a| a.as_array()).is_some_and(|a| a.iter().any(|x| x == arch));
+    let has = |e: &str, arch: &str| {
+        ents.get(e)
+            .and_then(|a| a.as_array())
+            .is_some_and(|a| a.iter().any(|x| x == arch))
+    };
     assert!(has("/world", "ViewCoordinates"));
     assert!(has("/world/radar", "Transform3D") && has("/world/radar", "AnnotationContext"));
     assert!(has("/world/radar/points", "Points3D"));
@@ -57,16 +116,31 @@ fn recording_loads_in_rerun_sdk_with_the_documented_tree() {
     }
     // One entity per track: its cluster points with its own annotation context, cleared when
     // the cluster is absent; trajectories as line strips, cleared when the track ends.
-    let tracks: Vec<&String> =
-        ents.keys().filter(|k| k.starts_with("/world/radar/tracks/") && !k.ends_with("/label")).collect();
+    let tracks: Vec<&String> = ents
+        .keys()
+        .filter(|k| k.starts_with("/world/radar/tracks/") && !k.ends_with("/label"))
+        .collect();
     assert!(tracks.len() >= 3, "{tracks:?}");
-    assert!(tracks.iter().all(|t| has(t, "Points3D") && has(t, "AnnotationContext")));
+    assert!(tracks
+        .iter()
+        .all(|t| has(t, "Points3D") && has(t, "AnnotationContext")));
     assert!(tracks.iter().any(|t| has(t, "Clear")));
-    let trails: Vec<&String> = ents.keys().filter(|k| k.starts_with("/world/trajectories/")).collect();
+    let trails: Vec<&String> = ents
+        .keys()
+        .filter(|k| k.starts_with("/world/trajectories/"))
+        .collect();
     assert_eq!(trails.len(), tracks.len());
     assert!(trails.iter().all(|t| has(t, "LineStrips3D")));
-    assert!(trails.iter().any(|t| has(t, "Clear")), "ended tracks clear their trajectory");
-    let statics: Vec<&str> = v["static_entities"].as_array().unwrap().iter().map(|x| x.as_str().unwrap()).collect();
+    assert!(
+        trails.iter().any(|t| has(t, "Clear")),
+        "ended tracks clear their trajectory"
+    );
+    let statics: Vec<&str> = v["static_entities"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_str().unwrap())
+        .collect();
     assert!(statics.contains(&"/world") && statics.contains(&"/world/radar/gt"));
 }
 
@@ -78,8 +152,15 @@ fn recorder_handles_empty_and_unposed_frames_in_memory() {
     let mut r = RerunRecorder::from_stream(rec).unwrap();
     let res = FrameResult::default();
     for frame in 0..3 {
-        r.log_frame(&VizFrame { frame, timestamp_ns: 1_000 + frame as u64, points: &[], pose: None, result: &res, gt: &[] })
-            .unwrap();
+        r.log_frame(&VizFrame {
+            frame,
+            timestamp_ns: 1_000 + frame as u64,
+            points: &[],
+            pose: None,
+            result: &res,
+            gt: &[],
+        })
+        .unwrap();
     }
     r.finish().unwrap();
 }

@@ -13,16 +13,32 @@ fn shipped_model_loads_with_every_key_and_its_run_files_are_complete() {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("datasets/models/ratrack-synth");
     let w = dir.join("model.safetensors");
     let store = WeightStore::load(&w).unwrap();
-    assert!(store.check(&Architecture::track4d()).is_ok(), "not a complete Track4D state dict");
+    assert!(
+        store.check(&Architecture::track4d()).is_ok(),
+        "not a complete Track4D state dict"
+    );
     ratrack::model::RatrackNet::from_weights(&w, Default::default()).unwrap();
     // Trained, not initialised: BatchNorm buffers have moved and counted the training steps.
-    let nbt = store.tensor("pn_head.sa1.mlps.0.layer0.bn.bn.num_batches_tracked").unwrap();
-    assert!(nbt.to_scalar::<i64>().unwrap() > 1000, "num_batches_tracked {nbt}");
+    let nbt = store
+        .tensor("pn_head.sa1.mlps.0.layer0.bn.bn.num_batches_tracked")
+        .unwrap();
+    assert!(
+        nbt.to_scalar::<i64>().unwrap() > 1000,
+        "num_batches_tracked {nbt}"
+    );
     // The run's config parses, and epochs.csv has one row per planned epoch.
-    let cfg = ratrack::train::config::TrainConfig::from_toml(&std::fs::read_to_string(dir.join("config.toml")).unwrap()).unwrap();
+    let cfg = ratrack::train::config::TrainConfig::from_toml(
+        &std::fs::read_to_string(dir.join("config.toml")).unwrap(),
+    )
+    .unwrap();
     let epochs = std::fs::read_to_string(dir.join("epochs.csv")).unwrap();
     assert_eq!(epochs.lines().count() - 1, cfg.total_epochs(), "{epochs}");
-    for f in ["losses.csv", "report.md", "tracking/report.md", "tracking/summary.csv"] {
+    for f in [
+        "losses.csv",
+        "report.md",
+        "tracking/report.md",
+        "tracking/summary.csv",
+    ] {
         assert!(dir.join(f).is_file(), "{f} missing");
     }
 }

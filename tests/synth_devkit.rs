@@ -12,8 +12,17 @@ fn python() -> Option<String> {
 
 fn check(py: &str, root: &Path) -> (bool, String) {
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/check_devkit.py");
-    let out = Command::new(py).arg(&script).arg(root).env("MPLBACKEND", "Agg").output().unwrap();
-    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    let out = Command::new(py)
+        .arg(&script)
+        .arg(root)
+        .env("MPLBACKEND", "Agg")
+        .output()
+        .unwrap();
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
     (out.status.success(), text)
 }
 
@@ -23,7 +32,16 @@ fn devkit_loads_every_synthetic_frame() {
     let tmp = tempfile::tempdir().unwrap();
     let root = tmp.path().join("vod");
     let st = Command::new(env!("CARGO_BIN_EXE_vod-synth"))
-        .args(["--out", root.to_str().unwrap(), "--clips", "2", "--frames-per-clip", "20", "--seed", "5"])
+        .args([
+            "--out",
+            root.to_str().unwrap(),
+            "--clips",
+            "2",
+            "--frames-per-clip",
+            "20",
+            "--seed",
+            "5",
+        ])
         .env("RATRACK_QUIET", "1")
         .status()
         .unwrap();
@@ -40,5 +58,8 @@ fn devkit_loads_every_synthetic_frame() {
     let cut: Vec<&str> = first.split(' ').take(15).collect();
     std::fs::write(&label, content.replacen(first, &cut.join(" "), 1)).unwrap();
     let (ok, text) = check(&py, &root);
-    assert!(!ok, "a 15-field label line passed the devkit check:\n{text}");
+    assert!(
+        !ok,
+        "a 15-field label line passed the devkit check:\n{text}"
+    );
 }

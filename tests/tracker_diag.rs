@@ -30,7 +30,8 @@ fn diagnose() {
     }
     let pred = input.tracks.clone().unwrap();
     // FN causes
-    let (mut gt_n, mut tp, mut fn_none, mut fn_low, mut fn_split, mut fn_merged) = (0, 0, 0, 0, 0, 0);
+    let (mut gt_n, mut tp, mut fn_none, mut fn_low, mut fn_split, mut fn_merged) =
+        (0, 0, 0, 0, 0, 0);
     let mut fn_by_size: BTreeMap<usize, (usize, usize)> = BTreeMap::new();
     let (mut fp_n, mut fp_clutter, mut fp_partial, mut fp_small_gt) = (0, 0, 0, 0);
     // per track: (sum conf, n, matched frames)
@@ -92,7 +93,12 @@ fn diagnose() {
                         } else if overl.len() > 1 {
                             fn_split += 1;
                         } else if let Some((k, iou)) = best {
-                            low_detail.push((g.len(), psets[k].len(), intersection_len(g, &psets[k]), iou));
+                            low_detail.push((
+                                g.len(),
+                                psets[k].len(),
+                                intersection_len(g, &psets[k]),
+                                iou,
+                            ));
                             if psets[k].len() > 2 * g.len() {
                                 fn_merged += 1;
                             } else {
@@ -136,7 +142,9 @@ fn diagnose() {
                         let n = p.len() as f64;
                         let az = (y / n).atan2(x / n).to_degrees().abs();
                         let r = (x / n).hypot(y / n);
-                        let b = clutter_where.entry(((az / 10.0) as i32 * 10, (r / 10.0) as i32 * 10)).or_insert(0usize);
+                        let b = clutter_where
+                            .entry(((az / 10.0) as i32 * 10, (r / 10.0) as i32 * 10))
+                            .or_insert(0usize);
                         *b += 1;
                     }
                 } else {

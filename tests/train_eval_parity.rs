@@ -16,7 +16,10 @@ fn frames(dir: &PathBuf) -> Vec<RadarCloud> {
     let fr = candle_core::safetensors::load(dir.join("frames.safetensors"), &Device::Cpu).unwrap();
     let mut out = Vec::new();
     for k in 0.. {
-        let (Some(x), Some(f)) = (fr.get(&format!("frame{k}.xyz")), fr.get(&format!("frame{k}.feat"))) else {
+        let (Some(x), Some(f)) = (
+            fr.get(&format!("frame{k}.xyz")),
+            fr.get(&format!("frame{k}.feat")),
+        ) else {
             break;
         };
         let x: Vec<Vec<f32>> = x.to_dtype(DType::F32).unwrap().to_vec2().unwrap();
@@ -33,7 +36,10 @@ fn frames(dir: &PathBuf) -> Vec<RadarCloud> {
 fn rel(got: &[f32], want: &[f32]) -> f64 {
     assert_eq!(got.len(), want.len());
     let m = want.iter().fold(0f64, |a, &b| a.max(b.abs() as f64));
-    let d = got.iter().zip(want).fold(0f64, |a, (&x, &y)| a.max((x - y).abs() as f64));
+    let d = got
+        .iter()
+        .zip(want)
+        .fold(0f64, |a, (&x, &y)| a.max((x - y).abs() as f64));
     d / m.max(f64::MIN_POSITIVE)
 }
 
@@ -47,7 +53,9 @@ fn f32s(cap: &Capture, name: &str) -> Vec<f32> {
 /// `(N, C)` row-major → `(C, N)` as the capture stores it.
 fn channels_first(v: &[f32], n: usize) -> Vec<f32> {
     let c = v.len() / n;
-    (0..c).flat_map(|ch| (0..n).map(move |i| v[i * c + ch])).collect()
+    (0..c)
+        .flat_map(|ch| (0..n).map(move |i| v[i * c + ch]))
+        .collect()
 }
 
 #[test]
@@ -64,7 +72,8 @@ fn eval_mode_equals_the_inference_path() {
     let mut worst = 0f64;
     for k in 1..fr.len() {
         let mut cap = Capture::new(false);
-        net.step(&mut state, &fr[k], &fr[k - 1], Some((&mut cap, k))).unwrap();
+        net.step(&mut state, &fr[k], &fr[k - 1], Some((&mut cap, k)))
+            .unwrap();
         let out = {
             let mut pass = Pass::new(&mut tnet, false);
             pass.forward(&fr[k], &fr[k - 1], &h).unwrap()
@@ -73,19 +82,34 @@ fn eval_mode_equals_the_inference_path() {
         let n = fr[k].len();
         for (name, got) in [
             ("l0", channels_first(&values(&out.l0).unwrap(), n)),
-            ("cor_features", channels_first(&values(&out.cor).unwrap(), n)),
-            ("cls_conv2", channels_first(&values(&out.cls_conv2).unwrap(), n)),
+            (
+                "cor_features",
+                channels_first(&values(&out.cor).unwrap(), n),
+            ),
+            (
+                "cls_conv2",
+                channels_first(&values(&out.cls_conv2).unwrap(), n),
+            ),
             ("cls", values(&out.cls).unwrap()),
-            ("prop_features", channels_first(&values(&out.prop).unwrap(), n)),
+            (
+                "prop_features",
+                channels_first(&values(&out.prop).unwrap(), n),
+            ),
             ("h", out.h_out.clone()),
             ("flow", channels_first(&values(&out.flow).unwrap(), n)),
         ] {
             let r = rel(&got, &f32s(&cap, &format!("frame{k}.{name}")));
             println!("frame {k} {name:<14} rel {r:.2e}");
-            assert!(r <= 1e-5, "frame {k} {name}: relative deviation {r:.3e} > 1e-5");
+            assert!(
+                r <= 1e-5,
+                "frame {k} {name}: relative deviation {r:.3e} > 1e-5"
+            );
             worst = worst.max(r);
         }
     }
     println!("worst relative deviation {worst:.2e}");
-    assert_eq!(tnet.bn, before, "eval mode must not touch the running statistics");
+    assert_eq!(
+        tnet.bn, before,
+        "eval mode must not touch the running statistics"
+    );
 }

@@ -42,12 +42,26 @@ fn check_cli_reports_and_exits_by_tolerance() {
         v
     };
     // Within the test's bound (see KNOWN) the check passes (exit 0) ...
-    let out = std::process::Command::new(bin).args(args(&["--max-ratio", "2"])).output().unwrap();
+    let out = std::process::Command::new(bin)
+        .args(args(&["--max-ratio", "2"]))
+        .output()
+        .unwrap();
     let text = String::from_utf8_lossy(&out.stdout);
-    assert!(text.contains("loss.SegLoss") && text.contains("track_ids"), "{text}");
-    assert_eq!(out.status.code(), Some(0), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        text.contains("loss.SegLoss") && text.contains("track_ids"),
+        "{text}"
+    );
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     // ... and a quantity above the (here artificially tight) bound is exit 4, named on stderr.
-    let out = std::process::Command::new(bin).args(args(&["--max-ratio", "0.001"])).output().unwrap();
+    let out = std::process::Command::new(bin)
+        .args(args(&["--max-ratio", "0.001"]))
+        .output()
+        .unwrap();
     assert_eq!(out.status.code(), Some(4));
     assert!(String::from_utf8_lossy(&out.stderr).contains("above tolerance"));
     // A missing set is an input error.

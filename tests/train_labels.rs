@@ -15,11 +15,29 @@ use ratrack::train::labels::{ego_motion, pair_gt, GtRules, PairInputs};
 fn ratrack2024_rules_reproduce_the_original_gt() {
     let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/ratrack-train");
     let root = VodRoot::open(dir.join("vod")).unwrap();
-    let text = std::fs::read_to_string(dir.join("train.json")).unwrap().replace("NaN", "null");
+    let text = std::fs::read_to_string(dir.join("train.json"))
+        .unwrap()
+        .replace("NaN", "null");
     let j: serde_json::Value = serde_json::from_str(&text).unwrap();
     let st = candle_core::safetensors::load(dir.join("train.safetensors"), &Device::Cpu).unwrap();
-    let f64s = |k: &str| st[k].to_dtype(DType::F64).unwrap().flatten_all().unwrap().to_vec1::<f64>().unwrap();
-    let i64s = |k: &str| st[k].to_dtype(DType::I64).unwrap().flatten_all().unwrap().to_vec1::<i64>().unwrap();
+    let f64s = |k: &str| {
+        st[k]
+            .to_dtype(DType::F64)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1::<f64>()
+            .unwrap()
+    };
+    let i64s = |k: &str| {
+        st[k]
+            .to_dtype(DType::I64)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1::<i64>()
+            .unwrap()
+    };
     let rules = GtRules::Ratrack2024;
     let mut worst_flow = 0f64;
     let mut worst_comp = 0f64;
@@ -29,11 +47,16 @@ fn ratrack2024_rules_reproduce_the_original_gt() {
         let f2 = rec["pc2_frame"].as_u64().unwrap() as u32;
         let fr1 = root.load_frame(f1, RadarVariant::Single).unwrap();
         let fr2 = root.load_frame(f2, RadarVariant::Single).unwrap();
-        let lb1 = root.load_frame(rules.label_frame_for_pc1(f1), RadarVariant::Single).unwrap();
-        let lb2 = root.load_frame(rules.label_frame_for_pc2(f1, f2), RadarVariant::Single).unwrap();
+        let lb1 = root
+            .load_frame(rules.label_frame_for_pc1(f1), RadarVariant::Single)
+            .unwrap();
+        let lb2 = root
+            .load_frame(rules.label_frame_for_pc2(f1, f2), RadarVariant::Single)
+            .unwrap();
         assert_eq!(rec["label_file_pc1"].as_u64().unwrap() as u32, lb1.id);
         assert_eq!(rec["label_file_pc2"].as_u64().unwrap() as u32, lb2.id);
-        let xyz = |f: &ratrack::dataset::Frame| f.points.iter().map(|q| q.xyz()).collect::<Vec<Xyz>>();
+        let xyz =
+            |f: &ratrack::dataset::Frame| f.points.iter().map(|q| q.xyz()).collect::<Vec<Xyz>>();
         let (pc1, pc2) = (xyz(&fr1), xyz(&fr2));
         let t_ego = ego_motion(
             fr1.pose.as_ref().unwrap(),
@@ -45,7 +68,10 @@ fn ratrack2024_rules_reproduce_the_original_gt() {
         let want_ego = f64s(&format!("{p}.ego_motion"));
         for r in 0..4 {
             for c in 0..4 {
-                assert!((t_ego[(r, c)] - want_ego[r * 4 + c]).abs() < 1e-6, "{p} ego_motion[{r},{c}]");
+                assert!(
+                    (t_ego[(r, c)] - want_ego[r * 4 + c]).abs() < 1e-6,
+                    "{p} ego_motion[{r},{c}]"
+                );
             }
         }
         let g = pair_gt(
@@ -65,10 +91,18 @@ fn ratrack2024_rules_reproduce_the_original_gt() {
         for b in &g.boxes1 {
             let jb = &rec["fop_pc1"]["boxes"][b.id.to_string()];
             for i in 0..3 {
-                assert!((b.center[i] - jb["center"][i].as_f64().unwrap()).abs() < 1e-6, "{p} box {} centre", b.id);
+                assert!(
+                    (b.center[i] - jb["center"][i].as_f64().unwrap()).abs() < 1e-6,
+                    "{p} box {} centre",
+                    b.id
+                );
                 assert!((b.extent[i] - jb["extent"][i].as_f64().unwrap()).abs() < 1e-6);
                 for k in 0..3 {
-                    assert!((b.rot[(i, k)] - jb["R"][i][k].as_f64().unwrap()).abs() < 1e-6, "{p} box {} R", b.id);
+                    assert!(
+                        (b.rot[(i, k)] - jb["R"][i][k].as_f64().unwrap()).abs() < 1e-6,
+                        "{p} box {} R",
+                        b.id
+                    );
                 }
             }
         }
@@ -76,10 +110,22 @@ fn ratrack2024_rules_reproduce_the_original_gt() {
         for (side, obj, key) in [("pc1", &g.obj1, "fop_pc1"), ("pc2", &g.obj2, "fop_pc2")] {
             let m: Vec<i64> = obj.moving.iter().map(|&b| b as i64).collect();
             assert_eq!(m, i64s(&format!("{p}.{side}.gt_cls")), "{p} {side} gt_cls");
-            assert_eq!(obj.cls_obj_id, i64s(&format!("{p}.{side}.cls_obj_id")), "{p} {side} cls_obj_id");
-            let want_order: Vec<i64> =
-                rec[key]["objs_in_box_order"].as_array().unwrap().iter().map(|v| v.as_i64().unwrap()).collect();
-            assert_eq!(obj.objs_idx.iter().map(|o| o.0).collect::<Vec<_>>(), want_order, "{p} {side}");
+            assert_eq!(
+                obj.cls_obj_id,
+                i64s(&format!("{p}.{side}.cls_obj_id")),
+                "{p} {side} cls_obj_id"
+            );
+            let want_order: Vec<i64> = rec[key]["objs_in_box_order"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|v| v.as_i64().unwrap())
+                .collect();
+            assert_eq!(
+                obj.objs_idx.iter().map(|o| o.0).collect::<Vec<_>>(),
+                want_order,
+                "{p} {side}"
+            );
             for (id, idx) in &obj.objs_idx {
                 let w: Vec<usize> = rec[key]["objs_idx"][id.to_string()]
                     .as_array()

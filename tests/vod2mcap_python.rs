@@ -25,10 +25,28 @@ fn python_mcap_reads_the_log_and_rerun_imports_it() {
     let dir = tempfile::tempdir().unwrap();
     let vod = write_vod(dir.path());
     let out = dir.path().join("logs");
-    let o = vod2mcap(&["--vod", s(&vod.root), "--split", "val", "--split", "val", "--out-dir", s(&out)]);
+    let o = vod2mcap(&[
+        "--vod",
+        s(&vod.root),
+        "--split",
+        "val",
+        "--split",
+        "val",
+        "--out-dir",
+        s(&out),
+    ]);
     // --split is single-valued: clap rejects the repeat; use --clip for several clips.
     assert_eq!(o.status.code(), Some(2));
-    let o = vod2mcap(&["--vod", s(&vod.root), "--clip", "clip_b", "--clip", "clip_t", "--out-dir", s(&out)]);
+    let o = vod2mcap(&[
+        "--vod",
+        s(&vod.root),
+        "--clip",
+        "clip_b",
+        "--clip",
+        "clip_t",
+        "--out-dir",
+        s(&out),
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
     if let Ok(keep) = std::env::var("RATRACK_KEEP_LOG") {
         std::fs::copy(out.join("clip_b.mcap"), keep).unwrap();
@@ -42,7 +60,10 @@ fn python_mcap_reads_the_log_and_rerun_imports_it() {
         }
         let o = cmd.env("XDG_CONFIG_HOME", dir.path()).output().unwrap();
         let text = format!("{}{}", stdout(&o), stderr(&o));
-        assert!(o.status.success(), "check_mcap.py failed on {name}:\n{text}");
+        assert!(
+            o.status.success(),
+            "check_mcap.py failed on {name}:\n{text}"
+        );
         println!("{text}");
         assert!(text.contains("points equal the .bin bytes"), "{text}");
         if with_rerun {

@@ -121,8 +121,13 @@ fn run(args: Args) -> Result<()> {
     };
     let rep = evaluate::run(&req, &mut |w| eprintln!("ratrack-eval: warning: {w}"))?;
     if let Some(dir) = &args.out {
-        let files = report::write_dir(dir, &rep).with_context(|| format!("writing the report to {}", dir.display()))?;
-        eprintln!("ratrack-eval: wrote {} files to {}", files.len(), dir.display());
+        let files = report::write_dir(dir, &rep)
+            .with_context(|| format!("writing the report to {}", dir.display()))?;
+        eprintln!(
+            "ratrack-eval: wrote {} files to {}",
+            files.len(),
+            dir.display()
+        );
     }
     if args.json {
         print!("{}", report::json_text(&rep));

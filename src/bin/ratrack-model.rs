@@ -78,10 +78,12 @@ enum ToFormat {
 }
 
 #[derive(Args)]
-#[command(after_help = "The output format follows OUTPUT's extension: .t7, .pth or .pt (any case) \
+#[command(
+    after_help = "The output format follows OUTPUT's extension: .t7, .pth or .pt (any case) \
                         write the PyTorch zip-pickle format of the original model.last.t7, anything \
                         else (.safetensors, no extension, ...) writes safetensors. --to overrides it. \
-                        What is written is read back and compared bitwise with the input first.")]
+                        What is written is read back and compared bitwise with the input first."
+)]
 struct ConvertArgs {
     /// Input checkpoint (format detected by content).
     input: PathBuf,
@@ -183,7 +185,8 @@ fn check(args: &CheckArgs) -> ExitCode {
 
 fn run_check(args: &CheckArgs) -> Result<ExitCode, ModelError> {
     let set = GoldenSet::load(&args.golden)?;
-    let net = RatrackNet::from_weights_partial(&args.weights, NetOptions::default(), args.allow_partial)?;
+    let net =
+        RatrackNet::from_weights_partial(&args.weights, NetOptions::default(), args.allow_partial)?;
     let run = set.run(&net)?;
     let rows = compare(&set, &run)?;
     let failed = rows.iter().filter(|r| !r.pass).count();
@@ -192,8 +195,16 @@ fn run_check(args: &CheckArgs) -> Result<ExitCode, ModelError> {
         "{} comparisons over {} steps: {}\n",
         rows.len(),
         set.frames.len() - 1,
-        if failed == 0 { "all within tolerance".to_string() } else { format!("{failed} above tolerance") }
+        if failed == 0 {
+            "all within tolerance".to_string()
+        } else {
+            format!("{failed} above tolerance")
+        }
     );
     emit(&text)?;
-    Ok(if failed == 0 { ExitCode::SUCCESS } else { ExitCode::from(EXIT_PARITY) })
+    Ok(if failed == 0 {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(EXIT_PARITY)
+    })
 }

@@ -5,10 +5,10 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 use clap::Parser;
-use ratrack::tracker::config::{
-    ManagementMode, MatcherKind, TrackerConfig, TrackerKind, VelocitySource, NetDbscanFeatures,
-};
 use ratrack::pipeline::replay::{replay, ReplayOptions};
+use ratrack::tracker::config::{
+    ManagementMode, MatcherKind, NetDbscanFeatures, TrackerConfig, TrackerKind, VelocitySource,
+};
 
 /// Replay a ratrack MCAP log (from vod2mcap) frame by frame through a tracker, and write the
 /// tracker output as an MCAP (input channels + /ratrack/* channels), as RaTrack-format result

@@ -147,15 +147,21 @@ fn train(a: &TrainArgs) -> ExitCode {
         let config = match &a.config {
             Some(p) => TrainConfig::from_toml(&std::fs::read_to_string(p)?)
                 .map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?,
-            None => TrainConfig::by_name(&a.schedule)
-                .ok_or_else(|| anyhow::anyhow!("--schedule: unknown preset '{}' (paper, ratrack2024)", a.schedule))?,
+            None => TrainConfig::by_name(&a.schedule).ok_or_else(|| {
+                anyhow::anyhow!(
+                    "--schedule: unknown preset '{}' (paper, ratrack2024)",
+                    a.schedule
+                )
+            })?,
         };
         if a.print_config {
             print!("{}", config.to_toml());
             return Ok(None);
         }
-        let flag = ratrack::util::interrupt::install("ratrack-train: finishing the current step, then saving a resumable checkpoint")
-            .map_err(|e| anyhow::anyhow!(e))?;
+        let flag = ratrack::util::interrupt::install(
+            "ratrack-train: finishing the current step, then saving a resumable checkpoint",
+        )
+        .map_err(|e| anyhow::anyhow!(e))?;
         interrupt = Some(flag.clone());
         let limits = RunLimits {
             epochs_this_run: a.epochs_this_run,
@@ -185,7 +191,10 @@ fn train(a: &TrainArgs) -> ExitCode {
     let result = result.and_then(|s| {
         if let (Some(s), Some(dir)) = (&s, &run_dir) {
             if s.finished && s.global_step > 0 && !a.no_tracking_eval {
-                eprintln!("ratrack-train: tracking metrics on the val split -> {}", dir.join("tracking").display());
+                eprintln!(
+                    "ratrack-train: tracking metrics on the val split -> {}",
+                    dir.join("tracking").display()
+                );
                 let t = ratrack::pipeline::train::finish_run(dir)?;
                 print!("{}", ratrack::report::text_summary(&t.report));
             }
@@ -201,14 +210,19 @@ fn train(a: &TrainArgs) -> ExitCode {
                     e.epoch, e.stage, e.lr, e.loss, e.seg, e.flow, e.tracking, e.val_f1, e.val_epe
                 );
             }
-            let interrupted = interrupt.is_some_and(|f| f.load(std::sync::atomic::Ordering::SeqCst));
+            let interrupted =
+                interrupt.is_some_and(|f| f.load(std::sync::atomic::Ordering::SeqCst));
             if s.finished {
                 println!("finished ({} steps)", s.global_step);
             } else {
                 println!(
                     "stopped after step {}{} (resumable with --resume)",
                     s.global_step,
-                    if s.mid_epoch { format!(", inside epoch {}", s.next_epoch) } else { String::new() }
+                    if s.mid_epoch {
+                        format!(", inside epoch {}", s.next_epoch)
+                    } else {
+                        String::new()
+                    }
                 );
             }
             if interrupted && !s.finished {
@@ -232,7 +246,12 @@ fn validate(a: &ValidateArgs) -> ExitCode {
             (None, Some(l)) => DataSource::Logs(l.clone()),
             _ => anyhow::bail!("give --vod ROOT or --logs DIR"),
         };
-        validate_weights(&source, &a.split, &a.weights, &ratrack::train::config::TrainConfig::paper())
+        validate_weights(
+            &source,
+            &a.split,
+            &a.weights,
+            &ratrack::train::config::TrainConfig::paper(),
+        )
     })();
     match result {
         Ok(v) if a.json => {
@@ -285,7 +304,10 @@ fn check(a: &CheckArgs) -> ExitCode {
     print!("{}", summary(&rows));
     let bad = failures(&rows, a.max_ratio);
     if bad.is_empty() {
-        println!("ok: every integer field exact, every step-1 quantity within {}x its tolerance", a.max_ratio);
+        println!(
+            "ok: every integer field exact, every step-1 quantity within {}x its tolerance",
+            a.max_ratio
+        );
         ExitCode::SUCCESS
     } else {
         for r in &bad {

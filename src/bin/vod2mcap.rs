@@ -11,7 +11,9 @@ use clap::{ArgGroup, Parser};
 
 use ratrack::dataset::select::parse_frame_range;
 use ratrack::dataset::{select, FrameSelection, RadarVariant, SelectError, Split, VodRoot};
-use ratrack::log::{convert_and_commit, plan_jobs, ConvertOptions, LogWriterOptions, OutputTarget, CHUNK_SIZE};
+use ratrack::log::{
+    convert_and_commit, plan_jobs, ConvertOptions, LogWriterOptions, OutputTarget, CHUNK_SIZE,
+};
 use ratrack::util::progress_bar;
 
 #[derive(Parser, Debug)]
@@ -119,14 +121,25 @@ fn run(cli: Cli) -> Result<()> {
         }
         return Ok(());
     }
-    let vod = cli.vod.clone().ok_or_else(|| usage("--vod ROOT is required"))?;
+    let vod = cli
+        .vod
+        .clone()
+        .ok_or_else(|| usage("--vod ROOT is required"))?;
     let root = VodRoot::open(&vod)?;
     if cli.list {
-        print!("{}", ratrack::dataset::select::inventory(&root, &cli.clip, cli.split));
+        print!(
+            "{}",
+            ratrack::dataset::select::inventory(&root, &cli.clip, cli.split)
+        );
         return Ok(());
     }
     if !root.has_variant(cli.radar) {
-        bail!("{}: no {} tree (present: {})", vod.display(), cli.radar.name(), root.layout().present().join(", "));
+        bail!(
+            "{}: no {} tree (present: {})",
+            vod.display(),
+            cli.radar.name(),
+            root.layout().present().join(", ")
+        );
     }
     let selection = if !cli.clip.is_empty() {
         FrameSelection::Clips(cli.clip.clone())
@@ -136,7 +149,9 @@ fn run(cli: Cli) -> Result<()> {
         let (a, b) = parse_frame_range(f).map_err(usage)?;
         FrameSelection::Frames(a, b)
     } else {
-        return Err(usage("choose frames with --clip NAME, --split train|val|test or --frames A..B (or --list)"));
+        return Err(usage(
+            "choose frames with --clip NAME, --split train|val|test or --frames A..B (or --list)",
+        ));
     };
     let selected = match select(&root, &selection, cli.radar) {
         Ok(s) => s,
@@ -174,7 +189,13 @@ fn run(cli: Cli) -> Result<()> {
     });
     pb.finish_and_clear();
     for (path, job) in result?.iter().zip(&jobs) {
-        println!("{}: {} frames of {} ({})", path.display(), job.frames.len(), job.clip.name, cli.radar.name());
+        println!(
+            "{}: {} frames of {} ({})",
+            path.display(),
+            job.frames.len(),
+            job.clip.name,
+            cli.radar.name()
+        );
     }
     Ok(())
 }

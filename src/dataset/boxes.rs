@@ -45,7 +45,9 @@ use super::geometry::{transform_point, wrap_angle};
 use super::{Calib, ObjectLabel, RadarPoint};
 
 /// How a KITTI label becomes a radar-frame box (see the [module docs](self)).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize, clap::ValueEnum,
+)]
 #[serde(rename_all = "lowercase")]
 pub enum BoxRule {
     /// Upright along radar z, location lifted by h/2 (VoD's annotation convention).
@@ -86,7 +88,9 @@ impl std::str::FromStr for BoxRule {
         BoxRule::ALL
             .into_iter()
             .find(|r| r.name() == s)
-            .ok_or_else(|| format!("unknown box rule '{s}' (expected standard, devkit or ratrack2024)"))
+            .ok_or_else(|| {
+                format!("unknown box rule '{s}' (expected standard, devkit or ratrack2024)")
+            })
     }
 }
 
@@ -159,25 +163,41 @@ impl RadarBox {
     /// Box coordinates back to the radar frame.
     pub fn to_radar(&self, local: &Vector3<f64>) -> Vector3<f64> {
         let (s, c) = self.heading.sin_cos();
-        self.center + Vector3::new(c * local.x - s * local.y, s * local.x + c * local.y, local.z)
+        self.center
+            + Vector3::new(
+                c * local.x - s * local.y,
+                s * local.x + c * local.y,
+                local.z,
+            )
     }
 
     /// Inclusive point-in-box test in the radar frame.
     pub fn contains_xyz(&self, p: &Vector3<f64>) -> bool {
         let d = self.to_local(p);
-        d.x.abs() <= self.lwh[0] / 2.0 && d.y.abs() <= self.lwh[1] / 2.0 && d.z.abs() <= self.lwh[2] / 2.0
+        d.x.abs() <= self.lwh[0] / 2.0
+            && d.y.abs() <= self.lwh[1] / 2.0
+            && d.z.abs() <= self.lwh[2] / 2.0
     }
 
     /// Inclusive point-in-box test for a radar point.
     pub fn contains(&self, p: &RadarPoint) -> bool {
-        self.contains_xyz(&Vector3::new(f64::from(p.x), f64::from(p.y), f64::from(p.z)))
+        self.contains_xyz(&Vector3::new(
+            f64::from(p.x),
+            f64::from(p.y),
+            f64::from(p.z),
+        ))
     }
 
     /// The 8 corners: bottom face first (front-left, rear-left, rear-right, front-right seen from
     /// above with x = front, y = left), then the top face in the same order.
     pub fn corners(&self) -> [Vector3<f64>; 8] {
         let [l, w, h] = self.lwh;
-        let xy = [(l / 2.0, w / 2.0), (-l / 2.0, w / 2.0), (-l / 2.0, -w / 2.0), (l / 2.0, -w / 2.0)];
+        let xy = [
+            (l / 2.0, w / 2.0),
+            (-l / 2.0, w / 2.0),
+            (-l / 2.0, -w / 2.0),
+            (l / 2.0, -w / 2.0),
+        ];
         let mut out = [Vector3::zeros(); 8];
         for (k, z) in [-h / 2.0, h / 2.0].into_iter().enumerate() {
             for (i, (x, y)) in xy.iter().enumerate() {
@@ -209,7 +229,11 @@ impl OrientedBox {
     /// so that [`OrientedBox::contains_xyz`] gives bit-for-bit the same answers as
     /// [`RadarBox::contains_xyz`].
     pub fn upright(b: &RadarBox) -> Self {
-        Self { center: b.center, axes: rot_z(b.heading), lwh: b.lwh }
+        Self {
+            center: b.center,
+            axes: rot_z(b.heading),
+            lwh: b.lwh,
+        }
     }
 
     /// `p` in box coordinates: `((p − c)·a_0, (p − c)·a_1, (p − c)·a_2)`.
@@ -231,12 +255,18 @@ impl OrientedBox {
     /// Open3D's inclusive test: `|(p − c)·a_i| ≤ extent_i / 2` on all three axes.
     pub fn contains_xyz(&self, p: &Vector3<f64>) -> bool {
         let d = self.to_local(p);
-        d.x.abs() <= self.lwh[0] / 2.0 && d.y.abs() <= self.lwh[1] / 2.0 && d.z.abs() <= self.lwh[2] / 2.0
+        d.x.abs() <= self.lwh[0] / 2.0
+            && d.y.abs() <= self.lwh[1] / 2.0
+            && d.z.abs() <= self.lwh[2] / 2.0
     }
 
     /// The test for an `f32` point (widened to f64 first, as Open3D's `Vector3dVector`).
     pub fn contains_f32(&self, p: [f32; 3]) -> bool {
-        self.contains_xyz(&Vector3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2])))
+        self.contains_xyz(&Vector3::new(
+            f64::from(p[0]),
+            f64::from(p[1]),
+            f64::from(p[2]),
+        ))
     }
 
     /// The test for a radar point.
@@ -246,7 +276,9 @@ impl OrientedBox {
 
     /// Indices of the points inside, ascending (Open3D's order).
     pub fn points_inside(&self, points: &[[f32; 3]]) -> Vec<u32> {
-        (0..points.len() as u32).filter(|&i| self.contains_f32(points[i as usize])).collect()
+        (0..points.len() as u32)
+            .filter(|&i| self.contains_f32(points[i as usize]))
+            .collect()
     }
 
     /// The rotation nearest to the axes, as a unit quaternion (for a cube's orientation).
@@ -264,7 +296,12 @@ impl OrientedBox {
     /// (front-left, rear-left, rear-right, front-right), then the top face.
     pub fn corners(&self) -> [Vector3<f64>; 8] {
         let [l, w, h] = self.lwh;
-        let xy = [(l / 2.0, w / 2.0), (-l / 2.0, w / 2.0), (-l / 2.0, -w / 2.0), (l / 2.0, -w / 2.0)];
+        let xy = [
+            (l / 2.0, w / 2.0),
+            (-l / 2.0, w / 2.0),
+            (-l / 2.0, -w / 2.0),
+            (l / 2.0, -w / 2.0),
+        ];
         let mut out = [Vector3::zeros(); 8];
         for (k, z) in [-h / 2.0, h / 2.0].into_iter().enumerate() {
             for (i, (x, y)) in xy.iter().enumerate() {
@@ -276,14 +313,19 @@ impl OrientedBox {
 }
 
 /// The label's box in the radar frame under `rule` (see the [module docs](self)).
-pub fn label_box(label: &ObjectLabel, calib: &Calib, rule: BoxRule) -> Result<OrientedBox, BoxError> {
+pub fn label_box(
+    label: &ObjectLabel,
+    calib: &Calib,
+    rule: BoxRule,
+) -> Result<OrientedBox, BoxError> {
     let loc = Vector3::new(label.location[0], label.location[1], label.location[2]);
     let [h, w, l] = label.hwl;
     match rule {
         // Exactly the box every other stage has always used (ObjectLabel::radar_box).
         BoxRule::Standard => Ok(OrientedBox::upright(&label.radar_box(calib))),
         BoxRule::Devkit | BoxRule::Ratrack2024 => {
-            let t_camera_lidar = widened_f32(&calib.t_camera_lidar.ok_or(BoxError::NoLidarCalib(rule))?);
+            let t_camera_lidar =
+                widened_f32(&calib.t_camera_lidar.ok_or(BoxError::NoLidarCalib(rule))?);
             let t_camera_radar = widened_f32(&calib.t_camera_radar);
             let t_radar_camera = inverse(&t_camera_radar);
             // The devkit's t_radar_lidar = t_radar_camera · t_camera_lidar.
@@ -294,18 +336,29 @@ pub fn label_box(label: &ObjectLabel, calib: &Calib, rule: BoxRule) -> Result<Or
                 // get_transformed_3d_label_corners: bottom centre in the LiDAR frame, the box
                 // from 0 to h along LiDAR z, then every point mapped by t_radar_lidar.
                 let bottom_lidar = apply(&inverse(&t_camera_lidar), &loc);
-                apply(&t_radar_lidar, &(bottom_lidar + Vector3::new(0.0, 0.0, h / 2.0)))
+                apply(
+                    &t_radar_lidar,
+                    &(bottom_lidar + Vector3::new(0.0, 0.0, h / 2.0)),
+                )
             } else {
                 // get_bbx_param: the label location itself is the centre (not lifted).
                 apply(&t_radar_camera, &loc)
             };
-            Ok(OrientedBox { center, axes, lwh: [l, w, h] })
+            Ok(OrientedBox {
+                center,
+                axes,
+                lwh: [l, w, h],
+            })
         }
     }
 }
 
 /// The boxes of a frame's labels under `rule`, in label order.
-pub fn label_boxes(labels: &[ObjectLabel], calib: &Calib, rule: BoxRule) -> Result<Vec<OrientedBox>, BoxError> {
+pub fn label_boxes(
+    labels: &[ObjectLabel],
+    calib: &Calib,
+    rule: BoxRule,
+) -> Result<Vec<OrientedBox>, BoxError> {
     labels.iter().map(|l| label_box(l, calib, rule)).collect()
 }
 
@@ -338,7 +391,11 @@ mod tests {
     fn rolled_calib(roll: f64) -> Calib {
         let t_camera_radar = homogeneous(camera_from_radar(), Vector3::zeros());
         let t_camera_lidar = homogeneous(camera_from_radar() * rot_x(roll), Vector3::zeros());
-        Calib { p2: [[0.0; 4]; 3], t_camera_radar, t_camera_lidar: Some(t_camera_lidar) }
+        Calib {
+            p2: [[0.0; 4]; 3],
+            t_camera_radar,
+            t_camera_lidar: Some(t_camera_lidar),
+        }
     }
 
     /// A 4 × 2 × 2 m box whose radar-frame bottom centre is (10, 0, 0), length along radar x.
@@ -359,7 +416,11 @@ mod tests {
     }
 
     fn inside(calib: &Calib, label: &ObjectLabel, p: [f64; 3]) -> [bool; 3] {
-        BoxRule::ALL.map(|r| label_box(label, calib, r).unwrap().contains_xyz(&Vector3::from(p)))
+        BoxRule::ALL.map(|r| {
+            label_box(label, calib, r)
+                .unwrap()
+                .contains_xyz(&Vector3::from(p))
+        })
     }
 
     #[test]
@@ -386,18 +447,34 @@ mod tests {
         assert!((s.center - Vector3::new(10.0, 0.0, 1.0)).norm() < 1e-12);
         assert!((r.center - Vector3::new(10.0, 0.0, 0.0)).norm() < 1e-6);
         let (sn, cs) = 3f64.to_radians().sin_cos();
-        assert!((d.center - Vector3::new(10.0, -sn, cs)).norm() < 1e-6, "{}", d.center);
+        assert!(
+            (d.center - Vector3::new(10.0, -sn, cs)).norm() < 1e-6,
+            "{}",
+            d.center
+        );
         // Orientation: the devkit and ratrack2024 cubes are rolled by 3° about x.
         for b in [d, r] {
             let (axis, angle) = b.orientation().axis_angle().unwrap();
-            assert!((angle - 3f64.to_radians()).abs() < 1e-6 && (axis.x - 1.0).abs() < 1e-6, "{axis:?} {angle}");
+            assert!(
+                (angle - 3f64.to_radians()).abs() < 1e-6 && (axis.x - 1.0).abs() < 1e-6,
+                "{axis:?} {angle}"
+            );
         }
         assert!(s.orientation().angle().abs() < 1e-12);
         // Without a LiDAR calib only `standard` has a box.
-        let no_lidar = Calib { t_camera_lidar: None, ..c };
+        let no_lidar = Calib {
+            t_camera_lidar: None,
+            ..c
+        };
         assert!(label_box(&l, &no_lidar, BoxRule::Standard).is_ok());
-        assert_eq!(label_box(&l, &no_lidar, BoxRule::Devkit), Err(BoxError::NoLidarCalib(BoxRule::Devkit)));
-        assert!(label_box(&l, &no_lidar, BoxRule::Ratrack2024).unwrap_err().to_string().contains("lidar/training/calib"));
+        assert_eq!(
+            label_box(&l, &no_lidar, BoxRule::Devkit),
+            Err(BoxError::NoLidarCalib(BoxRule::Devkit))
+        );
+        assert!(label_box(&l, &no_lidar, BoxRule::Ratrack2024)
+            .unwrap_err()
+            .to_string()
+            .contains("lidar/training/calib"));
     }
 
     #[test]
@@ -418,7 +495,11 @@ mod tests {
 
     fn vod_calib() -> Calib {
         let r = CalibFile::parse(Path::new("radar"), VOD_RADAR_CALIB).unwrap();
-        let l = CalibFile::parse(Path::new("lidar"), &crate::dataset::calib::vod_lidar_calib_text()).unwrap();
+        let l = CalibFile::parse(
+            Path::new("lidar"),
+            &crate::dataset::calib::vod_lidar_calib_text(),
+        )
+        .unwrap();
         Calib::from_files(&r, Some(&l)).unwrap()
     }
 
@@ -430,10 +511,21 @@ mod tests {
         l.location = [loc.x, loc.y, loc.z];
         let s = label_box(&l, &c, BoxRule::Standard).unwrap();
         let d = label_box(&l, &c, BoxRule::Devkit).unwrap();
-        let tilt = s.axes.column(2).dot(&d.axes.column(2)).clamp(-1.0, 1.0).acos().to_degrees();
+        let tilt = s
+            .axes
+            .column(2)
+            .dot(&d.axes.column(2))
+            .clamp(-1.0, 1.0)
+            .acos()
+            .to_degrees();
         assert!((0.2..1.0).contains(&tilt), "tilt {tilt}°");
         // Same bottom-centre point, the same lift along (nearly) the same axis.
-        assert!((s.center - d.center).norm() < 0.02, "{} vs {}", s.center, d.center);
+        assert!(
+            (s.center - d.center).norm() < 0.02,
+            "{} vs {}",
+            s.center,
+            d.center
+        );
         let r = label_box(&l, &c, BoxRule::Ratrack2024).unwrap();
         assert!((r.center - (s.center - Vector3::new(0.0, 0.0, 1.0))).norm() < 1e-5);
     }
@@ -449,10 +541,16 @@ mod tests {
         let t_rc = inverse(&c.t_camera_radar);
         let r64 = OrientedBox {
             center: apply(&t_rc, &loc),
-            axes: (t_rc * c.t_camera_lidar.unwrap()).fixed_view::<3, 3>(0, 0).into_owned() * rot_z(-(l.rot_y + FRAC_PI_2)),
+            axes: (t_rc * c.t_camera_lidar.unwrap())
+                .fixed_view::<3, 3>(0, 0)
+                .into_owned()
+                * rot_z(-(l.rot_y + FRAC_PI_2)),
             lwh: r.lwh,
         };
-        assert_ne!(r.center, r64.center, "float32 rounding must move the centre");
+        assert_ne!(
+            r.center, r64.center,
+            "float32 rounding must move the centre"
+        );
         assert!((r.center - r64.center).norm() < 1e-5);
         // A point on r's length axis midway between the two front faces (r's at local x = 2,
         // r64's where its local x is 2): inside one box, outside the other.
@@ -460,9 +558,18 @@ mod tests {
         let a0_64 = r64.axes.column(0).into_owned();
         let t_r = 2.0 / a0.norm_squared();
         let t_64 = (2.0 - (r.center - r64.center).dot(&a0_64)) / a0.dot(&a0_64);
-        assert!((t_r - t_64).abs() > 1e-9 && (t_r - t_64).abs() < 1e-5, "{t_r} {t_64}");
+        assert!(
+            (t_r - t_64).abs() > 1e-9 && (t_r - t_64).abs() < 1e-5,
+            "{t_r} {t_64}"
+        );
         let mid = r.center + a0 * ((t_r + t_64) / 2.0);
-        assert_ne!(r.contains_xyz(&mid), r64.contains_xyz(&mid), "{} {}", r.to_local(&mid).x, r64.to_local(&mid).x);
+        assert_ne!(
+            r.contains_xyz(&mid),
+            r64.contains_xyz(&mid),
+            "{} {}",
+            r.to_local(&mid).x,
+            r64.to_local(&mid).x
+        );
     }
 
     #[test]
@@ -473,8 +580,14 @@ mod tests {
             let b = label_box(&l, &c, rule).unwrap();
             for p in b.corners() {
                 // (1 − 1e-5: float32 extrinsics leave the axes orthonormal only to ~1e-7.)
-                assert!(b.contains_xyz(&(b.center + (p - b.center) * (1.0 - 1e-5))), "{rule}");
-                assert!(!b.contains_xyz(&(b.center + (p - b.center) * 1.01)), "{rule}");
+                assert!(
+                    b.contains_xyz(&(b.center + (p - b.center) * (1.0 - 1e-5))),
+                    "{rule}"
+                );
+                assert!(
+                    !b.contains_xyz(&(b.center + (p - b.center) * 1.01)),
+                    "{rule}"
+                );
             }
         }
         let b = label_box(&l, &c, BoxRule::Standard).unwrap();

@@ -28,7 +28,11 @@ impl CalibFile {
                 continue;
             }
             let Some((key, rest)) = line.split_once(':') else {
-                return Err(DatasetError::parse(path, i + 1, format!("expected 'KEY: values', got '{line}'")));
+                return Err(DatasetError::parse(
+                    path,
+                    i + 1,
+                    format!("expected 'KEY: values', got '{line}'"),
+                ));
             };
             let mut vals = Vec::new();
             for tok in rest.split_whitespace() {
@@ -36,13 +40,20 @@ impl CalibFile {
                     DatasetError::parse(path, i + 1, format!("{key}: '{tok}' is not a number"))
                 })?;
                 if !v.is_finite() {
-                    return Err(DatasetError::parse(path, i + 1, format!("{key}: '{tok}' is not finite")));
+                    return Err(DatasetError::parse(
+                        path,
+                        i + 1,
+                        format!("{key}: '{tok}' is not finite"),
+                    ));
                 }
                 vals.push(v);
             }
             entries.insert(key.trim().to_string(), (i + 1, vals));
         }
-        Ok(Self { path: path.to_path_buf(), entries })
+        Ok(Self {
+            path: path.to_path_buf(),
+            entries,
+        })
     }
 
     pub fn read(path: &Path) -> Result<Self, DatasetError> {
@@ -53,7 +64,11 @@ impl CalibFile {
     /// The values of `key`, which must have exactly `n` of them.
     pub fn values(&self, key: &str, n: usize) -> Result<&[f64], DatasetError> {
         match self.entries.get(key) {
-            None => Err(DatasetError::parse(&self.path, 0, format!("no '{key}:' line"))),
+            None => Err(DatasetError::parse(
+                &self.path,
+                0,
+                format!("no '{key}:' line"),
+            )),
             Some((line, v)) if v.len() != n => Err(DatasetError::parse(
                 &self.path,
                 *line,
@@ -152,7 +167,13 @@ pub const VOD_LIDAR_TR_LINE: &str = "Tr_velo_to_cam: -0.0079802 -0.9998541 0.015
 pub fn vod_lidar_calib_text() -> String {
     VOD_RADAR_CALIB
         .lines()
-        .map(|l| if l.starts_with("Tr_velo_to_cam:") { VOD_LIDAR_TR_LINE } else { l })
+        .map(|l| {
+            if l.starts_with("Tr_velo_to_cam:") {
+                VOD_LIDAR_TR_LINE
+            } else {
+                l
+            }
+        })
         .fold(String::new(), |mut s, l| {
             s.push_str(l);
             s.push('\n');
@@ -166,9 +187,14 @@ mod tests {
 
     #[test]
     fn parses_real_calib_by_key() {
-        let f = CalibFile::parse(Path::new("radar/training/calib/00000.txt"), VOD_RADAR_CALIB).unwrap();
+        let f =
+            CalibFile::parse(Path::new("radar/training/calib/00000.txt"), VOD_RADAR_CALIB).unwrap();
         assert_eq!(f.entries["Tr_imu_to_velo"].1.len(), 0);
-        let l = CalibFile::parse(Path::new("lidar/training/calib/00000.txt"), &vod_lidar_calib_text()).unwrap();
+        let l = CalibFile::parse(
+            Path::new("lidar/training/calib/00000.txt"),
+            &vod_lidar_calib_text(),
+        )
+        .unwrap();
         let c = Calib::from_files(&f, Some(&l)).unwrap();
         assert_eq!(c.p2[0][0], 1495.468642);
         assert_eq!(c.p2[1][2], 624.89592);
@@ -181,7 +207,12 @@ mod tests {
         // t_lidar_radar translation is (+2.514, +0.061, −1.153) m (format doc, verified).
         let t_lidar_radar = inverse(&c.t_radar_lidar().unwrap());
         let t = t_lidar_radar.fixed_view::<3, 1>(0, 3);
-        assert!((t[0] - 2.514).abs() < 0.01 && (t[1] - 0.061).abs() < 0.01 && (t[2] + 1.153).abs() < 0.01, "{t}");
+        assert!(
+            (t[0] - 2.514).abs() < 0.01
+                && (t[1] - 0.061).abs() < 0.01
+                && (t[2] + 1.153).abs() < 0.01,
+            "{t}"
+        );
     }
 
     #[test]
@@ -195,13 +226,22 @@ mod tests {
 
     #[test]
     fn errors_name_file_and_line() {
-        let bad = VOD_RADAR_CALIB.replace("961.272442 0.0 0.0 1495.468642 624.89592 0.0 0.0 0.0 1.0 0.0\nP3", "961.272442 0.0\nP3");
+        let bad = VOD_RADAR_CALIB.replace(
+            "961.272442 0.0 0.0 1495.468642 624.89592 0.0 0.0 0.0 1.0 0.0\nP3",
+            "961.272442 0.0\nP3",
+        );
         let f = CalibFile::parse(Path::new("k/00009.txt"), &bad).unwrap();
         let msg = f.p2().unwrap_err().to_string();
         assert!(msg.contains("k/00009.txt:3") && msg.contains("P2"), "{msg}");
-        let msg = CalibFile::parse(Path::new("k/00009.txt"), "P2: 1 x").unwrap_err().to_string();
+        let msg = CalibFile::parse(Path::new("k/00009.txt"), "P2: 1 x")
+            .unwrap_err()
+            .to_string();
         assert!(msg.contains("k/00009.txt:1"), "{msg}");
         let f = CalibFile::parse(Path::new("k/1.txt"), "P2: 1 2 3 4 5 6 7 8 9 10 11 12").unwrap();
-        assert!(f.tr_velo_to_cam().unwrap_err().to_string().contains("Tr_velo_to_cam"));
+        assert!(f
+            .tr_velo_to_cam()
+            .unwrap_err()
+            .to_string()
+            .contains("Tr_velo_to_cam"));
     }
 }

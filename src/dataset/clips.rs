@@ -45,7 +45,9 @@ impl ClipTable {
 
     /// Parse a clip CSV (`name,first,last,split` header). Errors name the file and line.
     pub fn parse(path: &Path, text: &str) -> Result<Self, DatasetError> {
-        let mut rdr = csv::ReaderBuilder::new().trim(csv::Trim::All).from_reader(text.as_bytes());
+        let mut rdr = csv::ReaderBuilder::new()
+            .trim(csv::Trim::All)
+            .from_reader(text.as_bytes());
         let mut clips = Vec::new();
         for rec in rdr.deserialize::<Row>() {
             let row = rec.map_err(|e| {
@@ -53,11 +55,26 @@ impl ClipTable {
                 DatasetError::parse(path, line, format!("clip table: {e}"))
             })?;
             let line = clips.len() + 2;
-            let split: Split = row.split.parse().map_err(|e: String| DatasetError::parse(path, line, e))?;
+            let split: Split = row
+                .split
+                .parse()
+                .map_err(|e: String| DatasetError::parse(path, line, e))?;
             if row.first > row.last {
-                return Err(DatasetError::parse(path, line, format!("clip {}: first {} > last {}", row.name, row.first, row.last)));
+                return Err(DatasetError::parse(
+                    path,
+                    line,
+                    format!("clip {}: first {} > last {}", row.name, row.first, row.last),
+                ));
             }
-            clips.push((line, Clip { name: row.name, first: row.first, last: row.last, split }));
+            clips.push((
+                line,
+                Clip {
+                    name: row.name,
+                    first: row.first,
+                    last: row.last,
+                    split,
+                },
+            ));
         }
         clips.sort_by_key(|(_, c)| c.first);
         for w in clips.windows(2) {
@@ -72,9 +89,16 @@ impl ClipTable {
         let mut names: Vec<&str> = clips.iter().map(|(_, c)| c.name.as_str()).collect();
         names.sort_unstable();
         if let Some(d) = names.windows(2).find(|w| w[0] == w[1]) {
-            return Err(DatasetError::parse(path, 0, format!("clip name {} appears twice", d[0])));
+            return Err(DatasetError::parse(
+                path,
+                0,
+                format!("clip name {} appears twice", d[0]),
+            ));
         }
-        Ok(Self { clips: clips.into_iter().map(|(_, c)| c).collect(), source: path.display().to_string() })
+        Ok(Self {
+            clips: clips.into_iter().map(|(_, c)| c).collect(),
+            source: path.display().to_string(),
+        })
     }
 
     pub fn read(path: &Path) -> Result<Self, DatasetError> {
@@ -85,14 +109,23 @@ impl ClipTable {
     /// Build from clips (sorted; overlaps are the caller's responsibility).
     pub fn from_clips(mut clips: Vec<Clip>, source: impl Into<String>) -> Self {
         clips.sort_by_key(|c| c.first);
-        Self { clips, source: source.into() }
+        Self {
+            clips,
+            source: source.into(),
+        }
     }
 
     /// The table as CSV text (the format [`ClipTable::parse`] reads).
     pub fn to_csv(&self) -> String {
         let mut s = String::from("name,first,last,split\n");
         for c in &self.clips {
-            s.push_str(&format!("{},{:05},{:05},{}\n", c.name, c.first, c.last, c.split.name()));
+            s.push_str(&format!(
+                "{},{:05},{:05},{}\n",
+                c.name,
+                c.first,
+                c.last,
+                c.split.name()
+            ));
         }
         s
     }
@@ -113,7 +146,9 @@ impl ClipTable {
     /// The clip holding `frame`, if any (ids like VoD's 04048 belong to none).
     pub fn by_frame(&self, frame: u32) -> Option<&Clip> {
         let i = self.clips.partition_point(|c| c.first <= frame);
-        i.checked_sub(1).map(|i| &self.clips[i]).filter(|c| c.contains(frame))
+        i.checked_sub(1)
+            .map(|i| &self.clips[i])
+            .filter(|c| c.contains(frame))
     }
 
     pub fn by_name(&self, name: &str) -> Option<&Clip> {
@@ -127,7 +162,11 @@ impl ClipTable {
             table: format!(
                 "{}: {}",
                 self.source,
-                self.clips.iter().map(|c| c.name.as_str()).collect::<Vec<_>>().join(", ")
+                self.clips
+                    .iter()
+                    .map(|c| c.name.as_str())
+                    .collect::<Vec<_>>()
+                    .join(", ")
             ),
         })
     }
@@ -139,7 +178,9 @@ impl ClipTable {
 
     /// Clips that intersect the inclusive frame range `first..=last`.
     pub fn overlapping(&self, first: u32, last: u32) -> impl Iterator<Item = &Clip> {
-        self.clips.iter().filter(move |c| c.first <= last && c.last >= first)
+        self.clips
+            .iter()
+            .filter(move |c| c.first <= last && c.last >= first)
     }
 
     /// Total frame ids covered by the table.
@@ -157,9 +198,17 @@ pub fn parse_image_set(path: &Path, text: &str) -> Result<Vec<u32>, DatasetError
             continue;
         }
         if !t.bytes().all(|b| b.is_ascii_digit()) {
-            return Err(DatasetError::parse(path, i + 1, format!("'{t}' is not a frame id")));
+            return Err(DatasetError::parse(
+                path,
+                i + 1,
+                format!("'{t}' is not a frame id"),
+            ));
         }
-        ids.push(t.parse().map_err(|_| DatasetError::parse(path, i + 1, format!("'{t}' is not a frame id")))?);
+        ids.push(
+            t.parse().map_err(|_| {
+                DatasetError::parse(path, i + 1, format!("'{t}' is not a frame id"))
+            })?,
+        );
     }
     Ok(ids)
 }
@@ -183,7 +232,10 @@ mod tests {
         assert_eq!(t.len(), 24);
         assert_eq!(t.frame_count(), 8682);
         let n = |s| t.in_split(s).map(Clip::len).sum::<usize>();
-        assert_eq!((n(Split::Train), n(Split::Val), n(Split::Test)), (5139, 1296, 2247));
+        assert_eq!(
+            (n(Split::Train), n(Split::Val), n(Split::Test)),
+            (5139, 1296, 2247)
+        );
         assert_eq!(t.in_split(Split::Train).count(), 13);
         assert_eq!(t.by_frame(549).unwrap().name, "delft_2");
         assert_eq!(t.by_frame(0).unwrap().name, "delft_1");
@@ -194,16 +246,28 @@ mod tests {
         assert_eq!(t.by_name("delft_19").unwrap().first, 6759);
         let e = t.get("delft_5").unwrap_err().to_string();
         assert!(e.contains("delft_5") && e.contains("delft_4"), "{e}");
-        assert_eq!(ClipTable::parse(Path::new("x"), &t.to_csv()).unwrap().clips(), t.clips());
+        assert_eq!(
+            ClipTable::parse(Path::new("x"), &t.to_csv())
+                .unwrap()
+                .clips(),
+            t.clips()
+        );
         assert_eq!(t.overlapping(540, 550).count(), 2);
     }
 
     #[test]
     fn bad_tables() {
         let p = Path::new("r/ratrack_clips.csv");
-        let e = ClipTable::parse(p, "name,first,last,split\na,0,10,train\nb,5,20,val\n").unwrap_err().to_string();
-        assert!(e.contains("overlaps") && e.contains("r/ratrack_clips.csv:3"), "{e}");
-        let e = ClipTable::parse(p, "name,first,last,split\na,0,10,dev\n").unwrap_err().to_string();
+        let e = ClipTable::parse(p, "name,first,last,split\na,0,10,train\nb,5,20,val\n")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("overlaps") && e.contains("r/ratrack_clips.csv:3"),
+            "{e}"
+        );
+        let e = ClipTable::parse(p, "name,first,last,split\na,0,10,dev\n")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains(":2") && e.contains("dev"), "{e}");
         assert!(ClipTable::parse(p, "name,first,last,split\na,x,10,train\n").is_err());
         assert!(ClipTable::parse(p, "name,first,last,split\na,10,1,train\n").is_err());
@@ -212,8 +276,14 @@ mod tests {
     #[test]
     fn image_sets() {
         let p = Path::new("ImageSets/train.txt");
-        assert_eq!(parse_image_set(p, "00000\n00544\n\n").unwrap(), vec![0, 544]);
-        assert_eq!(parse_image_set(p, &format_image_set(&[3, 12345])).unwrap(), vec![3, 12345]);
+        assert_eq!(
+            parse_image_set(p, "00000\n00544\n\n").unwrap(),
+            vec![0, 544]
+        );
+        assert_eq!(
+            parse_image_set(p, &format_image_set(&[3, 12345])).unwrap(),
+            vec![3, 12345]
+        );
         let e = parse_image_set(p, "00001\nabc\n").unwrap_err().to_string();
         assert!(e.contains("train.txt:2"), "{e}");
     }

@@ -28,11 +28,20 @@ pub enum DatasetError {
     BinSize { path: PathBuf, len: u64 },
     /// A radar point with a NaN or infinite value.
     #[error("{}: point {index}: {field} is {value} (not finite)", path.display())]
-    NonFinite { path: PathBuf, index: usize, field: &'static str, value: f32 },
+    NonFinite {
+        path: PathBuf,
+        index: usize,
+        field: &'static str,
+        value: f32,
+    },
     /// A malformed line of a text file (labels, calib, pose, ImageSets, clip table). `line` is
     /// 1-based; 0 means the file as a whole.
     #[error("{}{}: {reason}", path.display(), LineSuffix(*line))]
-    Parse { path: PathBuf, line: usize, reason: String },
+    Parse {
+        path: PathBuf,
+        line: usize,
+        reason: String,
+    },
     /// `label_2` and `label_2_tracking` of one frame disagree on the number of objects.
     #[error(
         "{}: {moving_lines} label lines, but {}: {tracking_lines}; the files are paired by line index",
@@ -77,11 +86,18 @@ impl DatasetError {
     }
 
     pub(crate) fn io(path: &Path, source: std::io::Error) -> Self {
-        DatasetError::Io { path: path.to_path_buf(), source }
+        DatasetError::Io {
+            path: path.to_path_buf(),
+            source,
+        }
     }
 
     pub(crate) fn parse(path: &Path, line: usize, reason: impl Into<String>) -> Self {
-        DatasetError::Parse { path: path.to_path_buf(), line, reason: reason.into() }
+        DatasetError::Parse {
+            path: path.to_path_buf(),
+            line,
+            reason: reason.into(),
+        }
     }
 }
 
@@ -117,8 +133,18 @@ pub struct DatasetWarning {
 }
 
 impl DatasetWarning {
-    pub fn new(kind: WarningKind, path: impl Into<PathBuf>, frame: Option<u32>, reason: impl Into<String>) -> Self {
-        Self { kind, path: path.into(), frame, reason: reason.into() }
+    pub fn new(
+        kind: WarningKind,
+        path: impl Into<PathBuf>,
+        frame: Option<u32>,
+        reason: impl Into<String>,
+    ) -> Self {
+        Self {
+            kind,
+            path: path.into(),
+            frame,
+            reason: reason.into(),
+        }
     }
 }
 

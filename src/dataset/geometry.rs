@@ -41,7 +41,10 @@ pub struct EgoGate {
 
 impl Default for EgoGate {
     fn default() -> Self {
-        Self { max_translation_m: 3.0, max_yaw_rad: 10f64.to_radians() }
+        Self {
+            max_translation_m: 3.0,
+            max_yaw_rad: 10f64.to_radians(),
+        }
     }
 }
 
@@ -94,7 +97,10 @@ pub enum EgoMotion {
     /// Unknown: the consumer should treat ego motion as unknown (or interpolate).
     Missing(EgoMissing),
     /// Computed but implausible; `step` is kept for diagnostics, do not use it.
-    Rejected { step: EgoStep, why: EgoRejection },
+    Rejected {
+        step: EgoStep,
+        why: EgoRejection,
+    },
 }
 
 impl EgoMotion {
@@ -130,16 +136,26 @@ impl EgoGate {
         curr: Option<(&Pose, &Calib)>,
         frames_apart: u32,
     ) -> EgoMotion {
-        let Some((pp, pc)) = prev else { return EgoMotion::Missing(EgoMissing::PreviousPose) };
-        let Some((cp, cc)) = curr else { return EgoMotion::Missing(EgoMissing::CurrentPose) };
+        let Some((pp, pc)) = prev else {
+            return EgoMotion::Missing(EgoMissing::PreviousPose);
+        };
+        let Some((cp, cc)) = curr else {
+            return EgoMotion::Missing(EgoMissing::CurrentPose);
+        };
         let t_curr_prev = inverse(&odom_radar(cp, cc)) * odom_radar(pp, pc);
         let step = ego_step(t_curr_prev, frames_apart);
         let k = f64::from(frames_apart.max(1));
         // NaN steps fail both tests and are rejected.
         if step.translation_m.is_nan() || step.translation_m > self.max_translation_m * k {
-            EgoMotion::Rejected { step, why: EgoRejection::Translation }
+            EgoMotion::Rejected {
+                step,
+                why: EgoRejection::Translation,
+            }
         } else if step.yaw_rad.is_nan() || step.yaw_rad.abs() > self.max_yaw_rad * k {
-            EgoMotion::Rejected { step, why: EgoRejection::Yaw }
+            EgoMotion::Rejected {
+                step,
+                why: EgoRejection::Yaw,
+            }
         } else {
             EgoMotion::Valid(step)
         }
@@ -150,7 +166,9 @@ impl EgoGate {
     /// Ego motion from the previous loaded frame (`None` for the first frame of a clip) to
     /// `curr`; `frames_apart` is the id distance.
     pub fn between_frames(&self, prev: Option<&Frame>, curr: &Frame) -> EgoMotion {
-        let Some(prev) = prev else { return EgoMotion::Missing(EgoMissing::NoPreviousFrame) };
+        let Some(prev) = prev else {
+            return EgoMotion::Missing(EgoMissing::NoPreviousFrame);
+        };
         self.ego_motion(
             prev.pose.as_ref().map(|p| (p, &prev.calib)),
             curr.pose.as_ref().map(|p| (p, &curr.calib)),
@@ -164,7 +182,12 @@ pub fn ego_step(t_curr_prev: Matrix4<f64>, frames_apart: u32) -> EgoStep {
     let translation_m = t_curr_prev.fixed_view::<3, 1>(0, 3).norm();
     // T_curr_prev rotates by minus the ego's yaw change.
     let yaw_rad = -t_curr_prev[(1, 0)].atan2(t_curr_prev[(0, 0)]);
-    EgoStep { t_curr_prev, translation_m, yaw_rad, frames_apart }
+    EgoStep {
+        t_curr_prev,
+        translation_m,
+        yaw_rad,
+        frames_apart,
+    }
 }
 
 /// Interpolate between two rigid transforms (translation linearly, rotation by slerp);
@@ -172,15 +195,21 @@ pub fn ego_step(t_curr_prev: Matrix4<f64>, frames_apart: u32) -> EgoStep {
 pub fn interpolate_transform(a: &Matrix4<f64>, b: &Matrix4<f64>, t: f64) -> Matrix4<f64> {
     use nalgebra::{Rotation3, UnitQuaternion};
     let rot = |m: &Matrix4<f64>| {
-        UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix(&m.fixed_view::<3, 3>(0, 0).into_owned()))
+        UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix(
+            &m.fixed_view::<3, 3>(0, 0).into_owned(),
+        ))
     };
     let (qa, qb) = (rot(a), rot(b));
-    let q = qa.try_slerp(&qb, t, 1e-12).unwrap_or(if t < 0.5 { qa } else { qb });
+    let q = qa
+        .try_slerp(&qb, t, 1e-12)
+        .unwrap_or(if t < 0.5 { qa } else { qb });
     let ta = a.fixed_view::<3, 1>(0, 3).into_owned();
     let tb = b.fixed_view::<3, 1>(0, 3).into_owned();
     let mut out = Matrix4::identity();
-    out.fixed_view_mut::<3, 3>(0, 0).copy_from(q.to_rotation_matrix().matrix());
-    out.fixed_view_mut::<3, 1>(0, 3).copy_from(&(ta + (tb - ta) * t));
+    out.fixed_view_mut::<3, 3>(0, 0)
+        .copy_from(q.to_rotation_matrix().matrix());
+    out.fixed_view_mut::<3, 1>(0, 3)
+        .copy_from(&(ta + (tb - ta) * t));
     out
 }
 
@@ -200,7 +229,9 @@ impl Pose {
 /// A planar pose (x, y, yaw about +z) at height z as a 4×4 transform.
 pub fn planar(x: f64, y: f64, z: f64, yaw: f64) -> Matrix4<f64> {
     let (s, c) = yaw.sin_cos();
-    Matrix4::new(c, -s, 0.0, x, s, c, 0.0, y, 0.0, 0.0, 1.0, z, 0.0, 0.0, 0.0, 1.0)
+    Matrix4::new(
+        c, -s, 0.0, x, s, c, 0.0, y, 0.0, 0.0, 1.0, z, 0.0, 0.0, 0.0, 1.0,
+    )
 }
 
 #[cfg(test)]
@@ -240,7 +271,10 @@ mod tests {
         let l = label([loc.x, loc.y, loc.z], [1.6, 1.8, 4.2], -FRAC_PI_2);
         let b = l.radar_box(&c);
         assert!((b.center - (bottom_radar + Vector3::new(0.0, 0.0, 0.8))).norm() < 1e-9);
-        assert!(b.heading.abs() < 1e-12, "rot_y = −π/2 means heading 0 (length along +x)");
+        assert!(
+            b.heading.abs() < 1e-12,
+            "rot_y = −π/2 means heading 0 (length along +x)"
+        );
         assert_eq!(b.lwh, [4.2, 1.8, 1.6]);
         assert!((b.rot_y() + FRAC_PI_2).abs() < 1e-12);
         // Length along x: a point 2.0 m ahead of the centre is inside, 2.2 m is not.
@@ -256,7 +290,12 @@ mod tests {
         assert!(!b2.contains_xyz(&(b2.center + Vector3::new(2.0, 0.0, 0.0))));
         for p in b2.corners() {
             assert!(b2.contains_xyz(&(b2.center + (p - b2.center) * (1.0 - 1e-9))));
-            assert!(((p - b2.center).norm() - (4.2f64.powi(2) + 1.8f64.powi(2) + 1.6f64.powi(2)).sqrt() / 2.0).abs() < 1e-9);
+            assert!(
+                ((p - b2.center).norm()
+                    - (4.2f64.powi(2) + 1.8f64.powi(2) + 1.6f64.powi(2)).sqrt() / 2.0)
+                    .abs()
+                    < 1e-9
+            );
         }
         let cs = b.corners();
         assert!((cs[0] - (b.center + Vector3::new(2.1, 0.9, -0.8))).norm() < 1e-9);
@@ -267,7 +306,11 @@ mod tests {
     fn rot_y_range_is_unwrapped_vod_range() {
         for k in 0..64 {
             let h = -PI + k as f64 * (2.0 * PI / 64.0);
-            let b = RadarBox { center: Vector3::zeros(), lwh: [1.0; 3], heading: h };
+            let b = RadarBox {
+                center: Vector3::zeros(),
+                lwh: [1.0; 3],
+                heading: h,
+            };
             let r = b.rot_y();
             assert!(r > -1.5 * PI - 1e-12 && r <= FRAC_PI_2 + 1e-12, "{r}");
             assert!((wrap_angle(-(r + FRAC_PI_2)) - wrap_angle(h)).abs() < 1e-9);
@@ -278,7 +321,11 @@ mod tests {
     fn pose_at(c: &Calib, x: f64, y: f64, yaw: f64) -> Pose {
         // Radar planar in odom at height 0.48: odom_camera = odom_radar · radar_camera.
         let odom_camera = planar(x, y, 0.48, yaw) * c.t_radar_camera();
-        Pose { odom_camera, map_camera: odom_camera, utm_camera: odom_camera }
+        Pose {
+            odom_camera,
+            map_camera: odom_camera,
+            utm_camera: odom_camera,
+        }
     }
 
     #[test]
@@ -288,11 +335,30 @@ mod tests {
         let b = pose_at(&c, 11.0, 5.4, 0.5);
         let m = a.interpolate(&b, 0.5);
         let g = EgoGate::default();
-        let s1 = *g.ego_motion(Some((&a, &c)), Some((&m, &c)), 1).valid().unwrap();
-        let s2 = *g.ego_motion(Some((&m, &c)), Some((&b, &c)), 1).valid().unwrap();
-        assert!((s1.yaw_rad - 0.1).abs() < 1e-6 && (s2.yaw_rad - 0.1).abs() < 1e-6, "{s1:?} {s2:?}");
-        assert!((a.interpolate(&b, 0.0).odom_camera - a.odom_camera).abs().max() < 1e-6);
-        assert!((a.interpolate(&b, 1.0).utm_camera - b.utm_camera).abs().max() < 1e-6);
+        let s1 = *g
+            .ego_motion(Some((&a, &c)), Some((&m, &c)), 1)
+            .valid()
+            .unwrap();
+        let s2 = *g
+            .ego_motion(Some((&m, &c)), Some((&b, &c)), 1)
+            .valid()
+            .unwrap();
+        assert!(
+            (s1.yaw_rad - 0.1).abs() < 1e-6 && (s2.yaw_rad - 0.1).abs() < 1e-6,
+            "{s1:?} {s2:?}"
+        );
+        assert!(
+            (a.interpolate(&b, 0.0).odom_camera - a.odom_camera)
+                .abs()
+                .max()
+                < 1e-6
+        );
+        assert!(
+            (a.interpolate(&b, 1.0).utm_camera - b.utm_camera)
+                .abs()
+                .max()
+                < 1e-6
+        );
     }
 
     #[test]
@@ -300,7 +366,12 @@ mod tests {
         let c = calib();
         let g = EgoGate::default();
         let p0 = pose_at(&c, 10.0, 5.0, 0.3);
-        let p1 = pose_at(&c, 10.0 + 0.5 * 0.3f64.cos(), 5.0 + 0.5 * 0.3f64.sin(), 0.32);
+        let p1 = pose_at(
+            &c,
+            10.0 + 0.5 * 0.3f64.cos(),
+            5.0 + 0.5 * 0.3f64.sin(),
+            0.32,
+        );
         let m = g.ego_motion(Some((&p0, &c)), Some((&p1, &c)), 1);
         let s = m.valid().unwrap();
         assert!((s.translation_m - 0.5).abs() < 1e-9);
@@ -315,14 +386,35 @@ mod tests {
         assert!((d.norm() - 0.5).abs() < 1e-9 && d.x > 0.49, "{d}");
         // Re-anchoring: an 850 m jump is rejected; 12° yaw is rejected; missing poses are reported.
         let p2 = pose_at(&c, 860.0, 5.0, 0.3);
-        assert!(matches!(g.ego_motion(Some((&p1, &c)), Some((&p2, &c)), 1), EgoMotion::Rejected { why: EgoRejection::Translation, .. }));
+        assert!(matches!(
+            g.ego_motion(Some((&p1, &c)), Some((&p2, &c)), 1),
+            EgoMotion::Rejected {
+                why: EgoRejection::Translation,
+                ..
+            }
+        ));
         let p3 = pose_at(&c, p1.odom_camera[(0, 3)], 5.0, 0.32 + 12f64.to_radians());
         let p1b = pose_at(&c, p1.odom_camera[(0, 3)], 5.0, 0.32);
-        assert!(matches!(g.ego_motion(Some((&p1b, &c)), Some((&p3, &c)), 1), EgoMotion::Rejected { why: EgoRejection::Yaw, .. }));
+        assert!(matches!(
+            g.ego_motion(Some((&p1b, &c)), Some((&p3, &c)), 1),
+            EgoMotion::Rejected {
+                why: EgoRejection::Yaw,
+                ..
+            }
+        ));
         // A gap of 2 frames allows twice the yaw.
-        assert!(g.ego_motion(Some((&p1b, &c)), Some((&p3, &c)), 2).valid().is_some());
-        assert_eq!(g.ego_motion(None, Some((&p1, &c)), 1), EgoMotion::Missing(EgoMissing::PreviousPose));
-        assert_eq!(g.ego_motion(Some((&p1, &c)), None, 1), EgoMotion::Missing(EgoMissing::CurrentPose));
+        assert!(g
+            .ego_motion(Some((&p1b, &c)), Some((&p3, &c)), 2)
+            .valid()
+            .is_some());
+        assert_eq!(
+            g.ego_motion(None, Some((&p1, &c)), 1),
+            EgoMotion::Missing(EgoMissing::PreviousPose)
+        );
+        assert_eq!(
+            g.ego_motion(Some((&p1, &c)), None, 1),
+            EgoMotion::Missing(EgoMissing::CurrentPose)
+        );
     }
 
     proptest::proptest! {

@@ -24,10 +24,18 @@ pub struct LabelLine {
 
 fn num(path: &Path, line: usize, idx: usize, s: &str) -> Result<f64, DatasetError> {
     let v: f64 = s.parse().map_err(|_| {
-        DatasetError::parse(path, line, format!("field {}: '{s}' is not a number", idx + 1))
+        DatasetError::parse(
+            path,
+            line,
+            format!("field {}: '{s}' is not a number", idx + 1),
+        )
     })?;
     if !v.is_finite() {
-        return Err(DatasetError::parse(path, line, format!("field {}: '{s}' is not finite", idx + 1)));
+        return Err(DatasetError::parse(
+            path,
+            line,
+            format!("field {}: '{s}' is not finite", idx + 1),
+        ));
     }
     Ok(v)
 }
@@ -41,7 +49,11 @@ fn int(path: &Path, line: usize, idx: usize, s: &str) -> Result<i64, DatasetErro
     if v.fract() == 0.0 && v.abs() < 9.0e15 {
         Ok(v as i64)
     } else {
-        Err(DatasetError::parse(path, line, format!("field {}: '{s}' is not an integer", idx + 1)))
+        Err(DatasetError::parse(
+            path,
+            line,
+            format!("field {}: '{s}' is not an integer", idx + 1),
+        ))
     }
 }
 
@@ -62,8 +74,13 @@ pub fn parse_label_line(path: &Path, line: usize, text: &str) -> Result<LabelLin
         line,
         class: f[0].to_string(),
         field2: int(path, line, 1, f[1])?,
-        occluded: i32::try_from(occluded)
-            .map_err(|_| DatasetError::parse(path, line, format!("field 3: occluded {occluded} out of range")))?,
+        occluded: i32::try_from(occluded).map_err(|_| {
+            DatasetError::parse(
+                path,
+                line,
+                format!("field 3: occluded {occluded} out of range"),
+            )
+        })?,
         alpha: n(3)?,
         bbox: [n(4)?, n(5)?, n(6)?, n(7)?],
         hwl: [n(8)?, n(9)?, n(10)?],
@@ -119,7 +136,11 @@ pub fn pair_labels(
 ) -> Result<Option<Vec<ObjectLabel>>, DatasetError> {
     match (moving, tracking) {
         (None, None) => Ok(None),
-        (None, Some((_, t))) => Ok(Some(t.iter().map(|l| to_object(l, None, Some(l.field2))).collect())),
+        (None, Some((_, t))) => Ok(Some(
+            t.iter()
+                .map(|l| to_object(l, None, Some(l.field2)))
+                .collect(),
+        )),
         (Some((mp, m)), None) => {
             if let Some(bad) = m.iter().find(|l| l.field2 != 0 && l.field2 != 1) {
                 warnings.push(DatasetWarning::new(
@@ -131,9 +152,17 @@ pub fn pair_labels(
                         bad.line, bad.field2
                     ),
                 ));
-                Ok(Some(m.iter().map(|l| to_object(l, None, Some(l.field2))).collect()))
+                Ok(Some(
+                    m.iter()
+                        .map(|l| to_object(l, None, Some(l.field2)))
+                        .collect(),
+                ))
             } else {
-                Ok(Some(m.iter().map(|l| to_object(l, Some(l.field2 == 1), None)).collect()))
+                Ok(Some(
+                    m.iter()
+                        .map(|l| to_object(l, Some(l.field2 == 1), None))
+                        .collect(),
+                ))
             }
         }
         (Some((mp, m)), Some((tp, t))) => {
@@ -221,11 +250,16 @@ Cyclist 3 0 2.944197 1160.9930 757.6847 1364.4875 947.7732 1.8 0.7 1.9 3.0 3.162
 
     #[test]
     fn parses_real_lines_and_pairs_by_index() {
-        let (pm, pt) = (Path::new("label_2/00000.txt"), Path::new("label_2_tracking/00000.txt"));
+        let (pm, pt) = (
+            Path::new("label_2/00000.txt"),
+            Path::new("label_2_tracking/00000.txt"),
+        );
         let m = parse_label_file(pm, L2).unwrap();
         let t = parse_label_file(pt, L2T).unwrap();
         let mut w = Vec::new();
-        let objs = pair_labels(Some((pm, &m)), Some((pt, &t)), Some(0), &mut w).unwrap().unwrap();
+        let objs = pair_labels(Some((pm, &m)), Some((pt, &t)), Some(0), &mut w)
+            .unwrap()
+            .unwrap();
         assert!(w.is_empty());
         assert_eq!(objs.len(), 3);
         assert_eq!(objs[0].class, "Car");
@@ -252,12 +286,18 @@ Cyclist 3 0 2.944197 1160.9930 757.6847 1364.4875 947.7732 1.8 0.7 1.9 3.0 3.162
         assert_eq!(parse_label_line(p, 1, &line17).unwrap().score, Some(1.0));
         let line14 = f[..14].join(" ");
         let msg = parse_label_line(p, 4, &line14).unwrap_err().to_string();
-        assert!(msg.contains("l/00001.txt:4") && msg.contains("14 fields"), "{msg}");
+        assert!(
+            msg.contains("l/00001.txt:4") && msg.contains("14 fields"),
+            "{msg}"
+        );
         let line18 = format!("{line16} 0.5 7");
         assert!(parse_label_line(p, 2, &line18).is_err());
         let bad = line16.replace("1024.9094", "abc");
         let msg = parse_label_line(p, 3, &bad).unwrap_err().to_string();
-        assert!(msg.contains("l/00001.txt:3") && msg.contains("abc"), "{msg}");
+        assert!(
+            msg.contains("l/00001.txt:3") && msg.contains("abc"),
+            "{msg}"
+        );
         let nan = line16.replace("1024.9094", "nan");
         assert!(parse_label_line(p, 3, &nan).is_err());
     }
@@ -270,7 +310,10 @@ Cyclist 3 0 2.944197 1160.9930 757.6847 1364.4875 947.7732 1.8 0.7 1.9 3.0 3.162
         let mut w = Vec::new();
         let err = pair_labels(Some((pm, &m)), Some((pt, &t[..2])), None, &mut w).unwrap_err();
         let msg = err.to_string();
-        assert!(msg.contains("a/00002.txt") && msg.contains("b/00002.txt"), "{msg}");
+        assert!(
+            msg.contains("a/00002.txt") && msg.contains("b/00002.txt"),
+            "{msg}"
+        );
         let mut t2 = t.clone();
         t2.swap(0, 1);
         assert!(pair_labels(Some((pm, &m)), Some((pt, &t2)), None, &mut w).is_err());
@@ -281,11 +324,15 @@ Cyclist 3 0 2.944197 1160.9930 757.6847 1364.4875 947.7732 1.8 0.7 1.9 3.0 3.162
         let pm = Path::new("a/00003.txt");
         let t = parse_label_file(pm, L2T).unwrap();
         let mut w = Vec::new();
-        let objs = pair_labels(None, Some((pm, &t)), None, &mut w).unwrap().unwrap();
+        let objs = pair_labels(None, Some((pm, &t)), None, &mut w)
+            .unwrap()
+            .unwrap();
         assert_eq!(objs[1].track_id, Some(1757));
         assert_eq!(objs[1].moving, None);
         // label_2 overwritten with tracking ids: taken as ids, with a warning.
-        let objs = pair_labels(Some((pm, &t)), None, Some(3), &mut w).unwrap().unwrap();
+        let objs = pair_labels(Some((pm, &t)), None, Some(3), &mut w)
+            .unwrap()
+            .unwrap();
         assert_eq!(objs[1].track_id, Some(1757));
         assert_eq!(w.len(), 1);
         assert_eq!(w[0].kind, WarningKind::LabelsAreTrackIds);
@@ -299,7 +346,9 @@ Cyclist 3 0 2.944197 1160.9930 757.6847 1364.4875 947.7732 1.8 0.7 1.9 3.0 3.162
         let m = parse_label_file(p, L2).unwrap();
         let t = parse_label_file(p, L2T).unwrap();
         let mut w = Vec::new();
-        let objs = pair_labels(Some((p, &m)), Some((p, &t)), None, &mut w).unwrap().unwrap();
+        let objs = pair_labels(Some((p, &m)), Some((p, &t)), None, &mut w)
+            .unwrap()
+            .unwrap();
         for o in &objs {
             let back_m = parse_label_line(p, 1, &o.to_label_2_line()).unwrap();
             let back_t = parse_label_line(p, 1, &o.to_tracking_line()).unwrap();

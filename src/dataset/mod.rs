@@ -65,8 +65,8 @@ pub mod root;
 pub mod select;
 pub mod synth;
 
-pub use boxes::{label_box, BoxError, BoxRule, OrientedBox};
 pub use boxes::RadarBox;
+pub use boxes::{label_box, BoxError, BoxRule, OrientedBox};
 pub use calib::{inverse, rigid_inverse, CalibFile};
 pub use clips::{ClipTable, CLIP_FILE_NAME, VOD_CLIPS_CSV};
 pub use error::{DatasetError, DatasetWarning, WarningKind};
@@ -105,10 +105,26 @@ impl RadarPoint {
         ["x", "y", "z", "rcs", "v_r", "v_r_compensated", "time"];
 
     pub fn from_array(a: [f32; 7]) -> Self {
-        Self { x: a[0], y: a[1], z: a[2], rcs: a[3], v_r: a[4], v_r_compensated: a[5], time: a[6] }
+        Self {
+            x: a[0],
+            y: a[1],
+            z: a[2],
+            rcs: a[3],
+            v_r: a[4],
+            v_r_compensated: a[5],
+            time: a[6],
+        }
     }
     pub fn to_array(&self) -> [f32; 7] {
-        [self.x, self.y, self.z, self.rcs, self.v_r, self.v_r_compensated, self.time]
+        [
+            self.x,
+            self.y,
+            self.z,
+            self.rcs,
+            self.v_r,
+            self.v_r_compensated,
+            self.time,
+        ]
     }
     pub fn xyz(&self) -> [f32; 3] {
         [self.x, self.y, self.z]
@@ -116,7 +132,9 @@ impl RadarPoint {
 }
 
 /// Which radar point clouds to read: the single scan or an accumulated variant.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, Default, clap::ValueEnum)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, Default, clap::ValueEnum,
+)]
 #[serde(rename_all = "snake_case")]
 pub enum RadarVariant {
     /// `radar/`: one scan per frame.
@@ -150,9 +168,13 @@ impl RadarVariant {
     }
     /// The variant a name or directory name stands for (`radar_3frames`, `radar_3_scans`, ...).
     pub fn from_name(s: &str) -> Option<Self> {
-        [RadarVariant::Single, RadarVariant::Accumulated3, RadarVariant::Accumulated5]
-            .into_iter()
-            .find(|v| v.dir_names().contains(&s) || v.name() == s)
+        [
+            RadarVariant::Single,
+            RadarVariant::Accumulated3,
+            RadarVariant::Accumulated5,
+        ]
+        .into_iter()
+        .find(|v| v.dir_names().contains(&s) || v.name() == s)
     }
 }
 
@@ -232,7 +254,6 @@ pub struct ObjectLabel {
     pub score: Option<f64>,
 }
 
-
 /// Calibration of one frame, parsed by key.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Calib {
@@ -267,6 +288,10 @@ pub struct Frame {
 impl Frame {
     /// The labels' boxes in the radar frame (empty when the frame has no labels).
     pub fn radar_boxes(&self) -> Vec<RadarBox> {
-        self.labels.iter().flatten().map(|l| l.radar_box(&self.calib)).collect()
+        self.labels
+            .iter()
+            .flatten()
+            .map(|l| l.radar_box(&self.calib))
+            .collect()
     }
 }

@@ -35,14 +35,16 @@ fn matrix(v: &serde_json::Value, key: &str, line: usize) -> Result<Matrix4<f64>,
         .as_array()
         .ok_or_else(|| PoseProblem::Malformed(format!("line {line}: {key} is not a list")))?;
     if arr.len() != 16 {
-        return Err(PoseProblem::Malformed(format!("line {line}: {key} has {} numbers, expected 16", arr.len())));
+        return Err(PoseProblem::Malformed(format!(
+            "line {line}: {key} has {} numbers, expected 16",
+            arr.len()
+        )));
     }
     let mut m = Matrix4::zeros();
     for (i, x) in arr.iter().enumerate() {
-        let f = x
-            .as_f64()
-            .filter(|f| f.is_finite())
-            .ok_or_else(|| PoseProblem::Malformed(format!("line {line}: {key}[{i}] is not a finite number")))?;
+        let f = x.as_f64().filter(|f| f.is_finite()).ok_or_else(|| {
+            PoseProblem::Malformed(format!("line {line}: {key}[{i}] is not a finite number"))
+        })?;
         m[(i / 4, i % 4)] = f;
     }
     Ok(m)
@@ -71,10 +73,18 @@ pub fn parse_pose(text: &str) -> Result<Pose, PoseProblem> {
         }
     }
     match found {
-        [Some(odom_camera), Some(map_camera), Some(utm_camera)] => Ok(Pose { odom_camera, map_camera, utm_camera }),
+        [Some(odom_camera), Some(map_camera), Some(utm_camera)] => Ok(Pose {
+            odom_camera,
+            map_camera,
+            utm_camera,
+        }),
         _ => {
-            let missing: Vec<&str> =
-                KEYS.iter().zip(&found).filter(|(_, m)| m.is_none()).map(|(k, _)| *k).collect();
+            let missing: Vec<&str> = KEYS
+                .iter()
+                .zip(&found)
+                .filter(|(_, m)| m.is_none())
+                .map(|(k, _)| *k)
+                .collect();
             Err(PoseProblem::Short(format!("no {}", missing.join(", "))))
         }
     }
@@ -140,10 +150,14 @@ mod tests {
         assert_eq!(parse_pose(""), Err(PoseProblem::Empty));
         assert_eq!(parse_pose("\n  \n"), Err(PoseProblem::Empty));
         let first = POSE.lines().next().unwrap();
-        assert!(matches!(parse_pose(first), Err(PoseProblem::Short(s)) if s.contains("mapToCamera")));
+        assert!(
+            matches!(parse_pose(first), Err(PoseProblem::Short(s)) if s.contains("mapToCamera"))
+        );
         let cut = &POSE[..POSE.len() - 30];
         assert!(matches!(parse_pose(cut), Err(PoseProblem::Malformed(_))));
         let short = POSE.replace("1.3, 0.0, 0.0, 0.0, 1.0]}\n{\"map", "1.3]}\n{\"map");
-        assert!(matches!(parse_pose(&short), Err(PoseProblem::Malformed(s)) if s.contains("12 numbers")));
+        assert!(
+            matches!(parse_pose(&short), Err(PoseProblem::Malformed(s)) if s.contains("12 numbers"))
+        );
     }
 }

@@ -10,7 +10,10 @@ use super::{DatasetError, RadarPoint};
 /// point index and field). An empty file is a valid scan with no points.
 pub fn parse_radar_bin(path: &Path, bytes: &[u8]) -> Result<Vec<RadarPoint>, DatasetError> {
     if !bytes.len().is_multiple_of(RadarPoint::RECORD_BYTES) {
-        return Err(DatasetError::BinSize { path: path.to_path_buf(), len: bytes.len() as u64 });
+        return Err(DatasetError::BinSize {
+            path: path.to_path_buf(),
+            len: bytes.len() as u64,
+        });
     }
     let mut points = Vec::with_capacity(bytes.len() / RadarPoint::RECORD_BYTES);
     for (index, rec) in bytes.chunks_exact(RadarPoint::RECORD_BYTES).enumerate() {
@@ -63,9 +66,15 @@ mod tests {
         let bytes = encode_radar_bin(&pts);
         assert_eq!(bytes.len(), 56);
         // x of the first point is the first 4 bytes, little-endian.
-        assert_eq!(f32::from_le_bytes([bytes[0], bytes[1], bytes[2], bytes[3]]), 10.0);
+        assert_eq!(
+            f32::from_le_bytes([bytes[0], bytes[1], bytes[2], bytes[3]]),
+            10.0
+        );
         // v_r_compensated is the 6th value.
-        assert_eq!(f32::from_le_bytes([bytes[20], bytes[21], bytes[22], bytes[23]]), 0.05);
+        assert_eq!(
+            f32::from_le_bytes([bytes[20], bytes[21], bytes[22], bytes[23]]),
+            0.05
+        );
         assert_eq!(parse_radar_bin(Path::new("a.bin"), &bytes).unwrap(), pts);
         assert!(parse_radar_bin(Path::new("e.bin"), &[]).unwrap().is_empty());
     }
@@ -75,7 +84,10 @@ mod tests {
         let bytes = encode_radar_bin(&[pt(0.0), pt(1.0)]);
         let err = parse_radar_bin(Path::new("x/00001.bin"), &bytes[..50]).unwrap_err();
         let msg = err.to_string();
-        assert!(msg.contains("x/00001.bin") && msg.contains("50 bytes") && msg.contains("28"), "{msg}");
+        assert!(
+            msg.contains("x/00001.bin") && msg.contains("50 bytes") && msg.contains("28"),
+            "{msg}"
+        );
     }
 
     #[test]
@@ -84,11 +96,24 @@ mod tests {
         pts[2].y = f32::NAN;
         let err = parse_radar_bin(Path::new("r/00007.bin"), &encode_radar_bin(&pts)).unwrap_err();
         let msg = err.to_string();
-        assert!(msg.contains("r/00007.bin") && msg.contains("point 2") && msg.contains('y'), "{msg}");
+        assert!(
+            msg.contains("r/00007.bin") && msg.contains("point 2") && msg.contains('y'),
+            "{msg}"
+        );
         pts[2].y = 0.0;
         pts[1].v_r = f32::INFINITY;
         let err = parse_radar_bin(Path::new("r/00007.bin"), &encode_radar_bin(&pts)).unwrap_err();
-        assert!(matches!(err, DatasetError::NonFinite { index: 1, field: "v_r", .. }), "{err}");
+        assert!(
+            matches!(
+                err,
+                DatasetError::NonFinite {
+                    index: 1,
+                    field: "v_r",
+                    ..
+                }
+            ),
+            "{err}"
+        );
     }
 
     proptest::proptest! {

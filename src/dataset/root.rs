@@ -9,8 +9,8 @@ use super::labels::{pair_labels, read_label_file};
 use super::pose::read_pose;
 use super::radar::read_radar_bin;
 use super::{
-    Calib, Clip, DatasetError, DatasetWarning, Frame, ObjectLabel, Pose, RadarPoint, RadarVariant, Split,
-    WarningKind,
+    Calib, Clip, DatasetError, DatasetWarning, Frame, ObjectLabel, Pose, RadarPoint, RadarVariant,
+    Split, WarningKind,
 };
 
 /// Which sub-trees of a VoD root exist (absolute or root-joined paths; `None` = absent).
@@ -98,18 +98,29 @@ impl VodRoot {
             Some(f) => ClipTable::read(f)?,
             None => ClipTable::vod(),
         };
-        Ok(Self { root: path.as_ref().to_path_buf(), layout, clips })
+        Ok(Self {
+            root: path.as_ref().to_path_buf(),
+            layout,
+            clips,
+        })
     }
 
     /// Open with an explicit clip table (ignores `ratrack_clips.csv`).
     pub fn open_with_clips(path: impl AsRef<Path>, clips: ClipTable) -> Result<Self, DatasetError> {
         let layout = Self::detect(path.as_ref())?;
-        Ok(Self { root: path.as_ref().to_path_buf(), layout, clips })
+        Ok(Self {
+            root: path.as_ref().to_path_buf(),
+            layout,
+            clips,
+        })
     }
 
     /// Detect the layout of `root` without opening it.
     pub fn detect(root: &Path) -> Result<VodLayout, DatasetError> {
-        let not_vod = |reason: String| DatasetError::NotVod { path: root.to_path_buf(), reason };
+        let not_vod = |reason: String| DatasetError::NotVod {
+            path: root.to_path_buf(),
+            reason,
+        };
         if !root.exists() {
             return Err(not_vod("does not exist".into()));
         }
@@ -117,13 +128,18 @@ impl VodRoot {
             return Err(not_vod("is not a directory".into()));
         }
         let radar_tree = |v: RadarVariant| {
-            v.dir_names().iter().map(|n| root.join(n)).find(|p| p.join("training").join("velodyne").is_dir())
+            v.dir_names()
+                .iter()
+                .map(|n| root.join(n))
+                .find(|p| p.join("training").join("velodyne").is_dir())
         };
         let lidar = dir(root.join("lidar"));
         let lt = lidar.as_ref().map(|l| l.join("training"));
         let rt = root.join("radar").join("training");
         let in_trees = |name: &str| {
-            lt.as_ref().and_then(|t| dir(t.join(name))).or_else(|| dir(rt.join(name)))
+            lt.as_ref()
+                .and_then(|t| dir(t.join(name)))
+                .or_else(|| dir(rt.join(name)))
         };
         let layout = VodLayout {
             radar: radar_tree(RadarVariant::Single),
@@ -140,7 +156,10 @@ impl VodRoot {
             clip_file: Some(root.join(CLIP_FILE_NAME)).filter(|p| p.is_file()),
             lidar,
         };
-        if layout.radar.is_none() && layout.radar_3frames.is_none() && layout.radar_5frames.is_none() {
+        if layout.radar.is_none()
+            && layout.radar_3frames.is_none()
+            && layout.radar_5frames.is_none()
+        {
             let hint = if root.join("training").join("velodyne").is_dir() {
                 "; this looks like one VoD sub-dataset (radar/, lidar/, ...): pass its parent directory"
             } else {
@@ -168,22 +187,40 @@ impl VodRoot {
     }
 
     fn radar_tree(&self, v: RadarVariant) -> PathBuf {
-        self.layout.radar_tree(v).map(Path::to_path_buf).unwrap_or_else(|| self.root.join(v.dir_names()[0]))
+        self.layout
+            .radar_tree(v)
+            .map(Path::to_path_buf)
+            .unwrap_or_else(|| self.root.join(v.dir_names()[0]))
     }
 
     /// `<variant tree>/training/velodyne/NNNNN.bin`.
     pub fn radar_path(&self, id: u32, v: RadarVariant) -> PathBuf {
-        frame_file(&self.radar_tree(v).join("training").join("velodyne"), id, "bin")
+        frame_file(
+            &self.radar_tree(v).join("training").join("velodyne"),
+            id,
+            "bin",
+        )
     }
 
     /// The radar calib of `v` (`<variant tree>/training/calib`), falling back to the single-scan
     /// tree's calib when the variant tree has none.
     pub fn radar_calib_path(&self, id: u32, v: RadarVariant) -> PathBuf {
-        let own = frame_file(&self.radar_tree(v).join("training").join("calib"), id, "txt");
+        let own = frame_file(
+            &self.radar_tree(v).join("training").join("calib"),
+            id,
+            "txt",
+        );
         if own.is_file() || v == RadarVariant::Single {
             return own;
         }
-        let single = frame_file(&self.radar_tree(RadarVariant::Single).join("training").join("calib"), id, "txt");
+        let single = frame_file(
+            &self
+                .radar_tree(RadarVariant::Single)
+                .join("training")
+                .join("calib"),
+            id,
+            "txt",
+        );
         if single.is_file() {
             single
         } else {
@@ -219,7 +256,12 @@ impl VodRoot {
 
     /// The ids of `clip` that have a radar `.bin` of `v`; each missing id adds a
     /// [`WarningKind::MissingRadar`] warning (policy: the frame is skipped).
-    pub fn frame_ids_in_variant(&self, clip: &Clip, v: RadarVariant, warnings: &mut Vec<DatasetWarning>) -> Vec<u32> {
+    pub fn frame_ids_in_variant(
+        &self,
+        clip: &Clip,
+        v: RadarVariant,
+        warnings: &mut Vec<DatasetWarning>,
+    ) -> Vec<u32> {
         let mut ids = Vec::with_capacity(clip.len());
         for id in clip.frames() {
             let p = self.radar_path(id, v);
@@ -230,7 +272,10 @@ impl VodRoot {
                     WarningKind::MissingRadar,
                     p,
                     Some(id),
-                    format!("frame {id:05} of clip {} has no radar scan: skipped", clip.name),
+                    format!(
+                        "frame {id:05} of clip {} has no radar scan: skipped",
+                        clip.name
+                    ),
                 ));
             }
         }
@@ -241,7 +286,10 @@ impl VodRoot {
     pub fn load_points(&self, id: u32, v: RadarVariant) -> Result<Vec<RadarPoint>, DatasetError> {
         let p = self.radar_path(id, v);
         if !p.is_file() {
-            return Err(DatasetError::Missing { path: p, what: "radar scan" });
+            return Err(DatasetError::Missing {
+                path: p,
+                what: "radar scan",
+            });
         }
         read_radar_bin(&p)
     }
@@ -250,7 +298,10 @@ impl VodRoot {
     pub fn load_calib(&self, id: u32, v: RadarVariant) -> Result<Calib, DatasetError> {
         let rp = self.radar_calib_path(id, v);
         if !rp.is_file() {
-            return Err(DatasetError::Missing { path: rp, what: "radar calib file" });
+            return Err(DatasetError::Missing {
+                path: rp,
+                what: "radar calib file",
+            });
         }
         let radar = CalibFile::read(&rp)?;
         let lidar = match self.lidar_calib_path(id).filter(|p| p.is_file()) {
@@ -262,7 +313,11 @@ impl VodRoot {
 
     /// The labels of a frame (`label_2` paired with `label_2_tracking`): `None` when neither file
     /// exists (test frames); a malformed file or mismatched pair is an error.
-    pub fn load_labels(&self, id: u32, warnings: &mut Vec<DatasetWarning>) -> Result<Option<Vec<ObjectLabel>>, DatasetError> {
+    pub fn load_labels(
+        &self,
+        id: u32,
+        warnings: &mut Vec<DatasetWarning>,
+    ) -> Result<Option<Vec<ObjectLabel>>, DatasetError> {
         let read = |p: Option<PathBuf>| -> Result<Option<(PathBuf, Vec<_>)>, DatasetError> {
             match p.filter(|p| p.is_file()) {
                 Some(p) => {
@@ -287,21 +342,41 @@ impl VodRoot {
     pub fn load_pose(&self, id: u32, warnings: &mut Vec<DatasetWarning>) -> Option<Pose> {
         let Some(p) = self.pose_path(id) else {
             let p = self.root.join("lidar").join("training").join("pose");
-            warnings.push(DatasetWarning::new(WarningKind::MissingPose, p, Some(id), "no pose directory: pose unknown"));
+            warnings.push(DatasetWarning::new(
+                WarningKind::MissingPose,
+                p,
+                Some(id),
+                "no pose directory: pose unknown",
+            ));
             return None;
         };
         if !p.is_file() {
-            warnings.push(DatasetWarning::new(WarningKind::MissingPose, p, Some(id), "no pose file: pose unknown"));
+            warnings.push(DatasetWarning::new(
+                WarningKind::MissingPose,
+                p,
+                Some(id),
+                "no pose file: pose unknown",
+            ));
             return None;
         }
         match read_pose(&p) {
             Ok(Ok(pose)) => Some(pose),
             Ok(Err(problem)) => {
-                warnings.push(DatasetWarning::new(WarningKind::BrokenPose, p, Some(id), format!("{problem}: pose unknown")));
+                warnings.push(DatasetWarning::new(
+                    WarningKind::BrokenPose,
+                    p,
+                    Some(id),
+                    format!("{problem}: pose unknown"),
+                ));
                 None
             }
             Err(e) => {
-                warnings.push(DatasetWarning::new(WarningKind::BrokenPose, p, Some(id), format!("{e}: pose unknown")));
+                warnings.push(DatasetWarning::new(
+                    WarningKind::BrokenPose,
+                    p,
+                    Some(id),
+                    format!("{e}: pose unknown"),
+                ));
                 None
             }
         }
@@ -318,7 +393,13 @@ impl VodRoot {
         let calib = self.load_calib(id, v)?;
         let labels = self.load_labels(id, warnings)?;
         let pose = self.load_pose(id, warnings);
-        Ok(Frame { id, points, labels, calib, pose })
+        Ok(Frame {
+            id,
+            points,
+            labels,
+            calib,
+            pose,
+        })
     }
 
     /// Load a frame, discarding warnings (use [`VodRoot::load_frame_with_warnings`] to see why a
@@ -329,7 +410,9 @@ impl VodRoot {
 
     /// The ids of `ImageSets/<split>.txt`, `None` when the file does not exist.
     pub fn image_set(&self, split: Split) -> Result<Option<Vec<u32>>, DatasetError> {
-        let Some(d) = &self.layout.image_sets else { return Ok(None) };
+        let Some(d) = &self.layout.image_sets else {
+            return Ok(None);
+        };
         let p = d.join(format!("{}.txt", split.name()));
         if !p.is_file() {
             return Ok(None);

@@ -27,7 +27,10 @@ pub enum SelectError {
     Usage(String),
     /// The request is fine but the root holds no such frames; `warnings` as in [`Selected`].
     #[error("{message}")]
-    Empty { message: String, warnings: Vec<String> },
+    Empty {
+        message: String,
+        warnings: Vec<String>,
+    },
 }
 
 /// The frames found for a [`FrameSelection`]: per clip, the ascending ids that have a radar
@@ -52,7 +55,11 @@ pub fn parse_frame_range(s: &str) -> Result<(u32, u32), String> {
         .or_else(|| s.split_once(".."))
         .or_else(|| s.split_once('-'))
         .ok_or_else(|| format!("--frames '{s}': expected A..B"))?;
-    let num = |t: &str| t.trim().parse::<u32>().map_err(|_| format!("--frames '{s}': '{t}' is not a frame id"));
+    let num = |t: &str| {
+        t.trim()
+            .parse::<u32>()
+            .map_err(|_| format!("--frames '{s}': '{t}' is not a frame id"))
+    };
     let (a, b) = (num(a)?, num(b)?);
     if a > b {
         return Err(format!("--frames '{s}': {a} is after {b}"));
@@ -62,13 +69,19 @@ pub fn parse_frame_range(s: &str) -> Result<(u32, u32), String> {
 
 /// Resolve `selection` on `root` for the radar `variant`. Missing radar scans are warned about
 /// and skipped; a selection with no radar frame at all is [`SelectError::Empty`].
-pub fn select(root: &VodRoot, selection: &FrameSelection, variant: RadarVariant) -> Result<Selected, SelectError> {
+pub fn select(
+    root: &VodRoot,
+    selection: &FrameSelection,
+    variant: RadarVariant,
+) -> Result<Selected, SelectError> {
     let table = root.clips();
     let (clips, range): (Vec<Clip>, Option<(u32, u32)>) = match selection {
         FrameSelection::Clips(names) => {
             let mut v: Vec<Clip> = Vec::new();
             for name in names {
-                let c = table.get(name).map_err(|e| SelectError::Usage(e.to_string()))?;
+                let c = table
+                    .get(name)
+                    .map_err(|e| SelectError::Usage(e.to_string()))?;
                 if !v.iter().any(|x| x.name == c.name) {
                     v.push(c.clone());
                 }
@@ -76,7 +89,9 @@ pub fn select(root: &VodRoot, selection: &FrameSelection, variant: RadarVariant)
             (v, None)
         }
         FrameSelection::Split(split) => (table.in_split(*split).cloned().collect(), None),
-        FrameSelection::Frames(a, b) => (table.overlapping(*a, *b).cloned().collect(), Some((*a, *b))),
+        FrameSelection::Frames(a, b) => {
+            (table.overlapping(*a, *b).cloned().collect(), Some((*a, *b)))
+        }
     };
     let mut dataset_warnings: Vec<DatasetWarning> = Vec::new();
     let mut out = Selected::default();
@@ -106,19 +121,36 @@ pub fn select(root: &VodRoot, selection: &FrameSelection, variant: RadarVariant)
         }
         if out.frame_count() == 0 {
             let message = format!("{}: no radar frames in {a}..{b}", root.path().display());
-            return Err(SelectError::Empty { message, warnings: out.warnings });
+            return Err(SelectError::Empty {
+                message,
+                warnings: out.warnings,
+            });
         }
     }
     if out.clips.is_empty() {
-        let message = format!("{}: the selection holds no radar frames ({})", root.path().display(), variant.name());
-        return Err(SelectError::Empty { message, warnings: out.warnings });
+        let message = format!(
+            "{}: the selection holds no radar frames ({})",
+            root.path().display(),
+            variant.name()
+        );
+        return Err(SelectError::Empty {
+            message,
+            warnings: out.warnings,
+        });
     }
     Ok(out)
 }
 
 /// Column names of the [`Inventory`], in order.
-pub const INVENTORY_COLUMNS: [&str; 7] =
-    ["radar", "radar_3frames", "radar_5frames", "label_2", "label_2_tracking", "pose", "calib"];
+pub const INVENTORY_COLUMNS: [&str; 7] = [
+    "radar",
+    "radar_3frames",
+    "radar_5frames",
+    "label_2",
+    "label_2_tracking",
+    "pose",
+    "calib",
+];
 
 /// One clip's row of the [`Inventory`]: its files per [`INVENTORY_COLUMNS`] (`None`: the
 /// folder is absent).
@@ -142,13 +174,21 @@ pub struct Inventory {
 
 fn count_files(dir: Option<PathBuf>, clip: &Clip, ext: &str) -> Option<usize> {
     let d = dir?;
-    Some(clip.frames().filter(|id| d.join(format!("{id:05}.{ext}")).is_file()).count())
+    Some(
+        clip.frames()
+            .filter(|id| d.join(format!("{id:05}.{ext}")).is_file())
+            .count(),
+    )
 }
 
 /// The inventory of `root`, restricted to the named clips (when any) and to a split.
 pub fn inventory(root: &VodRoot, clips: &[String], split: Option<Split>) -> Inventory {
     let l = root.layout();
-    let variants = [RadarVariant::Single, RadarVariant::Accumulated3, RadarVariant::Accumulated5];
+    let variants = [
+        RadarVariant::Single,
+        RadarVariant::Accumulated3,
+        RadarVariant::Accumulated5,
+    ];
     let mut rows: BTreeMap<u32, InventoryRow> = BTreeMap::new();
     for clip in root.clips().clips() {
         if !clips.is_empty() && !clips.contains(&clip.name) {
@@ -157,7 +197,13 @@ pub fn inventory(root: &VodRoot, clips: &[String], split: Option<Split>) -> Inve
         if split.is_some_and(|s| s != clip.split) {
             continue;
         }
-        let radar = variants.map(|v| count_files(l.radar_tree(v).map(|t| t.join("training").join("velodyne")), clip, "bin"));
+        let radar = variants.map(|v| {
+            count_files(
+                l.radar_tree(v).map(|t| t.join("training").join("velodyne")),
+                clip,
+                "bin",
+            )
+        });
         let calib = l.radar.as_ref().map(|r| r.join("training").join("calib"));
         let files = [
             radar[0],
@@ -168,7 +214,13 @@ pub fn inventory(root: &VodRoot, clips: &[String], split: Option<Split>) -> Inve
             count_files(l.pose.clone(), clip, "json"),
             count_files(calib, clip, "txt"),
         ];
-        rows.insert(clip.first, InventoryRow { clip: clip.clone(), files });
+        rows.insert(
+            clip.first,
+            InventoryRow {
+                clip: clip.clone(),
+                files,
+            },
+        );
     }
     Inventory {
         root: root.path().to_path_buf(),
@@ -184,8 +236,20 @@ impl fmt::Display for Inventory {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         writeln!(f, "VoD root: {}", self.root.display())?;
         writeln!(f, "present: {}", self.present.join(", "))?;
-        writeln!(f, "clip table: {} ({} clips, {} frames)", self.clip_table, self.clip_count, self.clip_frames)?;
-        writeln!(f, "{:<10} {:>11} {:>5} {:>5}  {}", "clip", "frames", "n", "split", INVENTORY_COLUMNS.join(" "))?;
+        writeln!(
+            f,
+            "clip table: {} ({} clips, {} frames)",
+            self.clip_table, self.clip_count, self.clip_frames
+        )?;
+        writeln!(
+            f,
+            "{:<10} {:>11} {:>5} {:>5}  {}",
+            "clip",
+            "frames",
+            "n",
+            "split",
+            INVENTORY_COLUMNS.join(" ")
+        )?;
         for r in &self.rows {
             let cells: Vec<String> = r
                 .files
@@ -220,7 +284,9 @@ mod tests {
         assert_eq!(parse_frame_range("544..=700"), Ok((544, 700)));
         assert_eq!(parse_frame_range("544-700"), Ok((544, 700)));
         assert!(parse_frame_range("700..544").unwrap_err().contains("after"));
-        assert!(parse_frame_range("a..5").unwrap_err().contains("not a frame id"));
+        assert!(parse_frame_range("a..5")
+            .unwrap_err()
+            .contains("not a frame id"));
         assert!(parse_frame_range("5").is_err());
     }
 }

@@ -116,7 +116,8 @@ pub fn load_pred(
         let results = super::ratrack_format::read_dir(path)?;
         match src {
             GtSource::Mcap(m) if opts.point_matching == super::PointMatching::CoordinatePairs => {
-                let p = super::ratrack2024::to_pair_predictions(&results, path, |c, f| m.cloud(c, f));
+                let p =
+                    super::ratrack2024::to_pair_predictions(&results, path, |c, f| m.cloud(c, f));
                 if let Some(first) = p.skipped_files.first() {
                     warn(format!(
                         "{} result files have no radar frame in the ground truth and are ignored (first: {first})",
@@ -175,8 +176,8 @@ pub fn parse_sweeps(specs: &[String]) -> Result<Sweeps> {
             ))
             .into());
         };
-        let values = parse_range(range)
-            .map_err(|e| EvalError::Config(format!("--sweep '{spec}': {e}")))?;
+        let values =
+            parse_range(range).map_err(|e| EvalError::Config(format!("--sweep '{spec}': {e}")))?;
         match name.trim() {
             "min-points" | "min_points" => {
                 if values.iter().any(|v| v.fract() != 0.0 || *v < 0.0) {

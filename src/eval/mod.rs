@@ -36,7 +36,9 @@ use std::collections::BTreeMap;
 
 use serde::{Deserialize, Serialize};
 
-pub use engine::{evaluate, sweep_grid, BlockMetrics, CountMetrics, Counts, GridPoint, RunResult, SweepRow};
+pub use engine::{
+    evaluate, sweep_grid, BlockMetrics, CountMetrics, Counts, GridPoint, RunResult, SweepRow,
+};
 pub use inputs::parse_range;
 pub use ratrack2024::PointMatching;
 
@@ -238,7 +240,8 @@ impl std::str::FromStr for IdRules {
     type Err = String;
     /// `kitti`, `clear`, through clap's `ValueEnum`.
     fn from_str(s: &str) -> Result<Self, String> {
-        <Self as clap::ValueEnum>::from_str(s, false).map_err(|_| format!("unknown id rules '{s}' (expected kitti or clear)"))
+        <Self as clap::ValueEnum>::from_str(s, false)
+            .map_err(|_| format!("unknown id rules '{s}' (expected kitti or clear)"))
     }
 }
 

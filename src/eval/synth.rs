@@ -46,7 +46,13 @@ pub fn generate(spec: &SynthSpec) -> (GroundTruth, Predictions) {
             let first = rng.random_range(0..spec.frames_per_sequence);
             let last = (first + len).min(spec.frames_per_sequence - 1);
             next_track += 1;
-            trajs.push((k as i64 + 1, first, last, next_track, rng.random_range(3..25)));
+            trajs.push((
+                k as i64 + 1,
+                first,
+                last,
+                next_track,
+                rng.random_range(3..25),
+            ));
         }
         let mut track_conf: std::collections::HashMap<i64, f64> = Default::default();
         for f in 0..spec.frames_per_sequence {
@@ -81,7 +87,11 @@ pub fn generate(spec: &SynthSpec) -> (GroundTruth, Predictions) {
                     next_track += 1; // id switch / re-initialisation
                     t.3 = next_track;
                 }
-                let mut cl: Vec<u32> = pts.iter().copied().filter(|_| rng.random_bool(0.85)).collect();
+                let mut cl: Vec<u32> = pts
+                    .iter()
+                    .copied()
+                    .filter(|_| rng.random_bool(0.85))
+                    .collect();
                 if rng.random_bool(0.3) {
                     // bleed into neighbouring points
                     for _ in 0..rng.random_range(1..4) {

@@ -3,7 +3,9 @@
 use std::path::PathBuf;
 
 use super::{ClipInfo, LogError, LogWriterOptions, PendingLog, VodLogWriter};
-use crate::dataset::{Calib, CalibFile, Clip, DatasetError, DatasetWarning, Frame, RadarVariant, VodRoot};
+use crate::dataset::{
+    Calib, CalibFile, Clip, DatasetError, DatasetWarning, Frame, RadarVariant, VodRoot,
+};
 
 /// Loads frames like [`VodRoot::load_frame_with_warnings`] (same checks, same order), but
 /// parses the two calib files only when their text differs from the previous frame's: VoD
@@ -199,7 +201,11 @@ pub fn convert(
         if w.frames_written() != job.frames.len() {
             return Err(LogError::Write {
                 path: job.out.clone(),
-                reason: format!("{} of {} frames converted", w.frames_written(), job.frames.len()),
+                reason: format!(
+                    "{} of {} frames converted",
+                    w.frames_written(),
+                    job.frames.len()
+                ),
             }
             .into());
         }
@@ -218,7 +224,10 @@ pub enum OutputTarget {
 
 /// One [`ConvertJob`] per selected clip. `Err` (a usage error) when a single output file is
 /// asked for a selection that spans several clips.
-pub fn plan_jobs(selected: Vec<(Clip, Vec<u32>)>, target: &OutputTarget) -> Result<Vec<ConvertJob>, String> {
+pub fn plan_jobs(
+    selected: Vec<(Clip, Vec<u32>)>,
+    target: &OutputTarget,
+) -> Result<Vec<ConvertJob>, String> {
     if let OutputTarget::File(out) = target {
         if selected.len() > 1 {
             let names: Vec<_> = selected.iter().map(|(c, _)| c.name.as_str()).collect();

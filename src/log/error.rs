@@ -4,7 +4,10 @@ use std::path::PathBuf;
 #[derive(Debug, thiserror::Error)]
 pub enum LogError {
     #[error("{path}: {source}")]
-    Io { path: PathBuf, source: std::io::Error },
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
 
     /// The file is not MCAP at all (bad magic, empty, too short).
     #[error("{path}: not an MCAP file: {reason}")]
@@ -20,7 +23,12 @@ pub enum LogError {
 
     /// A message that does not decode or contradicts its frame's `/vod/frame` record.
     #[error("{path}: frame {frame:05}: bad {topic} message: {reason}")]
-    BadMessage { path: PathBuf, frame: u32, topic: String, reason: String },
+    BadMessage {
+        path: PathBuf,
+        frame: u32,
+        topic: String,
+        reason: String,
+    },
 
     /// Writing failed (the partial output is removed).
     #[error("{path}: writing MCAP: {reason}")]

@@ -62,7 +62,10 @@ pub fn summarize(path: &Path) -> Result<LogSummary, LogError> {
     if s.frames == 0 && s.metadata.frame_count > 0 && s.truncation.is_none() {
         return Err(LogError::Corrupt {
             path: path.to_path_buf(),
-            reason: format!("no frames although the metadata says {}", s.metadata.frame_count),
+            reason: format!(
+                "no frames although the metadata says {}",
+                s.metadata.frame_count
+            ),
         });
     }
     Ok(s)
@@ -84,7 +87,11 @@ impl fmt::Display for LogSummary {
             md.radar_variant.name(),
             md.source_root
         )?;
-        writeln!(f, "  converter {} {} (MCAP library `{}`)", md.converter, md.converter_version, md.library)?;
+        writeln!(
+            f,
+            "  converter {} {} (MCAP library `{}`)",
+            md.converter, md.converter_version, md.library
+        )?;
         writeln!(f, "  channels: {}", self.topics.join(", "))?;
         match self.frame_span {
             Some((a, b)) => writeln!(

@@ -66,13 +66,19 @@ pub mod tracks;
 mod vod;
 mod writer;
 
-pub use convert::{convert, convert_and_commit, plan_jobs, ConvertError, ConvertJob, ConvertOptions, OutputTarget};
-pub use inspect::{summarize, LogSummary};
+pub use convert::{
+    convert, convert_and_commit, plan_jobs, ConvertError, ConvertJob, ConvertOptions, OutputTarget,
+};
 pub use error::LogError;
+pub use inspect::{summarize, LogSummary};
 pub use reader::{Frames, LogFrame, LogMetadata, LogReader, RawMessage, Truncation};
 pub use records::{FrameInfo, LabelObject, LabelObjects, PoseStatus};
-pub use vod::{ClipInfo, EncodedFrame, FrameEncoder, VodLogWriter, VodTopic, CONVERTER_NAME, CONVERTER_VERSION};
-pub use writer::{ChannelDef, ChannelId, LogWriter, LogWriterOptions, PendingLog, CHUNK_SIZE, ZSTD_LEVEL};
+pub use vod::{
+    ClipInfo, EncodedFrame, FrameEncoder, VodLogWriter, VodTopic, CONVERTER_NAME, CONVERTER_VERSION,
+};
+pub use writer::{
+    ChannelDef, ChannelId, LogWriter, LogWriterOptions, PendingLog, CHUNK_SIZE, ZSTD_LEVEL,
+};
 
 /// Fixed epoch of the synthetic time base: 2021-01-01T00:00:00Z in ns since the Unix epoch.
 pub const EPOCH_NS: u64 = 1_609_459_200_000_000_000;

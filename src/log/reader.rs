@@ -13,12 +13,14 @@ use nalgebra::Matrix4;
 use super::records::{
     self, FrameInfo, LabelObjects, PoseStatus, FRAME_INFO_SCHEMA_NAME, LABEL_OBJECTS_SCHEMA_NAME,
 };
-use super::tracks::{SegmentationRecord, TracksRecord, TOPIC_CONFIG, TOPIC_SEGMENTATION, TOPIC_TRACKS};
-use super::{
-    ChannelDef, LogError, FORMAT, METADATA_CALIBRATION, METADATA_NAME, TOPIC_BOXES, TOPIC_FRAME, TOPIC_OBJECTS,
-    TOPIC_POINTS, TOPIC_TF,
+use super::tracks::{
+    SegmentationRecord, TracksRecord, TOPIC_CONFIG, TOPIC_SEGMENTATION, TOPIC_TRACKS,
 };
 use super::vod::ClipInfo;
+use super::{
+    ChannelDef, LogError, FORMAT, METADATA_CALIBRATION, METADATA_NAME, TOPIC_BOXES, TOPIC_FRAME,
+    TOPIC_OBJECTS, TOPIC_POINTS, TOPIC_TF,
+};
 use crate::dataset::{Calib, Frame, ObjectLabel, Pose, RadarBox, RadarPoint};
 
 /// The channels a ratrack log must have, with their schema names.
@@ -127,9 +129,19 @@ pub struct Truncation {
 
 impl fmt::Display for Truncation {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "{}: log is cut off ({}; file is {} bytes): ", self.path.display(), self.reason, self.file_len)?;
+        write!(
+            f,
+            "{}: log is cut off ({}; file is {} bytes): ",
+            self.path.display(),
+            self.reason,
+            self.file_len
+        )?;
         match self.last_frame {
-            Some(l) => write!(f, "read {} complete frames, stopped after frame {l:05}", self.frames_read)?,
+            Some(l) => write!(
+                f,
+                "read {} complete frames, stopped after frame {l:05}",
+                self.frames_read
+            )?,
             None => write!(f, "no complete frame")?,
         }
         if let Some(d) = self.dropped_frame {
@@ -180,7 +192,11 @@ impl<'a> RecordIter<'a> {
                 .with_validate_chunk_crcs(true)
                 .with_validate_data_section_crc(true),
         );
-        Self { buf, pos: 0, reader }
+        Self {
+            buf,
+            pos: 0,
+            reader,
+        }
     }
 
     fn next_record(&mut self) -> Option<Result<Record<'static>, McapError>> {
@@ -188,7 +204,9 @@ impl<'a> RecordIter<'a> {
             match event {
                 Ok(LinearReadEvent::ReadRequest(need)) => {
                     let n = need.min(self.buf.len() - self.pos);
-                    self.reader.insert(n).copy_from_slice(&self.buf[self.pos..self.pos + n]);
+                    self.reader
+                        .insert(n)
+                        .copy_from_slice(&self.buf[self.pos..self.pos + n]);
                     self.reader.notify_read(n);
                     self.pos += n;
                 }
@@ -217,7 +235,10 @@ struct Channels {
 
 impl Channels {
     fn add_schema(&mut self, header: &mcap::records::SchemaHeader, data: &[u8]) {
-        self.schemas.insert(header.id, (header.name.clone(), header.encoding.clone(), data.to_vec()));
+        self.schemas.insert(
+            header.id,
+            (header.name.clone(), header.encoding.clone(), data.to_vec()),
+        );
     }
     fn add_channel(&mut self, c: &mcap::records::Channel) -> Result<(), String> {
         let (schema_name, schema_encoding, schema_data) = if c.schema_id == 0 {
@@ -225,7 +246,12 @@ impl Channels {
         } else {
             match self.schemas.get(&c.schema_id) {
                 Some(s) => s.clone(),
-                None => return Err(format!("channel {} refers to unknown schema {}", c.topic, c.schema_id)),
+                None => {
+                    return Err(format!(
+                        "channel {} refers to unknown schema {}",
+                        c.topic, c.schema_id
+                    ))
+                }
             }
         };
         self.channels.entry(c.id).or_insert_with(|| {
@@ -252,19 +278,35 @@ impl LogReader {
     /// channels, and reads the tracker configuration if present.
     pub fn open(path: impl AsRef<Path>) -> Result<Self, LogError> {
         let path = path.as_ref().to_path_buf();
-        let file = std::fs::File::open(&path).map_err(|source| LogError::Io { path: path.clone(), source })?;
-        let len = file.metadata().map_err(|source| LogError::Io { path: path.clone(), source })?.len();
+        let file = std::fs::File::open(&path).map_err(|source| LogError::Io {
+            path: path.clone(),
+            source,
+        })?;
+        let len = file
+            .metadata()
+            .map_err(|source| LogError::Io {
+                path: path.clone(),
+                source,
+            })?
+            .len();
         let data = if len == 0 {
             Data::Empty
         } else {
             // SAFETY: the map is read-only; a log modified while it is being read can give
             // garbage records, which the MCAP parser reports as errors.
-            let m = unsafe { memmap2::Mmap::map(&file) }.map_err(|source| LogError::Io { path: path.clone(), source })?;
+            let m = unsafe { memmap2::Mmap::map(&file) }.map_err(|source| LogError::Io {
+                path: path.clone(),
+                source,
+            })?;
             Data::Mmap(m)
         };
         let bytes = data.bytes();
         if bytes.len() < mcap::MAGIC.len() || !bytes.starts_with(mcap::MAGIC) {
-            let reason = if bytes.is_empty() { "the file is empty".to_string() } else { "no MCAP magic at the start".to_string() };
+            let reason = if bytes.is_empty() {
+                "the file is empty".to_string()
+            } else {
+                "no MCAP magic at the start".to_string()
+            };
             return Err(LogError::NotMcap { path, reason });
         }
         let summary = mcap::Summary::read(bytes).ok().flatten();
@@ -283,22 +325,36 @@ impl LogReader {
                     cut_off = true;
                     break;
                 }
-                Err(e) => return Err(LogError::Corrupt { path, reason: e.to_string() }),
+                Err(e) => {
+                    return Err(LogError::Corrupt {
+                        path,
+                        reason: e.to_string(),
+                    })
+                }
             };
             match rec {
                 Record::Header(h) => library = h.library,
                 Record::Metadata(m) => records.push((m.name, m.metadata)),
                 Record::Schema { header, data } => chans.add_schema(&header, &data),
-                Record::Channel(c) => chans.add_channel(&c).map_err(|reason| LogError::Corrupt { path: path.clone(), reason })?,
+                Record::Channel(c) => {
+                    chans.add_channel(&c).map_err(|reason| LogError::Corrupt {
+                        path: path.clone(),
+                        reason,
+                    })?
+                }
                 Record::Message { header, data } => {
-                    let topic = chans.channels.get(&header.channel_id).map(|c| c.topic.clone());
+                    let topic = chans
+                        .channels
+                        .get(&header.channel_id)
+                        .map(|c| c.topic.clone());
                     if topic.as_deref() == Some(TOPIC_CONFIG) {
-                        let v: serde_json::Value = from_json(&data).map_err(|e| LogError::BadMessage {
-                            path: path.clone(),
-                            frame: header.sequence,
-                            topic: TOPIC_CONFIG.into(),
-                            reason: e,
-                        })?;
+                        let v: serde_json::Value =
+                            from_json(&data).map_err(|e| LogError::BadMessage {
+                                path: path.clone(),
+                                frame: header.sequence,
+                                topic: TOPIC_CONFIG.into(),
+                                reason: e,
+                            })?;
                         tracker_config = Some(v);
                     } else {
                         break;
@@ -310,7 +366,8 @@ impl LogReader {
         }
 
         // All channels: the summary's if there is one, else those seen so far.
-        let mut channels: Vec<ChannelDef> = chans.channels.values().map(|c| (**c).clone()).collect();
+        let mut channels: Vec<ChannelDef> =
+            chans.channels.values().map(|c| (**c).clone()).collect();
         if let Some(s) = &summary {
             for c in s.channels.values() {
                 if !channels.iter().any(|d| d.topic == c.topic) {
@@ -334,58 +391,99 @@ impl LogReader {
             if channels.is_empty() {
                 "no channels".to_string()
             } else {
-                format!("channels: {}", channels.iter().map(|c| c.topic.as_str()).collect::<Vec<_>>().join(", "))
+                format!(
+                    "channels: {}",
+                    channels
+                        .iter()
+                        .map(|c| c.topic.as_str())
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                )
             }
         };
-        let writer = if library.is_empty() { String::new() } else { format!(", written by `{library}`") };
+        let writer = if library.is_empty() {
+            String::new()
+        } else {
+            format!(", written by `{library}`")
+        };
 
         let md = match records.iter().find(|(n, _)| n == METADATA_NAME) {
             Some((_, m)) => m,
-            None if cut_off => {
-                return Err(LogError::Corrupt {
-                    path,
-                    reason: format!("the file ({} bytes) is cut off before its `{METADATA_NAME}` metadata record", bytes.len()),
-                })
-            }
+            None if cut_off => return Err(LogError::Corrupt {
+                path,
+                reason: format!(
+                    "the file ({} bytes) is cut off before its `{METADATA_NAME}` metadata record",
+                    bytes.len()
+                ),
+            }),
             None => {
                 return Err(LogError::Foreign {
                     path,
-                    reason: format!("no `{METADATA_NAME}` metadata record{writer} ({})", topics()),
+                    reason: format!(
+                        "no `{METADATA_NAME}` metadata record{writer} ({})",
+                        topics()
+                    ),
                 })
             }
         };
         let get = |k: &str| md.get(k).cloned().unwrap_or_default();
         let format = get("format");
         if format != FORMAT {
-            return Err(LogError::Foreign { path, reason: format!("unsupported format `{format}` (expected `{FORMAT}`)") });
+            return Err(LogError::Foreign {
+                path,
+                reason: format!("unsupported format `{format}` (expected `{FORMAT}`)"),
+            });
         }
         for (topic, schema) in REQUIRED {
             match channels.iter().find(|c| c.topic == topic) {
                 None if cut_off => {
                     return Err(LogError::Corrupt {
                         path,
-                        reason: format!("the file ({} bytes) is cut off before its channel {topic}", bytes.len()),
+                        reason: format!(
+                            "the file ({} bytes) is cut off before its channel {topic}",
+                            bytes.len()
+                        ),
                     })
                 }
                 None => {
-                    return Err(LogError::Foreign { path, reason: format!("no channel {topic} ({})", topics()) })
+                    return Err(LogError::Foreign {
+                        path,
+                        reason: format!("no channel {topic} ({})", topics()),
+                    })
                 }
                 Some(c) if c.schema_name != schema => {
                     return Err(LogError::Foreign {
                         path,
-                        reason: format!("channel {topic} has schema `{}` (expected `{schema}`)", c.schema_name),
+                        reason: format!(
+                            "channel {topic} has schema `{}` (expected `{schema}`)",
+                            c.schema_name
+                        ),
                     })
                 }
                 Some(_) => {}
             }
         }
-        let bad_md = |k: &str| LogError::Foreign { path: path.clone(), reason: format!("metadata `{k}` is missing or invalid") };
-        let calibration = records.iter().find(|(n, _)| n == METADATA_CALIBRATION).and_then(|(_, m)| {
-            let p2: [f64; 12] = parse_matrix(m.get("p2")?)?;
-            let t_camera_radar: [f64; 16] = parse_matrix(m.get("t_camera_radar")?)?;
-            let t_camera_lidar: Option<[f64; 16]> = m.get("t_camera_lidar").and_then(|s| parse_matrix(s));
-            Some(records::CalibRecord { p2, t_camera_radar, t_camera_lidar }.to_calib())
-        });
+        let bad_md = |k: &str| LogError::Foreign {
+            path: path.clone(),
+            reason: format!("metadata `{k}` is missing or invalid"),
+        };
+        let calibration = records
+            .iter()
+            .find(|(n, _)| n == METADATA_CALIBRATION)
+            .and_then(|(_, m)| {
+                let p2: [f64; 12] = parse_matrix(m.get("p2")?)?;
+                let t_camera_radar: [f64; 16] = parse_matrix(m.get("t_camera_radar")?)?;
+                let t_camera_lidar: Option<[f64; 16]> =
+                    m.get("t_camera_lidar").and_then(|s| parse_matrix(s));
+                Some(
+                    records::CalibRecord {
+                        p2,
+                        t_camera_radar,
+                        t_camera_lidar,
+                    }
+                    .to_calib(),
+                )
+            });
         let metadata = LogMetadata {
             info: ClipInfo::from_metadata_record(md).map_err(bad_md)?,
             format,
@@ -395,7 +493,14 @@ impl LogReader {
             library,
             has_summary: summary.is_some(),
         };
-        Ok(Self { path, data, metadata, records, channels, tracker_config })
+        Ok(Self {
+            path,
+            data,
+            metadata,
+            records,
+            channels,
+            tracker_config,
+        })
     }
 
     pub fn path(&self) -> &Path {
@@ -468,7 +573,10 @@ impl Frames<'_> {
     }
 
     fn corrupt(&self, reason: String) -> LogError {
-        LogError::Corrupt { path: self.reader.path.clone(), reason }
+        LogError::Corrupt {
+            path: self.reader.path.clone(),
+            reason,
+        }
     }
 
     fn finish_pending(&mut self) -> Option<Result<LogFrame, LogError>> {
@@ -551,7 +659,10 @@ impl Iterator for Frames<'_> {
                         publish_time: header.publish_time,
                         data: data.into_owned(),
                     };
-                    let new_frame = self.pending.first().is_some_and(|m| m.sequence != msg.sequence);
+                    let new_frame = self
+                        .pending
+                        .first()
+                        .is_some_and(|m| m.sequence != msg.sequence);
                     if new_frame {
                         let out = self.finish_pending();
                         self.pending.push(msg);
@@ -574,7 +685,12 @@ impl Iterator for Frames<'_> {
 
 fn decode_frame(path: &Path, msgs: Vec<RawMessage>) -> Result<LogFrame, LogError> {
     let frame = msgs[0].sequence;
-    let bad = |topic: &str, reason: String| LogError::BadMessage { path: path.to_path_buf(), frame, topic: topic.to_string(), reason };
+    let bad = |topic: &str, reason: String| LogError::BadMessage {
+        path: path.to_path_buf(),
+        frame,
+        topic: topic.to_string(),
+        reason,
+    };
     let one = |topic: &str| -> Result<Option<&RawMessage>, LogError> {
         let mut it = msgs.iter().filter(|m| m.channel.topic == topic);
         let first = it.next();
@@ -584,10 +700,17 @@ fn decode_frame(path: &Path, msgs: Vec<RawMessage>) -> Result<LogFrame, LogError
         Ok(first)
     };
 
-    let info_msg = one(TOPIC_FRAME)?.ok_or_else(|| bad(TOPIC_FRAME, "the frame has no /vod/frame message".into()))?;
+    let info_msg = one(TOPIC_FRAME)?
+        .ok_or_else(|| bad(TOPIC_FRAME, "the frame has no /vod/frame message".into()))?;
     let info: FrameInfo = from_json(&info_msg.data).map_err(|e| bad(TOPIC_FRAME, e))?;
     if info.frame != frame {
-        return Err(bad(TOPIC_FRAME, format!("frame field {} differs from the message sequence", info.frame)));
+        return Err(bad(
+            TOPIC_FRAME,
+            format!(
+                "frame field {} differs from the message sequence",
+                info.frame
+            ),
+        ));
     }
 
     let points = match one(TOPIC_POINTS)? {
@@ -595,7 +718,10 @@ fn decode_frame(path: &Path, msgs: Vec<RawMessage>) -> Result<LogFrame, LogError
         None => return Err(bad(TOPIC_POINTS, "missing".into())),
     };
     if points.len() != info.n_points {
-        return Err(bad(TOPIC_POINTS, format!("{} points, /vod/frame says {}", points.len(), info.n_points)));
+        return Err(bad(
+            TOPIC_POINTS,
+            format!("{} points, /vod/frame says {}", points.len(), info.n_points),
+        ));
     }
 
     let calib = info.calib.to_calib();
@@ -603,22 +729,44 @@ fn decode_frame(path: &Path, msgs: Vec<RawMessage>) -> Result<LogFrame, LogError
         Some(m) => {
             let lo: LabelObjects = from_json(&m.data).map_err(|e| bad(TOPIC_OBJECTS, e))?;
             if !info.labelled || lo.objects.len() != info.n_labels {
-                return Err(bad(TOPIC_OBJECTS, format!("{} objects, /vod/frame says {}", lo.objects.len(), info.n_labels)));
+                return Err(bad(
+                    TOPIC_OBJECTS,
+                    format!(
+                        "{} objects, /vod/frame says {}",
+                        lo.objects.len(),
+                        info.n_labels
+                    ),
+                ));
             }
-            let boxes = lo.objects.iter().map(|o| o.label.radar_box(&calib)).collect();
+            let boxes = lo
+                .objects
+                .iter()
+                .map(|o| o.label.radar_box(&calib))
+                .collect();
             (lo.objects.into_iter().map(|o| o.label).collect(), boxes)
         }
-        None if info.labelled => return Err(bad(TOPIC_OBJECTS, "missing although the frame is labelled".into())),
+        None if info.labelled => {
+            return Err(bad(
+                TOPIC_OBJECTS,
+                "missing although the frame is labelled".into(),
+            ))
+        }
         None => (Vec::new(), Vec::new()),
     };
 
     let segmentation = match one(TOPIC_SEGMENTATION)? {
         Some(m) => {
-            let s: SegmentationRecord = from_json(&m.data).map_err(|e| bad(TOPIC_SEGMENTATION, e))?;
+            let s: SegmentationRecord =
+                from_json(&m.data).map_err(|e| bad(TOPIC_SEGMENTATION, e))?;
             if s.scores.len() != points.len() || s.moving.len() != points.len() {
                 return Err(bad(
                     TOPIC_SEGMENTATION,
-                    format!("{} scores / {} flags for {} points", s.scores.len(), s.moving.len(), points.len()),
+                    format!(
+                        "{} scores / {} flags for {} points",
+                        s.scores.len(),
+                        s.moving.len(),
+                        points.len()
+                    ),
                 ));
             }
             Some(s)
@@ -628,8 +776,16 @@ fn decode_frame(path: &Path, msgs: Vec<RawMessage>) -> Result<LogFrame, LogError
     let tracks = match one(TOPIC_TRACKS)? {
         Some(m) => {
             let t: TracksRecord = from_json(&m.data).map_err(|e| bad(TOPIC_TRACKS, e))?;
-            if let Some(i) = t.objects.iter().flat_map(|o| &o.points).find(|&&i| i as usize >= points.len()) {
-                return Err(bad(TOPIC_TRACKS, format!("point index {i} out of range ({} points)", points.len())));
+            if let Some(i) = t
+                .objects
+                .iter()
+                .flat_map(|o| &o.points)
+                .find(|&&i| i as usize >= points.len())
+            {
+                return Err(bad(
+                    TOPIC_TRACKS,
+                    format!("point index {i} out of range ({} points)", points.len()),
+                ));
             }
             Some(t)
         }
@@ -638,7 +794,10 @@ fn decode_frame(path: &Path, msgs: Vec<RawMessage>) -> Result<LogFrame, LogError
 
     let camera_pose = info.pose.as_ref().map(records::PoseRecord::to_pose);
     if (info.pose_status == PoseStatus::Valid) != camera_pose.is_some() {
-        return Err(bad(TOPIC_FRAME, "pose_status contradicts the pose field".into()));
+        return Err(bad(
+            TOPIC_FRAME,
+            "pose_status contradicts the pose field".into(),
+        ));
     }
     Ok(LogFrame {
         clip: info.clip,

@@ -2,8 +2,9 @@
 //! the conversions to and from the Foxglove protobuf messages.
 
 use foxglove::messages::{
-    Color, CubePrimitive, FrameTransform, KeyValuePair, PackedElementField, PointCloud, Pose as FgPose,
-    Quaternion, SceneEntity, SceneEntityDeletion, SceneUpdate, Timestamp, Vector3 as FgVector3,
+    Color, CubePrimitive, FrameTransform, KeyValuePair, PackedElementField, PointCloud,
+    Pose as FgPose, Quaternion, SceneEntity, SceneEntityDeletion, SceneUpdate, Timestamp,
+    Vector3 as FgVector3,
 };
 use nalgebra::{Matrix3, Matrix4, Rotation3, UnitQuaternion};
 use serde::{Deserialize, Serialize};
@@ -165,8 +166,17 @@ pub fn fg_timestamp(t_ns: u64) -> Timestamp {
 
 fn identity_pose() -> FgPose {
     FgPose {
-        position: Some(FgVector3 { x: 0.0, y: 0.0, z: 0.0 }),
-        orientation: Some(Quaternion { x: 0.0, y: 0.0, z: 0.0, w: 1.0 }),
+        position: Some(FgVector3 {
+            x: 0.0,
+            y: 0.0,
+            z: 0.0,
+        }),
+        orientation: Some(Quaternion {
+            x: 0.0,
+            y: 0.0,
+            z: 0.0,
+            w: 1.0,
+        }),
     }
 }
 
@@ -197,7 +207,11 @@ pub fn points_to_bytes(points: &[RadarPoint]) -> Vec<u8> {
 
 pub fn points_from_bytes(data: &[u8]) -> Result<Vec<RadarPoint>, String> {
     if !data.len().is_multiple_of(RadarPoint::RECORD_BYTES) {
-        return Err(format!("{} data bytes is not a multiple of {}", data.len(), RadarPoint::RECORD_BYTES));
+        return Err(format!(
+            "{} data bytes is not a multiple of {}",
+            data.len(),
+            RadarPoint::RECORD_BYTES
+        ));
     }
     Ok(data
         .chunks_exact(RadarPoint::RECORD_BYTES)
@@ -226,18 +240,30 @@ pub fn point_cloud(points: &[RadarPoint], t_ns: u64) -> PointCloud {
 pub fn decode_point_cloud(data: &[u8]) -> Result<Vec<RadarPoint>, String> {
     let pc = <PointCloud as prost::Message>::decode(data).map_err(|e| format!("protobuf: {e}"))?;
     if pc.point_stride as usize != RadarPoint::RECORD_BYTES {
-        return Err(format!("point_stride {} (expected {})", pc.point_stride, RadarPoint::RECORD_BYTES));
+        return Err(format!(
+            "point_stride {} (expected {})",
+            pc.point_stride,
+            RadarPoint::RECORD_BYTES
+        ));
     }
     if pc.fields != point_fields() {
         let names: Vec<_> = pc.fields.iter().map(|f| f.name.as_str()).collect();
-        return Err(format!("fields [{}] are not x,y,z,rcs,v_r,v_r_compensated,time as FLOAT32", names.join(",")));
+        return Err(format!(
+            "fields [{}] are not x,y,z,rcs,v_r,v_r_compensated,time as FLOAT32",
+            names.join(",")
+        ));
     }
     points_from_bytes(&pc.data)
 }
 
 /// A `/tf` edge: `t_parent_child` maps child-frame points into the parent frame (the child's
 /// pose in the parent), as `foxglove.FrameTransform` defines it.
-pub fn frame_transform(parent: &str, child: &str, t_parent_child: &Matrix4<f64>, t_ns: u64) -> FrameTransform {
+pub fn frame_transform(
+    parent: &str,
+    child: &str,
+    t_parent_child: &Matrix4<f64>,
+    t_ns: u64,
+) -> FrameTransform {
     let r: Matrix3<f64> = t_parent_child.fixed_view::<3, 3>(0, 0).into_owned();
     // Calibration matrices are rounded to 8 digits, so `r` is orthonormal only to ~1e-8: take
     // the quaternion of the matrix as is and normalise it (the nearest-rotation iteration
@@ -253,7 +279,12 @@ pub fn frame_transform(parent: &str, child: &str, t_parent_child: &Matrix4<f64>,
             y: t_parent_child[(1, 3)],
             z: t_parent_child[(2, 3)],
         }),
-        rotation: Some(Quaternion { x: q.i, y: q.j, z: q.k, w: q.w }),
+        rotation: Some(Quaternion {
+            x: q.i,
+            y: q.j,
+            z: q.k,
+            w: q.w,
+        }),
     }
 }
 
@@ -341,7 +372,10 @@ pub fn scene_update(labels: &[ObjectLabel], boxes: &[OrientedBox], t_ns: u64) ->
         .map(|(index, (label, b))| {
             let c = [b.center.x, b.center.y, b.center.z];
             let q = b.orientation();
-            let kv = |k: &str, v: String| KeyValuePair { key: k.to_string(), value: v };
+            let kv = |k: &str, v: String| KeyValuePair {
+                key: k.to_string(),
+                value: v,
+            };
             SceneEntity {
                 timestamp: Some(ts),
                 frame_id: super::FRAME_RADAR.to_string(),
@@ -350,15 +384,34 @@ pub fn scene_update(labels: &[ObjectLabel], boxes: &[OrientedBox], t_ns: u64) ->
                 frame_locked: true,
                 metadata: vec![
                     kv("class", label.class.clone()),
-                    kv("moving", label.moving.map_or("unknown".into(), |m| m.to_string())),
-                    kv("track_id", label.track_id.map_or("none".into(), |t| t.to_string())),
+                    kv(
+                        "moving",
+                        label.moving.map_or("unknown".into(), |m| m.to_string()),
+                    ),
+                    kv(
+                        "track_id",
+                        label.track_id.map_or("none".into(), |t| t.to_string()),
+                    ),
                 ],
                 cubes: vec![CubePrimitive {
                     pose: Some(FgPose {
-                        position: Some(FgVector3 { x: c[0], y: c[1], z: c[2] }),
-                        orientation: Some(Quaternion { x: q.i, y: q.j, z: q.k, w: q.w }),
+                        position: Some(FgVector3 {
+                            x: c[0],
+                            y: c[1],
+                            z: c[2],
+                        }),
+                        orientation: Some(Quaternion {
+                            x: q.i,
+                            y: q.j,
+                            z: q.k,
+                            w: q.w,
+                        }),
                     }),
-                    size: Some(FgVector3 { x: b.lwh[0], y: b.lwh[1], z: b.lwh[2] }),
+                    size: Some(FgVector3 {
+                        x: b.lwh[0],
+                        y: b.lwh[1],
+                        z: b.lwh[2],
+                    }),
                     color: Some(class_color(&label.class, label.moving)),
                 }],
                 ..Default::default()

@@ -9,20 +9,51 @@ use super::*;
 use crate::dataset::{Calib, Frame, ObjectLabel, Pose, RadarPoint, RadarVariant, Split};
 
 fn calib() -> Calib {
-    let p = [1495.468642, 0.0, 961.272442, 0.0, 0.0, 1495.468642, 624.89592, 0.0, 0.0, 0.0, 1.0, 0.0];
+    let p = [
+        1495.468642,
+        0.0,
+        961.272442,
+        0.0,
+        0.0,
+        1495.468642,
+        624.89592,
+        0.0,
+        0.0,
+        0.0,
+        1.0,
+        0.0,
+    ];
     let mut p2 = [[0.0; 4]; 3];
     for r in 0..3 {
         p2[r].copy_from_slice(&p[r * 4..r * 4 + 4]);
     }
     let tr = [
-        -0.013857, -0.9997468, 0.01772762, 0.05283124, 0.10934269, -0.01913807, -0.99381983, 0.98100483, 0.99390751,
-        -0.01183297, 0.1095802, 1.44445002, 0.0, 0.0, 0.0, 1.0,
+        -0.013857,
+        -0.9997468,
+        0.01772762,
+        0.05283124,
+        0.10934269,
+        -0.01913807,
+        -0.99381983,
+        0.98100483,
+        0.99390751,
+        -0.01183297,
+        0.1095802,
+        1.44445002,
+        0.0,
+        0.0,
+        0.0,
+        1.0,
     ];
     let tl = [
-        -0.0079802, -0.9998541, 0.0151049, 0.151, 0.118497, -0.0159445, -0.9928264, -0.461, 0.9929224, -0.0061331,
-        0.1186069, -0.915, 0.0, 0.0, 0.0, 1.0,
+        -0.0079802, -0.9998541, 0.0151049, 0.151, 0.118497, -0.0159445, -0.9928264, -0.461,
+        0.9929224, -0.0061331, 0.1186069, -0.915, 0.0, 0.0, 0.0, 1.0,
     ];
-    Calib { p2, t_camera_radar: Matrix4::from_row_slice(&tr), t_camera_lidar: Some(Matrix4::from_row_slice(&tl)) }
+    Calib {
+        p2,
+        t_camera_radar: Matrix4::from_row_slice(&tr),
+        t_camera_lidar: Some(Matrix4::from_row_slice(&tl)),
+    }
 }
 
 fn pose(i: u32) -> Pose {
@@ -30,7 +61,11 @@ fn pose(i: u32) -> Pose {
     let m = Matrix4::from_row_slice(&[
         0.0, 0.0, 1.0, x, -1.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 1.2994, 0.0, 0.0, 0.0, 1.0,
     ]);
-    Pose { odom_camera: m, map_camera: m, utm_camera: m }
+    Pose {
+        odom_camera: m,
+        map_camera: m,
+        utm_camera: m,
+    }
 }
 
 fn label(i: usize, frame: u32) -> ObjectLabel {
@@ -77,7 +112,13 @@ fn frame(id: u32) -> Frame {
     } else {
         Some((0..(id as usize % 5 + 1)).map(|i| label(i, id)).collect())
     };
-    Frame { id, points, labels, calib: calib(), pose: if id % 5 == 4 { None } else { Some(pose(id)) } }
+    Frame {
+        id,
+        points,
+        labels,
+        calib: calib(),
+        pose: if id % 5 == 4 { None } else { Some(pose(id)) },
+    }
 }
 
 fn info(first: u32, last: u32) -> ClipInfo {
@@ -94,12 +135,19 @@ fn info(first: u32, last: u32) -> ClipInfo {
 }
 
 fn write_log(path: &std::path::Path, frames: &[Frame], chunk_size: u64) {
-    let opts = LogWriterOptions { chunk_size, ..Default::default() };
+    let opts = LogWriterOptions {
+        chunk_size,
+        ..Default::default()
+    };
     let first = frames.first().map_or(0, |f| f.id);
     let last = frames.last().map_or(0, |f| f.id);
     let mut w = VodLogWriter::create(path, info(first, last), &opts).unwrap();
     for f in frames {
-        let warnings = if f.pose.is_none() { vec![format!("pose/{:05}.json: empty file", f.id)] } else { vec![] };
+        let warnings = if f.pose.is_none() {
+            vec![format!("pose/{:05}.json: empty file", f.id)]
+        } else {
+            vec![]
+        };
         w.write_frame(f, &warnings).unwrap();
     }
     w.finish().unwrap();
@@ -119,9 +167,16 @@ fn assert_frame_eq(got: &LogFrame, want: &Frame) {
     assert_eq!(got.label_boxes.len(), got.labels.len());
     assert_eq!(got.camera_pose, want.pose);
     assert_eq!(got.calib, want.calib);
-    assert_eq!(got.pose, want.pose.map(|p| p.odom_camera * want.calib.t_camera_radar));
+    assert_eq!(
+        got.pose,
+        want.pose.map(|p| p.odom_camera * want.calib.t_camera_radar)
+    );
     assert_eq!(got.warnings.is_empty(), want.pose.is_some());
-    if want.points.iter().all(|p| p.to_array().iter().all(|v| !v.is_nan())) {
+    if want
+        .points
+        .iter()
+        .all(|p| p.to_array().iter().all(|v| !v.is_nan()))
+    {
         assert_eq!(&got.to_frame(), want);
     }
 }
@@ -188,20 +243,40 @@ fn truncated_log_yields_complete_frames_and_a_warning() {
         }
         let Some(t) = trunc else {
             // Cut inside the summary section: the data section is whole.
-            assert_eq!(got.len(), frames.len(), "cut at {cut}: frames lost without a warning");
+            assert_eq!(
+                got.len(),
+                frames.len(),
+                "cut at {cut}: frames lost without a warning"
+            );
             continue;
         };
-        assert!(got.len() < frames.len(), "cut at {cut}: {} frames", got.len());
+        assert!(
+            got.len() < frames.len(),
+            "cut at {cut}: {} frames",
+            got.len()
+        );
         assert_eq!(t.frames_read, got.len());
         assert_eq!(t.last_frame, got.last().map(|f| f.frame_id));
         let msg = t.to_string();
-        assert!(msg.contains(&p.display().to_string()) && msg.contains("cut off"), "{msg}");
+        assert!(
+            msg.contains(&p.display().to_string()) && msg.contains("cut off"),
+            "{msg}"
+        );
         if !got.is_empty() {
             seen_partial = true;
-            assert!(msg.contains(&format!("stopped after frame {:05}", got.last().unwrap().frame_id)), "{msg}");
+            assert!(
+                msg.contains(&format!(
+                    "stopped after frame {:05}",
+                    got.last().unwrap().frame_id
+                )),
+                "{msg}"
+            );
         }
     }
-    assert!(seen_partial, "no cut kept any frame: chunks too large for the test");
+    assert!(
+        seen_partial,
+        "no cut kept any frame: chunks too large for the test"
+    );
 }
 
 #[test]
@@ -230,7 +305,10 @@ fn frame_is_complete_only_with_all_its_messages() {
                 }
                 Err(e) => panic!("cut at {cut}: {e}"),
             },
-            Err(e) => assert!(matches!(e, LogError::Foreign { .. } | LogError::Corrupt { .. }), "cut at {cut}: {e}"),
+            Err(e) => assert!(
+                matches!(e, LogError::Foreign { .. } | LogError::Corrupt { .. }),
+                "cut at {cut}: {e}"
+            ),
         }
     }
     assert!(counts.windows(2).all(|w| w[0] <= w[1]), "{counts:?}");
@@ -243,11 +321,21 @@ fn foreign_mcap_is_a_clear_error() {
     let path = dir.path().join("other.mcap");
     {
         let f = std::io::BufWriter::new(std::fs::File::create(&path).unwrap());
-        let mut w = mcap::WriteOptions::new().library("some-other-tool").create(f).unwrap();
+        let mut w = mcap::WriteOptions::new()
+            .library("some-other-tool")
+            .create(f)
+            .unwrap();
         let s = w.add_schema("Foo", "jsonschema", b"{}").unwrap();
-        let c = w.add_channel(s, "/camera/foo", "json", &BTreeMap::new()).unwrap();
+        let c = w
+            .add_channel(s, "/camera/foo", "json", &BTreeMap::new())
+            .unwrap();
         w.write_to_known_channel(
-            &mcap::records::MessageHeader { channel_id: c, sequence: 0, log_time: 1, publish_time: 1 },
+            &mcap::records::MessageHeader {
+                channel_id: c,
+                sequence: 0,
+                log_time: 1,
+                publish_time: 1,
+            },
             b"{}",
         )
         .unwrap();
@@ -256,7 +344,12 @@ fn foreign_mcap_is_a_clear_error() {
     let e = LogReader::open(&path).err().expect("must fail");
     let msg = e.to_string();
     assert!(matches!(e, LogError::Foreign { .. }), "{msg}");
-    assert!(msg.contains("other.mcap") && msg.contains("/camera/foo") && msg.contains("some-other-tool"), "{msg}");
+    assert!(
+        msg.contains("other.mcap")
+            && msg.contains("/camera/foo")
+            && msg.contains("some-other-tool"),
+        "{msg}"
+    );
 }
 
 #[test]
@@ -267,10 +360,14 @@ fn ratrack_metadata_without_the_channels_names_the_missing_channel() {
     let mut md = BTreeMap::new();
     md.insert("format".to_string(), FORMAT.to_string());
     w.write_metadata(METADATA_NAME, &md).unwrap();
-    w.add_json_channel(TOPIC_FRAME, "ratrack.FrameInfo", "{}").unwrap();
+    w.add_json_channel(TOPIC_FRAME, "ratrack.FrameInfo", "{}")
+        .unwrap();
     w.finish().unwrap();
     let msg = LogReader::open(&path).err().expect("must fail").to_string();
-    assert!(msg.contains("partial.mcap") && msg.contains("no channel /radar/points"), "{msg}");
+    assert!(
+        msg.contains("partial.mcap") && msg.contains("no channel /radar/points"),
+        "{msg}"
+    );
 }
 
 #[test]
@@ -279,16 +376,29 @@ fn not_mcap_and_corrupt_files_are_errors() {
     let empty = dir.path().join("empty.mcap");
     std::fs::write(&empty, b"").unwrap();
     let e = LogReader::open(&empty).err().unwrap();
-    assert!(matches!(e, LogError::NotMcap { .. }) && e.to_string().contains("empty.mcap"), "{e}");
+    assert!(
+        matches!(e, LogError::NotMcap { .. }) && e.to_string().contains("empty.mcap"),
+        "{e}"
+    );
     let text = dir.path().join("text.mcap");
     std::fs::write(&text, b"hello, this is not an mcap file at all").unwrap();
-    assert!(matches!(LogReader::open(&text), Err(LogError::NotMcap { .. })));
+    assert!(matches!(
+        LogReader::open(&text),
+        Err(LogError::NotMcap { .. })
+    ));
     let missing = dir.path().join("missing.mcap");
-    assert!(matches!(LogReader::open(&missing), Err(LogError::Io { .. })));
+    assert!(matches!(
+        LogReader::open(&missing),
+        Err(LogError::Io { .. })
+    ));
 
     // Damage the middle of the file: a CRC or parse error, reported, never a panic.
     let path = dir.path().join("ok.mcap");
-    write_log(&path, &(0..40).map(frame).collect::<Vec<_>>(), CHUNK_SIZE_FOR_TESTS);
+    write_log(
+        &path,
+        &(0..40).map(frame).collect::<Vec<_>>(),
+        CHUNK_SIZE_FOR_TESTS,
+    );
     let good = std::fs::read(&path).unwrap();
     let data_end = mcap::read::footer(&good).unwrap().summary_start as usize;
     for frac in [0.3, 0.5, 0.7, 0.9] {
@@ -303,7 +413,10 @@ fn not_mcap_and_corrupt_files_are_errors() {
         // never a silent success nor a mere cut-off warning.
         let e = match LogReader::open(&bad) {
             Err(e) => e,
-            Ok(r) => r.read_all().map(|(f, t)| (f.len(), t)).expect_err("damage must be an error"),
+            Ok(r) => r
+                .read_all()
+                .map(|(f, t)| (f.len(), t))
+                .expect_err("damage must be an error"),
         };
         assert!(e.to_string().contains("bad.mcap"), "{e}");
     }
@@ -339,7 +452,12 @@ fn replay_output_round_trips_tracker_channels() {
             clip: f.clip.clone(),
             frame: f.frame_id,
             tracker: TrackerKind::Classical,
-            objects: vec![TrackedObject { track_id: 7, confidence: 0.75, points: vec![0, 3, 6], centroid: [1.0, 2.5, -0.25] }],
+            objects: vec![TrackedObject {
+                track_id: 7,
+                confidence: 0.75,
+                points: vec![0, 3, 6],
+                centroid: [1.0, 2.5, -0.25],
+            }],
         };
         tc.write_segmentation(&mut w, &seg).unwrap();
         tc.write_tracks(&mut w, &tr).unwrap();
@@ -348,7 +466,13 @@ fn replay_output_round_trips_tracker_channels() {
     w.finish().unwrap();
 
     let r2 = LogReader::open(&output).unwrap();
-    assert_eq!(r2.metadata(), &LogMetadata { library: r2.metadata().library.clone(), ..r.metadata().clone() });
+    assert_eq!(
+        r2.metadata(),
+        &LogMetadata {
+            library: r2.metadata().library.clone(),
+            ..r.metadata().clone()
+        }
+    );
     assert_eq!(r2.tracker_config(), Some(&cfg));
     let (got, trunc) = r2.read_all().unwrap();
     assert!(trunc.is_none());
@@ -384,7 +508,11 @@ fn writer_rejects_out_of_order_frames_and_leaves_nothing_behind() {
         // dropped without finish
     }
     assert!(!path.exists());
-    assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0, "temp file left behind");
+    assert_eq!(
+        std::fs::read_dir(dir.path()).unwrap().count(),
+        0,
+        "temp file left behind"
+    );
 }
 
 #[test]
@@ -418,11 +546,26 @@ fn borrowed_label_serialization_matches_the_record_type() {
     let owned = LabelObjects {
         clip: "delft_9".into(),
         frame: 7,
-        objects: labels.iter().enumerate().map(|(index, l)| LabelObject { index, label: l.clone() }).collect(),
+        objects: labels
+            .iter()
+            .enumerate()
+            .map(|(index, l)| LabelObject {
+                index,
+                label: l.clone(),
+            })
+            .collect(),
     };
-    let borrowed = records::LabelObjectsRef { clip: "delft_9", frame: 7, labels: &labels };
-    assert_eq!(serde_json::to_string(&borrowed).unwrap(), serde_json::to_string(&owned).unwrap());
-    let back: LabelObjects = serde_json::from_slice(serde_json::to_string(&borrowed).unwrap().as_bytes()).unwrap();
+    let borrowed = records::LabelObjectsRef {
+        clip: "delft_9",
+        frame: 7,
+        labels: &labels,
+    };
+    assert_eq!(
+        serde_json::to_string(&borrowed).unwrap(),
+        serde_json::to_string(&owned).unwrap()
+    );
+    let back: LabelObjects =
+        serde_json::from_slice(serde_json::to_string(&borrowed).unwrap().as_bytes()).unwrap();
     assert_eq!(back, owned);
 }
 
@@ -432,7 +575,14 @@ fn borrowed_label_serialization_matches_the_record_type() {
 #[test]
 fn json_floats_round_trip_exactly() {
     let mut rng = 0x9E37_79B9_7F4A_7C15u64;
-    let mut vals = vec![-1.6072741184496555f64, 0.1, 1e-300, -0.0, 5e-324, 1.7976931348623157e308];
+    let mut vals = vec![
+        -1.6072741184496555f64,
+        0.1,
+        1e-300,
+        -0.0,
+        5e-324,
+        1.7976931348623157e308,
+    ];
     for _ in 0..20_000 {
         rng ^= rng << 13;
         rng ^= rng >> 7;
@@ -444,5 +594,8 @@ fn json_floats_round_trip_exactly() {
     }
     let text = serde_json::to_string(&vals).unwrap();
     let back: Vec<f64> = serde_json::from_str(&text).unwrap();
-    assert_eq!(back.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), vals.iter().map(|v| v.to_bits()).collect::<Vec<_>>());
+    assert_eq!(
+        back.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+        vals.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+    );
 }

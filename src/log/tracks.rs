@@ -76,7 +76,11 @@ impl TrackChannels {
     /// Register the tracker channels in `w`.
     pub fn register(w: &mut LogWriter) -> Result<Self, LogError> {
         Ok(Self {
-            segmentation: w.add_json_channel(TOPIC_SEGMENTATION, SEGMENTATION_SCHEMA_NAME, SEGMENTATION_SCHEMA)?,
+            segmentation: w.add_json_channel(
+                TOPIC_SEGMENTATION,
+                SEGMENTATION_SCHEMA_NAME,
+                SEGMENTATION_SCHEMA,
+            )?,
             tracks: w.add_json_channel(TOPIC_TRACKS, TRACKS_SCHEMA_NAME, TRACKS_SCHEMA)?,
             config: w.add_json_channel(TOPIC_CONFIG, CONFIG_SCHEMA_NAME, CONFIG_SCHEMA)?,
         })
@@ -84,9 +88,16 @@ impl TrackChannels {
 
     /// Write the tracker configuration once, at `first_frame`'s timestamp, before that
     /// frame's messages. `config` must serialize to a JSON object.
-    pub fn write_config<T: Serialize>(&self, w: &mut LogWriter, first_frame: u32, config: &T) -> Result<(), LogError> {
-        let v = serde_json::to_value(config)
-            .map_err(|e| LogError::Usage { path: w.path().to_path_buf(), reason: format!("tracker config: {e}") })?;
+    pub fn write_config<T: Serialize>(
+        &self,
+        w: &mut LogWriter,
+        first_frame: u32,
+        config: &T,
+    ) -> Result<(), LogError> {
+        let v = serde_json::to_value(config).map_err(|e| LogError::Usage {
+            path: w.path().to_path_buf(),
+            reason: format!("tracker config: {e}"),
+        })?;
         if w.messages_written() > 0 {
             return Err(LogError::Usage {
                 path: w.path().to_path_buf(),
@@ -94,16 +105,28 @@ impl TrackChannels {
             });
         }
         if !v.is_object() {
-            return Err(LogError::Usage { path: w.path().to_path_buf(), reason: "tracker config must be a JSON object".into() });
+            return Err(LogError::Usage {
+                path: w.path().to_path_buf(),
+                reason: "tracker config must be a JSON object".into(),
+            });
         }
         w.write_json(self.config, first_frame, &v)
     }
 
-    pub fn write_segmentation(&self, w: &mut LogWriter, rec: &SegmentationRecord) -> Result<(), LogError> {
+    pub fn write_segmentation(
+        &self,
+        w: &mut LogWriter,
+        rec: &SegmentationRecord,
+    ) -> Result<(), LogError> {
         if rec.scores.len() != rec.moving.len() {
             return Err(LogError::Usage {
                 path: w.path().to_path_buf(),
-                reason: format!("frame {}: segmentation has {} scores but {} moving flags", rec.frame, rec.scores.len(), rec.moving.len()),
+                reason: format!(
+                    "frame {}: segmentation has {} scores but {} moving flags",
+                    rec.frame,
+                    rec.scores.len(),
+                    rec.moving.len()
+                ),
             });
         }
         w.write_json(self.segmentation, rec.frame, rec)

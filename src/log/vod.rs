@@ -6,12 +6,13 @@ use std::path::Path;
 use foxglove::messages::{FrameTransform, PointCloud, SceneUpdate};
 
 use super::records::{
-    self, frame_info_schema, label_objects_schema, CalibRecord, FrameInfo, PoseRecord,
-    PoseStatus, FRAME_INFO_SCHEMA_NAME, LABEL_OBJECTS_SCHEMA_NAME,
+    self, frame_info_schema, label_objects_schema, CalibRecord, FrameInfo, PoseRecord, PoseStatus,
+    FRAME_INFO_SCHEMA_NAME, LABEL_OBJECTS_SCHEMA_NAME,
 };
 use super::{
-    frame_time_ns, ChannelId, LogError, LogWriter, LogWriterOptions, PendingLog, FORMAT, FRAME_CAMERA, FRAME_LIDAR, FRAME_ODOM,
-    FRAME_RADAR, METADATA_CALIBRATION, METADATA_NAME, TOPIC_BOXES, TOPIC_FRAME, TOPIC_OBJECTS, TOPIC_POINTS, TOPIC_TF,
+    frame_time_ns, ChannelId, LogError, LogWriter, LogWriterOptions, PendingLog, FORMAT,
+    FRAME_CAMERA, FRAME_LIDAR, FRAME_ODOM, FRAME_RADAR, METADATA_CALIBRATION, METADATA_NAME,
+    TOPIC_BOXES, TOPIC_FRAME, TOPIC_OBJECTS, TOPIC_POINTS, TOPIC_TF,
 };
 use crate::dataset::{Calib, Frame, RadarVariant, Split};
 
@@ -45,7 +46,10 @@ impl ClipInfo {
         put("format", FORMAT.to_string());
         put("dataset", self.dataset.clone());
         put("clip", self.clip.clone());
-        put("split", self.split.map_or(String::new(), |s| s.name().to_string()));
+        put(
+            "split",
+            self.split.map_or(String::new(), |s| s.name().to_string()),
+        );
         put("first_frame", self.first_frame.to_string());
         put("last_frame", self.last_frame.to_string());
         put("frame_count", self.frame_count.to_string());
@@ -68,7 +72,11 @@ impl ClipInfo {
         Ok(Self {
             dataset: get("dataset"),
             clip: get("clip"),
-            split: if split.is_empty() { None } else { Some(split.parse().map_err(|_| "split")?) },
+            split: if split.is_empty() {
+                None
+            } else {
+                Some(split.parse().map_err(|_| "split")?)
+            },
             first_frame: get("first_frame").parse().map_err(|_| "first_frame")?,
             last_frame: get("last_frame").parse().map_err(|_| "last_frame")?,
             frame_count: get("frame_count").parse().map_err(|_| "frame_count")?,
@@ -97,12 +105,22 @@ pub struct VodLogWriter {
 
 impl VodLogWriter {
     /// Start the log and write its `ratrack` metadata record.
-    pub fn create(path: impl AsRef<Path>, info: ClipInfo, options: &LogWriterOptions) -> Result<Self, LogError> {
+    pub fn create(
+        path: impl AsRef<Path>,
+        info: ClipInfo,
+        options: &LogWriterOptions,
+    ) -> Result<Self, LogError> {
         let mut w = LogWriter::create(path, options)?;
         let md = info.metadata_record();
         w.write_metadata(METADATA_NAME, &md)?;
         let encoder = FrameEncoder::new(&info);
-        Ok(Self { w, info, channels: None, frames_written: 0, encoder })
+        Ok(Self {
+            w,
+            info,
+            channels: None,
+            frames_written: 0,
+            encoder,
+        })
     }
 
     /// The underlying generic writer (to add channels or metadata of your own).
@@ -127,23 +145,40 @@ impl VodLogWriter {
             }
             let w = &mut self.w;
             let ch = Channels {
-                frame: w.add_json_channel(TOPIC_FRAME, FRAME_INFO_SCHEMA_NAME, &frame_info_schema())?,
+                frame: w.add_json_channel(
+                    TOPIC_FRAME,
+                    FRAME_INFO_SCHEMA_NAME,
+                    &frame_info_schema(),
+                )?,
                 points: w.add_protobuf_channel::<PointCloud>(TOPIC_POINTS)?,
                 tf: w.add_protobuf_channel::<FrameTransform>(TOPIC_TF)?,
                 boxes: w.add_protobuf_channel::<SceneUpdate>(TOPIC_BOXES)?,
-                objects: w.add_json_channel(TOPIC_OBJECTS, LABEL_OBJECTS_SCHEMA_NAME, &label_objects_schema())?,
+                objects: w.add_json_channel(
+                    TOPIC_OBJECTS,
+                    LABEL_OBJECTS_SCHEMA_NAME,
+                    &label_objects_schema(),
+                )?,
             };
             self.channels = Some(ch);
         }
         match self.channels.as_ref() {
             Some(c) => Ok(c),
-            None => Err(LogError::Usage { path: self.w.path().to_path_buf(), reason: "channels not registered".into() }),
+            None => Err(LogError::Usage {
+                path: self.w.path().to_path_buf(),
+                reason: "channels not registered".into(),
+            }),
         }
     }
 
     /// Write every message of one frame. `warnings` are the dataset's warnings about it.
     pub fn write_frame(&mut self, frame: &Frame, warnings: &[String]) -> Result<(), LogError> {
-        let enc = self.encoder.encode(frame, warnings).map_err(|reason| LogError::Write { path: self.w.path().to_path_buf(), reason })?;
+        let enc = self
+            .encoder
+            .encode(frame, warnings)
+            .map_err(|reason| LogError::Write {
+                path: self.w.path().to_path_buf(),
+                reason,
+            })?;
         self.write_encoded(&enc)
     }
 
@@ -212,7 +247,8 @@ pub struct FrameEncoder {
 
 fn protobuf<T: foxglove::Encode>(msg: &T) -> Result<Vec<u8>, String> {
     let mut buf = Vec::with_capacity(msg.encoded_len().unwrap_or(256));
-    msg.encode(&mut buf).map_err(|e| format!("encoding protobuf: {e}"))?;
+    msg.encode(&mut buf)
+        .map_err(|e| format!("encoding protobuf: {e}"))?;
     Ok(buf)
 }
 
@@ -222,14 +258,21 @@ fn json<T: serde::Serialize>(msg: &T) -> Result<Vec<u8>, String> {
 
 impl FrameEncoder {
     pub fn new(info: &ClipInfo) -> Self {
-        Self { clip: info.clip.clone(), variant: info.radar_variant, extrinsics: None }
+        Self {
+            clip: info.clip.clone(),
+            variant: info.radar_variant,
+            extrinsics: None,
+        }
     }
 
     /// Encode every message of `frame` (see the [module docs](super) for the channels).
     pub fn encode(&mut self, frame: &Frame, warnings: &[String]) -> Result<EncodedFrame, String> {
         let id = frame.id;
         let t = frame_time_ns(id);
-        let t_odom_radar = frame.pose.as_ref().map(|p| p.odom_camera * frame.calib.t_camera_radar);
+        let t_odom_radar = frame
+            .pose
+            .as_ref()
+            .map(|p| p.odom_camera * frame.calib.t_camera_radar);
         let info = FrameInfo {
             clip: self.clip.clone(),
             frame: id,
@@ -238,21 +281,45 @@ impl FrameEncoder {
             n_points: frame.points.len(),
             labelled: frame.labels.is_some(),
             n_labels: frame.labels.as_ref().map_or(0, Vec::len),
-            pose_status: if frame.pose.is_some() { PoseStatus::Valid } else { PoseStatus::Missing },
+            pose_status: if frame.pose.is_some() {
+                PoseStatus::Valid
+            } else {
+                PoseStatus::Missing
+            },
             pose: frame.pose.as_ref().map(PoseRecord::from_pose),
             calib: CalibRecord::from_calib(&frame.calib),
             warnings: warnings.to_vec(),
         };
         let mut messages = Vec::with_capacity(7);
         messages.push((VodTopic::Frame, json(&info)?));
-        messages.push((VodTopic::Points, protobuf(&records::point_cloud(&frame.points, t))?));
+        messages.push((
+            VodTopic::Points,
+            protobuf(&records::point_cloud(&frame.points, t))?,
+        ));
         if let Some(t_or) = &t_odom_radar {
-            messages.push((VodTopic::Tf, protobuf(&records::frame_transform(FRAME_ODOM, FRAME_RADAR, t_or, t))?));
+            messages.push((
+                VodTopic::Tf,
+                protobuf(&records::frame_transform(FRAME_ODOM, FRAME_RADAR, t_or, t))?,
+            ));
         }
-        if self.extrinsics.as_ref().is_none_or(|(c, _)| *c != frame.calib) {
-            let mut tfs = vec![records::frame_transform(FRAME_RADAR, FRAME_CAMERA, &frame.calib.t_radar_camera(), t)];
+        if self
+            .extrinsics
+            .as_ref()
+            .is_none_or(|(c, _)| *c != frame.calib)
+        {
+            let mut tfs = vec![records::frame_transform(
+                FRAME_RADAR,
+                FRAME_CAMERA,
+                &frame.calib.t_radar_camera(),
+                t,
+            )];
             if let Some(t_camera_lidar) = &frame.calib.t_camera_lidar {
-                tfs.push(records::frame_transform(FRAME_CAMERA, FRAME_LIDAR, t_camera_lidar, t));
+                tfs.push(records::frame_transform(
+                    FRAME_CAMERA,
+                    FRAME_LIDAR,
+                    t_camera_lidar,
+                    t,
+                ));
             }
             self.extrinsics = Some((frame.calib.clone(), tfs));
         }
@@ -264,11 +331,29 @@ impl FrameEncoder {
         }
         if let Some(labels) = &frame.labels {
             // The one box geometry (standard rule: VoD's upright radar-frame boxes).
-            let boxes = crate::dataset::boxes::label_boxes(labels, &frame.calib, crate::dataset::BoxRule::Standard)
-                .map_err(|e| e.to_string())?;
-            messages.push((VodTopic::Boxes, protobuf(&records::scene_update(labels, &boxes, t))?));
-            messages.push((VodTopic::Objects, json(&records::LabelObjectsRef { clip: &self.clip, frame: id, labels })?));
+            let boxes = crate::dataset::boxes::label_boxes(
+                labels,
+                &frame.calib,
+                crate::dataset::BoxRule::Standard,
+            )
+            .map_err(|e| e.to_string())?;
+            messages.push((
+                VodTopic::Boxes,
+                protobuf(&records::scene_update(labels, &boxes, t))?,
+            ));
+            messages.push((
+                VodTopic::Objects,
+                json(&records::LabelObjectsRef {
+                    clip: &self.clip,
+                    frame: id,
+                    labels,
+                })?,
+            ));
         }
-        Ok(EncodedFrame { id, calib: frame.calib.clone(), messages })
+        Ok(EncodedFrame {
+            id,
+            calib: frame.calib.clone(),
+            messages,
+        })
     }
 }

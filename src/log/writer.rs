@@ -118,8 +118,10 @@ impl LogWriter {
     /// Start a log at `path` (created atomically on [`finish`](Self::finish)).
     pub fn create(path: impl AsRef<Path>, options: &LogWriterOptions) -> Result<Self, LogError> {
         let path = path.as_ref().to_path_buf();
-        let file = AtomicFile::create(&path)
-            .map_err(|source| LogError::Io { path: path.clone(), source })?;
+        let file = AtomicFile::create(&path).map_err(|source| LogError::Io {
+            path: path.clone(),
+            source,
+        })?;
         let inner = mcap::WriteOptions::new()
             .compression(Some(mcap::Compression::Zstd))
             .compression_level(options.zstd_level)
@@ -129,8 +131,18 @@ impl LogWriter {
             .chunk_size(Some(options.chunk_size))
             .library(options.library.clone())
             .create(BufWriter::with_capacity(1 << 16, AtomicSink(file)))
-            .map_err(|e| LogError::Write { path: path.clone(), reason: e.to_string() })?;
-        Ok(Self { path, inner: Some(inner), topics: BTreeMap::new(), last_sequence: None, messages: 0, buf: Vec::new() })
+            .map_err(|e| LogError::Write {
+                path: path.clone(),
+                reason: e.to_string(),
+            })?;
+        Ok(Self {
+            path,
+            inner: Some(inner),
+            topics: BTreeMap::new(),
+            last_sequence: None,
+            messages: 0,
+            buf: Vec::new(),
+        })
     }
 
     /// The final path of the log.
@@ -141,12 +153,18 @@ impl LogWriter {
     fn mcap(&mut self) -> Result<&mut mcap::Writer<BufWriter<AtomicSink>>, LogError> {
         match self.inner.as_mut() {
             Some(w) => Ok(w),
-            None => Err(LogError::Usage { path: self.path.clone(), reason: "log writer already finished".into() }),
+            None => Err(LogError::Usage {
+                path: self.path.clone(),
+                reason: "log writer already finished".into(),
+            }),
         }
     }
 
     fn werr(&self, e: impl std::fmt::Display) -> LogError {
-        LogError::Write { path: self.path.clone(), reason: e.to_string() }
+        LogError::Write {
+            path: self.path.clone(),
+            reason: e.to_string(),
+        }
     }
 
     /// Register a channel. Registering the same definition twice returns the same id; a
@@ -158,7 +176,10 @@ impl LogWriter {
             }
             return Err(LogError::Usage {
                 path: self.path.clone(),
-                reason: format!("channel {} registered twice with different schemas", def.topic),
+                reason: format!(
+                    "channel {} registered twice with different schemas",
+                    def.topic
+                ),
             });
         }
         let w = self.mcap()?;
@@ -176,12 +197,20 @@ impl LogWriter {
     }
 
     /// Register a Foxglove protobuf channel.
-    pub fn add_protobuf_channel<T: foxglove::Encode>(&mut self, topic: &str) -> Result<ChannelId, LogError> {
+    pub fn add_protobuf_channel<T: foxglove::Encode>(
+        &mut self,
+        topic: &str,
+    ) -> Result<ChannelId, LogError> {
         self.add_channel(&ChannelDef::protobuf::<T>(topic))
     }
 
     /// Register a JSON channel with a JSON Schema.
-    pub fn add_json_channel(&mut self, topic: &str, schema_name: &str, json_schema: &str) -> Result<ChannelId, LogError> {
+    pub fn add_json_channel(
+        &mut self,
+        topic: &str,
+        schema_name: &str,
+        json_schema: &str,
+    ) -> Result<ChannelId, LogError> {
         self.add_channel(&ChannelDef::json(topic, schema_name, json_schema))
     }
 
@@ -196,7 +225,14 @@ impl LogWriter {
     }
 
     /// Write one message with explicit header fields (used when copying a log).
-    pub fn write_raw(&mut self, channel: ChannelId, sequence: u32, log_time: u64, publish_time: u64, data: &[u8]) -> Result<(), LogError> {
+    pub fn write_raw(
+        &mut self,
+        channel: ChannelId,
+        sequence: u32,
+        log_time: u64,
+        publish_time: u64,
+        data: &[u8],
+    ) -> Result<(), LogError> {
         if let Some(last) = self.last_sequence {
             if sequence < last {
                 return Err(LogError::Usage {
@@ -207,7 +243,12 @@ impl LogWriter {
         }
         self.last_sequence = Some(sequence);
         self.messages += 1;
-        let header = MessageHeader { channel_id: channel.0, sequence, log_time, publish_time };
+        let header = MessageHeader {
+            channel_id: channel.0,
+            sequence,
+            log_time,
+            publish_time,
+        };
         let res = self.mcap()?.write_to_known_channel(&header, data);
         res.map_err(|e| self.werr(e))
     }
@@ -220,7 +261,12 @@ impl LogWriter {
     }
 
     /// Encode and write a protobuf (Foxglove) message.
-    pub fn write_protobuf<T: foxglove::Encode>(&mut self, channel: ChannelId, frame: u32, msg: &T) -> Result<(), LogError> {
+    pub fn write_protobuf<T: foxglove::Encode>(
+        &mut self,
+        channel: ChannelId,
+        frame: u32,
+        msg: &T,
+    ) -> Result<(), LogError> {
         let mut buf = std::mem::take(&mut self.buf);
         buf.clear();
         if let Some(n) = msg.encoded_len() {
@@ -235,7 +281,12 @@ impl LogWriter {
     }
 
     /// Serialize and write a JSON message.
-    pub fn write_json<T: serde::Serialize>(&mut self, channel: ChannelId, frame: u32, msg: &T) -> Result<(), LogError> {
+    pub fn write_json<T: serde::Serialize>(
+        &mut self,
+        channel: ChannelId,
+        frame: u32,
+        msg: &T,
+    ) -> Result<(), LogError> {
         let mut buf = std::mem::take(&mut self.buf);
         buf.clear();
         let res = match serde_json::to_writer(&mut buf, msg) {
@@ -247,8 +298,15 @@ impl LogWriter {
     }
 
     /// Write an MCAP metadata record (write these before the messages).
-    pub fn write_metadata(&mut self, name: &str, entries: &BTreeMap<String, String>) -> Result<(), LogError> {
-        let md = Metadata { name: name.to_string(), metadata: entries.clone() };
+    pub fn write_metadata(
+        &mut self,
+        name: &str,
+        entries: &BTreeMap<String, String>,
+    ) -> Result<(), LogError> {
+        let md = Metadata {
+            name: name.to_string(),
+            metadata: entries.clone(),
+        };
         let res = self.mcap()?.write_metadata(&md);
         res.map_err(|e| self.werr(e))
     }
@@ -281,7 +339,10 @@ impl LogWriter {
 
     /// Copy a whole log: metadata, channels and the messages of every complete frame.
     /// Returns the number of frames copied and the truncation warning of the input, if any.
-    pub fn copy_log(&mut self, input: &LogReader) -> Result<(usize, Option<super::Truncation>), LogError> {
+    pub fn copy_log(
+        &mut self,
+        input: &LogReader,
+    ) -> Result<(usize, Option<super::Truncation>), LogError> {
         self.copy_metadata(input)?;
         self.copy_channels(input)?;
         let mut frames = input.frames();
@@ -304,12 +365,20 @@ impl LogWriter {
     pub fn finish_pending(mut self) -> Result<PendingLog, LogError> {
         let mut w = match self.inner.take() {
             Some(w) => w,
-            None => return Err(LogError::Usage { path: self.path.clone(), reason: "log writer already finished".into() }),
+            None => {
+                return Err(LogError::Usage {
+                    path: self.path.clone(),
+                    reason: "log writer already finished".into(),
+                })
+            }
         };
         w.finish().map_err(|e| self.werr(e))?;
         let buf = w.into_inner();
         let sink = buf.into_inner().map_err(|e| self.werr(e.error()))?;
-        Ok(PendingLog { file: sink.0, path: self.path.clone() })
+        Ok(PendingLog {
+            file: sink.0,
+            path: self.path.clone(),
+        })
     }
 }
 
@@ -327,6 +396,8 @@ impl PendingLog {
     /// fsync and rename into place.
     pub fn commit(self) -> Result<(), LogError> {
         let path = self.path;
-        self.file.commit().map_err(|source| LogError::Io { path, source })
+        self.file
+            .commit()
+            .map_err(|source| LogError::Io { path, source })
     }
 }

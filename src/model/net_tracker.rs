@@ -8,9 +8,9 @@
 
 use std::path::Path;
 
+use super::cluster::DbscanSlice;
 use super::error::Result;
 use super::network::{NetOptions, NetState, RadarCloud, RatrackNet};
-use super::cluster::DbscanSlice;
 use crate::tracker::config::{ManagementMode, NetDbscanFeatures};
 use crate::tracker::{FrameInput, FrameResult, Tracker, TrackerConfig, TrackerError};
 

@@ -53,10 +53,21 @@ pub fn run_labels(pred: &[PathBuf], labels: &[String]) -> Result<Vec<String>, Ev
     }
     let stems: Vec<String> = pred
         .iter()
-        .map(|p| p.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| p.display().to_string()))
+        .map(|p| {
+            p.file_stem()
+                .map(|s| s.to_string_lossy().into_owned())
+                .unwrap_or_else(|| p.display().to_string())
+        })
         .collect();
-    let unique = stems.iter().enumerate().all(|(i, s)| !stems[..i].contains(s));
-    Ok(if unique { stems } else { pred.iter().map(|p| p.display().to_string()).collect() })
+    let unique = stems
+        .iter()
+        .enumerate()
+        .all(|(i, s)| !stems[..i].contains(s));
+    Ok(if unique {
+        stems
+    } else {
+        pred.iter().map(|p| p.display().to_string()).collect()
+    })
 }
 
 /// GT building options of a config: its box rule, its protocol's rider rule, its validity
@@ -77,7 +88,10 @@ pub fn run(req: &EvalRequest, warn: &mut dyn FnMut(String)) -> Result<Report> {
     let mut inputs: Vec<(String, Predictions)> = Vec::new();
     if req.pred.is_empty() {
         if req.labels.len() > 1 {
-            return Err(EvalError::Config("one run (the tracks of the --gt logs): give at most one --label".into()).into());
+            return Err(EvalError::Config(
+                "one run (the tracks of the --gt logs): give at most one --label".into(),
+            )
+            .into());
         }
         let tracks = match &mut src {
             GtSource::Mcap(m) => m.tracks.take(),
@@ -90,7 +104,10 @@ pub fn run(req: &EvalRequest, warn: &mut dyn FnMut(String)) -> Result<Report> {
             .into());
         };
         let label = req.labels.first().cloned().unwrap_or_else(|| {
-            req.gt.first().and_then(|g| g.file_stem()).map_or("tracks".into(), |s| s.to_string_lossy().into_owned())
+            req.gt
+                .first()
+                .and_then(|g| g.file_stem())
+                .map_or("tracks".into(), |s| s.to_string_lossy().into_owned())
         });
         inputs.push((label, t));
     } else {
@@ -99,14 +116,24 @@ pub fn run(req: &EvalRequest, warn: &mut dyn FnMut(String)) -> Result<Report> {
             inputs.push((label.clone(), load_pred(path, &src, opts, &mut *warn)?));
         }
     }
-    let pred_names: Vec<String> =
-        if req.pred.is_empty() { &req.gt } else { &req.pred }.iter().map(|p| p.display().to_string()).collect();
+    let pred_names: Vec<String> = if req.pred.is_empty() {
+        &req.gt
+    } else {
+        &req.pred
+    }
+    .iter()
+    .map(|p| p.display().to_string())
+    .collect();
     if !req.clips.is_empty() {
         let gt = src.gt_mut();
         for c in &req.clips {
             if !gt.sequences.contains_key(c) {
                 return Err(EvalError::Input {
-                    path: req.gt.first().map(|p| p.display().to_string()).unwrap_or_default(),
+                    path: req
+                        .gt
+                        .first()
+                        .map(|p| p.display().to_string())
+                        .unwrap_or_default(),
                     msg: format!("no clip '{c}' in the ground truth"),
                 }
                 .into());
@@ -117,8 +144,18 @@ pub fn run(req: &EvalRequest, warn: &mut dyn FnMut(String)) -> Result<Report> {
     let gt = src.gt();
     let (mp_sweep, iou_sweep) = if req.default_sweeps {
         (
-            Some(sweeps.min_points.clone().unwrap_or_else(|| DEFAULT_MIN_POINTS_SWEEP.collect())),
-            Some(sweeps.iou.clone().unwrap_or_else(|| eval::parse_range(DEFAULT_IOU_SWEEP).unwrap_or_default())),
+            Some(
+                sweeps
+                    .min_points
+                    .clone()
+                    .unwrap_or_else(|| DEFAULT_MIN_POINTS_SWEEP.collect()),
+            ),
+            Some(
+                sweeps
+                    .iou
+                    .clone()
+                    .unwrap_or_else(|| eval::parse_range(DEFAULT_IOU_SWEEP).unwrap_or_default()),
+            ),
         )
     } else {
         (sweeps.min_points.clone(), sweeps.iou.clone())
@@ -126,7 +163,11 @@ pub fn run(req: &EvalRequest, warn: &mut dyn FnMut(String)) -> Result<Report> {
 
     let mut rc = ReportConfig::new(
         cfg.clone(),
-        req.gt.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join(", "),
+        req.gt
+            .iter()
+            .map(|p| p.display().to_string())
+            .collect::<Vec<_>>()
+            .join(", "),
         pred_names,
         inputs.iter().map(|i| i.0.clone()).collect(),
     );
@@ -141,11 +182,18 @@ pub fn run(req: &EvalRequest, warn: &mut dyn FnMut(String)) -> Result<Report> {
     let mut runs = Vec::new();
     for (label, mut pred) in inputs {
         pb.set_message(label.clone());
-        let unknown: Vec<&str> =
-            pred.sequences.keys().filter(|k| !gt.sequences.contains_key(*k)).map(String::as_str).collect();
+        let unknown: Vec<&str> = pred
+            .sequences
+            .keys()
+            .filter(|k| !gt.sequences.contains_key(*k))
+            .map(String::as_str)
+            .collect();
         if !unknown.is_empty() && req.clips.is_empty() {
             pb.suspend(|| {
-                warn(format!("run {label}: sequences not in the ground truth are ignored: {}", unknown.join(", ")))
+                warn(format!(
+                    "run {label}: sequences not in the ground truth are ignored: {}",
+                    unknown.join(", ")
+                ))
             });
         }
         if !req.clips.is_empty() {
@@ -164,7 +212,13 @@ pub fn run(req: &EvalRequest, warn: &mut dyn FnMut(String)) -> Result<Report> {
             (Some(m), Some(i)) => eval::sweep_grid(gt, &pred, cfg, m, i)?,
             _ => Vec::new(),
         };
-        runs.push(RunReport { label, result, sweep_min_points, sweep_iou, sweep_grid });
+        runs.push(RunReport {
+            label,
+            result,
+            sweep_min_points,
+            sweep_iou,
+            sweep_grid,
+        });
         pb.inc(1);
     }
     pb.finish_and_clear();

@@ -47,9 +47,13 @@ pub fn build_tracker(
         #[cfg(feature = "candle")]
         TrackerKind::Ratrack => {
             let weights = opts.weights.ok_or_else(|| {
-                TrackerError::Unavailable("ratrack".into(), "the RaTrack network needs a weights file (--weights FILE)".into())
+                TrackerError::Unavailable(
+                    "ratrack".into(),
+                    "the RaTrack network needs a weights file (--weights FILE)".into(),
+                )
             })?;
-            let t = crate::model::RatrackNetTracker::from_config(weights, cfg).map_err(|e| TrackerError::Other(e.to_string()))?;
+            let t = crate::model::RatrackNetTracker::from_config(weights, cfg)
+                .map_err(|e| TrackerError::Other(e.to_string()))?;
             Ok(Box::new(t))
         }
         #[cfg(not(feature = "candle"))]

@@ -29,15 +29,13 @@ use foxglove::messages::{
 use nalgebra::Matrix4;
 
 use super::{build_tracker, TrackerOptions};
-use crate::tracker::results::write_frame_results;
-use crate::tracker::{FrameInput, FrameResult, TrackerConfig, TrackerError, TrackerKind};
 use crate::dataset::geometry::ego_step;
 use crate::dataset::EgoGate;
-use crate::log::tracks::{
-    SegmentationRecord, TrackChannels, TrackedObject, TracksRecord,
-};
 use crate::log::records::{fg_timestamp, scene_update_replacing_all};
+use crate::log::tracks::{SegmentationRecord, TrackChannels, TrackedObject, TracksRecord};
 use crate::log::{LogError, LogFrame, LogReader, LogWriter, LogWriterOptions};
+use crate::tracker::results::write_frame_results;
+use crate::tracker::{FrameInput, FrameResult, TrackerConfig, TrackerError, TrackerKind};
 #[cfg(feature = "rerun")]
 use crate::viz::RerunRecorder;
 use crate::viz::{GtObject, VizError, VizFrame};

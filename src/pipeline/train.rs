@@ -38,7 +38,12 @@ pub struct TrackingEval {
 /// Replay the val split of `source` through the network with `weights` (RaTrack's track rules,
 /// as `ratrack-replay --tracker ratrack`) and through the classical tracker (defaults), then
 /// evaluate both (standard protocol) into `out_dir`.
-pub fn tracking_metrics(source: &DataSource, val_split: &str, weights: &Path, out_dir: &Path) -> Result<TrackingEval> {
+pub fn tracking_metrics(
+    source: &DataSource,
+    val_split: &str,
+    weights: &Path,
+    out_dir: &Path,
+) -> Result<TrackingEval> {
     let split: Split = val_split.parse().map_err(|e: String| anyhow!(e))?;
     let scratch = tempfile::tempdir().context("a scratch directory for the val replays")?;
     let logs: Vec<PathBuf> = match source {
@@ -61,7 +66,8 @@ pub fn tracking_metrics(source: &DataSource, val_split: &str, weights: &Path, ou
             for e in std::fs::read_dir(dir).with_context(|| format!("{}", dir.display()))? {
                 let p = e?.path();
                 if p.extension().is_some_and(|x| x == "mcap") {
-                    let log = crate::log::LogReader::open(&p).with_context(|| format!("{}", p.display()))?;
+                    let log = crate::log::LogReader::open(&p)
+                        .with_context(|| format!("{}", p.display()))?;
                     if log.metadata().split == Some(split) {
                         v.push(p);
                     }
@@ -87,7 +93,9 @@ pub fn tracking_metrics(source: &DataSource, val_split: &str, weights: &Path, ou
                 TrackerKind::Classical => TrackerConfig::default(),
             };
             config.tracker = *kind;
-            let name = log.file_name().ok_or_else(|| anyhow!("{}: no file name", log.display()))?;
+            let name = log
+                .file_name()
+                .ok_or_else(|| anyhow!("{}: no file name", log.display()))?;
             replay(&ReplayOptions {
                 input: log.clone(),
                 tracker: *kind,
@@ -110,13 +118,23 @@ pub fn tracking_metrics(source: &DataSource, val_split: &str, weights: &Path, ou
     };
     let mut report = evaluate(&req, &mut |w| eprintln!("ratrack-train: warning: {w}"))?;
     // Name the inputs by what they are, not by the scratch directory (same run, same bytes).
-    report.config.gt = format!("{} (val split '{val_split}', GT of the replayed logs)", source_label(source));
+    report.config.gt = format!(
+        "{} (val split '{val_split}', GT of the replayed logs)",
+        source_label(source)
+    );
     report.config.pred = vec![
-        format!("ratrack-replay --tracker ratrack --weights {}", weights.display()),
+        format!(
+            "ratrack-replay --tracker ratrack --weights {}",
+            weights.display()
+        ),
         "ratrack-replay --tracker classical".into(),
     ];
-    report.config.tool = format!("ratrack-train {} (end of training)", env!("CARGO_PKG_VERSION"));
-    crate::report::write_dir(out_dir, &report).with_context(|| format!("writing {}", out_dir.display()))?;
+    report.config.tool = format!(
+        "ratrack-train {} (end of training)",
+        env!("CARGO_PKG_VERSION")
+    );
+    crate::report::write_dir(out_dir, &report)
+        .with_context(|| format!("writing {}", out_dir.display()))?;
     Ok(TrackingEval {
         report,
         dir: out_dir.to_path_buf(),
@@ -133,9 +151,16 @@ pub fn finish_run(run_dir: &Path) -> Result<TrackingEval> {
     )
     .with_context(|| format!("{}", cfg_path.display()))?;
     let src_path = run_dir.join("source.txt");
-    let source = DataSource::parse(&std::fs::read_to_string(&src_path).with_context(|| format!("{}", src_path.display()))?)?;
+    let source = DataSource::parse(
+        &std::fs::read_to_string(&src_path).with_context(|| format!("{}", src_path.display()))?,
+    )?;
     let weights = run_dir.join("model.last.safetensors");
-    let t = tracking_metrics(&source, &cfg.data.val_split, &weights, &run_dir.join("tracking"))?;
+    let t = tracking_metrics(
+        &source,
+        &cfg.data.val_split,
+        &weights,
+        &run_dir.join("tracking"),
+    )?;
     let md_path = run_dir.join("report.md");
     let mut md = std::fs::read_to_string(&md_path).unwrap_or_default();
     if let Some(i) = md.find(TRACKING_HEADING) {
@@ -149,7 +174,8 @@ pub fn finish_run(run_dir: &Path) -> Result<TrackingEval> {
     );
     md.push_str(&crate::report::text_summary(&t.report));
     md.push_str("```\n");
-    crate::util::write_atomic(&md_path, md.as_bytes()).with_context(|| format!("{}", md_path.display()))?;
+    crate::util::write_atomic(&md_path, md.as_bytes())
+        .with_context(|| format!("{}", md_path.display()))?;
     Ok(t)
 }
 

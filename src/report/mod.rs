@@ -180,14 +180,25 @@ pub fn summary_csv(rep: &Report) -> Result<Vec<u8>, TableError> {
     let mut rows = Vec::new();
     for r in &rep.runs {
         for (clip, b) in &r.result.per_clip {
-            rows.push(SummaryRow { run: r.label.clone(), clip: clip.clone(), metrics: b.clone() });
+            rows.push(SummaryRow {
+                run: r.label.clone(),
+                clip: clip.clone(),
+                metrics: b.clone(),
+            });
         }
-        rows.push(SummaryRow { run: r.label.clone(), clip: "COMBINED".into(), metrics: r.result.combined.clone() });
+        rows.push(SummaryRow {
+            run: r.label.clone(),
+            clip: "COMBINED".into(),
+            metrics: r.result.combined.clone(),
+        });
     }
     csv_table(&rows)
 }
 
-fn sweep_csv(rep: &Report, pick: impl Fn(&RunReport) -> &Vec<GridPoint>) -> Result<Vec<u8>, TableError> {
+fn sweep_csv(
+    rep: &Report,
+    pick: impl Fn(&RunReport) -> &Vec<GridPoint>,
+) -> Result<Vec<u8>, TableError> {
     let mut rows = Vec::new();
     for r in &rep.runs {
         for g in pick(r) {
@@ -207,7 +218,10 @@ pub fn recall_curve_csv(rep: &Report) -> Result<Vec<u8>, TableError> {
     let mut rows = Vec::new();
     for r in &rep.runs {
         for s in &r.result.sweep {
-            rows.push(RecallCurveRow { run: r.label.clone(), row: s.clone() });
+            rows.push(RecallCurveRow {
+                run: r.label.clone(),
+                row: s.clone(),
+            });
         }
     }
     csv_table(&rows)

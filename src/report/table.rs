@@ -81,10 +81,14 @@ pub fn csv_table<T: Serialize + Default>(rows: &[T]) -> Result<Vec<u8>, TableErr
         if names != header {
             return Err(TableError::Columns(names.join(","), header.join(",")));
         }
-        let cells = f.iter().map(|(k, v)| cell(k, v)).collect::<Result<Vec<_>, _>>()?;
+        let cells = f
+            .iter()
+            .map(|(k, v)| cell(k, v))
+            .collect::<Result<Vec<_>, _>>()?;
         w.write_record(&cells)?;
     }
-    w.into_inner().map_err(|e| TableError::Csv(e.into_error().into()))
+    w.into_inner()
+        .map_err(|e| TableError::Csv(e.into_error().into()))
 }
 
 /// The column names a table of `T` has.
@@ -114,12 +118,29 @@ mod tests {
     #[test]
     fn columns_come_from_the_record_and_cells_keep_display_floats() {
         let rows = [
-            Row { run: "a".into(), thr: 1.0, inner: Inner { mota: Some(0.5), ids: 3 } },
-            Row { run: "b,c".into(), thr: 0.30000000000000004, inner: Inner { mota: None, ids: 0 } },
+            Row {
+                run: "a".into(),
+                thr: 1.0,
+                inner: Inner {
+                    mota: Some(0.5),
+                    ids: 3,
+                },
+            },
+            Row {
+                run: "b,c".into(),
+                thr: 0.30000000000000004,
+                inner: Inner { mota: None, ids: 0 },
+            },
         ];
         let text = String::from_utf8(csv_table(&rows).unwrap()).unwrap();
-        assert_eq!(text, "run,thr,MOTA,ids\na,1,0.5,3\n\"b,c\",0.30000000000000004,,0\n");
-        assert_eq!(String::from_utf8(csv_table::<Row>(&[]).unwrap()).unwrap(), "run,thr,MOTA,ids\n");
+        assert_eq!(
+            text,
+            "run,thr,MOTA,ids\na,1,0.5,3\n\"b,c\",0.30000000000000004,,0\n"
+        );
+        assert_eq!(
+            String::from_utf8(csv_table::<Row>(&[]).unwrap()).unwrap(),
+            "run,thr,MOTA,ids\n"
+        );
         assert_eq!(columns::<Row>().unwrap(), ["run", "thr", "MOTA", "ids"]);
     }
 
@@ -129,6 +150,9 @@ mod tests {
         struct Bad {
             v: Vec<u8>,
         }
-        assert!(matches!(csv_table(&[Bad { v: vec![1] }]), Err(TableError::NotFlat(_))));
+        assert!(matches!(
+            csv_table(&[Bad { v: vec![1] }]),
+            Err(TableError::NotFlat(_))
+        ));
     }
 }

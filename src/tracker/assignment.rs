@@ -47,7 +47,10 @@ fn assignment_pairs(
         return Vec::new();
     }
     if rows <= cols {
-        hungarian_rows_le_cols(rows, cols, cost).into_iter().enumerate().collect()
+        hungarian_rows_le_cols(rows, cols, cost)
+            .into_iter()
+            .enumerate()
+            .collect()
     } else {
         let mut pairs: Vec<(usize, usize)> = hungarian_rows_le_cols(cols, rows, |i, j| cost(j, i))
             .into_iter()

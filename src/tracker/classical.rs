@@ -202,10 +202,14 @@ mod tests {
             ..Default::default()
         };
         let mut cfg = ClusteringConfig::default();
-        let all = WeightedDbscanClusterer { cfg: cfg.clone() }.cluster(&frame, &seg).unwrap();
+        let all = WeightedDbscanClusterer { cfg: cfg.clone() }
+            .cluster(&frame, &seg)
+            .unwrap();
         assert_eq!(all.len(), 2);
         cfg.max_azimuth_deg = 32.0;
-        let roi = WeightedDbscanClusterer { cfg }.cluster(&frame, &seg).unwrap();
+        let roi = WeightedDbscanClusterer { cfg }
+            .cluster(&frame, &seg)
+            .unwrap();
         assert_eq!(roi, vec![vec![0, 1]]);
     }
 }

@@ -250,7 +250,12 @@ impl Tracker for Pipeline {
 }
 
 /// Detections, matches, affinity columns and clusters after [`merge_fragments`].
-pub type MergedDetections = (Vec<Detection>, Vec<Option<usize>>, DMatrix<f64>, Vec<Vec<usize>>);
+pub type MergedDetections = (
+    Vec<Detection>,
+    Vec<Option<usize>>,
+    DMatrix<f64>,
+    Vec<Vec<usize>>,
+);
 
 /// Merge each unmatched detection into the matched detection whose points come closest (gap
 /// <= `gap_m`, mean compensated radial velocities within `dv_mps`); returns the detections,

@@ -20,8 +20,8 @@
 //! constants), a confidence, a track id and whole x y z triples; numbers must be finite; an id
 //! may be written `7` or `7.0`. Anything else is an error naming the file and line.
 
-use std::fmt::Write as _;
 use std::collections::BTreeMap;
+use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use crate::dataset::RadarPoint;
@@ -155,7 +155,10 @@ pub fn write_frame_results(
     let path = result_path(dir, clip, frame);
     let parent = dir.join(clip);
     std::fs::create_dir_all(&parent)?;
-    let mut tmp = tempfile::Builder::new().prefix(".result.").suffix(".tmp").tempfile_in(&parent)?;
+    let mut tmp = tempfile::Builder::new()
+        .prefix(".result.")
+        .suffix(".tmp")
+        .tempfile_in(&parent)?;
     std::io::Write::write_all(&mut tmp, frame_results(points, tracks).as_bytes())?;
     crate::util::make_readable(tmp.path())?;
     tmp.persist(&path).map_err(|e| e.error)?;
@@ -179,7 +182,11 @@ pub type ResultDir = BTreeMap<String, BTreeMap<u32, Vec<ResultObject>>>;
 #[derive(Debug, thiserror::Error)]
 pub enum ResultsError {
     #[error("{path}:{line}: {msg}")]
-    Parse { path: String, line: usize, msg: String },
+    Parse {
+        path: String,
+        line: usize,
+        msg: String,
+    },
     #[error("{path}: {msg}")]
     Input { path: String, msg: String },
     #[error("{path}: {source}")]
@@ -195,7 +202,11 @@ pub fn parse_file(text: &str, name: &str) -> Result<Vec<ResultObject>, ResultsEr
     let mut out = Vec::new();
     for (i, line) in text.lines().enumerate() {
         let lineno = i + 1;
-        let err = |msg: String| ResultsError::Parse { path: name.to_string(), line: lineno, msg };
+        let err = |msg: String| ResultsError::Parse {
+            path: name.to_string(),
+            line: lineno,
+            msg,
+        };
         let f: Vec<&str> = line.split_whitespace().collect();
         if f.is_empty() {
             continue;
@@ -206,23 +217,33 @@ pub fn parse_file(text: &str, name: &str) -> Result<Vec<ResultObject>, ResultsEr
                 f.len()
             )));
         }
-        let conf: f64 = f[4].parse().map_err(|_| err(format!("confidence '{}' is not a number", f[4])))?;
+        let conf: f64 = f[4]
+            .parse()
+            .map_err(|_| err(format!("confidence '{}' is not a number", f[4])))?;
         if !conf.is_finite() {
             return Err(err(format!("confidence '{}' is not finite", f[4])));
         }
-        let track_id = parse_id(f[5]).ok_or_else(|| err(format!("track id '{}' is not an integer", f[5])))?;
+        let track_id =
+            parse_id(f[5]).ok_or_else(|| err(format!("track id '{}' is not an integer", f[5])))?;
         let mut points = Vec::with_capacity((f.len() - 6) / 3);
         for c in f[6..].chunks(3) {
             let mut p = [0.0f64; 3];
             for (k, s) in c.iter().enumerate() {
-                p[k] = s.parse().map_err(|_| err(format!("coordinate '{s}' is not a number")))?;
+                p[k] = s
+                    .parse()
+                    .map_err(|_| err(format!("coordinate '{s}' is not a number")))?;
                 if !p[k].is_finite() {
                     return Err(err(format!("coordinate '{s}' is not finite")));
                 }
             }
             points.push(p);
         }
-        out.push(ResultObject { track_id, confidence: conf, points, line: lineno });
+        out.push(ResultObject {
+            track_id,
+            confidence: conf,
+            points,
+            line: lineno,
+        });
     }
     Ok(out)
 }
@@ -239,7 +260,10 @@ fn parse_id(s: &str) -> Option<i64> {
 /// Read a result directory: every sub-directory is a clip, every `<number>.txt` a frame.
 /// Other files are ignored; a `.txt` file whose stem is not a number is an error.
 pub fn read_dir(root: &Path) -> Result<ResultDir, ResultsError> {
-    let io = |p: &Path, e| ResultsError::Io { path: p.display().to_string(), source: e };
+    let io = |p: &Path, e| ResultsError::Io {
+        path: p.display().to_string(),
+        source: e,
+    };
     let mut out = ResultDir::new();
     let mut clips: Vec<_> = std::fs::read_dir(root)
         .map_err(|e| io(root, e))?
@@ -326,7 +350,10 @@ mod tests {
         let parsed = parse_file(&l, "f").unwrap();
         assert_eq!(parsed[0].track_id, 1026);
         assert_eq!(parsed[0].points[0][0] as f32, 6.055317401885986f64 as f32);
-        assert!(parse_file("NA 1 -1 -1 0.5 3 1 2\n", "f").unwrap_err().to_string().starts_with("f:1:"));
+        assert!(parse_file("NA 1 -1 -1 0.5 3 1 2\n", "f")
+            .unwrap_err()
+            .to_string()
+            .starts_with("f:1:"));
         assert_eq!(frame_results(&[], &[]), "");
     }
 
@@ -342,16 +369,26 @@ NA 1 -1 -1 0.0 11 30.110000610351562 4.019999980926514 1.0\n";
         assert_eq!(objs[0].track_id, 3);
         assert_eq!(objs[0].confidence, 0.8734512329101562);
         assert_eq!(objs[0].points.len(), 2);
-        assert_eq!(objs[1].points, vec![[30.110000610351562, 4.019999980926514, 1.0]]);
+        assert_eq!(
+            objs[1].points,
+            vec![[30.110000610351562, 4.019999980926514, 1.0]]
+        );
         assert!(parse_file("", "e.txt").unwrap().is_empty());
-        assert_eq!(parse_file("NA 1 -1 -1 0.5 7.0 1 2 3\n\n", "f").unwrap()[0].track_id, 7);
+        assert_eq!(
+            parse_file("NA 1 -1 -1 0.5 7.0 1 2 3\n\n", "f").unwrap()[0].track_id,
+            7
+        );
     }
 
     #[test]
     fn bad_lines_name_file_and_line() {
-        let e = parse_file("NA 1 -1 -1 0.5 3 1.0 2.0\n", "x/00001.txt").unwrap_err().to_string();
+        let e = parse_file("NA 1 -1 -1 0.5 3 1.0 2.0\n", "x/00001.txt")
+            .unwrap_err()
+            .to_string();
         assert!(e.starts_with("x/00001.txt:1:"), "{e}");
-        let e = parse_file("NA 1 -1 -1 0.5 3 1 2 3\nNA 1 -1 -1 nan 4 1 2 3\n", "f").unwrap_err().to_string();
+        let e = parse_file("NA 1 -1 -1 0.5 3 1 2 3\nNA 1 -1 -1 nan 4 1 2 3\n", "f")
+            .unwrap_err()
+            .to_string();
         assert!(e.starts_with("f:2:"), "{e}");
         assert!(parse_file("NA 1 -1 -1 0.5 abc 1 2 3\n", "f").is_err());
         assert!(parse_file("NA 1 -1 -1 0.5 3 1 inf 3\n", "f").is_err());

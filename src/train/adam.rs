@@ -106,7 +106,11 @@ pub fn update(c: &AdamConfig, lr: f64, p: &mut [f32], grad: &[f32], st: &mut Ada
     let step_size = (-(lr / bc1)) as f32;
     let bc2_sqrt = bc2.sqrt() as f32;
     for i in 0..p.len() {
-        let gi = if wd != 0.0 { p[i].mul_add(wd, grad[i]) } else { grad[i] };
+        let gi = if wd != 0.0 {
+            p[i].mul_add(wd, grad[i])
+        } else {
+            grad[i]
+        };
         let m = &mut st.exp_avg[i];
         *m = (gi - *m).mul_add(w1, *m);
         let v = &mut st.exp_avg_sq[i];

@@ -82,7 +82,12 @@ impl GoldenTrainSet {
             .iter()
             .map(|f| forward.join(f))
             .find(|p| p.exists())
-            .ok_or_else(|| anyhow!("{}: no weights.safetensors or weights.t7", forward.display()))?;
+            .ok_or_else(|| {
+                anyhow!(
+                    "{}: no weights.safetensors or weights.t7",
+                    forward.display()
+                )
+            })?;
         let weights = WeightStore::load_checked(&wpath, false)?;
         Ok(Self {
             dir: dir.to_path_buf(),
@@ -119,7 +124,9 @@ impl GoldenTrainSet {
         let fop = &rec["fop_pc1"];
         let mut objects = Vec::new();
         for id in fop["gt_objects"].as_array().into_iter().flatten() {
-            let id = id.as_i64().ok_or_else(|| anyhow!("gt_objects: not an id"))?;
+            let id = id
+                .as_i64()
+                .ok_or_else(|| anyhow!("gt_objects: not an id"))?;
             let pts = fop["gt_objects_point_indices"][id.to_string()]
                 .as_array()
                 .ok_or_else(|| anyhow!("gt_objects_point_indices: no {id}"))?
@@ -152,7 +159,11 @@ pub struct StepRecord {
 }
 
 fn norm_sum(v: &[f32]) -> (f64, f64) {
-    let n = v.iter().map(|&x| (x as f64) * (x as f64)).sum::<f64>().sqrt();
+    let n = v
+        .iter()
+        .map(|&x| (x as f64) * (x as f64))
+        .sum::<f64>()
+        .sqrt();
     let s = v.iter().map(|&x| x as f64).sum::<f64>();
     (n, s)
 }
@@ -166,10 +177,20 @@ fn run_stage(
     stage: u64,
 ) -> Result<Vec<StepRecord>> {
     let mut out = Vec::new();
-    for rec in set.steps()?.iter().filter(|s| s["stage"].as_u64() == Some(stage)) {
-        let step = rec["step"].as_u64().ok_or_else(|| anyhow!("step without number"))?;
-        let f1 = rec["pc1_frame"].as_u64().ok_or_else(|| anyhow!("pc1_frame"))? as usize;
-        let f2 = rec["pc2_frame"].as_u64().ok_or_else(|| anyhow!("pc2_frame"))? as usize;
+    for rec in set
+        .steps()?
+        .iter()
+        .filter(|s| s["stage"].as_u64() == Some(stage))
+    {
+        let step = rec["step"]
+            .as_u64()
+            .ok_or_else(|| anyhow!("step without number"))?;
+        let f1 = rec["pc1_frame"]
+            .as_u64()
+            .ok_or_else(|| anyhow!("pc1_frame"))? as usize;
+        let f2 = rec["pc2_frame"]
+            .as_u64()
+            .ok_or_else(|| anyhow!("pc2_frame"))? as usize;
         let (pc1, pc2) = (
             set.frames.get(f1).ok_or_else(|| anyhow!("no frame {f1}"))?,
             set.frames.get(f2).ok_or_else(|| anyhow!("no frame {f2}"))?,
@@ -222,7 +243,11 @@ fn run_stage(
                 )
             })
             .collect();
-        let adam_step = adam.state.iter().map(|(k, s)| (k.clone(), s.step)).collect();
+        let adam_step = adam
+            .state
+            .iter()
+            .map(|(k, s)| (k.clone(), s.step))
+            .collect();
         out.push(StepRecord {
             stage,
             step,
@@ -251,7 +276,10 @@ pub fn run(set: &GoldenTrainSet) -> Result<Vec<StepRecord>> {
     }
     let mut adam = Adam::new(AdamConfig::default());
     for (k, t) in &set.stage2_start {
-        if let Some(p) = k.strip_prefix("adam.").and_then(|r| r.strip_suffix(".step")) {
+        if let Some(p) = k
+            .strip_prefix("adam.")
+            .and_then(|r| r.strip_suffix(".step"))
+        {
             let get = |f: &str| -> Result<Vec<f32>> {
                 values(
                     set.stage2_start
@@ -338,7 +366,11 @@ impl Cmp<'_> {
                 at = i;
             }
         }
-        let detail = if got.is_empty() { String::new() } else { format!("at [{at}]") };
+        let detail = if got.is_empty() {
+            String::new()
+        } else {
+            format!("at [{at}]")
+        };
         self.push(name, worst, tol, worst / tol, detail);
     }
 
@@ -403,7 +435,11 @@ pub fn compare(set: &GoldenTrainSet, recs: &[StepRecord]) -> Result<Vec<Row>> {
             .find(|s| s["stage"].as_u64() == Some(r.stage) && s["step"].as_u64() == Some(r.step))
             .ok_or_else(|| anyhow!("no golden step {}.{}", r.stage, r.step))?;
         let sharp = r.step == 1;
-        let tols = if sharp { &tol_all["sharp"] } else { &tol_all["trajectory"] };
+        let tols = if sharp {
+            &tol_all["sharp"]
+        } else {
+            &tol_all["trajectory"]
+        };
         let mut c = Cmp {
             rows: Vec::new(),
             stage: r.stage,
@@ -415,26 +451,54 @@ pub fn compare(set: &GoldenTrainSet, recs: &[StepRecord]) -> Result<Vec<Row>> {
         let t = |k: &str| set.tensor(&format!("{p}.{k}"));
 
         // Integer fields: exact.
-        c.exact("n_moving", &(res.moving_idx.len() as i64), &g["n_moving"].as_i64().unwrap_or(-1));
+        c.exact(
+            "n_moving",
+            &(res.moving_idx.len() as i64),
+            &g["n_moving"].as_i64().unwrap_or(-1),
+        );
         let mv: Vec<i64> = res.moving_idx.iter().map(|&i| i as i64).collect();
         c.exact("moving_idx", &mv, &i64s(t("moving_idx")?)?);
-        c.exact("dbscan_labels", &res.dbscan_labels, &i64s(t("dbscan_labels")?)?);
+        c.exact(
+            "dbscan_labels",
+            &res.dbscan_labels,
+            &i64s(t("dbscan_labels")?)?,
+        );
         let cl: Vec<Vec<i64>> = res
             .clusters
             .iter()
             .map(|c| c.iter().map(|&i| i as i64).collect())
             .collect();
         c.exact("clusters", &Some(cl), &json_nested(&g["clusters"]));
-        c.exact("track_ids", &Some(res.track_ids.clone()), &json_i64s(&g["track_ids"]));
+        c.exact(
+            "track_ids",
+            &Some(res.track_ids.clone()),
+            &json_i64s(&g["track_ids"]),
+        );
         c.exact("indices1", &res.indices1, &json_i64s(&g["indices1"]));
-        c.exact("m, n", &(res.m as i64, res.n as i64), &(
-            g["m"].as_i64().unwrap_or(-1),
-            g["n"].as_i64().unwrap_or(-1),
-        ));
-        c.exact("max_id_after", &res.max_id_after, &g["max_id_after"].as_i64().unwrap_or(-1));
-        c.exact("mapping_prev", &Some(mapping_port(&res.mapping_prev)), &mapping_json(&g["mapping_prev"]));
-        c.exact("mapping_curr", &Some(mapping_port(&res.mapping_curr)), &mapping_json(&g["mapping_curr"]));
-        let aff_gt = res.aff_gt.as_ref().map(|v| v.iter().map(|&x| x as i64).collect::<Vec<_>>());
+        c.exact(
+            "m, n",
+            &(res.m as i64, res.n as i64),
+            &(g["m"].as_i64().unwrap_or(-1), g["n"].as_i64().unwrap_or(-1)),
+        );
+        c.exact(
+            "max_id_after",
+            &res.max_id_after,
+            &g["max_id_after"].as_i64().unwrap_or(-1),
+        );
+        c.exact(
+            "mapping_prev",
+            &Some(mapping_port(&res.mapping_prev)),
+            &mapping_json(&g["mapping_prev"]),
+        );
+        c.exact(
+            "mapping_curr",
+            &Some(mapping_port(&res.mapping_curr)),
+            &mapping_json(&g["mapping_curr"]),
+        );
+        let aff_gt = res
+            .aff_gt
+            .as_ref()
+            .map(|v| v.iter().map(|&x| x as i64).collect::<Vec<_>>());
         c.exact("aff_gt_list", &aff_gt, &json_i64s(&g["aff_gt_list"]));
         let want_none: HashSet<String> = g["grad_none"]
             .as_array()
@@ -447,7 +511,11 @@ pub fn compare(set: &GoldenTrainSet, recs: &[StepRecord]) -> Result<Vec<Row>> {
         let mut extra: Vec<_> = got_none.difference(&want_none).cloned().collect();
         missing.sort();
         extra.sort();
-        c.exact("grad_none set", &(extra, missing), &(Vec::new(), Vec::new()));
+        c.exact(
+            "grad_none set",
+            &(extra, missing),
+            &(Vec::new(), Vec::new()),
+        );
         let want_steps: BTreeMap<String, i64> = g["adam_step"]
             .as_object()
             .into_iter()
@@ -480,7 +548,10 @@ pub fn compare(set: &GoldenTrainSet, recs: &[StepRecord]) -> Result<Vec<Row>> {
             c.exact(
                 &format!("{key} dtype"),
                 &term.dtype.to_string(),
-                &g["losses"][item]["dtype"].as_str().unwrap_or("").to_string(),
+                &g["losses"][item]["dtype"]
+                    .as_str()
+                    .unwrap_or("")
+                    .to_string(),
             );
         }
 
@@ -532,17 +603,35 @@ pub fn compare(set: &GoldenTrainSet, recs: &[StepRecord]) -> Result<Vec<Row>> {
             let mut worst: HashMap<&str, (f64, f64, f64, String)> = HashMap::new();
             let mut note = |q: &'static str, name: &str, d: f64, tol: f64| {
                 let e = worst.entry(q).or_insert((0.0, 0.0, 0.0, String::new()));
-                let ratio = if tol > 0.0 { d / tol } else if d == 0.0 { 0.0 } else { f64::INFINITY };
+                let ratio = if tol > 0.0 {
+                    d / tol
+                } else if d == 0.0 {
+                    0.0
+                } else {
+                    f64::INFINITY
+                };
                 if ratio > e.2 || e.3.is_empty() {
                     *e = (d, tol, ratio, name.to_string());
                 }
             };
             for (name, (n, s, v)) in &r.grads {
                 let tp = &pp[name];
-                let Some(gn) = gg[name]["norm"].as_f64() else { continue };
+                let Some(gn) = gg[name]["norm"].as_f64() else {
+                    continue;
+                };
                 let gs = gg[name]["sum"].as_f64().unwrap_or(f64::NAN);
-                note("grad.norm", name, (n - gn).abs(), tp["grad_norm_atol"].as_f64().unwrap_or(0.0));
-                note("grad.sum", name, (s - gs).abs(), tp["grad_sum_atol"].as_f64().unwrap_or(0.0));
+                note(
+                    "grad.norm",
+                    name,
+                    (n - gn).abs(),
+                    tp["grad_norm_atol"].as_f64().unwrap_or(0.0),
+                );
+                note(
+                    "grad.sum",
+                    name,
+                    (s - gs).abs(),
+                    tp["grad_sum_atol"].as_f64().unwrap_or(0.0),
+                );
                 if let Ok(want) = t(&format!("grad.{name}")) {
                     let want = f64s(want)?;
                     let tol = tp["grad_elem_atol"].as_f64().unwrap_or(0.0);
@@ -550,7 +639,14 @@ pub fn compare(set: &GoldenTrainSet, recs: &[StepRecord]) -> Result<Vec<Row>> {
                         .iter()
                         .zip(&want)
                         .map(|(&a, b)| (a as f64 - b).abs())
-                        .fold(if v.len() == want.len() { 0.0 } else { f64::INFINITY }, f64::max);
+                        .fold(
+                            if v.len() == want.len() {
+                                0.0
+                            } else {
+                                f64::INFINITY
+                            },
+                            f64::max,
+                        );
                     note("grad (captured, element-wise)", name, d, tol);
                 }
             }
@@ -562,7 +658,10 @@ pub fn compare(set: &GoldenTrainSet, recs: &[StepRecord]) -> Result<Vec<Row>> {
                 let (tn, ts) = match (tp["post_norm_atol"].as_f64(), tp["post_sum_atol"].as_f64()) {
                     (Some(a), Some(b)) => (a, b),
                     // No gradient: the parameter must be unchanged (float print precision).
-                    _ => (1e-9 * want_n.abs().max(1.0), 1e-9 * want_s.abs().max(1.0) + 1e-6),
+                    _ => (
+                        1e-9 * want_n.abs().max(1.0),
+                        1e-9 * want_s.abs().max(1.0) + 1e-6,
+                    ),
                 };
                 note("post.norm", name, (n - want_n).abs(), tn);
                 note("post.sum", name, (s - want_s).abs(), ts);
@@ -630,7 +729,13 @@ pub fn compare(set: &GoldenTrainSet, recs: &[StepRecord]) -> Result<Vec<Row>> {
                     }
                 }
             }
-            c.push("post.norm", wp.0, ptol, wp.0 / ptol, format!("worst: {}", wp.1));
+            c.push(
+                "post.norm",
+                wp.0,
+                ptol,
+                wp.0 / ptol,
+                format!("worst: {}", wp.1),
+            );
         }
         rows.extend(c.rows);
     }

@@ -104,7 +104,9 @@ impl FrameTransforms {
             ),
         };
         let t_radar_camera = crate::dataset::calib::inverse(&tcr);
-        let t_radar_lidar = tcl.map(|l| t_radar_camera * l).unwrap_or_else(Matrix4::identity);
+        let t_radar_lidar = tcl
+            .map(|l| t_radar_camera * l)
+            .unwrap_or_else(Matrix4::identity);
         Self {
             t_radar_camera,
             t_radar_lidar,
@@ -136,7 +138,8 @@ pub fn moving_boxes(labels: &[ObjectLabel], calib: &Calib, rules: GtRules) -> Ve
             }
             GtRules::Ratrack2024 => {
                 let [h, w, len] = l.hwl;
-                let c = tf.t_radar_camera * Vector4::new(l.location[0], l.location[1], l.location[2], 1.0);
+                let c = tf.t_radar_camera
+                    * Vector4::new(l.location[0], l.location[1], l.location[2], 1.0);
                 let a = -(l.rot_y + FRAC_PI_2);
                 let (s, co) = a.sin_cos();
                 let rz = Matrix3::new(co, -s, 0.0, s, co, 0.0, 0.0, 0.0, 1.0);
@@ -186,7 +189,12 @@ fn is_bike_like(class: &str) -> bool {
 }
 
 /// Points of each moving box, the moving mask, and the GT objects.
-pub fn frame_objects(points: &[Xyz], boxes: &[GtBox], rules: GtRules, min_obj_points: usize) -> FrameObjects {
+pub fn frame_objects(
+    points: &[Xyz],
+    boxes: &[GtBox],
+    rules: GtRules,
+    min_obj_points: usize,
+) -> FrameObjects {
     let n = points.len();
     let mut moving = vec![false; n];
     let mut cls_obj_id = vec![-1i64; n];
@@ -204,17 +212,35 @@ pub fn frame_objects(points: &[Xyz], boxes: &[GtBox], rules: GtRules, min_obj_po
     let centre = |idx: &[usize]| -> Vector3<f64> {
         let mut c = Vector3::zeros();
         for &i in idx {
-            c += Vector3::new(points[i][0] as f64, points[i][1] as f64, points[i][2] as f64);
+            c += Vector3::new(
+                points[i][0] as f64,
+                points[i][1] as f64,
+                points[i][2] as f64,
+            );
         }
         c / idx.len().max(1) as f64
     };
-    let class_of = |id: i64| boxes.iter().find(|b| b.id == id).map(|b| b.class.as_str()).unwrap_or("");
+    let class_of = |id: i64| {
+        boxes
+            .iter()
+            .find(|b| b.id == id)
+            .map(|b| b.class.as_str())
+            .unwrap_or("")
+    };
     // (id, points, centre at first sight: the original keeps stale centres after a merge).
-    let mut objs: Vec<(i64, Vec<usize>, Vector3<f64>)> =
-        objs_idx.iter().map(|(id, idx)| (*id, idx.clone(), centre(idx))).collect();
-    let riders: Vec<i64> = objs.iter().filter(|o| class_of(o.0) == "rider").map(|o| o.0).collect();
+    let mut objs: Vec<(i64, Vec<usize>, Vector3<f64>)> = objs_idx
+        .iter()
+        .map(|(id, idx)| (*id, idx.clone(), centre(idx)))
+        .collect();
+    let riders: Vec<i64> = objs
+        .iter()
+        .filter(|o| class_of(o.0) == "rider")
+        .map(|o| o.0)
+        .collect();
     for rid in riders {
-        let Some(ri) = objs.iter().position(|o| o.0 == rid) else { continue };
+        let Some(ri) = objs.iter().position(|o| o.0 == rid) else {
+            continue;
+        };
         let rc = objs[ri].2;
         let mut best: Option<(usize, f64)> = None;
         for (k, o) in objs.iter().enumerate() {
@@ -237,7 +263,9 @@ pub fn frame_objects(points: &[Xyz], boxes: &[GtBox], rules: GtRules, min_obj_po
         // torch.unique(dim=2): distinct points in lexicographic (x, y, z) order.
         merged.sort_by(|&a, &b| {
             let (p, q) = (points[a], points[b]);
-            p[0].total_cmp(&q[0]).then(p[1].total_cmp(&q[1])).then(p[2].total_cmp(&q[2]))
+            p[0].total_cmp(&q[0])
+                .then(p[1].total_cmp(&q[1]))
+                .then(p[2].total_cmp(&q[2]))
         });
         merged.dedup_by(|a, b| points[*a] == points[*b]);
         objs.remove(ri);
@@ -256,7 +284,13 @@ pub fn frame_objects(points: &[Xyz], boxes: &[GtBox], rules: GtRules, min_obj_po
 }
 
 /// `T_ego` (radar(pc2) → radar(pc1)) from the two poses and calibrations.
-pub fn ego_motion(pose1: &Pose, calib1: &Calib, pose2: &Pose, calib2: &Calib, rules: GtRules) -> Matrix4<f64> {
+pub fn ego_motion(
+    pose1: &Pose,
+    calib1: &Calib,
+    pose2: &Pose,
+    calib2: &Calib,
+    rules: GtRules,
+) -> Matrix4<f64> {
     let r = |m: &Matrix4<f64>| match rules {
         GtRules::Standard => *m,
         GtRules::Ratrack2024 => round_f32(m),
@@ -291,14 +325,21 @@ pub fn flow_targets(
         .map(|i| {
             let id = obj1.cls_obj_id[i];
             let in_pc2 = id >= 0 && obj2.objs_idx.iter().any(|(j, _)| *j == id);
-            match (in_pc2, boxes1.iter().find(|b| b.id == id), boxes2.iter().find(|b| b.id == id)) {
+            match (
+                in_pc2,
+                boxes1.iter().find(|b| b.id == id),
+                boxes2.iter().find(|b| b.id == id),
+            ) {
                 (true, Some(b1), Some(b2)) => {
                     let t = b2.transform() * crate::dataset::calib::inverse(&b1.transform());
                     let t32 = t.map(|v| v as f32);
                     let p = points[i];
                     let mut out = [0f64; 3];
                     for (r, o) in out.iter_mut().enumerate() {
-                        let v = t32[(r, 0)] * p[0] + t32[(r, 1)] * p[1] + t32[(r, 2)] * p[2] + t32[(r, 3)];
+                        let v = t32[(r, 0)] * p[0]
+                            + t32[(r, 1)] * p[1]
+                            + t32[(r, 2)] * p[2]
+                            + t32[(r, 3)];
                         *o = v as f64;
                     }
                     out
@@ -395,9 +436,17 @@ mod tests {
         // moved 0.5 m forward, so a static point at radar x has target x + 0.5 in pc2's frame.
         let c = calib();
         // camera z = radar x; the bottom centre is h/2 below the centre (camera y down).
-        let l1 = vec![label(7, "Car", [0.0, 0.75, 10.0], true), label(8, "Car", [5.0, 0.75, 30.0], false)];
+        let l1 = vec![
+            label(7, "Car", [0.0, 0.75, 10.0], true),
+            label(8, "Car", [5.0, 0.75, 30.0], false),
+        ];
         let l2 = vec![label(7, "Car", [0.0, 0.75, 9.0], true)];
-        let pc1: Vec<Xyz> = vec![[10.0, 0.0, 0.0], [10.5, 0.3, 0.2], [20.0, 5.0, 0.0], [30.0, -5.0, 0.0]];
+        let pc1: Vec<Xyz> = vec![
+            [10.0, 0.0, 0.0],
+            [10.5, 0.3, 0.2],
+            [20.0, 5.0, 0.0],
+            [30.0, -5.0, 0.0],
+        ];
         let pc2: Vec<Xyz> = vec![[9.0, 0.0, 0.0], [9.2, 0.1, 0.0]];
         let mut t_ego = Matrix4::identity();
         t_ego[(0, 3)] = -0.5; // radar(pc2) → radar(pc1): points move back by the ego's 0.5 m
@@ -414,7 +463,11 @@ mod tests {
             GtRules::Standard,
             2,
         );
-        assert_eq!(g.step.moving, vec![true, true, false, false], "the parked car is not moving");
+        assert_eq!(
+            g.step.moving,
+            vec![true, true, false, false],
+            "the parked car is not moving"
+        );
         assert_eq!(g.step.objects, vec![(7, vec![0, 1])]);
         for i in 0..2 {
             let d = g.step.flow_target[i][0] - pc1[i][0] as f64;
@@ -434,7 +487,12 @@ mod tests {
         let mut rider = label(2, "rider", [0.0, 0.75, 10.0], true);
         rider.hwl = [1.8, 1.0, 1.0];
         let ped = label(3, "Pedestrian", [4.0, 0.75, 20.0], true);
-        let pts: Vec<Xyz> = vec![[10.0, 0.0, 0.0], [10.2, 0.0, 0.8], [9.7, 0.1, -0.2], [20.0, -4.0, 0.0]];
+        let pts: Vec<Xyz> = vec![
+            [10.0, 0.0, 0.0],
+            [10.2, 0.0, 0.8],
+            [9.7, 0.1, -0.2],
+            [20.0, -4.0, 0.0],
+        ];
         let boxes = moving_boxes(&[bike, rider, ped], &c, GtRules::Standard);
         let o = frame_objects(&pts, &boxes, GtRules::Standard, 2);
         // The rider holds 0, 1 (the top point only the rider box reaches), merged into the bicycle.
@@ -443,6 +501,9 @@ mod tests {
         let mut m = o.objects[0].1.clone();
         m.sort();
         assert_eq!(m, vec![0, 1, 2]);
-        assert_eq!(o.cls_obj_id[3], 3, "a 1-point pedestrian keeps its mask but is no object");
+        assert_eq!(
+            o.cls_obj_id[3], 3,
+            "a 1-point pedestrian keeps its mask but is no object"
+        );
     }
 }

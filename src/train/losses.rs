@@ -158,7 +158,10 @@ pub type Mapping = Vec<(MapKey, i64)>;
 /// The affinity GT `gt[i·n + j] = 1` iff previous key i equals current key j.
 pub fn affinity_gt(prev: &Mapping, curr: &Mapping) -> Vec<f32> {
     prev.iter()
-        .flat_map(|(a, _)| curr.iter().map(move |(b, _)| if a.same(*b) { 1.0 } else { 0.0 }))
+        .flat_map(|(a, _)| {
+            curr.iter()
+                .map(move |(b, _)| if a.same(*b) { 1.0 } else { 0.0 })
+        })
         .collect()
 }
 
@@ -322,7 +325,11 @@ mod tests {
         assert_eq!(t.dtype, "float32");
         let t = seg_loss(cls.as_tensor(), &[true, false, false], 0.4).unwrap();
         let want = 0.4 * -(0.2f64.ln()) + 0.6 * 0.5 * (-(0.3f64.ln()) - (0.1f64.ln()));
-        assert!((t.scalar().unwrap() - want).abs() < 1e-5, "{}", t.scalar().unwrap());
+        assert!(
+            (t.scalar().unwrap() - want).abs() < 1e-5,
+            "{}",
+            t.scalar().unwrap()
+        );
     }
 
     #[test]
@@ -346,7 +353,14 @@ mod tests {
         let tot = total_loss(Stage::Full, &LossWeights::default(), &flow, &t, &seg).unwrap();
         assert_eq!(tot.dtype, "float64");
         assert_eq!(tot.scalar().unwrap(), 2.5);
-        let tot = total_loss(Stage::Segmentation, &LossWeights::default(), &flow, &t, &seg).unwrap();
+        let tot = total_loss(
+            Stage::Segmentation,
+            &LossWeights::default(),
+            &flow,
+            &t,
+            &seg,
+        )
+        .unwrap();
         assert_eq!(tot.dtype, "float32");
         assert_eq!(tot.scalar().unwrap(), 1.5);
     }
@@ -360,7 +374,11 @@ mod tests {
         assert_eq!(t.dtype, "float32");
         // ±inf is not NaN: it passes, as in the original.
         let warp = Tensor::new(&[[f32::INFINITY, 0.0, 0.0]], &dev).unwrap();
-        assert!(flow_loss(&warp, &[[0.0, 0.0, 0.0]]).unwrap().scalar().unwrap().is_infinite());
+        assert!(flow_loss(&warp, &[[0.0, 0.0, 0.0]])
+            .unwrap()
+            .scalar()
+            .unwrap()
+            .is_infinite());
     }
 
     #[test]
@@ -389,10 +407,18 @@ mod tests {
         assert!((iou[0][0] - 2.0 / 3.0).abs() < 1e-12);
         assert_eq!(m[0], (MapKey::Gt(10), 0));
         assert_eq!(m[1], (MapKey::Gt(11), 1));
-        assert_eq!(m[2], (MapKey::Unmatched, 2), "its best (11) is taken: unmatched");
+        assert_eq!(
+            m[2],
+            (MapKey::Unmatched, 2),
+            "its best (11) is taken: unmatched"
+        );
         assert_eq!(m[3], (MapKey::Unmatched, 3));
         let gtv = affinity_gt(&m, &m);
-        assert_eq!(gtv.iter().filter(|&&x| x == 1.0).count(), 2, "unmatched keys never match");
+        assert_eq!(
+            gtv.iter().filter(|&&x| x == 1.0).count(),
+            2,
+            "unmatched keys never match"
+        );
         let (m0, _) = map_gt_objects_greedy(&pred, &[]);
         assert!(m0.is_empty(), "no GT object: empty mapping");
         let (s, _) = map_gt_objects_iou(&pred, &gt, 0.25);

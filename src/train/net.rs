@@ -15,7 +15,10 @@ use std::path::Path;
 
 use candle_core::{DType, Device, Tensor, Var};
 
-use super::ops::{batch_norm_train, bn_batch_stats, bn_update_running, index_tensor, leaky_relu, max_first, max_rows, relu, sigmoid, values};
+use super::ops::{
+    batch_norm_train, bn_batch_stats, bn_update_running, index_tensor, leaky_relu, max_first,
+    max_rows, relu, sigmoid, values,
+};
 use crate::model::arch::{Architecture, ParamKind};
 use crate::model::geometry::{NPOINT, SA_NSAMPLES, SA_RADII};
 use crate::model::gru::{HIDDEN, LAYERS};
@@ -102,8 +105,16 @@ impl TrainNet {
                 }
             }
         }
-        let index = params.iter().enumerate().map(|(i, (n, _))| (n.clone(), i)).collect();
-        let bn_index = bn.iter().enumerate().map(|(i, (n, _))| (n.clone(), i)).collect();
+        let index = params
+            .iter()
+            .enumerate()
+            .map(|(i, (n, _))| (n.clone(), i))
+            .collect();
+        let bn_index = bn
+            .iter()
+            .enumerate()
+            .map(|(i, (n, _))| (n.clone(), i))
+            .collect();
         Ok(Self {
             params,
             index,
@@ -328,7 +339,11 @@ impl<'a> Pass<'a> {
     }
 
     fn linear(&self, x: &Tensor, prefix: &str) -> Res<Tensor> {
-        self.conv(x, &format!("{prefix}.weight"), Some(&format!("{prefix}.bias")))
+        self.conv(
+            x,
+            &format!("{prefix}.weight"),
+            Some(&format!("{prefix}.bias")),
+        )
     }
 
     /// BatchNorm over the rows of `x (R, C)`.
@@ -345,7 +360,14 @@ impl<'a> Pass<'a> {
                 .net
                 .bn_stats_mut(prefix)
                 .ok_or_else(|| terr(format!("no BatchNorm {prefix}")))?;
-            bn_update_running(&mut st.running_mean, &mut st.running_var, &m, &s, r, BN_MOMENTUM);
+            bn_update_running(
+                &mut st.running_mean,
+                &mut st.running_var,
+                &m,
+                &s,
+                r,
+                BN_MOMENTUM,
+            );
             st.num_batches_tracked += 1;
             Ok(y)
         } else {
@@ -455,7 +477,10 @@ impl<'a> Pass<'a> {
         if xyz2.is_empty() {
             return Tensor::zeros((n1, 256), DType::F32, &dev);
         }
-        let nb: Vec<Vec<usize>> = xyz1.iter().map(|q| knn(xyz2, q, KNN, &mut scratch)).collect();
+        let nb: Vec<Vec<usize>> = xyz1
+            .iter()
+            .map(|q| knn(xyz2, q, KNN, &mut scratch))
+            .collect();
         let k = nb[0].len();
         let rep: Vec<usize> = (0..n1).flat_map(|i| std::iter::repeat(i).take(k)).collect();
         let flat: Vec<usize> = nb.iter().flatten().copied().collect();
@@ -481,7 +506,10 @@ impl<'a> Pass<'a> {
         }
         let w = self.weight_net("fc_layer.weightnet1", &dir)?;
         let p2p = (w * h)?.reshape((n1, k, 256))?.sum(1)?;
-        let nb1: Vec<Vec<usize>> = xyz1.iter().map(|q| knn(xyz1, q, KNN, &mut scratch)).collect();
+        let nb1: Vec<Vec<usize>> = xyz1
+            .iter()
+            .map(|q| knn(xyz1, q, KNN, &mut scratch))
+            .collect();
         let ks = nb1[0].len();
         let flat1: Vec<usize> = nb1.iter().flatten().copied().collect();
         let dir1 = directions(xyz1, xyz1, &nb1, &dev)?;

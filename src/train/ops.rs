@@ -141,7 +141,11 @@ pub fn max_first(x: &Tensor, size: usize) -> Result<Tensor> {
         candle_core::bail!("max_first: {rows} rows are not groups of {size}");
     }
     let groups = rows / size;
-    let v = x.detach().to_dtype(DType::F32)?.flatten_all()?.to_vec1::<f32>()?;
+    let v = x
+        .detach()
+        .to_dtype(DType::F32)?
+        .flatten_all()?
+        .to_vec1::<f32>()?;
     let mut idx = vec![0u32; groups * c];
     for g in 0..groups {
         for ch in 0..c {
@@ -182,7 +186,10 @@ pub fn index_tensor(idx: &[usize], dev: &candle_core::Device) -> Result<Tensor> 
 
 /// A tensor's values as a flat f32 vector (detached).
 pub fn values(t: &Tensor) -> Result<Vec<f32>> {
-    t.detach().to_dtype(DType::F32)?.flatten_all()?.to_vec1::<f32>()
+    t.detach()
+        .to_dtype(DType::F32)?
+        .flatten_all()?
+        .to_vec1::<f32>()
 }
 
 /// Lanes of PyTorch's vectorised float reductions (`vec::reduce_all`): 8 (AVX2, the
@@ -411,14 +418,25 @@ mod tests {
         .unwrap();
         let y = f(xv.as_tensor()).unwrap().sum_all().unwrap();
         let g = y.backward().unwrap();
-        let g = g.get(xv.as_tensor()).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        let g = g
+            .get(xv.as_tensor())
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1::<f32>()
+            .unwrap();
         let h = 1e-2f32;
         for i in 0..x0.len() {
             let eval = |d: f32| {
                 let mut x = x0.clone();
                 x[i] += d;
                 let t = Tensor::from_vec(x, shape, &dev).unwrap();
-                f(&t).unwrap().sum_all().unwrap().to_scalar::<f32>().unwrap() as f64
+                f(&t)
+                    .unwrap()
+                    .sum_all()
+                    .unwrap()
+                    .to_scalar::<f32>()
+                    .unwrap() as f64
             };
             let fd = (eval(h) - eval(-h)) / (2.0 * h as f64);
             assert!(
@@ -432,7 +450,12 @@ mod tests {
     #[test]
     fn relu_has_no_gradient_at_zero() {
         let x = Var::new(&[-1.0f32, 0.0, 2.0], &Device::Cpu).unwrap();
-        let g = relu(x.as_tensor()).unwrap().sum_all().unwrap().backward().unwrap();
+        let g = relu(x.as_tensor())
+            .unwrap()
+            .sum_all()
+            .unwrap()
+            .backward()
+            .unwrap();
         let g = g.get(x.as_tensor()).unwrap().to_vec1::<f32>().unwrap();
         assert_eq!(g, vec![0.0, 0.0, 1.0]);
     }
@@ -441,17 +464,34 @@ mod tests {
     fn max_first_routes_ties_to_the_first_row() {
         // Two groups of three rows, two channels; group 0 channel 0 is a three-way tie.
         let x = Var::new(
-            &[[1.0f32, 0.0], [1.0, 5.0], [1.0, 2.0], [3.0, 1.0], [4.0, 1.0], [2.0, 1.0]],
+            &[
+                [1.0f32, 0.0],
+                [1.0, 5.0],
+                [1.0, 2.0],
+                [3.0, 1.0],
+                [4.0, 1.0],
+                [2.0, 1.0],
+            ],
             &Device::Cpu,
         )
         .unwrap();
         let y = max_first(x.as_tensor(), 3).unwrap();
-        assert_eq!(y.to_vec2::<f32>().unwrap(), vec![vec![1.0, 5.0], vec![4.0, 1.0]]);
+        assert_eq!(
+            y.to_vec2::<f32>().unwrap(),
+            vec![vec![1.0, 5.0], vec![4.0, 1.0]]
+        );
         let g = y.sum_all().unwrap().backward().unwrap();
         let g = g.get(x.as_tensor()).unwrap().to_vec2::<f32>().unwrap();
         assert_eq!(
             g,
-            vec![vec![1.0, 0.0], vec![0.0, 1.0], vec![0.0, 0.0], vec![0.0, 1.0], vec![1.0, 0.0], vec![0.0, 0.0]]
+            vec![
+                vec![1.0, 0.0],
+                vec![0.0, 1.0],
+                vec![0.0, 0.0],
+                vec![0.0, 1.0],
+                vec![1.0, 0.0],
+                vec![0.0, 0.0]
+            ]
         );
     }
 
@@ -464,7 +504,9 @@ mod tests {
         let t = [1.0f32, 0.0, 1.0, 0.0, 1.0, 0.0];
         fd_check(x0.clone(), &[6], |x| bce_mean(&sigmoid(x)?, &t));
         // Max pooling over groups of 3 rows (no ties: the derivative exists).
-        let m: Vec<f32> = (0..12).map(|i| ((i * 7) % 12) as f32 * 0.37 - 1.0).collect();
+        let m: Vec<f32> = (0..12)
+            .map(|i| ((i * 7) % 12) as f32 * 0.37 - 1.0)
+            .collect();
         fd_check(m.clone(), &[6, 2], |x| max_first(x, 3)?.sqr());
         // Gathers with repeated indices (ball-query padding): the gradient accumulates.
         let idx = Tensor::new(&[0u32, 2, 2, 2, 5, 0], &Device::Cpu).unwrap();
@@ -480,20 +522,30 @@ mod tests {
 
     #[test]
     fn batch_norm_train_matches_finite_differences() {
-        let x0: Vec<f32> = (0..15).map(|i| ((i * 5) % 7) as f32 * 0.3 - 0.8 + 0.01 * i as f32).collect();
+        let x0: Vec<f32> = (0..15)
+            .map(|i| ((i * 5) % 7) as f32 * 0.3 - 0.8 + 0.01 * i as f32)
+            .collect();
         let g = Tensor::new(&[1.3f32, -0.7, 0.4], &Device::Cpu).unwrap();
         let b = Tensor::new(&[0.1f32, 0.2, -0.3], &Device::Cpu).unwrap();
         let wts = Tensor::new(&[[0.3f32, -1.1, 0.7]], &Device::Cpu).unwrap();
         // A weighted sum of the outputs (a plain sum has zero gradient through BN).
         fd_check(x0, &[5, 3], |x| {
-            batch_norm_train(x, &g, &b, 1e-5)?.sqr()?.broadcast_mul(&wts)
+            batch_norm_train(x, &g, &b, 1e-5)?
+                .sqr()?
+                .broadcast_mul(&wts)
         });
         // The batch statistics are normalised: per-channel mean β, variance γ²·(biased var/(var+eps)).
         let x = Tensor::new(&[[1.0f32, 2.0, 3.0], [3.0, 2.0, 1.0]], &Device::Cpu).unwrap();
-        let y = batch_norm_train(&x, &g, &b, 1e-5).unwrap().to_vec2::<f32>().unwrap();
+        let y = batch_norm_train(&x, &g, &b, 1e-5)
+            .unwrap()
+            .to_vec2::<f32>()
+            .unwrap();
         assert!((y[0][0] + y[1][0] - 0.2).abs() < 1e-5, "{y:?}");
         // x·α + β' cancels for a constant channel (α = γ/√eps): PyTorch's rounding, ~1e-5.
-        assert!((y[0][1] - 0.2).abs() < 1e-4, "a constant channel maps to β: {y:?}");
+        assert!(
+            (y[0][1] - 0.2).abs() < 1e-4,
+            "a constant channel maps to β: {y:?}"
+        );
     }
 
     #[test]
@@ -505,10 +557,12 @@ mod tests {
         let g = l.backward().unwrap();
         let g = g.get(x.as_tensor()).unwrap().to_vec1::<f32>().unwrap();
         assert!(g.iter().all(|v| v.is_finite()), "{g:?}");
-        assert!(bce_mean(&Tensor::zeros(0, DType::F32, &Device::Cpu).unwrap(), &[])
-            .unwrap()
-            .to_scalar::<f32>()
-            .unwrap()
-            .is_nan());
+        assert!(
+            bce_mean(&Tensor::zeros(0, DType::F32, &Device::Cpu).unwrap(), &[])
+                .unwrap()
+                .to_scalar::<f32>()
+                .unwrap()
+                .is_nan()
+        );
     }
 }

@@ -4,9 +4,9 @@
 use std::fmt::Write as _;
 use std::path::Path;
 
-use anyhow::Result;
 #[cfg(feature = "plotters")]
 use anyhow::anyhow;
+use anyhow::Result;
 #[cfg(feature = "plotters")]
 use plotters::coord::Shift;
 #[cfg(feature = "plotters")]
@@ -48,12 +48,21 @@ fn draw<DB: DrawingBackend>(
     series: &[Series],
 ) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
     root.fill(&WHITE)?;
-    let pts = || series.iter().flat_map(|s| s.1.iter()).filter(|p| p.1.is_finite());
+    let pts = || {
+        series
+            .iter()
+            .flat_map(|s| s.1.iter())
+            .filter(|p| p.1.is_finite())
+    };
     let x1 = pts().map(|p| p.0).fold(1.0f64, f64::max);
     let x0 = pts().map(|p| p.0).fold(x1, f64::min).min(x1 - 1.0);
     let y1 = pts().map(|p| p.1).fold(f64::NEG_INFINITY, f64::max);
     let y0 = pts().map(|p| p.1).fold(f64::INFINITY, f64::min);
-    let (y0, y1) = if y0.is_finite() && y1 > y0 { (y0, y1) } else { (0.0, 1.0) };
+    let (y0, y1) = if y0.is_finite() && y1 > y0 {
+        (y0, y1)
+    } else {
+        (0.0, 1.0)
+    };
     let pad = (y1 - y0) * 0.08;
     let mut chart = ChartBuilder::on(root)
         .caption(title, ("sans-serif", 18))
@@ -70,7 +79,10 @@ fn draw<DB: DrawingBackend>(
     for (i, (label, p)) in series.iter().enumerate() {
         let c = COLORS[i % COLORS.len()];
         chart
-            .draw_series(LineSeries::new(p.iter().copied().filter(|q| q.1.is_finite()), c.stroke_width(2)))?
+            .draw_series(LineSeries::new(
+                p.iter().copied().filter(|q| q.1.is_finite()),
+                c.stroke_width(2),
+            ))?
             .label(label.as_str())
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(2)));
     }
@@ -100,7 +112,8 @@ fn figure(dir: &Path, name: &str, title: &str, xlabel: &str, series: &[Series]) 
         let root = BitMapBackend::new(tmp.path(), size).into_drawing_area();
         draw(&root, title, xlabel, series).map_err(|e| anyhow!("{name}.png: {e}"))?;
     }
-    tmp.persist(dir.join(format!("{name}.png"))).map_err(|e| anyhow!("{name}.png: {e}"))?;
+    tmp.persist(dir.join(format!("{name}.png")))
+        .map_err(|e| anyhow!("{name}.png: {e}"))?;
     crate::util::make_readable(&dir.join(format!("{name}.png")))?;
     Ok(())
 }
@@ -112,8 +125,18 @@ fn figure(_dir: &Path, _name: &str, _title: &str, _xlabel: &str, _series: &[Seri
 }
 
 /// The figures and `report.md` of a run directory.
-pub fn write_report(dir: &Path, cfg: &TrainConfig, steps: &[StepRow], epochs: &[EpochRow]) -> Result<()> {
-    let s = |f: fn(&StepRow) -> f64| steps.iter().map(|r| (r.step as f64, f(r))).collect::<Vec<_>>();
+pub fn write_report(
+    dir: &Path,
+    cfg: &TrainConfig,
+    steps: &[StepRow],
+    epochs: &[EpochRow],
+) -> Result<()> {
+    let s = |f: fn(&StepRow) -> f64| {
+        steps
+            .iter()
+            .map(|r| (r.step as f64, f(r)))
+            .collect::<Vec<_>>()
+    };
     figure(
         dir,
         "losses",
@@ -126,7 +149,12 @@ pub fn write_report(dir: &Path, cfg: &TrainConfig, steps: &[StepRow], epochs: &[
             ("tracking".into(), s(|r| r.tracking)),
         ],
     )?;
-    let e = |f: fn(&EpochRow) -> f64| epochs.iter().map(|r| (r.epoch as f64 + 1.0, f(r))).collect::<Vec<_>>();
+    let e = |f: fn(&EpochRow) -> f64| {
+        epochs
+            .iter()
+            .map(|r| (r.epoch as f64 + 1.0, f(r)))
+            .collect::<Vec<_>>()
+    };
     figure(
         dir,
         "validation",
@@ -151,7 +179,10 @@ pub fn write_report(dir: &Path, cfg: &TrainConfig, steps: &[StepRow], epochs: &[
         steps.len()
     );
     if cfg!(feature = "plotters") {
-        let _ = writeln!(md, "![losses](losses.svg)\n\n![validation](validation.svg)\n");
+        let _ = writeln!(
+            md,
+            "![losses](losses.svg)\n\n![validation](validation.svg)\n"
+        );
     } else {
         let _ = writeln!(md, "(No figures: built without the `plotters` feature.)\n");
     }

@@ -61,7 +61,10 @@ pub fn init_store(seed: u64) -> Result<WeightStore> {
     let mut tensors = Vec::new();
     for spec in arch.params() {
         let n = spec.numel();
-        let (prefix, field) = spec.name.rsplit_once('.').unwrap_or(("", spec.name.as_str()));
+        let (prefix, field) = spec
+            .name
+            .rsplit_once('.')
+            .unwrap_or(("", spec.name.as_str()));
         let is_bn = bn_prefixes.iter().any(|b| b == prefix);
         let t = if spec.kind == ParamKind::Buffer {
             match field {
@@ -256,11 +259,13 @@ impl DataSource {
                     .collect();
                 paths.sort();
                 for p in paths {
-                    let log = crate::log::LogReader::open(&p).with_context(|| format!("{}", p.display()))?;
+                    let log = crate::log::LogReader::open(&p)
+                        .with_context(|| format!("{}", p.display()))?;
                     if log.metadata().split != Some(split) {
                         continue;
                     }
-                    let (frames, _trunc) = log.read_all().with_context(|| format!("{}", p.display()))?;
+                    let (frames, _trunc) =
+                        log.read_all().with_context(|| format!("{}", p.display()))?;
                     let frames = frames.iter().map(|f| (f.frame_id, f.to_frame())).collect();
                     out.push((log.metadata().clip.clone(), frames));
                 }
@@ -270,7 +275,12 @@ impl DataSource {
     }
 }
 
-fn load_clips(src: &DataSource, split: &str, rules: GtRules, max_pairs: usize) -> Result<Vec<ClipFrames>> {
+fn load_clips(
+    src: &DataSource,
+    split: &str,
+    rules: GtRules,
+    max_pairs: usize,
+) -> Result<Vec<ClipFrames>> {
     let mut out = Vec::new();
     for (name, frames) in src.clips(split)? {
         let ids: Vec<u32> = frames.keys().copied().collect();
@@ -294,13 +304,23 @@ fn load_clips(src: &DataSource, split: &str, rules: GtRules, max_pairs: usize) -
             }
         }
         if !pairs.is_empty() {
-            out.push(ClipFrames { name, frames, pairs });
+            out.push(ClipFrames {
+                name,
+                frames,
+                pairs,
+            });
         }
     }
     Ok(out)
 }
 
-fn pair_step_gt(c: &ClipFrames, f1: u32, f2: u32, rules: GtRules, min_pts: usize) -> Result<super::step::StepGt> {
+fn pair_step_gt(
+    c: &ClipFrames,
+    f1: u32,
+    f2: u32,
+    rules: GtRules,
+    min_pts: usize,
+) -> Result<super::step::StepGt> {
     let fr1 = &c.frames[&f1];
     let fr2 = &c.frames[&f2];
     let lb1 = &c.frames[&rules.label_frame_for_pc1(f1)];
@@ -308,9 +328,13 @@ fn pair_step_gt(c: &ClipFrames, f1: u32, f2: u32, rules: GtRules, min_pts: usize
     let pc1: Vec<_> = fr1.points.iter().map(|p| p.xyz()).collect();
     let pc2: Vec<_> = fr2.points.iter().map(|p| p.xyz()).collect();
     let t_ego = ego_motion(
-        fr1.pose.as_ref().ok_or_else(|| anyhow!("frame {f1}: no pose"))?,
+        fr1.pose
+            .as_ref()
+            .ok_or_else(|| anyhow!("frame {f1}: no pose"))?,
         &fr1.calib,
-        fr2.pose.as_ref().ok_or_else(|| anyhow!("frame {f2}: no pose"))?,
+        fr2.pose
+            .as_ref()
+            .ok_or_else(|| anyhow!("frame {f2}: no pose"))?,
         &fr2.calib,
         rules,
     );
@@ -332,19 +356,32 @@ fn pair_step_gt(c: &ClipFrames, f1: u32, f2: u32, rules: GtRules, min_pts: usize
 
 fn save_weights(net: &TrainNet, path: &Path) -> Result<()> {
     let store = WeightStore::from_tensors(path, net.state_dict()?)?;
-    write_atomic(path, &store.to_safetensors_bytes()?).with_context(|| format!("{}", path.display()))
+    write_atomic(path, &store.to_safetensors_bytes()?)
+        .with_context(|| format!("{}", path.display()))
 }
 
 fn save_state(dir: &Path, state: &TrainState, adam: &Adam) -> Result<()> {
     let dev = Device::Cpu;
     let mut tensors = Vec::new();
     for (k, s) in &adam.state {
-        tensors.push((format!("adam.{k}.exp_avg"), Tensor::from_vec(s.exp_avg.clone(), s.exp_avg.len(), &dev)?));
-        tensors.push((format!("adam.{k}.exp_avg_sq"), Tensor::from_vec(s.exp_avg_sq.clone(), s.exp_avg_sq.len(), &dev)?));
+        tensors.push((
+            format!("adam.{k}.exp_avg"),
+            Tensor::from_vec(s.exp_avg.clone(), s.exp_avg.len(), &dev)?,
+        ));
+        tensors.push((
+            format!("adam.{k}.exp_avg_sq"),
+            Tensor::from_vec(s.exp_avg_sq.clone(), s.exp_avg_sq.len(), &dev)?,
+        ));
     }
     let store = WeightStore::from_tensors("state", tensors)?;
-    write_atomic(dir.join("state.safetensors"), &store.to_safetensors_bytes()?)?;
-    write_atomic(dir.join("state.json"), serde_json::to_string_pretty(state)?.as_bytes())?;
+    write_atomic(
+        dir.join("state.safetensors"),
+        &store.to_safetensors_bytes()?,
+    )?;
+    write_atomic(
+        dir.join("state.json"),
+        serde_json::to_string_pretty(state)?.as_bytes(),
+    )?;
     Ok(())
 }
 
@@ -356,7 +393,10 @@ fn load_state(dir: &Path, cfg: &TrainConfig) -> Result<(TrainState, Adam)> {
     adam.lr = st.lr;
     for (k, &step) in &st.adam_steps {
         let get = |f: &str| -> Result<Vec<f32>> {
-            Ok(values(t.get(&format!("adam.{k}.{f}")).ok_or_else(|| anyhow!("state: no adam.{k}.{f}"))?)?)
+            Ok(values(
+                t.get(&format!("adam.{k}.{f}"))
+                    .ok_or_else(|| anyhow!("state: no adam.{k}.{f}"))?,
+            )?)
         };
         adam.state.insert(
             k.clone(),
@@ -389,7 +429,11 @@ fn read_csv<T: for<'de> Deserialize<'de>>(path: &Path) -> Result<Vec<T>> {
 
 /// Validation on a split in eval mode: motion-segmentation precision / recall / F1 (cls > 0.5
 /// against the GT moving mask) and the scene-flow end-point error (mean ‖warp − target‖).
-fn validate(net: &mut TrainNet, clips: &[ClipFrames], cfg: &TrainConfig) -> Result<(u64, f64, f64, f64, f64)> {
+fn validate(
+    net: &mut TrainNet,
+    clips: &[ClipFrames],
+    cfg: &TrainConfig,
+) -> Result<(u64, f64, f64, f64, f64)> {
     let rules = GtRules::Standard;
     let (mut tp, mut fp, mut fnn) = (0u64, 0u64, 0u64);
     let (mut epe, mut npts, mut pairs) = (0f64, 0u64, 0u64);
@@ -397,7 +441,11 @@ fn validate(net: &mut TrainNet, clips: &[ClipFrames], cfg: &TrainConfig) -> Resu
         let mut h = vec![0f32; 5 * 128];
         for &(f1, f2) in &c.pairs {
             let gt = pair_step_gt(c, f1, f2, rules, cfg.data.min_obj_points)?;
-            let out = Pass::new(net, false).forward(&cloud(&c.frames[&f1]), &cloud(&c.frames[&f2]), &h)?;
+            let out = Pass::new(net, false).forward(
+                &cloud(&c.frames[&f1]),
+                &cloud(&c.frames[&f2]),
+                &h,
+            )?;
             h = out.h_out.clone();
             let cls = values(&out.cls)?;
             let w = values(&out.warp)?;
@@ -410,16 +458,41 @@ fn validate(net: &mut TrainNet, clips: &[ClipFrames], cfg: &TrainConfig) -> Resu
                     _ => {}
                 }
                 let t = gt.flow_target[i];
-                epe += ((w[i * 3] as f64 - t[0]).powi(2) + (w[i * 3 + 1] as f64 - t[1]).powi(2) + (w[i * 3 + 2] as f64 - t[2]).powi(2)).sqrt();
+                epe += ((w[i * 3] as f64 - t[0]).powi(2)
+                    + (w[i * 3 + 1] as f64 - t[1]).powi(2)
+                    + (w[i * 3 + 2] as f64 - t[2]).powi(2))
+                .sqrt();
                 npts += 1;
             }
             pairs += 1;
         }
     }
-    let prec = if tp + fp > 0 { tp as f64 / (tp + fp) as f64 } else { 0.0 };
-    let rec = if tp + fnn > 0 { tp as f64 / (tp + fnn) as f64 } else { 0.0 };
-    let f1 = if prec + rec > 0.0 { 2.0 * prec * rec / (prec + rec) } else { 0.0 };
-    Ok((pairs, prec, rec, f1, if npts > 0 { epe / npts as f64 } else { f64::NAN }))
+    let prec = if tp + fp > 0 {
+        tp as f64 / (tp + fp) as f64
+    } else {
+        0.0
+    };
+    let rec = if tp + fnn > 0 {
+        tp as f64 / (tp + fnn) as f64
+    } else {
+        0.0
+    };
+    let f1 = if prec + rec > 0.0 {
+        2.0 * prec * rec / (prec + rec)
+    } else {
+        0.0
+    };
+    Ok((
+        pairs,
+        prec,
+        rec,
+        f1,
+        if npts > 0 {
+            epe / npts as f64
+        } else {
+            f64::NAN
+        },
+    ))
 }
 
 /// Motion segmentation and scene flow of `weights` on a split (what the per-epoch validation
@@ -437,14 +510,22 @@ pub struct Validation {
 }
 
 /// [`Validation`] of a weight file on a split of `source` (standard GT rules, eval mode).
-pub fn validate_weights(source: &DataSource, split: &str, weights: &Path, cfg: &TrainConfig) -> Result<Validation> {
+pub fn validate_weights(
+    source: &DataSource,
+    split: &str,
+    weights: &Path,
+    cfg: &TrainConfig,
+) -> Result<Validation> {
     let max = match cfg.data.val_max_pairs_per_clip {
         0 => cfg.data.max_pairs_per_clip,
         n => n,
     };
     let clips = load_clips(source, split, GtRules::Standard, max)?;
     if clips.is_empty() {
-        bail!("{}: no pair with labels and poses in split '{split}'", source.describe());
+        bail!(
+            "{}: no pair with labels and poses in split '{split}'",
+            source.describe()
+        );
     }
     let mut net = TrainNet::load(weights)?;
     let (pairs, precision, recall, f1, epe) = validate(&mut net, &clips, cfg)?;
@@ -464,7 +545,9 @@ pub fn validate_weights(source: &DataSource, split: &str, weights: &Path, cfg: &
 pub fn clip_order(n: usize, shuffle: bool, seed: u64, epoch: usize) -> Vec<usize> {
     let mut order: Vec<usize> = (0..n).collect();
     if shuffle {
-        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x9E37_79B9_7F4A_7C15u64.wrapping_mul(epoch as u64 + 1));
+        let mut rng = ChaCha8Rng::seed_from_u64(
+            seed ^ 0x9E37_79B9_7F4A_7C15u64.wrapping_mul(epoch as u64 + 1),
+        );
         for i in (1..n).rev() {
             order.swap(i, rng.random_range(0..=i));
         }
@@ -490,8 +573,14 @@ pub fn train(opts: &RunOptions) -> Result<RunSummary> {
     }
     std::fs::create_dir_all(opts.out.join("checkpoints"))
         .with_context(|| format!("{}", opts.out.display()))?;
-    write_atomic(opts.out.join("config.toml"), opts.config.to_toml().as_bytes())?;
-    write_atomic(opts.out.join("source.txt"), format!("{}\n", opts.source.describe()).as_bytes())?;
+    write_atomic(
+        opts.out.join("config.toml"),
+        opts.config.to_toml().as_bytes(),
+    )?;
+    write_atomic(
+        opts.out.join("source.txt"),
+        format!("{}\n", opts.source.describe()).as_bytes(),
+    )?;
     let store = match &opts.init_weights {
         Some(p) => WeightStore::load_checked(p, false)?,
         None => init_store(opts.config.data.seed)?,
@@ -527,17 +616,36 @@ pub fn resume(run_dir: &Path, limits: RunLimits, progress: bool) -> Result<RunSu
     run_epochs(&opts, &mut net, adam, state)
 }
 
-fn run_epochs(opts: &RunOptions, net: &mut TrainNet, mut adam: Adam, mut state: TrainState) -> Result<RunSummary> {
+fn run_epochs(
+    opts: &RunOptions,
+    net: &mut TrainNet,
+    mut adam: Adam,
+    mut state: TrainState,
+) -> Result<RunSummary> {
     let cfg = &opts.config;
     let rules = cfg.data.gt_rules;
-    let train_clips = load_clips(&opts.source, &cfg.data.train_split, rules, cfg.data.max_pairs_per_clip)?;
+    let train_clips = load_clips(
+        &opts.source,
+        &cfg.data.train_split,
+        rules,
+        cfg.data.max_pairs_per_clip,
+    )?;
     let val_max = match cfg.data.val_max_pairs_per_clip {
         0 => cfg.data.max_pairs_per_clip,
         n => n,
     };
-    let val_clips = load_clips(&opts.source, &cfg.data.val_split, GtRules::Standard, val_max)?;
+    let val_clips = load_clips(
+        &opts.source,
+        &cfg.data.val_split,
+        GtRules::Standard,
+        val_max,
+    )?;
     if train_clips.is_empty() {
-        bail!("{}: no training pair in split '{}'", opts.source.describe(), cfg.data.train_split);
+        bail!(
+            "{}: no training pair in split '{}'",
+            opts.source.describe(),
+            cfg.data.train_split
+        );
     }
     // Rows up to the saved step (a crash after a step but before the state could leave more).
     let mut steps: Vec<StepRow> = read_csv::<StepRow>(&opts.out.join("losses.csv"))?
@@ -565,21 +673,34 @@ fn run_epochs(opts: &RunOptions, net: &mut TrainNet, mut adam: Adam, mut state: 
     let mut mid = state.mid_epoch.take();
     let mut steps_this_run = 0u64;
     let stop_requested = |n: u64| {
-        limits.interrupt.as_ref().is_some_and(|f| f.load(Ordering::SeqCst))
+        limits
+            .interrupt
+            .as_ref()
+            .is_some_and(|f| f.load(Ordering::SeqCst))
             || limits.steps_this_run.is_some_and(|m| n >= m)
     };
     let mut stop = false;
     for epoch in state.next_epoch..last {
-        let (stage, lr) = cfg.epoch_plan(epoch).ok_or_else(|| anyhow!("epoch {epoch} beyond the schedule"))?;
+        let (stage, lr) = cfg
+            .epoch_plan(epoch)
+            .ok_or_else(|| anyhow!("epoch {epoch} beyond the schedule"))?;
         adam.lr = lr;
-        let order = clip_order(train_clips.len(), cfg.data.shuffle_clips, cfg.data.seed, epoch);
+        let order = clip_order(
+            train_clips.len(),
+            cfg.data.shuffle_clips,
+            cfg.data.seed,
+            epoch,
+        );
         let step_cfg = StepConfig {
             stage,
             weights: cfg.loss,
             mapping: rules.mapping(),
             ..StepConfig::default()
         };
-        let first_row = steps.iter().position(|r| r.epoch == epoch).unwrap_or(steps.len());
+        let first_row = steps
+            .iter()
+            .position(|r| r.epoch == epoch)
+            .unwrap_or(steps.len());
         let (start_clip, start_pair) = match &mid {
             Some(m) => (m.clip, m.pair),
             None => (0, 0),
@@ -595,8 +716,15 @@ fn run_epochs(opts: &RunOptions, net: &mut TrainNet, mut adam: Adam, mut state: 
                 let gt = pair_step_gt(c, f1, f2, rules, cfg.data.min_obj_points)?;
                 let res = {
                     let mut pass = Pass::new(net, true);
-                    train_step(&mut pass, &mut track, &cloud(&c.frames[&f1]), &cloud(&c.frames[&f2]), &gt, &step_cfg)
-                        .with_context(|| format!("{} frame {f1}", c.name))?
+                    train_step(
+                        &mut pass,
+                        &mut track,
+                        &cloud(&c.frames[&f1]),
+                        &cloud(&c.frames[&f2]),
+                        &gt,
+                        &step_cfg,
+                    )
+                    .with_context(|| format!("{} frame {f1}", c.name))?
                 };
                 let grads = res.losses.total.value.backward()?;
                 adam.step(net, &grads)?;
@@ -614,14 +742,23 @@ fn run_epochs(opts: &RunOptions, net: &mut TrainNet, mut adam: Adam, mut state: 
                     flow: l.flow.scalar()?,
                     tracking: l.tracking.scalar()?,
                 };
-                pb.set_message(format!("epoch {}/{} loss {:.4}", epoch + 1, total, row.loss));
+                pb.set_message(format!(
+                    "epoch {}/{} loss {:.4}",
+                    epoch + 1,
+                    total,
+                    row.loss
+                ));
                 pb.inc(1);
                 steps.push(row);
                 steps_this_run += 1;
                 if stop_requested(steps_this_run) {
                     stop = true;
                     // The epoch's last step: finish the epoch (validation, checkpoint) first.
-                    let (next_clip, next_pair) = if j + 1 < c.pairs.len() { (k, j + 1) } else { (k + 1, 0) };
+                    let (next_clip, next_pair) = if j + 1 < c.pairs.len() {
+                        (k, j + 1)
+                    } else {
+                        (k + 1, 0)
+                    };
                     if next_clip >= order.len() {
                         break 'clips;
                     }
@@ -638,7 +775,11 @@ fn run_epochs(opts: &RunOptions, net: &mut TrainNet, mut adam: Adam, mut state: 
                     });
                     state.max_id = track.max_id() as u64;
                     state.lr = lr;
-                    state.adam_steps = adam.state.iter().map(|(k, s)| (k.clone(), s.step)).collect();
+                    state.adam_steps = adam
+                        .state
+                        .iter()
+                        .map(|(k, s)| (k.clone(), s.step))
+                        .collect();
                     save_weights(net, &opts.out.join("model.last.safetensors"))?;
                     write_csv(&opts.out.join("losses.csv"), &steps)?;
                     save_state(&opts.out, &state, &adam)?;
@@ -654,7 +795,8 @@ fn run_epochs(opts: &RunOptions, net: &mut TrainNet, mut adam: Adam, mut state: 
             }
         }
         let ep = &steps[first_row..];
-        let mean = |f: &dyn Fn(&StepRow) -> f64| ep.iter().map(f).sum::<f64>() / ep.len().max(1) as f64;
+        let mean =
+            |f: &dyn Fn(&StepRow) -> f64| ep.iter().map(f).sum::<f64>() / ep.len().max(1) as f64;
         let (vp, prec, rec, f1, epe) = validate(net, &val_clips, cfg)?;
         epochs.push(EpochRow {
             epoch,
@@ -672,7 +814,13 @@ fn run_epochs(opts: &RunOptions, net: &mut TrainNet, mut adam: Adam, mut state: 
             val_epe: epe,
         });
         // Checkpoint, then the state that points past it.
-        save_weights(net, &opts.out.join("checkpoints").join(format!("epoch_{epoch:03}.safetensors")))?;
+        save_weights(
+            net,
+            &opts
+                .out
+                .join("checkpoints")
+                .join(format!("epoch_{epoch:03}.safetensors")),
+        )?;
         save_weights(net, &opts.out.join("model.last.safetensors"))?;
         write_csv(&opts.out.join("losses.csv"), &steps)?;
         write_csv(&opts.out.join("epochs.csv"), &epochs)?;
@@ -680,7 +828,11 @@ fn run_epochs(opts: &RunOptions, net: &mut TrainNet, mut adam: Adam, mut state: 
         state.next_epoch = epoch + 1;
         state.max_id = track.max_id() as u64;
         state.lr = lr;
-        state.adam_steps = adam.state.iter().map(|(k, s)| (k.clone(), s.step)).collect();
+        state.adam_steps = adam
+            .state
+            .iter()
+            .map(|(k, s)| (k.clone(), s.step))
+            .collect();
         state.mid_epoch = None;
         save_state(&opts.out, &state, &adam)?;
         if stop {
@@ -709,8 +861,16 @@ mod tests {
         s.sort_unstable();
         assert_eq!(s, (0..13).collect::<Vec<_>>());
         assert_eq!(a, clip_order(13, true, 1234, 0), "deterministic");
-        assert_ne!(a, clip_order(13, true, 1234, 1), "another epoch, another order");
-        assert_ne!(a, clip_order(13, true, 99, 0), "another seed, another order");
+        assert_ne!(
+            a,
+            clip_order(13, true, 1234, 1),
+            "another epoch, another order"
+        );
+        assert_ne!(
+            a,
+            clip_order(13, true, 99, 0),
+            "another seed, another order"
+        );
     }
 
     #[test]

@@ -13,11 +13,13 @@ use nalgebra::DMatrix;
 
 use super::losses::{
     flow_loss, map_gt_objects_greedy, map_gt_objects_iou, seg_loss, total_loss, tracking_loss,
-    Losses, LossWeights, Mapping, Stage,
+    LossWeights, Losses, Mapping, Stage,
 };
 use super::net::{ForwardOut, Pass};
 use super::ops::values;
-use crate::model::association::{object_vector, AFFINITY_GATE, OBJ, SINKHORN_ALPHA, SINKHORN_ITERS};
+use crate::model::association::{
+    object_vector, AFFINITY_GATE, OBJ, SINKHORN_ALPHA, SINKHORN_ITERS,
+};
 use crate::model::cluster::{dbscan_features, DbscanSlice, DBSCAN_EPS, DBSCAN_MIN_SAMPLES, DESC};
 use crate::model::gru::{HIDDEN, LAYERS};
 use crate::model::ops::Xyz;
@@ -271,7 +273,12 @@ pub fn train_step(
     // Losses.
     let dev = out.cls.device().clone();
     let fl = flow_loss(&out.warp, &gt.flow_target)?;
-    let (tr, aff_gt) = tracking_loss(aff_tensor.as_ref(), &state.mapping_prev, &mapping_curr, &dev)?;
+    let (tr, aff_gt) = tracking_loss(
+        aff_tensor.as_ref(),
+        &state.mapping_prev,
+        &mapping_curr,
+        &dev,
+    )?;
     let sg = seg_loss(&out.cls, &gt.moving, cfg.weights.beta)?;
     let total = total_loss(cfg.stage, &cfg.weights, &fl, &tr, &sg)?;
     let mapping_prev = std::mem::replace(&mut state.mapping_prev, mapping_curr.clone());

@@ -88,7 +88,6 @@ pub mod paths {
     pub const TIMELINE_SENSOR: &str = "sensor_time";
 }
 
-
 /// A colour per track id (golden-ratio hue steps, full saturation, bright).
 pub fn track_color(id: u64) -> [u8; 3] {
     let h = (id as f64 * 0.618_033_988_749_895).fract() * 6.0;
@@ -107,5 +106,3 @@ pub fn track_color(id: u64) -> [u8; 3] {
     let f = |t: f64| ((t + m) * 255.0).round().clamp(0.0, 255.0) as u8;
     [f(r), f(g), f(b)]
 }
-
-

@@ -34,7 +34,6 @@ fn description() -> String {
     s
 }
 
-
 /// Writes a `.rrd` recording frame by frame; the file appears only after [`Self::finish`].
 pub struct RerunRecorder {
     rec: RecordingStream,
@@ -348,7 +347,10 @@ impl RerunRecorder {
         })?;
         drop(rec);
         if let Some(tmp) = tmp {
-            crate::util::make_readable(&tmp).map_err(|e| VizError::Write { path: dest.clone(), message: e.to_string() })?;
+            crate::util::make_readable(&tmp).map_err(|e| VizError::Write {
+                path: dest.clone(),
+                message: e.to_string(),
+            })?;
             tmp.persist(&dest).map_err(|e| VizError::Write {
                 path: dest.clone(),
                 message: e.error.to_string(),

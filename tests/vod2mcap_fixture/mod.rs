@@ -42,7 +42,9 @@ pub fn labels(frame: u32) -> (String, String) {
 
 pub fn pose_text(frame: u32) -> String {
     let x = 0.5 * f64::from(frame) + 1.0;
-    let m = format!("[0.0, 0.0, 1.0, {x:?}, -1.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 1.2994, 0.0, 0.0, 0.0, 1.0]");
+    let m = format!(
+        "[0.0, 0.0, 1.0, {x:?}, -1.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 1.2994, 0.0, 0.0, 0.0, 1.0]"
+    );
     format!("{{\"odomToCamera\": {m}}}\n{{\"mapToCamera\": {m}}}\n{{\"UTMToCamera\": {m}}}\n")
 }
 
@@ -75,8 +77,11 @@ pub fn bin_bytes(frame: u32) -> Vec<u8> {
 }
 
 /// Clips of the fixture: (name, first, last, split).
-pub const CLIPS: [(&str, u32, u32, &str); 3] =
-    [("clip_a", 0, 9, "train"), ("clip_b", 10, 14, "val"), ("clip_t", 15, 17, "test")];
+pub const CLIPS: [(&str, u32, u32, &str); 3] = [
+    ("clip_a", 0, 9, "train"),
+    ("clip_b", 10, 14, "val"),
+    ("clip_t", 15, 17, "test"),
+];
 
 pub struct Vod {
     pub root: PathBuf,
@@ -84,13 +89,15 @@ pub struct Vod {
 
 impl Vod {
     pub fn radar_bin(&self, f: u32) -> PathBuf {
-        self.root.join(format!("radar/training/velodyne/{f:05}.bin"))
+        self.root
+            .join(format!("radar/training/velodyne/{f:05}.bin"))
     }
     pub fn label(&self, f: u32) -> PathBuf {
         self.root.join(format!("lidar/training/label_2/{f:05}.txt"))
     }
     pub fn tracking_label(&self, f: u32) -> PathBuf {
-        self.root.join(format!("lidar/training/label_2_tracking/{f:05}.txt"))
+        self.root
+            .join(format!("lidar/training/label_2_tracking/{f:05}.txt"))
     }
     pub fn pose(&self, f: u32) -> PathBuf {
         self.root.join(format!("lidar/training/pose/{f:05}.json"))
@@ -122,7 +129,11 @@ pub fn write_vod(dir: &Path) -> Vod {
             fs::write(vel.join(format!("{f:05}.bin")), bin_bytes(f)).unwrap();
             fs::write(rcal.join(format!("{f:05}.txt")), RADAR_CALIB).unwrap();
             fs::write(lcal.join(format!("{f:05}.txt")), lidar_calib()).unwrap();
-            fs::write(pose.join(format!("{f:05}.json")), if f == 10 { String::new() } else { pose_text(f) }).unwrap();
+            fs::write(
+                pose.join(format!("{f:05}.json")),
+                if f == 10 { String::new() } else { pose_text(f) },
+            )
+            .unwrap();
             if split != "test" {
                 let (m, t) = labels(f);
                 fs::write(l2.join(format!("{f:05}.txt")), m).unwrap();
@@ -136,7 +147,11 @@ pub fn write_vod(dir: &Path) -> Vod {
 }
 
 pub fn vod2mcap(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_vod2mcap")).args(args).env("RATRACK_QUIET", "1").output().unwrap()
+    Command::new(env!("CARGO_BIN_EXE_vod2mcap"))
+        .args(args)
+        .env("RATRACK_QUIET", "1")
+        .output()
+        .unwrap()
 }
 
 pub fn stderr(o: &Output) -> String {

@@ -93,7 +93,13 @@ pub struct SynthConfig {
 
 impl Default for SynthConfig {
     fn default() -> Self {
-        Self { seed: 0, clips: 4, frames_per_clip: 150, accumulated: false, quirks: false }
+        Self {
+            seed: 0,
+            clips: 4,
+            frames_per_clip: 150,
+            accumulated: false,
+            quirks: false,
+        }
     }
 }
 
@@ -115,7 +121,10 @@ pub enum SynthError {
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> SynthError + '_ {
-    move |source| SynthError::Io { path: path.to_path_buf(), source }
+    move |source| SynthError::Io {
+        path: path.to_path_buf(),
+        source,
+    }
 }
 
 /// Totals of a generated dataset.
@@ -137,18 +146,30 @@ pub struct SynthSummary {
 pub fn select_clips(cfg: &SynthConfig) -> Result<Vec<(usize, Clip)>, SynthError> {
     let table = ClipTable::vod();
     if cfg.clips == 0 || cfg.clips > table.len() {
-        return Err(SynthError::Config(format!("--clips must be 1..={} (got {})", table.len(), cfg.clips)));
+        return Err(SynthError::Config(format!(
+            "--clips must be 1..={} (got {})",
+            table.len(),
+            cfg.clips
+        )));
     }
     if cfg.frames_per_clip == 0 {
-        return Err(SynthError::Config("--frames-per-clip must be at least 1".into()));
+        return Err(SynthError::Config(
+            "--frames-per-clip must be at least 1".into(),
+        ));
     }
     let by_split = |s: Split| {
-        let mut v: Vec<usize> = (0..table.len()).filter(|&i| table.clips()[i].split == s).collect();
+        let mut v: Vec<usize> = (0..table.len())
+            .filter(|&i| table.clips()[i].split == s)
+            .collect();
         // Clips long enough for the requested frames first (stable: table order otherwise).
         v.sort_by_key(|&i| table.clips()[i].len() < cfg.frames_per_clip);
         v
     };
-    let (train, val, test) = (by_split(Split::Train), by_split(Split::Val), by_split(Split::Test));
+    let (train, val, test) = (
+        by_split(Split::Train),
+        by_split(Split::Val),
+        by_split(Split::Test),
+    );
     let mut order = Vec::new();
     for k in 0..train.len().max(val.len()) {
         order.extend(train.get(k));
@@ -162,7 +183,15 @@ pub fn select_clips(cfg: &SynthConfig) -> Result<Vec<(usize, Clip)>, SynthError>
         .map(|i| {
             let c = &table.clips()[i];
             let n = c.len().min(cfg.frames_per_clip) as u32;
-            (i, Clip { name: c.name.clone(), first: c.first, last: c.first + n - 1, split: c.split })
+            (
+                i,
+                Clip {
+                    name: c.name.clone(),
+                    first: c.first,
+                    last: c.first + n - 1,
+                    split: c.split,
+                },
+            )
         })
         .collect())
 }
@@ -203,8 +232,17 @@ pub fn accumulate(frames: &[SynthFrame], t: usize, n: usize) -> Vec<RadarPoint> 
         let old = &frames[t - k];
         let m = to_current * pose(old);
         for p in &old.points {
-            let q = super::geometry::transform_point(&m, &nalgebra::Vector3::new(f64::from(p.x), f64::from(p.y), f64::from(p.z)));
-            out.push(RadarPoint { x: q.x as f32, y: q.y as f32, z: q.z as f32, time: -(k as f32), ..*p });
+            let q = super::geometry::transform_point(
+                &m,
+                &nalgebra::Vector3::new(f64::from(p.x), f64::from(p.y), f64::from(p.z)),
+            );
+            out.push(RadarPoint {
+                x: q.x as f32,
+                y: q.y as f32,
+                z: q.z as f32,
+                time: -(k as f32),
+                ..*p
+            });
         }
     }
     out
@@ -237,17 +275,40 @@ fn clip_poses(rng: &mut ChaCha8Rng, rig: &Rig, world: &World, frames: usize) -> 
     let t_radar_camera = rig.calib.t_radar_camera();
     let e0 = &world.ego[0];
     let odom0 = inverse(&planar(e0.x, e0.y, 0.0, e0.yaw));
-    let jump = planar(rng.random_range(-900.0..900.0), rng.random_range(300.0..900.0), 0.0, rng.random_range(-3.0..3.0));
-    let reanchor = if frames >= 100 { (frames as f64 * rng.random_range(0.3..0.7)) as usize } else { usize::MAX };
-    let map = planar(rng.random_range(-2000.0..2000.0), rng.random_range(-2000.0..2000.0), 0.0, rng.random_range(-3.1..3.1));
-    let utm = planar(593_000.0 + rng.random_range(0.0..1000.0), 5_762_000.0 + rng.random_range(0.0..1000.0), 0.0, 1.1f64.to_radians());
+    let jump = planar(
+        rng.random_range(-900.0..900.0),
+        rng.random_range(300.0..900.0),
+        0.0,
+        rng.random_range(-3.0..3.0),
+    );
+    let reanchor = if frames >= 100 {
+        (frames as f64 * rng.random_range(0.3..0.7)) as usize
+    } else {
+        usize::MAX
+    };
+    let map = planar(
+        rng.random_range(-2000.0..2000.0),
+        rng.random_range(-2000.0..2000.0),
+        0.0,
+        rng.random_range(-3.1..3.1),
+    );
+    let utm = planar(
+        593_000.0 + rng.random_range(0.0..1000.0),
+        5_762_000.0 + rng.random_range(0.0..1000.0),
+        0.0,
+        1.1f64.to_radians(),
+    );
     (0..frames)
         .map(|f| {
             let e = &world.ego[f];
             let world_camera = planar(e.x, e.y, rig.radar_height, e.yaw) * t_radar_camera;
             let odom = if f >= reanchor { jump * odom0 } else { odom0 };
             let map_camera = map * world_camera;
-            Pose { odom_camera: rigid_row(odom * world_camera), map_camera: rigid_row(map_camera), utm_camera: rigid_row(utm * map_camera) }
+            Pose {
+                odom_camera: rigid_row(odom * world_camera),
+                map_camera: rigid_row(map_camera),
+                utm_camera: rigid_row(utm * map_camera),
+            }
         })
         .collect()
 }
@@ -264,7 +325,11 @@ fn rigid_row(mut m: nalgebra::Matrix4<f64>) -> nalgebra::Matrix4<f64> {
 fn labels_text(labels: &[ObjectLabel], tracking: bool) -> String {
     let mut s = String::new();
     for l in labels {
-        s.push_str(&if tracking { l.to_tracking_line() } else { l.to_label_2_line() });
+        s.push_str(&if tracking {
+            l.to_tracking_line()
+        } else {
+            l.to_label_2_line()
+        });
         s.push('\n');
     }
     s
@@ -302,35 +367,69 @@ fn pose_text(pose: &Pose, id: u32, quirks: bool) -> String {
                 let (x, y) = (m[(0, 3)], m[(1, 3)]);
                 rigid_row(planar(x, y, 0.0, 25f64.to_radians()) * planar(-x, -y, 0.0, 0.0) * m)
             };
-            Pose { odom_camera: wrong(pose.odom_camera), map_camera: wrong(pose.map_camera), utm_camera: wrong(pose.utm_camera) }
-                .to_jsonl()
+            Pose {
+                odom_camera: wrong(pose.odom_camera),
+                map_camera: wrong(pose.map_camera),
+                utm_camera: wrong(pose.utm_camera),
+            }
+            .to_jsonl()
         }
         _ => text,
     }
 }
 
-fn write_clip(dirs: &Dirs, cfg: &SynthConfig, table_index: usize, clip: &Clip, bar: &indicatif::ProgressBar) -> Result<SynthSummary, SynthError> {
+fn write_clip(
+    dirs: &Dirs,
+    cfg: &SynthConfig,
+    table_index: usize,
+    clip: &Clip,
+    bar: &indicatif::ProgressBar,
+) -> Result<SynthSummary, SynthError> {
     let radar_calib = VOD_RADAR_CALIB.as_bytes();
     let lidar_calib = vod_lidar_calib_text();
-    let mut sum = SynthSummary { clips: vec![clip.clone()], ..Default::default() };
+    let mut sum = SynthSummary {
+        clips: vec![clip.clone()],
+        ..Default::default()
+    };
     let mut tracks = std::collections::BTreeSet::new();
     let frames = synth_clip(cfg.seed, table_index, clip);
     for (t, f) in frames.iter().enumerate() {
         let n = format!("{:05}", f.id);
         if cfg.accumulated {
-            for (k, velo, calib) in [(3, &dirs.radar3_velo, &dirs.radar3_calib), (5, &dirs.radar5_velo, &dirs.radar5_calib)] {
-                sum.bytes += write(velo.join(format!("{n}.bin")), &encode_radar_bin(&accumulate(&frames, t, k)))?;
+            for (k, velo, calib) in [
+                (3, &dirs.radar3_velo, &dirs.radar3_calib),
+                (5, &dirs.radar5_velo, &dirs.radar5_calib),
+            ] {
+                sum.bytes += write(
+                    velo.join(format!("{n}.bin")),
+                    &encode_radar_bin(&accumulate(&frames, t, k)),
+                )?;
                 sum.bytes += write(calib.join(format!("{n}.txt")), radar_calib)?;
             }
         }
-        sum.bytes += write(dirs.radar_velo.join(format!("{n}.bin")), &encode_radar_bin(&f.points))?;
+        sum.bytes += write(
+            dirs.radar_velo.join(format!("{n}.bin")),
+            &encode_radar_bin(&f.points),
+        )?;
         sum.bytes += write(dirs.radar_calib.join(format!("{n}.txt")), radar_calib)?;
-        sum.bytes += write(dirs.lidar_calib.join(format!("{n}.txt")), lidar_calib.as_bytes())?;
+        sum.bytes += write(
+            dirs.lidar_calib.join(format!("{n}.txt")),
+            lidar_calib.as_bytes(),
+        )?;
         sum.bytes += write(dirs.lidar_velo.join(format!("{n}.bin")), &[])?;
-        sum.bytes += write(dirs.pose.join(format!("{n}.json")), pose_text(&f.pose, f.id, cfg.quirks).as_bytes())?;
+        sum.bytes += write(
+            dirs.pose.join(format!("{n}.json")),
+            pose_text(&f.pose, f.id, cfg.quirks).as_bytes(),
+        )?;
         if let Some(labels) = &f.labels {
-            sum.bytes += write(dirs.label_2.join(format!("{n}.txt")), labels_text(labels, false).as_bytes())?;
-            sum.bytes += write(dirs.label_2_tracking.join(format!("{n}.txt")), labels_text(labels, true).as_bytes())?;
+            sum.bytes += write(
+                dirs.label_2.join(format!("{n}.txt")),
+                labels_text(labels, false).as_bytes(),
+            )?;
+            sum.bytes += write(
+                dirs.label_2_tracking.join(format!("{n}.txt")),
+                labels_text(labels, true).as_bytes(),
+            )?;
             sum.labels += labels.len();
             sum.moving_labels += labels.iter().filter(|l| l.moving == Some(true)).count();
             tracks.extend(labels.iter().filter_map(|l| l.track_id));
@@ -363,9 +462,22 @@ pub fn write_dataset(dir: &Path, cfg: &SynthConfig) -> Result<SynthSummary, Synt
         label_2_tracking: lt.join("label_2_tracking"),
         pose: lt.join("pose"),
     };
-    let mut all = vec![&dirs.radar_velo, &dirs.radar_calib, &dirs.lidar_calib, &dirs.lidar_velo, &dirs.label_2, &dirs.label_2_tracking, &dirs.pose];
+    let mut all = vec![
+        &dirs.radar_velo,
+        &dirs.radar_calib,
+        &dirs.lidar_calib,
+        &dirs.lidar_velo,
+        &dirs.label_2,
+        &dirs.label_2_tracking,
+        &dirs.pose,
+    ];
     if cfg.accumulated {
-        all.extend([&dirs.radar3_velo, &dirs.radar3_calib, &dirs.radar5_velo, &dirs.radar5_calib]);
+        all.extend([
+            &dirs.radar3_velo,
+            &dirs.radar3_calib,
+            &dirs.radar5_velo,
+            &dirs.radar5_calib,
+        ]);
     }
     for d in all {
         std::fs::create_dir_all(d).map_err(io(d))?;
@@ -380,7 +492,8 @@ pub fn write_dataset(dir: &Path, cfg: &SynthConfig) -> Result<SynthSummary, Synt
         for tree in trees {
             for name in ["label_2", "label_2_tracking", "pose"] {
                 let link = tree.join(name);
-                std::os::unix::fs::symlink(Path::new("../../lidar/training").join(name), &link).map_err(io(&link))?;
+                std::os::unix::fs::symlink(Path::new("../../lidar/training").join(name), &link)
+                    .map_err(io(&link))?;
             }
         }
     }
@@ -390,12 +503,18 @@ pub fn write_dataset(dir: &Path, cfg: &SynthConfig) -> Result<SynthSummary, Synt
     // Clips are independent (own random stream, own files): generate them in parallel.
     let next = AtomicUsize::new(0);
     let results: Mutex<Vec<(usize, Result<SynthSummary, SynthError>)>> = Mutex::new(Vec::new());
-    let threads = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1).min(clips.len()).max(1);
+    let threads = std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(1)
+        .min(clips.len())
+        .max(1);
     std::thread::scope(|s| {
         for _ in 0..threads {
             s.spawn(|| loop {
                 let k = next.fetch_add(1, Ordering::SeqCst);
-                let Some((ti, clip)) = clips.get(k) else { break };
+                let Some((ti, clip)) = clips.get(k) else {
+                    break;
+                };
                 let r = write_clip(&dirs, cfg, *ti, clip, &bar);
                 let failed = r.is_err();
                 if let Ok(mut v) = results.lock() {
@@ -422,18 +541,31 @@ pub fn write_dataset(dir: &Path, cfg: &SynthConfig) -> Result<SynthSummary, Synt
         sum.bytes += r.bytes;
     }
     if sum.frames != total {
-        return Err(SynthError::Config(format!("internal: wrote {} of {total} frames", sum.frames)));
+        return Err(SynthError::Config(format!(
+            "internal: wrote {} of {total} frames",
+            sum.frames
+        )));
     }
 
-    let table = ClipTable::from_clips(clips.iter().map(|(_, c)| c.clone()).collect(), CLIP_FILE_NAME);
+    let table = ClipTable::from_clips(
+        clips.iter().map(|(_, c)| c.clone()).collect(),
+        CLIP_FILE_NAME,
+    );
     write(dir.join(CLIP_FILE_NAME), table.to_csv().as_bytes())?;
-    let trees: &[&str] = if cfg.accumulated { &["lidar", "radar", "radar_3frames", "radar_5frames"] } else { &["lidar", "radar"] };
+    let trees: &[&str] = if cfg.accumulated {
+        &["lidar", "radar", "radar_3frames", "radar_5frames"]
+    } else {
+        &["lidar", "radar"]
+    };
     for tree in trees {
         let d = dir.join(tree).join("ImageSets");
         std::fs::create_dir_all(&d).map_err(io(&d))?;
         for split in [Split::Train, Split::Val, Split::Test] {
             let ids: Vec<u32> = table.in_split(split).flat_map(Clip::frames).collect();
-            write(d.join(format!("{}.txt", split.name())), format_image_set(&ids).as_bytes())?;
+            write(
+                d.join(format!("{}.txt", split.name())),
+                format_image_set(&ids).as_bytes(),
+            )?;
         }
     }
     let info = format!(
@@ -442,7 +574,11 @@ pub fn write_dataset(dir: &Path, cfg: &SynthConfig) -> Result<SynthSummary, Synt
         cfg.seed,
         cfg.clips,
         cfg.frames_per_clip,
-        if cfg.accumulated { " --accumulated" } else { "" },
+        if cfg.accumulated {
+            " --accumulated"
+        } else {
+            ""
+        },
         if cfg.quirks { " --quirks" } else { "" },
     );
     write(dir.join("ratrack_synth.txt"), info.as_bytes())?;
@@ -459,10 +595,14 @@ pub fn generate(out: &Path, cfg: &SynthConfig, force: bool) -> Result<SynthSumma
         let empty = out.is_dir() && std::fs::read_dir(out).map_err(io(out))?.next().is_none();
         if !empty {
             if !force {
-                return Err(SynthError::Exists { path: out.to_path_buf() });
+                return Err(SynthError::Exists {
+                    path: out.to_path_buf(),
+                });
             }
             if !out.join(CLIP_FILE_NAME).is_file() {
-                return Err(SynthError::NotOurs { path: out.to_path_buf() });
+                return Err(SynthError::NotOurs {
+                    path: out.to_path_buf(),
+                });
             }
         }
         replace = true;
@@ -472,8 +612,14 @@ pub fn generate(out: &Path, cfg: &SynthConfig, force: bool) -> Result<SynthSumma
         _ => PathBuf::from("."),
     };
     std::fs::create_dir_all(&parent).map_err(io(&parent))?;
-    let name = out.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "vod".into());
-    let tmp = tempfile::Builder::new().prefix(&format!(".{name}.vod-synth-")).tempdir_in(&parent).map_err(io(&parent))?;
+    let name = out
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "vod".into());
+    let tmp = tempfile::Builder::new()
+        .prefix(&format!(".{name}.vod-synth-"))
+        .tempdir_in(&parent)
+        .map_err(io(&parent))?;
     let sum = write_dataset(tmp.path(), cfg)?;
     let built = tmp.keep();
     let old = if replace {
@@ -489,7 +635,10 @@ pub fn generate(out: &Path, cfg: &SynthConfig, force: bool) -> Result<SynthSumma
             let _ = std::fs::rename(t, out);
         }
         let _ = std::fs::remove_dir_all(&built);
-        return Err(SynthError::Io { path: out.to_path_buf(), source });
+        return Err(SynthError::Io {
+            path: out.to_path_buf(),
+            source,
+        });
     }
     if let Some(t) = old {
         std::fs::remove_dir_all(&t).map_err(io(&t))?;
@@ -508,10 +657,26 @@ mod tests {
         assert_eq!(names, ["delft_1", "delft_2", "delft_3", "delft_14"]);
         assert!(c.iter().all(|(_, c)| c.len() == 150));
         assert_eq!(c[1].1.first, 544);
-        let all = select_clips(&SynthConfig { clips: 24, frames_per_clip: 10_000, ..Default::default() }).unwrap();
+        let all = select_clips(&SynthConfig {
+            clips: 24,
+            frames_per_clip: 10_000,
+            ..Default::default()
+        })
+        .unwrap();
         assert_eq!(all.iter().map(|(_, c)| c.len()).sum::<usize>(), 8682);
-        assert_eq!(all.iter().map(|(_, c)| c.clone()).collect::<Vec<_>>(), ClipTable::vod().clips());
-        assert!(select_clips(&SynthConfig { clips: 25, ..Default::default() }).is_err());
-        assert!(select_clips(&SynthConfig { clips: 0, ..Default::default() }).is_err());
+        assert_eq!(
+            all.iter().map(|(_, c)| c.clone()).collect::<Vec<_>>(),
+            ClipTable::vod().clips()
+        );
+        assert!(select_clips(&SynthConfig {
+            clips: 25,
+            ..Default::default()
+        })
+        .is_err());
+        assert!(select_clips(&SynthConfig {
+            clips: 0,
+            ..Default::default()
+        })
+        .is_err());
     }
 }

@@ -42,7 +42,11 @@ impl Rig {
             .t_radar_lidar()
             .map(|t| t.fixed_view::<3, 1>(0, 3).into_owned())
             .unwrap_or_else(|| Vector3::new(-2.514, -0.061, 1.153));
-        Self { radar_height: 1.2994 - cam_in_radar.z, lidar_in_radar, calib }
+        Self {
+            radar_height: 1.2994 - cam_in_radar.z,
+            lidar_in_radar,
+            calib,
+        }
     }
 }
 
@@ -104,7 +108,15 @@ fn place<'a>(rig: &Rig, e: &EgoState, obj: &'a Object, frame: usize) -> Option<P
         }
         rmin = rmin.min(p.x.hypot(p.y));
     }
-    Some(Placed { obj, bx, vel, speed: st[3].hypot(st[4]), az, rmin, top: h - rig.radar_height })
+    Some(Placed {
+        obj,
+        bx,
+        vel,
+        speed: st[3].hypot(st[4]),
+        az,
+        rmin,
+        top: h - rig.radar_height,
+    })
 }
 
 /// The box of a Cyclist's rider: on the bike, slightly behind its centre, from the ground to
@@ -113,7 +125,11 @@ fn rider_box(rig: &Rig, o: &Placed) -> Option<(i64, RadarBox)> {
     let (rid, [rl, rw, rh]) = o.obj.rider?;
     let back = o.bx.to_radar(&Vector3::new(-0.1, 0.0, 0.0)) - o.bx.center;
     let bx = RadarBox {
-        center: Vector3::new(o.bx.center.x + back.x, o.bx.center.y + back.y, rh / 2.0 - rig.radar_height),
+        center: Vector3::new(
+            o.bx.center.x + back.x,
+            o.bx.center.y + back.y,
+            rh / 2.0 - rig.radar_height,
+        ),
         lwh: [rl, rw, rh],
         heading: o.bx.heading,
     };
@@ -159,12 +175,20 @@ fn radial(p: &Vector3<f64>, v: [f64; 2]) -> f64 {
 fn sample_object(rng: &mut ChaCha8Rng, o: &Placed, n: usize, out: &mut Vec<Vector3<f64>>) {
     let [l, w, h] = o.bx.lwh;
     // (normal in box coordinates, face area)
-    let faces = [([1.0, 0.0], w * h), ([-1.0, 0.0], w * h), ([0.0, 1.0], l * h), ([0.0, -1.0], l * h)];
+    let faces = [
+        ([1.0, 0.0], w * h),
+        ([-1.0, 0.0], w * h),
+        ([0.0, 1.0], l * h),
+        ([0.0, -1.0], l * h),
+    ];
     let mut weights = [0.0; 4];
     let (s, c) = o.bx.heading.sin_cos();
     for (k, (nl, area)) in faces.iter().enumerate() {
         let n = [c * nl[0] - s * nl[1], s * nl[0] + c * nl[1]];
-        let fc = [o.bx.center.x + n[0] * (l / 2.0 * nl[0].abs() + w / 2.0 * nl[1].abs()), o.bx.center.y + n[1] * (l / 2.0 * nl[0].abs() + w / 2.0 * nl[1].abs())];
+        let fc = [
+            o.bx.center.x + n[0] * (l / 2.0 * nl[0].abs() + w / 2.0 * nl[1].abs()),
+            o.bx.center.y + n[1] * (l / 2.0 * nl[0].abs() + w / 2.0 * nl[1].abs()),
+        ];
         let d = fc[0].hypot(fc[1]).max(1e-6);
         let facing = -(n[0] * fc[0] + n[1] * fc[1]) / d;
         weights[k] = if facing > 0.0 { area * facing } else { 0.0 };
@@ -188,9 +212,15 @@ fn sample_object(rng: &mut ChaCha8Rng, o: &Placed, n: usize, out: &mut Vec<Vecto
         let nl = faces[k].0;
         let inset = rng.random::<f64>() * 0.15;
         let (mut x, mut y) = if nl[0] != 0.0 {
-            (nl[0] * (l / 2.0) * (1.0 - inset), (rng.random::<f64>() - 0.5) * w)
+            (
+                nl[0] * (l / 2.0) * (1.0 - inset),
+                (rng.random::<f64>() - 0.5) * w,
+            )
         } else {
-            ((rng.random::<f64>() - 0.5) * l, nl[1] * (w / 2.0) * (1.0 - inset))
+            (
+                (rng.random::<f64>() - 0.5) * l,
+                nl[1] * (w / 2.0) * (1.0 - inset),
+            )
         };
         let mut z = -h / 2.0 + h * (z_lo + (z_hi - z_lo) * rng.random::<f64>());
         x = (x + 0.04 * gauss(rng)).clamp(-l / 2.0 + m, l / 2.0 - m);
@@ -203,7 +233,11 @@ fn sample_object(rng: &mut ChaCha8Rng, o: &Placed, n: usize, out: &mut Vec<Vecto
 /// The radar scan of one frame (single scan, `time` = 0), in a shuffled order.
 pub fn radar_scan(rng: &mut ChaCha8Rng, rig: &Rig, world: &World, frame: usize) -> Vec<RadarPoint> {
     let e = &world.ego[frame];
-    let placed: Vec<Placed> = world.objects.iter().filter_map(|o| place(rig, e, o, frame)).collect();
+    let placed: Vec<Placed> = world
+        .objects
+        .iter()
+        .filter_map(|o| place(rig, e, o, frame))
+        .collect();
     let mut raw: Vec<Raw> = Vec::with_capacity(400);
     let mut pts = Vec::new();
 
@@ -213,8 +247,14 @@ pub fn radar_scan(rng: &mut ChaCha8Rng, rig: &Rig, world: &World, frame: usize) 
         .iter()
         .map(|o| rider_box(rig, o).map(|(_, bx)| Placed { bx, ..*o }))
         .collect();
-    let sources = placed.iter().enumerate().map(|(i, o)| (i, o, class_radar(o.obj.class)));
-    let rider_sources = riders.iter().enumerate().filter_map(|(i, r)| r.as_ref().map(|r| (i, r, rider_radar())));
+    let sources = placed
+        .iter()
+        .enumerate()
+        .map(|(i, o)| (i, o, class_radar(o.obj.class)));
+    let rider_sources = riders
+        .iter()
+        .enumerate()
+        .filter_map(|(i, r)| r.as_ref().map(|r| (i, r, rider_radar())));
     for (i, o, (base, rcs_mu, rcs_sd, dopp)) in sources.chain(rider_sources) {
         let r = o.bx.center.x.hypot(o.bx.center.y);
         if o.az.0 > MAX_AZIMUTH || o.az.1 < -MAX_AZIMUTH || r > MAX_RANGE {
@@ -228,17 +268,32 @@ pub fn radar_scan(rng: &mut ChaCha8Rng, rig: &Rig, world: &World, frame: usize) 
             if !in_fov(p) || occluded(&placed, i, p) {
                 continue;
             }
-            let v_comp = radial(p, o.vel) + (0.05 + if o.speed > 0.3 { dopp } else { 0.0 }) * gauss(rng);
+            let v_comp =
+                radial(p, o.vel) + (0.05 + if o.speed > 0.3 { dopp } else { 0.0 }) * gauss(rng);
             let rcs = rcs_mu + rcs_sd * gauss(rng) - 4.0 * (r / 50.0);
-            raw.push(Raw { p: *p, v_comp, rcs, clutter: false });
+            raw.push(Raw {
+                p: *p,
+                v_comp,
+                rcs,
+                clutter: false,
+            });
             // Multipath ghost: the same return seen via a longer path, further out.
             if rng.random::<f64>() < 0.05 {
                 let k = 1.4 + 0.6 * rng.random::<f64>();
                 let a = p.y.atan2(p.x) + 0.01 * gauss(rng);
                 let rr = p.x.hypot(p.y) * k;
-                let g = Vector3::new(rr * a.cos(), rr * a.sin(), p.z * (1.0 + 0.5 * rng.random::<f64>()));
+                let g = Vector3::new(
+                    rr * a.cos(),
+                    rr * a.sin(),
+                    p.z * (1.0 + 0.5 * rng.random::<f64>()),
+                );
                 if in_fov(&g) {
-                    raw.push(Raw { p: g, v_comp: v_comp * (0.9 + 0.2 * rng.random::<f64>()), rcs: -18.0 + 5.0 * gauss(rng), clutter: false });
+                    raw.push(Raw {
+                        p: g,
+                        v_comp: v_comp * (0.9 + 0.2 * rng.random::<f64>()),
+                        rcs: -18.0 + 5.0 * gauss(rng),
+                        clutter: false,
+                    });
                 }
             }
         }
@@ -263,7 +318,12 @@ pub fn radar_scan(rng: &mut ChaCha8Rng, rig: &Rig, world: &World, frame: usize) 
             let z = z0 + (z1 - z0) * rng.random::<f64>() - rig.radar_height;
             let p = Vector3::new(x + 0.05 * gauss(rng), y + 0.05 * gauss(rng), z);
             if in_fov(&p) && !occluded(&placed, usize::MAX, &p) {
-                raw.push(Raw { p, v_comp: 0.05 * gauss(rng), rcs: rcs_mu + 6.0 * gauss(rng), clutter: true });
+                raw.push(Raw {
+                    p,
+                    v_comp: 0.05 * gauss(rng),
+                    rcs: rcs_mu + 6.0 * gauss(rng),
+                    clutter: true,
+                });
             }
         }
     }
@@ -275,9 +335,18 @@ pub fn radar_scan(rng: &mut ChaCha8Rng, rig: &Rig, world: &World, frame: usize) 
             continue;
         }
         for _ in 0..poisson(rng, (25.0 / r).min(6.0)) {
-            let p = Vector3::new(x + 0.04 * gauss(rng), y + 0.04 * gauss(rng), 3.0 * rng.random::<f64>() - rig.radar_height);
+            let p = Vector3::new(
+                x + 0.04 * gauss(rng),
+                y + 0.04 * gauss(rng),
+                3.0 * rng.random::<f64>() - rig.radar_height,
+            );
             if in_fov(&p) && !occluded(&placed, usize::MAX, &p) {
-                raw.push(Raw { p, v_comp: 0.05 * gauss(rng), rcs: 3.0 + 5.0 * gauss(rng), clutter: true });
+                raw.push(Raw {
+                    p,
+                    v_comp: 0.05 * gauss(rng),
+                    rcs: 3.0 + 5.0 * gauss(rng),
+                    clutter: true,
+                });
             }
         }
     }
@@ -291,16 +360,30 @@ pub fn radar_scan(rng: &mut ChaCha8Rng, rig: &Rig, world: &World, frame: usize) 
         tries += 1;
         let a = (2.0 * rng.random::<f64>() - 1.0) * MAX_AZIMUTH;
         let r = 2.0 * 40f64.powf(rng.random::<f64>());
-        let z = if rng.random::<f64>() < 0.1 { -rig.radar_height - 0.2 - 0.8 * rng.random::<f64>() } else { -rig.radar_height + 0.1 * gauss(rng) };
+        let z = if rng.random::<f64>() < 0.1 {
+            -rig.radar_height - 0.2 - 0.8 * rng.random::<f64>()
+        } else {
+            -rig.radar_height + 0.1 * gauss(rng)
+        };
         let p = Vector3::new(r * a.cos(), r * a.sin(), z);
         if in_fov(&p) {
-            raw.push(Raw { p, v_comp: 0.08 * gauss(rng), rcs: -20.0 + 6.0 * gauss(rng), clutter: true });
+            raw.push(Raw {
+                p,
+                v_comp: 0.08 * gauss(rng),
+                rcs: -20.0 + 6.0 * gauss(rng),
+                clutter: true,
+            });
             n_ground += 1;
         }
     }
     // Keep within 400 points by thinning clutter (never object points).
     while raw.len() > 400 {
-        let idx: Vec<usize> = raw.iter().enumerate().filter(|(_, r)| r.clutter).map(|(i, _)| i).collect();
+        let idx: Vec<usize> = raw
+            .iter()
+            .enumerate()
+            .filter(|(_, r)| r.clutter)
+            .map(|(i, _)| i)
+            .collect();
         if idx.is_empty() {
             break;
         }
@@ -322,7 +405,15 @@ pub fn radar_scan(rng: &mut ChaCha8Rng, rig: &Rig, world: &World, frame: usize) 
             // v_r − v_r_comp = −û·v_ego, with û from the stored (f32) position.
             let q = Vector3::new(f64::from(x), f64::from(y), f64::from(z));
             let v_r = (f64::from(v_comp) - radial(&q, v_ego)) as f32;
-            RadarPoint { x, y, z, rcs: r.rcs.clamp(-57.0, 51.0) as f32, v_r, v_r_compensated: v_comp, time: 0.0 }
+            RadarPoint {
+                x,
+                y,
+                z,
+                rcs: r.rcs.clamp(-57.0, 51.0) as f32,
+                v_r,
+                v_r_compensated: v_comp,
+                time: 0.0,
+            }
         })
         .collect()
 }
@@ -340,20 +431,49 @@ fn round(v: f64, decimals: i32) -> f64 {
 /// KITTI camera-frame box corners (x along l, y from 0 to −h, z along w, rotated by rot_y).
 fn kitti_corners(loc: &Vector3<f64>, hwl: [f64; 3], rot_y: f64) -> [Vector3<f64>; 8] {
     let [h, w, l] = hwl;
-    let xs = [l / 2.0, l / 2.0, -l / 2.0, -l / 2.0, l / 2.0, l / 2.0, -l / 2.0, -l / 2.0];
+    let xs = [
+        l / 2.0,
+        l / 2.0,
+        -l / 2.0,
+        -l / 2.0,
+        l / 2.0,
+        l / 2.0,
+        -l / 2.0,
+        -l / 2.0,
+    ];
     let ys = [0.0, 0.0, 0.0, 0.0, -h, -h, -h, -h];
-    let zs = [w / 2.0, -w / 2.0, -w / 2.0, w / 2.0, w / 2.0, -w / 2.0, -w / 2.0, w / 2.0];
+    let zs = [
+        w / 2.0,
+        -w / 2.0,
+        -w / 2.0,
+        w / 2.0,
+        w / 2.0,
+        -w / 2.0,
+        -w / 2.0,
+        w / 2.0,
+    ];
     let (s, c) = rot_y.sin_cos();
     let mut out = [Vector3::zeros(); 8];
     for k in 0..8 {
-        out[k] = Vector3::new(c * xs[k] + s * zs[k] + loc.x, ys[k] + loc.y, -s * xs[k] + c * zs[k] + loc.z);
+        out[k] = Vector3::new(
+            c * xs[k] + s * zs[k] + loc.x,
+            ys[k] + loc.y,
+            -s * xs[k] + c * zs[k] + loc.z,
+        );
     }
     out
 }
 
 /// A label for a box when it is annotatable: in the camera FOV, ≤ 50 m from the LiDAR, in
 /// front of the camera. `None` otherwise.
-fn make_label(rig: &Rig, class: &str, bx: &RadarBox, moving: bool, track_id: i64, occluded: i32) -> Option<ObjectLabel> {
+fn make_label(
+    rig: &Rig,
+    class: &str,
+    bx: &RadarBox,
+    moving: bool,
+    track_id: i64,
+    occluded: i32,
+) -> Option<ObjectLabel> {
     let [l, w, h] = bx.lwh;
     if (bx.center - rig.lidar_in_radar).norm() > LABEL_RANGE {
         return None;
@@ -368,7 +488,12 @@ fn make_label(rig: &Rig, class: &str, bx: &RadarBox, moving: bool, track_id: i64
     let hwl = [h, w, l];
     let loc = Vector3::new(location[0], location[1], location[2]);
     let corners = kitti_corners(&loc, hwl, rot_y);
-    let mut bb = [f64::INFINITY, f64::INFINITY, f64::NEG_INFINITY, f64::NEG_INFINITY];
+    let mut bb = [
+        f64::INFINITY,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::NEG_INFINITY,
+    ];
     for c in &corners {
         if c.z < 0.1 {
             return None;
@@ -409,7 +534,10 @@ fn occlusion_level(placed: &[Placed], me: usize) -> i32 {
     let hidden = (0..n)
         .filter(|k| {
             let a = o.az.0 + (o.az.1 - o.az.0) * (*k as f64 + 0.5) / n as f64;
-            placed.iter().enumerate().any(|(j, q)| j != me && a >= q.az.0 && a <= q.az.1 && q.rmin < o.rmin - 0.3)
+            placed
+                .iter()
+                .enumerate()
+                .any(|(j, q)| j != me && a >= q.az.0 && a <= q.az.1 && q.rmin < o.rmin - 0.3)
         })
         .count() as f64
         / n as f64;
@@ -425,12 +553,19 @@ fn occlusion_level(placed: &[Placed], me: usize) -> i32 {
 /// The labels of one frame, in track-id order (a Cyclist's `rider` follows it).
 pub fn frame_labels(rig: &Rig, world: &World, frame: usize) -> Vec<ObjectLabel> {
     let e = &world.ego[frame];
-    let placed: Vec<Placed> = world.objects.iter().filter_map(|o| place(rig, e, o, frame)).collect();
+    let placed: Vec<Placed> = world
+        .objects
+        .iter()
+        .filter_map(|o| place(rig, e, o, frame))
+        .collect();
     let mut out = Vec::new();
     for (i, o) in placed.iter().enumerate() {
         let moving = o.speed > 0.3;
         let occ = occlusion_level(&placed, i);
-        let Some(label) = make_label(rig, o.obj.class.name(), &o.bx, moving, o.obj.track_id, occ) else { continue };
+        let Some(label) = make_label(rig, o.obj.class.name(), &o.bx, moving, o.obj.track_id, occ)
+        else {
+            continue;
+        };
         out.push(label);
         if let Some((rid, rb)) = rider_box(rig, o) {
             if let Some(r) = make_label(rig, "rider", &rb, moving, rid, occ) {

@@ -72,7 +72,10 @@ pub struct RoadPoint {
 impl RoadPoint {
     /// The point `lat` metres to the left.
     pub fn offset(&self, lat: f64) -> (f64, f64) {
-        (self.x - lat * self.heading.sin(), self.y + lat * self.heading.cos())
+        (
+            self.x - lat * self.heading.sin(),
+            self.y + lat * self.heading.cos(),
+        )
     }
 }
 
@@ -81,7 +84,12 @@ impl Road {
     pub fn generate(rng: &mut ChaCha8Rng, length: f64) -> Self {
         let total = ROAD_BACK + length + 200.0;
         let n = (total / DS).ceil() as usize + 1;
-        let mut road = Road { x: Vec::with_capacity(n), y: Vec::with_capacity(n), h: Vec::with_capacity(n), kappa: Vec::with_capacity(n) };
+        let mut road = Road {
+            x: Vec::with_capacity(n),
+            y: Vec::with_capacity(n),
+            h: Vec::with_capacity(n),
+            kappa: Vec::with_capacity(n),
+        };
         let (mut x, mut y, mut h) = (0.0, 0.0, uniform(rng, -PI, PI));
         // Segment plan: (length, curvature). The first stretch covers the part behind the start.
         let mut plan: Vec<(f64, f64)> = vec![(ROAD_BACK + uniform(rng, 2.0, 8.0), 0.0)];
@@ -90,8 +98,16 @@ impl Road {
             // The first curve comes early and is tight, so even a short clip turns.
             let first = plan.len() == 1;
             let straight = if first { 0.0 } else { uniform(rng, 15.0, 70.0) };
-            let radius = if first { uniform(rng, 15.0, 25.0) } else { uniform(rng, 15.0, 40.0) };
-            let angle = uniform(rng, if first { 35f64 } else { 20f64 }.to_radians(), FRAC_PI_2) * if rng.random::<bool>() { 1.0 } else { -1.0 };
+            let radius = if first {
+                uniform(rng, 15.0, 25.0)
+            } else {
+                uniform(rng, 15.0, 40.0)
+            };
+            let angle = uniform(
+                rng,
+                if first { 35f64 } else { 20f64 }.to_radians(),
+                FRAC_PI_2,
+            ) * if rng.random::<bool>() { 1.0 } else { -1.0 };
             plan.push((straight, 0.0));
             plan.push((radius * angle.abs(), angle.signum() / radius));
             planned += straight + radius * angle.abs();
@@ -143,7 +159,12 @@ impl Road {
         let i = f.floor() as usize;
         let t = f - i as f64;
         let lerp = |v: &[f64]| v[i] + t * (v[i + 1] - v[i]);
-        RoadPoint { x: lerp(&self.x), y: lerp(&self.y), heading: lerp(&self.h), kappa: self.kappa[i] }
+        RoadPoint {
+            x: lerp(&self.x),
+            y: lerp(&self.y),
+            heading: lerp(&self.h),
+            kappa: self.kappa[i],
+        }
     }
 
     pub fn heading_at(&self, s: f64) -> f64 {
@@ -178,7 +199,11 @@ impl EgoDrive {
         let mut v = uniform(rng, 4.0, 9.0);
         let mut target = v;
         // Frame at which the next stop's braking starts.
-        let first_stop = if frames >= 100 { (frames as f64 * uniform(rng, 0.12, 0.3)) as usize } else { usize::MAX };
+        let first_stop = if frames >= 100 {
+            (frames as f64 * uniform(rng, 0.12, 0.3)) as usize
+        } else {
+            usize::MAX
+        };
         let mut next_brake = first_stop;
         let mut next_change = (uniform(rng, 3.0, 8.0) / DT) as usize;
         let mut hold_until: Option<usize> = None;
@@ -210,7 +235,11 @@ impl EgoDrive {
                 if k >= h {
                     hold_until = None;
                     // Frames of s are shifted by one (s[0] is frame −1).
-                    stops.push(Stop { first: stop_start.saturating_sub(1), last: k.saturating_sub(1), s: pos });
+                    stops.push(Stop {
+                        first: stop_start.saturating_sub(1),
+                        last: k.saturating_sub(1),
+                        s: pos,
+                    });
                     target = uniform(rng, 5.0, 10.0);
                     next_brake = k + (uniform(rng, 10.0, 20.0) / DT) as usize;
                 }
@@ -219,7 +248,11 @@ impl EgoDrive {
             pos += v * DT;
         }
         if let Some(h) = hold_until {
-            stops.push(Stop { first: stop_start.saturating_sub(1), last: h.min(total - 1).saturating_sub(1), s: pos });
+            stops.push(Stop {
+                first: stop_start.saturating_sub(1),
+                last: h.min(total - 1).saturating_sub(1),
+                s: pos,
+            });
         }
         Self { s, stops }
     }
@@ -249,7 +282,11 @@ pub struct EgoState {
 fn radar_at(road: &Road, s: f64) -> (f64, f64, f64) {
     let rp = road.at(s);
     let (ax, ay) = rp.offset(LANE_EGO);
-    (ax + RADAR_AHEAD * rp.heading.cos(), ay + RADAR_AHEAD * rp.heading.sin(), rp.heading)
+    (
+        ax + RADAR_AHEAD * rp.heading.cos(),
+        ay + RADAR_AHEAD * rp.heading.sin(),
+        rp.heading,
+    )
 }
 
 pub fn ego_states(road: &Road, drive: &EgoDrive, frames: usize) -> Vec<EgoState> {
@@ -261,7 +298,12 @@ pub fn ego_states(road: &Road, drive: &EgoDrive, frames: usize) -> Vec<EgoState>
             // Central difference of the radar position, rotated into the radar's axes.
             let (vx, vy) = ((x1 - x0) / (2.0 * DT), (y1 - y0) / (2.0 * DT));
             let (sn, cs) = yaw.sin_cos();
-            EgoState { x, y, yaw, v_radar: [cs * vx + sn * vy, -sn * vx + cs * vy] }
+            EgoState {
+                x,
+                y,
+                yaw,
+                v_radar: [cs * vx + sn * vy, -sn * vx + cs * vy],
+            }
         })
         .collect()
 }
@@ -308,9 +350,21 @@ pub enum Motion {
     /// Along the road at lateral offset `lat`: s(t) = s0 + dir·∫speed, optionally waiting
     /// (speed 0) during frames `wait`.
     /// `lane` (an index into the builder's lanes) makes it follow the lane's previous vehicle.
-    AlongRoad { s0: f64, lat: f64, dir: f64, speed: f64, wait: Option<(usize, usize)>, lane: Option<usize> },
+    AlongRoad {
+        s0: f64,
+        lat: f64,
+        dir: f64,
+        speed: f64,
+        wait: Option<(usize, usize)>,
+        lane: Option<usize>,
+    },
     /// Across the road at arc length `s`: lateral position lat0 + dir·speed·(t − t0).
-    Crossing { s: f64, lat0: f64, dir: f64, speed: f64 },
+    Crossing {
+        s: f64,
+        lat0: f64,
+        dir: f64,
+        speed: f64,
+    },
 }
 
 /// One object of the world, with its pose per frame of its life.
@@ -329,7 +383,9 @@ pub struct Object {
 
 impl Object {
     pub fn state(&self, frame: usize) -> Option<&[f64; 5]> {
-        frame.checked_sub(self.first).and_then(|k| self.states.get(k))
+        frame
+            .checked_sub(self.first)
+            .and_then(|k| self.states.get(k))
     }
 }
 
@@ -374,12 +430,26 @@ impl Builder<'_> {
     /// `lat0` (direction `dir`, `speed`, half length `half`) is in or near their lane.
     /// `s` is the crossing object's own arc length (the crossing spans cross_s − 1.5 to + 7).
     #[allow(clippy::too_many_arguments)]
-    fn block_oncoming(&mut self, cross_s: f64, s: f64, t0: usize, lat0: f64, dir: f64, speed: f64, half: f64) {
+    fn block_oncoming(
+        &mut self,
+        cross_s: f64,
+        s: f64,
+        t0: usize,
+        lat0: f64,
+        dir: f64,
+        speed: f64,
+        half: f64,
+    ) {
         self.crossers.push((s, lat0, dir, speed, t0, half));
         let near = |k: f64| (lat0 + dir * speed * DT * k - LANE_ONCOMING).abs() < 1.0 + half + 0.7;
         let ks: Vec<usize> = (0..600).filter(|k| near(*k as f64)).collect();
         if let (Some(a), Some(z)) = (ks.first(), ks.last()) {
-            self.blocks.push((cross_s - 5.0, cross_s + 12.0, (t0 + a).saturating_sub(40), t0 + z + 5));
+            self.blocks.push((
+                cross_s - 5.0,
+                cross_s + 12.0,
+                (t0 + a).saturating_sub(40),
+                t0 + z + 5,
+            ));
         }
     }
 
@@ -393,8 +463,15 @@ impl Builder<'_> {
         let lwh = class.dims(self.rng);
         let mut states = Vec::new();
         match motion {
-            Motion::Fixed { x, y, yaw } => states = vec![[x, y, yaw, 0.0, 0.0]; self.frames.saturating_sub(first)],
-            Motion::Crossing { s, lat0, dir, speed } => {
+            Motion::Fixed { x, y, yaw } => {
+                states = vec![[x, y, yaw, 0.0, 0.0]; self.frames.saturating_sub(first)]
+            }
+            Motion::Crossing {
+                s,
+                lat0,
+                dir,
+                speed,
+            } => {
                 let rp = self.road.at(s);
                 let yaw = rp.heading + dir * FRAC_PI_2;
                 for k in 0..self.frames.saturating_sub(first) {
@@ -406,27 +483,47 @@ impl Builder<'_> {
                     states.push([x, y, yaw, speed * yaw.cos(), speed * yaw.sin()]);
                 }
             }
-            Motion::AlongRoad { s0, lat, dir, speed, wait, lane } => {
+            Motion::AlongRoad {
+                s0,
+                lat,
+                dir,
+                speed,
+                wait,
+                lane,
+            } => {
                 // Arc length per frame; a vehicle that starts behind the lane's previous vehicle
                 // keeps at least FOLLOW_GAP behind it (it slows down and waits with it).
                 const FOLLOW_GAP: f64 = 9.0;
-                let leader = lane.and_then(|l| self.lanes[l].as_ref()).filter(|(lf, ls)| first >= *lf && first - lf < ls.len());
+                let leader = lane
+                    .and_then(|l| self.lanes[l].as_ref())
+                    .filter(|(lf, ls)| first >= *lf && first - lf < ls.len());
                 // Enter behind the lane's previous vehicle.
                 let s0 = match leader {
                     Some((lf, ls)) => {
                         let ls0 = ls[first - lf];
-                        if dir > 0.0 { s0.min(ls0 - FOLLOW_GAP) } else { s0.max(ls0 + FOLLOW_GAP) }
+                        if dir > 0.0 {
+                            s0.min(ls0 - FOLLOW_GAP)
+                        } else {
+                            s0.max(ls0 + FOLLOW_GAP)
+                        }
                     }
                     None => s0,
                 };
-                if dir > 0.0 && s0 < ego_s[first.min(ego_s.len() - 1)] + RADAR_AHEAD + 6.0 && lane.is_some() {
+                if dir > 0.0
+                    && s0 < ego_s[first.min(ego_s.len() - 1)] + RADAR_AHEAD + 6.0
+                    && lane.is_some()
+                {
                     return; // no room ahead of the ego
                 }
                 let mut svals: Vec<f64> = Vec::new();
                 let mut s = s0;
                 for (f, &es) in ego_s.iter().enumerate().take(self.frames).skip(first) {
                     if let Some(ls) = leader.and_then(|(lf, ls)| ls.get(f - lf)) {
-                        s = if dir > 0.0 { s.min(ls - FOLLOW_GAP) } else { s.max(ls + FOLLOW_GAP) };
+                        s = if dir > 0.0 {
+                            s.min(ls - FOLLOW_GAP)
+                        } else {
+                            s.max(ls + FOLLOW_GAP)
+                        };
                     }
                     // Leave the world when far behind or far ahead of the ego.
                     if (s < es - 30.0 || s > es + 130.0) && !svals.is_empty() {
@@ -448,7 +545,9 @@ impl Builder<'_> {
                 // could stop) is not added at all.
                 if lane == Some(LANE_KEY_ONCOMING) {
                     let conflict = svals.iter().enumerate().any(|(k, &s)| {
-                        self.blocks.iter().any(|&(lo, line, a, z)| (a..=z).contains(&(first + k)) && s > lo && s < line - 0.01)
+                        self.blocks.iter().any(|&(lo, line, a, z)| {
+                            (a..=z).contains(&(first + k)) && s > lo && s < line - 0.01
+                        })
                     });
                     if conflict {
                         return;
@@ -458,12 +557,14 @@ impl Builder<'_> {
                 if lane.is_none() {
                     let conflict = svals.iter().enumerate().any(|(k, &s)| {
                         let f = first + k;
-                        self.crossers.iter().any(|&(cs, lat0, cdir, cspeed, t0, half)| {
-                            f >= t0 && (s - cs).abs() < half + 1.2 && {
-                                let lat_c = lat0 + cdir * cspeed * DT * (f - t0) as f64;
-                                (lat_c - lat).abs() < half + 1.2
-                            }
-                        })
+                        self.crossers
+                            .iter()
+                            .any(|&(cs, lat0, cdir, cspeed, t0, half)| {
+                                f >= t0 && (s - cs).abs() < half + 1.2 && {
+                                    let lat_c = lat0 + cdir * cspeed * DT * (f - t0) as f64;
+                                    (lat_c - lat).abs() < half + 1.2
+                                }
+                            })
                     });
                     if conflict {
                         return;
@@ -473,11 +574,19 @@ impl Builder<'_> {
                 for k in 0..n {
                     let rp = self.road.at(svals[k]);
                     let (x, y) = rp.offset(lat);
-                    let yaw = if dir > 0.0 { rp.heading } else { rp.heading + PI };
+                    let yaw = if dir > 0.0 {
+                        rp.heading
+                    } else {
+                        rp.heading + PI
+                    };
                     // Speed from the arc length (central difference), scaled to the lane:
                     // a lane offset from the centre line runs 1 − κ·lat as fast.
                     let (a, b) = (k.saturating_sub(1), (k + 1).min(n - 1));
-                    let ds = if b > a { (svals[b] - svals[a]).abs() / ((b - a) as f64 * DT) } else { 0.0 };
+                    let ds = if b > a {
+                        (svals[b] - svals[a]).abs() / ((b - a) as f64 * DT)
+                    } else {
+                        0.0
+                    };
                     let vv = ds * (1.0 - rp.kappa * lat);
                     states.push([x, y, yaw, vv * yaw.cos(), vv * yaw.sin()]);
                 }
@@ -492,12 +601,23 @@ impl Builder<'_> {
         let track_id = self.id();
         let rider = if class == Class::Cyclist {
             let r = |v: f64| (v * 100.0).round() / 100.0;
-            let dims = [r(uniform(self.rng, 0.7, 0.8)), r(uniform(self.rng, 0.5, 0.6)), r(lwh[2] - uniform(self.rng, 0.05, 0.15))];
+            let dims = [
+                r(uniform(self.rng, 0.7, 0.8)),
+                r(uniform(self.rng, 0.5, 0.6)),
+                r(lwh[2] - uniform(self.rng, 0.05, 0.15)),
+            ];
             Some((self.id(), dims))
         } else {
             None
         };
-        self.objects.push(Object { track_id, class, lwh, rider, first, states });
+        self.objects.push(Object {
+            track_id,
+            class,
+            lwh,
+            rider,
+            first,
+            states,
+        });
     }
 }
 
@@ -508,7 +628,16 @@ pub fn build_world(rng: &mut ChaCha8Rng, frames: usize, id_base: i64) -> World {
     let ego = ego_states(&road, &drive, frames);
     let ego_s: Vec<f64> = (0..frames as i64).map(|f| drive.s(f)).collect();
     let s_end = drive.distance();
-    let mut b = Builder { rng, road: &road, frames, next_id: id_base, objects: Vec::new(), lanes: [None, None], blocks: Vec::new(), crossers: Vec::new() };
+    let mut b = Builder {
+        rng,
+        road: &road,
+        frames,
+        next_id: id_base,
+        objects: Vec::new(),
+        lanes: [None, None],
+        blocks: Vec::new(),
+        crossers: Vec::new(),
+    };
 
     // Parked rows (both sides), with gaps; some trucks. Row intervals are kept so crossings
     // do not run through them.
@@ -521,7 +650,11 @@ pub fn build_world(rng: &mut ChaCha8Rng, frames: usize, id_base: i64) -> World {
                 let n = 2 + (b.rng.random::<f64>() * 7.0) as usize;
                 let start = s;
                 for _ in 0..n {
-                    let class = if b.rng.random::<f64>() < 0.08 { Class::Truck } else { Class::Car };
+                    let class = if b.rng.random::<f64>() < 0.08 {
+                        Class::Truck
+                    } else {
+                        Class::Car
+                    };
                     let rp = b.road.at(s);
                     let (x, y) = rp.offset(side * PARKING);
                     let flip = if b.rng.random::<f64>() < 0.2 { PI } else { 0.0 };
@@ -529,7 +662,11 @@ pub fn build_world(rng: &mut ChaCha8Rng, frames: usize, id_base: i64) -> World {
                     b.add(class, Motion::Fixed { x, y, yaw }, 0, &ego_s);
                     // Spacing measured along the parking lane (shorter than along the centre
                     // line on the inside of a curve).
-                    let gap = if class == Class::Truck { 10.0 } else { uniform(b.rng, 5.5, 7.0) };
+                    let gap = if class == Class::Truck {
+                        10.0
+                    } else {
+                        uniform(b.rng, 5.5, 7.0)
+                    };
                     s += gap / (1.0 - b.road.at(s).kappa * side * PARKING).max(0.3);
                 }
                 rows.push((start - 3.0, s));
@@ -547,7 +684,16 @@ pub fn build_world(rng: &mut ChaCha8Rng, frames: usize, id_base: i64) -> World {
             let step = 0.95 / (1.0 - rp.kappa * lat).max(0.3);
             for k in 0..(2 + (b.rng.random::<f64>() * 4.0) as usize) {
                 let (x, y) = b.road.at(s + step * k as f64).offset(lat);
-                b.add(Class::Bicycle, Motion::Fixed { x, y, yaw: rp.heading + FRAC_PI_2 }, 0, &ego_s);
+                b.add(
+                    Class::Bicycle,
+                    Motion::Fixed {
+                        x,
+                        y,
+                        yaw: rp.heading + FRAC_PI_2,
+                    },
+                    0,
+                    &ego_s,
+                );
             }
         } else {
             let (x, y) = rp.offset(side * (SIDEWALK + uniform(b.rng, 1.2, 1.5)));
@@ -566,7 +712,9 @@ pub fn build_world(rng: &mut ChaCha8Rng, frames: usize, id_base: i64) -> World {
             // the ones whose boxes would stand on the crosswalk.
             let road = b.road;
             b.objects.retain(|o| {
-                let (Some(st), Some(last)) = (o.states.first(), o.states.last()) else { return true };
+                let (Some(st), Some(last)) = (o.states.first(), o.states.last()) else {
+                    return true;
+                };
                 let parked = st[3] == 0.0 && st[4] == 0.0 && st == last;
                 let rp = road.at(cross_s);
                 let (dx, dy) = (st[0] - rp.x, st[1] - rp.y);
@@ -584,26 +732,64 @@ pub fn build_world(rng: &mut ChaCha8Rng, frames: usize, id_base: i64) -> World {
             let speed = uniform(b.rng, 1.1, 1.6);
             let lat0 = -dir * (SIDEWALK + 0.5);
             // Lateral distance until the far edge of the ego lane is clear (ped half width 0.4).
-            let clear = if dir > 0.0 { (LANE_EGO + 1.0 + 0.4) - lat0 } else { lat0 - (LANE_EGO - 1.0 - 0.4) };
+            let clear = if dir > 0.0 {
+                (LANE_EGO + 1.0 + 0.4) - lat0
+            } else {
+                lat0 - (LANE_EGO - 1.0 - 0.4)
+            };
             let start = stop.last as f64 - 10.0 - clear / speed / DT - 6.0 * k as f64;
-            let (t0, lat0) = if start < 0.0 { (0, lat0 - dir * speed * start * DT) } else { (start as usize, lat0) };
+            let (t0, lat0) = if start < 0.0 {
+                (0, lat0 - dir * speed * start * DT)
+            } else {
+                (start as usize, lat0)
+            };
             let s = cross_s + uniform(b.rng, -1.5, 1.5);
             let t0 = t0.min(frames.saturating_sub(1));
-            b.add(Class::Pedestrian, Motion::Crossing { s, lat0, dir, speed }, t0, &ego_s);
+            b.add(
+                Class::Pedestrian,
+                Motion::Crossing {
+                    s,
+                    lat0,
+                    dir,
+                    speed,
+                },
+                t0,
+                &ego_s,
+            );
             b.block_oncoming(cross_s, s, t0, lat0, dir, speed, 0.5);
         }
         if b.rng.random::<f64>() < 0.7 {
             let dir = if b.rng.random::<bool>() { 1.0 } else { -1.0 };
             let t0 = (stop.first + 15).min(frames.saturating_sub(1));
             let speed = uniform(b.rng, 4.0, 6.0);
-            b.add(Class::Cyclist, Motion::Crossing { s: cross_s + 3.0, lat0: -dir * 13.0, dir, speed }, t0, &ego_s);
+            b.add(
+                Class::Cyclist,
+                Motion::Crossing {
+                    s: cross_s + 3.0,
+                    lat0: -dir * 13.0,
+                    dir,
+                    speed,
+                },
+                t0,
+                &ego_s,
+            );
             b.block_oncoming(cross_s, cross_s + 3.0, t0, -dir * 13.0, dir, speed, 1.0);
         }
         if b.rng.random::<f64>() < 0.6 {
             let dir = if b.rng.random::<bool>() { 1.0 } else { -1.0 };
             let t0 = (stop.first + 25).min(frames.saturating_sub(1));
             let speed = uniform(b.rng, 5.0, 8.0);
-            b.add(Class::Car, Motion::Crossing { s: cross_s + 7.0, lat0: -dir * 13.5, dir, speed }, t0, &ego_s);
+            b.add(
+                Class::Car,
+                Motion::Crossing {
+                    s: cross_s + 7.0,
+                    lat0: -dir * 13.5,
+                    dir,
+                    speed,
+                },
+                t0,
+                &ego_s,
+            );
             b.block_oncoming(cross_s, cross_s + 7.0, t0, -dir * 13.5, dir, speed, 2.5);
         }
     }
@@ -615,16 +801,36 @@ pub fn build_world(rng: &mut ChaCha8Rng, frames: usize, id_base: i64) -> World {
         let reps = if initial { 4 } else { 1 };
         for rep in 0..reps {
             // Initial vehicles in increasing distance, so each can follow the one ahead of it.
-            let ahead = if initial { uniform(b.rng, 10.0 + 16.0 * rep as f64, 20.0 + 16.0 * rep as f64) } else { uniform(b.rng, 70.0, 100.0) };
+            let ahead = if initial {
+                uniform(b.rng, 10.0 + 16.0 * rep as f64, 20.0 + 16.0 * rep as f64)
+            } else {
+                uniform(b.rng, 70.0, 100.0)
+            };
             // Oncoming cars (some waiting for a while: moving flag 0 while they wait).
             if initial || r < 0.035 {
                 let wait = (b.rng.random::<f64>() < 0.2).then(|| {
                     let a = f + (uniform(b.rng, 1.0, 4.0) / DT) as usize;
                     (a, a + (uniform(b.rng, 2.0, 5.0) / DT) as usize)
                 });
-                let class = if b.rng.random::<f64>() < 0.07 { Class::Truck } else { Class::Car };
+                let class = if b.rng.random::<f64>() < 0.07 {
+                    Class::Truck
+                } else {
+                    Class::Car
+                };
                 let speed = uniform(b.rng, 5.0, 12.0);
-                b.add(class, Motion::AlongRoad { s0: es + ahead, lat: LANE_ONCOMING, dir: -1.0, speed, wait, lane: Some(LANE_KEY_ONCOMING) }, f, &ego_s);
+                b.add(
+                    class,
+                    Motion::AlongRoad {
+                        s0: es + ahead,
+                        lat: LANE_ONCOMING,
+                        dir: -1.0,
+                        speed,
+                        wait,
+                        lane: Some(LANE_KEY_ONCOMING),
+                    },
+                    f,
+                    &ego_s,
+                );
             }
             // Cyclists on the bike lanes, both directions (the ego overtakes the same-direction ones).
             if initial || (0.035..0.085).contains(&r) {
@@ -635,7 +841,19 @@ pub fn build_world(rng: &mut ChaCha8Rng, frames: usize, id_base: i64) -> World {
                     (BIKE_LANE, -1.0, es + ahead)
                 };
                 let speed = uniform(b.rng, 3.5, 6.5);
-                b.add(Class::Cyclist, Motion::AlongRoad { s0, lat, dir, speed, wait: None, lane: None }, f, &ego_s);
+                b.add(
+                    Class::Cyclist,
+                    Motion::AlongRoad {
+                        s0,
+                        lat,
+                        dir,
+                        speed,
+                        wait: None,
+                        lane: None,
+                    },
+                    f,
+                    &ego_s,
+                );
             }
             // Pedestrians walking on the sidewalks.
             if initial || (0.085..0.135).contains(&r) {
@@ -645,14 +863,43 @@ pub fn build_world(rng: &mut ChaCha8Rng, frames: usize, id_base: i64) -> World {
                 let lat = side * SIDEWALK + dir * side * -0.35 + uniform(b.rng, -0.1, 0.1);
                 let s0 = es + uniform(b.rng, 8.0, 60.0);
                 let speed = uniform(b.rng, 0.9, 1.7);
-                b.add(Class::Pedestrian, Motion::AlongRoad { s0, lat, dir, speed, wait: None, lane: None }, f, &ego_s);
+                b.add(
+                    Class::Pedestrian,
+                    Motion::AlongRoad {
+                        s0,
+                        lat,
+                        dir,
+                        speed,
+                        wait: None,
+                        lane: None,
+                    },
+                    f,
+                    &ego_s,
+                );
             }
             // A faster car ahead in the ego lane, pulling away.
-            let near_stop = drive.stops.iter().any(|st| f + 80 >= st.first && f <= st.last);
-            if ((0.135..0.145).contains(&r) || (initial && b.rng.random::<f64>() < 0.5)) && !near_stop {
+            let near_stop = drive
+                .stops
+                .iter()
+                .any(|st| f + 80 >= st.first && f <= st.last);
+            if ((0.135..0.145).contains(&r) || (initial && b.rng.random::<f64>() < 0.5))
+                && !near_stop
+            {
                 let speed = uniform(b.rng, 12.5, 15.0);
                 let s0 = es + uniform(b.rng, 12.0, 25.0);
-                b.add(Class::Car, Motion::AlongRoad { s0, lat: LANE_EGO, dir: 1.0, speed, wait: None, lane: Some(LANE_KEY_EGO) }, f, &ego_s);
+                b.add(
+                    Class::Car,
+                    Motion::AlongRoad {
+                        s0,
+                        lat: LANE_EGO,
+                        dir: 1.0,
+                        speed,
+                        wait: None,
+                        lane: Some(LANE_KEY_EGO),
+                    },
+                    f,
+                    &ego_s,
+                );
             }
         }
     }
@@ -702,7 +949,12 @@ pub fn build_world(rng: &mut ChaCha8Rng, frames: usize, id_base: i64) -> World {
             s += len + uniform(rng_of(&mut b), 60.0, 200.0);
         }
     }
-    World { road, ego, objects, structures: Structures { lines, poles } }
+    World {
+        road,
+        ego,
+        objects,
+        structures: Structures { lines, poles },
+    }
 }
 
 fn rng_of<'a>(b: &'a mut Builder<'_>) -> &'a mut ChaCha8Rng {

@@ -22,7 +22,6 @@ use super::{
 
 const NONE: u32 = u32::MAX;
 
-
 mod components;
 mod metrics;
 mod pass;
@@ -36,7 +35,6 @@ use pass::*;
 pub(crate) use prepare::PSeq;
 use prepare::*;
 use sweep::*;
-
 
 /// The full result of one run (one prediction set against the GT).
 #[derive(Debug, Clone, PartialEq, Serialize)]

@@ -250,7 +250,12 @@ pub(super) fn run_pass(
 /// quirks included: an id switch needs two consecutive matched entries (`[1, –, 2]` is no
 /// IDS), and the last entry is a fragmentation whenever it is matched and differs from the one
 /// before (`[–, 5]` is one FRAG).
-pub(super) fn trajectory_counts(traj_objs: &[Vec<u32>], gm: &[u32], rules: IdRules, c: &mut Counts) {
+pub(super) fn trajectory_counts(
+    traj_objs: &[Vec<u32>],
+    gm: &[u32],
+    rules: IdRules,
+    c: &mut Counts,
+) {
     for objs in traj_objs {
         c.n_traj += 1;
         let n = objs.len();

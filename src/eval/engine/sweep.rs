@@ -48,7 +48,6 @@ pub(super) fn active_at(scores: &[Vec<f64>], thr: Option<f64>) -> Vec<Vec<bool>>
         .collect()
 }
 
-
 pub(super) struct SweepSummary {
     pub(super) samota: f64,
     pub(super) amota: f64,
@@ -101,7 +100,10 @@ pub(super) fn run_procedure(gseqs: &[GSeq<'_>], cfg: &EvalConfig) -> Procedure {
             threshold: thr,
             recall_target: r,
             smota,
-            counts: CountMetrics { mota, ..CountMetrics::from_counts(&c) },
+            counts: CountMetrics {
+                mota,
+                ..CountMetrics::from_counts(&c)
+            },
         });
     }
     // Best-threshold pass (all tracks if no sweep point has MOTA > 0).

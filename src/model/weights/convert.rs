@@ -21,7 +21,11 @@ impl OutputFormat {
     /// zip-pickle; anything else, `.safetensors` or no extension included, is safetensors.
     pub fn for_path(path: &Path) -> Self {
         match path.extension().and_then(|e| e.to_str()) {
-            Some(e) if ["t7", "pth", "pt"].iter().any(|x| e.eq_ignore_ascii_case(x)) => {
+            Some(e)
+                if ["t7", "pth", "pt"]
+                    .iter()
+                    .any(|x| e.eq_ignore_ascii_case(x)) =>
+            {
                 OutputFormat::T7
             }
             _ => OutputFormat::SafeTensors,
@@ -128,12 +132,13 @@ pub fn convert_checkpoint(
             if input_format != WeightFormat::PyTorchZip {
                 store = store.in_order_of(arch);
             }
-            let bytes = t7::t7_bytes(&store.tensors, &t7::t7_archive_name(output)).map_err(
-                |reason| WeightsError::Write {
-                    path: output.into(),
-                    reason,
-                },
-            )?;
+            let bytes =
+                t7::t7_bytes(&store.tensors, &t7::t7_archive_name(output)).map_err(|reason| {
+                    WeightsError::Write {
+                        path: output.into(),
+                        reason,
+                    }
+                })?;
             let (back, _) = read_pytorch_zip(output, &bytes)?;
             (bytes, back)
         }
@@ -165,7 +170,13 @@ pub fn convert_to_safetensors(
     arch: &Architecture,
     allow_partial: bool,
 ) -> Result<Conversion, WeightsError> {
-    convert_checkpoint(input, output, OutputFormat::SafeTensors, arch, allow_partial)
+    convert_checkpoint(
+        input,
+        output,
+        OutputFormat::SafeTensors,
+        arch,
+        allow_partial,
+    )
 }
 
 #[cfg(test)]
@@ -175,10 +186,13 @@ mod tests {
 
     /// The golden weights (the fixture `weights.t7`) as safetensors, written into `dir`.
     fn golden_st(dir: &Path) -> PathBuf {
-        let t7 = Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("tests/fixtures/ratrack-forward/weights.t7");
+        let t7 =
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/ratrack-forward/weights.t7");
         let path = dir.join("golden.safetensors");
-        WeightStore::load(t7).unwrap().save_safetensors(&path).unwrap();
+        WeightStore::load(t7)
+            .unwrap()
+            .save_safetensors(&path)
+            .unwrap();
         path
     }
 
@@ -210,14 +224,20 @@ mod tests {
             (done.input_format, done.output_format, done.tensors),
             (WeightFormat::SafeTensors, OutputFormat::T7, 361)
         );
-        assert_eq!(std::fs::metadata(&t7).unwrap().len() as usize, done.bytes_written);
+        assert_eq!(
+            std::fs::metadata(&t7).unwrap().len() as usize,
+            done.bytes_written
+        );
         let back = WeightStore::load(&t7).unwrap();
         assert_eq!(back.format(), WeightFormat::PyTorchZip);
         // Safetensors back: the same bytes as the golden file's own encoding.
         let st = dir.path().join("back.safetensors");
         convert_checkpoint(&t7, &st, OutputFormat::SafeTensors, &arch, false).unwrap();
         let golden = WeightStore::load(&golden_st).unwrap();
-        assert_eq!(std::fs::read(&st).unwrap(), golden.to_safetensors_bytes().unwrap());
+        assert_eq!(
+            std::fs::read(&st).unwrap(),
+            golden.to_safetensors_bytes().unwrap()
+        );
         // t7 -> t7 (same archive name): byte-identical.
         std::fs::create_dir(dir.path().join("sub")).unwrap();
         let again = dir.path().join("sub/model.last.t7");
@@ -244,7 +264,10 @@ mod tests {
         ] {
             let e = convert_checkpoint(&t7, &out, OutputFormat::T7, &arch, false).unwrap_err();
             assert!(matches!(e, WeightsError::SameFile { .. }), "{e}");
-            assert!(e.to_string().contains("the output is the input file"), "{e}");
+            assert!(
+                e.to_string().contains("the output is the input file"),
+                "{e}"
+            );
             let e = convert_to_safetensors(&t7, &out, &arch, false).unwrap_err();
             assert!(matches!(e, WeightsError::SameFile { .. }), "{e}");
         }

@@ -64,7 +64,10 @@ fn bad_tensor(path: &Path, key: &str, reason: impl fmt::Display) -> WeightsError
 /// Named tensors in file order.
 pub(super) type Tensors = Vec<(String, Tensor)>;
 
-pub(super) fn read_pytorch_zip(path: &Path, bytes: &[u8]) -> Result<(Tensors, Vec<String>), WeightsError> {
+pub(super) fn read_pytorch_zip(
+    path: &Path,
+    bytes: &[u8],
+) -> Result<(Tensors, Vec<String>), WeightsError> {
     const FMT: WeightFormat = WeightFormat::PyTorchZip;
     let mut zip = zip::ZipArchive::new(Cursor::new(bytes)).map_err(|e| corrupt(path, FMT, e))?;
     let names: Vec<String> = zip
@@ -224,7 +227,10 @@ pub(super) fn tensor_from_storage(
     Tensor::from_raw_buffer(&data, rec.dtype, dims, &Device::Cpu).map_err(|e| e.to_string())
 }
 
-pub(super) fn read_safetensors(path: &Path, bytes: &[u8]) -> Result<Vec<(String, Tensor)>, WeightsError> {
+pub(super) fn read_safetensors(
+    path: &Path,
+    bytes: &[u8],
+) -> Result<Vec<(String, Tensor)>, WeightsError> {
     use candle_core::safetensors::Load;
     const FMT: WeightFormat = WeightFormat::SafeTensors;
     let st = safetensors::SafeTensors::deserialize(bytes).map_err(|e| corrupt(path, FMT, e))?;

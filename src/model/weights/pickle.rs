@@ -775,7 +775,8 @@ impl Pickler {
     /// GLOBAL, memoised.
     fn global(&mut self, module: &str, name: &str) -> u32 {
         self.out.push(b'c');
-        self.out.extend_from_slice(format!("{module}\n{name}\n").as_bytes());
+        self.out
+            .extend_from_slice(format!("{module}\n{name}\n").as_bytes());
         self.put()
     }
 
@@ -848,7 +849,10 @@ pub fn write_state_dict(records: &[TensorRecord]) -> Result<Vec<u8>, String> {
         }
         for r in batch {
             let class = storage_class(r.dtype).ok_or_else(|| {
-                format!("tensor {}: PyTorch has no storage type for {:?}", r.name, r.dtype)
+                format!(
+                    "tensor {}: PyTorch has no storage type for {:?}",
+                    r.name, r.dtype
+                )
             })?;
             if r.size.len() != r.stride.len() {
                 return Err(format!(
@@ -859,7 +863,9 @@ pub fn write_state_dict(records: &[TensorRecord]) -> Result<Vec<u8>, String> {
                 ));
             }
             p.str(&r.name);
-            p.cached(&mut rebuild, |p| p.global("torch._utils", "_rebuild_tensor_v2"));
+            p.cached(&mut rebuild, |p| {
+                p.global("torch._utils", "_rebuild_tensor_v2")
+            });
             p.out.extend_from_slice(b"((");
             p.cached(&mut storage_tag, |p| p.str("storage"));
             match classes.iter().find(|(c, _)| *c == class) {
@@ -1132,7 +1138,13 @@ mod tests {
         assert!(e.msg.contains("nested deeper"), "{e}");
     }
 
-    fn record(i: usize, dtype: DType, size: &[usize], stride: &[usize], numel: usize) -> TensorRecord {
+    fn record(
+        i: usize,
+        dtype: DType,
+        size: &[usize],
+        stride: &[usize],
+        numel: usize,
+    ) -> TensorRecord {
         TensorRecord {
             name: format!("m{i}.w"),
             dtype,
@@ -1183,7 +1195,13 @@ mod tests {
             record(3, DType::F16, &[300, 2], &[2, 1], 600),
             record(4, DType::BF16, &[70_000, 1, 1], &[1, 1, 1], 70_000),
             record(5, DType::U8, &[2, 3, 4, 5], &[60, 20, 5, 1], 120),
-            record(6, DType::I32, &[1, 1, 1, 1, 3_000_000_000], &[0, 0, 0, 0, 1], 3_000_000_000),
+            record(
+                6,
+                DType::I32,
+                &[1, 1, 1, 1, 3_000_000_000],
+                &[0, 0, 0, 0, 1],
+                3_000_000_000,
+            ),
             record(7, DType::I16, &[2, 0], &[1, 1], 0),
             record(8, DType::F32, &[5, 4], &[1, 5], 20),
         ];

@@ -71,7 +71,9 @@ fn fnv1a(mut h: u64, bytes: &[u8]) -> u64 {
 pub(super) fn t7_bytes(tensors: &[(String, Tensor)], archive: &str) -> Result<Vec<u8>, String> {
     use safetensors::View;
     if archive.is_empty() || archive.contains(['/', '\\']) {
-        return Err(format!("archive name {archive:?} is not a plain folder name"));
+        return Err(format!(
+            "archive name {archive:?} is not a plain folder name"
+        ));
     }
     if cfg!(target_endian = "big") {
         return Err("writing a PyTorch file needs a little-endian host".into());
@@ -99,7 +101,10 @@ pub(super) fn t7_bytes(tensors: &[(String, Tensor)], archive: &str) -> Result<Ve
         });
         let data = t.data();
         if data.len() != t.elem_count() * t.dtype().size_in_bytes() {
-            return Err(format!("tensor {name}: {} bytes of data for its shape", data.len()));
+            return Err(format!(
+                "tensor {name}: {} bytes of data for its shape",
+                data.len()
+            ));
         }
         storages.push(data);
     }
@@ -129,13 +134,19 @@ pub(super) fn t7_bytes(tensors: &[(String, Tensor)], archive: &str) -> Result<Ve
     };
     add(format!("{archive}/data.pkl"), &pkl)?;
     add(format!("{archive}/.format_version"), b"1")?;
-    add(format!("{archive}/.storage_alignment"), T7_ALIGNMENT.to_string().as_bytes())?;
+    add(
+        format!("{archive}/.storage_alignment"),
+        T7_ALIGNMENT.to_string().as_bytes(),
+    )?;
     add(format!("{archive}/byteorder"), b"little")?;
     for (rec, data) in records.iter().zip(&storages) {
         add(format!("{archive}/data/{}", rec.storage_key), data)?;
     }
     add(format!("{archive}/version"), b"3\n")?;
-    add(format!("{archive}/.data/serialization_id"), serialization_id.as_bytes())?;
+    add(
+        format!("{archive}/.data/serialization_id"),
+        serialization_id.as_bytes(),
+    )?;
     let out = zip.finish().map_err(|e| e.to_string())?;
     Ok(out.into_inner())
 }
@@ -191,10 +202,15 @@ mod tests {
     }
 
     fn expected_names(archive: &str, n: usize) -> Vec<String> {
-        let mut v: Vec<String> = ["data.pkl", ".format_version", ".storage_alignment", "byteorder"]
-            .iter()
-            .map(|r| format!("{archive}/{r}"))
-            .collect();
+        let mut v: Vec<String> = [
+            "data.pkl",
+            ".format_version",
+            ".storage_alignment",
+            "byteorder",
+        ]
+        .iter()
+        .map(|r| format!("{archive}/{r}"))
+        .collect();
         v.extend((0..n).map(|i| format!("{archive}/data/{i}")));
         v.push(format!("{archive}/version"));
         v.push(format!("{archive}/.data/serialization_id"));
@@ -236,7 +252,11 @@ mod tests {
         assert_eq!((b.dtype(), b.dims()), (DType::I64, &[][..]));
         assert_eq!(a.to_scalar::<i64>().unwrap(), b.to_scalar::<i64>().unwrap());
         let ints = back.info().iter().filter(|t| t.dtype == DType::I64).count();
-        let arch_ints = arch.params().iter().filter(|p| p.dtype == DType::I64).count();
+        let arch_ints = arch
+            .params()
+            .iter()
+            .filter(|p| p.dtype == DType::I64)
+            .count();
         assert_eq!((ints, arch_ints), (49, 49));
 
         // PyTorch's layout: record names and order, stored, every data start 64-byte aligned.
@@ -252,7 +272,10 @@ mod tests {
         assert_eq!(record(&bytes, "weights/.format_version"), b"1");
         assert_eq!(record(&bytes, "weights/.storage_alignment"), b"64");
         let id = record(&bytes, "weights/.data/serialization_id");
-        assert!(id.len() == 40 && id.iter().all(u8::is_ascii_digit), "{id:?}");
+        assert!(
+            id.len() == 40 && id.iter().all(u8::is_ascii_digit),
+            "{id:?}"
+        );
     }
 
     #[test]
@@ -269,7 +292,13 @@ mod tests {
         back.save_t7(&second).unwrap();
         assert_eq!(std::fs::read(&second).unwrap(), bytes);
         assert_eq!(back.to_t7_bytes("model.last").unwrap(), bytes);
-        assert_eq!(WeightStore::load(&second).unwrap().to_t7_bytes("model.last").unwrap(), bytes);
+        assert_eq!(
+            WeightStore::load(&second)
+                .unwrap()
+                .to_t7_bytes("model.last")
+                .unwrap(),
+            bytes
+        );
         // Nothing but the two files: the temporary was renamed into place.
         let mut left: Vec<_> = std::fs::read_dir(dir.path())
             .unwrap()
@@ -352,7 +381,10 @@ mod tests {
         let t = Tensor::zeros(3, DType::U32, &Device::Cpu).unwrap();
         let s = WeightStore::from_tensors("mem", vec![("ids".into(), t)]).unwrap();
         let e = s.to_t7_bytes("a").unwrap_err().to_string();
-        assert!(e.contains("mem: cannot write: tensor ids") && e.contains("U32"), "{e}");
+        assert!(
+            e.contains("mem: cannot write: tensor ids") && e.contains("U32"),
+            "{e}"
+        );
         let t = Tensor::zeros(3, DType::F32, &Device::Cpu).unwrap();
         let s = WeightStore::from_tensors("mem", vec![("w".into(), t)]).unwrap();
         assert!(s.to_t7_bytes("a/b").is_err() && s.to_t7_bytes("").is_err());
@@ -361,7 +393,9 @@ mod tests {
         let bytes = empty.to_t7_bytes("e").unwrap();
         let dir = tempfile::tempdir().unwrap();
         std::fs::write(dir.path().join("e.t7"), &bytes).unwrap();
-        assert!(WeightStore::load(dir.path().join("e.t7")).unwrap().is_empty());
+        assert!(WeightStore::load(dir.path().join("e.t7"))
+            .unwrap()
+            .is_empty());
     }
 
     /// Python's own unpickler, with stubs for the torch names, reads what we write.
@@ -442,7 +476,11 @@ print(f'python {sys.version.split()[0]}: {len(sd)} keys ({ints} int64) read by p
             .ok()
             .filter(|p| !p.is_empty())
             .unwrap_or_else(|| "python3".into());
-        if std::process::Command::new(&python).arg("--version").output().is_err() {
+        if std::process::Command::new(&python)
+            .arg("--version")
+            .output()
+            .is_err()
+        {
             crate::test_skip::skip_or_fail(&format!(
                 "{python} not found (set RATRACK_PYTHON), the Python check of the .t7 writer \
                  not run"
