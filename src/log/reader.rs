@@ -409,13 +409,15 @@ impl LogReader {
 
         let md = match records.iter().find(|(n, _)| n == METADATA_NAME) {
             Some((_, m)) => m,
-            None if cut_off => return Err(LogError::Corrupt {
-                path,
-                reason: format!(
+            None if cut_off => {
+                return Err(LogError::Corrupt {
+                    path,
+                    reason: format!(
                     "the file ({} bytes) is cut off before its `{METADATA_NAME}` metadata record",
                     bytes.len()
                 ),
-            }),
+                })
+            }
             None => {
                 return Err(LogError::Foreign {
                     path,
