@@ -19,7 +19,7 @@ use crate::pipeline::evaluate::{run as evaluate, EvalRequest};
 use crate::pipeline::replay::{replay, ReplayOptions};
 use crate::report::Report;
 use crate::tracker::{TrackerConfig, TrackerKind};
-use crate::train::run::DataSource;
+use crate::train::run::{logs_in_split, DataSource};
 
 fn source_label(s: &DataSource) -> String {
     match s {
@@ -61,21 +61,10 @@ pub fn tracking_metrics(
             };
             convert_and_commit(&root, &jobs, &opts, &target, |_, _, _| {})?
         }
-        DataSource::Logs(dir) => {
-            let mut v = Vec::new();
-            for e in std::fs::read_dir(dir).with_context(|| format!("{}", dir.display()))? {
-                let p = e?.path();
-                if p.extension().is_some_and(|x| x == "mcap") {
-                    let log = crate::log::LogReader::open(&p)
-                        .with_context(|| format!("{}", p.display()))?;
-                    if log.metadata().split == Some(split) {
-                        v.push(p);
-                    }
-                }
-            }
-            v.sort();
-            v
-        }
+        DataSource::Logs(dir) => logs_in_split(dir, split)?
+            .into_iter()
+            .map(|(p, _)| p)
+            .collect(),
     };
     if logs.is_empty() {
         bail!("no clip of split '{val_split}' to evaluate tracking on");

@@ -71,6 +71,17 @@ pub struct TrainConfig {
     pub adam: AdamConfig,
 }
 
+impl DataConfig {
+    /// Pairs per val clip (0 = all): `val_max_pairs_per_clip`, or `max_pairs_per_clip` when
+    /// that is 0.
+    pub fn val_pairs_limit(&self) -> usize {
+        match self.val_max_pairs_per_clip {
+            0 => self.max_pairs_per_clip,
+            n => n,
+        }
+    }
+}
+
 impl TrainConfig {
     /// The paper's two-stage schedule (the default).
     pub fn paper() -> Self {

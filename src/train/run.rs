@@ -252,18 +252,7 @@ impl DataSource {
                 }
             }
             DataSource::Logs(dir) => {
-                let mut paths: Vec<PathBuf> = std::fs::read_dir(dir)
-                    .with_context(|| format!("{}", dir.display()))?
-                    .filter_map(|e| e.ok().map(|e| e.path()))
-                    .filter(|p| p.extension().is_some_and(|x| x == "mcap"))
-                    .collect();
-                paths.sort();
-                for p in paths {
-                    let log = crate::log::LogReader::open(&p)
-                        .with_context(|| format!("{}", p.display()))?;
-                    if log.metadata().split != Some(split) {
-                        continue;
-                    }
+                for (p, log) in logs_in_split(dir, split)? {
                     let (frames, _trunc) =
                         log.read_all().with_context(|| format!("{}", p.display()))?;
                     let frames = frames.iter().map(|f| (f.frame_id, f.to_frame())).collect();
@@ -273,6 +262,25 @@ impl DataSource {
         }
         Ok(out)
     }
+}
+
+/// The `vod2mcap` logs (`*.mcap`) of `dir` whose metadata puts them in `split`, in path order,
+/// opened.
+pub fn logs_in_split(dir: &Path, split: Split) -> Result<Vec<(PathBuf, crate::log::LogReader)>> {
+    let mut paths: Vec<PathBuf> = std::fs::read_dir(dir)
+        .with_context(|| format!("{}", dir.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "mcap"))
+        .collect();
+    paths.sort();
+    let mut out = Vec::new();
+    for p in paths {
+        let log = crate::log::LogReader::open(&p).with_context(|| format!("{}", p.display()))?;
+        if log.metadata().split == Some(split) {
+            out.push((p, log));
+        }
+    }
+    Ok(out)
 }
 
 fn load_clips(
@@ -516,10 +524,7 @@ pub fn validate_weights(
     weights: &Path,
     cfg: &TrainConfig,
 ) -> Result<Validation> {
-    let max = match cfg.data.val_max_pairs_per_clip {
-        0 => cfg.data.max_pairs_per_clip,
-        n => n,
-    };
+    let max = cfg.data.val_pairs_limit();
     let clips = load_clips(source, split, GtRules::Standard, max)?;
     if clips.is_empty() {
         bail!(
@@ -630,10 +635,7 @@ fn run_epochs(
         rules,
         cfg.data.max_pairs_per_clip,
     )?;
-    let val_max = match cfg.data.val_max_pairs_per_clip {
-        0 => cfg.data.max_pairs_per_clip,
-        n => n,
-    };
+    let val_max = cfg.data.val_pairs_limit();
     let val_clips = load_clips(
         &opts.source,
         &cfg.data.val_split,
