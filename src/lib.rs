@@ -13,12 +13,14 @@
 //! * `train` (feature `candle`): training the RaTrack network (differentiable forward, losses,
 //!   Adam, GT from labels, the training loop and its run directory);
 //! * [`pipeline`]: the application layer above them all (building the tracker a tool asked
-//!   for, the replay loop and its outputs).
+//!   for, the replay loop and its outputs);
+//! * [`cli`]: what the binaries share (`--quiet`/`--verbose`, exit codes, error printing).
 //!
 //! No stage imports a later one, and nothing but [`pipeline`] imports more than the stages it
 //! consumes (`tests/module_graph.rs` fails on a cycle). The binaries under `src/bin/` are thin
 //! command-line front ends over these modules.
 
+pub mod cli;
 pub mod dataset;
 pub mod eval;
 pub mod log;

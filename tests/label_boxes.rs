@@ -42,7 +42,7 @@ fn cubes_take_the_whole_rotation() {
     for rule in BoxRule::ALL {
         let b = label_box(&label, &c, rule).unwrap();
         let su = ratrack::log::records::scene_update(std::slice::from_ref(&label), &[b], 0);
-        let pose = su.entities[0].cubes[0].pose.clone().unwrap();
+        let pose = su.entities[0].cubes[0].pose.unwrap();
         let q = pose.orientation.unwrap();
         let q = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q.w, q.x, q.y, q.z));
         // The cube's axes are the box's axes, its position the box's centre.

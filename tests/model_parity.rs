@@ -193,7 +193,7 @@ fn ratrack_model_check_cli() {
         .output()
         .unwrap();
     let stdout = String::from_utf8_lossy(&out.stdout);
-    assert_eq!(out.status.code(), Some(4), "{stdout}");
+    assert_eq!(out.status.code(), Some(1), "{stdout}");
     assert!(
         stdout
             .lines()
@@ -202,7 +202,7 @@ fn ratrack_model_check_cli() {
     );
     assert!(stdout.contains("1 above tolerance"), "{stdout}");
 
-    // A missing golden directory is a clear error (exit 3), not a panic.
+    // A missing golden directory is bad input (exit 2), not a panic.
     let out = Command::new(bin)
         .args(["check", "--weights"])
         .arg(common::golden_st())
@@ -210,7 +210,7 @@ fn ratrack_model_check_cli() {
         .arg(tmp.path().join("nope"))
         .output()
         .unwrap();
-    assert_eq!(out.status.code(), Some(3));
+    assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("frames.safetensors"));
 }
 

@@ -759,7 +759,7 @@ fn inspect_lists_every_key_and_checks_the_architecture() {
     let cut = dir.path().join("cut.t7");
     std::fs::write(&cut, &std::fs::read(golden_t7()).unwrap()[..5000]).unwrap();
     let out = run(&["inspect".as_ref(), cut.as_os_str()]);
-    assert_eq!(out.status.code(), Some(3));
+    assert_eq!(out.status.code(), Some(2));
     assert!(
         text(&out.stderr).contains(&cut.display().to_string()),
         "{}",
@@ -814,11 +814,11 @@ fn convert_round_trips_bitwise_and_refuses_mismatches() {
     assert!(o.status.success(), "{}", text(&o.stderr));
     assert_eq!(std::fs::read(&out1).unwrap(), std::fs::read(&out2).unwrap());
 
-    // A mismatching input is refused: exit 1, the keys named, nothing written.
+    // A mismatching input is refused: exit 2 (bad input), the keys named, nothing written.
     let broken = broken_track4d(dir.path());
     let refused = outdir.join("refused.safetensors");
     let o = run(&["convert".as_ref(), broken.as_os_str(), refused.as_os_str()]);
-    assert_eq!(o.status.code(), Some(1));
+    assert_eq!(o.status.code(), Some(2));
     let err = text(&o.stderr);
     assert!(
         err.contains("missing key pn_head.linear1.bias") && err.contains("--allow-partial"),
@@ -844,12 +844,12 @@ fn convert_round_trips_bitwise_and_refuses_mismatches() {
         None
     );
 
-    // A corrupt input: exit 3, the file named, no output and no temporary left behind.
+    // A corrupt input: exit 2, the file named, no output and no temporary left behind.
     let cut = dir.path().join("cut.t7");
     std::fs::write(&cut, &std::fs::read(golden_t7()).unwrap()[..3_000_000]).unwrap();
     let never = outdir.join("never.safetensors");
     let o = run(&["convert".as_ref(), cut.as_os_str(), never.as_os_str()]);
-    assert_eq!(o.status.code(), Some(3));
+    assert_eq!(o.status.code(), Some(2));
     assert!(
         text(&o.stderr).contains(&cut.display().to_string()),
         "{}",

@@ -24,6 +24,8 @@ const ALLOWED: &[(&str, &[&str])] = &[
         ],
     ),
     ("pipeline", &["*"]),
+    // The binaries' shared front end: it classifies every stage's errors.
+    ("cli", &["*"]),
 ];
 
 fn top_module(src: &Path, file: &Path) -> String {

@@ -257,7 +257,7 @@ fn replay_tracks_moving_objects_and_outputs_agree() {
 fn ratrack_tracker_without_weights_is_a_clear_error() {
     let (_dir, log) = synthetic_log(5, 1);
     let o = run(REPLAY, &[log.to_str().unwrap(), "--tracker", "ratrack"]);
-    assert_eq!(o.status.code(), Some(1));
+    assert_eq!(o.status.code(), Some(2), "usage error");
     let e = String::from_utf8_lossy(&o.stderr);
     assert!(e.contains("ratrack") && e.contains("--weights"), "{e}");
 }
@@ -318,7 +318,7 @@ fn bad_config_and_bad_input_are_clear_errors_and_leave_no_output() {
             out.to_str().unwrap(),
         ],
     );
-    assert_eq!(o.status.code(), Some(1));
+    assert_eq!(o.status.code(), Some(2), "a bad config is bad input");
     let e = String::from_utf8_lossy(&o.stderr);
     assert!(
         e.contains("bad.toml") && e.contains("clustering.eps"),
@@ -333,7 +333,7 @@ fn bad_config_and_bad_input_are_clear_errors_and_leave_no_output() {
         REPLAY,
         &[junk.to_str().unwrap(), "--rerun", rrd.to_str().unwrap()],
     );
-    assert_eq!(o.status.code(), Some(1));
+    assert_eq!(o.status.code(), Some(2), "a non-MCAP input is bad input");
     assert!(String::from_utf8_lossy(&o.stderr).contains("junk.mcap"));
     assert!(!rrd.exists());
     assert!(std::fs::read_dir(dir.path()).unwrap().all(|e| !e

@@ -12,7 +12,7 @@ use ratrack::model::{NetOptions, NetState, RadarCloud, RatrackNet};
 use ratrack::train::ops::values;
 use ratrack::train::{Pass, TrainNet};
 
-fn frames(dir: &PathBuf) -> Vec<RadarCloud> {
+fn frames(dir: &std::path::Path) -> Vec<RadarCloud> {
     let fr = candle_core::safetensors::load(dir.join("frames.safetensors"), &Device::Cpu).unwrap();
     let mut out = Vec::new();
     for k in 0.. {

@@ -57,19 +57,19 @@ fn check_cli_reports_and_exits_by_tolerance() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    // ... and a quantity above the (here artificially tight) bound is exit 4, named on stderr.
+    // ... and a quantity above the (here artificially tight) bound is exit 1, named on stderr.
     let out = std::process::Command::new(bin)
         .args(args(&["--max-ratio", "0.001"]))
         .output()
         .unwrap();
-    assert_eq!(out.status.code(), Some(4));
+    assert_eq!(out.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&out.stderr).contains("above tolerance"));
     // A missing set is an input error.
     let out = std::process::Command::new(bin)
         .args(["check", "--golden", "/nonexistent"])
         .output()
         .unwrap();
-    assert_eq!(out.status.code(), Some(3));
+    assert_eq!(out.status.code(), Some(2));
 }
 
 #[test]

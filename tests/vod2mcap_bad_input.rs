@@ -53,7 +53,7 @@ fn not_a_vod_directory() {
     let bogus = dir.path().join("photos");
     fs::create_dir_all(bogus.join("2024")).unwrap();
     fs::write(bogus.join("a.jpg"), b"x").unwrap();
-    let err = assert_fails(dir.path(), &bogus, 1, s(&bogus), "clip_a");
+    let err = assert_fails(dir.path(), &bogus, 2, s(&bogus), "clip_a");
     assert!(err.contains("not a View-of-Delft root"), "{err}");
 }
 
@@ -66,7 +66,7 @@ fn bin_size_not_a_multiple_of_28() {
     let mut b = fs::read(&bin).unwrap();
     b.truncate(b.len() - 5);
     fs::write(&bin, b).unwrap();
-    let err = assert_fails(dir.path(), &vod.root, 1, s(&bin), "clip_b");
+    let err = assert_fails(dir.path(), &vod.root, 2, s(&bin), "clip_b");
     assert!(err.contains("multiple of 28"), "{err}");
 }
 
@@ -78,7 +78,7 @@ fn nan_coordinates() {
     let mut b = fs::read(&bin).unwrap();
     b[28 * 2 + 4..28 * 2 + 8].copy_from_slice(&f32::NAN.to_le_bytes()); // point 2, y
     fs::write(&bin, b).unwrap();
-    let err = assert_fails(dir.path(), &vod.root, 1, s(&bin), "clip_a");
+    let err = assert_fails(dir.path(), &vod.root, 2, s(&bin), "clip_a");
     assert!(
         err.contains("point 2") && err.to_lowercase().contains("nan"),
         "{err}"
@@ -147,7 +147,7 @@ fn missing_radar_calib_is_an_error() {
     let vod = write_vod(dir.path());
     let calib = vod.root.join("radar/training/calib/00007.txt");
     fs::remove_file(&calib).unwrap();
-    assert_fails(dir.path(), &vod.root, 1, s(&calib), "clip_a");
+    assert_fails(dir.path(), &vod.root, 2, s(&calib), "clip_a");
 }
 
 #[test]
@@ -192,7 +192,7 @@ fn usage_errors_exit_2() {
         assert_eq!(o.status.code(), Some(2), "{args:?}: {}", stderr(&o));
         assert!(!out.exists());
     }
-    // A variant the root lacks is an error (exit 1) naming the root.
+    // A variant the root lacks is a usage error (exit 2) naming the root.
     let o = vod2mcap(&[
         "--vod",
         s(&vod.root),
@@ -203,7 +203,7 @@ fn usage_errors_exit_2() {
         "--out",
         s(&out),
     ]);
-    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
     assert!(
         stderr(&o).contains("radar_5frames") && stderr(&o).contains(s(&vod.root)),
         "{}",
@@ -296,7 +296,7 @@ fn mcap_from_another_tool_is_a_clear_error() {
     }
     let o = vod2mcap(&["--inspect", s(&other)]);
     let err = stderr(&o);
-    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert_eq!(o.status.code(), Some(2), "{err}");
     assert!(
         err.contains(s(&other))
             && err.contains("not a ratrack log")
@@ -307,7 +307,7 @@ fn mcap_from_another_tool_is_a_clear_error() {
     let junk = dir.path().join("junk.mcap");
     fs::write(&junk, b"PK\x03\x04 definitely a zip").unwrap();
     let o = vod2mcap(&["--inspect", s(&junk)]);
-    assert_eq!(o.status.code(), Some(1));
+    assert_eq!(o.status.code(), Some(2));
     assert!(
         stderr(&o).contains(s(&junk)) && stderr(&o).contains("not an MCAP file"),
         "{}",

@@ -53,7 +53,14 @@ fn converts_every_clip_and_reads_back_exactly() {
         assert_eq!(md.radar_variant, RadarVariant::Single);
         assert_eq!(md.dataset, "View-of-Delft");
         assert_eq!(md.converter, "vod2mcap");
-        assert_eq!(md.source_root, vod.root.display().to_string());
+        assert_eq!(
+            Some(md.source_root.as_str()),
+            vod.root
+                .canonicalize()
+                .unwrap()
+                .file_name()
+                .and_then(|n| n.to_str())
+        );
         assert!(md.has_summary);
         let (frames, trunc) = r.read_all().unwrap();
         assert!(trunc.is_none());

@@ -1,14 +1,15 @@
 //! `ratrack-eval`: point-IoU tracking metrics, sweeps, CSV, plots and a readable report.
 //!
-//! Exit codes: 0 success, 2 bad input or usage, 1 any other failure.
+//! Exit codes: 0 success, 2 bad input or usage, 1 any other failure (`ratrack::cli`).
 
 use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::{Context, Result};
 use clap::Parser;
+use ratrack::cli::{self, VerbosityFlags};
 use ratrack::dataset::BoxRule;
-use ratrack::eval::{EvalConfig, EvalError, IdRules, Protocol};
+use ratrack::eval::{EvalConfig, IdRules, Protocol};
 use ratrack::pipeline::evaluate::{self, EvalRequest};
 use ratrack::report;
 
@@ -69,20 +70,19 @@ struct Args {
     /// JSON with --json).
     #[arg(long, conflicts_with_all = ["pred", "out", "gt_box"])]
     compare_gt_boxes: bool,
+    #[command(flatten)]
+    verbosity: VerbosityFlags,
 }
+
+const TOOL: &str = "ratrack-eval";
 
 fn main() -> ExitCode {
     let args = Args::parse();
+    args.verbosity.apply();
+    ratrack::util::interrupt::install_cleanup(TOOL);
     match run(args) {
         Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("ratrack-eval: error: {e:#}");
-            if e.chain().any(|c| c.downcast_ref::<EvalError>().is_some()) {
-                ExitCode::from(2)
-            } else {
-                ExitCode::from(1)
-            }
-        }
+        Err(e) => cli::fail(TOOL, &e),
     }
 }
 
@@ -100,7 +100,7 @@ fn run(args: Args) -> Result<()> {
     }
     if args.compare_gt_boxes {
         config.validate()?;
-        let mut warn = |w: String| eprintln!("ratrack-eval: warning: {w}");
+        let mut warn = |w: String| cli::warn(TOOL, w);
         let c = ratrack::eval::box_compare::compare_gt_boxes(&args.gt, &config, &mut warn)?;
         if args.json {
             println!("{}", serde_json::to_string_pretty(&c)?);
@@ -108,6 +108,17 @@ fn run(args: Args) -> Result<()> {
             print!("{}", c.markdown());
         }
         return Ok(());
+    }
+    if let Some(out) = &args.out {
+        use ratrack::util::{check_output_paths, OutputKind};
+        let inputs: Vec<(&str, &std::path::Path)> = args
+            .gt
+            .iter()
+            .map(|p| ("--gt", p.as_path()))
+            .chain(args.pred.iter().map(|p| ("--pred", p.as_path())))
+            .collect();
+        check_output_paths(&inputs, &[("--out", out, OutputKind::Dir)])
+            .map_err(ratrack::cli::UsageError)?;
     }
     let req = EvalRequest {
         gt: args.gt,
@@ -119,15 +130,21 @@ fn run(args: Args) -> Result<()> {
         default_sweeps: args.out.is_some(),
         progress: true,
     };
-    let rep = evaluate::run(&req, &mut |w| eprintln!("ratrack-eval: warning: {w}"))?;
+    cli::detail(format!("{TOOL}: configuration: {:?}", req.config));
+    let started = std::time::Instant::now();
+    let rep = evaluate::run(&req, &mut |w| cli::warn(TOOL, w))?;
+    cli::detail(format!(
+        "{TOOL}: evaluated in {:.2} s",
+        started.elapsed().as_secs_f64()
+    ));
     if let Some(dir) = &args.out {
         let files = report::write_dir(dir, &rep)
             .with_context(|| format!("writing the report to {}", dir.display()))?;
-        eprintln!(
-            "ratrack-eval: wrote {} files to {}",
+        cli::info(format!(
+            "{TOOL}: wrote {} files to {}",
             files.len(),
             dir.display()
-        );
+        ));
     }
     if args.json {
         print!("{}", report::json_text(&rep));

@@ -5,36 +5,41 @@
 //! output's extension names: `.t7`, `.pth` or `.pt` the original PyTorch zip-pickle
 //! (`torch.save(state_dict)`), anything else safetensors; `--to t7|safetensors` overrides it.
 //!
-//! Exit codes: 0 success; 1 the file does not match the Track4D architecture; 2 usage error
-//! (`convert` onto its own input included); 3 the file cannot be read, is corrupt or the output
-//! cannot be written; 4 `check`: some tensor is above its tolerance.
+//! Exit codes (`ratrack::cli`): 0 success; 1 a check found a difference (`inspect`: the file
+//! does not match the Track4D architecture; `check`: some tensor above its tolerance) or the
+//! output cannot be written; 2 usage or bad input (an unreadable or corrupt checkpoint, a
+//! non-finite tensor, `convert` onto its own input, `convert`/`check` of weights that do not
+//! match the architecture without --allow-partial).
 
 use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
+use ratrack::cli::{self, VerbosityFlags};
 use ratrack::model::arch::Architecture;
 use ratrack::model::golden::{compare, format_table, GoldenSet};
 use ratrack::model::weights::{convert_checkpoint, OutputFormat, WeightStore, WeightsError};
 use ratrack::model::{ModelError, NetOptions, RatrackNet};
 
-const EXIT_MISMATCH: u8 = 1;
-const EXIT_USAGE: u8 = 2;
-const EXIT_ERROR: u8 = 3;
-const EXIT_PARITY: u8 = 4;
+const TOOL: &str = "ratrack-model";
+/// `inspect`: the file does not match the architecture; `check`: a tensor above tolerance.
+const EXIT_DIFFERENCE: u8 = 1;
 
 #[derive(Parser)]
 #[command(
     name = "ratrack-model",
     version,
     about = "Inspect and convert RaTrack (Track4D) checkpoints",
-    after_help = "Exit codes: 0 ok, 1 architecture mismatch, 2 usage error (convert onto its own input \
-                  included), 3 unreadable or corrupt input, or output not written, 4 check: a tensor \
-                  above its tolerance."
+    after_help = "Exit codes: 0 ok; 1 a check found a difference (inspect: architecture mismatch; \
+                  check: a tensor above its tolerance) or an output could not be written; 2 usage \
+                  or bad input (unreadable, corrupt or non-finite checkpoint, convert onto its own \
+                  input, convert/check of mismatched weights without --allow-partial)."
 )]
 struct Cli {
     #[command(subcommand)]
     command: Command,
+    #[command(flatten)]
+    verbosity: VerbosityFlags,
 }
 
 #[derive(Subcommand)]
@@ -99,6 +104,8 @@ struct ConvertArgs {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    cli.verbosity.apply();
+    ratrack::util::interrupt::install_cleanup(TOOL);
     let arch = Architecture::track4d();
     let result = match cli.command {
         Command::Inspect(a) => inspect(&a, &arch),
@@ -107,14 +114,7 @@ fn main() -> ExitCode {
     };
     match result {
         Ok(code) => code,
-        Err(e) => {
-            eprintln!("ratrack-model: error: {e}");
-            ExitCode::from(match e {
-                WeightsError::ArchMismatch { .. } => EXIT_MISMATCH,
-                WeightsError::SameFile { .. } => EXIT_USAGE,
-                _ => EXIT_ERROR,
-            })
-        }
+        Err(e) => cli::fail(TOOL, &e.into()),
     }
 }
 
@@ -143,7 +143,7 @@ fn inspect(args: &InspectArgs, arch: &Architecture) -> Result<ExitCode, WeightsE
     Ok(if report.is_ok() {
         ExitCode::SUCCESS
     } else {
-        ExitCode::from(EXIT_MISMATCH)
+        ExitCode::from(EXIT_DIFFERENCE)
     })
 }
 
@@ -155,7 +155,7 @@ fn convert(args: &ConvertArgs, arch: &Architecture) -> Result<ExitCode, WeightsE
     };
     let done = convert_checkpoint(&args.input, &args.output, format, arch, args.allow_partial)?;
     for p in done.report.problems() {
-        eprintln!("ratrack-model: warning: {}: {p}", args.input.display());
+        cli::warn(TOOL, format_args!("{}: {p}", args.input.display()));
     }
     emit(&format!(
         "{} ({}, {} tensors) -> {} ({}, {} bytes); {}\n",
@@ -173,13 +173,7 @@ fn convert(args: &ConvertArgs, arch: &Architecture) -> Result<ExitCode, WeightsE
 fn check(args: &CheckArgs) -> ExitCode {
     match run_check(args) {
         Ok(code) => code,
-        Err(e) => {
-            eprintln!("ratrack-model: error: {e}");
-            ExitCode::from(match e {
-                ModelError::Weights(WeightsError::ArchMismatch { .. }) => EXIT_MISMATCH,
-                _ => EXIT_ERROR,
-            })
-        }
+        Err(e) => cli::fail(TOOL, &e.into()),
     }
 }
 
@@ -205,6 +199,6 @@ fn run_check(args: &CheckArgs) -> Result<ExitCode, ModelError> {
     Ok(if failed == 0 {
         ExitCode::SUCCESS
     } else {
-        ExitCode::from(EXIT_PARITY)
+        ExitCode::from(EXIT_DIFFERENCE)
     })
 }

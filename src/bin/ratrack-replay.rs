@@ -5,6 +5,7 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 use clap::Parser;
+use ratrack::cli::{self, UsageError, VerbosityFlags};
 use ratrack::pipeline::replay::{replay, ReplayOptions};
 use ratrack::tracker::config::{
     ManagementMode, MatcherKind, NetDbscanFeatures, TrackerConfig, TrackerKind, VelocitySource,
@@ -91,6 +92,8 @@ struct Args {
     /// tensor the forward pass uses is there
     #[arg(long)]
     allow_partial: bool,
+    #[command(flatten)]
+    verbosity: VerbosityFlags,
 }
 
 fn config(a: &Args) -> anyhow::Result<TrackerConfig> {
@@ -136,15 +139,34 @@ fn run(a: Args) -> anyhow::Result<()> {
     }
     let input = a.input.clone().context("missing INPUT.mcap")?;
     if a.out.is_none() && a.results.is_none() && a.rerun.is_none() {
-        eprintln!(
-            "warning: no --out, --results or --rerun given: the replay only prints a summary"
+        cli::warn(
+            TOOL,
+            "no --out, --results or --rerun given: the replay only prints a summary",
         );
     }
-    if let Some(out) = &a.out {
-        if out == &input {
-            anyhow::bail!("{}: --out must differ from the input", out.display());
-        }
+    {
+        use ratrack::util::{check_output_paths, OutputKind};
+        let mut inputs = vec![("INPUT", input.as_path())];
+        inputs.extend(a.weights.as_deref().map(|p| ("--weights", p)));
+        inputs.extend(a.config.as_deref().map(|p| ("--config", p)));
+        let mut outputs = Vec::new();
+        outputs.extend(a.out.as_deref().map(|p| ("--out", p, OutputKind::File)));
+        outputs.extend(a.rerun.as_deref().map(|p| ("--rerun", p, OutputKind::File)));
+        // --results DIR only gains DIR/<clip>/ (replaced whole) and the config echo: an input
+        // elsewhere in DIR is safe, so DIR counts as a file here; the clip directory is checked
+        // by the replay once the clip name is known.
+        outputs.extend(
+            a.results
+                .as_deref()
+                .map(|p| ("--results", p, OutputKind::File)),
+        );
+        check_output_paths(&inputs, &outputs).map_err(UsageError)?;
     }
+    cli::detail(format!(
+        "{TOOL}: tracker configuration:\n{}",
+        cfg.to_toml_string()
+    ));
+    let started = std::time::Instant::now();
     let opts = ReplayOptions {
         input,
         tracker: a.tracker,
@@ -157,9 +179,9 @@ fn run(a: Args) -> anyhow::Result<()> {
     };
     let s = replay(&opts)?;
     if let Some(t) = &s.truncation {
-        eprintln!("warning: {t}");
+        cli::warn(TOOL, t);
     }
-    eprintln!(
+    cli::info(format!(
         "{}: {} frames, {} objects, {} track ids{}",
         s.clip,
         s.frames,
@@ -173,25 +195,19 @@ fn run(a: Args) -> anyhow::Result<()> {
         } else {
             String::new()
         }
-    );
+    ));
+    cli::detail(format!("{TOOL}: {:.2} s", started.elapsed().as_secs_f64()));
     Ok(())
 }
 
+const TOOL: &str = "ratrack-replay";
+
 fn main() -> ExitCode {
     let a = Args::parse();
+    a.verbosity.apply();
+    ratrack::util::interrupt::install_cleanup(TOOL);
     match run(a) {
         Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            // Library errors already name their cause; add only causes not yet in the text.
-            let mut msg = e.to_string();
-            for c in e.chain().skip(1) {
-                let c = c.to_string();
-                if !msg.contains(&c) {
-                    msg = format!("{msg}: {c}");
-                }
-            }
-            eprintln!("error: {msg}");
-            ExitCode::from(1)
-        }
+        Err(e) => cli::fail(TOOL, &e),
     }
 }

@@ -12,18 +12,20 @@
 //! Ctrl-C (or SIGTERM) finishes the current step, saves a resumable checkpoint and exits with
 //! 130; a second Ctrl-C exits at once (the run then resumes from its last save).
 //!
-//! Exit codes: 0 success (also a run stopped by `--epochs-this-run` / `--steps-this-run`);
-//! 2 usage error; 3 unreadable input or unwritable output; 4 `check`: a quantity above its
-//! tolerance (an integer field at any step, a float at step 1); 130 interrupted (resumable).
+//! Exit codes (`ratrack::cli`): 0 success (also a run stopped by `--epochs-this-run` /
+//! `--steps-this-run`); 1 runtime failure, and `check`: a quantity above its tolerance (an
+//! integer field at any step, a float at step 1); 2 usage or bad input; 130 interrupted
+//! (resumable).
 
 use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::{Args, Parser, Subcommand};
+use ratrack::cli::{self, UsageError, VerbosityFlags};
 use ratrack::train::golden::{compare, failures, format_table, run, summary, GoldenTrainSet};
 
-const EXIT_ERROR: u8 = 3;
-const EXIT_PARITY: u8 = 4;
+const TOOL: &str = "ratrack-train";
+const EXIT_PARITY: u8 = 1;
 const EXIT_INTERRUPTED: u8 = 130;
 
 #[derive(Parser)]
@@ -32,8 +34,8 @@ const EXIT_INTERRUPTED: u8 = 130;
     version,
     about = "Train the RaTrack network (Track4D) and check the training step against the original",
     after_help = "Ctrl-C finishes the current step, saves a resumable checkpoint and exits (130).\n\
-                  Exit codes: 0 ok, 2 usage error, 3 unreadable input or unwritable output, \
-                  4 check: a quantity above its tolerance, 130 interrupted (resume with --resume)."
+                  Exit codes: 0 ok, 1 runtime failure or (check) a quantity above its tolerance, \
+                  2 usage or bad input, 130 interrupted (resume with --resume)."
 )]
 #[command(args_conflicts_with_subcommands = true)]
 struct Cli {
@@ -41,6 +43,8 @@ struct Cli {
     command: Option<Command>,
     #[command(flatten)]
     train: TrainArgs,
+    #[command(flatten)]
+    verbosity: VerbosityFlags,
 }
 
 #[derive(Args)]
@@ -130,6 +134,7 @@ struct CheckArgs {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    cli.verbosity.apply();
     match cli.command {
         Some(Command::Check(a)) => check(&a),
         Some(Command::Validate(a)) => validate(&a),
@@ -140,18 +145,23 @@ fn main() -> ExitCode {
 fn train(a: &TrainArgs) -> ExitCode {
     use ratrack::train::config::TrainConfig;
     use ratrack::train::run::{resume, train, DataSource, RunLimits, RunOptions};
-    let progress = std::io::IsTerminal::is_terminal(&std::io::stderr());
+    let progress = std::io::IsTerminal::is_terminal(&std::io::stderr())
+        && ratrack::util::verbosity() > ratrack::util::Verbosity::Quiet;
     let mut interrupt = None;
     let run_dir = a.resume.clone().or_else(|| a.out.clone());
     let result = (|| -> anyhow::Result<Option<ratrack::train::run::RunSummary>> {
         let config = match &a.config {
-            Some(p) => TrainConfig::from_toml(&std::fs::read_to_string(p)?)
-                .map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?,
+            Some(p) => {
+                let text = std::fs::read_to_string(p)
+                    .map_err(|e| UsageError(format!("{}: {e}", p.display())))?;
+                TrainConfig::from_toml(&text)
+                    .map_err(|e| UsageError(format!("{}: {e}", p.display())))?
+            }
             None => TrainConfig::by_name(&a.schedule).ok_or_else(|| {
-                anyhow::anyhow!(
+                UsageError(format!(
                     "--schedule: unknown preset '{}' (paper, ratrack2024)",
                     a.schedule
-                )
+                ))
             })?,
         };
         if a.print_config {
@@ -174,11 +184,20 @@ fn train(a: &TrainArgs) -> ExitCode {
         let source = match (&a.vod, &a.logs) {
             (Some(v), _) => DataSource::Vod(v.clone()),
             (None, Some(l)) => DataSource::Logs(l.clone()),
-            _ => anyhow::bail!("give --vod ROOT or --logs DIR, and --out RUN_DIR (or --resume RUN_DIR, or the check subcommand)"),
+            _ => ratrack::usage_bail!("give --vod ROOT or --logs DIR, and --out RUN_DIR (or --resume RUN_DIR, or the check subcommand)"),
         };
         let Some(out) = &a.out else {
-            anyhow::bail!("give --out RUN_DIR");
+            ratrack::usage_bail!("give --out RUN_DIR");
         };
+        {
+            use ratrack::util::{check_output_paths, OutputKind};
+            let mut inputs = Vec::new();
+            inputs.extend(a.vod.as_deref().map(|p| ("--vod", p)));
+            inputs.extend(a.logs.as_deref().map(|p| ("--logs", p)));
+            inputs.extend(a.init.as_deref().map(|p| ("--init", p)));
+            inputs.extend(a.config.as_deref().map(|p| ("--config", p)));
+            check_output_paths(&inputs, &[("--out", out, OutputKind::Dir)]).map_err(UsageError)?;
+        }
         Ok(Some(train(&RunOptions {
             source,
             out: out.clone(),
@@ -191,10 +210,10 @@ fn train(a: &TrainArgs) -> ExitCode {
     let result = result.and_then(|s| {
         if let (Some(s), Some(dir)) = (&s, &run_dir) {
             if s.finished && s.global_step > 0 && !a.no_tracking_eval {
-                eprintln!(
+                cli::info(format!(
                     "ratrack-train: tracking metrics on the val split -> {}",
                     dir.join("tracking").display()
-                );
+                ));
                 let t = ratrack::pipeline::train::finish_run(dir)?;
                 print!("{}", ratrack::report::text_summary(&t.report));
             }
@@ -231,10 +250,7 @@ fn train(a: &TrainArgs) -> ExitCode {
                 ExitCode::SUCCESS
             }
         }
-        Err(e) => {
-            eprintln!("ratrack-train: {e:#}");
-            ExitCode::from(EXIT_ERROR)
-        }
+        Err(e) => cli::fail(TOOL, &e),
     }
 }
 
@@ -244,7 +260,7 @@ fn validate(a: &ValidateArgs) -> ExitCode {
         let source = match (&a.vod, &a.logs) {
             (Some(v), _) => DataSource::Vod(v.clone()),
             (None, Some(l)) => DataSource::Logs(l.clone()),
-            _ => anyhow::bail!("give --vod ROOT or --logs DIR"),
+            _ => ratrack::usage_bail!("give --vod ROOT or --logs DIR"),
         };
         validate_weights(
             &source,
@@ -272,10 +288,7 @@ fn validate(a: &ValidateArgs) -> ExitCode {
             );
             ExitCode::SUCCESS
         }
-        Err(e) => {
-            eprintln!("ratrack-train validate: {e:#}");
-            ExitCode::from(EXIT_ERROR)
-        }
+        Err(e) => cli::fail("ratrack-train validate", &e),
     }
 }
 
@@ -287,16 +300,13 @@ fn check(a: &CheckArgs) -> ExitCode {
             .unwrap_or_else(|| PathBuf::from("ratrack-forward"))
     });
     let result = (|| -> anyhow::Result<_> {
-        let set = GoldenTrainSet::load(&a.golden, &forward)?;
+        let set = GoldenTrainSet::load(&a.golden, &forward).map_err(cli::bad_input)?;
         let recs = run(&set)?;
-        Ok(compare(&set, &recs)?)
+        compare(&set, &recs)
     })();
     let rows = match result {
         Ok(r) => r,
-        Err(e) => {
-            eprintln!("ratrack-train check: {e:#}");
-            return ExitCode::from(EXIT_ERROR);
-        }
+        Err(e) => return cli::fail("ratrack-train check", &e),
     };
     if a.all {
         println!("{}", format_table(&rows));

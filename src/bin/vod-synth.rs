@@ -4,11 +4,14 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::Parser;
+use ratrack::cli::{self, VerbosityFlags};
 use ratrack::dataset::synth::{generate, SynthConfig};
 
 /// Write a synthetic View-of-Delft dataset (radar/ and lidar/ trees, calib, poses, label_2,
 /// label_2_tracking, ImageSets, and the clip table ratrack_clips.csv) that the VoD devkit and
 /// every ratrack command read like the real one. Same seed and flags give identical bytes.
+///
+/// Exit codes: 0 ok, 1 runtime failure (a write failed), 2 usage or bad input.
 #[derive(Parser)]
 #[command(version)]
 struct Args {
@@ -36,10 +39,14 @@ struct Args {
     /// Replace OUT if it holds a dataset written by vod-synth.
     #[arg(long)]
     force: bool,
+    #[command(flatten)]
+    verbosity: VerbosityFlags,
 }
 
 fn main() -> ExitCode {
     let a = Args::parse();
+    a.verbosity.apply();
+    ratrack::util::interrupt::install_cleanup("vod-synth");
     let cfg = SynthConfig {
         seed: a.seed,
         clips: a.clips,
@@ -65,9 +72,6 @@ fn main() -> ExitCode {
             );
             ExitCode::SUCCESS
         }
-        Err(e) => {
-            eprintln!("vod-synth: error: {e}");
-            ExitCode::FAILURE
-        }
+        Err(e) => cli::fail("vod-synth", &e.into()),
     }
 }

@@ -1,20 +1,21 @@
 //! vod2mcap: convert View-of-Delft radar frames to ratrack MCAP logs (Foxglove and Rerun open
 //! them), list what a VoD root holds, or summarise a log.
 //!
-//! Exit status: 0 success, 1 error, 2 usage error.
+//! Exit status (`ratrack::cli`): 0 success, 1 runtime failure, 2 usage or bad input.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use anyhow::{bail, Result};
+use anyhow::Result;
 use clap::{ArgGroup, Parser};
 
+use ratrack::cli::{self, UsageError, VerbosityFlags};
 use ratrack::dataset::select::parse_frame_range;
 use ratrack::dataset::{select, FrameSelection, RadarVariant, SelectError, Split, VodRoot};
 use ratrack::log::{
     convert_and_commit, plan_jobs, ConvertOptions, LogWriterOptions, OutputTarget, CHUNK_SIZE,
 };
-use ratrack::util::progress_bar;
+use ratrack::util::{check_output_paths, progress_bar, OutputKind};
 
 #[derive(Parser, Debug)]
 #[command(
@@ -74,42 +75,40 @@ struct Cli {
     /// Target uncompressed MCAP chunk size in bytes.
     #[arg(long, value_name = "BYTES", default_value_t = CHUNK_SIZE, hide = true)]
     chunk_size: u64,
+
+    /// Store the --vod path as given in the log's metadata (`source_root`). By default the
+    /// metadata holds only the root's directory name, so the same dataset gives the same bytes
+    /// however its path is spelled.
+    #[arg(long)]
+    record_source_path: bool,
+
+    #[command(flatten)]
+    verbosity: VerbosityFlags,
 }
 
-/// A usage error (exit 2) found after argument parsing.
-#[derive(Debug)]
-struct Usage(String);
-impl std::fmt::Display for Usage {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(&self.0)
-    }
-}
-impl std::error::Error for Usage {}
+const TOOL: &str = "vod2mcap";
 
 fn usage(msg: impl Into<String>) -> anyhow::Error {
-    anyhow::Error::new(Usage(msg.into()))
+    anyhow::Error::new(UsageError(msg.into()))
 }
 
 fn main() -> ExitCode {
-    let cli = match Cli::try_parse() {
-        Ok(c) => c,
-        Err(e) => {
-            let _ = e.print();
-            return ExitCode::from(e.exit_code().clamp(0, 255) as u8);
-        }
-    };
+    let cli = Cli::parse();
+    cli.verbosity.apply();
+    ratrack::util::interrupt::install_cleanup(TOOL);
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("vod2mcap: error: {e:#}");
-            if e.downcast_ref::<Usage>().is_some() {
-                eprintln!("Run `vod2mcap --help` for usage.");
-                ExitCode::from(2)
-            } else {
-                ExitCode::from(1)
-            }
-        }
+        Err(e) => cli::fail(TOOL, &e),
     }
+}
+
+/// The dataset's name for the log's metadata: the canonical root's directory name, so
+/// `./vod`, `vod/` and `/abs/vod` give the same bytes.
+fn dataset_name(root: &std::path::Path) -> String {
+    std::fs::canonicalize(root)
+        .ok()
+        .and_then(|p| p.file_name().map(|n| n.to_string_lossy().into_owned()))
+        .unwrap_or_else(|| root.display().to_string())
 }
 
 fn run(cli: Cli) -> Result<()> {
@@ -117,7 +116,7 @@ fn run(cli: Cli) -> Result<()> {
         let summary = ratrack::log::summarize(path)?;
         print!("{summary}");
         if let Some(t) = &summary.truncation {
-            eprintln!("warning: {t}");
+            cli::warn(TOOL, t);
         }
         return Ok(());
     }
@@ -134,7 +133,7 @@ fn run(cli: Cli) -> Result<()> {
         return Ok(());
     }
     if !root.has_variant(cli.radar) {
-        bail!(
+        ratrack::usage_bail!(
             "{}: no {} tree (present: {})",
             vod.display(),
             cli.radar.name(),
@@ -158,7 +157,7 @@ fn run(cli: Cli) -> Result<()> {
         Err(SelectError::Usage(m)) => return Err(usage(m)),
         Err(SelectError::Empty { message, warnings }) => {
             warnings.iter().for_each(|w| eprintln!("{w}"));
-            bail!(message);
+            ratrack::usage_bail!("{message}");
         }
     };
     selected.warnings.iter().for_each(|w| eprintln!("{w}"));
@@ -169,9 +168,29 @@ fn run(cli: Cli) -> Result<()> {
     };
     let total = selected.frame_count();
     let jobs = plan_jobs(selected.clips, &target).map_err(usage)?;
+    // No log may land on an input (a file of the dataset, through `..` or links) or on another.
+    let outputs: Vec<(&str, &std::path::Path, OutputKind)> = jobs
+        .iter()
+        .map(|j| {
+            (
+                if cli.out.is_some() {
+                    "--out"
+                } else {
+                    "--out-dir"
+                },
+                j.out.as_path(),
+                OutputKind::File,
+            )
+        })
+        .collect();
+    check_output_paths(&[("--vod", &vod)], &outputs).map_err(usage)?;
     let options = ConvertOptions {
         variant: cli.radar,
-        source_root: vod.display().to_string(),
+        source_root: if cli.record_source_path {
+            vod.display().to_string()
+        } else {
+            dataset_name(&vod)
+        },
         writer: LogWriterOptions {
             library: format!("vod2mcap {}", env!("CARGO_PKG_VERSION")),
             chunk_size: cli.chunk_size.max(1),
@@ -179,6 +198,13 @@ fn run(cli: Cli) -> Result<()> {
         },
         prefetch: true,
     };
+    cli::detail(format!(
+        "{TOOL}: {} frames in {} logs from {}",
+        total,
+        jobs.len(),
+        vod.display()
+    ));
+    let started = std::time::Instant::now();
     let pb = progress_bar(total as u64, "vod2mcap");
     let result = convert_and_commit(&root, &jobs, &options, &target, |job, _, warnings| {
         pb.set_message(job.clip.name.clone());
@@ -197,5 +223,6 @@ fn run(cli: Cli) -> Result<()> {
             cli.radar.name()
         );
     }
+    cli::detail(format!("{TOOL}: {:.2} s", started.elapsed().as_secs_f64()));
     Ok(())
 }

@@ -55,6 +55,9 @@ impl ClipTable {
                 DatasetError::parse(path, line, format!("clip table: {e}"))
             })?;
             let line = clips.len() + 2;
+            // Clip names become file names (`<clip>.mcap`, `results/<clip>/`).
+            crate::util::check_path_component(&row.name)
+                .map_err(|e| DatasetError::parse(path, line, format!("clip name: {e}")))?;
             let split: Split = row
                 .split
                 .parse()

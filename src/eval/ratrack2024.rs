@@ -436,7 +436,7 @@ mod tests {
     #[test]
     fn result_points_become_canonical_indices_with_duplicates() {
         use super::super::ratrack_format::parse_file;
-        let c = vec![[1.5f32, 2.25, -0.125], [3.1, 4.2, 5.3], [1.5, 2.25, -0.125]];
+        let c = [[1.5f32, 2.25, -0.125], [3.1, 4.2, 5.3], [1.5, 2.25, -0.125]];
         let objs = parse_file(
             "NA 1 -1 -1 0.5 7 3.1 4.2 5.3 1.5 2.25 -0.125 3.1 4.2 5.3 99.0 0.0 0.0\n",
             "f",

@@ -467,7 +467,12 @@ impl LogReader {
         }
         let bad_md = |k: &str| LogError::Foreign {
             path: path.clone(),
-            reason: format!("metadata `{k}` is missing or invalid"),
+            reason: match md.get(k).map(|v| crate::util::check_path_component(v)) {
+                Some(Err(why)) if k == "clip" => {
+                    format!("metadata `clip` is not a safe file name: {why}")
+                }
+                _ => format!("metadata `{k}` is missing or invalid"),
+            },
         };
         let calibration = records
             .iter()

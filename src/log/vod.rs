@@ -69,6 +69,8 @@ impl ClipInfo {
     pub fn from_metadata_record(md: &BTreeMap<String, String>) -> Result<Self, &'static str> {
         let get = |k: &str| md.get(k).cloned().unwrap_or_default();
         let split = get("split");
+        // The clip name becomes file names downstream (`results/<clip>/`, `<clip>.mcap`).
+        crate::util::check_path_component(&get("clip")).map_err(|_| "clip")?;
         Ok(Self {
             dataset: get("dataset"),
             clip: get("clip"),

@@ -34,7 +34,7 @@ use crate::dataset::EgoGate;
 use crate::log::records::{fg_timestamp, scene_update_replacing_all};
 use crate::log::tracks::{SegmentationRecord, TrackChannels, TrackedObject, TracksRecord};
 use crate::log::{LogError, LogFrame, LogReader, LogWriter, LogWriterOptions};
-use crate::tracker::results::write_frame_results;
+use crate::tracker::results::ResultDirWriter;
 use crate::tracker::{FrameInput, FrameResult, TrackerConfig, TrackerError, TrackerKind};
 #[cfg(feature = "rerun")]
 use crate::viz::RerunRecorder;
@@ -294,14 +294,17 @@ pub fn replay(opts: &ReplayOptions) -> Result<ReplaySummary, ReplayError> {
         }
         None => None,
     };
-    if let Some(dir) = &opts.results {
-        let text = serde_json::to_string_pretty(&echo).unwrap_or_default() + "\n";
-        let path = dir.join(RESULTS_CONFIG_FILE);
-        crate::util::write_atomic(&path, text.as_bytes()).map_err(|e| ReplayError::Io {
-            path: path.clone(),
-            message: e.to_string(),
-        })?;
-    }
+    let results = match &opts.results {
+        Some(dir) => {
+            Some(
+                ResultDirWriter::create(dir, &meta.clip).map_err(|e| ReplayError::Io {
+                    path: dir.join(&meta.clip),
+                    message: e.to_string(),
+                })?,
+            )
+        }
+        None => None,
+    };
     let mut rrd: Option<Recorder> = match &opts.rerun {
         #[cfg(feature = "rerun")]
         Some(path) => Some(RerunRecorder::create(path, &meta.clip)?),
@@ -379,13 +382,12 @@ pub fn replay(opts: &ReplayOptions) -> Result<ReplaySummary, ReplayError> {
                 &tracks_scene(&f.points, &res, f.timestamp_ns),
             )?;
         }
-        if let Some(dir) = &opts.results {
-            write_frame_results(dir, &f.clip, f.frame_id, &f.points, &res.tracks).map_err(|e| {
-                ReplayError::Io {
-                    path: crate::tracker::results::result_path(dir, &f.clip, f.frame_id),
+        if let Some(w) = &results {
+            w.write_frame(f.frame_id, &f.points, &res.tracks)
+                .map_err(|e| ReplayError::Io {
+                    path: w.final_path(f.frame_id),
                     message: e.to_string(),
-                }
-            })?;
+                })?;
         }
         if let Some(r) = rrd.as_mut() {
             let gt = gt_objects(&f);
@@ -410,6 +412,18 @@ pub fn replay(opts: &ReplayOptions) -> Result<ReplaySummary, ReplayError> {
     }
     if let Some(r) = rrd {
         r.finish()?;
+    }
+    if let (Some(w), Some(dir)) = (results, &opts.results) {
+        w.commit().map_err(|e| ReplayError::Io {
+            path: dir.join(&meta.clip),
+            message: e.to_string(),
+        })?;
+        let text = serde_json::to_string_pretty(&echo).unwrap_or_default() + "\n";
+        let path = dir.join(RESULTS_CONFIG_FILE);
+        crate::util::write_atomic(&path, text.as_bytes()).map_err(|e| ReplayError::Io {
+            path: path.clone(),
+            message: e.to_string(),
+        })?;
     }
     Ok(summary)
 }

@@ -537,6 +537,7 @@ pub fn write_dir(dir: &Path, rep: &Report) -> anyhow::Result<Vec<std::path::Path
             .prefix(".ratrack-eval-plots.")
             .tempdir_in(dir)
             .with_context(|| format!("creating a scratch directory in {}", dir.display()))?;
+        let _registered = crate::util::cleanup::register(scratch.path());
         files.extend(plots::render_all(rep, scratch.path())?);
     }
     let mut written = Vec::new();

@@ -138,31 +138,121 @@ pub fn result_path(dir: &Path, clip: &str, frame: u32) -> PathBuf {
     dir.join(clip).join(format!("{frame:05}.txt"))
 }
 
-/// Write one frame's result file atomically (temporary file in the same directory, then
-/// rename: a reader never sees a partial file).
+/// Writes one clip's result files as a whole: frames go to a hidden staging directory
+/// `DIR/.<clip>.partial.XXXX`, and [`ResultDirWriter::commit`] renames it to `DIR/<clip>`,
+/// replacing an earlier results directory of that clip (never merging with its stale frames).
+/// Dropped without a commit (an error, Ctrl-C via [`crate::util::cleanup`]), it leaves
+/// nothing.
 ///
-/// Unlike [`crate::util::write_atomic`] this does not fsync each file: a replay writes one
-/// small file per frame (8,682 for VoD) and a per-file fsync made `--results` the slowest
-/// output by far. The rename keeps every file whole; durability against a power cut is left to
-/// the OS, as for any batch of small outputs.
-pub fn write_frame_results(
-    dir: &Path,
-    clip: &str,
-    frame: u32,
-    points: &[RadarPoint],
-    tracks: &[TrackReport],
-) -> std::io::Result<PathBuf> {
-    let path = result_path(dir, clip, frame);
-    let parent = dir.join(clip);
-    std::fs::create_dir_all(&parent)?;
-    let mut tmp = tempfile::Builder::new()
-        .prefix(".result.")
-        .suffix(".tmp")
-        .tempfile_in(&parent)?;
-    std::io::Write::write_all(&mut tmp, frame_results(points, tracks).as_bytes())?;
-    crate::util::make_readable(tmp.path())?;
-    tmp.persist(&path).map_err(|e| e.error)?;
-    Ok(path)
+/// The files are not fsynced one by one: a replay writes one small file per frame (8,682 for
+/// VoD) and a per-file fsync made `--results` the slowest output by far; the final rename
+/// keeps the directory whole.
+pub struct ResultDirWriter {
+    dir: PathBuf,
+    clip: String,
+    stage: tempfile::TempDir,
+    _registered: crate::util::cleanup::Registered,
+}
+
+impl ResultDirWriter {
+    /// Start `dir/<clip>`. The clip name must be a safe file name
+    /// ([`crate::util::check_path_component`]); an existing `dir/<clip>` must look like a
+    /// results directory (only `NNNNN.txt` files), since the commit replaces it.
+    pub fn create(dir: &Path, clip: &str) -> std::io::Result<Self> {
+        use std::io::{Error, ErrorKind};
+        crate::util::check_path_component(clip)
+            .map_err(|e| Error::new(ErrorKind::InvalidInput, format!("clip name: {e}")))?;
+        let dest = dir.join(clip);
+        if dest.exists() {
+            check_replaceable(&dest)?;
+        }
+        std::fs::create_dir_all(dir)?;
+        let stage = tempfile::Builder::new()
+            .prefix(&format!(".{clip}.partial."))
+            .tempdir_in(dir)?;
+        let _registered = crate::util::cleanup::register(stage.path());
+        Ok(Self {
+            dir: dir.to_path_buf(),
+            clip: clip.to_string(),
+            stage,
+            _registered,
+        })
+    }
+
+    /// Where frame `frame` will be once committed.
+    pub fn final_path(&self, frame: u32) -> PathBuf {
+        result_path(&self.dir, &self.clip, frame)
+    }
+
+    /// Write one frame's file into the staging directory.
+    pub fn write_frame(
+        &self,
+        frame: u32,
+        points: &[RadarPoint],
+        tracks: &[TrackReport],
+    ) -> std::io::Result<()> {
+        let path = self.stage.path().join(format!("{frame:05}.txt"));
+        std::fs::write(&path, frame_results(points, tracks))
+    }
+
+    /// Move the staging directory into place as `dir/<clip>`, replacing an earlier one.
+    pub fn commit(self) -> std::io::Result<PathBuf> {
+        let dest = self.dir.join(&self.clip);
+        #[cfg(unix)]
+        {
+            use std::os::unix::fs::PermissionsExt;
+            std::fs::set_permissions(self.stage.path(), std::fs::Permissions::from_mode(0o755))?;
+        }
+        let old = if dest.exists() {
+            check_replaceable(&dest)?;
+            let old = tempfile::Builder::new()
+                .prefix(&format!(".{}.old.", self.clip))
+                .tempdir_in(&self.dir)?
+                .keep();
+            // `old` is an empty directory now: rename replaces it with the earlier results.
+            std::fs::rename(&dest, &old)?;
+            Some(old)
+        } else {
+            None
+        };
+        let stage = self.stage.keep();
+        if let Err(e) = std::fs::rename(&stage, &dest) {
+            if let Some(old) = &old {
+                let _ = std::fs::rename(old, &dest);
+            }
+            let _ = std::fs::remove_dir_all(&stage);
+            return Err(e);
+        }
+        if let Some(old) = old {
+            std::fs::remove_dir_all(old)?;
+        }
+        Ok(dest)
+    }
+}
+
+/// An existing `DIR/<clip>` is replaced only if it holds nothing but result files.
+fn check_replaceable(dest: &Path) -> std::io::Result<()> {
+    use std::io::{Error, ErrorKind};
+    let foreign = std::fs::read_dir(dest)?.filter_map(|e| e.ok()).find(|e| {
+        let n = e.file_name();
+        let n = n.to_string_lossy();
+        let is_result = n.len() == 9
+            && n.ends_with(".txt")
+            && n[..5].bytes().all(|b| b.is_ascii_digit())
+            && e.file_type().is_ok_and(|t| t.is_file());
+        !is_result
+    });
+    match foreign {
+        Some(e) => Err(Error::new(
+            ErrorKind::AlreadyExists,
+            format!(
+                "{} exists and holds {}, which is not a result file; not replacing it",
+                dest.display(),
+                e.file_name().to_string_lossy()
+            ),
+        )),
+        None => Ok(()),
+    }
 }
 
 /// One object line of a result file.

@@ -769,6 +769,8 @@ pub fn format_table(rows: &[Row]) -> String {
 /// The rows a check fails on: an integer field (any step) that differs, or a step-1 quantity
 /// above `max_ratio` × its tolerance (1 = the README's rule). Steps 2 and 3 are reported
 /// only: the original's own trajectory diverges there under float perturbations.
+// `!(a <= b)` on purpose: a NaN ratio is a failure.
+#[allow(clippy::neg_cmp_op_on_partial_ord)]
 pub fn failures(rows: &[Row], max_ratio: f64) -> Vec<&Row> {
     rows.iter()
         .filter(|r| (r.tol == 0.0 || r.step == 1) && !(r.ratio <= max_ratio))
@@ -776,6 +778,8 @@ pub fn failures(rows: &[Row], max_ratio: f64) -> Vec<&Row> {
 }
 
 /// The worst row per (quantity, sharp/trajectory) over both stages.
+// `!(a > b)` on purpose: a NaN ratio is the worst.
+#[allow(clippy::neg_cmp_op_on_partial_ord)]
 pub fn summary(rows: &[Row]) -> String {
     let mut worst: BTreeMap<(bool, String), &Row> = BTreeMap::new();
     for r in rows {

@@ -469,13 +469,13 @@ mod tests {
             "the parked car is not moving"
         );
         assert_eq!(g.step.objects, vec![(7, vec![0, 1])]);
-        for i in 0..2 {
-            let d = g.step.flow_target[i][0] - pc1[i][0] as f64;
+        for (t, p) in g.step.flow_target.iter().zip(&pc1).take(2) {
+            let d = t[0] - p[0] as f64;
             assert!((d + 1.0).abs() < 1e-5, "box flow: {d}");
-            assert!((g.step.flow_target[i][1] - pc1[i][1] as f64).abs() < 1e-5);
+            assert!((t[1] - p[1] as f64).abs() < 1e-5);
         }
-        for i in 2..4 {
-            assert!((g.step.flow_target[i][0] - (pc1[i][0] as f64 + 0.5)).abs() < 1e-9);
+        for (t, p) in g.step.flow_target.iter().zip(&pc1).skip(2).take(2) {
+            assert!((t[0] - (p[0] as f64 + 0.5)).abs() < 1e-9);
         }
     }
 

@@ -482,7 +482,7 @@ impl<'a> Pass<'a> {
             .map(|q| knn(xyz2, q, KNN, &mut scratch))
             .collect();
         let k = nb[0].len();
-        let rep: Vec<usize> = (0..n1).flat_map(|i| std::iter::repeat(i).take(k)).collect();
+        let rep: Vec<usize> = (0..n1).flat_map(|i| std::iter::repeat_n(i, k)).collect();
         let flat: Vec<usize> = nb.iter().flatten().copied().collect();
         let dir = directions(xyz2, xyz1, &nb, &dev)?;
         let x = Tensor::cat(
@@ -639,7 +639,7 @@ impl<'a> Pass<'a> {
         let ci: Vec<usize> = (0..m).flat_map(|_| 0..n).collect();
         let pv: Vec<f32> = prev
             .iter()
-            .flat_map(|p| std::iter::repeat(p).take(n))
+            .flat_map(|p| std::iter::repeat_n(p, n))
             .flatten()
             .copied()
             .collect();

@@ -27,13 +27,23 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
-use anyhow::{anyhow, bail, Context, Result};
+use anyhow::{anyhow, Context, Result};
 use candle_core::{DType, Device, Tensor};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use super::adam::{Adam, AdamState};
+
+/// Training data, a run directory or a flag that cannot be used as given (exit 2 in the
+/// binaries), as opposed to a failure while training.
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+pub struct TrainInputError(pub String);
+
+fn input_error(msg: String) -> anyhow::Error {
+    TrainInputError(msg).into()
+}
 use super::config::TrainConfig;
 use super::labels::{ego_motion, pair_gt, GtRules, PairInputs};
 use super::net::{Pass, TrainNet};
@@ -232,13 +242,15 @@ impl DataSource {
         } else if let Some(p) = t.strip_prefix("logs ") {
             Ok(DataSource::Logs(PathBuf::from(p)))
         } else {
-            bail!("source.txt: expected 'vod PATH' or 'logs PATH', got '{t}'")
+            Err(input_error(format!(
+                "source.txt: expected 'vod PATH' or 'logs PATH', got '{t}'"
+            )))
         }
     }
 
     /// The clips of a split with their frames, in clip order.
     fn clips(&self, split: &str) -> Result<Vec<(String, BTreeMap<u32, Frame>)>> {
-        let split: Split = split.parse().map_err(|e: String| anyhow!(e))?;
+        let split: Split = split.parse().map_err(input_error)?;
         let mut out = Vec::new();
         match self {
             DataSource::Vod(dir) => {
@@ -268,7 +280,10 @@ impl DataSource {
 /// opened.
 pub fn logs_in_split(dir: &Path, split: Split) -> Result<Vec<(PathBuf, crate::log::LogReader)>> {
     let mut paths: Vec<PathBuf> = std::fs::read_dir(dir)
-        .with_context(|| format!("{}", dir.display()))?
+        .map_err(|source| crate::dataset::DatasetError::Io {
+            path: dir.to_path_buf(),
+            source,
+        })?
         .filter_map(|e| e.ok().map(|e| e.path()))
         .filter(|p| p.extension().is_some_and(|x| x == "mcap"))
         .collect();
@@ -527,10 +542,10 @@ pub fn validate_weights(
     let max = cfg.data.val_pairs_limit();
     let clips = load_clips(source, split, GtRules::Standard, max)?;
     if clips.is_empty() {
-        bail!(
+        return Err(input_error(format!(
             "{}: no pair with labels and poses in split '{split}'",
             source.describe()
-        );
+        )));
     }
     let mut net = TrainNet::load(weights)?;
     let (pairs, precision, recall, f1, epe) = validate(&mut net, &clips, cfg)?;
@@ -574,7 +589,10 @@ pub struct RunSummary {
 /// Start a new run in `opts.out` (which must not hold a run yet).
 pub fn train(opts: &RunOptions) -> Result<RunSummary> {
     if opts.out.join("state.json").exists() {
-        bail!("{}: already holds a run (use --resume)", opts.out.display());
+        return Err(input_error(format!(
+            "{}: already holds a run (use --resume)",
+            opts.out.display()
+        )));
     }
     std::fs::create_dir_all(opts.out.join("checkpoints"))
         .with_context(|| format!("{}", opts.out.display()))?;
@@ -643,11 +661,11 @@ fn run_epochs(
         val_max,
     )?;
     if train_clips.is_empty() {
-        bail!(
+        return Err(input_error(format!(
             "{}: no training pair in split '{}'",
             opts.source.describe(),
             cfg.data.train_split
-        );
+        )));
     }
     // Rows up to the saved step (a crash after a step but before the state could leave more).
     let mut steps: Vec<StepRow> = read_csv::<StepRow>(&opts.out.join("losses.csv"))?

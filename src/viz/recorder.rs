@@ -39,6 +39,8 @@ pub struct RerunRecorder {
     rec: RecordingStream,
     dest: PathBuf,
     tmp: Option<tempfile::TempPath>,
+    /// Removes `tmp` on Ctrl-C ([`crate::util::cleanup`]).
+    _registered: Option<crate::util::cleanup::Registered>,
     trails: BTreeMap<u64, Vec<[f32; 3]>>,
     shown: BTreeSet<u64>,
     named: BTreeSet<u64>,
@@ -87,6 +89,7 @@ impl RerunRecorder {
         Self {
             rec,
             dest: dest.to_path_buf(),
+            _registered: tmp.as_ref().map(|t| crate::util::cleanup::register(t)),
             tmp,
             trails: BTreeMap::new(),
             shown: BTreeSet::new(),

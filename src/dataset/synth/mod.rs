@@ -620,7 +620,9 @@ pub fn generate(out: &Path, cfg: &SynthConfig, force: bool) -> Result<SynthSumma
         .prefix(&format!(".{name}.vod-synth-"))
         .tempdir_in(&parent)
         .map_err(io(&parent))?;
+    let registered = crate::util::cleanup::register(tmp.path());
     let sum = write_dataset(tmp.path(), cfg)?;
+    drop(registered);
     let built = tmp.keep();
     let old = if replace {
         let trash = parent.join(format!(".{name}.vod-synth-old-{}", std::process::id()));

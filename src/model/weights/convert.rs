@@ -2,7 +2,7 @@
 //! (`ratrack-model convert`).
 
 use std::fmt;
-use std::path::{Component, Path, PathBuf};
+use std::path::Path;
 
 use super::formats::{read_pytorch_zip, read_safetensors};
 use super::{t7, ArchReport, WeightFormat, WeightStore, WeightsError};
@@ -59,45 +59,6 @@ pub struct Conversion {
     pub report: ArchReport,
 }
 
-/// The absolute path `p` names once its missing folders exist: the longest existing prefix
-/// resolved by the OS (links, `..`), the rest applied to it as the writer's `create_dir_all`
-/// will (`missing/..` is the folder itself).
-fn resolved(p: &Path) -> Option<PathBuf> {
-    let abs = std::path::absolute(p).ok()?;
-    let parts: Vec<Component> = abs.components().collect();
-    for k in (1..=parts.len()).rev() {
-        let Ok(mut base) = parts[..k].iter().collect::<PathBuf>().canonicalize() else {
-            continue;
-        };
-        for c in &parts[k..] {
-            match c {
-                Component::ParentDir => {
-                    base.pop();
-                }
-                Component::Normal(n) => base.push(n),
-                _ => {}
-            }
-        }
-        return Some(base);
-    }
-    None
-}
-
-/// True when writing `output` would replace the file `input`: the same path once links and
-/// `..` are resolved, or (on Unix) another hard link to it.
-fn same_file(input: &Path, output: &Path) -> bool {
-    #[cfg(unix)]
-    {
-        use std::os::unix::fs::MetadataExt;
-        if let (Ok(a), Ok(b)) = (std::fs::metadata(input), std::fs::metadata(output)) {
-            if (a.dev(), a.ino()) == (b.dev(), b.ino()) {
-                return true;
-            }
-        }
-    }
-    matches!((resolved(input), resolved(output)), (Some(a), Some(b)) if a == b)
-}
-
 /// Convert any weight file to `format` at `output`, atomically. Refuses an output that is the
 /// input file ([`WeightsError::SameFile`]), and an input that does not match `arch` unless
 /// `allow_partial`. The encoded bytes are decoded again by this crate's own reader and compared
@@ -114,7 +75,7 @@ pub fn convert_checkpoint(
     allow_partial: bool,
 ) -> Result<Conversion, WeightsError> {
     let (input, output) = (input.as_ref(), output.as_ref());
-    if same_file(input, output) {
+    if crate::util::same_file(input, output) {
         return Err(WeightsError::SameFile {
             path: output.into(),
         });

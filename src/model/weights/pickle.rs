@@ -1152,7 +1152,7 @@ mod tests {
             // A location first met after memo id 255 is fetched again with LONG_BINGET.
             location: match i {
                 _ if i % 7 == 3 => "cuda:1".into(),
-                _ if i >= 1500 && i % 100 == 0 => "cuda:7".into(),
+                _ if i >= 1500 && i.is_multiple_of(100) => "cuda:7".into(),
                 _ => "cpu".into(),
             },
             storage_numel: numel,
