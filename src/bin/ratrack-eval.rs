@@ -109,6 +109,9 @@ fn run(args: Args) -> Result<()> {
         }
         return Ok(());
     }
+    if !args.label.is_empty() && args.pred.is_empty() {
+        ratrack::usage_bail!("--label names --pred runs, but no --pred is given");
+    }
     if let Some(out) = &args.out {
         use ratrack::util::{check_output_paths, OutputKind};
         let inputs: Vec<(&str, &std::path::Path)> = args

@@ -48,7 +48,13 @@ impl CalibFile {
                 }
                 vals.push(v);
             }
-            entries.insert(key.trim().to_string(), (i + 1, vals));
+            if let Some((first, _)) = entries.insert(key.trim().to_string(), (i + 1, vals)) {
+                return Err(DatasetError::parse(
+                    path,
+                    i + 1,
+                    format!("key '{}' already given on line {first}", key.trim()),
+                ));
+            }
         }
         Ok(Self {
             path: path.to_path_buf(),
@@ -97,8 +103,53 @@ impl CalibFile {
                 m[(r, c)] = v[4 * r + c];
             }
         }
+        let far = m.fixed_view::<3, 1>(0, 3).abs().max() > super::limits::MAX_ABS_COORD_M;
+        if let Err(why) = check_rigid(&m).and_then(|()| {
+            if far {
+                Err("the translation is beyond the coordinate range".into())
+            } else {
+                Ok(())
+            }
+        }) {
+            let line = self.entries.get("Tr_velo_to_cam").map_or(0, |e| e.0);
+            return Err(DatasetError::parse(
+                &self.path,
+                line,
+                format!("Tr_velo_to_cam is not a rigid transform: {why}"),
+            ));
+        }
         Ok(m)
     }
+}
+
+/// How far a calibration or pose rotation may be from orthonormal: VoD writes its matrices
+/// to 8 digits (errors ~1e-8); a singular, scaled or sheared matrix is off by far more.
+pub const RIGID_TOLERANCE: f64 = 1e-3;
+
+/// `Ok` when `m`'s rotation block is orthonormal (max |RᵀR − I| within [`RIGID_TOLERANCE`])
+/// with determinant +1, its entries finite and its bottom row `[0 0 0 1]`.
+pub fn check_rigid(m: &Matrix4<f64>) -> Result<(), String> {
+    if m.iter().any(|v| !v.is_finite()) {
+        return Err("a value is not finite".into());
+    }
+    let r: Matrix3<f64> = m.fixed_view::<3, 3>(0, 0).into_owned();
+    let err = (r.transpose() * r - Matrix3::identity()).abs().max();
+    if err > RIGID_TOLERANCE {
+        return Err(format!(
+            "the rotation is not orthonormal (max |R^T R - I| = {err:.3e} > {RIGID_TOLERANCE})"
+        ));
+    }
+    let det = r.determinant();
+    if det <= 0.0 {
+        return Err(format!(
+            "the rotation has determinant {det:.3} (a reflection)"
+        ));
+    }
+    let bottom = [m[(3, 0)], m[(3, 1)], m[(3, 2)], m[(3, 3)]];
+    if bottom != [0.0, 0.0, 0.0, 1.0] {
+        return Err(format!("bottom row {bottom:?}, not [0, 0, 0, 1]"));
+    }
+    Ok(())
 }
 
 /// Inverse of a rigid transform `[R|t]` (uses Rᵀ, so it never fails).

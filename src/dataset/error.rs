@@ -36,6 +36,13 @@ pub enum DatasetError {
     },
     /// A malformed line of a text file (labels, calib, pose, ImageSets, clip table). `line` is
     /// 1-based; 0 means the file as a whole.
+    /// A value or a count outside the documented range (`dataset::limits`).
+    #[error("{}{}: {reason}", path.display(), match index { Some(i) => format!(": point {i}"), None => String::new() })]
+    OutOfRange {
+        path: PathBuf,
+        index: Option<usize>,
+        reason: String,
+    },
     #[error("{}{}: {reason}", path.display(), LineSuffix(*line))]
     Parse {
         path: PathBuf,
@@ -79,6 +86,7 @@ impl DatasetError {
             | DatasetError::Missing { path, .. }
             | DatasetError::BinSize { path, .. }
             | DatasetError::NonFinite { path, .. }
+            | DatasetError::OutOfRange { path, .. }
             | DatasetError::Parse { path, .. } => Some(path),
             DatasetError::LabelCountMismatch { moving, .. } => Some(moving),
             DatasetError::UnknownClip { .. } => None,

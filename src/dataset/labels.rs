@@ -70,6 +70,47 @@ pub fn parse_label_line(path: &Path, line: usize, text: &str) -> Result<LabelLin
     }
     let n = |i: usize| num(path, line, i, f[i]);
     let occluded = int(path, line, 2, f[2])?;
+    use super::limits::{MAX_ABS_COORD_M, MAX_BOX_SIDE_M, VOD_CLASSES};
+    if !VOD_CLASSES.contains(&f[0]) {
+        return Err(DatasetError::parse(
+            path,
+            line,
+            format!(
+                "unknown class '{}' (VoD classes: {})",
+                f[0].escape_debug(),
+                VOD_CLASSES.join(", ")
+            ),
+        ));
+    }
+    // KITTI's DontCare regions carry -1 sizes by convention; every real box has sides > 0.
+    if f[0] != "DontCare" {
+        for (i, side) in [(8, "h"), (9, "w"), (10, "l")] {
+            let v = n(i)?;
+            if !(v > 0.0 && v <= MAX_BOX_SIDE_M) {
+                return Err(DatasetError::parse(
+                    path,
+                    line,
+                    format!(
+                        "field {}: box size {side} = {v} (must be > 0 and <= {MAX_BOX_SIDE_M} m)",
+                        i + 1
+                    ),
+                ));
+            }
+        }
+    }
+    for i in 11..14 {
+        let v = n(i)?;
+        if v.abs() > MAX_ABS_COORD_M {
+            return Err(DatasetError::parse(
+                path,
+                line,
+                format!(
+                    "field {}: location {v} (|x|, |y|, |z| <= {MAX_ABS_COORD_M} m)",
+                    i + 1
+                ),
+            ));
+        }
+    }
     Ok(LabelLine {
         line,
         class: f[0].to_string(),
@@ -106,6 +147,24 @@ pub fn read_label_file(path: &Path) -> Result<Vec<LabelLine>, DatasetError> {
     parse_label_file(path, &text)
 }
 
+/// A track id (field 2 of `label_2_tracking`, >= 0) names one object per frame.
+fn check_unique_track_ids(path: &Path, lines: &[LabelLine]) -> Result<(), DatasetError> {
+    let mut first = std::collections::BTreeMap::new();
+    for l in lines.iter().filter(|l| l.field2 >= 0) {
+        if let Some(prev) = first.insert(l.field2, l.line) {
+            return Err(DatasetError::parse(
+                path,
+                l.line,
+                format!(
+                    "track id {} already used on line {prev} of this frame",
+                    l.field2
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
+
 fn to_object(l: &LabelLine, moving: Option<bool>, track_id: Option<i64>) -> ObjectLabel {
     ObjectLabel {
         class: l.class.clone(),
@@ -136,11 +195,14 @@ pub fn pair_labels(
 ) -> Result<Option<Vec<ObjectLabel>>, DatasetError> {
     match (moving, tracking) {
         (None, None) => Ok(None),
-        (None, Some((_, t))) => Ok(Some(
-            t.iter()
-                .map(|l| to_object(l, None, Some(l.field2)))
-                .collect(),
-        )),
+        (None, Some((tp, t))) => {
+            check_unique_track_ids(tp, t)?;
+            Ok(Some(
+                t.iter()
+                    .map(|l| to_object(l, None, Some(l.field2)))
+                    .collect(),
+            ))
+        }
         (Some((mp, m)), None) => {
             if let Some(bad) = m.iter().find(|l| l.field2 != 0 && l.field2 != 1) {
                 warnings.push(DatasetWarning::new(
@@ -174,8 +236,18 @@ pub fn pair_labels(
                     tracking_lines: t.len(),
                 });
             }
+            check_unique_track_ids(tp, t)?;
             let mut out = Vec::with_capacity(m.len());
             for (a, b) in m.iter().zip(t) {
+                // With the tracking file beside it, label_2's field 2 is the moving flag.
+                if a.field2 != 0 && a.field2 != 1 {
+                    return Err(DatasetError::parse(
+                        mp,
+                        a.line,
+                        format!("field 2: moving flag {} (must be 0 or 1)", a.field2),
+                    ));
+                }
+
                 if a.class != b.class {
                     return Err(DatasetError::parse(
                         tp,

@@ -59,6 +59,7 @@ pub mod clips;
 pub mod error;
 pub mod geometry;
 pub mod labels;
+pub mod limits;
 pub mod pose;
 pub mod radar;
 pub mod root;

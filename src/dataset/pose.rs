@@ -72,6 +72,15 @@ pub fn parse_pose(text: &str) -> Result<Pose, PoseProblem> {
             }
         }
     }
+    for (m, key) in found.iter().zip(KEYS) {
+        if let Some(m) = m {
+            // A pose that is not a rotation plus a translation would bend every point it maps
+            // (the ego motion, the world frame): the frame is then taken as without a pose.
+            super::calib::check_rigid(m).map_err(|why| {
+                PoseProblem::Malformed(format!("{key}: not a rigid transform: {why}"))
+            })?;
+        }
+    }
     match found {
         [Some(odom_camera), Some(map_camera), Some(utm_camera)] => Ok(Pose {
             odom_camera,

@@ -6,8 +6,10 @@ use super::{DatasetError, RadarPoint};
 
 /// Decode the bytes of a radar `.bin`. `path` is only used in error messages.
 ///
-/// Rejects a length that is not a multiple of 28 and any NaN or infinite value (naming the
-/// point index and field). An empty file is a valid scan with no points.
+/// Rejects a length that is not a multiple of 28, more points than
+/// [`super::limits::MAX_POINTS_PER_FRAME`], and any NaN, infinite or out-of-range value
+/// ([`super::limits::check_point_values`], naming the point index and field). An empty file is
+/// a valid scan with no points.
 pub fn parse_radar_bin(path: &Path, bytes: &[u8]) -> Result<Vec<RadarPoint>, DatasetError> {
     if !bytes.len().is_multiple_of(RadarPoint::RECORD_BYTES) {
         return Err(DatasetError::BinSize {
@@ -15,7 +17,13 @@ pub fn parse_radar_bin(path: &Path, bytes: &[u8]) -> Result<Vec<RadarPoint>, Dat
             len: bytes.len() as u64,
         });
     }
-    let mut points = Vec::with_capacity(bytes.len() / RadarPoint::RECORD_BYTES);
+    let n = bytes.len() / RadarPoint::RECORD_BYTES;
+    super::limits::check_point_count(n).map_err(|reason| DatasetError::OutOfRange {
+        path: path.to_path_buf(),
+        index: None,
+        reason,
+    })?;
+    let mut points = Vec::with_capacity(n);
     for (index, rec) in bytes.chunks_exact(RadarPoint::RECORD_BYTES).enumerate() {
         let mut a = [0f32; 7];
         for (k, v) in a.iter_mut().enumerate() {
@@ -29,6 +37,13 @@ pub fn parse_radar_bin(path: &Path, bytes: &[u8]) -> Result<Vec<RadarPoint>, Dat
                     value: *v,
                 });
             }
+        }
+        if let Err((field, value, why)) = super::limits::check_point_values(&a) {
+            return Err(DatasetError::OutOfRange {
+                path: path.to_path_buf(),
+                index: Some(index),
+                reason: format!("{field} = {value}: {why}"),
+            });
         }
         points.push(RadarPoint::from_array(a));
     }

@@ -114,6 +114,29 @@ pub fn load_pred(
             .ok_or_else(|| input_error(path, "this log has no /ratrack/tracks messages"))?
     } else if path.is_dir() {
         let results = super::ratrack_format::read_dir(path)?;
+        if let GtSource::Mcap(m) = src {
+            // A result file for a frame outside a GT clip's frames names a frame the evaluated
+            // run cannot have produced from this log: an error. Files of clips the GT does not
+            // hold are skipped (warned below).
+            for (clip, frames) in &results {
+                let range = m
+                    .clouds
+                    .range((clip.clone(), 0)..=(clip.clone(), u32::MAX))
+                    .map(|((_, f), _)| *f);
+                let (lo, hi) = range.fold((u32::MAX, 0), |(a, b), f| (a.min(f), b.max(f)));
+                if lo > hi {
+                    continue;
+                }
+                if let Some(f) = frames.keys().find(|f| **f < lo || **f > hi) {
+                    return Err(input_error(
+                        &path.join(clip).join(format!("{f:05}.txt")),
+                        &format!(
+                            "frame {f} is outside the ground truth's frames {lo}..={hi} of clip '{clip}'"
+                        ),
+                    ));
+                }
+            }
+        }
         match src {
             GtSource::Mcap(m) if opts.point_matching == super::PointMatching::CoordinatePairs => {
                 let p =
@@ -178,17 +201,39 @@ pub fn parse_sweeps(specs: &[String]) -> Result<Sweeps> {
         };
         let values =
             parse_range(range).map_err(|e| EvalError::Config(format!("--sweep '{spec}': {e}")))?;
+        let twice = |what: &str| -> anyhow::Error {
+            EvalError::Config(format!(
+                "--sweep '{spec}': {what} is swept twice (give one --sweep per parameter)"
+            ))
+            .into()
+        };
         match name.trim() {
             "min-points" | "min_points" => {
-                if values.iter().any(|v| v.fract() != 0.0 || *v < 0.0) {
+                if s.min_points.is_some() {
+                    return Err(twice("min-points"));
+                }
+                let cap = crate::dataset::limits::MAX_POINTS_PER_FRAME as f64;
+                if values
+                    .iter()
+                    .any(|v| v.fract() != 0.0 || *v < 0.0 || *v > cap)
+                {
                     return Err(EvalError::Config(format!(
-                        "--sweep '{spec}': min points must be non-negative integers"
+                        "--sweep '{spec}': min points must be integers in 0..={cap}"
                     ))
                     .into());
                 }
                 s.min_points = Some(values.iter().map(|&v| v as usize).collect());
             }
             "iou" => {
+                if s.iou.is_some() {
+                    return Err(twice("iou"));
+                }
+                if range.split(':').count() != 3 {
+                    return Err(EvalError::Config(format!(
+                        "--sweep '{spec}': an IoU sweep needs its step (iou=A:B:STEP, e.g. iou=0.05:0.95:0.05)"
+                    ))
+                    .into());
+                }
                 if values.iter().any(|&v| v <= 0.0 || v > 1.0) {
                     return Err(EvalError::Config(format!(
                         "--sweep '{spec}': IoU thresholds must be in (0, 1]"
@@ -207,6 +252,9 @@ pub fn parse_sweeps(specs: &[String]) -> Result<Sweeps> {
     }
     Ok(s)
 }
+
+/// The most values one sweep may have (each is a full evaluation pass).
+pub const MAX_SWEEP_VALUES: usize = 10_000;
 
 /// Parse `a:b` (step 1) or `a:b:step` into the inclusive list of values. Values are rounded
 /// to 12 decimals so that `0.05:0.95:0.05` gives exactly 0.15, not 0.15000000000000002.
@@ -231,10 +279,14 @@ pub fn parse_range(spec: &str) -> Result<Vec<f64>, String> {
             "range '{spec}' needs start <= end and a positive step"
         ));
     }
-    let n = ((b - a) / step + 1e-9).floor() as usize + 1;
-    if n > 10_000 {
-        return Err(format!("range '{spec}' has more than 10000 values"));
+    // Counted in f64 first: a huge span over a tiny step must not overflow the conversion.
+    let count = ((b - a) / step + 1e-9).floor() + 1.0;
+    if !(count.is_finite() && count <= MAX_SWEEP_VALUES as f64) {
+        return Err(format!(
+            "range '{spec}' has more than {MAX_SWEEP_VALUES} values"
+        ));
     }
+    let n = count as usize;
     Ok((0..n)
         .map(|i| ((a + i as f64 * step) * 1e12).round() / 1e12)
         .collect())

@@ -114,8 +114,10 @@ pub fn read_predictions(path: &Path) -> Result<Predictions, EvalError> {
         let conf = l
             .confidence
             .ok_or_else(|| err("prediction line without \"confidence\"".into()))?;
-        if !conf.is_finite() {
-            return Err(err(format!("confidence {conf} is not finite")));
+        if !(0.0..=1.0).contains(&conf) {
+            return Err(err(format!(
+                "confidence {conf} is not a finite number in [0, 1]"
+            )));
         }
         let seq = l.seq.as_deref().unwrap_or(DEFAULT_SEQ);
         let frame = pred.frame_mut(seq, l.frame as u32);

@@ -45,6 +45,13 @@ impl McapInput {
                 t.reason, t.frames_read
             ));
         }
+        if frames.is_empty() {
+            // Metrics over nothing would read as all zeros: refuse instead.
+            return Err(EvalError::Input {
+                path: name.clone(),
+                msg: "the log holds no complete frame: nothing to evaluate".into(),
+            });
+        }
         let (mut unlabelled, mut no_moving, mut no_id) = (0usize, 0usize, 0usize);
         for f in &frames {
             if self

@@ -213,16 +213,23 @@ pub fn points_from_bytes(data: &[u8]) -> Result<Vec<RadarPoint>, String> {
             RadarPoint::RECORD_BYTES
         ));
     }
-    Ok(data
-        .chunks_exact(RadarPoint::RECORD_BYTES)
-        .map(|c| {
+    let n = data.len() / RadarPoint::RECORD_BYTES;
+    crate::dataset::limits::check_point_count(n)?;
+    data.chunks_exact(RadarPoint::RECORD_BYTES)
+        .enumerate()
+        .map(|(index, c)| {
             let mut a = [0f32; 7];
             for (i, v) in a.iter_mut().enumerate() {
                 *v = f32::from_le_bytes([c[4 * i], c[4 * i + 1], c[4 * i + 2], c[4 * i + 3]]);
             }
-            RadarPoint::from_array(a)
+            // The same value rules as the `.bin` reader, so a log can't smuggle in what the
+            // dataset reader refuses.
+            crate::dataset::limits::check_point_values(&a).map_err(|(field, value, why)| {
+                format!("point {index}: {field} = {value}: {why}")
+            })?;
+            Ok(RadarPoint::from_array(a))
         })
-        .collect())
+        .collect()
 }
 
 pub fn point_cloud(points: &[RadarPoint], t_ns: u64) -> PointCloud {

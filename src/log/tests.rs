@@ -534,9 +534,22 @@ proptest::proptest! {
         }).collect();
         let bytes = records::points_to_bytes(&pts);
         let msg = records::point_cloud(&pts, 5);
-        let back = records::decode_point_cloud(&prost::Message::encode_to_vec(&msg)).unwrap();
-        proptest::prop_assert_eq!(bits(&back), bits(&pts));
         proptest::prop_assert_eq!(&msg.data[..], &bytes[..]);
+        // Values within the reader's ranges come back bit-exactly; any other is refused by
+        // name, as the `.bin` reader refuses it.
+        let valid = pts
+            .iter()
+            .all(|p| crate::dataset::limits::check_point_values(&p.to_array()).is_ok());
+        match records::decode_point_cloud(&prost::Message::encode_to_vec(&msg)) {
+            Ok(back) => {
+                proptest::prop_assert!(valid);
+                proptest::prop_assert_eq!(bits(&back), bits(&pts));
+            }
+            Err(e) => {
+                proptest::prop_assert!(!valid);
+                proptest::prop_assert!(e.contains("point "), "{}", e);
+            }
+        }
     }
 }
 

@@ -304,6 +304,10 @@ pub struct TrackerConfig {
     pub network: NetworkConfig,
 }
 
+/// The most Sinkhorn iterations a configuration may ask for (the original uses 100 to 500;
+/// each is a pass over the affinity matrix).
+pub const MAX_SINKHORN_ITERATIONS: usize = 10_000;
+
 impl TrackerConfig {
     /// RaTrack's own association and track rules (dustbin 0.9, 500 iterations, no early stop,
     /// scores = affinities, gate 0.01, born at once, dead when unmatched), with the classical
@@ -354,6 +358,8 @@ impl TrackerConfig {
     }
 
     /// Check every value for range; the message names the offending key.
+    /// Checks every value against its documented range (`--print-config` lists the keys; the
+    /// README's "Bad input" section the ranges); the error names the key.
     pub fn validate(&self) -> Result<(), String> {
         fn pos(name: &str, v: f64) -> Result<(), String> {
             if v.is_finite() && v > 0.0 {
@@ -387,8 +393,18 @@ impl TrackerConfig {
         nonneg("segmentation.min_range_m", s.min_range_m)?;
         let c = &self.clustering;
         pos("clustering.eps", c.eps)?;
-        if c.min_samples == 0 {
-            return Err("clustering.min_samples must be >= 1".into());
+        if c.min_samples == 0 || c.min_samples > crate::dataset::limits::MAX_POINTS_PER_FRAME {
+            return Err(format!(
+                "clustering.min_samples must be in 1..={} (got {})",
+                crate::dataset::limits::MAX_POINTS_PER_FRAME,
+                c.min_samples
+            ));
+        }
+        if c.max_azimuth_deg > 180.0 {
+            return Err(format!(
+                "clustering.max_azimuth_deg must be in [0, 180] (got {})",
+                c.max_azimuth_deg
+            ));
         }
         for (i, w) in c.position_weights.iter().enumerate() {
             nonneg(&format!("clustering.position_weights[{i}]"), *w)?;
@@ -401,7 +417,15 @@ impl TrackerConfig {
         pos("association.velocity_sigma_mps", a.velocity_sigma_mps)?;
         nonneg("association.position_sigma_growth", a.position_sigma_growth)?;
         pos("association.gate_distance_m", a.gate_distance_m)?;
-        nonneg("association.min_affinity", a.min_affinity)?;
+        // Affinities are probabilities (Sinkhorn's matrix entries): a threshold beyond [0, 1]
+        // would silently reject or accept everything.
+        unit("association.min_affinity", a.min_affinity)?;
+        if !(1..=MAX_SINKHORN_ITERATIONS).contains(&a.sinkhorn_iterations) {
+            return Err(format!(
+                "association.sinkhorn_iterations must be in 1..={MAX_SINKHORN_ITERATIONS} (got {})",
+                a.sinkhorn_iterations
+            ));
+        }
         if !a.dustbin_score.is_finite() {
             return Err("association.dustbin_score must be finite".into());
         }

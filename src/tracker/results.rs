@@ -310,8 +310,11 @@ pub fn parse_file(text: &str, name: &str) -> Result<Vec<ResultObject>, ResultsEr
         let conf: f64 = f[4]
             .parse()
             .map_err(|_| err(format!("confidence '{}' is not a number", f[4])))?;
-        if !conf.is_finite() {
-            return Err(err(format!("confidence '{}' is not finite", f[4])));
+        if !(0.0..=1.0).contains(&conf) {
+            return Err(err(format!(
+                "confidence '{}' is not a finite number in [0, 1]",
+                f[4]
+            )));
         }
         let track_id =
             parse_id(f[5]).ok_or_else(|| err(format!("track id '{}' is not an integer", f[5])))?;
@@ -383,8 +386,24 @@ pub fn read_dir(root: &Path) -> Result<ResultDir, ResultsError> {
                 msg: "result file name is not a frame number (expected <frame:05>.txt)".into(),
             })?;
             let text = std::fs::read_to_string(&fpath).map_err(|e| io(&fpath, e))?;
-            frames.insert(frame, parse_file(&text, &fpath.display().to_string())?);
+            let objs = parse_file(&text, &fpath.display().to_string())?;
+            if frames.insert(frame, objs).is_some() {
+                return Err(ResultsError::Input {
+                    path: fpath.display().to_string(),
+                    msg: format!(
+                        "a second result file for frame {frame} (e.g. 00042.txt and 42.txt)"
+                    ),
+                });
+            }
         }
+    }
+    out.retain(|_, frames| !frames.is_empty());
+    if out.is_empty() {
+        return Err(ResultsError::Input {
+            path: root.display().to_string(),
+            msg: "no result file (<clip>/<frame:05>.txt) in this directory: nothing to evaluate"
+                .into(),
+        });
     }
     Ok(out)
 }

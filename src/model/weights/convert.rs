@@ -237,8 +237,11 @@ mod tests {
         // A relative spelling of the same file, and a different file in a missing folder.
         let cwd = std::env::current_dir().unwrap();
         let rel = pathdiff(&t7, &cwd);
-        assert!(same_file(&t7, &rel), "{}", rel.display());
-        assert!(!same_file(&t7, &dir.path().join("new/model.last.t7")));
+        assert!(crate::util::same_file(&t7, &rel), "{}", rel.display());
+        assert!(!crate::util::same_file(
+            &t7,
+            &dir.path().join("new/model.last.t7")
+        ));
     }
 
     /// `target` relative to `base` (both absolute), through `..` as needed.

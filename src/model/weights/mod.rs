@@ -133,22 +133,55 @@ impl WeightStore {
             path: path.into(),
             source,
         })?;
-        match detect_format(&bytes) {
+        let store = match detect_format(&bytes) {
             Ok(WeightFormat::PyTorchZip) => {
                 let (tensors, locations) = read_pytorch_zip(path, &bytes)?;
                 let mut store = Self::build(path.into(), WeightFormat::PyTorchZip, tensors)?;
                 store.locations = locations;
-                Ok(store)
+                store
             }
             Ok(_) => {
                 let tensors = read_safetensors(path, &bytes)?;
-                Self::build(path.into(), WeightFormat::SafeTensors, tensors)
+                Self::build(path.into(), WeightFormat::SafeTensors, tensors)?
             }
-            Err(reason) => Err(WeightsError::UnknownFormat {
-                path: path.into(),
-                reason,
-            }),
+            Err(reason) => {
+                return Err(WeightsError::UnknownFormat {
+                    path: path.into(),
+                    reason,
+                })
+            }
+        };
+        store.check_finite()?;
+        Ok(store)
+    }
+
+    /// Refuse a floating-point tensor holding NaN or ±inf (a diverged or corrupt checkpoint
+    /// would otherwise run and print garbage), naming the key and the first bad element.
+    fn check_finite(&self) -> Result<(), WeightsError> {
+        for (key, t) in &self.tensors {
+            if !t.dtype().is_float() {
+                continue;
+            }
+            let bad = t
+                .to_dtype(candle_core::DType::F64)
+                .and_then(|t| t.flatten_all())
+                .and_then(|t| t.to_vec1::<f64>())
+                .map_err(|e| WeightsError::BadTensor {
+                    path: self.path.clone(),
+                    key: key.clone(),
+                    reason: e.to_string(),
+                })?
+                .iter()
+                .position(|v| !v.is_finite());
+            if let Some(i) = bad {
+                return Err(WeightsError::BadTensor {
+                    path: self.path.clone(),
+                    key: key.clone(),
+                    reason: format!("element {i} is not finite (NaN or inf)"),
+                });
+            }
         }
+        Ok(())
     }
 
     /// [`load`](Self::load), then [`check`](Self::check) against `Track4D`: a mismatch is an
