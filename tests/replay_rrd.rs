@@ -164,3 +164,63 @@ fn recorder_handles_empty_and_unposed_frames_in_memory() {
     }
     r.finish().unwrap();
 }
+
+/// Same input, same recording: two replays of one log give recordings that `rerun rrd compare`
+/// (the pinned rerun-sdk CLI) finds equal, chunk for chunk and in order, and the same number
+/// of bytes. The bytes themselves differ only where Rerun puts its row and chunk ids (TUIDs
+/// from the wall clock and a random part; see `viz::recorder`), so that is what is compared.
+#[test]
+fn two_replays_of_one_log_give_equal_recordings() {
+    let Some(py) = common::python("rerun rrd compare") else {
+        return;
+    };
+    let rerun_cli = std::path::Path::new(&py).with_file_name("rerun");
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("vod");
+    ok(
+        env!("CARGO_BIN_EXE_vod-synth"),
+        &[
+            "--out",
+            root.to_str().unwrap(),
+            "--seed",
+            "5",
+            "--clips",
+            "1",
+            "--frames-per-clip",
+            "40",
+        ],
+    );
+    let log = dir.path().join("clip.mcap");
+    ok(
+        env!("CARGO_BIN_EXE_vod2mcap"),
+        &[
+            "--vod",
+            root.to_str().unwrap(),
+            "--frames",
+            "0..99999",
+            "--out",
+            log.to_str().unwrap(),
+        ],
+    );
+    let rrds: Vec<PathBuf> = (0..2).map(|i| dir.path().join(format!("r{i}.rrd"))).collect();
+    for r in &rrds {
+        ok(
+            env!("CARGO_BIN_EXE_ratrack-replay"),
+            &[log.to_str().unwrap(), "--rerun", r.to_str().unwrap()],
+        );
+    }
+    let o = Command::new(&rerun_cli)
+        .args(["rrd", "compare"])
+        .args(&rrds)
+        .env("RERUN_ANALYTICS", "0")
+        .output()
+        .unwrap();
+    assert!(
+        o.status.success(),
+        "rerun rrd compare: {}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let (a, b) = (std::fs::read(&rrds[0]).unwrap(), std::fs::read(&rrds[1]).unwrap());
+    assert_eq!(a.len(), b.len(), "same chunking, same size");
+}

@@ -435,12 +435,14 @@ Cyclist 3 0 2.944197 1160.9930 757.6847 1364.4875 947.7732 1.8 0.7 1.9 3.0 3.162
     proptest::proptest! {
         #[test]
         fn any_label_round_trips(
-            class in "[A-Za-z_]{1,15}", moving: bool, tid in 0i64..1_000_000, occ in 0i32..3,
+            class in proptest::sample::select(super::super::limits::VOD_CLASSES),
+            moving: bool, tid in 0i64..1_000_000, occ in 0i32..3,
             f in proptest::array::uniform12(-2000.0f64..2000.0),
+            hwl in proptest::array::uniform3(0.01f64..100.0),
         ) {
             let o = ObjectLabel {
-                class, moving: Some(moving), track_id: Some(tid), occluded: occ, alpha: f[0],
-                bbox: [f[1], f[2], f[3], f[4]], hwl: [f[5], f[6], f[7]], location: [f[8], f[9], f[10]],
+                class: class.to_string(), moving: Some(moving), track_id: Some(tid), occluded: occ, alpha: f[0],
+                bbox: [f[1], f[2], f[3], f[4]], hwl, location: [f[8], f[9], f[10]],
                 rot_y: f[11], score: Some(1.0),
             };
             let p = Path::new("x");

@@ -133,7 +133,7 @@ mod tests {
 
     proptest::proptest! {
         #[test]
-        fn bin_round_trip(v in proptest::collection::vec(proptest::array::uniform7(-1.0e6f32..1.0e6), 0..50)) {
+        fn bin_round_trip(v in proptest::collection::vec(proptest::array::uniform7(-100.0f32..100.0), 0..50)) {
             let pts: Vec<RadarPoint> = v.into_iter().map(RadarPoint::from_array).collect();
             let back = parse_radar_bin(Path::new("p.bin"), &encode_radar_bin(&pts)).unwrap();
             proptest::prop_assert_eq!(back, pts);

@@ -102,8 +102,9 @@ fn frame(id: u32) -> Frame {
         })
         .collect();
     if id == 3 {
-        points[0].x = f32::NAN;
-        points[1].y = f32::from_bits(0x7fc0_1234); // a NaN payload must survive too
+        // Edge values inside the readers' ranges (dataset::limits) must survive exactly.
+        points[0].x = -1e4;
+        points[1].y = f32::from_bits(0x8000_0000); // -0.0
     }
     let labels = if id % 7 == 6 {
         None

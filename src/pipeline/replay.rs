@@ -99,7 +99,11 @@ pub fn config_echo(kind: TrackerKind, cfg: &TrackerConfig, input: &Path) -> serd
         "tool": "ratrack-replay",
         "version": env!("CARGO_PKG_VERSION"),
         "tracker": kind.name(),
-        "input": input.display().to_string(),
+        // The file name only: the same log gives the same bytes however its path is spelled.
+        "input": input
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_else(|| input.display().to_string()),
         "config": cfg,
     })
 }
@@ -307,7 +311,11 @@ pub fn replay(opts: &ReplayOptions) -> Result<ReplaySummary, ReplayError> {
     };
     let mut rrd: Option<Recorder> = match &opts.rerun {
         #[cfg(feature = "rerun")]
-        Some(path) => Some(RerunRecorder::create(path, &meta.clip)?),
+        Some(path) => Some(RerunRecorder::create(
+            path,
+            &meta.clip,
+            crate::log::frame_time_ns(meta.first_frame),
+        )?),
         #[cfg(not(feature = "rerun"))]
         Some(path) => {
             return Err(ReplayError::Io {

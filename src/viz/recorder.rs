@@ -48,8 +48,17 @@ pub struct RerunRecorder {
 }
 
 impl RerunRecorder {
-    /// Start a recording that will be written to `dest`; `name` identifies it (e.g. the clip).
-    pub fn create(dest: &Path, name: &str) -> Result<Self, VizError> {
+    /// Start a recording that will be written to `dest`; `name` identifies it (e.g. the clip),
+    /// `started_ns` (nanoseconds since the Unix epoch, e.g. the clip's first frame time) is its
+    /// start time.
+    ///
+    /// Determinism: the recording id, the start time and the chunk boundaries (the batcher
+    /// never flushes on its own; [`Self::log_frame`] flushes after each frame) follow from the
+    /// input alone. What stays different between two runs are Rerun's row and chunk ids (TUIDs:
+    /// wall-clock nanoseconds plus a random part, which the SDK assigns to every logged row and
+    /// no public API fixes), so two recordings of one input are equal in content
+    /// (`rerun rrd compare`), not in bytes (tests/replay_rrd.rs).
+    pub fn create(dest: &Path, name: &str, started_ns: u64) -> Result<Self, VizError> {
         let cerr = |message: String| VizError::Create {
             path: dest.to_path_buf(),
             message,
@@ -67,6 +76,10 @@ impl RerunRecorder {
             .into_temp_path();
         let rec = rerun::RecordingStreamBuilder::new("ratrack_replay")
             .recording_id(format!("ratrack-replay-{name}"))
+            .recording_started(rerun::components::Timestamp::from(
+                i64::try_from(started_ns).unwrap_or(i64::MAX),
+            ))
+            .batcher_config(rerun::log::ChunkBatcherConfig::NEVER)
             .save(tmp.to_path_buf())
             .map_err(|e| cerr(e.to_string()))?;
         let r = Self::with_stream(rec, dest, Some(tmp));
@@ -144,7 +157,9 @@ impl RerunRecorder {
 
     /// Log one frame (see the module docs for what goes where).
     pub fn log_frame(&mut self, f: &VizFrame) -> Result<(), VizError> {
-        self.log_frame_inner(f).map_err(|e| self.werr(e))
+        self.log_frame_inner(f).map_err(|e| self.werr(e))?;
+        // An explicit flush point per frame: chunk boundaries follow the frames, not timers.
+        self.rec.flush_blocking().map_err(|e| self.werr(e))
     }
 
     fn log_frame_inner(&mut self, f: &VizFrame) -> Result<(), rerun::RecordingStreamError> {
