@@ -308,11 +308,19 @@ fn sweep_specs_are_bounded_and_unambiguous() {
         let e = format!("{:#}", s(&specs).unwrap_err());
         assert!(e.contains(needle), "{specs:?}: {e}");
     }
-    // --label without --pred is a usage error.
+    // --label without --pred (and no tracks in the GT to name) is a usage error.
+    let dir = tempfile::tempdir().unwrap();
+    let gt = dir.path().join("gt.jsonl");
+    std::fs::write(
+        &gt,
+        "{\"seq\": \"a\", \"frame\": 0, \"gt_id\": 1, \"points\": [1, 2, 3, 4, 5]}\n",
+    )
+    .unwrap();
     let o = Command::new(env!("CARGO_BIN_EXE_ratrack-eval"))
-        .args(["--gt", "x.jsonl", "--label", "A"])
+        .args(["--gt", gt.to_str().unwrap(), "--label", "A"])
         .output()
         .unwrap();
-    assert_eq!(o.status.code(), Some(2));
-    assert!(String::from_utf8_lossy(&o.stderr).contains("--label"));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("--label names a --pred run"), "{err}");
 }

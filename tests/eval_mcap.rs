@@ -197,15 +197,25 @@ fn evaluates_replay_logs_result_dirs_and_jsonl() {
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(matches!(o.status.code(), Some(0) | Some(2)), "{err}");
     assert!(err.contains("cut.mcap"), "{err}");
-    // 6. Result files of frames the GT does not have are skipped with a warning.
-    std::fs::write(
-        d.join("res").join(&clip).join("99999.txt"),
-        "NA 1 -1 -1 0.5 1 1.0 2.0 3.0\n",
-    )
-    .unwrap();
+    // 6. A result file of a frame outside the GT clip's frames is an error naming it ...
+    let stray = d.join("res").join(&clip).join("99999.txt");
+    std::fs::write(&stray, "NA 1 -1 -1 0.5 1 1.0 2.0 3.0\n").unwrap();
+    let o = run(eval, &["--gt", "in.mcap", "--pred", "res", "--json"], d);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("99999.txt") && err.contains("outside the ground truth"),
+        "{err}"
+    );
+    std::fs::remove_file(&stray).unwrap();
+    // ... and files of a clip the GT does not hold are skipped with a warning.
+    let other = d.join("res").join("another_clip");
+    std::fs::create_dir_all(&other).unwrap();
+    std::fs::write(other.join("00001.txt"), "NA 1 -1 -1 0.5 1 1.0 2.0 3.0\n").unwrap();
     let o = run(eval, &["--gt", "in.mcap", "--pred", "res", "--json"], d);
     assert!(String::from_utf8_lossy(&o.stderr).contains("1 result files have no radar frame"));
     assert_eq!(json(&o)["combined"], a["combined"]);
+    std::fs::remove_dir_all(&other).unwrap();
     // 7. A result file with a point that is not in the cloud.
     let mut files: Vec<_> = std::fs::read_dir(d.join("res").join(&clip))
         .unwrap()

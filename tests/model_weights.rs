@@ -1061,7 +1061,27 @@ mod round_trip {
             let dir = tempfile::tempdir().unwrap();
             let path = dir.path().join("rt.safetensors");
             store.save_safetensors(&path).unwrap();
-            let back = WeightStore::load(&path).unwrap();
+            // Random bytes may spell NaN or inf, which loading refuses by key.
+            let non_finite = store.keys().any(|k| {
+                let t = store.tensor(k).unwrap();
+                t.dtype().is_float()
+                    && t.to_dtype(DType::F64)
+                        .and_then(|t| t.flatten_all())
+                        .and_then(|t| t.to_vec1::<f64>())
+                        .unwrap()
+                        .iter()
+                        .any(|v| !v.is_finite())
+            });
+            let back = match WeightStore::load(&path) {
+                Ok(b) => {
+                    prop_assert!(!non_finite);
+                    b
+                }
+                Err(e) => {
+                    prop_assert!(non_finite && e.to_string().contains("not finite"), "{}", e);
+                    return Ok(());
+                }
+            };
             prop_assert_eq!(back.len(), store.len());
             prop_assert_eq!(store.first_difference(&back), None);
             for (name, (shape, _, bytes)) in &tensors {

@@ -165,10 +165,12 @@ fn recorder_handles_empty_and_unposed_frames_in_memory() {
     r.finish().unwrap();
 }
 
-/// Same input, same recording: two replays of one log give recordings that `rerun rrd compare`
-/// (the pinned rerun-sdk CLI) finds equal, chunk for chunk and in order, and the same number
-/// of bytes. The bytes themselves differ only where Rerun puts its row and chunk ids (TUIDs
-/// from the wall clock and a random part; see `viz::recorder`), so that is what is compared.
+/// Same input, same recording: two replays of one log give recordings that
+/// `rerun rrd compare --unordered` (the pinned rerun-sdk CLI) finds equal, and a replay with
+/// another setting does not. The bytes themselves differ: Rerun gives every row and chunk a
+/// TUID from the wall clock and a random part, and its batcher emits one flush's per-entity
+/// chunks in no fixed order (see `viz::recorder`); Rerun's data model is unordered, so this
+/// content comparison is the one that means "the same recording".
 #[test]
 fn two_replays_of_one_log_give_equal_recordings() {
     let Some(py) = common::python("rerun rrd compare") else {
@@ -202,25 +204,32 @@ fn two_replays_of_one_log_give_equal_recordings() {
             log.to_str().unwrap(),
         ],
     );
-    let rrds: Vec<PathBuf> = (0..2).map(|i| dir.path().join(format!("r{i}.rrd"))).collect();
-    for r in &rrds {
-        ok(
-            env!("CARGO_BIN_EXE_ratrack-replay"),
-            &[log.to_str().unwrap(), "--rerun", r.to_str().unwrap()],
-        );
+    let rrds: Vec<PathBuf> = (0..3)
+        .map(|i| dir.path().join(format!("r{i}.rrd")))
+        .collect();
+    for (i, r) in rrds.iter().enumerate() {
+        let mut args = vec![log.to_str().unwrap(), "--rerun", r.to_str().unwrap()];
+        if i == 2 {
+            args.extend(["--max-age", "1"]);
+        }
+        ok(env!("CARGO_BIN_EXE_ratrack-replay"), &args);
     }
-    let o = Command::new(&rerun_cli)
-        .args(["rrd", "compare"])
-        .args(&rrds)
-        .env("RERUN_ANALYTICS", "0")
-        .output()
-        .unwrap();
+    let compare = |a: &PathBuf, b: &PathBuf| {
+        Command::new(&rerun_cli)
+            .args(["rrd", "compare", "--unordered"])
+            .args([a, b])
+            .output()
+            .unwrap()
+    };
+    let o = compare(&rrds[0], &rrds[1]);
     assert!(
         o.status.success(),
         "rerun rrd compare: {}{}",
         String::from_utf8_lossy(&o.stdout),
         String::from_utf8_lossy(&o.stderr)
     );
-    let (a, b) = (std::fs::read(&rrds[0]).unwrap(), std::fs::read(&rrds[1]).unwrap());
-    assert_eq!(a.len(), b.len(), "same chunking, same size");
+    assert!(
+        !compare(&rrds[0], &rrds[2]).status.success(),
+        "the comparison must see another tracker setting"
+    );
 }

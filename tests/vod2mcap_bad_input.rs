@@ -98,7 +98,7 @@ fn label_line_with_14_fields_is_an_error_naming_file_and_line() {
     let err = assert_fails(
         dir.path(),
         &vod.root,
-        1,
+        2,
         &format!("{}:2", label.display()),
         "clip_a",
     );

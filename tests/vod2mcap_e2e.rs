@@ -253,7 +253,15 @@ fn library_conversion_is_the_same_with_and_without_the_loader_thread() {
             .collect();
         let options = ConvertOptions {
             variant: RadarVariant::Single,
-            source_root: vod.root.display().to_string(),
+            // What the binary records without --record-source-path: the directory's name.
+            source_root: vod
+                .root
+                .canonicalize()
+                .unwrap()
+                .file_name()
+                .unwrap()
+                .to_string_lossy()
+                .into_owned(),
             writer: LogWriterOptions {
                 library: format!("vod2mcap {}", env!("CARGO_PKG_VERSION")),
                 ..Default::default()

@@ -31,7 +31,8 @@ struct Args {
     /// several runs.
     #[arg(long, value_name = "PRED")]
     pred: Vec<PathBuf>,
-    /// Name of each run, in --pred order (default: the file name).
+    /// Name of each run, in --pred order (default: the file name). Without --pred, one --label
+    /// may name the tracks of a --gt log written by `ratrack-replay --out`; otherwise it is an error.
     #[arg(long, value_name = "NAME")]
     label: Vec<String>,
     /// standard (every unmatched prediction is an FP) or ratrack2024 (the deleted RaTrack evaluator).
@@ -108,9 +109,6 @@ fn run(args: Args) -> Result<()> {
             print!("{}", c.markdown());
         }
         return Ok(());
-    }
-    if !args.label.is_empty() && args.pred.is_empty() {
-        ratrack::usage_bail!("--label names --pred runs, but no --pred is given");
     }
     if let Some(out) = &args.out {
         use ratrack::util::{check_output_paths, OutputKind};

@@ -98,6 +98,12 @@ pub fn run(req: &EvalRequest, warn: &mut dyn FnMut(String)) -> Result<Report> {
             GtSource::Jsonl(_) => None,
         };
         let Some(t) = tracks else {
+            if !req.labels.is_empty() {
+                return Err(EvalError::Config(
+                    "--label names a --pred run, and no --pred is given (only a --gt log written by `ratrack-replay --out` carries its own tracks, which one --label may name)".into(),
+                )
+                .into());
+            }
             return Err(EvalError::Config(
                 "--pred is required unless --gt is a log written by `ratrack-replay --out` (with /ratrack/tracks)".into(),
             )

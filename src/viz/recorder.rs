@@ -56,8 +56,9 @@ impl RerunRecorder {
     /// never flushes on its own; [`Self::log_frame`] flushes after each frame) follow from the
     /// input alone. What stays different between two runs are Rerun's row and chunk ids (TUIDs:
     /// wall-clock nanoseconds plus a random part, which the SDK assigns to every logged row and
-    /// no public API fixes), so two recordings of one input are equal in content
-    /// (`rerun rrd compare`), not in bytes (tests/replay_rrd.rs).
+    /// no public API fixes) and the order in which one flush's per-entity chunks are written,
+    /// so two recordings of one input are equal in content (`rerun rrd compare --unordered`),
+    /// not in bytes (tests/replay_rrd.rs).
     pub fn create(dest: &Path, name: &str, started_ns: u64) -> Result<Self, VizError> {
         let cerr = |message: String| VizError::Create {
             path: dest.to_path_buf(),
