@@ -130,7 +130,7 @@ pub fn load_pred(
                 if let Some(f) = frames.keys().find(|f| **f < lo || **f > hi) {
                     return Err(input_error(
                         &path.join(clip).join(format!("{f:05}.txt")),
-                        &format!(
+                        format!(
                             "frame {f} is outside the ground truth's frames {lo}..={hi} of clip '{clip}'"
                         ),
                     ));
