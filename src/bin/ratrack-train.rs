@@ -153,9 +153,9 @@ fn train(a: &TrainArgs) -> ExitCode {
         let config = match &a.config {
             Some(p) => {
                 let text = std::fs::read_to_string(p)
-                    .map_err(|e| UsageError(format!("{}: {e}", p.display())))?;
+                    .map_err(|e| cli::InputError(format!("{}: {e}", p.display())))?;
                 TrainConfig::from_toml(&text)
-                    .map_err(|e| UsageError(format!("{}: {e}", p.display())))?
+                    .map_err(|e| cli::InputError(format!("{}: {e}", p.display())))?
             }
             None => TrainConfig::by_name(&a.schedule).ok_or_else(|| {
                 UsageError(format!(

@@ -138,7 +138,7 @@ pub fn finish_run(run_dir: &Path) -> Result<TrackingEval> {
     let cfg = crate::train::config::TrainConfig::from_toml(
         &std::fs::read_to_string(&cfg_path).with_context(|| format!("{}", cfg_path.display()))?,
     )
-    .with_context(|| format!("{}", cfg_path.display()))?;
+    .map_err(|e| anyhow::anyhow!("{}: {e}", cfg_path.display()))?;
     let src_path = run_dir.join("source.txt");
     let source = DataSource::parse(
         &std::fs::read_to_string(&src_path).with_context(|| format!("{}", src_path.display()))?,

@@ -61,6 +61,9 @@ pub struct DataConfig {
     pub seed: u64,
 }
 
+/// The most epochs one stage may ask for.
+pub const MAX_EPOCHS: usize = 10_000;
+
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TrainConfig {
@@ -169,8 +172,64 @@ impl TrainConfig {
         toml::to_string(self).expect("the configuration serialises")
     }
 
-    pub fn from_toml(text: &str) -> Result<Self, toml::de::Error> {
-        toml::from_str(text)
+    pub fn from_toml(text: &str) -> Result<Self, String> {
+        let c: Self = toml::from_str(text).map_err(|e| e.to_string())?;
+        c.validate()?;
+        Ok(c)
+    }
+
+    /// Check every value against its range; the error names the key.
+    pub fn validate(&self) -> Result<(), String> {
+        let finite_in = |key: &str, v: f64, lo: f64, hi: f64, lo_open: bool| {
+            let ok = v.is_finite() && v <= hi && if lo_open { v > lo } else { v >= lo };
+            if ok {
+                Ok(())
+            } else {
+                let open = if lo_open { "(" } else { "[" };
+                Err(format!("{key} must be in {open}{lo}, {hi}] (got {v})"))
+            }
+        };
+        if self.schedule.stages.is_empty() {
+            return Err("schedule.stages is empty: give at least one stage".into());
+        }
+        for (i, s) in self.schedule.stages.iter().enumerate() {
+            if !(1..=MAX_EPOCHS).contains(&s.epochs) {
+                return Err(format!(
+                    "schedule.stages[{i}].epochs must be in 1..={MAX_EPOCHS} (got {})",
+                    s.epochs
+                ));
+            }
+            finite_in(&format!("schedule.stages[{i}].lr"), s.lr, 0.0, 1.0, true)?;
+        }
+        finite_in("schedule.lr_decay", self.schedule.lr_decay, 0.0, 1.0, true)?;
+        for (key, v) in [
+            ("loss.flow", self.loss.flow),
+            ("loss.tracking", self.loss.tracking),
+            ("loss.seg", self.loss.seg),
+            ("loss.beta", self.loss.beta),
+        ] {
+            finite_in(key, v, 0.0, 1e6, false)?;
+        }
+        finite_in("adam.beta1", self.adam.beta1, 0.0, 0.999_999, false)?;
+        finite_in("adam.beta2", self.adam.beta2, 0.0, 0.999_999_999, false)?;
+        finite_in("adam.eps", self.adam.eps, 0.0, 1.0, true)?;
+        finite_in("adam.weight_decay", self.adam.weight_decay, 0.0, 1.0, false)?;
+        for (key, split) in [
+            ("data.train_split", &self.data.train_split),
+            ("data.val_split", &self.data.val_split),
+        ] {
+            split
+                .parse::<crate::dataset::Split>()
+                .map_err(|e| format!("{key}: {e}"))?;
+        }
+        if self.data.min_obj_points > crate::dataset::limits::MAX_POINTS_PER_FRAME {
+            return Err(format!(
+                "data.min_obj_points must be at most {} (got {})",
+                crate::dataset::limits::MAX_POINTS_PER_FRAME,
+                self.data.min_obj_points
+            ));
+        }
+        Ok(())
     }
 }
 
@@ -197,5 +256,19 @@ mod tests {
         assert_eq!(s, Stage::Full);
         assert!((lr - 0.0009408999999999999).abs() < 1e-18);
         assert!(TrainConfig::from_toml("[data]\nbogus = 1").is_err());
+        // Values out of range are refused by key.
+        let mut c = TrainConfig::paper();
+        c.schedule.stages[1].lr = f64::NAN;
+        assert!(c.validate().unwrap_err().contains("schedule.stages[1].lr"));
+        let mut c = TrainConfig::paper();
+        c.schedule.stages[0].epochs = 0;
+        assert!(c.validate().unwrap_err().contains("epochs"));
+        let mut c = TrainConfig::paper();
+        c.adam.beta2 = 1.5;
+        assert!(c.validate().unwrap_err().contains("adam.beta2"));
+        let mut c = TrainConfig::paper();
+        c.data.val_split = "tset".into();
+        assert!(c.validate().unwrap_err().contains("data.val_split"));
+        assert!(TrainConfig::ratrack2024().validate().is_ok());
     }
 }

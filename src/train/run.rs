@@ -588,6 +588,9 @@ pub struct RunSummary {
 
 /// Start a new run in `opts.out` (which must not hold a run yet).
 pub fn train(opts: &RunOptions) -> Result<RunSummary> {
+    opts.config
+        .validate()
+        .map_err(|e| input_error(format!("training configuration: {e}")))?;
     if opts.out.join("state.json").exists() {
         return Err(input_error(format!(
             "{}: already holds a run (use --resume)",
@@ -624,7 +627,7 @@ pub fn train(opts: &RunOptions) -> Result<RunSummary> {
 /// Continue a run from its last finished epoch.
 pub fn resume(run_dir: &Path, limits: RunLimits, progress: bool) -> Result<RunSummary> {
     let cfg = TrainConfig::from_toml(&std::fs::read_to_string(run_dir.join("config.toml"))?)
-        .with_context(|| format!("{}/config.toml", run_dir.display()))?;
+        .map_err(|e| anyhow!("{}/config.toml: {e}", run_dir.display()))?;
     let source = DataSource::parse(&std::fs::read_to_string(run_dir.join("source.txt"))?)?;
     let (state, adam) = load_state(run_dir, &cfg)?;
     let mut net = TrainNet::load(&run_dir.join("model.last.safetensors"))?;
