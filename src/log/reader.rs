@@ -220,6 +220,61 @@ impl<'a> RecordIter<'a> {
     }
 }
 
+/// Check that every uncompressed chunk's records lie inside the chunk. mcap 0.26's linear reader
+/// subtracts an inner record's length from what is left of an uncompressed chunk unchecked: a
+/// record (or record header) that overruns its chunk panics with an overflow in debug builds and
+/// in release wraps and reads the rest of the file as chunk records. ratrack writes zstd chunks;
+/// this guards damaged or foreign logs. A chunk that overruns the file is left to the reader
+/// (a cut-off file).
+fn check_uncompressed_chunks(b: &[u8]) -> Result<(), String> {
+    let u64_at = |at: usize| -> Option<u64> {
+        Some(u64::from_le_bytes(
+            b.get(at..at.checked_add(8)?)?.try_into().ok()?,
+        ))
+    };
+    let u32_at = |at: usize| -> Option<u32> {
+        Some(u32::from_le_bytes(
+            b.get(at..at.checked_add(4)?)?.try_into().ok()?,
+        ))
+    };
+    let within = |start: usize, len: u64, end: usize| {
+        usize::try_from(len)
+            .ok()
+            .and_then(|l| start.checked_add(l))
+            .filter(|&e| e <= end)
+    };
+    let mut at = mcap::MAGIC.len();
+    while let (Some(&opcode), Some(len)) = (b.get(at), u64_at(at + 1)) {
+        let Some(end) = within(at + 9, len, b.len()) else {
+            return Ok(());
+        };
+        // Chunk body: start, end and uncompressed size (u64), CRC (u32), compression (u32
+        // length + bytes), records length (u64), records.
+        let compression = at + 9 + 28;
+        if opcode == mcap::records::op::CHUNK && u32_at(compression) == Some(0) {
+            let records = compression + 4 + 8;
+            if let Some(rend) = u64_at(compression + 4).and_then(|n| within(records, n, end)) {
+                let mut q = records;
+                while q < rend {
+                    let next = u64_at(q + 1)
+                        .filter(|_| q + 9 <= rend)
+                        .and_then(|n| within(q + 9, n, rend));
+                    match next {
+                        Some(n) => q = n,
+                        None => {
+                            return Err(format!(
+                                "the record at byte {q} overruns its chunk (chunk at byte {at}, records end at byte {rend})"
+                            ))
+                        }
+                    }
+                }
+            }
+        }
+        at = end;
+    }
+    Ok(())
+}
+
 /// The file ends inside a record: cut off. (`UnexpectedEoc`, a chunk whose records do not
 /// fill it, is damage, not a cut.)
 fn is_truncation(e: &McapError) -> bool {
@@ -309,6 +364,10 @@ impl LogReader {
             };
             return Err(LogError::NotMcap { path, reason });
         }
+        check_uncompressed_chunks(bytes).map_err(|reason| LogError::Corrupt {
+            path: path.clone(),
+            reason,
+        })?;
         let summary = mcap::Summary::read(bytes).ok().flatten();
 
         // Pre-scan: header, metadata, schemas and channels up to the first frame message.

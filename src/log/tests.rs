@@ -599,3 +599,44 @@ fn json_floats_round_trip_exactly() {
         vals.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
     );
 }
+
+/// Found by `tests/fuzz_parsers.rs`: a record that overruns its uncompressed chunk made mcap's
+/// linear reader overflow (a panic in debug builds). Now a corrupt-MCAP error naming the file.
+#[test]
+fn record_overrunning_an_uncompressed_chunk_is_corrupt() {
+    fn record(out: &mut Vec<u8>, opcode: u8, body: &[u8]) {
+        out.push(opcode);
+        out.extend_from_slice(&(body.len() as u64).to_le_bytes());
+        out.extend_from_slice(body);
+    }
+    let mut b = mcap::MAGIC.to_vec();
+    let mut header = Vec::new();
+    header.extend_from_slice(&0u32.to_le_bytes()); // profile ""
+    header.extend_from_slice(&1u32.to_le_bytes());
+    header.push(b'x'); // library "x"
+    record(&mut b, mcap::records::op::HEADER, &header);
+    // One inner record that claims 10 bytes of body, with 8 inside the chunk.
+    let mut inner = vec![mcap::records::op::METADATA];
+    inner.extend_from_slice(&10u64.to_le_bytes());
+    inner.extend_from_slice(&[0; 8]);
+    let mut chunk = Vec::new();
+    chunk.extend_from_slice(&[0; 24]); // start, end, uncompressed size
+    chunk.extend_from_slice(&0u32.to_le_bytes()); // no CRC
+    chunk.extend_from_slice(&0u32.to_le_bytes()); // uncompressed
+    chunk.extend_from_slice(&(inner.len() as u64).to_le_bytes());
+    chunk.extend_from_slice(&inner);
+    record(&mut b, mcap::records::op::CHUNK, &chunk);
+    record(&mut b, mcap::records::op::DATA_END, &0u32.to_le_bytes());
+    record(&mut b, mcap::records::op::FOOTER, &[0; 20]);
+    b.extend_from_slice(mcap::MAGIC);
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("overrun.mcap");
+    std::fs::write(&path, &b).unwrap();
+    let err = LogReader::open(&path).err().expect("a corrupt log");
+    let msg = err.to_string();
+    assert!(matches!(err, LogError::Corrupt { .. }), "{msg}");
+    assert!(
+        msg.contains(&path.display().to_string()) && msg.contains("overruns its chunk"),
+        "{msg}"
+    );
+}
