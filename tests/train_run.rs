@@ -266,3 +266,36 @@ fn training_decreases_the_loss_repeats_exactly_and_resumes_exactly() {
         "the section is replaced, not appended"
     );
 }
+
+/// Found by `tests/fuzz_parsers.rs`: a training config that cannot be read at all (missing, a
+/// directory, not UTF-8) gave the bare OS error ("No such file or directory"), without the
+/// file's name, from `ratrack-train --config` and from `--resume`.
+#[test]
+fn unreadable_config_is_named() {
+    let dir = tempfile::tempdir().unwrap();
+    let missing = dir.path().join("missing.toml");
+    let not_utf8 = dir.path().join("latin1.toml");
+    std::fs::write(&not_utf8, b"[data]\nname = \"caf\xe9\"\n").unwrap();
+    for p in [missing, dir.path().to_path_buf(), not_utf8] {
+        let o = std::process::Command::new(env!("CARGO_BIN_EXE_ratrack-train"))
+            .arg("--config")
+            .arg(&p)
+            .arg("--print-config")
+            .env("RATRACK_QUIET", "1")
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success(), "{}", p.display());
+        assert!(
+            stderr.contains(&p.display().to_string()),
+            "stderr does not name {}: {stderr}",
+            p.display()
+        );
+    }
+    let run_dir = dir.path().join("run");
+    std::fs::create_dir(&run_dir).unwrap();
+    let err = resume(&run_dir, RunLimits::default(), false).err().unwrap();
+    let msg = format!("{err:#}");
+    let cfg = run_dir.join("config.toml").display().to_string();
+    assert!(msg.contains(&cfg), "{msg}");
+}

@@ -145,8 +145,12 @@ fn train(a: &TrainArgs) -> ExitCode {
     let run_dir = a.resume.clone().or_else(|| a.out.clone());
     let result = (|| -> anyhow::Result<Option<ratrack::train::run::RunSummary>> {
         let config = match &a.config {
-            Some(p) => TrainConfig::from_toml(&std::fs::read_to_string(p)?)
-                .map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?,
+            Some(p) => {
+                let text = std::fs::read_to_string(p)
+                    .map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?;
+                TrainConfig::from_toml(&text)
+                    .map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?
+            }
             None => TrainConfig::by_name(&a.schedule).ok_or_else(|| {
                 anyhow::anyhow!(
                     "--schedule: unknown preset '{}' (paper, ratrack2024)",

@@ -605,8 +605,11 @@ pub fn train(opts: &RunOptions) -> Result<RunSummary> {
 
 /// Continue a run from its last finished epoch.
 pub fn resume(run_dir: &Path, limits: RunLimits, progress: bool) -> Result<RunSummary> {
-    let cfg = TrainConfig::from_toml(&std::fs::read_to_string(run_dir.join("config.toml"))?)
-        .with_context(|| format!("{}/config.toml", run_dir.display()))?;
+    let cfg_path = run_dir.join("config.toml");
+    let cfg_text =
+        std::fs::read_to_string(&cfg_path).with_context(|| format!("{}", cfg_path.display()))?;
+    let cfg =
+        TrainConfig::from_toml(&cfg_text).with_context(|| format!("{}", cfg_path.display()))?;
     let source = DataSource::parse(&std::fs::read_to_string(run_dir.join("source.txt"))?)?;
     let (state, adam) = load_state(run_dir, &cfg)?;
     let mut net = TrainNet::load(&run_dir.join("model.last.safetensors"))?;
