@@ -489,21 +489,25 @@ fn read_log(path: &Path) -> Result<Outcome, String> {
     }
 }
 
-/// Replay a (damaged) log into `out`: on failure no output may be left in `out`'s directory.
+/// Replay a (damaged) log into `out` and `results/`: on failure no output may be left in
+/// `out`'s directory (the MCAP, the result files: both are written whole or not at all).
 fn replay_leaves_nothing(input: &Path, out_dir: &Path) -> Result<(), String> {
     use ratrack::pipeline::replay::{replay, ReplayOptions};
     let out = out_dir.join("replayed.mcap");
+    let results = out_dir.join("results");
     let r = replay(&ReplayOptions {
         input: input.to_path_buf(),
         out: Some(out.clone()),
+        results: Some(results.clone()),
         ..ReplayOptions::default()
     });
     match r {
         Ok(_) => {
-            if !out.is_file() {
-                return Err("replay succeeded without writing its output".into());
+            if !out.is_file() || !results.is_dir() {
+                return Err("replay succeeded without writing its outputs".into());
             }
             fs::remove_file(&out).map_err(|e| e.to_string())?;
+            fs::remove_dir_all(&results).map_err(|e| e.to_string())?;
             Ok(())
         }
         Err(e) => {
@@ -512,7 +516,7 @@ fn replay_leaves_nothing(input: &Path, out_dir: &Path) -> Result<(), String> {
                 return Err(format!("a failed replay ({e}) left {left:?} behind"));
             }
             let msg = e.to_string();
-            if !msg.contains(&s(input)) && !msg.contains(&s(&out)) {
+            if !msg.contains(&s(input)) && !msg.contains(&s(&out)) && !msg.contains(&s(&results)) {
                 return Err(format!("the replay error names neither file: {msg}"));
             }
             Ok(())

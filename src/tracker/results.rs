@@ -150,8 +150,22 @@ pub fn result_path(dir: &Path, clip: &str, frame: u32) -> PathBuf {
 pub struct ResultDirWriter {
     dir: PathBuf,
     clip: String,
-    stage: tempfile::TempDir,
+    /// `None` once committed.
+    stage: Option<tempfile::TempDir>,
+    /// `dir` did not exist before: an uncommitted writer removes it again (if empty).
+    created_dir: bool,
     _registered: crate::util::cleanup::Registered,
+}
+
+impl Drop for ResultDirWriter {
+    fn drop(&mut self) {
+        if let Some(stage) = self.stage.take() {
+            drop(stage);
+            if self.created_dir {
+                let _ = std::fs::remove_dir(&self.dir);
+            }
+        }
+    }
 }
 
 impl ResultDirWriter {
@@ -166,6 +180,7 @@ impl ResultDirWriter {
         if dest.exists() {
             check_replaceable(&dest)?;
         }
+        let created_dir = !dir.exists();
         std::fs::create_dir_all(dir)?;
         let stage = tempfile::Builder::new()
             .prefix(&format!(".{clip}.partial."))
@@ -174,7 +189,8 @@ impl ResultDirWriter {
         Ok(Self {
             dir: dir.to_path_buf(),
             clip: clip.to_string(),
-            stage,
+            stage: Some(stage),
+            created_dir,
             _registered,
         })
     }
@@ -191,17 +207,22 @@ impl ResultDirWriter {
         points: &[RadarPoint],
         tracks: &[TrackReport],
     ) -> std::io::Result<()> {
-        let path = self.stage.path().join(format!("{frame:05}.txt"));
+        let stage = self.stage.as_ref().expect("written after commit");
+        let path = stage.path().join(format!("{frame:05}.txt"));
         std::fs::write(&path, frame_results(points, tracks))
     }
 
     /// Move the staging directory into place as `dir/<clip>`, replacing an earlier one.
-    pub fn commit(self) -> std::io::Result<PathBuf> {
+    pub fn commit(mut self) -> std::io::Result<PathBuf> {
         let dest = self.dir.join(&self.clip);
+        let stage_path = match &self.stage {
+            Some(s) => s.path().to_path_buf(),
+            None => return Ok(dest),
+        };
         #[cfg(unix)]
         {
             use std::os::unix::fs::PermissionsExt;
-            std::fs::set_permissions(self.stage.path(), std::fs::Permissions::from_mode(0o755))?;
+            std::fs::set_permissions(&stage_path, std::fs::Permissions::from_mode(0o755))?;
         }
         let old = if dest.exists() {
             check_replaceable(&dest)?;
@@ -215,7 +236,8 @@ impl ResultDirWriter {
         } else {
             None
         };
-        let stage = self.stage.keep();
+        // From here the staging directory is ours to move (not removed on drop).
+        let stage = self.stage.take().map(|s| s.keep()).unwrap_or(stage_path);
         if let Err(e) = std::fs::rename(&stage, &dest) {
             if let Some(old) = &old {
                 let _ = std::fs::rename(old, &dest);
