@@ -409,9 +409,17 @@ fn save_state(dir: &Path, state: &TrainState, adam: &Adam) -> Result<()> {
 }
 
 fn load_state(dir: &Path, cfg: &TrainConfig) -> Result<(TrainState, Adam)> {
-    let st: TrainState = serde_json::from_str(&std::fs::read_to_string(dir.join("state.json"))?)
-        .with_context(|| format!("{}/state.json", dir.display()))?;
-    let t = candle_core::safetensors::load(dir.join("state.safetensors"), &Device::Cpu)?;
+    let state_path = dir.join("state.json");
+    let text =
+        std::fs::read_to_string(&state_path).map_err(|e| crate::dataset::DatasetError::Io {
+            path: state_path.clone(),
+            source: e,
+        })?;
+    let st: TrainState =
+        serde_json::from_str(&text).with_context(|| format!("{}", state_path.display()))?;
+    let tensors_path = dir.join("state.safetensors");
+    let t = candle_core::safetensors::load(&tensors_path, &Device::Cpu)
+        .with_context(|| format!("{}", tensors_path.display()))?;
     let mut adam = Adam::new(cfg.adam);
     adam.lr = st.lr;
     for (k, &step) in &st.adam_steps {
@@ -627,11 +635,22 @@ pub fn train(opts: &RunOptions) -> Result<RunSummary> {
 /// Continue a run from its last finished epoch.
 pub fn resume(run_dir: &Path, limits: RunLimits, progress: bool) -> Result<RunSummary> {
     let cfg_path = run_dir.join("config.toml");
+    // A run directory's files are inputs of --resume: unreadable is bad input (exit 2).
     let cfg_text =
-        std::fs::read_to_string(&cfg_path).with_context(|| format!("{}", cfg_path.display()))?;
+        std::fs::read_to_string(&cfg_path).map_err(|e| crate::dataset::DatasetError::Io {
+            path: cfg_path.clone(),
+            source: e,
+        })?;
     let cfg = TrainConfig::from_toml(&cfg_text)
         .map_err(|e| input_error(format!("{}: {e}", cfg_path.display())))?;
-    let source = DataSource::parse(&std::fs::read_to_string(run_dir.join("source.txt"))?)?;
+    let src_path = run_dir.join("source.txt");
+    let source = DataSource::parse(&std::fs::read_to_string(&src_path).map_err(|e| {
+        crate::dataset::DatasetError::Io {
+            path: src_path.clone(),
+            source: e,
+        }
+    })?)
+    .with_context(|| format!("{}", src_path.display()))?;
     let (state, adam) = load_state(run_dir, &cfg)?;
     let mut net = TrainNet::load(&run_dir.join("model.last.safetensors"))?;
     let opts = RunOptions {
