@@ -8,7 +8,8 @@
 * Checks channels, schemas, encodings, metadata, message counts (against the statistics of the
   summary), the deterministic time base (log_time = 2021-01-01T00:00:00Z + frame x 100 ms,
   sequence = frame), and that every decoded /radar/points message carries exactly the bytes of
-  the source `.bin` (ROOT defaults to the log's `source_root` metadata).
+  the source `.bin` (ROOT defaults to the log's `source_root` metadata, which holds the path only
+  when vod2mcap ran with --record-source-path; otherwise give --vod ROOT).
 * With --rerun: imports the log with `rerun mcap convert` (rerun-sdk's CLI), verifies the
   recording with `rerun rrd verify`, and checks with `rerun.experimental.RrdReader` that the
   radar points arrive as Points3D and the /tf transforms as Transform3D.

@@ -54,7 +54,8 @@ fn python_mcap_reads_the_log_and_rerun_imports_it() {
     for (name, with_rerun) in [("clip_b", true), ("clip_t", false)] {
         let log = out.join(format!("{name}.mcap"));
         let mut cmd = Command::new(&py);
-        cmd.arg(script()).arg(&log);
+        // The log records the dataset's name, not its path: say where the source is.
+        cmd.arg(script()).arg(&log).arg("--vod").arg(&vod.root);
         if with_rerun {
             cmd.arg("--rerun");
         }
@@ -85,7 +86,13 @@ fn python_check_fails_when_points_differ_from_the_source() {
     let mut b = std::fs::read(&bin).unwrap();
     b[0] ^= 1;
     std::fs::write(&bin, b).unwrap();
-    let o = Command::new(&py).arg(script()).arg(&log).output().unwrap();
+    let o = Command::new(&py)
+        .arg(script())
+        .arg(&log)
+        .arg("--vod")
+        .arg(&vod.root)
+        .output()
+        .unwrap();
     assert_eq!(o.status.code(), Some(1), "{}{}", stdout(&o), stderr(&o));
     assert!(stderr(&o).contains("00005.bin"), "{}", stderr(&o));
 }

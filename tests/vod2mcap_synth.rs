@@ -98,6 +98,8 @@ fn synthetic_dataset_round_trips_through_vod2mcap() {
         let o = Command::new(py)
             .arg(script)
             .arg(&log)
+            .arg("--vod")
+            .arg(&root)
             .arg("--rerun")
             .env("XDG_CONFIG_HOME", dir.path())
             .output()

@@ -115,6 +115,9 @@ pub fn run(req: &EvalRequest, warn: &mut dyn FnMut(String)) -> Result<Report> {
                 .and_then(|g| g.file_stem())
                 .map_or("tracks".into(), |s| s.to_string_lossy().into_owned())
         });
+        // The same duplicate-id rule as for a --pred run (and as for JSON-lines).
+        let names: Vec<String> = req.gt.iter().map(|p| p.display().to_string()).collect();
+        crate::eval::validate_predictions(&t, &names.join(", "))?;
         inputs.push((label, t));
     } else {
         let labels = run_labels(&req.pred, &req.labels)?;
