@@ -37,7 +37,8 @@ use std::collections::BTreeMap;
 use serde::{Deserialize, Serialize};
 
 pub use engine::{
-    evaluate, sweep_grid, BlockMetrics, CountMetrics, Counts, GridPoint, RunResult, SweepRow,
+    clear_pass, evaluate, sweep_grid, BlockMetrics, CountMetrics, Counts, GridPoint, RunResult,
+    SweepRow,
 };
 pub use inputs::parse_range;
 pub use ratrack2024::PointMatching;

@@ -16,12 +16,11 @@ pub struct WeightedDbscanClusterer {
     pub cfg: ClusteringConfig,
 }
 
-impl Clusterer for WeightedDbscanClusterer {
-    fn cluster(
-        &self,
-        frame: &FrameInput,
-        seg: &Segmentation,
-    ) -> Result<Vec<Vec<usize>>, TrackerError> {
+impl WeightedDbscanClusterer {
+    /// The moving points' indices and their DBSCAN features `[w_x·x, w_y·y, w_z·z, w_v·v]`
+    /// (v: the segmentation's radial velocity, else the file's compensated one), in point
+    /// order: exactly what [`Clusterer::cluster`] hands to [`Dbscan::fit`].
+    pub fn features(&self, frame: &FrameInput, seg: &Segmentation) -> (Vec<usize>, Vec<[f64; 4]>) {
         let c = &self.cfg;
         let w = c.position_weights;
         let idx: Vec<usize> = (0..frame.points.len())
@@ -44,6 +43,19 @@ impl Clusterer for WeightedDbscanClusterer {
                 ]
             })
             .collect();
+        (idx, feats)
+    }
+}
+
+impl Clusterer for WeightedDbscanClusterer {
+    fn cluster(
+        &self,
+        frame: &FrameInput,
+        seg: &Segmentation,
+    ) -> Result<Vec<Vec<usize>>, TrackerError> {
+        let c = &self.cfg;
+        let w = c.position_weights;
+        let (idx, feats) = self.features(frame, seg);
         let r = Dbscan::new(c.eps, c.min_samples)?.fit(&feats)?;
         let mut clusters: Vec<Vec<usize>> = clusters_from_labels(&r.labels, r.n_clusters)
             .into_iter()

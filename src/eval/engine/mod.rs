@@ -122,6 +122,31 @@ pub fn evaluate(
     Ok(evaluate_prepared(&pseqs, cfg, true))
 }
 
+/// One CLEAR/KITTI pass with every track kept, at `cfg`'s validity and IoU thresholds: the
+/// counts of [`RunResult::all_counts`] without the confidence sweep, the best-threshold pass
+/// or HOTA. That is what a single-threshold evaluator such as py-motmetrics computes, so
+/// `benches/eval.rs` times this against one.
+pub fn clear_pass(
+    gt: &GroundTruth,
+    pred: &Predictions,
+    cfg: &EvalConfig,
+) -> Result<Counts, EvalError> {
+    cfg.validate()?;
+    let raw = build_raw(gt, pred, cfg);
+    let pseqs: Vec<PSeq> = raw
+        .iter()
+        .map(|r| PSeq::build(r, cfg.min_points, cfg.filter_predictions))
+        .collect();
+    let gseqs: Vec<GSeq<'_>> = pseqs
+        .iter()
+        .map(|p| GSeq::build(p, cfg.iou_threshold))
+        .collect();
+    let mut st = PassState::new(&gseqs, cfg.fp_rule, cfg.id_rules);
+    let scores: Vec<Vec<f64>> = gseqs.iter().map(|g| g.p.track_mean.clone()).collect();
+    let active = active_at(&scores, None);
+    Ok(run_pass(&gseqs, &active, &scores, &mut st, None))
+}
+
 /// One point of a parameter sweep: the combined metrics at (min_points, IoU threshold).
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct GridPoint {
@@ -176,6 +201,25 @@ pub fn sweep_grid(
 mod tests {
     use super::*;
     use crate::eval::parse_range;
+
+    #[test]
+    fn clear_pass_is_the_all_tracks_pass() {
+        let spec = crate::eval::synth::SynthSpec {
+            sequences: 2,
+            frames_per_sequence: 40,
+            ..crate::eval::synth::SynthSpec::bench()
+        };
+        let (gt, pred) = crate::eval::synth::generate(&spec);
+        for id_rules in [IdRules::Kitti, IdRules::Clear] {
+            for cfg in [EvalConfig::standard(), EvalConfig::ratrack2024()] {
+                let cfg = EvalConfig { id_rules, ..cfg };
+                let full = evaluate(&gt, &pred, &cfg).unwrap();
+                let one = clear_pass(&gt, &pred, &cfg).unwrap();
+                assert!(one.n_gt > 0 && one.tp > 0, "{one:?}");
+                assert_eq!(one, full.all_counts, "{id_rules:?} {:?}", cfg.protocol);
+            }
+        }
+    }
 
     #[test]
     fn thresholds_walk_small() {
