@@ -302,7 +302,7 @@ fn main() {
             );
         }
     }
-    println!("(PyTorch eager on the original code, same kind of 2-core machine, per the model doc: ~660 ms/frame, 1.5 frames/s)");
+    println!("{}", pytorch_note());
     for r in &results {
         println!(
             "\nstage split, {} (ms/frame; untimed glue {:.2} ms; {:.0} moving points and {:.1} objects per frame):",
@@ -315,4 +315,26 @@ fn main() {
             println!("  {:<36} {:>8.2}", stage, s * 1e3 / r.frames as f64);
         }
     }
+}
+
+/// No PyTorch figure is quoted: this benchmark runs no PyTorch implementation of the network
+/// (the original RaTrack code is not part of ratrack), so it says so, and whether PyTorch is
+/// even importable here.
+fn pytorch_note() -> String {
+    let py = std::env::var("RATRACK_PYTHON").unwrap_or_else(|_| "python3".into());
+    let torch = match std::process::Command::new(&py)
+        .args(["-c", "import torch; print(torch.__version__)"])
+        .output()
+    {
+        Ok(o) if o.status.success() => format!(
+            "torch {} is importable by {py}",
+            String::from_utf8_lossy(&o.stdout).trim()
+        ),
+        Ok(_) => format!("torch is not importable by {py}"),
+        Err(e) => format!("{py} could not be started: {e}"),
+    };
+    format!(
+        "(PyTorch: not measured in this run: the benchmark has no PyTorch implementation of the \
+         network to run ({torch}); every ratio above compares configurations measured here)"
+    )
 }
