@@ -4,6 +4,8 @@
 use std::path::Path;
 use std::process::{Command, Output};
 
+mod common;
+
 const VOD2MCAP: &str = env!("CARGO_BIN_EXE_vod2mcap");
 const SYNTH: &str = env!("CARGO_BIN_EXE_vod-synth");
 const REPLAY: &str = env!("CARGO_BIN_EXE_ratrack-replay");
@@ -119,22 +121,10 @@ fn an_unwritable_output_is_exit_1() {
     assert_eq!(stderr(&o).matches("error:").count(), 1, "{}", stderr(&o));
 }
 
+/// A synthetic log, and `vod2mcap --quiet` on it prints nothing but warnings.
 fn synthetic_log(dir: &Path) -> std::path::PathBuf {
-    let vod = dir.join("vod");
-    let o = run(
-        SYNTH,
-        &[
-            "--out",
-            vod.to_str().unwrap(),
-            "--clips",
-            "1",
-            "--frames-per-clip",
-            "6",
-            "--quiet",
-        ],
-    );
-    assert!(o.status.success(), "{}", stderr(&o));
-    let log = dir.join("delft_1.mcap");
+    let (vod, log) = common::synthetic_clip(dir, 0, 1, 6);
+    let again = dir.join("again.mcap");
     let o = run(
         VOD2MCAP,
         &[
@@ -143,7 +133,7 @@ fn synthetic_log(dir: &Path) -> std::path::PathBuf {
             "--frames",
             "0..99999",
             "--out",
-            log.to_str().unwrap(),
+            again.to_str().unwrap(),
             "--quiet",
         ],
     );

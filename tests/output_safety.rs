@@ -4,7 +4,8 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-const SYNTH: &str = env!("CARGO_BIN_EXE_vod-synth");
+mod common;
+
 const VOD2MCAP: &str = env!("CARGO_BIN_EXE_vod2mcap");
 const REPLAY: &str = env!("CARGO_BIN_EXE_ratrack-replay");
 const EVAL: &str = env!("CARGO_BIN_EXE_ratrack-eval");
@@ -23,26 +24,7 @@ fn s(p: &Path) -> &str {
 
 /// A synthetic VoD root with one clip of `frames` frames, and its log.
 fn dataset(dir: &Path, frames: u32) -> (PathBuf, PathBuf) {
-    let vod = dir.join("vod");
-    let o = run(
-        SYNTH,
-        &[
-            "--out",
-            s(&vod),
-            "--clips",
-            "1",
-            "--frames-per-clip",
-            &frames.to_string(),
-        ],
-    );
-    assert!(o.status.success(), "{}", stderr(&o));
-    let log = dir.join("clip.mcap");
-    let o = run(
-        VOD2MCAP,
-        &["--vod", s(&vod), "--frames", "0..99999", "--out", s(&log)],
-    );
-    assert!(o.status.success(), "{}", stderr(&o));
-    (vod, log)
+    common::synthetic_clip(dir, 0, 1, frames)
 }
 
 /// Every file under `dir`, relative.

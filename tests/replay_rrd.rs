@@ -178,32 +178,7 @@ fn two_replays_of_one_log_give_equal_recordings() {
     };
     let rerun_cli = std::path::Path::new(&py).with_file_name("rerun");
     let dir = tempfile::tempdir().unwrap();
-    let root = dir.path().join("vod");
-    ok(
-        env!("CARGO_BIN_EXE_vod-synth"),
-        &[
-            "--out",
-            root.to_str().unwrap(),
-            "--seed",
-            "5",
-            "--clips",
-            "1",
-            "--frames-per-clip",
-            "40",
-        ],
-    );
-    let log = dir.path().join("clip.mcap");
-    ok(
-        env!("CARGO_BIN_EXE_vod2mcap"),
-        &[
-            "--vod",
-            root.to_str().unwrap(),
-            "--frames",
-            "0..99999",
-            "--out",
-            log.to_str().unwrap(),
-        ],
-    );
+    let (_, log) = common::synthetic_clip(dir.path(), 5, 1, 40);
     let rrds: Vec<PathBuf> = (0..3)
         .map(|i| dir.path().join(format!("r{i}.rrd")))
         .collect();

@@ -44,3 +44,54 @@ pub fn golden_st() -> PathBuf {
     })
     .clone()
 }
+
+/// A synthetic VoD root `dir/vod` (`vod-synth --seed SEED --clips CLIPS --frames-per-clip
+/// FRAMES`) and the log of its first clip, `dir/clip.mcap` (`vod2mcap --frames 0..99999`), made
+/// by the real binaries. Panics with the tool's stderr if either fails.
+pub fn synthetic_clip(
+    dir: &std::path::Path,
+    seed: u32,
+    clips: u32,
+    frames: u32,
+) -> (PathBuf, PathBuf) {
+    let vod = dir.join("vod");
+    let log = dir.join("clip.mcap");
+    for (exe, args) in [
+        (
+            env!("CARGO_BIN_EXE_vod-synth"),
+            vec![
+                "--out".to_string(),
+                vod.display().to_string(),
+                "--seed".into(),
+                seed.to_string(),
+                "--clips".into(),
+                clips.to_string(),
+                "--frames-per-clip".into(),
+                frames.to_string(),
+            ],
+        ),
+        (
+            env!("CARGO_BIN_EXE_vod2mcap"),
+            vec![
+                "--vod".to_string(),
+                vod.display().to_string(),
+                "--frames".into(),
+                "0..99999".into(),
+                "--out".into(),
+                log.display().to_string(),
+            ],
+        ),
+    ] {
+        let o = std::process::Command::new(exe)
+            .args(&args)
+            .env("RATRACK_QUIET", "1")
+            .output()
+            .unwrap();
+        assert!(
+            o.status.success(),
+            "{exe} {args:?}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+    }
+    (vod, log)
+}

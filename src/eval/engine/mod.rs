@@ -113,13 +113,18 @@ pub fn evaluate(
     pred: &Predictions,
     cfg: &EvalConfig,
 ) -> Result<RunResult, EvalError> {
+    let pseqs = prepare(gt, pred, cfg)?;
+    Ok(evaluate_prepared(&pseqs, cfg, true))
+}
+
+/// The validated config's prepared sequences (valid objects, per-frame IoU inputs).
+fn prepare(gt: &GroundTruth, pred: &Predictions, cfg: &EvalConfig) -> Result<Vec<PSeq>, EvalError> {
     cfg.validate()?;
     let raw = build_raw(gt, pred, cfg);
-    let pseqs: Vec<PSeq> = raw
+    Ok(raw
         .iter()
         .map(|r| PSeq::build(r, cfg.min_points, cfg.filter_predictions))
-        .collect();
-    Ok(evaluate_prepared(&pseqs, cfg, true))
+        .collect())
 }
 
 /// One CLEAR/KITTI pass with every track kept, at `cfg`'s validity and IoU thresholds: the
@@ -131,12 +136,7 @@ pub fn clear_pass(
     pred: &Predictions,
     cfg: &EvalConfig,
 ) -> Result<Counts, EvalError> {
-    cfg.validate()?;
-    let raw = build_raw(gt, pred, cfg);
-    let pseqs: Vec<PSeq> = raw
-        .iter()
-        .map(|r| PSeq::build(r, cfg.min_points, cfg.filter_predictions))
-        .collect();
+    let pseqs = prepare(gt, pred, cfg)?;
     let gseqs: Vec<GSeq<'_>> = pseqs
         .iter()
         .map(|p| GSeq::build(p, cfg.iou_threshold))
