@@ -70,6 +70,24 @@ def read_jsonl(path, kind):
     return seqs
 
 
+
+def frame_candidates(gobjs, pobjs, min_points, thr):
+    """One frame's valid GT and predicted objects (id, point set) and the 1 - IoU distance
+    matrix, NaN where the pair is not a candidate (IoU below `thr`): the same gate as ratrack."""
+    g = [(i, frozenset(p)) for i, p in gobjs]
+    d = [(i, frozenset(p)) for i, p in pobjs]
+    g = [(i, p) for i, p in g if p and len(p) >= min_points]
+    d = [(i, p) for i, p in d if p and len(p) >= min_points]
+    dist = np.full((len(g), len(d)), np.nan)
+    for r, (_, gp) in enumerate(g):
+        for c, (_, dp) in enumerate(d):
+            inter = len(gp & dp)
+            if inter:
+                iou = inter / (len(gp) + len(dp) - inter)
+                if iou >= thr:
+                    dist[r, c] = 1.0 - iou
+    return g, d, dist
+
 def accumulate(gt, pred, min_points, thr):
     """One accumulator per clip, in clip-name order."""
     accs, names = [], []
@@ -78,18 +96,7 @@ def accumulate(gt, pred, min_points, thr):
         pframes = pred.get(name, {})
         acc = mm.MOTAccumulator(auto_id=False)
         for f in sorted(set(gframes) | set(pframes)):
-            g = [(i, frozenset(p)) for i, p in gframes.get(f, [])]
-            d = [(i, frozenset(p)) for i, p in pframes.get(f, [])]
-            g = [(i, p) for i, p in g if p and len(p) >= min_points]
-            d = [(i, p) for i, p in d if p and len(p) >= min_points]
-            dist = np.full((len(g), len(d)), np.nan)
-            for r, (_, gp) in enumerate(g):
-                for c, (_, dp) in enumerate(d):
-                    inter = len(gp & dp)
-                    if inter:
-                        iou = inter / (len(gp) + len(dp) - inter)
-                        if iou >= thr:
-                            dist[r, c] = 1.0 - iou
+            g, d, dist = frame_candidates(gframes.get(f, []), pframes.get(f, []), min_points, thr)
             acc.update([i for i, _ in g], [i for i, _ in d], dist, frameid=f)
         accs.append(acc)
         names.append(name)
@@ -111,18 +118,7 @@ def optimal_variant(gt, pred, min_points, thr):
         last = {}
         seen = {}  # gt id -> list of matched (True/False) per frame present
         for f in sorted(set(gframes) | set(pframes)):
-            g = [(i, frozenset(p)) for i, p in gframes.get(f, [])]
-            d = [(i, frozenset(p)) for i, p in pframes.get(f, [])]
-            g = [(i, p) for i, p in g if p and len(p) >= min_points]
-            d = [(i, p) for i, p in d if p and len(p) >= min_points]
-            dist = np.full((len(g), len(d)), np.nan)
-            for r, (_, gp) in enumerate(g):
-                for c, (_, dp) in enumerate(d):
-                    inter = len(gp & dp)
-                    if inter:
-                        iou = inter / (len(gp) + len(dp) - inter)
-                        if iou >= thr:
-                            dist[r, c] = 1.0 - iou
+            g, d, dist = frame_candidates(gframes.get(f, []), pframes.get(f, []), min_points, thr)
             matched = {}
             if dist.size:
                 rows, cols = mm.lap.linear_sum_assignment(dist)

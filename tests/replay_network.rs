@@ -5,20 +5,9 @@
 #![cfg(feature = "candle")]
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
-fn ok(exe: &str, args: &[&str]) {
-    let o = Command::new(exe)
-        .args(args)
-        .env("RATRACK_QUIET", "1")
-        .output()
-        .unwrap();
-    assert!(
-        o.status.success(),
-        "{exe} {args:?}: {}",
-        String::from_utf8_lossy(&o.stderr)
-    );
-}
+mod common;
+use common::run_ok as ok;
 
 fn files(dir: &Path) -> Vec<(PathBuf, Vec<u8>)> {
     let mut out = Vec::new();

@@ -9,18 +9,7 @@ use std::process::Command;
 
 mod common;
 
-fn ok(exe: &str, args: &[&str]) {
-    let o = Command::new(exe)
-        .args(args)
-        .env("RATRACK_QUIET", "1")
-        .output()
-        .unwrap();
-    assert!(
-        o.status.success(),
-        "{exe} {args:?}: {}",
-        String::from_utf8_lossy(&o.stderr)
-    );
-}
+use common::run_ok as ok;
 
 #[test]
 fn recording_loads_in_rerun_sdk_with_the_documented_tree() {

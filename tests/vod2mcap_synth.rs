@@ -8,18 +8,7 @@ mod common;
 use ratrack::dataset::{RadarPoint, RadarVariant, VodRoot};
 use ratrack::log::{frame_time_ns, LogReader};
 
-fn run(exe: &str, args: &[&str]) {
-    let o = Command::new(exe)
-        .args(args)
-        .env("RATRACK_QUIET", "1")
-        .output()
-        .unwrap();
-    assert!(
-        o.status.success(),
-        "{exe} {args:?}: {}",
-        String::from_utf8_lossy(&o.stderr)
-    );
-}
+use common::run_ok as run;
 
 fn bin_of(points: &[RadarPoint]) -> Vec<u8> {
     points

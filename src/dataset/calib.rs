@@ -104,13 +104,10 @@ impl CalibFile {
             }
         }
         let far = m.fixed_view::<3, 1>(0, 3).abs().max() > super::limits::MAX_ABS_COORD_M;
-        if let Err(why) = check_rigid(&m).and_then(|()| {
-            if far {
-                Err("the translation is beyond the coordinate range".into())
-            } else {
-                Ok(())
-            }
-        }) {
+        let problem = check_rigid(&m)
+            .err()
+            .or_else(|| far.then(|| "the translation is beyond the coordinate range".into()));
+        if let Some(why) = problem {
             let line = self.entries.get("Tr_velo_to_cam").map_or(0, |e| e.0);
             return Err(DatasetError::parse(
                 &self.path,

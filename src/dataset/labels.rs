@@ -82,36 +82,7 @@ pub fn parse_label_line(path: &Path, line: usize, text: &str) -> Result<LabelLin
             ),
         ));
     }
-    // KITTI's DontCare regions carry -1 sizes by convention; every real box has sides > 0.
-    if f[0] != "DontCare" {
-        for (i, side) in [(8, "h"), (9, "w"), (10, "l")] {
-            let v = n(i)?;
-            if !(v > 0.0 && v <= MAX_BOX_SIDE_M) {
-                return Err(DatasetError::parse(
-                    path,
-                    line,
-                    format!(
-                        "field {}: box size {side} = {v} (must be > 0 and <= {MAX_BOX_SIDE_M} m)",
-                        i + 1
-                    ),
-                ));
-            }
-        }
-    }
-    for i in 11..14 {
-        let v = n(i)?;
-        if v.abs() > MAX_ABS_COORD_M {
-            return Err(DatasetError::parse(
-                path,
-                line,
-                format!(
-                    "field {}: location {v} (|x|, |y|, |z| <= {MAX_ABS_COORD_M} m)",
-                    i + 1
-                ),
-            ));
-        }
-    }
-    Ok(LabelLine {
+    let l = LabelLine {
         line,
         class: f[0].to_string(),
         field2: int(path, line, 1, f[1])?,
@@ -128,7 +99,38 @@ pub fn parse_label_line(path: &Path, line: usize, text: &str) -> Result<LabelLin
         location: [n(11)?, n(12)?, n(13)?],
         rot_y: n(14)?,
         score: if f.len() >= 16 { Some(n(15)?) } else { None },
-    })
+    };
+    // KITTI's DontCare regions carry -1 sizes by convention; every real box has sides > 0.
+    if l.class != "DontCare" {
+        for (k, (v, side)) in l.hwl.iter().zip(["h", "w", "l"]).enumerate() {
+            if !(*v > 0.0 && *v <= MAX_BOX_SIDE_M) {
+                return Err(DatasetError::parse(
+                    path,
+                    line,
+                    format!(
+                        "field {}: box size {side} = {v} (must be > 0 and <= {MAX_BOX_SIDE_M} m)",
+                        9 + k
+                    ),
+                ));
+            }
+        }
+    }
+    if let Some((k, v)) = l
+        .location
+        .iter()
+        .enumerate()
+        .find(|(_, v)| v.abs() > MAX_ABS_COORD_M)
+    {
+        return Err(DatasetError::parse(
+            path,
+            line,
+            format!(
+                "field {}: location {v} (|x|, |y|, |z| <= {MAX_ABS_COORD_M} m)",
+                12 + k
+            ),
+        ));
+    }
+    Ok(l)
 }
 
 /// Parse a whole label file. Blank lines are skipped (object order is the order of the

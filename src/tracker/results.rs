@@ -195,6 +195,14 @@ impl ResultDirWriter {
         })
     }
 
+    /// The staging directory (there until the writer is committed or dropped).
+    fn stage(&self) -> std::io::Result<&Path> {
+        self.stage
+            .as_ref()
+            .map(|s| s.path())
+            .ok_or_else(|| std::io::Error::other("results directory already committed"))
+    }
+
     /// Where frame `frame` will be once committed.
     pub fn final_path(&self, frame: u32) -> PathBuf {
         result_path(&self.dir, &self.clip, frame)
@@ -207,18 +215,14 @@ impl ResultDirWriter {
         points: &[RadarPoint],
         tracks: &[TrackReport],
     ) -> std::io::Result<()> {
-        let stage = self.stage.as_ref().expect("written after commit");
-        let path = stage.path().join(format!("{frame:05}.txt"));
+        let path = self.stage()?.join(format!("{frame:05}.txt"));
         std::fs::write(&path, frame_results(points, tracks))
     }
 
     /// Move the staging directory into place as `dir/<clip>`, replacing an earlier one.
     pub fn commit(mut self) -> std::io::Result<PathBuf> {
         let dest = self.dir.join(&self.clip);
-        let stage_path = match &self.stage {
-            Some(s) => s.path().to_path_buf(),
-            None => return Ok(dest),
-        };
+        let stage_path = self.stage()?.to_path_buf();
         #[cfg(unix)]
         {
             use std::os::unix::fs::PermissionsExt;

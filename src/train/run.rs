@@ -408,13 +408,14 @@ fn save_state(dir: &Path, state: &TrainState, adam: &Adam) -> Result<()> {
     Ok(())
 }
 
+/// A file of a run directory, read for `--resume`: unreadable is bad input (exit 2), named.
+fn read_run_file(path: &Path) -> Result<String> {
+    std::fs::read_to_string(path).map_err(|e| crate::dataset::DatasetError::io(path, e).into())
+}
+
 fn load_state(dir: &Path, cfg: &TrainConfig) -> Result<(TrainState, Adam)> {
     let state_path = dir.join("state.json");
-    let text =
-        std::fs::read_to_string(&state_path).map_err(|e| crate::dataset::DatasetError::Io {
-            path: state_path.clone(),
-            source: e,
-        })?;
+    let text = read_run_file(&state_path)?;
     let st: TrainState =
         serde_json::from_str(&text).with_context(|| format!("{}", state_path.display()))?;
     let tensors_path = dir.join("state.safetensors");
@@ -635,22 +636,11 @@ pub fn train(opts: &RunOptions) -> Result<RunSummary> {
 /// Continue a run from its last finished epoch.
 pub fn resume(run_dir: &Path, limits: RunLimits, progress: bool) -> Result<RunSummary> {
     let cfg_path = run_dir.join("config.toml");
-    // A run directory's files are inputs of --resume: unreadable is bad input (exit 2).
-    let cfg_text =
-        std::fs::read_to_string(&cfg_path).map_err(|e| crate::dataset::DatasetError::Io {
-            path: cfg_path.clone(),
-            source: e,
-        })?;
-    let cfg = TrainConfig::from_toml(&cfg_text)
+    let cfg = TrainConfig::from_toml(&read_run_file(&cfg_path)?)
         .map_err(|e| input_error(format!("{}: {e}", cfg_path.display())))?;
     let src_path = run_dir.join("source.txt");
-    let source = DataSource::parse(&std::fs::read_to_string(&src_path).map_err(|e| {
-        crate::dataset::DatasetError::Io {
-            path: src_path.clone(),
-            source: e,
-        }
-    })?)
-    .with_context(|| format!("{}", src_path.display()))?;
+    let source = DataSource::parse(&read_run_file(&src_path)?)
+        .with_context(|| format!("{}", src_path.display()))?;
     let (state, adam) = load_state(run_dir, &cfg)?;
     let mut net = TrainNet::load(&run_dir.join("model.last.safetensors"))?;
     let opts = RunOptions {

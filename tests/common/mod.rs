@@ -45,6 +45,20 @@ pub fn golden_st() -> PathBuf {
     .clone()
 }
 
+/// Run a binary (quietly) and fail the test with its stderr unless it succeeds.
+pub fn run_ok<S: AsRef<std::ffi::OsStr> + std::fmt::Debug>(exe: &str, args: &[S]) {
+    let o = std::process::Command::new(exe)
+        .args(args)
+        .env("RATRACK_QUIET", "1")
+        .output()
+        .unwrap();
+    assert!(
+        o.status.success(),
+        "{exe} {args:?}: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+}
+
 /// A synthetic VoD root `dir/vod` (`vod-synth --seed SEED --clips CLIPS --frames-per-clip
 /// FRAMES`) and the log of its first clip, `dir/clip.mcap` (`vod2mcap --frames 0..99999`), made
 /// by the real binaries. Panics with the tool's stderr if either fails.
@@ -82,16 +96,7 @@ pub fn synthetic_clip(
             ],
         ),
     ] {
-        let o = std::process::Command::new(exe)
-            .args(&args)
-            .env("RATRACK_QUIET", "1")
-            .output()
-            .unwrap();
-        assert!(
-            o.status.success(),
-            "{exe} {args:?}: {}",
-            String::from_utf8_lossy(&o.stderr)
-        );
+        run_ok(exe, &args);
     }
     (vod, log)
 }
