@@ -5,10 +5,14 @@
 //! pairs are cycled. Measured, interleaved pair by pair so that they share the machine load:
 //! * `inference`: the fast path (`RatrackNet::step`, eval mode, BatchNorm folded);
 //! * `stage 1 step`: forward in training mode + segmentation loss + backward + Adam;
-//! * `stage 2 step`: the same with the full loss.
+//! * `stage 2 step`: the same with the full loss;
+//!
+//! each step in the fast arithmetic (what training runs use) and in the golden one (what the
+//! parity tests run), so the speed-up of the fast one is measured in the same run.
 //!
 //! The target: a stage-2 step at most 4× an inference frame (10× the floor).
-//! Set `RATRACK_BENCH_STEPS` to change the number of timed steps per configuration (default 9).
+//! Set `RATRACK_BENCH_STEPS` to change the number of timed steps per configuration (default 9),
+//! `RATRACK_BENCH_ARITHMETIC=fast|golden` to time one arithmetic only (for profiling).
 
 use std::path::PathBuf;
 use std::time::Instant;
@@ -17,7 +21,9 @@ use ratrack::model::{NetOptions, NetState, RatrackNet};
 use ratrack::train::golden::GoldenTrainSet;
 use ratrack::train::losses::Stage;
 use ratrack::train::step::MappingRule;
-use ratrack::train::{train_step, Adam, AdamConfig, Pass, StepConfig, TrackState, TrainNet};
+use ratrack::train::{
+    train_step, Adam, AdamConfig, Arithmetic, Pass, StepConfig, TrackState, TrainNet,
+};
 
 fn main() {
     let f = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures");
@@ -48,24 +54,45 @@ fn main() {
     };
     let inf = RatrackNet::from_weights(&weights, NetOptions::default()).unwrap();
     let mut inf_state = NetState::new(&inf.options);
-    let mut nets = [
-        TrainNet::load(&weights).unwrap(),
-        TrainNet::load(&weights).unwrap(),
-    ];
-    let mut adams = [
-        Adam::new(AdamConfig::default()),
-        Adam::new(AdamConfig::default()),
-    ];
-    let mut states = [TrackState::default(), TrackState::default()];
-    let mut t = [0f64; 3];
+    // (arithmetic, stage) per timed configuration; the fast arithmetic is what training runs
+    // use, the golden one what the parity tests run.
+    // `RATRACK_BENCH_ARITHMETIC=fast` times only the fast one (for profiling).
+    let only = std::env::var("RATRACK_BENCH_ARITHMETIC").ok();
+    let configs: Vec<(Arithmetic, Stage)> = [
+        (Arithmetic::Fast, Stage::Segmentation),
+        (Arithmetic::Fast, Stage::Full),
+        (Arithmetic::Golden, Stage::Segmentation),
+        (Arithmetic::Golden, Stage::Full),
+    ]
+    .into_iter()
+    .filter(|(a, _)| {
+        only.as_deref()
+            .is_none_or(|o| format!("{a:?}").eq_ignore_ascii_case(o))
+    })
+    .collect();
+    let mut nets: Vec<TrainNet> = configs
+        .iter()
+        .map(|&(a, _)| {
+            let mut net = TrainNet::load(&weights).unwrap();
+            net.arithmetic = a;
+            net
+        })
+        .collect();
+    let mut adams: Vec<Adam> = configs
+        .iter()
+        .map(|_| Adam::new(AdamConfig::default()))
+        .collect();
+    let mut states: Vec<TrackState> = configs.iter().map(|_| TrackState::default()).collect();
+    let mut t_inf = 0f64;
+    let mut t = vec![0f64; configs.len()];
     for k in 0..n + 1 {
         let (a, b) = pair(k);
         let (pc1, pc2) = (&set.frames[a], &set.frames[b]);
         let t0 = Instant::now();
         inf.step(&mut inf_state, pc1, pc2, None).unwrap();
         let d0 = t0.elapsed().as_secs_f64();
-        let mut d = [0f64; 2];
-        for (i, stage) in [Stage::Segmentation, Stage::Full].into_iter().enumerate() {
+        let mut d = vec![0f64; configs.len()];
+        for (i, &(_, stage)) in configs.iter().enumerate() {
             let cfg = StepConfig {
                 stage,
                 mapping: MappingRule::Greedy,
@@ -82,27 +109,27 @@ fn main() {
         }
         if k > 0 {
             // The first round warms caches and allocations.
-            t[0] += d0;
-            t[1] += d[0];
-            t[2] += d[1];
+            t_inf += d0;
+            t.iter_mut().zip(&d).for_each(|(t, d)| *t += d);
         }
     }
     let per = |x: f64| x / n as f64;
     println!(
-        "inference frame  {:>9.1} ms  ({:.2} frames/s)",
-        per(t[0]) * 1e3,
-        1.0 / per(t[0])
+        "inference frame           {:>9.1} ms  ({:.2} frames/s)",
+        per(t_inf) * 1e3,
+        1.0 / per(t_inf)
     );
-    println!(
-        "stage 1 step     {:>9.1} ms  ({:.2} steps/s)  {:.1}x an inference frame",
-        per(t[1]) * 1e3,
-        1.0 / per(t[1]),
-        t[1] / t[0]
-    );
-    println!(
-        "stage 2 step     {:>9.1} ms  ({:.2} steps/s)  {:.1}x an inference frame",
-        per(t[2]) * 1e3,
-        1.0 / per(t[2]),
-        t[2] / t[0]
-    );
+    for (&(a, stage), &ti) in configs.iter().zip(&t) {
+        let name = match stage {
+            Stage::Segmentation => "stage 1",
+            Stage::Full => "stage 2",
+        };
+        println!(
+            "{name} step, {:<7}  {:>9.1} ms  ({:.2} steps/s)  {:.1}x an inference frame",
+            format!("{a:?}").to_lowercase(),
+            per(ti) * 1e3,
+            1.0 / per(ti),
+            ti / t_inf
+        );
+    }
 }

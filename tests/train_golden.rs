@@ -17,7 +17,8 @@
 
 use std::path::PathBuf;
 
-use ratrack::train::golden::{compare, format_table, run, GoldenTrainSet};
+use ratrack::train::golden::{compare, format_table, run, run_with, GoldenTrainSet};
+use ratrack::train::Arithmetic;
 
 /// (stage, quantity, bound on worst/tolerance) accepted at step 1; see the module docs.
 const KNOWN: &[(u64, &str, f64)] = &[(1, "grad (captured, element-wise)", 2.0)];
@@ -98,4 +99,41 @@ fn training_steps_match_the_original() {
         }
     }
     assert!(failed.is_empty(), "parity failures: {failed:#?}");
+}
+
+/// The fast arithmetic (what training runs use: distinct rows with BatchNorm weights, f32
+/// products, split first-layer products) computes the same steps: at step 1 of each stage
+/// every integer field is exact and every quantity within `FAST_BOUND`× the golden tolerance
+/// (observed ≤ 7.3×, the f32 products' rounding in the first `pn_head` layers; the golden
+/// path itself needs f64 products for ≤ 1×). Later steps drift apart as any rerun does.
+const FAST_BOUND: f64 = 12.0;
+
+#[test]
+fn fast_arithmetic_computes_the_same_steps() {
+    let f = fixtures();
+    let set = GoldenTrainSet::load(&f.join("ratrack-train"), &f.join("ratrack-forward")).unwrap();
+    let recs = run_with(&set, Arithmetic::Fast).unwrap();
+    let rows = compare(&set, &recs).unwrap();
+    let worst = rows
+        .iter()
+        .filter(|r| r.step == 1)
+        .map(|r| r.ratio)
+        .fold(0.0f64, f64::max);
+    println!("fast arithmetic, step 1: worst ratio {worst:.2}");
+    let over: Vec<String> = rows
+        .iter()
+        .filter(|r| r.step == 1 && (r.ratio.is_nan() || r.ratio > FAST_BOUND))
+        .map(|r| {
+            format!(
+                "{}.{} {} ratio {:.2} {}",
+                r.stage, r.step, r.name, r.ratio, r.detail
+            )
+        })
+        .collect();
+    assert!(
+        over.is_empty(),
+        "fast arithmetic off the golden steps: {over:#?}"
+    );
+    // It is a different computation, not the golden one renamed.
+    assert!(worst > 0.0);
 }

@@ -22,7 +22,8 @@ use std::process::ExitCode;
 
 use clap::{Args, Parser, Subcommand};
 use ratrack::cli::{self, UsageError, VerbosityFlags};
-use ratrack::train::golden::{compare, failures, format_table, run, summary, GoldenTrainSet};
+use ratrack::train::golden::{compare, failures, format_table, run_with, summary, GoldenTrainSet};
+use ratrack::train::Arithmetic;
 
 const TOOL: &str = "ratrack-train";
 const EXIT_PARITY: u8 = 1;
@@ -130,6 +131,10 @@ struct CheckArgs {
     /// Print every step's table, not only the worst per quantity.
     #[arg(long)]
     all: bool,
+    /// The arithmetic of the port's steps: `golden` (the parity rule) or `fast` (what
+    /// training runs use by default; shows how far its rounding goes from the original's).
+    #[arg(long, value_enum, default_value_t = Arithmetic::Golden)]
+    arithmetic: Arithmetic,
 }
 
 fn main() -> ExitCode {
@@ -301,7 +306,7 @@ fn check(a: &CheckArgs) -> ExitCode {
     });
     let result = (|| -> anyhow::Result<_> {
         let set = GoldenTrainSet::load(&a.golden, &forward).map_err(cli::bad_input)?;
-        let recs = run(&set)?;
+        let recs = run_with(&set, a.arithmetic)?;
         compare(&set, &recs)
     })();
     let rows = match result {

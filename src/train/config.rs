@@ -21,6 +21,7 @@ use serde::{Deserialize, Serialize};
 use super::adam::AdamConfig;
 use super::labels::GtRules;
 use super::losses::{LossWeights, Stage};
+use super::net::Arithmetic;
 
 /// One stage of the schedule.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -72,6 +73,19 @@ pub struct TrainConfig {
     pub loss: LossWeights,
     /// Adam; its `lr` is ignored (the schedule sets it).
     pub adam: AdamConfig,
+    /// How the steps compute (a run directory without this table trained with the default).
+    #[serde(default)]
+    pub compute: ComputeConfig,
+}
+
+/// `[compute]`: how the training steps do their arithmetic.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ComputeConfig {
+    /// `fast` (default: distinct rows weighted in BatchNorm, f32 products) or `golden` (the
+    /// original's CPU arithmetic, as the parity tests run it; several times slower).
+    #[serde(default)]
+    pub arithmetic: Arithmetic,
 }
 
 impl DataConfig {
@@ -117,6 +131,7 @@ impl TrainConfig {
             },
             loss: LossWeights::default(),
             adam: AdamConfig::default(),
+            compute: ComputeConfig::default(),
         }
     }
 

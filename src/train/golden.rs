@@ -20,7 +20,7 @@ use serde_json::Value;
 
 use super::adam::{Adam, AdamConfig, AdamState};
 use super::losses::{MapKey, Stage};
-use super::net::{Pass, TrainNet};
+use super::net::{Arithmetic, Pass, TrainNet};
 use super::ops::values;
 use super::step::{train_step, MappingRule, StepConfig, StepGt, StepResult, TrackState};
 use crate::model::weights::WeightStore;
@@ -262,14 +262,22 @@ fn run_stage(
     Ok(out)
 }
 
-/// Run both stages as the README's "Checking a port" describes.
+/// Run both stages as the README's "Checking a port" describes, in the original's arithmetic.
 pub fn run(set: &GoldenTrainSet) -> Result<Vec<StepRecord>> {
+    run_with(set, Arithmetic::Golden)
+}
+
+/// [`run`] in the given arithmetic (the fast one is compared with the golden values to show
+/// how far its rounding takes it).
+pub fn run_with(set: &GoldenTrainSet, arithmetic: Arithmetic) -> Result<Vec<StepRecord>> {
     let mut net = TrainNet::from_store(&set.weights)?;
+    net.arithmetic = arithmetic;
     let mut adam = Adam::new(AdamConfig::default());
     let mut state = TrackState::default();
     let mut recs = run_stage(set, &mut net, &mut adam, &mut state, 1)?;
 
     let mut net = TrainNet::from_store(&set.weights)?;
+    net.arithmetic = arithmetic;
     let n = net.overlay(&set.stage2_start)?;
     if n == 0 {
         bail!("stage2_start.safetensors: no state-dict entry");

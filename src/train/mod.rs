@@ -22,5 +22,5 @@ pub mod step;
 
 pub use adam::{Adam, AdamConfig};
 pub use losses::{LossWeights, Stage};
-pub use net::{Pass, TrainNet};
+pub use net::{Arithmetic, Pass, TrainNet};
 pub use step::{train_step, StepConfig, StepGt, TrackState};

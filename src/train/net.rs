@@ -15,9 +15,11 @@ use std::path::Path;
 
 use candle_core::{DType, Device, Tensor, Var};
 
+use serde::{Deserialize, Serialize};
+
 use super::ops::{
-    batch_norm_train, bn_batch_stats, bn_update_running, index_tensor, leaky_relu, max_first,
-    max_rows, relu, sigmoid, values,
+    batch_norm_train, batch_norm_weighted, bn_batch_stats, bn_update_running, bn_weighted_stats,
+    index_tensor, leaky_relu, max_first, max_rows, max_segments, relu, sigmoid, values,
 };
 use crate::model::arch::{Architecture, ParamKind};
 use crate::model::geometry::{NPOINT, SA_NSAMPLES, SA_RADII};
@@ -51,6 +53,8 @@ pub struct TrainNet {
     pub bn: Vec<(String, BnStats)>,
     bn_index: HashMap<String, usize>,
     pub device: Device,
+    /// [`Arithmetic::Golden`] as loaded; training runs set their configured one.
+    pub arithmetic: Arithmetic,
 }
 
 fn terr(m: impl std::fmt::Display) -> candle_core::Error {
@@ -121,6 +125,7 @@ impl TrainNet {
             bn,
             bn_index,
             device: dev,
+            arithmetic: Arithmetic::Golden,
         })
     }
 
@@ -213,79 +218,165 @@ impl TrainNet {
     }
 }
 
-/// The index structure of one cloud's PointNet++ pass on positions: the level coordinates,
-/// ball-query members (input-level positions) with their relative coordinates, and the
-/// three-NN neighbours with weights. Shared by `pn_head` and `fd_layer.mse`.
+/// How a training pass does its arithmetic. Both compute the same function and gradient;
+/// they differ in rounding and in cost.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Arithmetic {
+    /// The original's CPU arithmetic, for the golden parity tests: every position of a level
+    /// (FPS padding copies and ball-query repeats included) is its own row, products are
+    /// accumulated in f64, BatchNorm sums run in PyTorch's vectorised order.
+    Golden,
+    /// For training runs: every distinct row once, standing for all its copies as a
+    /// BatchNorm weight (exact, since copies are equal and BatchNorm is the only thing that
+    /// sees the batch), f32 products, f64 BatchNorm sums. A 300-point cloud has 300 distinct
+    /// positions of 512 and far fewer distinct ball-query members than slots.
+    #[default]
+    Fast,
+}
+
+/// One SA layer scale's grouped rows: the input-level row of every member, `member − centre`,
+/// the member rows of output row `g` at `offsets[g]..offsets[g + 1]` and (fast arithmetic)
+/// how many rows of the full `(512·nsample)` batch each row stands for.
+struct SaRows {
+    member: Vec<usize>,
+    rel: Tensor,
+    offsets: Vec<usize>,
+    weight: Option<Vec<f32>>,
+}
+
+/// One FP layer's three-NN: known-level rows flat `(U·3)` and weights `(U·3, 1)` per
+/// unknown-level row.
+struct FpRows {
+    idx: Vec<usize>,
+    w: Tensor,
+}
+
+/// The index structure of one cloud's PointNet++ pass: the level coordinates, ball-query
+/// members with their relative coordinates, and the three-NN neighbours with weights. Shared
+/// by `pn_head` and `fd_layer.mse`.
+///
+/// A level's features are held per *row*. With [`Arithmetic::Golden`] a row is a position
+/// (512 per level above l0, FPS padding copies included); with [`Arithmetic::Fast`] a row is a
+/// distinct point of the cloud (positions with the same origin have equal features, so one
+/// row stands for them all, its multiplicity the BatchNorm weight).
 pub struct TrainGeom {
     /// l0 (the cloud), l1, l2, l3 (512 positions each).
     pub levels: Vec<Vec<Xyz>>,
     /// FPS indices of each SA layer (into the input level's positions).
     pub fps: Vec<Vec<usize>>,
-    /// Per SA layer and scale: member positions, flat `(512·nsample)`.
-    groups: Vec<Vec<Vec<usize>>>,
-    /// Per SA layer and scale: `member − centroid`, `(512·nsample, 3)`.
-    rel: Vec<Vec<Tensor>>,
-    /// fp3 (l3 → l2), fp2 (l2 → l1), fp1 (l1 → l0): neighbours flat `(P·3)` and weights `(P·3, 1)`.
-    fp_idx: Vec<Vec<usize>>,
-    fp_w: Vec<Tensor>,
+    /// Per SA layer and scale.
+    sa: Vec<Vec<SaRows>>,
+    /// fp3 (l3 → l2), fp2 (l2 → l1), fp1 (l1 → l0).
+    fp: Vec<FpRows>,
+    /// Per level: positions each row stands for (`None`: one each).
+    mult: Vec<Option<Vec<f32>>>,
 }
 
 impl TrainGeom {
-    pub fn new(xyz: &[Xyz], dev: &Device) -> Res<Self> {
-        let l0 = xyz.to_vec();
-        let mut levels: Vec<Vec<Xyz>> = vec![l0];
+    pub fn new(xyz: &[Xyz], dev: &Device, arithmetic: Arithmetic) -> Res<Self> {
+        let dedup = arithmetic == Arithmetic::Fast;
+        let mut levels: Vec<Vec<Xyz>> = vec![xyz.to_vec()];
+        // Per level: each position's row, each row's first position, each position's origin.
+        let mut row_of: Vec<Vec<usize>> = vec![(0..xyz.len()).collect()];
+        let mut rep: Vec<Vec<usize>> = vec![(0..xyz.len()).collect()];
+        let mut origin: Vec<usize> = (0..xyz.len()).collect();
+        let mut mult: Vec<Option<Vec<f32>>> = vec![None];
         let mut fps_all = Vec::new();
-        let mut groups = Vec::new();
-        let mut rel = Vec::new();
-        let mut hits = Vec::new();
         for k in 0..3 {
-            let input = levels[k].clone();
-            let fps = farthest_point_sample(&input, NPOINT);
-            let out: Vec<Xyz> = fps.iter().map(|&i| input[i]).collect();
-            let mut g2 = Vec::new();
-            let mut r2 = Vec::new();
-            for s in 0..2 {
-                let ns = SA_NSAMPLES[k][s];
-                let mut g = Vec::with_capacity(out.len() * ns);
-                let mut r = Vec::with_capacity(out.len() * ns * 3);
-                for c in &out {
-                    ball_query(&input, c, SA_RADII[k][s], ns, &mut hits);
-                    for &h in &hits {
-                        g.push(h);
-                        let p = input[h];
-                        r.extend_from_slice(&[p[0] - c[0], p[1] - c[1], p[2] - c[2]]);
-                    }
+            let fps = farthest_point_sample(&levels[k], NPOINT);
+            let out: Vec<Xyz> = fps.iter().map(|&i| levels[k][i]).collect();
+            let org: Vec<usize> = fps.iter().map(|&i| origin[i]).collect();
+            if dedup {
+                let mut first: HashMap<usize, usize> = HashMap::new();
+                let (mut rows, mut reps, mut m) = (Vec::new(), Vec::new(), Vec::<f32>::new());
+                for (p, o) in org.iter().enumerate() {
+                    let r = *first.entry(*o).or_insert_with(|| {
+                        reps.push(p);
+                        m.push(0.0);
+                        reps.len() - 1
+                    });
+                    m[r] += 1.0;
+                    rows.push(r);
                 }
-                let n = g.len();
-                g2.push(g);
-                r2.push(Tensor::from_vec(r, (n, 3), dev)?);
+                row_of.push(rows);
+                rep.push(reps);
+                mult.push(Some(m));
+            } else {
+                row_of.push((0..out.len()).collect());
+                rep.push((0..out.len()).collect());
+                mult.push(None);
             }
             fps_all.push(fps);
-            groups.push(g2);
-            rel.push(r2);
             levels.push(out);
+            origin = org;
         }
-        let mut fp_idx = Vec::new();
-        let mut fp_w = Vec::new();
+        let mut hits = Vec::new();
+        let mut sa = Vec::new();
+        for k in 0..3 {
+            let (input, centres) = (&levels[k], &levels[k + 1]);
+            let mut scales = Vec::new();
+            for s in 0..2 {
+                let ns = SA_NSAMPLES[k][s];
+                let mut member = Vec::new();
+                let mut rel = Vec::new();
+                let mut offsets = vec![0];
+                let mut weight = Vec::new();
+                for (g, &p) in rep[k + 1].iter().enumerate() {
+                    let c = centres[p];
+                    ball_query(input, &c, SA_RADII[k][s], ns, &mut hits);
+                    let start = member.len();
+                    for &h in &hits {
+                        let r = row_of[k][h];
+                        if dedup {
+                            // Rows in order of first appearance, so that the first maximal
+                            // row is the one holding the first maximal slot.
+                            if let Some(j) = member[start..].iter().position(|&m| m == r) {
+                                weight[start + j] += 1.0;
+                                continue;
+                            }
+                            weight.push(1.0);
+                        }
+                        member.push(r);
+                        let q = input[h];
+                        rel.extend_from_slice(&[q[0] - c[0], q[1] - c[1], q[2] - c[2]]);
+                    }
+                    if let Some(m) = &mult[k + 1] {
+                        weight[start..].iter_mut().for_each(|w| *w *= m[g]);
+                    }
+                    offsets.push(member.len());
+                }
+                let n = member.len();
+                scales.push(SaRows {
+                    member,
+                    rel: Tensor::from_vec(rel, (n, 3), dev)?,
+                    offsets,
+                    weight: dedup.then_some(weight),
+                });
+            }
+            sa.push(scales);
+        }
+        let mut fp = Vec::new();
         for (unknown, known) in [(2usize, 3usize), (1, 2), (0, 1)] {
             let mut idx = Vec::new();
             let mut w = Vec::new();
-            for q in &levels[unknown] {
-                let (i, wt) = three_nn_weights(&levels[known], q);
-                idx.extend_from_slice(&i);
+            for &p in &rep[unknown] {
+                let (i, wt) = three_nn_weights(&levels[known], &levels[unknown][p]);
+                idx.extend(i.iter().map(|&i| row_of[known][i]));
                 w.extend_from_slice(&wt);
             }
             let n = w.len();
-            fp_idx.push(idx);
-            fp_w.push(Tensor::from_vec(w, (n, 1), dev)?);
+            fp.push(FpRows {
+                idx,
+                w: Tensor::from_vec(w, (n, 1), dev)?,
+            });
         }
         Ok(Self {
             levels,
             fps: fps_all,
-            groups,
-            rel,
-            fp_idx,
-            fp_w,
+            sa,
+            fp,
+            mult,
         })
     }
 }
@@ -326,16 +417,59 @@ impl<'a> Pass<'a> {
         self.net.device.clone()
     }
 
+    /// A matrix product in the net's arithmetic.
+    fn mm(&self, a: &Tensor, b: &Tensor) -> Res<Tensor> {
+        match self.net.arithmetic {
+            Arithmetic::Golden => mm(a, b),
+            Arithmetic::Fast => a.contiguous()?.matmul(&b.contiguous()?),
+        }
+    }
+
     /// `x (R, cin) → x Wᵀ (+ b)` for a `(cout, cin[, 1, 1])` weight.
     fn conv(&self, x: &Tensor, wkey: &str, bkey: Option<&str>) -> Res<Tensor> {
         let w = self.net.w(wkey)?;
         let cout = w.dim(0)?;
         let w = w.reshape((cout, w.elem_count() / cout))?;
-        let y = mm(x, &w.t()?)?;
+        let y = self.mm(x, &w.t()?)?;
         match bkey {
             Some(b) => y.broadcast_add(&self.net.w(b)?),
             None => Ok(y),
         }
+    }
+
+    /// A conv weight `(cout, cin[, 1, 1])` as `(cout, cin)`.
+    fn weight_2d(&self, key: &str) -> Res<Tensor> {
+        let w = self.net.w(key)?;
+        let cout = w.dim(0)?;
+        w.reshape((cout, w.elem_count() / cout))
+    }
+
+    /// `[x_1[idx_1], x_2[idx_2], …] · Wᵀ` without building the concatenation: the weight's
+    /// input columns split by part, each part's product taken on its own rows and then
+    /// gathered (`None`: the part is already per output row).
+    fn split_product(&self, parts: &[(&Tensor, Option<&Tensor>)], w: &Tensor) -> Res<Tensor> {
+        let mut col = 0;
+        let mut sum: Option<Tensor> = None;
+        for (x, idx) in parts {
+            let c = x.dim(1)?;
+            let y = self.mm(x, &w.narrow(1, col, c)?.t()?)?;
+            let y = match idx {
+                Some(i) => y.index_select(i, 0)?,
+                None => y,
+            };
+            sum = Some(match sum {
+                Some(s) => (s + y)?,
+                None => y,
+            });
+            col += c;
+        }
+        if col != w.dim(1)? {
+            return Err(terr(format!(
+                "split product: {col} input columns, weight has {}",
+                w.dim(1)?
+            )));
+        }
+        sum.ok_or_else(|| terr("split product of nothing"))
     }
 
     fn linear(&self, x: &Tensor, prefix: &str) -> Res<Tensor> {
@@ -346,16 +480,31 @@ impl<'a> Pass<'a> {
         )
     }
 
-    /// BatchNorm over the rows of `x (R, C)`.
-    fn bn(&mut self, x: &Tensor, prefix: &str) -> Res<Tensor> {
+    /// BatchNorm over the rows of `x (R, C)`; row `r` stands for `weight[r]` rows of the
+    /// batch (fast arithmetic only; `None`: one each).
+    fn bn(&mut self, x: &Tensor, prefix: &str, weight: Option<&[f32]>) -> Res<Tensor> {
         let gamma = self.net.w(&format!("{prefix}.weight"))?;
         let beta = self.net.w(&format!("{prefix}.bias"))?;
         let (r, c) = x.dims2()?;
         if self.training {
-            let y = batch_norm_train(x, &gamma, &beta, BN_EPS)?;
-            // Running statistics (no gradient), as PyTorch's CPU kernel: the f32 batch mean
-            // and the sum of squared deviations.
-            let (m, s) = bn_batch_stats(&values(x)?, r, c);
+            let arithmetic = self.net.arithmetic;
+            let (y, m, s, rows) = match arithmetic {
+                Arithmetic::Golden => {
+                    if weight.is_some() {
+                        return Err(terr("golden arithmetic has no weighted rows"));
+                    }
+                    let y = batch_norm_train(x, &gamma, &beta, BN_EPS)?;
+                    // Running statistics (no gradient), as PyTorch's CPU kernel: the f32
+                    // batch mean and the sum of squared deviations.
+                    let (m, s) = bn_batch_stats(&values(x)?, r, c);
+                    (y, m, s, r)
+                }
+                Arithmetic::Fast => {
+                    let st = bn_weighted_stats(&values(x)?, r, c, weight);
+                    let y = batch_norm_weighted(x, &gamma, &beta, weight, &st, BN_EPS)?;
+                    (y, st.mean, st.var_sum, st.total.round() as usize)
+                }
+            };
             let st = self
                 .net
                 .bn_stats_mut(prefix)
@@ -365,7 +514,7 @@ impl<'a> Pass<'a> {
                 &mut st.running_var,
                 &m,
                 &s,
-                r,
+                rows,
                 BN_MOMENTUM,
             );
             st.num_batches_tracked += 1;
@@ -391,9 +540,9 @@ impl<'a> Pass<'a> {
     }
 
     /// One pointnet2 SharedMLP layer: conv (no bias) → BN → ReLU.
-    fn shared_layer(&mut self, x: &Tensor, prefix: &str) -> Res<Tensor> {
+    fn shared_layer(&mut self, x: &Tensor, prefix: &str, weight: Option<&[f32]>) -> Res<Tensor> {
         let y = self.conv(x, &format!("{prefix}.conv.weight"), None)?;
-        relu(&self.bn(&y, &format!("{prefix}.bn.bn"))?)
+        relu(&self.bn(&y, &format!("{prefix}.bn.bn"), weight)?)
     }
 
     /// A `PointnetSAModuleMSG` layer `k` on per-position input features.
@@ -407,14 +556,35 @@ impl<'a> Pass<'a> {
     ) -> Res<Tensor> {
         let mut outs = Vec::new();
         for (s, &nl) in layers.iter().enumerate() {
-            let ns = SA_NSAMPLES[k][s];
-            let idx = index_tensor(&g.groups[k][s], &self.dev())?;
-            let grouped = feat.index_select(&idx, 0)?;
-            let mut x = Tensor::cat(&[&g.rel[k][s], &grouped], 1)?;
-            for l in 0..nl {
-                x = self.shared_layer(&x, &format!("{prefix}.mlps.{s}.layer{l}"))?;
+            let rows = &g.sa[k][s];
+            let idx = index_tensor(&rows.member, &self.dev())?;
+            let weight = rows.weight.as_deref();
+            let mut x = match self.net.arithmetic {
+                Arithmetic::Golden => {
+                    let grouped = feat.index_select(&idx, 0)?;
+                    Tensor::cat(&[&rows.rel, &grouped], 1)?
+                }
+                Arithmetic::Fast => {
+                    // The first conv of `[rel, feat[member]]` as `rel·W_relᵀ + (feat·W_featᵀ)
+                    // [member]`: the feature product once per input row, not per member.
+                    let layer0 = format!("{prefix}.mlps.{s}.layer0");
+                    let w = self.weight_2d(&format!("{layer0}.conv.weight"))?;
+                    let y = self.split_product(&[(&rows.rel, None), (feat, Some(&idx))], &w)?;
+                    relu(&self.bn(&y, &format!("{layer0}.bn.bn"), weight)?)?
+                }
+            };
+            let first = match self.net.arithmetic {
+                Arithmetic::Golden => 0,
+                Arithmetic::Fast => 1,
+            };
+            for l in first..nl {
+                let prefix = format!("{prefix}.mlps.{s}.layer{l}");
+                x = self.shared_layer(&x, &prefix, weight)?;
             }
-            outs.push(max_first(&x, ns)?);
+            outs.push(match self.net.arithmetic {
+                Arithmetic::Golden => max_first(&x, SA_NSAMPLES[k][s])?,
+                Arithmetic::Fast => max_segments(&x, &rows.offsets)?,
+            });
         }
         Tensor::cat(&outs, 1)
     }
@@ -428,19 +598,22 @@ impl<'a> Pass<'a> {
         known: &Tensor,
         skip: Option<&Tensor>,
     ) -> Res<Tensor> {
-        let idx = index_tensor(&g.fp_idx[j], &self.dev())?;
+        let rows = &g.fp[j];
+        let idx = index_tensor(&rows.idx, &self.dev())?;
         let c = known.dim(1)?;
-        let u = g.fp_idx[j].len() / 3;
+        let u = rows.idx.len() / 3;
         let interp = known
             .index_select(&idx, 0)?
-            .broadcast_mul(&g.fp_w[j])?
+            .broadcast_mul(&rows.w)?
             .reshape((u, 3, c))?
             .sum(1)?;
         let x = match skip {
             Some(s) => Tensor::cat(&[&interp, s], 1)?,
             None => interp,
         };
-        self.shared_layer(&x, &format!("{prefix}.mlp.layer0"))
+        // fp3 writes l2, fp2 l1, fp1 l0.
+        let weight = g.mult[2 - j].as_deref();
+        self.shared_layer(&x, &format!("{prefix}.mlp.layer0"), weight)
     }
 
     /// `PNHead`: per-point input features `(N, C)` → `l0_points` `(N, 128)`.
@@ -485,16 +658,31 @@ impl<'a> Pass<'a> {
         let rep: Vec<usize> = (0..n1).flat_map(|i| std::iter::repeat_n(i, k)).collect();
         let flat: Vec<usize> = nb.iter().flatten().copied().collect();
         let dir = directions(xyz2, xyz1, &nb, &dev)?;
-        let x = Tensor::cat(
-            &[
-                &f1.index_select(&index_tensor(&rep, &dev)?, 0)?,
-                &f2.index_select(&index_tensor(&flat, &dev)?, 0)?,
-                &dir,
-            ],
-            1,
-        )?;
-        let mut h = x;
-        for i in 0..3 {
+        let (rep, flat) = (index_tensor(&rep, &dev)?, index_tensor(&flat, &dev)?);
+        let (mut h, first) = match self.net.arithmetic {
+            Arithmetic::Golden => {
+                let x = Tensor::cat(
+                    &[
+                        &f1.index_select(&rep, 0)?,
+                        &f2.index_select(&flat, 0)?,
+                        &dir,
+                    ],
+                    1,
+                )?;
+                (x, 0)
+            }
+            Arithmetic::Fast => {
+                // The first conv of `[f1[i], f2[nb], dir]` as three products, the two
+                // feature ones per point (N1 and N2 rows, not N1·k): most of the cost
+                // volume's arithmetic otherwise.
+                let w = self.weight_2d("fc_layer.mlp_convs.0.weight")?;
+                let y =
+                    self.split_product(&[(f1, Some(&rep)), (f2, Some(&flat)), (&dir, None)], &w)?;
+                let y = y.broadcast_add(&self.net.w("fc_layer.mlp_convs.0.bias")?)?;
+                (leaky_relu(&y, 0.1)?, 1)
+            }
+        };
+        for i in first..3 {
             h = leaky_relu(
                 &self.conv(
                     &h,
@@ -523,7 +711,7 @@ impl<'a> Pass<'a> {
         let mut h = x.clone();
         for i in 0..3 {
             let y = self.conv(&h, &format!("{prefix}.sf_mlp.{i}.0.weight"), None)?;
-            h = relu(&self.bn(&y, &format!("{prefix}.sf_mlp.{i}.1"))?)?;
+            h = relu(&self.bn(&y, &format!("{prefix}.sf_mlp.{i}.1"), None)?)?;
         }
         self.conv(&h, &format!("{prefix}.conv2.weight"), None)
     }
@@ -537,9 +725,11 @@ impl<'a> Pass<'a> {
         for k in 0..LAYERS {
             let hk = Tensor::from_vec(h[k * HIDDEN..(k + 1) * HIDDEN].to_vec(), (1, HIDDEN), &dev)?;
             let p = |s: &str| format!("fd_layer.torchGRU.{s}_l{k}");
-            let gi = mm(&input, &self.net.w(&p("weight_ih"))?.t()?)?
+            let gi = self
+                .mm(&input, &self.net.w(&p("weight_ih"))?.t()?)?
                 .broadcast_add(&self.net.w(&p("bias_ih"))?)?;
-            let gh = mm(&hk, &self.net.w(&p("weight_hh"))?.t()?)?
+            let gh = self
+                .mm(&hk, &self.net.w(&p("weight_hh"))?.t()?)?
                 .broadcast_add(&self.net.w(&p("bias_hh"))?)?;
             let part = |t: &Tensor, i: usize| t.narrow(1, i * HIDDEN, HIDDEN);
             let r = sigmoid(&(part(&gi, 0)? + part(&gh, 0)?)?)?;
@@ -565,7 +755,8 @@ impl<'a> Pass<'a> {
             )
         };
         let ft1 = feats(pc1)?;
-        let g1 = TrainGeom::new(&pc1.xyz, &dev)?;
+        let arithmetic = self.net.arithmetic;
+        let g1 = TrainGeom::new(&pc1.xyz, &dev, arithmetic)?;
         let l0_1 = self.pn_head("pn_head", &g1, &ft1)?;
         let with_max = |l0: &Tensor| -> Res<Tensor> {
             let n = l0.dim(0)?;
@@ -576,7 +767,7 @@ impl<'a> Pass<'a> {
         let f2 = if pc2.is_empty() {
             Tensor::zeros((0, 256), DType::F32, &dev)?
         } else {
-            let g2 = TrainGeom::new(&pc2.xyz, &dev)?;
+            let g2 = TrainGeom::new(&pc2.xyz, &dev, arithmetic)?;
             let l0_2 = self.pn_head("pn_head", &g2, &feats(pc2)?)?;
             with_max(&l0_2)?
         };

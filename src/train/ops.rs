@@ -399,6 +399,190 @@ pub fn batch_norm_train(x: &Tensor, gamma: &Tensor, beta: &Tensor, eps: f64) -> 
         .apply_op3(&gamma.contiguous()?, &beta.contiguous()?, BnTrain { eps })
 }
 
+/// Per-channel weighted batch statistics of `x (R, C)` for the fast arithmetic: row `r`
+/// stands for `w[r]` identical rows of the full batch (all 1 without weights). Returns the
+/// mean and `Σ w·(x − mean)²`, summed in f64 row by row (channels innermost, so the loop
+/// streams through memory), and the total weight: the full batch's row count.
+pub fn bn_weighted_stats(x: &[f32], rows: usize, c: usize, w: Option<&[f32]>) -> BnWeighted {
+    let wt = |r: usize| w.map_or(1.0, |w| w[r] as f64);
+    let total: f64 = (0..rows).map(wt).sum();
+    let mut sum = vec![0f64; c];
+    for r in 0..rows {
+        let k = wt(r);
+        for (s, &v) in sum.iter_mut().zip(&x[r * c..(r + 1) * c]) {
+            *s += k * v as f64;
+        }
+    }
+    let mean: Vec<f32> = sum.iter().map(|&s| (s / total.max(1.0)) as f32).collect();
+    let mut var = vec![0f64; c];
+    for r in 0..rows {
+        let k = wt(r);
+        for ((s, &v), &m) in var.iter_mut().zip(&x[r * c..(r + 1) * c]).zip(&mean) {
+            let d = (v - m) as f64;
+            *s += k * d * d;
+        }
+    }
+    BnWeighted {
+        total,
+        mean,
+        var_sum: var.iter().map(|&v| v as f32).collect(),
+    }
+}
+
+/// The result of [`bn_weighted_stats`].
+pub struct BnWeighted {
+    /// Rows of the full batch (`Σ w`).
+    pub total: f64,
+    pub mean: Vec<f32>,
+    /// `Σ w·(x − mean)²` per channel.
+    pub var_sum: Vec<f32>,
+}
+
+/// Training-mode BatchNorm over weighted rows (the fast arithmetic): the forward normalises
+/// with the weighted batch statistics; the backward is the full batch's, summed over the
+/// copies each row stands for: with `x̂ = (x − mean)·invstd`, `G` the row's gradient (already
+/// the sum over its copies), `S1 = Σ G`, `S2 = Σ G·x̂` and `W = Σ w`,
+/// `dx = γ·invstd·(G − w·(S1 + x̂·S2)/W)`, `dγ = S2`, `dβ = S1`.
+struct BnWeightedOp {
+    w: Option<Vec<f32>>,
+    total: f64,
+    mean: Vec<f32>,
+    invstd: Vec<f32>,
+}
+
+impl candle_core::CustomOp3 for BnWeightedOp {
+    fn name(&self) -> &'static str {
+        "batch-norm-train-weighted"
+    }
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let x = f32_slice(s1, l1, self.name())?;
+        let g = f32_slice(s2, l2, self.name())?;
+        let b = f32_slice(s3, l3, self.name())?;
+        let (rows, c) = dims2_of(l1)?;
+        let alpha: Vec<f32> = (0..c).map(|ch| self.invstd[ch] * g[ch]).collect();
+        let beta: Vec<f32> = (0..c).map(|ch| b[ch] - self.mean[ch] * alpha[ch]).collect();
+        let mut y = vec![0f32; rows * c];
+        for (yr, xr) in y.chunks_exact_mut(c).zip(x.chunks_exact(c)) {
+            for ch in 0..c {
+                yr[ch] = xr[ch] * alpha[ch] + beta[ch];
+            }
+        }
+        Ok((CpuStorage::F32(y), l1.shape().clone()))
+    }
+    fn bwd(
+        &self,
+        x: &Tensor,
+        gamma: &Tensor,
+        _beta: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let (rows, c) = x.dims2()?;
+        let xv = values(x)?;
+        let gv = values(gamma)?;
+        let dy = values(&grad.contiguous()?)?;
+        let mut s1 = vec![0f64; c];
+        let mut s2 = vec![0f64; c];
+        for r in 0..rows {
+            for ch in 0..c {
+                let g = dy[r * c + ch] as f64;
+                let xh = ((xv[r * c + ch] - self.mean[ch]) * self.invstd[ch]) as f64;
+                s1[ch] += g;
+                s2[ch] += g * xh;
+            }
+        }
+        let total = self.total.max(1.0);
+        let a: Vec<f32> = (0..c).map(|ch| (s1[ch] / total) as f32).collect();
+        let b: Vec<f32> = (0..c).map(|ch| (s2[ch] / total) as f32).collect();
+        let k: Vec<f32> = (0..c).map(|ch| gv[ch] * self.invstd[ch]).collect();
+        let mut dx = vec![0f32; rows * c];
+        for r in 0..rows {
+            let w = self.w.as_ref().map_or(1.0, |w| w[r]);
+            for ch in 0..c {
+                let xh = (xv[r * c + ch] - self.mean[ch]) * self.invstd[ch];
+                dx[r * c + ch] = k[ch] * (dy[r * c + ch] - w * (a[ch] + xh * b[ch]));
+            }
+        }
+        let dev = x.device();
+        let dg: Vec<f32> = s2.iter().map(|&v| v as f32).collect();
+        let db: Vec<f32> = s1.iter().map(|&v| v as f32).collect();
+        Ok((
+            Some(Tensor::from_vec(dx, (rows, c), dev)?),
+            Some(Tensor::from_vec(dg, c, dev)?),
+            Some(Tensor::from_vec(db, c, dev)?),
+        ))
+    }
+}
+
+/// Training-mode BatchNorm of weighted rows `x (R, C)` (see [`BnWeightedOp`]) with statistics
+/// `st` from [`bn_weighted_stats`] of the same `x` and `w`.
+pub fn batch_norm_weighted(
+    x: &Tensor,
+    gamma: &Tensor,
+    beta: &Tensor,
+    w: Option<&[f32]>,
+    st: &BnWeighted,
+    eps: f64,
+) -> Result<Tensor> {
+    let total = st.total.max(1.0);
+    let invstd = st
+        .var_sum
+        .iter()
+        .map(|&v| (1.0 / (v as f64 / total + eps).sqrt()) as f32)
+        .collect();
+    x.contiguous()?.apply_op3(
+        &gamma.contiguous()?,
+        &beta.contiguous()?,
+        BnWeightedOp {
+            w: w.map(<[f32]>::to_vec),
+            total: st.total,
+            mean: st.mean.clone(),
+            invstd,
+        },
+    )
+}
+
+/// Max over variable groups of consecutive rows: group `g` is rows `offsets[g]..offsets[g+1]`
+/// of `x (R, C)` → `(groups, C)`, the gradient to the first maximal row (as [`max_first`]).
+pub fn max_segments(x: &Tensor, offsets: &[usize]) -> Result<Tensor> {
+    let (rows, c) = x.dims2()?;
+    if offsets.first() != Some(&0) || offsets.last() != Some(&rows) {
+        candle_core::bail!("max_segments: offsets do not cover {rows} rows");
+    }
+    let v = values(x)?;
+    let groups = offsets.len() - 1;
+    let mut idx = vec![0u32; groups * c];
+    for g in 0..groups {
+        let (a, b) = (offsets[g], offsets[g + 1]);
+        if a >= b {
+            candle_core::bail!("max_segments: group {g} is empty");
+        }
+        let out = &mut idx[g * c..(g + 1) * c];
+        let mut best: Vec<f32> = v[a * c..(a + 1) * c].to_vec();
+        out.iter_mut().for_each(|o| *o = a as u32);
+        for r in a + 1..b {
+            for ch in 0..c {
+                let val = v[r * c + ch];
+                // Strict `>`: the first maximal row keeps it; a NaN wins once (max_pool2d).
+                if (val > best[ch] || val.is_nan()) && !best[ch].is_nan() {
+                    best[ch] = val;
+                    out[ch] = r as u32;
+                }
+            }
+        }
+    }
+    let idx = Tensor::from_vec(idx, (groups, c), x.device())?;
+    x.contiguous()?.gather(&idx, 0)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -563,6 +747,121 @@ mod tests {
                 .to_scalar::<f32>()
                 .unwrap()
                 .is_nan()
+        );
+    }
+
+    /// Weighted BatchNorm on distinct rows equals the plain one on the full batch where each
+    /// row is repeated `w` times: outputs, running statistics and gradients (the distinct
+    /// row's gradient being the sum over its copies).
+    #[test]
+    fn weighted_batch_norm_equals_the_expanded_batch() {
+        let dev = Device::Cpu;
+        let distinct: Vec<f32> = (0..12)
+            .map(|i| ((i * 7) % 5) as f32 * 0.4 - 0.9 + 0.03 * i as f32)
+            .collect();
+        let w = [1.0f32, 3.0, 2.0, 1.0];
+        let copies: Vec<usize> = (0..4)
+            .flat_map(|r| std::iter::repeat_n(r, w[r] as usize))
+            .collect();
+        let full: Vec<f32> = copies
+            .iter()
+            .flat_map(|&r| distinct[r * 3..r * 3 + 3].to_vec())
+            .collect();
+        let g = Tensor::new(&[1.3f32, -0.7, 0.4], &dev).unwrap();
+        let b = Tensor::new(&[0.1f32, 0.2, -0.3], &dev).unwrap();
+        // The upstream gradient of a copy depends on the copy (a max-pool would route it to
+        // one of them), so weight the loss per full-batch row.
+        let per_copy: Vec<f32> = (0..copies.len()).map(|i| 0.2 + 0.37 * i as f32).collect();
+        let loss_full = |x: &Tensor| -> Result<Tensor> {
+            let y = batch_norm_train(x, &g, &b, 1e-5)?;
+            let k = Tensor::from_vec(per_copy.clone(), (copies.len(), 1), &dev)?;
+            y.sqr()?.broadcast_mul(&k)?.sum_all()
+        };
+        let xf =
+            Var::from_tensor(&Tensor::from_vec(full.clone(), (copies.len(), 3), &dev).unwrap())
+                .unwrap();
+        let lf = loss_full(xf.as_tensor()).unwrap();
+        let gf = values(lf.backward().unwrap().get(xf.as_tensor()).unwrap()).unwrap();
+
+        let xd =
+            Var::from_tensor(&Tensor::from_vec(distinct.clone(), (4, 3), &dev).unwrap()).unwrap();
+        let st = bn_weighted_stats(&distinct, 4, 3, Some(&w));
+        assert_eq!(st.total, copies.len() as f64);
+        let (m_full, v_full) = bn_batch_stats(&full, copies.len(), 3);
+        for ch in 0..3 {
+            assert!((st.mean[ch] - m_full[ch]).abs() < 1e-6);
+            assert!((st.var_sum[ch] - v_full[ch]).abs() < 1e-5);
+        }
+        let y = batch_norm_weighted(xd.as_tensor(), &g, &b, Some(&w), &st, 1e-5).unwrap();
+        let idx = index_tensor(&copies, &dev).unwrap();
+        let k = Tensor::from_vec(per_copy.clone(), (copies.len(), 1), &dev).unwrap();
+        let ld = y
+            .index_select(&idx, 0)
+            .unwrap()
+            .sqr()
+            .unwrap()
+            .broadcast_mul(&k)
+            .unwrap()
+            .sum_all()
+            .unwrap();
+        let lv = |t: &Tensor| t.to_scalar::<f32>().unwrap();
+        assert!((lv(&ld) - lv(&lf)).abs() < 1e-4 * lv(&lf).abs().max(1.0));
+        let gd = values(ld.backward().unwrap().get(xd.as_tensor()).unwrap()).unwrap();
+        for r in 0..4 {
+            for ch in 0..3 {
+                let want: f32 = copies
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, &c)| c == r)
+                    .map(|(i, _)| gf[i * 3 + ch])
+                    .sum();
+                let got = gd[r * 3 + ch];
+                assert!(
+                    (got - want).abs() < 1e-4 * (1.0 + want.abs()),
+                    "row {r} ch {ch}: {got} vs {want}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn max_segments_routes_ties_to_the_first_row() {
+        // Groups [0, 1, 2) and [2, 5); channel 0 of group 1 is a tie between rows 2 and 4.
+        let x = Var::new(
+            &[
+                [1.0f32, 0.0],
+                [2.0, -1.0],
+                [5.0, 1.0],
+                [4.0, 3.0],
+                [5.0, 2.0],
+            ],
+            &Device::Cpu,
+        )
+        .unwrap();
+        let y = max_segments(x.as_tensor(), &[0, 2, 5]).unwrap();
+        assert_eq!(
+            y.to_vec2::<f32>().unwrap(),
+            vec![vec![2.0, 0.0], vec![5.0, 3.0]]
+        );
+        let g = y.sum_all().unwrap().backward().unwrap();
+        let gx = g.get(x.as_tensor()).unwrap().to_vec2::<f32>().unwrap();
+        assert_eq!(
+            gx,
+            vec![
+                vec![0.0, 1.0],
+                vec![1.0, 0.0],
+                vec![1.0, 0.0],
+                vec![0.0, 1.0],
+                vec![0.0, 0.0]
+            ]
+        );
+        assert!(
+            max_segments(x.as_tensor(), &[0, 2, 2, 5]).is_err(),
+            "an empty group"
+        );
+        assert!(
+            max_segments(x.as_tensor(), &[0, 4]).is_err(),
+            "rows left out"
         );
     }
 }

@@ -557,6 +557,7 @@ pub fn validate_weights(
         )));
     }
     let mut net = TrainNet::load(weights)?;
+    net.arithmetic = cfg.compute.arithmetic;
     let (pairs, precision, recall, f1, epe) = validate(&mut net, &clips, cfg)?;
     Ok(Validation {
         split: split.to_string(),
@@ -661,6 +662,7 @@ fn run_epochs(
     mut state: TrainState,
 ) -> Result<RunSummary> {
     let cfg = &opts.config;
+    net.arithmetic = cfg.compute.arithmetic;
     let rules = cfg.data.gt_rules;
     let train_clips = load_clips(
         &opts.source,
