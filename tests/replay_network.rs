@@ -129,6 +129,8 @@ fn backbone_reuse_is_exact_and_options_are_echoed() {
             "--dbscan-features",
             "rcs-vr",
             "--reuse-backbone",
+            "--input-velocity",
+            "compensated",
             "--out",
             out.to_str().unwrap(),
         ],
@@ -140,4 +142,8 @@ fn backbone_reuse_is_exact_and_options_are_echoed() {
         "{cfg}"
     );
     assert_eq!(cfg["config"]["network"]["reuse_backbone"], true, "{cfg}");
+    assert_eq!(
+        cfg["config"]["network"]["input_velocity"], "compensated",
+        "{cfg}"
+    );
 }

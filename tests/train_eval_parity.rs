@@ -1,6 +1,8 @@
 //! The differentiable network in eval mode (BatchNorm on running statistics) equals the fast
 //! inference path: the forward golden frames (`tests/fixtures/ratrack-forward`) through both,
-//! every output within 1e-5 relative (max |Δ| / max |ref| per tensor).
+//! every output within 1e-5 relative (max |Δ| / max |ref| per tensor), in both arithmetics
+//! and with the `after-norm` temporal feature (inference: the GRU columns of the flow head's
+//! first layer kept out of the BatchNorm fold).
 
 #![cfg(feature = "candle")]
 
@@ -8,9 +10,9 @@ use std::path::PathBuf;
 
 use candle_core::{DType, Device};
 use ratrack::model::capture::{CapData, Capture};
-use ratrack::model::{NetOptions, NetState, RadarCloud, RatrackNet};
+use ratrack::model::{NetOptions, NetState, RadarCloud, RatrackNet, TemporalFeature};
 use ratrack::train::ops::values;
-use ratrack::train::{Pass, TrainNet};
+use ratrack::train::{Arithmetic, Pass, TrainNet};
 
 fn frames(dir: &std::path::Path) -> Vec<RadarCloud> {
     let fr = candle_core::safetensors::load(dir.join("frames.safetensors"), &Device::Cpu).unwrap();
@@ -60,14 +62,42 @@ fn channels_first(v: &[f32], n: usize) -> Vec<f32> {
 
 #[test]
 fn eval_mode_equals_the_inference_path() {
+    let flows = [
+        (Arithmetic::Golden, TemporalFeature::Original),
+        (Arithmetic::Fast, TemporalFeature::Original),
+        (Arithmetic::Fast, TemporalFeature::AfterNorm),
+    ]
+    .map(|(a, t)| {
+        println!("== {a:?} arithmetic, {t:?} temporal feature");
+        check_eval_mode(a, t)
+    });
+    // The variant changes what the flow head computes (the GRU state is not zero after the
+    // first frame), and the two arithmetics do not.
+    assert_eq!(flows[0].len(), flows[2].len());
+    assert!(rel(&flows[1], &flows[0]) <= 1e-5);
+    assert!(
+        rel(&flows[2], &flows[0]) > 1e-3,
+        "after-norm gave the original's flow"
+    );
+}
+
+/// Every frame pair through both paths; returns the flows (concatenated).
+fn check_eval_mode(arithmetic: Arithmetic, temporal: TemporalFeature) -> Vec<f32> {
     let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/ratrack-forward");
     let weights = dir.join("weights.t7");
     let fr = frames(&dir);
     assert!(fr.len() >= 3);
-    let net = RatrackNet::from_weights(&weights, NetOptions::default()).unwrap();
+    let options = NetOptions {
+        temporal,
+        ..NetOptions::default()
+    };
+    let net = RatrackNet::from_weights(&weights, options).unwrap();
     let mut state = NetState::new(&net.options);
     let mut tnet = TrainNet::load(&weights).unwrap();
+    tnet.arithmetic = arithmetic;
+    tnet.temporal = temporal;
     let before: Vec<_> = tnet.bn.clone();
+    let mut flows = Vec::new();
     let mut h = vec![0f32; 5 * 128];
     let mut worst = 0f64;
     for k in 1..fr.len() {
@@ -80,6 +110,7 @@ fn eval_mode_equals_the_inference_path() {
         };
         h = out.h_out.clone();
         let n = fr[k].len();
+        flows.extend(values(&out.flow).unwrap());
         for (name, got) in [
             ("l0", channels_first(&values(&out.l0).unwrap(), n)),
             (
@@ -112,4 +143,5 @@ fn eval_mode_equals_the_inference_path() {
         tnet.bn, before,
         "eval mode must not touch the running statistics"
     );
+    flows
 }

@@ -137,3 +137,86 @@ fn fast_arithmetic_computes_the_same_steps() {
     // It is a different computation, not the golden one renamed.
     assert!(worst > 0.0);
 }
+
+/// Issue 8, item 9: in training mode the original's GRU output is removed by the BatchNorm
+/// after it (constant over a frame's points), so the flow loss gives the GRU no gradient
+/// (zero up to rounding); with `after-norm` it reaches the GRU and the flow head's GRU columns.
+#[test]
+fn after_norm_lets_the_flow_loss_reach_the_gru() {
+    use ratrack::model::TemporalFeature;
+    use ratrack::train::losses::Stage;
+    use ratrack::train::step::MappingRule;
+    use ratrack::train::{train_step, Pass, StepConfig, TrackState, TrainNet};
+
+    let f = fixtures();
+    let set = GoldenTrainSet::load(&f.join("ratrack-train"), &f.join("ratrack-forward")).unwrap();
+    let steps = set.json["steps"].as_array().unwrap();
+    let s = &steps[0];
+    let gt = set.step_gt(1, s["step"].as_u64().unwrap(), s).unwrap();
+    let (a, b) = (
+        s["pc1_frame"].as_u64().unwrap() as usize,
+        s["pc2_frame"].as_u64().unwrap() as usize,
+    );
+    let grad_norms = |temporal: TemporalFeature| -> (f64, f64, f64) {
+        let mut net = TrainNet::load(&f.join("ratrack-forward/weights.t7")).unwrap();
+        net.arithmetic = Arithmetic::Fast;
+        net.temporal = temporal;
+        let cfg = StepConfig {
+            stage: Stage::Full,
+            mapping: MappingRule::Greedy,
+            ..StepConfig::default()
+        };
+        // The pair twice, so the GRU state is not zero the second time.
+        let mut state = TrackState::default();
+        let mut last = None;
+        for (p1, p2) in [(a, b), (a, b)] {
+            let res = {
+                let mut pass = Pass::new(&mut net, true);
+                train_step(
+                    &mut pass,
+                    &mut state,
+                    &set.frames[p1],
+                    &set.frames[p2],
+                    &gt,
+                    &cfg,
+                )
+                .unwrap()
+            };
+            last = Some(res.losses.total.value.backward().unwrap());
+        }
+        let g = last.unwrap();
+        let norm = |key: &str| -> f64 {
+            let v = net.var(key).unwrap();
+            g.get(v.as_tensor())
+                .map(|t| {
+                    ratrack::train::ops::values(t)
+                        .unwrap()
+                        .iter()
+                        .map(|&x| (x as f64) * (x as f64))
+                        .sum::<f64>()
+                        .sqrt()
+                })
+                .unwrap_or(0.0)
+        };
+        (
+            norm("fd_layer.torchGRU.weight_ih_l4"),
+            norm("fd_layer.torchGRU.weight_hh_l0"),
+            norm("fd_layer.fp.sf_mlp.0.0.weight"),
+        )
+    };
+    let (orig_ih, orig_hh, orig_fp) = grad_norms(TemporalFeature::Original);
+    let (an_ih, an_hh, an_fp) = grad_norms(TemporalFeature::AfterNorm);
+    println!("original: GRU ih_l4 {orig_ih:.3e}, hh_l0 {orig_hh:.3e}; fp {orig_fp:.3e}");
+    println!("after-norm: GRU ih_l4 {an_ih:.3e}, hh_l0 {an_hh:.3e}; fp {an_fp:.3e}");
+    assert!(orig_fp > 0.0 && an_fp > 0.0, "the flow head learns in both");
+    assert!(
+        orig_ih < 1e-4 * orig_fp,
+        "the original's GRU gets only rounding noise: {orig_ih:.3e}"
+    );
+    assert!(
+        // Observed: 1.5e-3 against 2.1e-9 (the fp layer's: 0.54).
+        an_ih > 1e-5 * an_fp && an_ih > 1e4 * orig_ih.max(1e-12),
+        "after-norm: the GRU gets a gradient ({an_ih:.3e} vs the original's {orig_ih:.3e})"
+    );
+    assert!(an_hh > 0.0);
+}

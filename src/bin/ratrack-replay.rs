@@ -6,6 +6,7 @@ use std::process::ExitCode;
 use anyhow::Context;
 use clap::Parser;
 use ratrack::cli::{self, UsageError, VerbosityFlags};
+use ratrack::model::{InputVelocity, TemporalFeature};
 use ratrack::pipeline::replay::{replay, ReplayOptions};
 use ratrack::tracker::config::{
     ManagementMode, MatcherKind, NetDbscanFeatures, TrackerConfig, TrackerKind, VelocitySource,
@@ -92,6 +93,14 @@ struct Args {
     /// tensor the forward pass uses is there
     #[arg(long)]
     allow_partial: bool,
+    /// network.input_velocity: the network's v_r input, raw (the original's) or compensated;
+    /// use the one the weights were trained with
+    #[arg(long, value_enum)]
+    input_velocity: Option<InputVelocity>,
+    /// network.temporal_feature: where the GRU output enters the flow head, original or
+    /// after-norm; use the one the weights were trained with
+    #[arg(long, value_enum)]
+    temporal_feature: Option<TemporalFeature>,
     #[command(flatten)]
     verbosity: VerbosityFlags,
 }
@@ -124,6 +133,8 @@ fn config(a: &Args) -> anyhow::Result<TrackerConfig> {
     set!(a.max_age, c.management.max_age);
     set!(a.min_hits, c.management.min_hits);
     set!(a.dbscan_features, c.network.dbscan_features);
+    set!(a.input_velocity, c.network.input_velocity);
+    set!(a.temporal_feature, c.network.temporal_feature);
     c.network.reuse_backbone |= a.reuse_backbone;
     c.network.allow_partial |= a.allow_partial;
     c.validate()

@@ -20,14 +20,25 @@ pub struct ClsOutput {
 
 /// The `sf_mlp` + `conv2` stack shared by the classifier and the flow predictor.
 pub fn load_sf_mlp(p: &Params, prefix: &str) -> Result<(Vec<Dense>, Dense)> {
+    load_sf_mlp_partial(p, prefix, 256)
+}
+
+/// [`load_sf_mlp`] with only the first `normalised` input columns of the first layer under
+/// its BatchNorm (see [`Dense::conv_bn_partial`]).
+pub fn load_sf_mlp_partial(
+    p: &Params,
+    prefix: &str,
+    normalised: usize,
+) -> Result<(Vec<Dense>, Dense)> {
     let mut mlp = Vec::new();
     for (i, (o, c)) in [(128, 256), (64, 128), (32, 64)].into_iter().enumerate() {
-        mlp.push(Dense::conv_bn(
+        mlp.push(Dense::conv_bn_partial(
             p,
             &format!("{prefix}.sf_mlp.{i}.0.weight"),
             &format!("{prefix}.sf_mlp.{i}.1"),
             o,
             c,
+            if i == 0 { normalised } else { c },
             Act::Relu,
         )?);
     }

@@ -77,6 +77,21 @@ impl Dense {
         cin: usize,
         act: Act,
     ) -> Result<Self> {
+        Self::conv_bn_partial(p, conv_key, bn_prefix, cout, cin, cin, act)
+    }
+
+    /// [`Dense::conv_bn`] where only the first `normalised` input columns pass through the
+    /// BatchNorm: `BN(W[:, ..k]·x[..k]) + W[:, k..]·x[k..]`, the rest added after it (the
+    /// `after-norm` temporal feature of the flow head).
+    pub fn conv_bn_partial(
+        p: &Params,
+        conv_key: &str,
+        bn_prefix: &str,
+        cout: usize,
+        cin: usize,
+        normalised: usize,
+        act: Act,
+    ) -> Result<Self> {
         let w = p.vec(conv_key, &[cout, cin, 1, 1])?;
         let gamma = p.vec(&format!("{bn_prefix}.weight"), &[cout])?;
         let beta = p.vec(&format!("{bn_prefix}.bias"), &[cout])?;
@@ -87,7 +102,8 @@ impl Dense {
         for o in 0..cout {
             let s = gamma[o] as f64 / (var[o] as f64 + BN_EPS).sqrt();
             for i in 0..cin {
-                wf[o * cin + i] = (w[o * cin + i] as f64 * s) as f32;
+                let k = if i < normalised { s } else { 1.0 };
+                wf[o * cin + i] = (w[o * cin + i] as f64 * k) as f32;
             }
             bf[o] = (beta[o] as f64 - mean[o] as f64 * s) as f32;
         }

@@ -1,13 +1,44 @@
 //! `FlowDecoder` (`fd_layer`): the second PointNet++ (`mse`), the 5-layer GRU over the global
 //! feature, and `FlowPredictor` (`fp`).
 
-use super::classifier::load_sf_mlp;
+use super::classifier::load_sf_mlp_partial;
 use super::dense::{chain, Dense, Mat};
 use super::error::Result;
 use super::geometry::Geometry;
 use super::gru::{Gru, HIDDEN, LAYERS};
 use super::params::Params;
 use super::pointnet::PnHead;
+
+/// Where the GRU's output enters the flow head.
+///
+/// The original concatenates it to every point's `prop_features` before the first
+/// `Conv → BatchNorm` of `FlowPredictor`. It is the same for every point of a frame, and in
+/// training mode BatchNorm subtracts each channel's mean over the frame's points, so it is
+/// removed: the flow loss cannot reach the GRU, which learns nothing (its output only shifts
+/// the running statistics that inference then uses). `after-norm` adds the GRU's part of that
+/// convolution after the BatchNorm, `ReLU(BN(W_prop·prop) + W_gru·g)`, with the same weights
+/// (no new parameter, the checkpoint layout unchanged), so the frame's temporal feature
+/// survives in training and at inference alike. A model must be run with the variant it was
+/// trained with.
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    Default,
+    PartialEq,
+    Eq,
+    serde::Serialize,
+    serde::Deserialize,
+    clap::ValueEnum,
+)]
+#[serde(rename_all = "kebab-case")]
+pub enum TemporalFeature {
+    /// The original's (parity).
+    #[default]
+    Original,
+    /// The GRU's contribution added after the BatchNorm.
+    AfterNorm,
+}
 
 pub struct FlowDecoder {
     pub mse: PnHead,
@@ -24,8 +55,14 @@ pub struct FlowOutput {
 }
 
 impl FlowDecoder {
-    pub fn load(p: &Params, prefix: &str) -> Result<Self> {
-        let (fp_mlp, fp_conv2) = load_sf_mlp(p, &format!("{prefix}.fp"))?;
+    pub fn load(p: &Params, prefix: &str, temporal: TemporalFeature) -> Result<Self> {
+        // The flow head's input is [prop_features (128), GRU output (128)]; after-norm keeps
+        // the GRU columns out of the first BatchNorm.
+        let normalised = match temporal {
+            TemporalFeature::Original => 256,
+            TemporalFeature::AfterNorm => 128,
+        };
+        let (fp_mlp, fp_conv2) = load_sf_mlp_partial(p, &format!("{prefix}.fp"), normalised)?;
         Ok(Self {
             mse: PnHead::load(p, &format!("{prefix}.mse"), 517)?,
             gru: Gru::load(p, &format!("{prefix}.torchGRU"))?,

@@ -57,5 +57,6 @@ pub mod params;
 pub mod pointnet;
 
 pub use error::{ModelError, Result};
+pub use flow::TemporalFeature;
 pub use net_tracker::RatrackNetTracker;
-pub use network::{NetOptions, NetState, RadarCloud, RatrackNet, StepOutput};
+pub use network::{InputVelocity, NetOptions, NetState, RadarCloud, RatrackNet, StepOutput};

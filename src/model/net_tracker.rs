@@ -48,6 +48,7 @@ impl RatrackNetTracker {
             coasting: (config.management.mode == ManagementMode::Coasting)
                 .then(|| config.management.clone()),
             reuse_backbone: config.network.reuse_backbone,
+            temporal: config.network.temporal_feature,
             dbscan_slice: match config.network.dbscan_features {
                 NetDbscanFeatures::Original => DbscanSlice::Original,
                 NetDbscanFeatures::RcsVr => DbscanSlice::RcsVr,
@@ -83,11 +84,7 @@ impl Tracker for RatrackNetTracker {
             self.prev = None;
         }
         let pts = frame.points;
-        let cloud = RadarCloud {
-            xyz: pts.iter().map(|p| [p.x, p.y, p.z]).collect(),
-            feat: pts.iter().map(|p| [p.rcs, p.v_r]).collect(),
-            v_comp: pts.iter().map(|p| p.v_r_compensated).collect(),
-        };
+        let cloud = RadarCloud::from_points(pts, self.config.network.input_velocity);
         self.state.ego_motion = frame.ego_motion;
         self.state.dt = frame
             .dt_s

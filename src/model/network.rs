@@ -13,7 +13,7 @@ use super::cluster::{dbscan_features, DbscanSlice, DBSCAN_EPS, DBSCAN_MIN_SAMPLE
 use super::cost_volume::CostVolume;
 use super::dense::Mat;
 use super::error::{ModelError, Result};
-use super::flow::FlowDecoder;
+use super::flow::{FlowDecoder, TemporalFeature};
 use super::geometry::Geometry;
 use super::gru::{HIDDEN, LAYERS};
 use super::ops::Xyz;
@@ -37,12 +37,50 @@ pub struct RadarCloud {
 }
 
 impl RadarCloud {
+    /// The network's view of a frame's points, with `v_r` taken as `velocity` says.
+    pub fn from_points(points: &[crate::dataset::RadarPoint], velocity: InputVelocity) -> Self {
+        Self {
+            xyz: points.iter().map(|p| [p.x, p.y, p.z]).collect(),
+            feat: points
+                .iter()
+                .map(|p| match velocity {
+                    InputVelocity::Raw => [p.rcs, p.v_r],
+                    InputVelocity::Compensated => [p.rcs, p.v_r_compensated],
+                })
+                .collect(),
+            v_comp: points.iter().map(|p| p.v_r_compensated).collect(),
+        }
+    }
+
     pub fn len(&self) -> usize {
         self.xyz.len()
     }
     pub fn is_empty(&self) -> bool {
         self.xyz.is_empty()
     }
+}
+
+/// Which radial velocity the network's second input channel (and the DBSCAN features that
+/// read it) carries. A model is trained with one and must be run with the same.
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    Default,
+    PartialEq,
+    Eq,
+    serde::Serialize,
+    serde::Deserialize,
+    clap::ValueEnum,
+)]
+#[serde(rename_all = "lowercase")]
+pub enum InputVelocity {
+    /// The original's: raw `v_r`, relative to the moving ego vehicle (VoD column 4).
+    #[default]
+    Raw,
+    /// `v_r_compensated` (VoD column 5): static points read ~0, so motion is visible in
+    /// one frame. Not the original's input; a variant for training new models.
+    Compensated,
 }
 
 /// Options beyond the original. All off (the default) reproduces it exactly.
@@ -56,6 +94,8 @@ pub struct NetOptions {
     /// Track management: `None` = RaTrack's rules ([`RatrackManager`]); `Some(cfg)` = coasting
     /// tracks ([`CoastingManager`]) from `ratrack::tracker`.
     pub coasting: Option<ManagementConfig>,
+    /// Where the GRU output enters the flow head ([`TemporalFeature`]).
+    pub temporal: TemporalFeature,
 }
 
 /// A cloud's backbone pass, kept for reuse as the next step's pc2.
@@ -201,7 +241,7 @@ impl RatrackNet {
             pn_head: PnHead::load(p, "pn_head", 5)?,
             fc_layer: CostVolume::load(p, "fc_layer")?,
             classifier: ClsPredictor::load(p, "fd_layer.cp")?,
-            fd_layer: FlowDecoder::load(p, "fd_layer")?,
+            fd_layer: FlowDecoder::load(p, "fd_layer", options.temporal)?,
             affinity: Affinity::load(p, "affinity.affinity")?,
             options,
         })
@@ -545,5 +585,31 @@ fn cluster_features(c: &RadarCloud, pts: &[usize], flow: &[f32]) -> ClusterFeatu
         mean_rcs: mean(&|i| c.feat[i][0] as f64),
         mean_flow: Some(mflow),
         n_points: pts.len(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dataset::RadarPoint;
+
+    #[test]
+    fn input_velocity_picks_the_second_channel() {
+        let p = RadarPoint {
+            x: 1.0,
+            y: 2.0,
+            z: 3.0,
+            rcs: -4.0,
+            v_r: -5.5,
+            v_r_compensated: 0.25,
+            time: 0.0,
+        };
+        let raw = RadarCloud::from_points(&[p], InputVelocity::Raw);
+        let comp = RadarCloud::from_points(&[p], InputVelocity::Compensated);
+        assert_eq!(raw.xyz, vec![[1.0, 2.0, 3.0]]);
+        assert_eq!(raw.feat, vec![[-4.0, -5.5]], "the original's [RCS, v_r]");
+        assert_eq!(comp.feat, vec![[-4.0, 0.25]]);
+        assert_eq!(raw.v_comp, vec![0.25]);
+        assert_eq!(comp.v_comp, raw.v_comp);
     }
 }

@@ -37,11 +37,13 @@ pub struct TrackingEval {
 
 /// Replay the val split of `source` through the network with `weights` (RaTrack's track rules,
 /// as `ratrack-replay --tracker ratrack`) and through the classical tracker (defaults), then
-/// evaluate both (standard protocol) into `out_dir`.
+/// evaluate both (standard protocol) into `out_dir`. The network runs with the `[model]`
+/// options it was trained with.
 pub fn tracking_metrics(
     source: &DataSource,
     val_split: &str,
     weights: &Path,
+    model: &crate::train::config::ModelConfig,
     out_dir: &Path,
 ) -> Result<TrackingEval> {
     let split: Split = val_split.parse().map_err(|e: String| anyhow!(e))?;
@@ -82,6 +84,8 @@ pub fn tracking_metrics(
                 TrackerKind::Classical => TrackerConfig::default(),
             };
             config.tracker = *kind;
+            config.network.input_velocity = model.input_velocity;
+            config.network.temporal_feature = model.temporal_feature;
             let name = log
                 .file_name()
                 .ok_or_else(|| anyhow!("{}: no file name", log.display()))?;
@@ -148,6 +152,7 @@ pub fn finish_run(run_dir: &Path) -> Result<TrackingEval> {
         &source,
         &cfg.data.val_split,
         &weights,
+        &cfg.model,
         &run_dir.join("tracking"),
     )?;
     let md_path = run_dir.join("report.md");

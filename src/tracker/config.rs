@@ -289,6 +289,12 @@ pub struct NetworkConfig {
     /// Run on a weight file with missing, unexpected or mis-shaped keys, as long as every
     /// tensor the forward pass uses is present with its shape.
     pub allow_partial: bool,
+    /// The radial velocity of the network's input: `raw` (the original's) or `compensated`;
+    /// it must be the one the weights were trained with (their run's `[model]` table).
+    pub input_velocity: crate::model::InputVelocity,
+    /// Where the GRU output enters the flow head: `original` or `after-norm`; as the weights
+    /// were trained (their run's `[model] temporal_feature`).
+    pub temporal_feature: crate::model::TemporalFeature,
 }
 
 /// The whole tracker configuration.

@@ -22,6 +22,7 @@ use super::adam::AdamConfig;
 use super::labels::GtRules;
 use super::losses::{LossWeights, Stage};
 use super::net::Arithmetic;
+use crate::model::{InputVelocity, TemporalFeature};
 
 /// One stage of the schedule.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -73,9 +74,26 @@ pub struct TrainConfig {
     pub loss: LossWeights,
     /// Adam; its `lr` is ignored (the schedule sets it).
     pub adam: AdamConfig,
+    /// The network's inputs (a run directory without this table trained with the default).
+    #[serde(default)]
+    pub model: ModelConfig,
     /// How the steps compute (a run directory without this table trained with the default).
     #[serde(default)]
     pub compute: ComputeConfig,
+}
+
+/// `[model]`: what the network is fed. Replay a trained model with the same values
+/// (`ratrack-replay --input-velocity`).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelConfig {
+    /// `raw` (default, the original's `v_r`) or `compensated` (`v_r_compensated`).
+    #[serde(default)]
+    pub input_velocity: InputVelocity,
+    /// `original` (default) or `after-norm`: where the GRU output enters the flow head
+    /// (`ratrack::model::TemporalFeature`).
+    #[serde(default)]
+    pub temporal_feature: TemporalFeature,
 }
 
 /// `[compute]`: how the training steps do their arithmetic.
@@ -131,6 +149,7 @@ impl TrainConfig {
             },
             loss: LossWeights::default(),
             adam: AdamConfig::default(),
+            model: ModelConfig::default(),
             compute: ComputeConfig::default(),
         }
     }
@@ -285,5 +304,21 @@ mod tests {
         c.data.val_split = "tset".into();
         assert!(c.validate().unwrap_err().contains("data.val_split"));
         assert!(TrainConfig::ratrack2024().validate().is_ok());
+        // `[model]` and `[compute]` default when absent (run directories written before them).
+        let mut text = TrainConfig::paper().to_toml();
+        let cut = text.find("[model]").expect("serialised [model]");
+        text.truncate(cut);
+        let old = TrainConfig::from_toml(&text).unwrap();
+        assert_eq!(old.model.input_velocity, InputVelocity::Raw);
+        assert_eq!(old.compute.arithmetic, Arithmetic::Fast);
+        let c = TrainConfig::from_toml(&format!(
+            "{text}[model]\ninput_velocity = \"compensated\"\n[compute]\narithmetic = \"golden\"\n"
+        ))
+        .unwrap();
+        assert_eq!(c.model.input_velocity, InputVelocity::Compensated);
+        assert_eq!(c.compute.arithmetic, Arithmetic::Golden);
+        assert!(
+            TrainConfig::from_toml(&format!("{text}[model]\ninput_velocity = \"ego\"\n")).is_err()
+        );
     }
 }

@@ -26,7 +26,7 @@ use crate::model::geometry::{NPOINT, SA_NSAMPLES, SA_RADII};
 use crate::model::gru::{HIDDEN, LAYERS};
 use crate::model::ops::{ball_query, farthest_point_sample, knn, three_nn_weights, Xyz};
 use crate::model::weights::WeightStore;
-use crate::model::RadarCloud;
+use crate::model::{RadarCloud, TemporalFeature};
 
 /// BatchNorm epsilon and momentum (PyTorch defaults).
 pub const BN_EPS: f64 = 1e-5;
@@ -55,6 +55,9 @@ pub struct TrainNet {
     pub device: Device,
     /// [`Arithmetic::Golden`] as loaded; training runs set their configured one.
     pub arithmetic: Arithmetic,
+    /// Where the GRU output enters the flow head (the original's as loaded; training runs
+    /// set their `[model] temporal_feature`).
+    pub temporal: TemporalFeature,
 }
 
 fn terr(m: impl std::fmt::Display) -> candle_core::Error {
@@ -126,6 +129,7 @@ impl TrainNet {
             bn_index,
             device: dev,
             arithmetic: Arithmetic::Golden,
+            temporal: TemporalFeature::Original,
         })
     }
 
@@ -708,8 +712,13 @@ impl<'a> Pass<'a> {
 
     /// `sf_mlp` + `conv2` of the classifier (`fd_layer.cp`) or the flow predictor (`fd_layer.fp`).
     fn sf_predictor(&mut self, prefix: &str, x: &Tensor) -> Res<Tensor> {
+        self.sf_predictor_from(prefix, x, 0)
+    }
+
+    /// [`Self::sf_predictor`] from `sf_mlp` layer `first` on (`x` is that layer's input).
+    fn sf_predictor_from(&mut self, prefix: &str, x: &Tensor, first: usize) -> Res<Tensor> {
         let mut h = x.clone();
-        for i in 0..3 {
+        for i in first..3 {
             let y = self.conv(&h, &format!("{prefix}.sf_mlp.{i}.0.weight"), None)?;
             h = relu(&self.bn(&y, &format!("{prefix}.sf_mlp.{i}.1"), None)?)?;
         }
@@ -780,9 +789,24 @@ impl<'a> Pass<'a> {
         let gfeat = max_first(&prop, n1)?;
         let hn = self.gru(&gfeat, h)?;
         let h_out = values(&hn)?;
-        let gout = hn.narrow(0, LAYERS - 1, 1)?.broadcast_as((n1, HIDDEN))?;
-        let x = Tensor::cat(&[&prop, &gout], 1)?;
-        let flow = self.sf_predictor("fd_layer.fp", &x)?;
+        let g = hn.narrow(0, LAYERS - 1, 1)?;
+        let flow = match self.net.temporal {
+            TemporalFeature::Original => {
+                let x = Tensor::cat(&[&prop, &g.broadcast_as((n1, HIDDEN))?], 1)?;
+                self.sf_predictor("fd_layer.fp", &x)?
+            }
+            TemporalFeature::AfterNorm => {
+                // ReLU(BN(W_prop·prop) + W_gru·g): the GRU's part of the first conv is added
+                // after the BatchNorm, which would otherwise subtract it (constant per frame).
+                let w = self.weight_2d("fd_layer.fp.sf_mlp.0.0.weight")?;
+                let yp = self.mm(&prop, &w.narrow(1, 0, HIDDEN)?.t()?)?;
+                let yg = self.mm(&g, &w.narrow(1, HIDDEN, HIDDEN)?.t()?)?;
+                let y = self
+                    .bn(&yp, "fd_layer.fp.sf_mlp.0.1", None)?
+                    .broadcast_add(&yg)?;
+                self.sf_predictor_from("fd_layer.fp", &relu(&y)?, 1)?
+            }
+        };
         let xyz = Tensor::from_vec(
             pc1.xyz.iter().flatten().copied().collect::<Vec<f32>>(),
             (n1, 3),

@@ -52,7 +52,7 @@ use super::step::{train_step, StepConfig, TrackState};
 use crate::dataset::{Frame, RadarVariant, Split, VodRoot};
 use crate::model::arch::{Architecture, ParamKind};
 use crate::model::weights::WeightStore;
-use crate::model::RadarCloud;
+use crate::model::{InputVelocity, RadarCloud};
 use crate::util::write_atomic;
 
 /// PyTorch's default initialisation of `Track4D` (seeded): SharedMLP convs kaiming-normal
@@ -209,12 +209,8 @@ struct ClipFrames {
     pairs: Vec<(u32, u32)>,
 }
 
-fn cloud(f: &Frame) -> RadarCloud {
-    RadarCloud {
-        xyz: f.points.iter().map(|p| p.xyz()).collect(),
-        feat: f.points.iter().map(|p| [p.rcs, p.v_r]).collect(),
-        v_comp: f.points.iter().map(|p| p.v_r_compensated).collect(),
-    }
+fn cloud(f: &Frame, velocity: InputVelocity) -> RadarCloud {
+    RadarCloud::from_points(&f.points, velocity)
 }
 
 /// Where the training data comes from.
@@ -474,8 +470,8 @@ fn validate(
         for &(f1, f2) in &c.pairs {
             let gt = pair_step_gt(c, f1, f2, rules, cfg.data.min_obj_points)?;
             let out = Pass::new(net, false).forward(
-                &cloud(&c.frames[&f1]),
-                &cloud(&c.frames[&f2]),
+                &cloud(&c.frames[&f1], cfg.model.input_velocity),
+                &cloud(&c.frames[&f2], cfg.model.input_velocity),
                 &h,
             )?;
             h = out.h_out.clone();
@@ -558,6 +554,7 @@ pub fn validate_weights(
     }
     let mut net = TrainNet::load(weights)?;
     net.arithmetic = cfg.compute.arithmetic;
+    net.temporal = cfg.model.temporal_feature;
     let (pairs, precision, recall, f1, epe) = validate(&mut net, &clips, cfg)?;
     Ok(Validation {
         split: split.to_string(),
@@ -663,6 +660,7 @@ fn run_epochs(
 ) -> Result<RunSummary> {
     let cfg = &opts.config;
     net.arithmetic = cfg.compute.arithmetic;
+    net.temporal = cfg.model.temporal_feature;
     let rules = cfg.data.gt_rules;
     let train_clips = load_clips(
         &opts.source,
@@ -756,8 +754,8 @@ fn run_epochs(
                     train_step(
                         &mut pass,
                         &mut track,
-                        &cloud(&c.frames[&f1]),
-                        &cloud(&c.frames[&f2]),
+                        &cloud(&c.frames[&f1], cfg.model.input_velocity),
+                        &cloud(&c.frames[&f2], cfg.model.input_velocity),
                         &gt,
                         &step_cfg,
                     )
