@@ -86,20 +86,21 @@ fn ratrack2024_rules_reproduce_the_original_gt() {
             },
             rules,
             2,
-        );
+        )
+        .unwrap();
         // Boxes: centre, rotation, extent.
         for b in &g.boxes1 {
             let jb = &rec["fop_pc1"]["boxes"][b.id.to_string()];
             for i in 0..3 {
                 assert!(
-                    (b.center[i] - jb["center"][i].as_f64().unwrap()).abs() < 1e-6,
+                    (b.geometry.center[i] - jb["center"][i].as_f64().unwrap()).abs() < 1e-6,
                     "{p} box {} centre",
                     b.id
                 );
-                assert!((b.extent[i] - jb["extent"][i].as_f64().unwrap()).abs() < 1e-6);
+                assert!((b.geometry.lwh[i] - jb["extent"][i].as_f64().unwrap()).abs() < 1e-6);
                 for k in 0..3 {
                     assert!(
-                        (b.rot[(i, k)] - jb["R"][i][k].as_f64().unwrap()).abs() < 1e-6,
+                        (b.geometry.axes[(i, k)] - jb["R"][i][k].as_f64().unwrap()).abs() < 1e-6,
                         "{p} box {} R",
                         b.id
                     );

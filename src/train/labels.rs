@@ -18,11 +18,10 @@
 //! original), every other point's target is its ego-compensated position
 //! `T_ego⁻¹·p` with `T_ego = T_odom_radar(pc1)⁻¹·T_odom_radar(pc2)` (radar(pc2) → radar(pc1)).
 
-use std::f64::consts::FRAC_PI_2;
-
-use nalgebra::{Matrix3, Matrix4, Vector3, Vector4};
+use nalgebra::{Matrix4, Vector3, Vector4};
 
 use super::step::{MappingRule, StepGt};
+use crate::dataset::boxes::{label_box, BoxError, BoxRule, OrientedBox};
 use crate::dataset::{Calib, ObjectLabel, Pose};
 use crate::model::ops::Xyz;
 
@@ -57,101 +56,65 @@ impl GtRules {
     }
 }
 
-/// An oriented box as a rigid transform (box → radar) and its extent (l, w, h).
+/// A moving GT box: its track id and class, and the box in the radar frame
+/// ([`crate::dataset::boxes::label_box`] under the rule set's box rule).
 #[derive(Clone, Debug, PartialEq)]
 pub struct GtBox {
     pub id: i64,
     pub class: String,
-    pub center: Vector3<f64>,
-    /// Columns = the box axes in the radar frame.
-    pub rot: Matrix3<f64>,
-    pub extent: [f64; 3],
+    pub geometry: OrientedBox,
 }
 
 impl GtBox {
     /// Open3D's `get_point_indices_within_bounding_box`: `|(p − c)·R[:, i]| ≤ extent_i / 2`.
     pub fn contains(&self, p: &Xyz) -> bool {
-        let d = Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64) - self.center;
-        (0..3).all(|i| (d.dot(&self.rot.column(i))).abs() <= self.extent[i] / 2.0)
+        self.geometry.contains_f32(*p)
     }
 
-    /// `T_box = [R | c]`.
+    /// `T_box = [R | c]` (box → radar).
     pub fn transform(&self) -> Matrix4<f64> {
         let mut t = Matrix4::identity();
-        t.fixed_view_mut::<3, 3>(0, 0).copy_from(&self.rot);
-        t.fixed_view_mut::<3, 1>(0, 3).copy_from(&self.center);
+        t.fixed_view_mut::<3, 3>(0, 0)
+            .copy_from(&self.geometry.axes);
+        t.fixed_view_mut::<3, 1>(0, 3)
+            .copy_from(&self.geometry.center);
         t
     }
 }
 
 fn round_f32(m: &Matrix4<f64>) -> Matrix4<f64> {
-    m.map(|v| v as f32 as f64)
+    crate::dataset::boxes::widened_f32(m)
 }
 
-/// The transforms a frame's boxes need, under a rule set.
-pub struct FrameTransforms {
-    pub t_radar_camera: Matrix4<f64>,
-    pub t_radar_lidar: Matrix4<f64>,
-}
-
-impl FrameTransforms {
-    pub fn new(calib: &Calib, rules: GtRules) -> Self {
-        let (tcr, tcl) = match rules {
-            GtRules::Standard => (calib.t_camera_radar, calib.t_camera_lidar),
-            GtRules::Ratrack2024 => (
-                round_f32(&calib.t_camera_radar),
-                calib.t_camera_lidar.map(|m| round_f32(&m)),
-            ),
-        };
-        let t_radar_camera = crate::dataset::calib::inverse(&tcr);
-        let t_radar_lidar = tcl
-            .map(|l| t_radar_camera * l)
-            .unwrap_or_else(Matrix4::identity);
-        Self {
-            t_radar_camera,
-            t_radar_lidar,
+impl GtRules {
+    /// The box rule of `dataset::boxes` that the rule set uses: `standard` → the project's
+    /// lifted upright box, `ratrack2024` → the original's unlifted Open3D box.
+    pub fn box_rule(self) -> BoxRule {
+        match self {
+            GtRules::Standard => BoxRule::Standard,
+            GtRules::Ratrack2024 => BoxRule::Ratrack2024,
         }
     }
 }
 
 /// The moving boxes of a label file, in label order (the original's dict keyed by track id:
-/// a repeated id keeps its first position and its last values).
-pub fn moving_boxes(labels: &[ObjectLabel], calib: &Calib, rules: GtRules) -> Vec<GtBox> {
-    let tf = FrameTransforms::new(calib, rules);
+/// a repeated id keeps its first position and its last values). Fails only where the box rule
+/// needs a LiDAR calibration that the frame lacks (`ratrack2024`).
+pub fn moving_boxes(
+    labels: &[ObjectLabel],
+    calib: &Calib,
+    rules: GtRules,
+) -> Result<Vec<GtBox>, BoxError> {
     let mut out: Vec<GtBox> = Vec::new();
     for (line, l) in labels.iter().enumerate() {
         if l.moving != Some(true) {
             continue;
         }
         let id = l.track_id.unwrap_or(-(line as i64) - 1);
-        let b = match rules {
-            GtRules::Standard => {
-                let rb = radar_box(l, calib);
-                let (s, c) = rb.heading.sin_cos();
-                GtBox {
-                    id,
-                    class: l.class.clone(),
-                    center: rb.center,
-                    rot: Matrix3::new(c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0),
-                    extent: rb.lwh,
-                }
-            }
-            GtRules::Ratrack2024 => {
-                let [h, w, len] = l.hwl;
-                let c = tf.t_radar_camera
-                    * Vector4::new(l.location[0], l.location[1], l.location[2], 1.0);
-                let a = -(l.rot_y + FRAC_PI_2);
-                let (s, co) = a.sin_cos();
-                let rz = Matrix3::new(co, -s, 0.0, s, co, 0.0, 0.0, 0.0, 1.0);
-                let r = tf.t_radar_lidar.fixed_view::<3, 3>(0, 0).into_owned() * rz;
-                GtBox {
-                    id,
-                    class: l.class.clone(),
-                    center: Vector3::new(c.x, c.y, c.z),
-                    rot: r,
-                    extent: [len, w, h],
-                }
-            }
+        let b = GtBox {
+            id,
+            class: l.class.clone(),
+            geometry: label_box(l, calib, rules.box_rule())?,
         };
         if let Some(e) = out.iter_mut().find(|e| e.id == id) {
             *e = b;
@@ -159,13 +122,7 @@ pub fn moving_boxes(labels: &[ObjectLabel], calib: &Calib, rules: GtRules) -> Ve
             out.push(b);
         }
     }
-    out
-}
-
-/// The project's standard box rule (`dataset::geometry`: bottom centre lifted by h/2, upright);
-/// one place to switch when the box-geometry module changes.
-fn radar_box(l: &ObjectLabel, calib: &Calib) -> crate::dataset::RadarBox {
-    l.radar_box(calib)
+    Ok(out)
 }
 
 /// `filter_object_points` for one cloud.
@@ -374,14 +331,18 @@ pub struct PairGt {
 }
 
 /// GT of a training pair under a rule set.
-pub fn pair_gt(inp: &PairInputs<'_>, rules: GtRules, min_obj_points: usize) -> PairGt {
-    let boxes1 = moving_boxes(inp.labels1, inp.calib_labels1, rules);
-    let boxes2 = moving_boxes(inp.labels2, inp.calib_labels2, rules);
+pub fn pair_gt(
+    inp: &PairInputs<'_>,
+    rules: GtRules,
+    min_obj_points: usize,
+) -> Result<PairGt, BoxError> {
+    let boxes1 = moving_boxes(inp.labels1, inp.calib_labels1, rules)?;
+    let boxes2 = moving_boxes(inp.labels2, inp.calib_labels2, rules)?;
     let obj1 = frame_objects(inp.pc1, &boxes1, rules, min_obj_points);
     let obj2 = frame_objects(inp.pc2, &boxes2, rules, min_obj_points);
     let comp = compensated(inp.pc1, &inp.t_ego);
     let flow_target = flow_targets(inp.pc1, &obj1, &boxes1, &obj2, &boxes2, &comp);
-    PairGt {
+    Ok(PairGt {
         step: StepGt {
             moving: obj1.moving.clone(),
             flow_target,
@@ -392,12 +353,13 @@ pub fn pair_gt(inp: &PairInputs<'_>, rules: GtRules, min_obj_points: usize) -> P
         obj1,
         obj2,
         compensated: comp,
-    }
+    })
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::f64::consts::FRAC_PI_2;
 
     fn label(id: i64, class: &str, loc: [f64; 3], moving: bool) -> ObjectLabel {
         ObjectLabel {
@@ -462,7 +424,8 @@ mod tests {
             },
             GtRules::Standard,
             2,
-        );
+        )
+        .unwrap();
         assert_eq!(
             g.step.moving,
             vec![true, true, false, false],
@@ -493,7 +456,7 @@ mod tests {
             [9.7, 0.1, -0.2],
             [20.0, -4.0, 0.0],
         ];
-        let boxes = moving_boxes(&[bike, rider, ped], &c, GtRules::Standard);
+        let boxes = moving_boxes(&[bike, rider, ped], &c, GtRules::Standard).unwrap();
         let o = frame_objects(&pts, &boxes, GtRules::Standard, 2);
         // The rider holds 0, 1 (the top point only the rider box reaches), merged into the bicycle.
         assert_eq!(o.objects.len(), 1, "{:?}", o.objects);

@@ -369,7 +369,8 @@ fn pair_step_gt(
         },
         rules,
         min_pts,
-    );
+    )
+    .map_err(|e| input_error(format!("frames {f1}/{f2}: {e}")))?;
     Ok(g.step)
 }
 
