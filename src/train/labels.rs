@@ -17,6 +17,9 @@
 //! points in pc2's boxes is `T_box2·T_box1⁻¹·p` (computed in f64, applied in f32 as the
 //! original), every other point's target is its ego-compensated position
 //! `T_ego⁻¹·p` with `T_ego = T_odom_radar(pc1)⁻¹·T_odom_radar(pc2)` (radar(pc2) → radar(pc1)).
+//! Under `standard` that step must pass the dataset's ego gate (odom re-anchors within VoD
+//! clips), else `mapToCamera` is used, else the pair is skipped ([`pair_ego_motion`]); under
+//! `ratrack2024` it is taken unchecked, as the original does.
 
 use nalgebra::{Matrix4, Vector3, Vector4};
 
@@ -238,6 +241,40 @@ pub fn frame_objects(
         objs_idx,
         objects,
     }
+}
+
+/// `T_ego` of a training pair under the rule set, or `None` when the pair has no usable ego
+/// motion. `ratrack2024`: the original's, from `odomToCamera`, unchecked. `standard`: the same
+/// step checked by the dataset's ego gate (3 m, 10° per frame: VoD's odom origin re-anchors
+/// within clips, a jump of hundreds of metres that would make every static point's flow target
+/// absurd), falling back to `mapToCamera` when the odom step fails and the map step passes;
+/// `None` when both fail (the caller skips the pair).
+pub fn pair_ego_motion(
+    pose1: &Pose,
+    calib1: &Calib,
+    pose2: &Pose,
+    calib2: &Calib,
+    rules: GtRules,
+) -> Option<Matrix4<f64>> {
+    let odom = ego_motion(pose1, calib1, pose2, calib2, rules);
+    if rules == GtRules::Ratrack2024 {
+        return Some(odom);
+    }
+    let gate = crate::dataset::geometry::EgoGate::default();
+    let passes = |t: &Matrix4<f64>| {
+        // T_ego maps radar(pc2) (the previous scan) into radar(pc1): T_curr←prev.
+        let step = crate::dataset::geometry::ego_step(*t, 1);
+        t.iter().all(|v| v.is_finite())
+            && step.translation_m <= gate.max_translation_m
+            && step.yaw_rad.abs() <= gate.max_yaw_rad
+    };
+    if passes(&odom) {
+        return Some(odom);
+    }
+    let o1 = pose1.map_camera * calib1.t_camera_radar;
+    let o2 = pose2.map_camera * calib2.t_camera_radar;
+    let map = crate::dataset::calib::inverse(&o1) * o2;
+    passes(&map).then_some(map)
 }
 
 /// `T_ego` (radar(pc2) → radar(pc1)) from the two poses and calibrations.
@@ -468,5 +505,58 @@ mod tests {
             o.cls_obj_id[3], 3,
             "a 1-point pedestrian keeps its mask but is no object"
         );
+    }
+
+    #[test]
+    fn an_odom_jump_falls_back_to_the_map_pose_and_both_jumping_skip_the_pair() {
+        let c = calib();
+        let at = |x: f64| {
+            let mut m = Matrix4::identity();
+            m[(0, 3)] = x;
+            m
+        };
+        let pose = |odom: f64, map: f64| Pose {
+            odom_camera: at(odom),
+            map_camera: at(map),
+            utm_camera: at(map),
+        };
+        // The step's length (the calibration turns camera x into some radar axis).
+        let dx = |t: &Matrix4<f64>| t.fixed_view::<3, 1>(0, 3).norm();
+        // A 0.5 m step in both: odom is used.
+        let t = pair_ego_motion(
+            &pose(10.5, 100.5),
+            &c,
+            &pose(10.0, 100.0),
+            &c,
+            GtRules::Standard,
+        );
+        assert!((dx(&t.unwrap()) - 0.5).abs() < 1e-9);
+        // Odom re-anchors by 850 m, map moves 0.5 m: map is used.
+        let t = pair_ego_motion(
+            &pose(860.5, 100.5),
+            &c,
+            &pose(10.0, 100.0),
+            &c,
+            GtRules::Standard,
+        );
+        assert!((dx(&t.unwrap()) - 0.5).abs() < 1e-9);
+        // Both jump: no ego motion, the pair is skipped.
+        let both = pair_ego_motion(
+            &pose(860.5, 900.0),
+            &c,
+            &pose(10.0, 100.0),
+            &c,
+            GtRules::Standard,
+        );
+        assert!(both.is_none());
+        // The original takes the odom step unchecked.
+        let t = pair_ego_motion(
+            &pose(860.5, 900.0),
+            &c,
+            &pose(10.0, 100.0),
+            &c,
+            GtRules::Ratrack2024,
+        );
+        assert!((dx(&t.unwrap()) - 850.5).abs() < 1e-3);
     }
 }

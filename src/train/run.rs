@@ -45,7 +45,7 @@ fn input_error(msg: String) -> anyhow::Error {
     TrainInputError(msg).into()
 }
 use super::config::TrainConfig;
-use super::labels::{ego_motion, pair_gt, GtRules, PairInputs};
+use super::labels::{pair_ego_motion, pair_gt, GtRules, PairInputs};
 use super::net::{Pass, TrainNet};
 use super::ops::values;
 use super::step::{train_step, StepConfig, TrackState};
@@ -301,6 +301,7 @@ fn load_clips(
     max_pairs: usize,
 ) -> Result<Vec<ClipFrames>> {
     let mut out = Vec::new();
+    let mut no_ego = Vec::new();
     for (name, frames) in src.clips(split)? {
         let ids: Vec<u32> = frames.keys().copied().collect();
         let mut pairs = Vec::new();
@@ -316,7 +317,11 @@ fn load_clips(
             // A pair needs both scans' poses and both label files (the original skipped such
             // frames silently; here they are skipped too).
             if ok(l1) && ok(l2) && posed(f1) && posed(f2) && !frames[&f1].points.is_empty() {
-                pairs.push((f1, f2));
+                if pair_t_ego(&frames[&f1], &frames[&f2], rules).is_some() {
+                    pairs.push((f1, f2));
+                } else {
+                    no_ego.push(format!("{name} {f2:05}->{f1:05}"));
+                }
             }
             if max_pairs > 0 && pairs.len() >= max_pairs {
                 break;
@@ -330,7 +335,29 @@ fn load_clips(
             });
         }
     }
+    if !no_ego.is_empty() {
+        crate::cli::warn(
+            "ratrack-train",
+            format!(
+                "split '{split}': {} pair(s) skipped, their ego motion fails the gate in both \
+                 odom and map poses (3 m / 10 deg per frame): {}",
+                no_ego.len(),
+                no_ego.join(", ")
+            ),
+        );
+    }
     Ok(out)
+}
+
+/// The pair's `T_ego` ([`pair_ego_motion`]); `None` also for a missing pose.
+fn pair_t_ego(fr1: &Frame, fr2: &Frame, rules: GtRules) -> Option<nalgebra::Matrix4<f64>> {
+    pair_ego_motion(
+        fr1.pose.as_ref()?,
+        &fr1.calib,
+        fr2.pose.as_ref()?,
+        &fr2.calib,
+        rules,
+    )
 }
 
 fn pair_step_gt(
@@ -346,17 +373,9 @@ fn pair_step_gt(
     let lb2 = &c.frames[&rules.label_frame_for_pc2(f1, f2)];
     let pc1: Vec<_> = fr1.points.iter().map(|p| p.xyz()).collect();
     let pc2: Vec<_> = fr2.points.iter().map(|p| p.xyz()).collect();
-    let t_ego = ego_motion(
-        fr1.pose
-            .as_ref()
-            .ok_or_else(|| anyhow!("frame {f1}: no pose"))?,
-        &fr1.calib,
-        fr2.pose
-            .as_ref()
-            .ok_or_else(|| anyhow!("frame {f2}: no pose"))?,
-        &fr2.calib,
-        rules,
-    );
+    let t_ego = pair_t_ego(fr1, fr2, rules).ok_or_else(|| {
+        anyhow!("frames {f2}->{f1}: no pose or no ego motion that passes the gate")
+    })?;
     let g = pair_gt(
         &PairInputs {
             pc1: &pc1,
