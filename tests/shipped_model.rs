@@ -31,6 +31,14 @@ fn shipped_model_loads_with_every_key_and_its_run_files_are_complete() {
         &std::fs::read_to_string(dir.join("config.toml")).unwrap(),
     )
     .unwrap();
+    // scripts/demo replays it with --input-velocity compensated: keep the two in step.
+    assert_eq!(
+        cfg.model.input_velocity,
+        ratrack::model::InputVelocity::Compensated
+    );
+    let demo = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/demo"))
+        .unwrap();
+    assert!(demo.contains("--input-velocity compensated"));
     let epochs = std::fs::read_to_string(dir.join("epochs.csv")).unwrap();
     assert_eq!(epochs.lines().count() - 1, cfg.total_epochs(), "{epochs}");
     for f in [
@@ -38,6 +46,9 @@ fn shipped_model_loads_with_every_key_and_its_run_files_are_complete() {
         "report.md",
         "tracking/report.md",
         "tracking/summary.csv",
+        "stage1/config.toml",
+        "stage1/epochs.csv",
+        "stage1/losses.csv",
     ] {
         assert!(dir.join(f).is_file(), "{f} missing");
     }

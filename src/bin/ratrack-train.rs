@@ -111,6 +111,11 @@ struct ValidateArgs {
     logs: Option<PathBuf>,
     #[arg(long, default_value = "val")]
     split: String,
+    /// The training configuration of the weights (e.g. RUN_DIR/config.toml, or the shipped
+    /// model's config.toml): its `[model]` table (input velocity, temporal feature) is how the
+    /// network is run. Default: the original's inputs. Every pair of the split is validated.
+    #[arg(long)]
+    config: Option<PathBuf>,
     /// Print JSON instead of a line of text.
     #[arg(long)]
     json: bool,
@@ -267,12 +272,15 @@ fn validate(a: &ValidateArgs) -> ExitCode {
             (None, Some(l)) => DataSource::Logs(l.clone()),
             _ => ratrack::usage_bail!("give --vod ROOT or --logs DIR"),
         };
-        validate_weights(
-            &source,
-            &a.split,
-            &a.weights,
-            &ratrack::train::config::TrainConfig::paper(),
-        )
+        let mut cfg = ratrack::train::config::TrainConfig::paper();
+        if let Some(p) = &a.config {
+            let text = std::fs::read_to_string(p)
+                .map_err(|e| cli::bad_input(anyhow::anyhow!("{}: {e}", p.display())))?;
+            let run = ratrack::train::config::TrainConfig::from_toml(&text)
+                .map_err(|e| cli::bad_input(anyhow::anyhow!("{}: {e}", p.display())))?;
+            cfg.model = run.model;
+        }
+        validate_weights(&source, &a.split, &a.weights, &cfg)
     })();
     match result {
         Ok(v) if a.json => {
