@@ -6,8 +6,8 @@ use std::process::ExitCode;
 use anyhow::Context;
 use clap::Parser;
 use ratrack::cli::{self, UsageError, VerbosityFlags};
-use ratrack::model::{InputVelocity, TemporalFeature};
 use ratrack::pipeline::replay::{replay, ReplayOptions};
+use ratrack::tracker::config::{InputVelocity, TemporalFeature};
 use ratrack::tracker::config::{
     ManagementMode, MatcherKind, NetDbscanFeatures, TrackerConfig, TrackerKind, VelocitySource,
 };

@@ -9,36 +9,7 @@ use super::gru::{Gru, HIDDEN, LAYERS};
 use super::params::Params;
 use super::pointnet::PnHead;
 
-/// Where the GRU's output enters the flow head.
-///
-/// The original concatenates it to every point's `prop_features` before the first
-/// `Conv → BatchNorm` of `FlowPredictor`. It is the same for every point of a frame, and in
-/// training mode BatchNorm subtracts each channel's mean over the frame's points, so it is
-/// removed: the flow loss cannot reach the GRU, which learns nothing (its output only shifts
-/// the running statistics that inference then uses). `after-norm` adds the GRU's part of that
-/// convolution after the BatchNorm, `ReLU(BN(W_prop·prop) + W_gru·g)`, with the same weights
-/// (no new parameter, the checkpoint layout unchanged), so the frame's temporal feature
-/// survives in training and at inference alike. A model must be run with the variant it was
-/// trained with.
-#[derive(
-    Clone,
-    Copy,
-    Debug,
-    Default,
-    PartialEq,
-    Eq,
-    serde::Serialize,
-    serde::Deserialize,
-    clap::ValueEnum,
-)]
-#[serde(rename_all = "kebab-case")]
-pub enum TemporalFeature {
-    /// The original's (parity).
-    #[default]
-    Original,
-    /// The GRU's contribution added after the BatchNorm.
-    AfterNorm,
-}
+pub use crate::tracker::config::TemporalFeature;
 
 pub struct FlowDecoder {
     pub mse: PnHead,

@@ -60,28 +60,7 @@ impl RadarCloud {
     }
 }
 
-/// Which radial velocity the network's second input channel (and the DBSCAN features that
-/// read it) carries. A model is trained with one and must be run with the same.
-#[derive(
-    Clone,
-    Copy,
-    Debug,
-    Default,
-    PartialEq,
-    Eq,
-    serde::Serialize,
-    serde::Deserialize,
-    clap::ValueEnum,
-)]
-#[serde(rename_all = "lowercase")]
-pub enum InputVelocity {
-    /// The original's: raw `v_r`, relative to the moving ego vehicle (VoD column 4).
-    #[default]
-    Raw,
-    /// `v_r_compensated` (VoD column 5): static points read ~0, so motion is visible in
-    /// one frame. Not the original's input; a variant for training new models.
-    Compensated,
-}
+pub use crate::tracker::config::InputVelocity;
 
 /// Options beyond the original. All off (the default) reproduces it exactly.
 #[derive(Clone, Debug, Default, PartialEq)]

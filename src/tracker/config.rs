@@ -276,6 +276,60 @@ pub enum NetDbscanFeatures {
     RcsVr,
 }
 
+/// Which radial velocity the network's second input channel (and the DBSCAN features that
+/// read it) carries. A model is trained with one and must be run with the same.
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    Default,
+    PartialEq,
+    Eq,
+    serde::Serialize,
+    serde::Deserialize,
+    clap::ValueEnum,
+)]
+#[serde(rename_all = "lowercase")]
+pub enum InputVelocity {
+    /// The original's: raw `v_r`, relative to the moving ego vehicle (VoD column 4).
+    #[default]
+    Raw,
+    /// `v_r_compensated` (VoD column 5): static points read ~0, so motion is visible in
+    /// one frame. Not the original's input; a variant for training new models.
+    Compensated,
+}
+
+/// Where the GRU's output enters the flow head.
+///
+/// The original concatenates it to every point's `prop_features` before the first
+/// `Conv → BatchNorm` of `FlowPredictor`. It is the same for every point of a frame, and in
+/// training mode BatchNorm subtracts each channel's mean over the frame's points, so it is
+/// removed: the flow loss cannot reach the GRU, which learns nothing (its output only shifts
+/// the running statistics that inference then uses). `after-norm` adds the GRU's part of that
+/// convolution after the BatchNorm, `ReLU(BN(W_prop·prop) + W_gru·g)`, with the same weights
+/// (no new parameter, the checkpoint layout unchanged), so the frame's temporal feature
+/// survives in training and at inference alike. A model must be run with the variant it was
+/// trained with.
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    Default,
+    PartialEq,
+    Eq,
+    serde::Serialize,
+    serde::Deserialize,
+    clap::ValueEnum,
+)]
+#[serde(rename_all = "kebab-case")]
+pub enum TemporalFeature {
+    /// The original's (parity).
+    #[default]
+    Original,
+    /// The GRU's contribution added after the BatchNorm.
+    AfterNorm,
+}
+
 /// Options of the RaTrack network (`tracker = "ratrack"`) beyond the original; all off for
 /// parity with the original code.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
@@ -291,10 +345,10 @@ pub struct NetworkConfig {
     pub allow_partial: bool,
     /// The radial velocity of the network's input: `raw` (the original's) or `compensated`;
     /// it must be the one the weights were trained with (their run's `[model]` table).
-    pub input_velocity: crate::model::InputVelocity,
+    pub input_velocity: InputVelocity,
     /// Where the GRU output enters the flow head: `original` or `after-norm`; as the weights
     /// were trained (their run's `[model] temporal_feature`).
-    pub temporal_feature: crate::model::TemporalFeature,
+    pub temporal_feature: TemporalFeature,
 }
 
 /// The whole tracker configuration.
