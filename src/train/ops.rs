@@ -342,14 +342,7 @@ impl candle_core::CustomOp3 for BnTrain {
         let b = f32_slice(s3, l3, self.name())?;
         let (rows, c) = dims2_of(l1)?;
         let t = self.terms(x, rows, c);
-        let alpha: Vec<f32> = (0..c).map(|ch| t.invstd[ch] * g[ch]).collect();
-        let beta: Vec<f32> = (0..c).map(|ch| b[ch] - t.mean[ch] * alpha[ch]).collect();
-        let mut y = vec![0f32; rows * c];
-        for r in 0..rows {
-            for ch in 0..c {
-                y[r * c + ch] = x[r * c + ch] * alpha[ch] + beta[ch];
-            }
-        }
+        let y = bn_affine(x, g, b, &t.mean, &t.invstd, c);
         Ok((CpuStorage::F32(y), l1.shape().clone()))
     }
     fn bwd(
@@ -391,6 +384,27 @@ impl candle_core::CustomOp3 for BnTrain {
             Some(Tensor::from_vec(db, c, dev)?),
         ))
     }
+}
+
+/// BatchNorm's forward as PyTorch's CPU kernel computes it: `x·α + β'` with
+/// `α = invstd·γ`, `β' = β − mean·α` (f32), row-major `x (R, C)`.
+fn bn_affine(
+    x: &[f32],
+    gamma: &[f32],
+    beta: &[f32],
+    mean: &[f32],
+    invstd: &[f32],
+    c: usize,
+) -> Vec<f32> {
+    let alpha: Vec<f32> = (0..c).map(|ch| invstd[ch] * gamma[ch]).collect();
+    let shift: Vec<f32> = (0..c).map(|ch| beta[ch] - mean[ch] * alpha[ch]).collect();
+    let mut y = vec![0f32; x.len()];
+    for (yr, xr) in y.chunks_exact_mut(c).zip(x.chunks_exact(c)) {
+        for ch in 0..c {
+            yr[ch] = xr[ch] * alpha[ch] + shift[ch];
+        }
+    }
+    y
 }
 
 /// Training-mode BatchNorm of `x (R, C)` with weight and bias `(C)` ([`BnTrain`]).
@@ -466,15 +480,8 @@ impl candle_core::CustomOp3 for BnWeightedOp {
         let x = f32_slice(s1, l1, self.name())?;
         let g = f32_slice(s2, l2, self.name())?;
         let b = f32_slice(s3, l3, self.name())?;
-        let (rows, c) = dims2_of(l1)?;
-        let alpha: Vec<f32> = (0..c).map(|ch| self.invstd[ch] * g[ch]).collect();
-        let beta: Vec<f32> = (0..c).map(|ch| b[ch] - self.mean[ch] * alpha[ch]).collect();
-        let mut y = vec![0f32; rows * c];
-        for (yr, xr) in y.chunks_exact_mut(c).zip(x.chunks_exact(c)) {
-            for ch in 0..c {
-                yr[ch] = xr[ch] * alpha[ch] + beta[ch];
-            }
-        }
+        let (_, c) = dims2_of(l1)?;
+        let y = bn_affine(x, g, b, &self.mean, &self.invstd, c);
         Ok((CpuStorage::F32(y), l1.shape().clone()))
     }
     fn bwd(

@@ -336,14 +336,13 @@ fn load_clips(
         }
     }
     if !no_ego.is_empty() {
-        crate::cli::warn(
-            "ratrack-train",
-            format!(
-                "split '{split}': {} pair(s) skipped, their ego motion fails the gate in both \
-                 odom and map poses (3 m / 10 deg per frame): {}",
-                no_ego.len(),
-                no_ego.join(", ")
-            ),
+        // A warning (printed under --quiet too), in the tools' `TOOL: warning:` form; the
+        // library does not depend on `cli`.
+        eprintln!(
+            "ratrack-train: warning: split '{split}': {} pair(s) skipped, their ego motion fails \
+             the gate in both odom and map poses (3 m / 10 deg per frame): {}",
+            no_ego.len(),
+            no_ego.join(", ")
         );
     }
     Ok(out)
