@@ -161,12 +161,7 @@ fn train(a: &TrainArgs) -> ExitCode {
     let run_dir = a.resume.clone().or_else(|| a.out.clone());
     let result = (|| -> anyhow::Result<Option<ratrack::train::run::RunSummary>> {
         let config = match &a.config {
-            Some(p) => {
-                let text = std::fs::read_to_string(p)
-                    .map_err(|e| cli::InputError(format!("{}: {e}", p.display())))?;
-                TrainConfig::from_toml(&text)
-                    .map_err(|e| cli::InputError(format!("{}: {e}", p.display())))?
-            }
+            Some(p) => ratrack::train::run::read_config(p)?,
             None => TrainConfig::by_name(&a.schedule).ok_or_else(|| {
                 UsageError(format!(
                     "--schedule: unknown preset '{}' (paper, ratrack2024)",
@@ -274,11 +269,7 @@ fn validate(a: &ValidateArgs) -> ExitCode {
         };
         let mut cfg = ratrack::train::config::TrainConfig::paper();
         if let Some(p) = &a.config {
-            let text = std::fs::read_to_string(p)
-                .map_err(|e| cli::bad_input(anyhow::anyhow!("{}: {e}", p.display())))?;
-            let run = ratrack::train::config::TrainConfig::from_toml(&text)
-                .map_err(|e| cli::bad_input(anyhow::anyhow!("{}: {e}", p.display())))?;
-            cfg.model = run.model;
+            cfg.model = ratrack::train::run::read_config(p)?.model;
         }
         validate_weights(&source, &a.split, &a.weights, &cfg)
     })();

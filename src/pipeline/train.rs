@@ -138,11 +138,7 @@ pub fn tracking_metrics(
 /// (`model.last.safetensors`) into `run_dir/tracking/`, and the summary table appended to the
 /// run's `report.md`.
 pub fn finish_run(run_dir: &Path) -> Result<TrackingEval> {
-    let cfg_path = run_dir.join("config.toml");
-    let cfg = crate::train::config::TrainConfig::from_toml(
-        &std::fs::read_to_string(&cfg_path).with_context(|| format!("{}", cfg_path.display()))?,
-    )
-    .map_err(|e| anyhow::anyhow!("{}: {e}", cfg_path.display()))?;
+    let cfg = crate::train::run::read_config(&run_dir.join("config.toml"))?;
     let src_path = run_dir.join("source.txt");
     let source = DataSource::parse(
         &std::fs::read_to_string(&src_path).with_context(|| format!("{}", src_path.display()))?,

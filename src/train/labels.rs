@@ -24,7 +24,7 @@
 use nalgebra::{Matrix4, Vector3, Vector4};
 
 use super::step::{MappingRule, StepGt};
-use crate::dataset::boxes::{label_box, BoxError, BoxRule, OrientedBox};
+use crate::dataset::boxes::{label_box, widened_f32, BoxError, BoxRule, OrientedBox};
 use crate::dataset::{Calib, ObjectLabel, Pose};
 use crate::model::ops::Xyz;
 
@@ -83,10 +83,6 @@ impl GtBox {
             .copy_from(&self.geometry.center);
         t
     }
-}
-
-fn round_f32(m: &Matrix4<f64>) -> Matrix4<f64> {
-    crate::dataset::boxes::widened_f32(m)
 }
 
 impl GtRules {
@@ -287,7 +283,7 @@ pub fn ego_motion(
 ) -> Matrix4<f64> {
     let r = |m: &Matrix4<f64>| match rules {
         GtRules::Standard => *m,
-        GtRules::Ratrack2024 => round_f32(m),
+        GtRules::Ratrack2024 => widened_f32(m),
     };
     let o1 = r(&pose1.odom_camera) * r(&calib1.t_camera_radar);
     let o2 = r(&pose2.odom_camera) * r(&calib2.t_camera_radar);

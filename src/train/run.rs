@@ -428,6 +428,13 @@ fn read_run_file(path: &Path) -> Result<String> {
     std::fs::read_to_string(path).map_err(|e| crate::dataset::DatasetError::io(path, e).into())
 }
 
+/// A training configuration file (`--config`, a run directory's `config.toml`), read and
+/// checked; either failure is bad input naming the file.
+pub fn read_config(path: &Path) -> Result<TrainConfig> {
+    TrainConfig::from_toml(&read_run_file(path)?)
+        .map_err(|e| input_error(format!("{}: {e}", path.display())))
+}
+
 fn load_state(dir: &Path, cfg: &TrainConfig) -> Result<(TrainState, Adam)> {
     let state_path = dir.join("state.json");
     let text = read_run_file(&state_path)?;
@@ -652,9 +659,7 @@ pub fn train(opts: &RunOptions) -> Result<RunSummary> {
 
 /// Continue a run from its last finished epoch.
 pub fn resume(run_dir: &Path, limits: RunLimits, progress: bool) -> Result<RunSummary> {
-    let cfg_path = run_dir.join("config.toml");
-    let cfg = TrainConfig::from_toml(&read_run_file(&cfg_path)?)
-        .map_err(|e| input_error(format!("{}: {e}", cfg_path.display())))?;
+    let cfg = read_config(&run_dir.join("config.toml"))?;
     let src_path = run_dir.join("source.txt");
     let source = DataSource::parse(&read_run_file(&src_path)?)
         .with_context(|| format!("{}", src_path.display()))?;
