@@ -65,6 +65,50 @@ fn backbone_reuse_keeps_parity() {
     );
 }
 
+/// The network's pool splits work by shapes, never by its size: 1, 2 and 3 threads give the
+/// same bytes for every per-point and per-object output of the golden sequence (174-576
+/// points a frame, so the cost volume and the backbone's larger layers run as several tasks).
+#[test]
+fn results_do_not_depend_on_the_threads() {
+    use ratrack::model::NetState;
+    let dir = default_golden_dir(Path::new(env!("CARGO_MANIFEST_DIR")));
+    let set = GoldenSet::load(&dir).unwrap();
+    let outputs: Vec<Vec<_>> = [1, 2, 3]
+        .into_iter()
+        .map(|threads| {
+            let net = RatrackNet::from_weights(
+                &common::golden_st(),
+                NetOptions {
+                    threads,
+                    ..NetOptions::default()
+                },
+            )
+            .unwrap();
+            assert_eq!(net.threads(), threads);
+            let mut state = NetState::new(&net.options);
+            (1..set.frames.len())
+                .map(|k| {
+                    let o = net
+                        .step(&mut state, &set.frames[k], &set.frames[k - 1], None)
+                        .unwrap();
+                    let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                    (
+                        bits(&o.cls),
+                        bits(&o.flow.concat()),
+                        o.clusters,
+                        o.track_ids,
+                        bits(&o.confs),
+                        bits(&state.h),
+                    )
+                })
+                .collect()
+        })
+        .collect();
+    assert!(outputs[0].iter().any(|f| !f.2.is_empty()), "some objects");
+    assert_eq!(outputs[0], outputs[1], "1 vs 2 threads");
+    assert_eq!(outputs[0], outputs[2], "1 vs 3 threads");
+}
+
 /// The network behind the `Tracker` trait (what `ratrack-replay --tracker ratrack` runs)
 /// reproduces the golden track ids and clusters; the first frame of a clip only seeds pc2.
 #[test]

@@ -101,6 +101,10 @@ struct Args {
     /// after-norm; use the one the weights were trained with
     #[arg(long, value_enum)]
     temporal_feature: Option<TemporalFeature>,
+    /// network.threads: the network's threads (0 = RAYON_NUM_THREADS when set, else every
+    /// core); the results are the same bytes on any number
+    #[arg(long, value_name = "N")]
+    threads: Option<usize>,
     #[command(flatten)]
     verbosity: VerbosityFlags,
 }
@@ -135,6 +139,7 @@ fn config(a: &Args) -> anyhow::Result<TrackerConfig> {
     set!(a.dbscan_features, c.network.dbscan_features);
     set!(a.input_velocity, c.network.input_velocity);
     set!(a.temporal_feature, c.network.temporal_feature);
+    set!(a.threads, c.network.threads);
     c.network.reuse_backbone |= a.reuse_backbone;
     c.network.allow_partial |= a.allow_partial;
     c.validate()

@@ -5,13 +5,18 @@
 //! neighbour). Its weight is split into the three column blocks, so `W_a f1_i + b` is computed
 //! once per pc1 point, `W_b f2_j` once per pc2 point, and only the 3-column block per pair.
 
-use super::dense::{chain, chain_owned, Act, Dense, Mat};
+use rayon::prelude::*;
+
+use super::dense::{chain, chain_owned, Act, Dense, Mat, CHUNK_ROWS};
 use super::error::Result;
 use super::ops::{knn, Xyz};
 use super::params::Params;
 
 /// Neighbours per point, both stages.
 pub const NSAMPLE: usize = 16;
+/// pc1 points per parallel task: one task's pair rows are one gemm chunk of the dense layers
+/// ([`CHUNK_ROWS`]), so the split depends on the cloud only, not on the threads.
+const PATCH_POINTS: usize = CHUNK_ROWS / NSAMPLE;
 const LEAKY: Act = Act::Leaky(0.1);
 
 /// `WeightNet(3, 256)`: Conv 3→8→8→256, each with bias and ReLU. Its BN modules exist in the
@@ -48,6 +53,21 @@ pub struct CostVolumeOutput {
     pub knn_self: Vec<Vec<usize>>,
 }
 
+/// The 16 nearest pc2 points and the 16 nearest pc1 points of every pc1 point.
+pub struct Neighbours {
+    pub knn_p2p: Vec<Vec<usize>>,
+    pub knn_self: Vec<Vec<usize>>,
+}
+
+impl Neighbours {
+    pub fn new(xyz1: &[Xyz], xyz2: &[Xyz]) -> Self {
+        Self {
+            knn_p2p: knn_all(xyz2, xyz1),
+            knn_self: knn_all(xyz1, xyz1),
+        }
+    }
+}
+
 pub struct CostVolume {
     first_f1: Dense,
     first_f2: Dense,
@@ -59,10 +79,10 @@ pub struct CostVolume {
 }
 
 fn knn_all(cloud: &[Xyz], queries: &[Xyz]) -> Vec<Vec<usize>> {
-    let mut scratch = Vec::new();
     queries
-        .iter()
-        .map(|q| knn(cloud, q, NSAMPLE, &mut scratch))
+        .par_iter()
+        .with_min_len(64)
+        .map_init(Vec::new, |scratch, q| knn(cloud, q, NSAMPLE, scratch))
         .collect()
 }
 
@@ -106,10 +126,22 @@ impl CostVolume {
         xyz2: &[Xyz],
         f2: &Mat,
     ) -> Result<CostVolumeOutput> {
+        self.forward_with(xyz1, f1, xyz2, f2, Neighbours::new(xyz1, xyz2))
+    }
+
+    /// [`forward`](Self::forward) with the neighbour lists computed beforehand (they depend
+    /// on the xyz only, so the network finds them while the backbone runs).
+    pub fn forward_with(
+        &self,
+        xyz1: &[Xyz],
+        f1: &Mat,
+        xyz2: &[Xyz],
+        f2: &Mat,
+        nbrs: Neighbours,
+    ) -> Result<CostVolumeOutput> {
         const C: usize = 256;
         let n1 = xyz1.len();
-        let knn_p2p = knn_all(xyz2, xyz1);
-        let knn_self = knn_all(xyz1, xyz1);
+        let Neighbours { knn_p2p, knn_self } = nbrs;
         let k = knn_p2p.first().map_or(0, Vec::len);
         let p2p = if k == 0 {
             Mat::zeros(n1, C)
@@ -136,28 +168,57 @@ impl CostVolume {
                 .iter_mut()
                 .zip(&d2.data)
                 .for_each(|(b, d)| *b += d);
-            let dir = Mat::from_vec(n1 * k, 3, directions(xyz2, xyz1, &knn_p2p));
-            let mut h = Mat::zeros(n1 * k, C);
-            for (i, nb) in knn_p2p.iter().enumerate() {
-                let ai = alpha.row(i);
-                for (s, &j) in nb.iter().enumerate() {
-                    for ((o, a), b) in h.row_mut(i * k + s).iter_mut().zip(ai).zip(beta.row(j)) {
-                        *o = LEAKY.apply(a + b);
+            // Every pc1 point's patch is independent: tasks of PATCH_POINTS points each
+            // build their (points·k, 256) slice of the first layer, run the other two layers
+            // and the WeightNet on it and pool it, in cache and in parallel.
+            let mut p2p = Mat::zeros(n1, C);
+            p2p.data
+                .par_chunks_mut(PATCH_POINTS * C)
+                .enumerate()
+                .try_for_each(|(t, out)| -> Result<()> {
+                    let i0 = t * PATCH_POINTS;
+                    let nb = &knn_p2p[i0..i0 + out.len() / C];
+                    let mut h = Vec::with_capacity(nb.len() * k * C);
+                    for (i, nb) in (i0..).zip(nb) {
+                        let ai = alpha.row(i);
+                        for &j in nb {
+                            h.extend(ai.iter().zip(beta.row(j)).map(|(a, b)| LEAKY.apply(a + b)));
+                        }
                     }
-                }
-            }
-            let h = chain_owned(&self.rest, h)?;
-            let w = chain(&self.wn1.layers, &dir)?;
-            weighted_sum(&w, &h, n1, k)
+                    let h = chain_owned(&self.rest, Mat::from_vec(nb.len() * k, C, h))?;
+                    let dir = Mat::from_vec(
+                        nb.len() * k,
+                        3,
+                        directions(xyz2, &xyz1[i0..i0 + nb.len()], nb),
+                    );
+                    let w = chain(&self.wn1.layers, &dir)?;
+                    weighted_sum_into(&w, &h, k, out);
+                    Ok(())
+                })?;
+            p2p
         };
         let ks = knn_self.first().map_or(0, Vec::len);
         let cor = if ks == 0 {
             Mat::zeros(n1, C)
         } else {
-            let dir = Mat::from_vec(n1 * ks, 3, directions(xyz1, xyz1, &knn_self));
-            let w = chain(&self.wn2.layers, &dir)?;
-            let g = p2p.gather(knn_self.iter().flatten().copied());
-            weighted_sum(&w, &g, n1, ks)
+            let mut cor = Mat::zeros(n1, C);
+            cor.data
+                .par_chunks_mut(PATCH_POINTS * C)
+                .enumerate()
+                .try_for_each(|(t, out)| -> Result<()> {
+                    let i0 = t * PATCH_POINTS;
+                    let nb = &knn_self[i0..i0 + out.len() / C];
+                    let dir = Mat::from_vec(
+                        nb.len() * ks,
+                        3,
+                        directions(xyz1, &xyz1[i0..i0 + nb.len()], nb),
+                    );
+                    let w = chain(&self.wn2.layers, &dir)?;
+                    let g = p2p.gather(nb.iter().flatten().copied());
+                    weighted_sum_into(&w, &g, ks, out);
+                    Ok(())
+                })?;
+            cor
         };
         Ok(CostVolumeOutput {
             p2p,
@@ -168,16 +229,13 @@ impl CostVolume {
     }
 }
 
-/// `out[i] = Σ_s w[i·k+s] ⊙ h[i·k+s]`.
-fn weighted_sum(w: &Mat, h: &Mat, n: usize, k: usize) -> Mat {
-    let mut out = Mat::zeros(n, h.cols);
-    for i in 0..n {
-        let o = out.row_mut(i);
+/// `out[i] = Σ_s w[i·k+s] ⊙ h[i·k+s]` into the zeroed rows `out` `(n, h.cols)`.
+fn weighted_sum_into(w: &Mat, h: &Mat, k: usize, out: &mut [f32]) {
+    for (i, o) in out.chunks_exact_mut(h.cols).enumerate() {
         for s in 0..k {
             for ((o, a), b) in o.iter_mut().zip(w.row(i * k + s)).zip(h.row(i * k + s)) {
                 *o += a * b;
             }
         }
     }
-    out
 }

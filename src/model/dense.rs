@@ -1,14 +1,47 @@
 //! A 1×1 convolution / linear layer on row-major `(points, channels)` matrices, with an
-//! inference-mode BatchNorm folded into its weight and bias.
+//! inference-mode BatchNorm folded into its weight and bias, computed by the `gemm` crate (the
+//! kernel candle's CPU matmul calls) into the layer's own output buffer.
 //!
 //! Folding `γ (Wx − μ)/√(σ² + ε) + β` into `W' = sW`, `b' = β − μs` with `s = γ/√(σ²+ε)`
 //! (computed in f64) changes results by float rounding only (~1e-7 relative), far inside the
 //! parity tolerance, and saves a pass over every activation.
 
-use candle_core::{Device, Tensor};
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use rayon::prelude::*;
 
 use super::error::Result;
 use super::params::{Params, BN_EPS};
+
+/// Multiply-adds done by [`Dense`] products since the process started (every thread). The
+/// benchmark reads it around a frame to state the frame's arithmetic; one relaxed add per
+/// product call, a few hundred per frame.
+static MACS: AtomicU64 = AtomicU64::new(0);
+
+/// The multiply-adds of every [`Dense`] product so far (see [`MACS`]).
+pub fn macs_done() -> u64 {
+    MACS.load(Ordering::Relaxed)
+}
+
+/// The most rows per task of a large product. The split depends on the shapes only, never on
+/// the number of threads, so a frame computes the same bytes on any pool; each task is one
+/// single-threaded gemm, and idle threads steal tasks, so a core taken by another process
+/// slows a product down to no worse than one thread's speed.
+pub const CHUNK_ROWS: usize = 512;
+
+/// Products below this many multiply-adds run as one task (splitting costs a repack of the
+/// weight per task, ~cin·cout, and a wake-up).
+const PARALLEL_MACS: usize = 1 << 21;
+
+/// Multiply-adds per task of a split product: large enough that the weight's repack (cin·cout
+/// copies) is a few percent of the task.
+const TASK_MACS: usize = 1 << 23;
+
+/// Rows per task of a `(rows, k)·(k, c)` product: `TASK_MACS` worth, a multiple of 16 (the
+/// gemm kernel's row block), between 32 and [`CHUNK_ROWS`].
+fn task_rows(k: usize, c: usize) -> usize {
+    (TASK_MACS / (k * c).max(1)).clamp(32, CHUNK_ROWS) / 16 * 16
+}
 
 /// The activation after a layer.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -29,8 +62,7 @@ pub struct Dense {
     pub cin: usize,
     pub cout: usize,
     pub act: Act,
-    wt: Tensor,
-    /// `Wᵀ` `(cin, cout)` row-major, for the small-K kernel.
+    /// `Wᵀ` `(cin, cout)` row-major: gemm's right-hand side and the small-K kernel's rows.
     w_t: Vec<f32>,
 }
 
@@ -48,9 +80,13 @@ impl Dense {
     ) -> Result<Self> {
         let has_bias = b.is_some();
         let b = b.unwrap_or_else(|| vec![0.0; cout]);
-        let wt = Tensor::from_slice(&w, (cout, cin), &Device::Cpu)?
-            .t()?
-            .contiguous()?;
+        if w.len() != cout * cin || b.len() != cout {
+            return Err(super::error::ModelError::BadInput(format!(
+                "a ({cout}, {cin}) layer got {} weights and {} biases",
+                w.len(),
+                b.len()
+            )));
+        }
         let w_t = (0..cin)
             .flat_map(|i| (0..cout).map(move |o| (o, i)))
             .map(|(o, i)| w[o * cin + i])
@@ -62,7 +98,6 @@ impl Dense {
             cin,
             cout,
             act,
-            wt,
             w_t,
         })
     }
@@ -146,94 +181,105 @@ impl Dense {
 
     /// `x Wᵀ` only (no bias, no activation).
     pub fn matmul(&self, x: &Mat) -> Result<Mat> {
-        self.matmul_impl(x, None)
+        Ok(self.product(x, false))
     }
 
-    /// [`matmul`](Self::matmul) consuming `x`, whose buffer then moves into candle unchanged.
-    pub fn matmul_owned(&self, x: Mat) -> Result<Mat> {
-        let rows = x.rows;
-        let shell = Mat {
-            rows,
-            cols: x.cols,
-            data: Vec::new(),
+    /// `x Wᵀ`, plus `b` when `with_bias` (the output starts as the bias rows and gemm adds
+    /// the product to it, so the bias costs no extra pass).
+    fn product(&self, x: &Mat, with_bias: bool) -> Mat {
+        assert_eq!(x.cols, self.cin, "layer input width");
+        assert_eq!(x.data.len(), x.rows * x.cols, "matrix buffer");
+        let (rows, k, c) = (x.rows, self.cin, self.cout);
+        let mut y = if with_bias && self.has_bias {
+            self.b.repeat(rows)
+        } else {
+            vec![0.0; rows * c]
         };
-        self.matmul_impl(&shell, Some(x.data))
-    }
-
-    fn matmul_impl(&self, x: &Mat, owned: Option<Vec<f32>>) -> Result<Mat> {
-        debug_assert_eq!(x.cols, self.cin);
-        if x.rows == 0 {
-            return Ok(Mat::zeros(0, self.cout));
+        if rows == 0 || c == 0 {
+            return Mat::from_vec(rows, c, y);
         }
-        if self.cin <= SMALL_K {
-            let data = owned.as_deref().unwrap_or(&x.data);
-            let (k, c) = (self.cin, self.cout);
-            let mut y = Mat::zeros(x.rows, c);
-            for r in 0..x.rows {
-                let xr = &data[r * k..(r + 1) * k];
-                let out = &mut y.data[r * c..(r + 1) * c];
-                for (i, &xi) in xr.iter().enumerate() {
-                    out.iter_mut()
-                        .zip(&self.w_t[i * c..(i + 1) * c])
-                        .for_each(|(o, &w)| *o += xi * w);
-                }
+        MACS.fetch_add((rows * k * c) as u64, Ordering::Relaxed);
+        let kernel = |xc: &[f32], yc: &mut [f32]| {
+            if k <= SMALL_K {
+                small_k_accumulate(xc, &self.w_t, yc, k, c)
+            } else {
+                gemm_accumulate(xc, &self.w_t, yc, k, c)
             }
-            return Ok(y);
-        }
-        let t = match owned {
-            Some(v) => Tensor::from_vec(v, (x.rows, x.cols), &Device::Cpu)?,
-            None => Tensor::from_slice(&x.data, (x.rows, x.cols), &Device::Cpu)?,
         };
-        let y = t.matmul(&self.wt)?.flatten_all()?.to_vec1::<f32>()?;
-        Ok(Mat {
-            rows: x.rows,
-            cols: self.cout,
-            data: y,
-        })
+        let per_task = task_rows(k, c);
+        if rows * k * c >= PARALLEL_MACS && rows > per_task {
+            y.par_chunks_mut(per_task * c)
+                .zip(x.data.par_chunks(per_task * k))
+                .for_each(|(yc, xc)| kernel(xc, yc));
+        } else {
+            kernel(&x.data, &mut y);
+        }
+        Mat::from_vec(rows, c, y)
     }
 
     /// `act(x Wᵀ + b)` for `x` of shape `(rows, cin)`.
     pub fn forward(&self, x: &Mat) -> Result<Mat> {
-        let y = self.matmul(x)?;
-        Ok(self.finish(y))
+        let y = self.product(x, true);
+        Ok(self.activate(y))
     }
 
-    /// [`forward`](Self::forward) consuming `x`.
-    pub fn forward_owned(&self, x: Mat) -> Result<Mat> {
-        let y = self.matmul_owned(x)?;
-        Ok(self.finish(y))
-    }
-
-    /// Bias and activation in place.
-    fn finish(&self, mut y: Mat) -> Mat {
-        let b = &self.b;
-        let c = self.cout;
+    /// The activation in place (the bias is already in).
+    fn activate(&self, mut y: Mat) -> Mat {
         // One tight loop per activation (a `match` per element defeats vectorisation).
-        match (self.has_bias, self.act) {
-            (false, Act::Identity) => {}
-            (_, Act::Identity) => {
-                for row in y.data.chunks_exact_mut(c) {
-                    row.iter_mut().zip(b).for_each(|(v, &bb)| *v += bb);
-                }
-            }
-            (_, Act::Relu) => {
-                for row in y.data.chunks_exact_mut(c) {
-                    row.iter_mut()
-                        .zip(b)
-                        .for_each(|(v, &bb)| *v = (*v + bb).max(0.0));
-                }
-            }
-            (_, Act::Leaky(slope)) => {
+        match self.act {
+            Act::Identity => {}
+            Act::Relu => y.data.iter_mut().for_each(|v| *v = v.max(0.0)),
+            Act::Leaky(slope) => {
                 let s = slope as f32;
-                for row in y.data.chunks_exact_mut(c) {
-                    row.iter_mut().zip(b).for_each(|(v, &bb)| {
-                        let x = *v + bb;
-                        *v = if x >= 0.0 { x } else { x * s };
-                    });
-                }
+                y.data
+                    .iter_mut()
+                    .for_each(|v| *v = if *v >= 0.0 { *v } else { *v * s });
             }
         }
         y
+    }
+}
+
+/// `y += x · w_t` as a plain loop over the `k ≤ SMALL_K` inputs, vectorised over `c`.
+fn small_k_accumulate(x: &[f32], w_t: &[f32], y: &mut [f32], k: usize, c: usize) {
+    for (xr, out) in x.chunks_exact(k).zip(y.chunks_exact_mut(c)) {
+        for (i, &xi) in xr.iter().enumerate() {
+            out.iter_mut()
+                .zip(&w_t[i * c..(i + 1) * c])
+                .for_each(|(o, &w)| *o += xi * w);
+        }
+    }
+}
+
+/// `y += x · w_t` for row-major `x (m, k)`, `w_t (k, c)`, `y (m, c)`, one thread.
+fn gemm_accumulate(x: &[f32], w_t: &[f32], y: &mut [f32], k: usize, c: usize) {
+    let m = x.len() / k;
+    assert!(x.len() == m * k && y.len() == m * c && w_t.len() == k * c);
+    // SAFETY: the three buffers hold exactly (m, k), (k, c) and (m, c) row-major elements
+    // (checked above), `y` is borrowed mutably and does not alias the others, and gemm reads
+    // and writes only inside those shapes with the strides given.
+    unsafe {
+        gemm::gemm(
+            m,
+            c,
+            k,
+            y.as_mut_ptr(),
+            1,
+            c as isize,
+            true,
+            x.as_ptr(),
+            1,
+            k as isize,
+            w_t.as_ptr(),
+            1,
+            c as isize,
+            1.0f32,
+            1.0f32,
+            false,
+            false,
+            false,
+            gemm::Parallelism::None,
+        );
     }
 }
 
@@ -262,7 +308,7 @@ pub fn chain(layers: &[Dense], x: &Mat) -> Result<Mat> {
     };
     let mut y = first.forward(x)?;
     for l in it {
-        y = l.forward_owned(y)?;
+        y = l.forward(&y)?;
     }
     Ok(y)
 }
@@ -271,7 +317,7 @@ pub fn chain(layers: &[Dense], x: &Mat) -> Result<Mat> {
 pub fn chain_owned(layers: &[Dense], x: Mat) -> Result<Mat> {
     let mut y = x;
     for l in layers {
-        y = l.forward_owned(y)?;
+        y = l.forward(&y)?;
     }
     Ok(y)
 }
@@ -345,14 +391,5 @@ impl Mat {
             }
         }
         m
-    }
-
-    /// As a candle tensor `(rows, cols)`.
-    pub fn to_tensor(&self) -> Result<Tensor> {
-        Ok(Tensor::from_slice(
-            &self.data,
-            (self.rows, self.cols),
-            &Device::Cpu,
-        )?)
     }
 }

@@ -10,7 +10,13 @@
 //! per *slot*, one per distinct original point. The selections themselves run on the full
 //! position lists, exactly as the kernels do.
 
+use rayon::prelude::*;
+
 use super::ops::{ball_query, farthest_point_sample, three_nn_weights, Xyz};
+
+/// Queries per parallel task of the ball queries and three-NN searches (each query scans a
+/// level of 512 positions, so a task is a few tens of microseconds).
+const QUERIES_PER_TASK: usize = 64;
 
 /// `npoint` of every SA layer (config `npoints`).
 pub const NPOINT: usize = 512;
@@ -107,27 +113,44 @@ pub struct Geometry {
 fn sa_geom(input: &Level, layer: usize) -> SaGeom {
     let fps = farthest_point_sample(&input.xyz, NPOINT);
     let level = Level::sampled(input, &fps);
-    let mut hits = Vec::new();
     let groups = [0, 1].map(|s| {
         let ns = SA_NSAMPLES[layer][s];
-        let mut g = Vec::with_capacity(level.slots() * ns);
-        for &p in &level.slot_pos {
-            ball_query(&input.xyz, &level.xyz[p], SA_RADII[layer][s], ns, &mut hits);
-            g.extend(hits.iter().map(|&h| input.pos_slot[h]));
-        }
+        let mut g = vec![0u32; level.slots() * ns];
+        g.par_chunks_mut(ns * QUERIES_PER_TASK)
+            .zip(level.slot_pos.par_chunks(QUERIES_PER_TASK))
+            .for_each(|(out, slots)| {
+                let mut hits = Vec::with_capacity(ns);
+                for (o, &p) in out.chunks_exact_mut(ns).zip(slots) {
+                    ball_query(&input.xyz, &level.xyz[p], SA_RADII[layer][s], ns, &mut hits);
+                    for (o, &h) in o.iter_mut().zip(&hits) {
+                        *o = input.pos_slot[h];
+                    }
+                }
+            });
         g
     });
     SaGeom { fps, level, groups }
 }
 
 fn fp_geom(unknown: &Level, known: &Level) -> FpGeom {
-    let mut idx = Vec::with_capacity(unknown.slots() * 3);
-    let mut w = Vec::with_capacity(unknown.slots() * 3);
-    for &p in &unknown.slot_pos {
-        let (i, wt) = three_nn_weights(&known.xyz, &unknown.xyz[p]);
-        idx.extend(i.iter().map(|&k| known.pos_slot[k]));
-        w.extend_from_slice(&wt);
-    }
+    let mut idx = vec![0u32; unknown.slots() * 3];
+    let mut w = vec![0f32; unknown.slots() * 3];
+    idx.par_chunks_mut(3 * QUERIES_PER_TASK)
+        .zip(w.par_chunks_mut(3 * QUERIES_PER_TASK))
+        .zip(unknown.slot_pos.par_chunks(QUERIES_PER_TASK))
+        .for_each(|((idx, w), slots)| {
+            for ((io, wo), &p) in idx
+                .chunks_exact_mut(3)
+                .zip(w.chunks_exact_mut(3))
+                .zip(slots)
+            {
+                let (i, wt) = three_nn_weights(&known.xyz, &unknown.xyz[p]);
+                for (o, &k) in io.iter_mut().zip(&i) {
+                    *o = known.pos_slot[k];
+                }
+                wo.copy_from_slice(&wt);
+            }
+        });
     FpGeom { idx, w }
 }
 

@@ -53,6 +53,7 @@ impl RatrackNetTracker {
                 NetDbscanFeatures::Original => DbscanSlice::Original,
                 NetDbscanFeatures::RcsVr => DbscanSlice::RcsVr,
             },
+            threads: config.network.threads,
         };
         let net = RatrackNet::from_weights_partial(path, options, config.network.allow_partial)?;
         let state = NetState::new(&net.options);

@@ -10,7 +10,7 @@ use super::association::{
 use super::capture::{idx_i64, Capture};
 use super::classifier::ClsPredictor;
 use super::cluster::{dbscan_features, DbscanSlice, DBSCAN_EPS, DBSCAN_MIN_SAMPLES, DESC};
-use super::cost_volume::CostVolume;
+use super::cost_volume::{CostVolume, Neighbours};
 use super::dense::Mat;
 use super::error::{ModelError, Result};
 use super::flow::{FlowDecoder, TemporalFeature};
@@ -75,6 +75,58 @@ pub struct NetOptions {
     pub coasting: Option<ManagementConfig>,
     /// Where the GRU output enters the flow head ([`TemporalFeature`]).
     pub temporal: TemporalFeature,
+    /// Threads of the network's pool; 0 = `RAYON_NUM_THREADS` when set, else every core
+    /// ([`resolve_threads`]). The numbers do not depend on it.
+    pub threads: usize,
+}
+
+/// The threads a network with `requested` threads runs on: `requested` when non-zero, else
+/// `RAYON_NUM_THREADS` when it is a positive number, else the cores this process may use less
+/// the cores other processes kept busy over the last 50 ms ([`busy_cores`], rounded; at least
+/// one). The last rule is a measurement: on two cores with one of them taken, a second
+/// thread would share a core with the other process and make the frame slower than one
+/// thread does (the model benchmark shows both cases).
+pub fn resolve_threads(requested: usize) -> usize {
+    if requested > 0 {
+        return requested;
+    }
+    if let Some(n) = std::env::var("RAYON_NUM_THREADS")
+        .ok()
+        .and_then(|s| s.trim().parse::<usize>().ok())
+        .filter(|&n| n > 0)
+    {
+        return n;
+    }
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let busy = busy_cores(std::time::Duration::from_millis(50)).unwrap_or(0.0);
+    cores.saturating_sub(busy.round() as usize).max(1)
+}
+
+/// Cores kept busy (user + system + steal time) over `window`, from `/proc/stat` (Linux; `None`
+/// elsewhere). Called while this process waits, so it measures the other processes.
+pub fn busy_cores(window: std::time::Duration) -> Option<f64> {
+    fn sample() -> Option<(u64, u64)> {
+        let stat = std::fs::read_to_string("/proc/stat").ok()?;
+        let line = stat.lines().find(|l| l.starts_with("cpu "))?;
+        let v: Vec<u64> = line
+            .split_whitespace()
+            .skip(1)
+            .filter_map(|x| x.parse().ok())
+            .collect();
+        // user nice system idle iowait irq softirq steal ...
+        let idle = v.get(3)? + v.get(4).copied().unwrap_or(0);
+        let total: u64 = v.iter().take(8).sum();
+        Some((idle, total))
+    }
+    let (i0, t0) = sample()?;
+    std::thread::sleep(window);
+    let (i1, t1) = sample()?;
+    let dt = t1.checked_sub(t0)?;
+    if dt == 0 {
+        return None;
+    }
+    let cpus = std::thread::available_parallelism().map_or(1, |n| n.get()) as f64;
+    Some(cpus * (1.0 - (i1 - i0) as f64 / dt as f64))
 }
 
 /// A cloud's backbone pass, kept for reuse as the next step's pc2.
@@ -201,6 +253,10 @@ pub struct RatrackNet {
     fd_layer: FlowDecoder,
     affinity: Affinity,
     pub options: NetOptions,
+    /// Every step runs inside this pool (the caller's thread waits): the large products split
+    /// their rows over it ([`super::dense::CHUNK_ROWS`]) and independent stages run side by
+    /// side. Its own pool, so the pool's size is the network's and nothing else's.
+    pool: rayon::ThreadPool,
 }
 
 fn cloud_features(c: &RadarCloud) -> Mat {
@@ -222,8 +278,18 @@ impl RatrackNet {
             classifier: ClsPredictor::load(p, "fd_layer.cp")?,
             fd_layer: FlowDecoder::load(p, "fd_layer", options.temporal)?,
             affinity: Affinity::load(p, "affinity.affinity")?,
+            pool: rayon::ThreadPoolBuilder::new()
+                .num_threads(resolve_threads(options.threads))
+                .thread_name(|i| format!("ratrack-net-{i}"))
+                .build()
+                .map_err(|e| ModelError::BadInput(format!("the network's thread pool: {e}")))?,
             options,
         })
+    }
+
+    /// The threads the network's steps run on.
+    pub fn threads(&self) -> usize {
+        self.pool.current_num_threads()
     }
 
     /// Load a checkpoint (`.t7`/`.pt` zip-pickle or safetensors), refusing one whose keys or
@@ -290,6 +356,30 @@ impl RatrackNet {
         })
     }
 
+    /// pc2's `(N2, 256)` features: none for an empty cloud, the reused pass, or a new pass
+    /// (captured under `frame{k-1}` when the capture does not hold that frame yet).
+    fn pc2_features(
+        &self,
+        pc2: &RadarCloud,
+        reuse: Option<Backbone>,
+        t: &mut StageTimes,
+        capture: &mut Option<(&mut Capture, usize)>,
+    ) -> Result<Option<Mat>> {
+        if pc2.is_empty() {
+            return Ok(None);
+        }
+        if let Some(bb) = reuse {
+            return Ok(Some(bb.features));
+        }
+        let prev_cap = match capture.as_mut() {
+            Some((c, k)) if *k > 0 && !c.contains(&format!("frame{}.l0", *k - 1)) => {
+                Some((&mut **c, *k - 1))
+            }
+            _ => None,
+        };
+        Ok(Some(self.backbone(pc2, t, prev_cap)?.features))
+    }
+
     /// One forward call `net(pc1, pc2, feat1, feat2, h, objects_prev)`: `pc1` is the current
     /// frame, `pc2` the previous one (of the same clip). `capture` records the golden tensors
     /// under `frame{k}` where `k` is pc1's frame index (pc2's under `frame{k-1}`).
@@ -297,6 +387,17 @@ impl RatrackNet {
     /// An empty pc1 gives no objects (the previous objects are then forgotten, since the
     /// original's `objects` would be empty too); an empty pc2 gives a zero cost volume.
     pub fn step(
+        &self,
+        state: &mut NetState,
+        pc1: &RadarCloud,
+        pc2: &RadarCloud,
+        capture: Option<(&mut Capture, usize)>,
+    ) -> Result<StepOutput> {
+        self.pool
+            .install(|| self.step_in_pool(state, pc1, pc2, capture))
+    }
+
+    fn step_in_pool(
         &self,
         state: &mut NetState,
         pc1: &RadarCloud,
@@ -337,37 +438,59 @@ impl RatrackNet {
             return Ok(out);
         }
         let k = capture.as_ref().map_or(0, |(_, k)| *k);
-        let bb1 = self.backbone(pc1, &mut t, capture.as_mut().map(|(c, k)| (&mut **c, *k)))?;
         let reuse = match &state.cached {
             Some(c) if self.options.reuse_backbone && c.xyz == pc2.xyz => state.cached.take(),
             _ => None,
         };
-        let f2 = if pc2.is_empty() {
-            None
-        } else if let Some(bb) = reuse {
-            Some(bb.features)
-        } else {
-            let prev_cap = match capture.as_mut() {
-                Some((c, k)) if *k > 0 && !c.contains(&format!("frame{}.l0", *k - 1)) => {
-                    Some((&mut **c, *k - 1))
-                }
-                _ => None,
-            };
-            Some(self.backbone(pc2, &mut t, prev_cap)?.features)
+        // The cost volume's neighbour lists depend on the xyz only: found while the backbones
+        // run (the FPS levels of a backbone are sequential and leave the other threads idle).
+        let backbones = |t: &mut StageTimes,
+                         capture: &mut Option<(&mut Capture, usize)>|
+         -> Result<(Backbone, Option<Mat>)> {
+            // Without a capture and without a reusable pc2 pass, the two backbones are
+            // independent and run side by side too.
+            if capture.is_none() && reuse.is_none() && !pc2.is_empty() {
+                let mut t2 = StageTimes::default();
+                let (b1, b2) = rayon::join(
+                    || self.backbone(pc1, t, None),
+                    || self.backbone(pc2, &mut t2, None),
+                );
+                t.add(&t2);
+                Ok((b1?, Some(b2?.features)))
+            } else {
+                let bb1 = self.backbone(pc1, t, capture.as_mut().map(|(c, k)| (&mut **c, *k)))?;
+                let f2 = self.pc2_features(pc2, reuse, t, capture)?;
+                Ok((bb1, f2))
+            }
         };
+        let mut knn_time = 0.0;
+        let (bbs, nbrs) = rayon::join(
+            || backbones(&mut t, &mut capture),
+            || timed(&mut knn_time, || Ok(Neighbours::new(&pc1.xyz, &pc2.xyz))),
+        );
+        let (bb1, f2) = bbs?;
+        let nbrs = nbrs?;
+        t.cost_volume += knn_time;
         let f1 = &bb1.features;
         let f2 = match f2 {
             Some(f) => f,
             None => Mat::zeros(0, 256),
         };
         let cv = timed(&mut t.cost_volume, || {
-            self.fc_layer.forward(&pc1.xyz, f1, &pc2.xyz, &f2)
+            self.fc_layer
+                .forward_with(&pc1.xyz, f1, &pc2.xyz, &f2, nbrs)
         })?;
-        let cls = timed(&mut t.classifier, || self.classifier.forward(&cv.cor))?;
-        let fl = timed(&mut t.flow_decoder, || {
-            let emb = Mat::hcat(&[&cloud_features(pc1), f1, &cv.cor]);
-            self.fd_layer.forward(&bb1.geom, &emb, &mut state.h)
-        })?;
+        // The motion classifier and the flow decoder both read the cost volume only.
+        let (cls, fl) = rayon::join(
+            || timed(&mut t.classifier, || self.classifier.forward(&cv.cor)),
+            || {
+                timed(&mut t.flow_decoder, || {
+                    let emb = Mat::hcat(&[&cloud_features(pc1), f1, &cv.cor]);
+                    self.fd_layer.forward(&bb1.geom, &emb, &mut state.h)
+                })
+            },
+        );
+        let (cls, fl) = (cls?, fl?);
         let n1 = pc1.len();
         let flow: Vec<f32> = fl.flow.data.clone();
         let prop: Vec<f32> = fl.prop.data.clone();

@@ -70,8 +70,9 @@ impl SetAbstraction {
         let in_xyz = Mat::from_vec(input.slots(), 3, input.slot_xyz());
         let out_xyz = Mat::from_vec(sa.level.slots(), 3, sa.level.slot_xyz());
         let u = sa.level.slots();
-        let mut outs = Vec::new();
-        for (s, sc) in self.scales.iter().enumerate() {
+        // The two scales are independent: side by side on the network's pool.
+        let scale = |s: usize| -> Result<Mat> {
+            let sc = &self.scales[s];
             let mut per_point = sc.first_feat.matmul(feat)?;
             let px = sc.first_xyz.matmul(&in_xyz)?;
             per_point
@@ -122,9 +123,10 @@ impl SetAbstraction {
                     }
                 }
             }
-            outs.push(pooled);
-        }
-        Ok(Mat::hcat(&outs.iter().collect::<Vec<_>>()))
+            Ok(pooled)
+        };
+        let (a, b) = rayon::join(|| scale(0), || scale(1));
+        Ok(Mat::hcat(&[&a?, &b?]))
     }
 }
 

@@ -349,6 +349,9 @@ pub struct NetworkConfig {
     /// Where the GRU output enters the flow head: `original` or `after-norm`; as the weights
     /// were trained (their run's `[model] temporal_feature`).
     pub temporal_feature: TemporalFeature,
+    /// Threads of the network's pool: 0 (the default) = `RAYON_NUM_THREADS` when set, else
+    /// every core. Results are the same bytes on any number.
+    pub threads: usize,
 }
 
 /// The whole tracker configuration.
@@ -363,6 +366,9 @@ pub struct TrackerConfig {
     /// Used by the RaTrack network only.
     pub network: NetworkConfig,
 }
+
+/// The most threads `network.threads` may ask for.
+pub const MAX_NETWORK_THREADS: usize = 1024;
 
 /// The most Sinkhorn iterations a configuration may ask for (the original uses 100 to 500;
 /// each is a pass over the affinity matrix).
@@ -471,6 +477,12 @@ impl TrackerConfig {
         }
         nonneg("clustering.velocity_weight", c.velocity_weight)?;
         nonneg("clustering.absorb_radius_m", c.absorb_radius_m)?;
+        if self.network.threads > MAX_NETWORK_THREADS {
+            return Err(format!(
+                "network.threads must be in 0..={MAX_NETWORK_THREADS} (0 = every core; got {})",
+                self.network.threads
+            ));
+        }
         nonneg("clustering.max_azimuth_deg", c.max_azimuth_deg)?;
         let a = &self.association;
         pos("association.position_sigma_m", a.position_sigma_m)?;
