@@ -9,7 +9,8 @@
 //! (so that they share the machine load):
 //! * `parity`: every option off (the original's computation, golden-exact);
 //! * `reuse`: pc2's backbone taken from the previous step (identical numbers);
-//! * each on the default pool (`network.threads = 0`: every core) and on one thread.
+//! * each on the default pool (`network.threads = 0`: the cores other processes leave idle) and
+//!   on one thread.
 //!
 //! The interleaved pass runs twice: on the machine as it is, and with one core kept busy by a
 //! spinning thread of this process (a stand-in for "other work running"), so that the default

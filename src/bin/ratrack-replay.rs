@@ -101,8 +101,8 @@ struct Args {
     /// after-norm; use the one the weights were trained with
     #[arg(long, value_enum)]
     temporal_feature: Option<TemporalFeature>,
-    /// network.threads: the network's threads (0 = RAYON_NUM_THREADS when set, else every
-    /// core); the results are the same bytes on any number
+    /// network.threads: the network's threads (0 = RAYON_NUM_THREADS when set, else the
+    /// cores other processes leave idle); the results are the same bytes on any number
     #[arg(long, value_name = "N")]
     threads: Option<usize>,
     #[command(flatten)]

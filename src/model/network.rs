@@ -75,7 +75,7 @@ pub struct NetOptions {
     pub coasting: Option<ManagementConfig>,
     /// Where the GRU output enters the flow head ([`TemporalFeature`]).
     pub temporal: TemporalFeature,
-    /// Threads of the network's pool; 0 = `RAYON_NUM_THREADS` when set, else every core
+    /// Threads of the network's pool; 0 = `RAYON_NUM_THREADS` when set, else the idle cores
     /// ([`resolve_threads`]). The numbers do not depend on it.
     pub threads: usize,
 }

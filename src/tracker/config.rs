@@ -350,7 +350,8 @@ pub struct NetworkConfig {
     /// were trained (their run's `[model] temporal_feature`).
     pub temporal_feature: TemporalFeature,
     /// Threads of the network's pool: 0 (the default) = `RAYON_NUM_THREADS` when set, else
-    /// every core. Results are the same bytes on any number.
+    /// the cores other processes leave idle when the network loads. Results are the same
+    /// bytes on any number.
     pub threads: usize,
 }
 
@@ -479,7 +480,7 @@ impl TrackerConfig {
         nonneg("clustering.absorb_radius_m", c.absorb_radius_m)?;
         if self.network.threads > MAX_NETWORK_THREADS {
             return Err(format!(
-                "network.threads must be in 0..={MAX_NETWORK_THREADS} (0 = every core; got {})",
+                "network.threads must be in 0..={MAX_NETWORK_THREADS} (0 = automatic; got {})",
                 self.network.threads
             ));
         }
