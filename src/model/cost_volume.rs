@@ -7,7 +7,7 @@
 
 use rayon::prelude::*;
 
-use super::dense::{chain, chain_owned, Act, Dense, Mat, CHUNK_ROWS};
+use super::dense::{chain, Act, Dense, Mat, CHUNK_ROWS};
 use super::error::Result;
 use super::ops::{knn, Xyz};
 use super::params::Params;
@@ -86,8 +86,8 @@ fn knn_all(cloud: &[Xyz], queries: &[Xyz]) -> Vec<Vec<usize>> {
         .collect()
 }
 
-/// Directions `cloud[nb] − centre` per (query, neighbour), flat `(rows, 3)`.
-fn directions(cloud: &[Xyz], centres: &[Xyz], nbrs: &[Vec<usize>]) -> Vec<f32> {
+/// Directions `cloud[nb] − centre` per (query, neighbour), `(rows, 3)`.
+fn directions(cloud: &[Xyz], centres: &[Xyz], nbrs: &[Vec<usize>]) -> Mat {
     let mut d = Vec::new();
     for (c, nb) in centres.iter().zip(nbrs) {
         for &j in nb {
@@ -95,7 +95,26 @@ fn directions(cloud: &[Xyz], centres: &[Xyz], nbrs: &[Vec<usize>]) -> Vec<f32> {
             d.extend_from_slice(&[p[0] - c[0], p[1] - c[1], p[2] - c[2]]);
         }
     }
-    d
+    Mat::from_vec(d.len() / 3, 3, d)
+}
+
+/// The `(n, 256)` result of `task(i0, nbrs[i0..], out)` run on every block of PATCH_POINTS
+/// pc1 points in parallel, `out` being the block's rows. Every pc1 point's patch is
+/// independent, so a task builds, transforms and pools its own pair rows, in cache.
+fn per_patch(
+    nbrs: &[Vec<usize>],
+    task: impl Fn(usize, &[Vec<usize>], &mut [f32]) -> Result<()> + Sync,
+) -> Result<Mat> {
+    const C: usize = 256;
+    let mut m = Mat::zeros(nbrs.len(), C);
+    m.data
+        .par_chunks_mut(PATCH_POINTS * C)
+        .enumerate()
+        .try_for_each(|(t, out)| {
+            let i0 = t * PATCH_POINTS;
+            task(i0, &nbrs[i0..i0 + out.len() / C], out)
+        })?;
+    Ok(m)
 }
 
 impl CostVolume {
@@ -118,20 +137,10 @@ impl CostVolume {
 
     /// `xyz1`/`f1`: the current cloud and its `(N1, 256)` features; `xyz2`/`f2` the previous.
     /// With fewer than 16 points in a cloud the sums run over the neighbours that exist (the
-    /// original crashed); with an empty pc2 the cost is 0.
+    /// original crashed); with an empty pc2 the cost is 0. `nbrs` are [`Neighbours::new`]`(xyz1,
+    /// xyz2)`, found beforehand because they depend on the xyz only (the network finds them
+    /// while the backbone runs).
     pub fn forward(
-        &self,
-        xyz1: &[Xyz],
-        f1: &Mat,
-        xyz2: &[Xyz],
-        f2: &Mat,
-    ) -> Result<CostVolumeOutput> {
-        self.forward_with(xyz1, f1, xyz2, f2, Neighbours::new(xyz1, xyz2))
-    }
-
-    /// [`forward`](Self::forward) with the neighbour lists computed beforehand (they depend
-    /// on the xyz only, so the network finds them while the backbone runs).
-    pub fn forward_with(
         &self,
         xyz1: &[Xyz],
         f1: &Mat,
@@ -168,57 +177,34 @@ impl CostVolume {
                 .iter_mut()
                 .zip(&d2.data)
                 .for_each(|(b, d)| *b += d);
-            // Every pc1 point's patch is independent: tasks of PATCH_POINTS points each
-            // build their (points·k, 256) slice of the first layer, run the other two layers
-            // and the WeightNet on it and pool it, in cache and in parallel.
-            let mut p2p = Mat::zeros(n1, C);
-            p2p.data
-                .par_chunks_mut(PATCH_POINTS * C)
-                .enumerate()
-                .try_for_each(|(t, out)| -> Result<()> {
-                    let i0 = t * PATCH_POINTS;
-                    let nb = &knn_p2p[i0..i0 + out.len() / C];
-                    let mut h = Vec::with_capacity(nb.len() * k * C);
-                    for (i, nb) in (i0..).zip(nb) {
-                        let ai = alpha.row(i);
-                        for &j in nb {
-                            h.extend(ai.iter().zip(beta.row(j)).map(|(a, b)| LEAKY.apply(a + b)));
-                        }
+            // Per patch: the first layer `leaky(α_i + β_j)`, the other two layers, the
+            // WeightNet on the directions and the weighted pooling.
+            per_patch(&knn_p2p, |i0, nb, out| {
+                let mut h = Vec::with_capacity(nb.len() * k * C);
+                for (i, nb) in (i0..).zip(nb) {
+                    let ai = alpha.row(i);
+                    for &j in nb {
+                        h.extend(ai.iter().zip(beta.row(j)).map(|(a, b)| LEAKY.apply(a + b)));
                     }
-                    let h = chain_owned(&self.rest, Mat::from_vec(nb.len() * k, C, h))?;
-                    let dir = Mat::from_vec(
-                        nb.len() * k,
-                        3,
-                        directions(xyz2, &xyz1[i0..i0 + nb.len()], nb),
-                    );
-                    let w = chain(&self.wn1.layers, &dir)?;
-                    weighted_sum_into(&w, &h, k, out);
-                    Ok(())
-                })?;
-            p2p
+                }
+                let h = chain(&self.rest, &Mat::from_vec(nb.len() * k, C, h))?;
+                let dir = directions(xyz2, &xyz1[i0..i0 + nb.len()], nb);
+                let w = chain(&self.wn1.layers, &dir)?;
+                weighted_sum_into(&w, &h, k, out);
+                Ok(())
+            })?
         };
         let ks = knn_self.first().map_or(0, Vec::len);
         let cor = if ks == 0 {
             Mat::zeros(n1, C)
         } else {
-            let mut cor = Mat::zeros(n1, C);
-            cor.data
-                .par_chunks_mut(PATCH_POINTS * C)
-                .enumerate()
-                .try_for_each(|(t, out)| -> Result<()> {
-                    let i0 = t * PATCH_POINTS;
-                    let nb = &knn_self[i0..i0 + out.len() / C];
-                    let dir = Mat::from_vec(
-                        nb.len() * ks,
-                        3,
-                        directions(xyz1, &xyz1[i0..i0 + nb.len()], nb),
-                    );
-                    let w = chain(&self.wn2.layers, &dir)?;
-                    let g = p2p.gather(nb.iter().flatten().copied());
-                    weighted_sum_into(&w, &g, ks, out);
-                    Ok(())
-                })?;
-            cor
+            per_patch(&knn_self, |i0, nb, out| {
+                let dir = directions(xyz1, &xyz1[i0..i0 + nb.len()], nb);
+                let w = chain(&self.wn2.layers, &dir)?;
+                let g = p2p.gather(nb.iter().flatten().copied());
+                weighted_sum_into(&w, &g, ks, out);
+                Ok(())
+            })?
         };
         Ok(CostVolumeOutput {
             p2p,

@@ -10,7 +10,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 
 use rayon::prelude::*;
 
-use super::error::Result;
+use super::error::{ModelError, Result};
 use super::params::{Params, BN_EPS};
 
 /// Multiply-adds done by [`Dense`] products since the process started (every thread). The
@@ -81,7 +81,7 @@ impl Dense {
         let has_bias = b.is_some();
         let b = b.unwrap_or_else(|| vec![0.0; cout]);
         if w.len() != cout * cin || b.len() != cout {
-            return Err(super::error::ModelError::BadInput(format!(
+            return Err(ModelError::BadInput(format!(
                 "a ({cout}, {cin}) layer got {} weights and {} biases",
                 w.len(),
                 b.len()
@@ -181,14 +181,22 @@ impl Dense {
 
     /// `x Wᵀ` only (no bias, no activation).
     pub fn matmul(&self, x: &Mat) -> Result<Mat> {
-        Ok(self.product(x, false))
+        self.product(x, false)
     }
 
     /// `x Wᵀ`, plus `b` when `with_bias` (the output starts as the bias rows and gemm adds
     /// the product to it, so the bias costs no extra pass).
-    fn product(&self, x: &Mat, with_bias: bool) -> Mat {
-        assert_eq!(x.cols, self.cin, "layer input width");
-        assert_eq!(x.data.len(), x.rows * x.cols, "matrix buffer");
+    fn product(&self, x: &Mat, with_bias: bool) -> Result<Mat> {
+        if x.cols != self.cin || x.data.len() != x.rows * x.cols {
+            return Err(ModelError::BadInput(format!(
+                "a ({}, {}) layer got a {}x{} input of {} values",
+                self.cout,
+                self.cin,
+                x.rows,
+                x.cols,
+                x.data.len()
+            )));
+        }
         let (rows, k, c) = (x.rows, self.cin, self.cout);
         let mut y = if with_bias && self.has_bias {
             self.b.repeat(rows)
@@ -196,7 +204,7 @@ impl Dense {
             vec![0.0; rows * c]
         };
         if rows == 0 || c == 0 {
-            return Mat::from_vec(rows, c, y);
+            return Ok(Mat::from_vec(rows, c, y));
         }
         MACS.fetch_add((rows * k * c) as u64, Ordering::Relaxed);
         let kernel = |xc: &[f32], yc: &mut [f32]| {
@@ -214,12 +222,12 @@ impl Dense {
         } else {
             kernel(&x.data, &mut y);
         }
-        Mat::from_vec(rows, c, y)
+        Ok(Mat::from_vec(rows, c, y))
     }
 
     /// `act(x Wᵀ + b)` for `x` of shape `(rows, cin)`.
     pub fn forward(&self, x: &Mat) -> Result<Mat> {
-        let y = self.product(x, true);
+        let y = self.product(x, true)?;
         Ok(self.activate(y))
     }
 
@@ -308,15 +316,6 @@ pub fn chain(layers: &[Dense], x: &Mat) -> Result<Mat> {
     };
     let mut y = first.forward(x)?;
     for l in it {
-        y = l.forward(&y)?;
-    }
-    Ok(y)
-}
-
-/// [`chain`] consuming its input.
-pub fn chain_owned(layers: &[Dense], x: Mat) -> Result<Mat> {
-    let mut y = x;
-    for l in layers {
         y = l.forward(&y)?;
     }
     Ok(y)

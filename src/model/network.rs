@@ -98,6 +98,9 @@ pub fn resolve_threads(requested: usize) -> usize {
         return n;
     }
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    if cores == 1 {
+        return 1;
+    }
     let busy = busy_cores(std::time::Duration::from_millis(50)).unwrap_or(0.0);
     cores.saturating_sub(busy.round() as usize).max(1)
 }
@@ -477,8 +480,7 @@ impl RatrackNet {
             None => Mat::zeros(0, 256),
         };
         let cv = timed(&mut t.cost_volume, || {
-            self.fc_layer
-                .forward_with(&pc1.xyz, f1, &pc2.xyz, &f2, nbrs)
+            self.fc_layer.forward(&pc1.xyz, f1, &pc2.xyz, &f2, nbrs)
         })?;
         // The motion classifier and the flow decoder both read the cost volume only.
         let (cls, fl) = rayon::join(

@@ -5,7 +5,7 @@
 //! is split so that `W [p_j − c_i; f_j] = (W_x p_j + W_f f_j) − W_x c_i`: the first term once
 //! per input point, the second once per centroid, instead of once per (centroid, neighbour).
 
-use super::dense::{chain_owned, Act, Dense, Mat};
+use super::dense::{chain, Act, Dense, Mat};
 use super::error::Result;
 use super::geometry::Geometry;
 use super::params::Params;
@@ -112,7 +112,7 @@ impl SetAbstraction {
                     }
                 }
             }
-            let h = chain_owned(&sc.rest, h)?;
+            let h = chain(&sc.rest, &h)?;
             let c = h.cols;
             let mut pooled = Mat::from_vec(u, c, vec![f32::NEG_INFINITY; u * c]);
             for r in 0..u {
