@@ -50,7 +50,15 @@ fn main() {
     let mut grid = Vec::new();
     for _ in 0..5 {
         let t = Instant::now();
-        grid = eval::sweep_grid(&gt, &pred, &cfg, &mps, &ious).expect("sweep");
+        grid = eval::sweep_grid(
+            &gt,
+            &pred,
+            &cfg,
+            &mps,
+            &ious,
+            eval::OperatingPoint::BestMota,
+        )
+        .expect("sweep");
         best = best.min(t.elapsed().as_secs_f64());
     }
     let cells = grid.len();
@@ -73,6 +81,103 @@ fn main() {
     reference_baseline(&gt, &pred, &cfg, &grid, best, &gp, &pp);
     println!("\n== baseline 2: py-motmetrics (scripts/eval_motmetrics.py) ==");
     motmetrics_baseline(&gt, &pred, &gp, &pp);
+    println!("\n== 3: the whole report analysis (ratrack-eval --out's work, without writing) ==");
+    report_analysis();
+}
+
+/// `pipeline::evaluate::run` as `ratrack-eval --out` calls it (both sweeps, breakdowns, 1,000
+/// bootstrap resamples with paired comparisons): on the demo's logs (`out/demo`, 4 runs) when
+/// `scripts/demo` has been run, else on generated JSON-lines of the demo's size (2 clips × 150
+/// frames, 4 runs). Timed on every core and, as the baseline of the parallel split, on one.
+fn report_analysis() {
+    use ratrack::pipeline::evaluate::{run, EvalRequest};
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let demo = root.join("out/demo");
+    let dir = tempfile::tempdir().expect("tempdir");
+    let (gt, pred, what): (Vec<_>, Vec<_>, String) = if demo.join("replay").is_dir() {
+        let runs = [
+            "replay",
+            "replay-ratrack-rules",
+            "replay-camera-fov",
+            "replay-net",
+        ];
+        let pred: Vec<_> = runs
+            .iter()
+            .map(|r| demo.join(r))
+            .filter(|p| p.is_dir())
+            .collect();
+        (
+            vec![demo.join("replay")],
+            pred,
+            "the demo's logs (out/demo)".into(),
+        )
+    } else {
+        let spec = synth::SynthSpec {
+            sequences: 2,
+            frames_per_sequence: 150,
+            ..synth::SynthSpec::bench()
+        };
+        let (g, p) = synth::generate(&spec);
+        let gp = dir.path().join("gt.jsonl");
+        let mut b = Vec::new();
+        eval::jsonl::write_gt(&mut b, &g).expect("write");
+        std::fs::write(&gp, &b).expect("write");
+        // Four runs: the generated one and three degraded copies (tracks dropped).
+        let mut preds = Vec::new();
+        for k in 0..4u64 {
+            let mut q = p.clone();
+            for frames in q.sequences.values_mut() {
+                for objs in frames.values_mut() {
+                    objs.retain(|o| (o.track_id as u64).wrapping_mul(2654435761) % 7 >= k);
+                }
+            }
+            let pp = dir.path().join(format!("run{k}.jsonl"));
+            b.clear();
+            eval::jsonl::write_predictions(&mut b, &q).expect("write");
+            std::fs::write(&pp, &b).expect("write");
+            preds.push(pp);
+        }
+        let what = "generated JSON-lines, 2 clips x 150 frames (no out/demo: run scripts/demo for the demo's logs)";
+        (vec![gp], preds, what.into())
+    };
+    let req = EvalRequest {
+        gt,
+        pred: pred.clone(),
+        config: EvalConfig::standard(),
+        default_sweeps: true,
+        ..EvalRequest::default()
+    };
+    let time = |threads: Option<usize>| -> f64 {
+        let mut best = f64::INFINITY;
+        for _ in 0..3 {
+            let t = Instant::now();
+            let rep = match threads {
+                None => run(&req, &mut |_| {}),
+                Some(n) => rayon::ThreadPoolBuilder::new()
+                    .num_threads(n)
+                    .build()
+                    .expect("pool")
+                    .install(|| run(&req, &mut |_| {})),
+            }
+            .expect("evaluation");
+            best = best.min(t.elapsed().as_secs_f64());
+            assert_eq!(rep.runs.len(), pred.len());
+        }
+        best
+    };
+    let all = time(None);
+    let one = time(Some(1));
+    println!(
+        "data: {what}; {} runs, 10 validity x 19 IoU cells, breakdowns, {} bootstrap resamples",
+        pred.len(),
+        req.bootstrap.resamples
+    );
+    println!(
+        "ratrack-eval analysis: {all:.2} s on {} threads {}, {one:.2} s on 1 thread ({:.2}x), best of 3",
+        rayon::current_num_threads(),
+        if all < 5.0 { "[< 5 s: ok]" } else { "[>= 5 s: TOO SLOW]" },
+        one / all
+    );
 }
 
 /// The full sweep (or one cell) against the plain-Python reference.
@@ -103,7 +208,8 @@ fn reference_baseline(
         let mut b1 = f64::INFINITY;
         for _ in 0..5 {
             let t = Instant::now();
-            let _ = eval::sweep_grid(gt, pred, cfg, &[5], &[0.25]).expect("sweep");
+            let _ = eval::sweep_grid(gt, pred, cfg, &[5], &[0.25], eval::OperatingPoint::BestMota)
+                .expect("sweep");
             b1 = b1.min(t.elapsed().as_secs_f64());
         }
         (b1, "one cell (5, 0.25)")

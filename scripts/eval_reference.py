@@ -367,21 +367,23 @@ def moda(c):
 
 
 def motp(c):
-    return c["sum_iou"] / c["tp"] if c["tp"] else 0.0
+    # Undefined without TPs (None); AMOTP counts such a sweep point as 0 (AB3DMOT).
+    return c["sum_iou"] / c["tp"] if c["tp"] else None
 
 
 def prf(c):
-    if c["tp"] + c["fp"] == 0 or c["tp"] + c["fn"] == 0:
-        p = r = 0.0
+    # An undefined value (0 in the denominator) is None, never 0.
+    p = c["tp"] / (c["tp"] + c["fp"]) if c["tp"] + c["fp"] else None
+    r = c["tp"] / (c["tp"] + c["fn"]) if c["tp"] + c["fn"] else None
+    if p is None or r is None:
+        f1 = None
     else:
-        p = c["tp"] / (c["tp"] + c["fp"])
-        r = c["tp"] / (c["tp"] + c["fn"])
-    f1 = 0.0 if p + r == 0 else 2 * p * r / (p + r)
+        f1 = 0.0 if p + r == 0 else 2 * p * r / (p + r)
     return p, r, f1
 
 
 def frac(c, k):
-    return c[k] / c["n_traj"] if c["n_traj"] else 0.0
+    return c[k] / c["n_traj"] if c["n_traj"] else None
 
 
 def reaverage(scores, seqs):
@@ -417,7 +419,7 @@ def procedure(seqs, cfg, thr):
         mo = mota(c)
         s_sum += sm
         m_sum += mo
-        p_sum += motp(c)
+        p_sum += motp(c) if c["tp"] else 0.0
         if mo > best_mota:
             best_mota, best_thr = mo, t
         p, rc, f1 = prf(c)

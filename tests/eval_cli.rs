@@ -93,14 +93,30 @@ fn json_output_shape() {
     top.sort();
     assert_eq!(
         top,
-        ["all_tracks", "combined", "config", "per_clip", "sweep"]
+        [
+            "all_tracks",
+            "breakdowns",
+            "combined",
+            "config",
+            "per_clip",
+            "sweep"
+        ]
     );
+    // Without --out there is no bootstrap unless asked for.
+    assert!(v.get("intervals").is_none());
     // Keys are written in the documented order (serde_json's Value would sort them).
     let text = String::from_utf8_lossy(&out.stdout);
-    let pos: Vec<usize> = ["combined", "all_tracks", "per_clip", "sweep", "config"]
-        .iter()
-        .map(|k| text.find(&format!("\n  \"{k}\": ")).unwrap())
-        .collect();
+    let pos: Vec<usize> = [
+        "combined",
+        "all_tracks",
+        "per_clip",
+        "sweep",
+        "breakdowns",
+        "config",
+    ]
+    .iter()
+    .map(|k| text.find(&format!("\n  \"{k}\": ")).unwrap())
+    .collect();
     assert!(pos.windows(2).all(|w| w[0] < w[1]), "{pos:?}");
     let samota = text.find("\"sAMOTA\"").unwrap();
     assert!(samota < text.find("\"num_sweep_points\"").unwrap());
@@ -216,6 +232,13 @@ fn report_directory_and_several_runs() {
         "sweep_iou.svg",
         "sweep_iou.png",
         "sweep_grid.csv",
+        "breakdown_class.csv",
+        "breakdown_points.csv",
+        "paired.csv",
+        "breakdowns.svg",
+        "breakdowns.png",
+        "paired.svg",
+        "paired.png",
     ];
     let first: Vec<Vec<u8>> = names
         .iter()
@@ -226,10 +249,10 @@ fn report_directory_and_several_runs() {
     let summary = String::from_utf8(first[0].clone()).unwrap();
     let lines: Vec<&str> = summary.lines().collect();
     assert!(lines[0].starts_with("run,clip,sAMOTA,AMOTA,AMOTP,MOTA"));
-    assert_eq!(
-        lines[0],
-        format!("run,clip,{}", block_keys().join(",")),
-        "summary.csv and the JSON block share their columns"
+    assert!(
+        lines[0].starts_with(&format!("run,clip,{},sAMOTA_lo,", block_keys().join(","))),
+        "summary.csv and the JSON block share their columns, then the intervals: {}",
+        lines[0]
     );
     assert_eq!(lines.len(), 1 + 2 * 3, "2 runs × (2 clips + COMBINED)");
     assert!(lines.iter().any(|l| l.starts_with("B,COMBINED,")));
@@ -257,6 +280,22 @@ fn report_directory_and_several_runs() {
     assert_eq!(v["runs"].as_array().unwrap().len(), 2);
     assert_eq!(v["runs"][1]["label"], "B");
     assert_eq!(v["runs"][0]["combined"], v["runs"][1]["combined"]);
+    // --out bootstraps (1,000 resamples by default); a run against itself differs by exactly 0.
+    assert_eq!(v["config"]["bootstrap"]["resamples"], 1000);
+    let paired = v["paired"].as_array().unwrap();
+    assert_eq!(paired.len(), 5, "one pair x 5 metrics");
+    for c in paired {
+        assert_eq!(c["difference"], 0.0, "{c}");
+        assert_eq!(
+            (&c["interval"]["lo"], &c["interval"]["hi"]),
+            (&0.0.into(), &0.0.into())
+        );
+    }
+    assert!(v["runs"][0]["intervals"]["MOTA"]["lo"].is_number());
+    // JSON-lines GT carries no coordinates: no range or speed breakdown, and the report says so.
+    assert!(v["runs"][0]["breakdowns"]["by_range"].is_null());
+    assert!(md.contains("Not available: the range and speed breakdowns need the radar points"));
+    assert!(md.contains("### 95 % confidence intervals") && md.contains("### Paired comparisons"));
     // Deterministic bytes, plots included.
     let out = bin(&args, dir.path());
     assert!(out.status.success());
@@ -293,6 +332,37 @@ fn bad_input_exits_2_naming_file_and_line() {
     let out = bin(&["--gt", "dup.jsonl", "--pred", "pred.jsonl"], dir.path());
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("duplicate gt_id 1"));
+    // A region of interest needs coordinates, which JSON-lines lacks; a bad region is named.
+    let out = bin(
+        &[
+            "--gt",
+            "gt.jsonl",
+            "--pred",
+            "pred.jsonl",
+            "--roi",
+            "camera-fov",
+        ],
+        dir.path(),
+    );
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("--roi needs the radar points") && err.contains("frame"),
+        "{err}"
+    );
+    let out = bin(
+        &[
+            "--gt",
+            "gt.jsonl",
+            "--pred",
+            "pred.jsonl",
+            "--roi",
+            "azimuth=5:1",
+        ],
+        dir.path(),
+    );
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("'azimuth=5:1'"));
     let out = bin(
         &["--gt", "missing.jsonl", "--pred", "pred.jsonl"],
         dir.path(),

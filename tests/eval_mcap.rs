@@ -189,6 +189,36 @@ fn evaluates_replay_logs_result_dirs_and_jsonl() {
         r["all_tracks"]["TP"], a["all_tracks"]["TP"],
         "unlifted boxes should change the GT"
     );
+    // 4b. A region of interest: GT outside removed, the (perfect) tracks outside ignored, so
+    //     nothing becomes an FP or an FN; the region is echoed in the output.
+    let roi = json(&run(
+        eval,
+        &["--gt", "out.mcap", "--roi", "azimuth=-8:8", "--json"],
+        d,
+    ));
+    let tp_in = roi["combined"]["TP"].as_u64().unwrap();
+    assert!(tp_in > 0 && tp_in < n_obj as u64, "{tp_in} of {n_obj}");
+    assert_eq!(roi["combined"]["MOTA"], 1.0);
+    assert_eq!(roi["config"]["roi"], "azimuth=-8:8");
+    let removed = roi["config"]["roi_gt_removed"].as_u64().unwrap();
+    assert!(removed > 0);
+    assert_eq!(roi["roi_ignored_predictions"].as_u64(), Some(removed));
+    // VoD labels only the camera's view: camera-fov keeps (nearly) every GT object.
+    let fov = json(&run(
+        eval,
+        &["--gt", "out.mcap", "--roi", "camera-fov", "--json"],
+        d,
+    ));
+    assert!(fov["combined"]["TP"].as_u64().unwrap() + 3 >= n_obj as u64);
+    // The breakdowns have range and speed bins from the log's points.
+    assert!(a["breakdowns"]["by_range"].as_array().unwrap().len() == 5);
+    let in_bins: u64 = a["breakdowns"]["by_range"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|b| b["TP"].as_u64().unwrap())
+        .sum();
+    assert_eq!(in_bins, n_obj as u64);
     // 5. A cut-off log: evaluated up to its last complete frame with a warning, or rejected
     //    with a message naming the file; never a panic.
     let bytes = std::fs::read(d.join("out.mcap")).unwrap();

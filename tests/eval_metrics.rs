@@ -16,6 +16,7 @@ fn case(g: &[(u32, i64, Vec<u32>)], p: &[(u32, i64, f64, Vec<u32>)]) -> (GroundT
             GtObject {
                 id: *id,
                 points: pts.clone(),
+                class: None,
             },
         );
     }
@@ -63,9 +64,12 @@ fn perfect_tracking() {
     assert_eq!((c.tp, c.fp, c.fn_, c.ids, c.frag), (3, 0, 0, 0, 0));
     assert_eq!(c.mota, Some(1.0));
     assert_eq!(c.moda, Some(1.0));
-    assert_eq!(c.motp, 1.0);
-    assert_eq!((c.mt, c.pt, c.ml), (1.0, 0.0, 0.0));
-    assert_eq!((c.precision, c.recall, c.f1), (1.0, 1.0, 1.0));
+    assert_eq!(c.motp, Some(1.0));
+    assert_eq!((c.mt, c.pt, c.ml), (Some(1.0), Some(0.0), Some(0.0)));
+    assert_eq!(
+        (c.precision, c.recall, c.f1),
+        (Some(1.0), Some(1.0), Some(1.0))
+    );
     // N = 3: TP scores [0.9, 0.9, 0.9] emit labels 0, 0.025, 0.05; the first is dropped, so two
     // sweep points, each sMOTA = 1 (clipped), MOTA = 1, MOTP = 1: sums divided by 40.
     assert_eq!(c.num_sweep_points, 2);
@@ -108,7 +112,7 @@ fn id_switch_and_best_threshold() {
     assert_eq!((c.tp, c.fp, c.fn_, c.ids, c.frag), (2, 0, 1, 0, 0));
     assert!(close(c.mota.unwrap(), 2.0 / 3.0));
     // Tracked 2 of 3 frames = 0.667: partly tracked.
-    assert_eq!((c.mt, c.pt, c.ml), (0.0, 1.0, 0.0));
+    assert_eq!((c.mt, c.pt, c.ml), (Some(0.0), Some(1.0), Some(0.0)));
     // sMOTA at r = 0.025 and 0.05 are clipped to 1.
     assert!(close(c.samota, 2.0 / 40.0));
     assert!(close(c.amota, 2.0 / 3.0 * 2.0 / 40.0));
@@ -126,7 +130,7 @@ fn fragmentation_after_a_miss() {
     let a = run(&g, &p, &cfg1()).all_tracks;
     assert_eq!((a.tp, a.fp, a.fn_, a.ids, a.frag), (3, 0, 1, 0, 1));
     assert!(close(a.mota.unwrap(), 0.75));
-    assert_eq!((a.mt, a.pt, a.ml), (0.0, 1.0, 0.0));
+    assert_eq!((a.mt, a.pt, a.ml), (Some(0.0), Some(1.0), Some(0.0)));
     // HOTA: DetA = 3/4; AssA: A = 3/(4+3-3) = 3/4 → HOTA = 3/4.
     assert!(close(a.deta, 0.75) && close(a.assa, 0.75) && close(a.hota, 0.75));
 }
@@ -138,11 +142,15 @@ fn miss_is_mostly_lost() {
     let a = &res.combined;
     assert_eq!((a.tp, a.fp, a.fn_), (0, 0, 5));
     assert_eq!(a.mota, Some(0.0));
-    assert_eq!((a.mt, a.pt, a.ml), (0.0, 0.0, 1.0));
+    assert_eq!((a.mt, a.pt, a.ml), (Some(0.0), Some(0.0), Some(1.0)));
     assert_eq!(a.num_sweep_points, 0);
     assert_eq!((a.samota, a.amota, a.amotp), (0.0, 0.0, 0.0));
     assert_eq!(a.best_threshold, None);
-    assert_eq!((a.precision, a.recall, a.f1, a.motp), (0.0, 0.0, 0.0, 0.0));
+    // No prediction: precision, F1 and MOTP are undefined (not 0); recall is 0.
+    assert_eq!(
+        (a.precision, a.recall, a.f1, a.motp),
+        (None, Some(0.0), None, None)
+    );
     assert_eq!(a.hota, 0.0);
 }
 
@@ -157,8 +165,8 @@ fn split_gives_one_tp_and_one_fp() {
     let a = res.all_tracks;
     assert_eq!((a.tp, a.fp, a.fn_), (1, 1, 0));
     assert_eq!(a.mota, Some(0.0));
-    assert!(close(a.motp, 0.5));
-    assert!(close(a.precision, 0.5) && close(a.recall, 1.0));
+    assert!(close(a.motp.unwrap(), 0.5));
+    assert!(close(a.precision.unwrap(), 0.5) && close(a.recall.unwrap(), 1.0));
     // HOTA (α ≤ 0.5 match, α > 0.5 not): DetA = (10·0.5 + 9·0)/19 over α; AssA 1 where matched.
     let deta = 10.0 * 0.5 / 19.0;
     assert!(close(a.deta, deta), "{}", a.deta);
@@ -171,7 +179,7 @@ fn merge_gives_one_tp_and_one_fn() {
     let a = run(&g, &p, &cfg1()).all_tracks;
     assert_eq!((a.tp, a.fp, a.fn_), (1, 0, 1));
     assert_eq!(a.mota, Some(0.5));
-    assert_eq!((a.mt, a.pt, a.ml), (0.5, 0.0, 0.5));
+    assert_eq!((a.mt, a.pt, a.ml), (Some(0.5), Some(0.0), Some(0.5)));
 }
 
 #[test]
@@ -185,7 +193,7 @@ fn id_that_disappears_for_a_frame() {
     ];
     let a = run(&g, &p, &cfg1()).all_tracks;
     assert_eq!((a.tp, a.ids, a.frag), (3, 0, 0));
-    assert_eq!(a.mt, 1.0);
+    assert_eq!(a.mt, Some(1.0));
     // Relabelled after the gap: the two entries are consecutive → IDS 1 and FRAG 1.
     let p = vec![
         (0, 3, 1.0, r(0, 5)),
@@ -215,7 +223,7 @@ fn most_matches_first() {
     assert_eq!(res.tied_frames, 0);
     let a = res.all_tracks;
     assert_eq!((a.tp, a.fp, a.fn_), (2, 0, 0));
-    assert!(close(a.motp, (3.0 / 8.0 + 4.0 / 12.0) / 2.0));
+    assert!(close(a.motp.unwrap(), (3.0 / 8.0 + 4.0 / 12.0) / 2.0));
 }
 
 #[test]
@@ -264,9 +272,10 @@ fn no_gt_at_all() {
     let c = &res.combined;
     assert_eq!((c.mota, c.moda, c.best_threshold), (None, None, None));
     assert_eq!((c.samota, c.amota, c.amotp), (0.0, 0.0, 0.0));
+    // No GT: recall and MT/ML are undefined; precision is 0 (one prediction, no match).
     assert_eq!(
         (c.fp, c.precision, c.recall, c.mt, c.ml),
-        (1, 0.0, 0.0, 0.0, 0.0)
+        (1, Some(0.0), None, None, None)
     );
 }
 
@@ -358,6 +367,7 @@ fn per_clip_and_combined() {
             GtObject {
                 id: 1,
                 points: r(0, 5),
+                class: None,
             },
         );
         pred.push(
@@ -375,6 +385,7 @@ fn per_clip_and_combined() {
             GtObject {
                 id: 1,
                 points: r(0, 5),
+                class: None,
             },
         );
     }
@@ -384,5 +395,5 @@ fn per_clip_and_combined() {
     assert_eq!(res.combined.mota, Some(0.5));
     // Track ids are scoped to a sequence: "a"'s track 1 never matches "b"'s GT.
     assert_eq!(res.combined.tp, 4);
-    assert_eq!((res.combined.mt, res.combined.ml), (0.5, 0.5));
+    assert_eq!((res.combined.mt, res.combined.ml), (Some(0.5), Some(0.5)));
 }

@@ -40,7 +40,7 @@ proptest! {
             prop_assert_eq!(b.mota, Some(1.0));
             prop_assert_eq!(b.moda, Some(1.0));
             prop_assert_eq!((b.ids, b.frag, b.fp, b.fn_), (0, 0, 0, 0));
-            prop_assert_eq!(b.motp, 1.0);
+            prop_assert_eq!(b.motp, Some(1.0));
             prop_assert!((b.hota - 1.0).abs() < 1e-12);
         }
         let n = res.all_counts.n_gt;
@@ -105,7 +105,7 @@ proptest! {
     fn sweep_grid_matches_single_evaluations(seed in any::<u64>()) {
         let (gt, pred) = data(2, 15, 3, seed);
         let cfg = EvalConfig::standard();
-        let grid = ratrack::eval::sweep_grid(&gt, &pred, &cfg, &[3, 6], &[0.2, 0.5]).unwrap();
+        let grid = ratrack::eval::sweep_grid(&gt, &pred, &cfg, &[3, 6], &[0.2, 0.5], ratrack::eval::OperatingPoint::BestMota).unwrap();
         for g in grid {
             let one = evaluate(&gt, &pred, &EvalConfig { min_points: g.min_points, iou_threshold: g.iou_threshold, ..cfg.clone() }).unwrap();
             prop_assert_eq!(&g.combined, &one.combined);

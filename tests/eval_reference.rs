@@ -135,7 +135,15 @@ fn rust_matches_python_reference() {
     compare("clear", &rust, &pyv, &mut diffs);
     // A small grid.
     let cfg = EvalConfig::standard();
-    let grid = eval::sweep_grid(&gt, &pred, &cfg, &[2, 6], &[0.1, 0.45]).unwrap();
+    let grid = eval::sweep_grid(
+        &gt,
+        &pred,
+        &cfg,
+        &[2, 6],
+        &[0.1, 0.45],
+        eval::OperatingPoint::BestMota,
+    )
+    .unwrap();
     let rust = serde_json::json!({ "grid": grid });
     let pyv = run_python(
         &py,

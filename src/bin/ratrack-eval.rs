@@ -9,7 +9,11 @@ use anyhow::{Context, Result};
 use clap::Parser;
 use ratrack::cli::{self, VerbosityFlags};
 use ratrack::dataset::BoxRule;
-use ratrack::eval::{EvalConfig, IdRules, Protocol};
+use ratrack::eval::breakdown::{parse_edges, BinSpec};
+use ratrack::eval::region::Roi;
+use ratrack::eval::{
+    BootstrapConfig, BootstrapUnit, EvalConfig, IdRules, Protocol, SweepThreshold,
+};
 use ratrack::pipeline::evaluate::{self, EvalRequest};
 use ratrack::report;
 
@@ -18,7 +22,7 @@ use ratrack::report;
     name = "ratrack-eval",
     version,
     about = "Point-IoU multi-object tracking metrics (sAMOTA, AMOTA, AMOTP, MOTA, MODA, MOTP, MT, ML, IDS, FRAG, HOTA, ...) with sweeps and a report",
-    after_help = "Inputs are chosen by what the path is: *.mcap (or a directory of them) is a ratrack log (GT from the labels: radar points inside each moving object's box; tracks from /ratrack/tracks), a directory of <clip>/<frame:05>.txt is a RaTrack result directory, anything else is JSON-lines (GT lines {\"seq\", \"frame\", \"gt_id\", \"points\"}, prediction lines {\"seq\", \"frame\", \"track_id\", \"confidence\", \"points\"}).\n\nExamples:\n  ratrack-eval --gt replay_out.mcap --out reports/run/\n  ratrack-eval --gt logs/ --pred results/ --protocol ratrack2024 --json\n  ratrack-eval --gt gt.jsonl --pred a.jsonl --pred b.jsonl --label A --label B --out reports/ab/"
+    after_help = "Inputs are chosen by what the path is: *.mcap (or a directory of them) is a ratrack log (GT from the labels: radar points inside each moving object's box; tracks from /ratrack/tracks), a directory of <clip>/<frame:05>.txt is a RaTrack result directory, anything else is JSON-lines (GT lines {\"seq\", \"frame\", \"gt_id\", \"points\"}, prediction lines {\"seq\", \"frame\", \"track_id\", \"confidence\", \"points\"}).\n\nExamples:\n  ratrack-eval --gt replay_out.mcap --out reports/run/\n  ratrack-eval --gt logs/ --pred results/ --protocol ratrack2024 --json\n  ratrack-eval --gt gt.jsonl --pred a.jsonl --pred b.jsonl --label A --label B --out reports/ab/\n  ratrack-eval --gt logs/ --pred a/ --pred b/ --roi camera-fov --bootstrap 2000 --out reports/fov/"
 )]
 struct Args {
     /// Ground truth: a ratrack MCAP log (or a directory of them, one per clip; repeatable), or
@@ -60,6 +64,45 @@ struct Args {
     /// Evaluate only these clips (repeatable).
     #[arg(long, value_name = "NAME")]
     clip: Vec<String>,
+    /// Region of interest, applied to GT and predictions alike: none (default), camera-fov
+    /// (points that project into VoD's 1936x1216 image: the annotated area), azimuth=A:B
+    /// (degrees, radar frame), range=R0:R1 (m). Repeat or join with ',' to combine. An object
+    /// outside is removed (GT) or ignored (prediction: no TP, no FP). Needs MCAP ground truth.
+    #[arg(long, value_name = "REGION")]
+    roi: Vec<String>,
+    /// An object is inside the --roi when at least this share of its distinct points is.
+    #[arg(long, value_name = "F", default_value_t = ratrack::eval::region::DEFAULT_MIN_FRACTION)]
+    roi_min_fraction: f64,
+    /// Range breakdown bin edges in metres (the last bin is open) [default: 0,10,20,30,50].
+    #[arg(long, value_name = "EDGES")]
+    range_bins: Option<String>,
+    /// Radial-speed breakdown bin edges in m/s [default: 0,1,3,5,10].
+    #[arg(long, value_name = "EDGES")]
+    speed_bins: Option<String>,
+    /// Points-per-object breakdown bin edges [default: 0,10,20,50].
+    #[arg(long, value_name = "EDGES")]
+    points_bins: Option<String>,
+    /// Bootstrap resamples for the confidence intervals and paired comparisons (0: none)
+    /// [default: 1000 with --out, else 0].
+    #[arg(long, value_name = "N")]
+    bootstrap: Option<usize>,
+    /// What the bootstrap resamples: auto (clips from 10 clips on, else blocks), clip, block.
+    #[arg(long, value_enum, value_name = "UNIT", default_value_t = BootstrapUnit::Auto)]
+    bootstrap_unit: BootstrapUnit,
+    /// Frames per bootstrap block.
+    #[arg(long, value_name = "N", default_value_t = 25)]
+    bootstrap_block: usize,
+    /// Seed of the bootstrap draws (same seed, same intervals).
+    #[arg(long, value_name = "SEED", default_value_t = 2024)]
+    bootstrap_seed: u64,
+    /// Confidence level of the intervals.
+    #[arg(long, value_name = "LEVEL", default_value_t = 0.95)]
+    ci_level: f64,
+    /// Confidence threshold of the single-threshold metrics (MOTA, HOTA, MT/ML, ...) in the
+    /// validity and IoU sweeps: fixed (the headline operating point's, in every cell) or
+    /// per-cell (each cell's own best-MOTA threshold).
+    #[arg(long, value_enum, value_name = "MODE", default_value_t = SweepThreshold::Fixed)]
+    sweep_threshold: SweepThreshold,
     /// Print the results as one JSON object on stdout.
     #[arg(long)]
     json: bool,
@@ -121,6 +164,27 @@ fn run(args: Args) -> Result<()> {
         check_output_paths(&inputs, &[("--out", out, OutputKind::Dir)])
             .map_err(ratrack::cli::UsageError)?;
     }
+    let mut bins = BinSpec::default();
+    for (flag, spec, edges) in [
+        ("--range-bins", &args.range_bins, &mut bins.range_m),
+        ("--speed-bins", &args.speed_bins, &mut bins.speed_mps),
+        ("--points-bins", &args.points_bins, &mut bins.points),
+    ] {
+        if let Some(s) = spec {
+            *edges = parse_edges(flag, s)?;
+        }
+    }
+    let bootstrap = BootstrapConfig {
+        resamples: args
+            .bootstrap
+            .unwrap_or(if args.out.is_some() { 1000 } else { 0 }),
+        level: args.ci_level,
+        seed: args.bootstrap_seed,
+        unit: args.bootstrap_unit,
+        block_frames: args.bootstrap_block,
+        ..BootstrapConfig::default()
+    };
+    bootstrap.validate()?;
     let req = EvalRequest {
         gt: args.gt,
         pred: args.pred,
@@ -130,6 +194,10 @@ fn run(args: Args) -> Result<()> {
         clips: args.clip,
         default_sweeps: args.out.is_some(),
         progress: true,
+        sweep_threshold: args.sweep_threshold,
+        roi: Roi::parse(&args.roi, args.roi_min_fraction)?,
+        bins,
+        bootstrap,
     };
     cli::detail(format!("{TOOL}: configuration: {:?}", req.config));
     let started = std::time::Instant::now();

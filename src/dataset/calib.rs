@@ -197,6 +197,18 @@ impl Calib {
     }
 }
 
+/// VoD's camera image (width, height) in pixels: the annotated area is what projects into it.
+pub const VOD_IMAGE_SIZE: [f64; 2] = [1936.0, 1216.0];
+
+/// The calibration of the public VoD example set (radar and LiDAR files).
+pub fn vod_example_calib() -> Result<Calib, DatasetError> {
+    let parse = |text: &str| CalibFile::parse(Path::new("vod-example-calib"), text);
+    Calib::from_files(
+        &parse(VOD_RADAR_CALIB)?,
+        Some(&parse(&vod_lidar_calib_text())?),
+    )
+}
+
 /// The radar calib file of the public VoD example set (real values). The LiDAR file is the same
 /// but for its `Tr_velo_to_cam` line ([`VOD_LIDAR_TR_LINE`]).
 pub const VOD_RADAR_CALIB: &str = "P0: 1495.468642 0.0 961.272442 0.0 0.0 1495.468642 624.89592 0.0 0.0 0.0 1.0 0.0

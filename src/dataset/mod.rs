@@ -68,7 +68,7 @@ pub mod synth;
 
 pub use boxes::RadarBox;
 pub use boxes::{label_box, BoxError, BoxRule, OrientedBox};
-pub use calib::{inverse, rigid_inverse, CalibFile};
+pub use calib::{inverse, rigid_inverse, vod_example_calib, CalibFile, VOD_IMAGE_SIZE};
 pub use clips::{ClipTable, CLIP_FILE_NAME, VOD_CLIPS_CSV};
 pub use error::{DatasetError, DatasetWarning, WarningKind};
 pub use geometry::{EgoGate, EgoMissing, EgoMotion, EgoRejection, EgoStep};

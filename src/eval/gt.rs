@@ -150,6 +150,7 @@ pub fn frame_gt_objects(
         .map(|((b, p), _)| GtObject {
             id: b.track_id,
             points: p,
+            class: Some(b.class.clone()),
         })
         .collect()
 }
@@ -187,7 +188,8 @@ mod tests {
             objs,
             vec![GtObject {
                 id: 1,
-                points: vec![0]
+                points: vec![0],
+                class: Some("Car".into()),
             }]
         );
         // ratrack2024 also needs 5 points per box.

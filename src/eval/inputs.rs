@@ -120,7 +120,7 @@ pub fn load_pred(
             // hold are skipped (warned below).
             for (clip, frames) in &results {
                 let range = m
-                    .clouds
+                    .frames
                     .range((clip.clone(), 0)..=(clip.clone(), u32::MAX))
                     .map(|((_, f), _)| *f);
                 let (lo, hi) = range.fold((u32::MAX, 0), |(a, b), f| (a.min(f), b.max(f)));

@@ -1,6 +1,7 @@
 //! The generic JSON-lines object format, so that any tracker can be evaluated.
 //!
 //! GT lines:         `{"seq": "delft_1", "frame": 0, "gt_id": 3, "points": [12, 40, 41]}`
+//!                   (optionally `"class": "Car"`, for the per-class breakdown)
 //! prediction lines: `{"seq": "delft_1", "frame": 0, "track_id": 7, "confidence": 0.83, "points": [12, 40, 58]}`
 //!
 //! `seq` is optional (default [`DEFAULT_SEQ`]); ids must be unique per (seq, frame); points
@@ -25,6 +26,8 @@ struct Line {
     track_id: Option<i64>,
     confidence: Option<f64>,
     points: Vec<i64>,
+    /// GT lines only, optional: the object's class (for the per-class breakdown).
+    class: Option<String>,
 }
 
 fn lines(path: &Path) -> Result<Vec<(usize, Line)>, EvalError> {
@@ -93,6 +96,7 @@ pub fn read_gt(path: &Path) -> Result<GroundTruth, EvalError> {
         frame.push(GtObject {
             id,
             points: pts(&l.points),
+            class: l.class,
         });
     }
     Ok(gt)
@@ -142,6 +146,8 @@ struct GtOut<'a> {
     frame: u32,
     gt_id: i64,
     points: &'a [u32],
+    #[serde(skip_serializing_if = "Option::is_none")]
+    class: Option<&'a str>,
 }
 
 #[derive(Serialize)]
@@ -163,6 +169,7 @@ pub fn write_gt(w: &mut impl Write, gt: &GroundTruth) -> std::io::Result<()> {
                     frame,
                     gt_id: o.id,
                     points: &o.points,
+                    class: o.class.as_deref(),
                 };
                 serde_json::to_writer(&mut *w, &l)?;
                 w.write_all(b"\n")?;

@@ -10,11 +10,11 @@
 //!   a track id (`label_2_tracking` missing) gets the id `-(line index + 1)`, unique per frame
 //!   but not across frames.
 
-use std::collections::BTreeMap;
 use std::path::Path;
 
 use super::gt::{frame_gt_objects, GtBuildOptions, LabeledBox, RiderRule};
 use super::ratrack2024::{self, PointMatching};
+use super::region::{FramePoints, PointClouds};
 use super::{EvalError, GroundTruth, GtObject, PredObject, Predictions};
 use crate::log::LogReader;
 
@@ -24,8 +24,10 @@ pub struct McapInput {
     pub gt: GroundTruth,
     /// `Some` when at least one log has `/ratrack/tracks` messages.
     pub tracks: Option<Predictions>,
-    /// Radar point coordinates per (clip, frame).
-    pub clouds: BTreeMap<(String, u32), Vec<[f32; 3]>>,
+    /// Radar points (coordinates, compensated radial velocity) and calibration per
+    /// (clip, frame): the coordinates of RaTrack result files, the region of interest and the
+    /// range/speed breakdowns.
+    pub frames: PointClouds,
     pub warnings: Vec<String>,
 }
 
@@ -95,7 +97,8 @@ impl McapInput {
             }
             if !f.labelled {
                 unlabelled += 1;
-                self.clouds.insert((f.clip.clone(), f.frame_id), xyz);
+                self.frames
+                    .insert((f.clip.clone(), f.frame_id), frame_points(f, xyz));
                 continue;
             }
             let boxes: Vec<LabeledBox> =
@@ -145,7 +148,8 @@ impl McapInput {
                     ..o
                 })
                 .collect();
-            self.clouds.insert((f.clip.clone(), f.frame_id), xyz);
+            self.frames
+                .insert((f.clip.clone(), f.frame_id), frame_points(f, xyz));
         }
         if unlabelled > 0 {
             self.warnings.push(format!(
@@ -167,9 +171,17 @@ impl McapInput {
 
     /// The cloud of (clip, frame), if that frame was read.
     pub fn cloud(&self, clip: &str, frame: u32) -> Option<&[[f32; 3]]> {
-        self.clouds
+        self.frames
             .get(&(clip.to_string(), frame))
-            .map(Vec::as_slice)
+            .map(|f| f.xyz.as_slice())
+    }
+}
+
+fn frame_points(f: &crate::log::LogFrame, xyz: Vec<[f32; 3]>) -> FramePoints {
+    FramePoints {
+        xyz,
+        v_r_compensated: f.points.iter().map(|p| p.v_r_compensated).collect(),
+        calib: Some(f.calib.clone()),
     }
 }
 

@@ -22,6 +22,7 @@
 
 pub mod assign;
 pub mod box_compare;
+pub mod breakdown;
 mod engine;
 pub mod gt;
 pub mod hota;
@@ -30,6 +31,7 @@ pub mod jsonl;
 pub mod mcap_input;
 pub mod ratrack2024;
 pub mod ratrack_format;
+pub mod region;
 pub mod synth;
 
 use std::collections::BTreeMap;
@@ -37,8 +39,10 @@ use std::collections::BTreeMap;
 use serde::{Deserialize, Serialize};
 
 pub use engine::{
-    clear_pass, evaluate, sweep_grid, BlockMetrics, CountMetrics, Counts, GridPoint, RunResult,
-    SweepRow,
+    bootstrap, clear_pass, evaluate, outcomes, sweep_grid, BlockMetrics, BootstrapConfig,
+    BootstrapMetric, BootstrapRun, BootstrapUnit, CountMetrics, Counts, Coverage, GridPoint,
+    GtOutcome, Interval, OperatingPoint, PairedComparison, PredOutcome, RunOutcome, RunResult,
+    SeqOutcome, SweepRow, TrajOutcome, Units, BOOTSTRAP_METRICS,
 };
 pub use inputs::parse_range;
 pub use ratrack2024::PointMatching;
@@ -59,6 +63,10 @@ pub struct GtObject {
     /// Indices into the frame's point cloud (duplicates are removed on use, except under
     /// [`PointMatching::CoordinatePairs`], where every copy counts).
     pub points: Vec<u32>,
+    /// The label's class (VoD names: `Car`, `Pedestrian`, `Cyclist`, …; a merged rider takes
+    /// its vehicle's), when the input says; used by the per-class breakdown only.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub class: Option<String>,
 }
 
 /// One predicted object of a frame.
@@ -174,6 +182,19 @@ impl std::str::FromStr for Protocol {
         <Self as clap::ValueEnum>::from_str(s, false)
             .map_err(|_| format!("unknown protocol '{s}' (expected standard or ratrack2024)"))
     }
+}
+
+/// The confidence threshold of the single-threshold metrics (MOTA, HOTA, MT/ML, …) in the
+/// cells of the validity and IoU sweeps (`--sweep-threshold`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum SweepThreshold {
+    /// The headline operating point's threshold in every cell, so that a cell's change comes
+    /// from the swept parameter alone.
+    #[default]
+    Fixed,
+    /// Each cell's own best-MOTA threshold (AB3DMOT's procedure run per cell).
+    PerCell,
 }
 
 /// Which unmatched predictions count as false positives.
@@ -412,6 +433,7 @@ mod tests {
             GtObject {
                 id: 1,
                 points: vec![1],
+                class: None,
             },
         );
         gt.push(
@@ -420,6 +442,7 @@ mod tests {
             GtObject {
                 id: 1,
                 points: vec![2],
+                class: None,
             },
         );
         let e = validate_gt(&gt, "gt.jsonl").unwrap_err();

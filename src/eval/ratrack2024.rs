@@ -100,6 +100,7 @@ pub fn frame_gt_objects(points: &[[f32; 3]], boxes: &[LabeledBox], omit_p: usize
         out.objects.push(GtObject {
             id: b.track_id,
             points: pts,
+            class: Some(b.class.clone()),
         });
     }
     out

@@ -77,6 +77,8 @@ pub fn generate(spec: &SynthSpec) -> (GroundTruth, Predictions) {
                     GtObject {
                         id: t.0,
                         points: pts.clone(),
+                        // A class per id, so that the per-class breakdown has two groups.
+                        class: Some(if t.0 % 3 == 0 { "Pedestrian" } else { "Car" }.into()),
                     },
                 );
                 // Tracker behaviour.

@@ -6,10 +6,14 @@ use std::path::PathBuf;
 
 use anyhow::Result;
 
+use crate::eval::breakdown::{self, BinSpec};
 use crate::eval::gt::GtBuildOptions;
 use crate::eval::inputs::{load_gt, load_pred, parse_sweeps, GtSource};
-use crate::eval::{self, EvalConfig, EvalError, Predictions};
-use crate::report::{Report, ReportConfig, RunReport};
+use crate::eval::region::{apply_roi, PointClouds, Roi};
+use crate::eval::{
+    self, BootstrapConfig, EvalConfig, EvalError, PairedComparison, Predictions, Units,
+};
+use crate::report::{BootstrapSummary, Report, ReportConfig, RunReport};
 
 /// Default validity sweep of a report directory (`--out`): 1 to 10 points.
 pub const DEFAULT_MIN_POINTS_SWEEP: std::ops::RangeInclusive<usize> = 1..=10;
@@ -36,7 +40,17 @@ pub struct EvalRequest {
     pub default_sweeps: bool,
     /// Show a progress bar (still hidden under `RATRACK_QUIET`).
     pub progress: bool,
+    /// Where the validity and IoU sweeps read their single-threshold metrics.
+    pub sweep_threshold: SweepThreshold,
+    /// The region of interest (default: none).
+    pub roi: Roi,
+    /// The bins of the range, speed and size breakdowns.
+    pub bins: BinSpec,
+    /// The bootstrap (`resamples: 0` for none).
+    pub bootstrap: BootstrapConfig,
 }
+
+pub use crate::eval::SweepThreshold;
 
 /// The run labels: the given ones (one per `--pred`), else the file stems, else (when stems
 /// repeat) the whole paths.
@@ -150,6 +164,51 @@ pub fn run(req: &EvalRequest, warn: &mut dyn FnMut(String)) -> Result<Report> {
         }
         gt.retain_sequences(&req.clips);
     }
+    // Each run's sequences: those the GT lacks are ignored (warned), --clip keeps its clips.
+    for (label, pred) in &mut inputs {
+        let gt = src.gt();
+        let unknown: Vec<&str> = pred
+            .sequences
+            .keys()
+            .filter(|k| !gt.sequences.contains_key(*k))
+            .map(String::as_str)
+            .collect();
+        if !unknown.is_empty() && req.clips.is_empty() {
+            warn(format!(
+                "run {label}: sequences not in the ground truth are ignored: {}",
+                unknown.join(", ")
+            ));
+        }
+        if !req.clips.is_empty() {
+            pred.retain_sequences(&req.clips);
+        }
+    }
+    // The region of interest, on GT and predictions alike, before anything else.
+    let gt_name = req
+        .gt
+        .iter()
+        .map(|p| p.display().to_string())
+        .collect::<Vec<_>>()
+        .join(", ");
+    let roi_effect = {
+        let empty = PointClouds::new();
+        let (frames, gt) = match &mut src {
+            GtSource::Mcap(m) => (&m.frames, &mut m.gt),
+            GtSource::Jsonl(g) => (&empty, g),
+        };
+        let mut preds: Vec<&mut Predictions> = inputs.iter_mut().map(|i| &mut i.1).collect();
+        apply_roi(&req.roi, frames, gt, &mut preds, &gt_name)?
+    };
+    let clouds = match &src {
+        GtSource::Mcap(m) => Some(&m.frames),
+        GtSource::Jsonl(_) => None,
+    };
+    if !req.roi.is_none() && roi_effect.gt_kept == 0 {
+        warn(format!(
+            "--roi {}: no GT object is inside the region",
+            req.roi.describe()
+        ));
+    }
     let gt = src.gt();
     let (mp_sweep, iou_sweep) = if req.default_sweeps {
         (
@@ -172,64 +231,89 @@ pub fn run(req: &EvalRequest, warn: &mut dyn FnMut(String)) -> Result<Report> {
 
     let mut rc = ReportConfig::new(
         cfg.clone(),
-        req.gt
-            .iter()
-            .map(|p| p.display().to_string())
-            .collect::<Vec<_>>()
-            .join(", "),
+        gt_name,
         pred_names,
         inputs.iter().map(|i| i.0.clone()).collect(),
     );
     rc.clips = (!req.clips.is_empty()).then(|| req.clips.clone());
     rc.sweep_min_points = mp_sweep.clone();
     rc.sweep_iou = iou_sweep.clone();
+    rc.sweep_threshold = req.sweep_threshold;
+    rc.roi = req.roi.describe();
+    rc.roi_min_fraction = req.roi.min_fraction;
+    rc.breakdown_bins = req.bins.clone();
 
-    let pb = crate::util::progress_bar(inputs.len() as u64, "evaluating");
+    let units = Units::of(gt, &req.bootstrap);
+    let boot_on = req.bootstrap.resamples > 0 && !units.is_empty();
+    if boot_on {
+        rc.bootstrap = Some(BootstrapSummary {
+            config: req.bootstrap.clone(),
+            unit: units.unit,
+            units: units.len(),
+        });
+    }
+    // Each run: its evaluation, sweeps and breakdowns, then (bootstrap) its resamples.
+    let steps = inputs.len() as u64 * if boot_on { 2 } else { 1 };
+    let pb = crate::util::progress_bar(steps, "evaluating");
     if !req.progress {
         pb.set_draw_target(indicatif::ProgressDrawTarget::hidden());
     }
     let mut runs = Vec::new();
-    for (label, mut pred) in inputs {
+    for (label, pred) in &inputs {
         pb.set_message(label.clone());
-        let unknown: Vec<&str> = pred
-            .sequences
-            .keys()
-            .filter(|k| !gt.sequences.contains_key(*k))
-            .map(String::as_str)
-            .collect();
-        if !unknown.is_empty() && req.clips.is_empty() {
-            pb.suspend(|| {
-                warn(format!(
-                    "run {label}: sequences not in the ground truth are ignored: {}",
-                    unknown.join(", ")
-                ))
-            });
-        }
-        if !req.clips.is_empty() {
-            pred.retain_sequences(&req.clips);
-        }
-        let result = eval::evaluate(gt, &pred, cfg)?;
+        let result = eval::evaluate(gt, pred, cfg)?;
+        let op = match req.sweep_threshold {
+            SweepThreshold::Fixed => eval::OperatingPoint::Fixed(result.combined.best_threshold),
+            SweepThreshold::PerCell => eval::OperatingPoint::BestMota,
+        };
         let sweep_min_points = match &mp_sweep {
-            Some(v) => eval::sweep_grid(gt, &pred, cfg, v, &[cfg.iou_threshold])?,
+            Some(v) => eval::sweep_grid(gt, pred, cfg, v, &[cfg.iou_threshold], op)?,
             None => Vec::new(),
         };
         let sweep_iou = match &iou_sweep {
-            Some(v) => eval::sweep_grid(gt, &pred, cfg, &[cfg.min_points], v)?,
+            Some(v) => eval::sweep_grid(gt, pred, cfg, &[cfg.min_points], v, op)?,
             None => Vec::new(),
         };
         let sweep_grid = match (&sweeps.min_points, &sweeps.iou) {
-            (Some(m), Some(i)) => eval::sweep_grid(gt, &pred, cfg, m, i)?,
+            (Some(m), Some(i)) => eval::sweep_grid(gt, pred, cfg, m, i, op)?,
             _ => Vec::new(),
         };
+        let outcome = eval::outcomes(gt, pred, cfg, eval::OperatingPoint::BestMota)?;
+        let breakdowns = breakdown::breakdowns(&outcome, gt, pred, clouds, &req.bins);
         runs.push(RunReport {
-            label,
+            label: label.clone(),
             result,
             sweep_min_points,
             sweep_iou,
             sweep_grid,
+            breakdowns: Some(breakdowns),
+            bootstrap: None,
+            roi_ignored: (!req.roi.is_none())
+                .then(|| roi_effect.predictions_ignored.get(runs.len()).copied())
+                .flatten(),
         });
         pb.inc(1);
     }
+    let mut paired = Vec::new();
+    if boot_on {
+        let preds: Vec<&Predictions> = inputs.iter().map(|i| &i.1).collect();
+        let mut boots = Vec::with_capacity(preds.len());
+        for (i, p) in preds.iter().enumerate() {
+            pb.set_message(format!(
+                "{}: {} resamples",
+                inputs[i].0, req.bootstrap.resamples
+            ));
+            boots.extend(eval::bootstrap(gt, &[*p], cfg, &req.bootstrap, &units)?);
+            pb.inc(1);
+        }
+        let labels: Vec<String> = runs.iter().map(|r| r.label.clone()).collect();
+        let points: Vec<&eval::BlockMetrics> = runs.iter().map(|r| &r.result.combined).collect();
+        paired = PairedComparison::all(&labels, &boots, &points, req.bootstrap.level);
+        for (r, b) in runs.iter_mut().zip(boots) {
+            r.bootstrap = Some(b);
+        }
+    }
+    rc.roi_gt_removed = roi_effect.gt_removed;
     pb.finish_and_clear();
     if runs.iter().all(|r| r.result.all_counts.n_gt == 0) {
         warn(format!(
@@ -237,5 +321,9 @@ pub fn run(req: &EvalRequest, warn: &mut dyn FnMut(String)) -> Result<Report> {
             cfg.min_points
         ));
     }
-    Ok(Report { config: rc, runs })
+    Ok(Report {
+        config: rc,
+        runs,
+        paired,
+    })
 }

@@ -8,6 +8,7 @@
 //! `DejaVuSans-LICENSE.txt`) through plotters' `ab_glyph` backend, so no system font library is
 //! needed.
 
+mod analysis;
 #[cfg(feature = "plotters")]
 mod plots;
 pub mod table;
@@ -20,7 +21,11 @@ use serde_json::{json, Value};
 
 pub use table::{csv_table, TableError};
 
-use crate::eval::{BlockMetrics, EvalConfig, GridPoint, RunResult, SweepRow, RECALL_STEPS};
+use crate::eval::breakdown::{BinSpec, Breakdowns};
+use crate::eval::{
+    BlockMetrics, BootstrapConfig, BootstrapRun, BootstrapUnit, EvalConfig, GridPoint, Interval,
+    PairedComparison, RunResult, SweepRow, SweepThreshold, BOOTSTRAP_METRICS, RECALL_STEPS,
+};
 
 /// Everything in force for an evaluation (written as `config`).
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -37,7 +42,27 @@ pub struct ReportConfig {
     pub clips: Option<Vec<String>>,
     pub sweep_min_points: Option<Vec<usize>>,
     pub sweep_iou: Option<Vec<f64>>,
+    /// Where the sweep cells read their single-threshold metrics.
+    pub sweep_threshold: SweepThreshold,
+    /// The region of interest (`none`, or the `--roi` parts) and its inside fraction.
+    pub roi: String,
+    pub roi_min_fraction: f64,
+    /// GT objects the region removed.
+    pub roi_gt_removed: usize,
+    pub breakdown_bins: BinSpec,
+    /// `None`: no bootstrap.
+    pub bootstrap: Option<BootstrapSummary>,
     pub tool: String,
+}
+
+/// The bootstrap as it was run: its parameters, what it resampled and how many units.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct BootstrapSummary {
+    #[serde(flatten)]
+    pub config: BootstrapConfig,
+    #[serde(rename = "resampled")]
+    pub unit: BootstrapUnit,
+    pub units: usize,
 }
 
 impl ReportConfig {
@@ -54,6 +79,12 @@ impl ReportConfig {
             clips: None,
             sweep_min_points: None,
             sweep_iou: None,
+            sweep_threshold: SweepThreshold::default(),
+            roi: "none".into(),
+            roi_min_fraction: crate::eval::region::DEFAULT_MIN_FRACTION,
+            roi_gt_removed: 0,
+            breakdown_bins: BinSpec::default(),
+            bootstrap: None,
             tool: format!("ratrack-eval {}", env!("CARGO_PKG_VERSION")),
         }
     }
@@ -70,6 +101,19 @@ pub struct RunReport {
     pub sweep_iou: Vec<GridPoint>,
     /// Every (validity threshold, IoU threshold) combination, when both sweeps were asked for.
     pub sweep_grid: Vec<GridPoint>,
+    /// By class, range, speed and size, at the operating point.
+    pub breakdowns: Option<Breakdowns>,
+    /// The run's bootstrap resamples.
+    pub bootstrap: Option<BootstrapRun>,
+    /// Predictions the region of interest ignored.
+    pub roi_ignored: Option<usize>,
+}
+
+impl RunReport {
+    /// The bootstrap interval of `m` at the report's level, if bootstrapped.
+    pub fn interval(&self, m: crate::eval::BootstrapMetric, level: f64) -> Option<Interval> {
+        self.bootstrap.as_ref()?.interval(m, level)
+    }
 }
 
 /// The input of every output writer.
@@ -77,6 +121,15 @@ pub struct RunReport {
 pub struct Report {
     pub config: ReportConfig,
     pub runs: Vec<RunReport>,
+    /// Every pair of runs on every bootstrapped metric (two or more runs, bootstrap on).
+    pub paired: Vec<PairedComparison>,
+}
+
+impl Report {
+    /// The bootstrap's confidence level, when there was one.
+    pub fn level(&self) -> Option<f64> {
+        self.config.bootstrap.as_ref().map(|b| b.config.level)
+    }
 }
 
 /// One run in the `--json` shape (field order as serialised).
@@ -95,10 +148,28 @@ struct RunJson<'a> {
     #[serde(skip_serializing_if = "Option::is_none")]
     sweep_grid: Option<&'a [GridPoint]>,
     #[serde(skip_serializing_if = "Option::is_none")]
+    breakdowns: Option<&'a Breakdowns>,
+    /// Bootstrap intervals of the combined metrics, by metric name.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    intervals: Option<std::collections::BTreeMap<&'static str, Option<Interval>>>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    roi_ignored_predictions: Option<usize>,
+    #[serde(skip_serializing_if = "Option::is_none")]
     config: Option<&'a ReportConfig>,
 }
 
-fn run_json<'a>(r: &'a RunReport, label: bool, config: Option<&'a ReportConfig>) -> RunJson<'a> {
+fn run_json<'a>(
+    r: &'a RunReport,
+    label: bool,
+    config: Option<&'a ReportConfig>,
+    level: Option<f64>,
+) -> RunJson<'a> {
+    let intervals = level.filter(|_| r.bootstrap.is_some()).map(|l| {
+        BOOTSTRAP_METRICS
+            .iter()
+            .map(|&m| (m.name(), r.interval(m, l)))
+            .collect()
+    });
     RunJson {
         label: label.then_some(r.label.as_str()),
         combined: &r.result.combined,
@@ -108,6 +179,9 @@ fn run_json<'a>(r: &'a RunReport, label: bool, config: Option<&'a ReportConfig>)
         sweep_min_points: (!r.sweep_min_points.is_empty()).then_some(&r.sweep_min_points[..]),
         sweep_iou: (!r.sweep_iou.is_empty()).then_some(&r.sweep_iou[..]),
         sweep_grid: (!r.sweep_grid.is_empty()).then_some(&r.sweep_grid[..]),
+        breakdowns: r.breakdowns.as_ref(),
+        intervals,
+        roi_ignored_predictions: r.roi_ignored,
         config,
     }
 }
@@ -115,31 +189,32 @@ fn run_json<'a>(r: &'a RunReport, label: bool, config: Option<&'a ReportConfig>)
 #[derive(Serialize)]
 struct MultiJson<'a> {
     runs: Vec<RunJson<'a>>,
+    #[serde(skip_serializing_if = "<[_]>::is_empty")]
+    paired: &'a [PairedComparison],
     config: &'a ReportConfig,
 }
 
-/// The `--json` object. One run: `combined`, `all_tracks`, `per_clip`, `sweep`, `config`
-/// (plus `sweep_min_points` / `sweep_iou` when those sweeps were asked for). Several runs:
-/// `runs` (a list of `{label, combined, …}`) and `config`.
+/// The `--json` object. One run: `combined`, `all_tracks`, `per_clip`, `sweep`, `breakdowns`,
+/// `intervals` (with a bootstrap), `config` (plus `sweep_min_points` / `sweep_iou` when those
+/// sweeps were asked for). Several runs: `runs` (a list of `{label, combined, …}`), `paired`
+/// (with a bootstrap) and `config`.
 pub fn json_value(rep: &Report) -> Value {
-    let v = if rep.runs.len() == 1 {
-        serde_json::to_value(run_json(&rep.runs[0], false, Some(&rep.config)))
-    } else {
-        serde_json::to_value(MultiJson {
-            runs: rep.runs.iter().map(|r| run_json(r, true, None)).collect(),
-            config: &rep.config,
-        })
-    };
-    v.unwrap_or(Value::Null)
+    serde_json::from_str(&json_text(rep)).unwrap_or(Value::Null)
 }
 
 /// Pretty JSON text with a final newline (keys in definition order, not sorted).
 pub fn json_text(rep: &Report) -> String {
+    let level = rep.level();
     let r = if rep.runs.len() == 1 {
-        serde_json::to_string_pretty(&run_json(&rep.runs[0], false, Some(&rep.config)))
+        serde_json::to_string_pretty(&run_json(&rep.runs[0], false, Some(&rep.config), level))
     } else {
         serde_json::to_string_pretty(&MultiJson {
-            runs: rep.runs.iter().map(|r| run_json(r, true, None)).collect(),
+            runs: rep
+                .runs
+                .iter()
+                .map(|r| run_json(r, true, None, level))
+                .collect(),
+            paired: &rep.paired,
             config: &rep.config,
         })
     };
@@ -155,6 +230,9 @@ struct SummaryRow {
     clip: String,
     #[serde(flatten)]
     metrics: BlockMetrics,
+    /// The bootstrap intervals (COMBINED rows of a bootstrapped report; empty otherwise).
+    #[serde(flatten)]
+    intervals: analysis::IntervalColumns,
 }
 
 /// A row of `sweep_min_points.csv`, `sweep_iou.csv` and `sweep_grid.csv`.
@@ -184,12 +262,14 @@ pub fn summary_csv(rep: &Report) -> Result<Vec<u8>, TableError> {
                 run: r.label.clone(),
                 clip: clip.clone(),
                 metrics: b.clone(),
+                intervals: analysis::IntervalColumns::default(),
             });
         }
         rows.push(SummaryRow {
             run: r.label.clone(),
             clip: "COMBINED".into(),
             metrics: r.result.combined.clone(),
+            intervals: analysis::IntervalColumns::of(r, rep.level()),
         });
     }
     csv_table(&rows)
@@ -231,8 +311,9 @@ fn pct(v: f64) -> String {
     format!("{:.2}", v * 100.0)
 }
 
+/// An optional percentage; an undefined value is written `–`, never 0.
 fn pcto(v: Option<f64>) -> String {
-    v.map(pct).unwrap_or_else(|| "n/a".into())
+    v.map(pct).unwrap_or_else(|| "–".into())
 }
 
 fn thr(v: Option<f64>) -> String {
@@ -243,28 +324,29 @@ fn thr(v: Option<f64>) -> String {
 fn md_block_table(out: &mut String, first_col: &str, rows: &[(String, &BlockMetrics)]) {
     let _ = writeln!(
         out,
-        "| {first_col} | sAMOTA | AMOTA | AMOTP | MOTA | MODA | MOTP | HOTA | DetA | AssA | MT | PT | ML | Prec. | Recall | F1 | IDS | FRAG | TP | FP | FN |"
+        "| {first_col} | conf. thr. | sAMOTA | AMOTA | AMOTP | MOTA | MODA | MOTP | HOTA | DetA | AssA | MT | PT | ML | Prec. | Recall | F1 | IDS | FRAG | TP | FP | FN |"
     );
-    let _ = writeln!(out, "|---|{}", "---:|".repeat(20));
+    let _ = writeln!(out, "|---|{}", "---:|".repeat(21));
     for (name, b) in rows {
         let _ = writeln!(
             out,
-            "| {name} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+            "| {name} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+            short_thr(b.best_threshold),
             pct(b.samota),
             pct(b.amota),
             pct(b.amotp),
             pcto(b.mota),
             pcto(b.moda),
-            pct(b.motp),
+            pcto(b.motp),
             pct(b.hota),
             pct(b.deta),
             pct(b.assa),
-            pct(b.mt),
-            pct(b.pt),
-            pct(b.ml),
-            pct(b.precision),
-            pct(b.recall),
-            pct(b.f1),
+            pcto(b.mt),
+            pcto(b.pt),
+            pcto(b.ml),
+            pcto(b.precision),
+            pcto(b.recall),
+            pcto(b.f1),
             b.ids,
             b.frag,
             b.tp,
@@ -275,13 +357,18 @@ fn md_block_table(out: &mut String, first_col: &str, rows: &[(String, &BlockMetr
     out.push('\n');
 }
 
+/// A confidence threshold in a table cell (`all` when every track is kept).
+fn short_thr(t: Option<f64>) -> String {
+    t.map(|t| format!("{t:.4}")).unwrap_or_else(|| "all".into())
+}
+
 fn md_sweep_table(
     out: &mut String,
     key: &str,
     rep: &Report,
     pick: impl Fn(&RunReport) -> &Vec<GridPoint>,
 ) {
-    let _ = writeln!(out, "| run | {key} | sAMOTA | AMOTA | MOTA | MODA | HOTA | MT | ML | IDS | FP | FN | best thr. |");
+    let _ = writeln!(out, "| run | {key} | sAMOTA | AMOTA | MOTA | MODA | HOTA | MT | ML | IDS | FP | FN | conf. thr. |");
     let _ = writeln!(out, "|---|---:|{}", "---:|".repeat(11));
     for r in &rep.runs {
         for g in pick(r) {
@@ -300,14 +387,12 @@ fn md_sweep_table(
                 pcto(b.mota),
                 pcto(b.moda),
                 pct(b.hota),
-                pct(b.mt),
-                pct(b.ml),
+                pcto(b.mt),
+                pcto(b.ml),
                 b.ids,
                 b.fp,
                 b.fn_,
-                b.best_threshold
-                    .map(|t| format!("{t:.4}"))
-                    .unwrap_or_else(|| "–".into())
+                short_thr(b.best_threshold)
             );
         }
     }
@@ -329,6 +414,7 @@ pub fn report_md(rep: &Report) -> String {
         c.gt
     );
     let _ = writeln!(o, "{}\n", protocol_text(&c.eval));
+    analysis::md_roi(&mut o, rep);
 
     let _ = writeln!(o, "## Operating point\n");
     let _ = writeln!(
@@ -348,8 +434,8 @@ pub fn report_md(rep: &Report) -> String {
             r.label,
             c.pred.get(i).map(String::as_str).unwrap_or(""),
             thr(r.result.combined.best_threshold),
-            pct(r.result.combined.recall),
-            pct(r.result.all_tracks.recall),
+            pcto(r.result.combined.recall),
+            pcto(r.result.all_tracks.recall),
             r.result.combined.num_sweep_points
         );
     }
@@ -383,6 +469,8 @@ pub fn report_md(rep: &Report) -> String {
         .map(|r| (r.label.clone(), &r.result.combined))
         .collect();
     md_block_table(&mut o, "run", &rows);
+    analysis::md_intervals(&mut o, rep);
+    analysis::md_paired(&mut o, rep);
     let _ = writeln!(
         o,
         "## Results with every track kept (no confidence threshold)\n"
@@ -413,6 +501,7 @@ pub fn report_md(rep: &Report) -> String {
         md_block_table(&mut o, "clip", &rows);
     }
 
+    analysis::md_breakdowns(&mut o, rep);
     let _ = writeln!(o, "## Recall curve\n");
     let _ = writeln!(
         o,
@@ -429,13 +518,14 @@ pub fn report_md(rep: &Report) -> String {
         );
         let _ = writeln!(
             o,
-            "Objects with fewer points are removed before matching (GT{}). IoU threshold {}.\n",
+            "Objects with fewer points are removed before matching (GT{}). IoU threshold {}. {}\n",
             if c.eval.filter_predictions {
                 " and predictions"
             } else {
                 " only"
             },
-            c.eval.iou_threshold
+            c.eval.iou_threshold,
+            analysis::sweep_threshold_text(c.sweep_threshold)
         );
         if cfg!(feature = "plotters") {
             let _ = writeln!(o, "![metrics vs min points](sweep_min_points.svg)\n");
@@ -444,7 +534,13 @@ pub fn report_md(rep: &Report) -> String {
     }
     if rep.runs.iter().any(|r| !r.sweep_iou.is_empty()) {
         let _ = writeln!(o, "## Sensitivity to the point-IoU threshold\n");
-        let _ = writeln!(o, "A GT object and a prediction may be matched when their point IoU is at least the threshold. Validity threshold {} points.\n", c.eval.min_points);
+        let _ = writeln!(
+            o,
+            "A GT object and a prediction may be matched when their point IoU is at least the \
+             threshold. Validity threshold {} points. {}\n",
+            c.eval.min_points,
+            analysis::sweep_threshold_text(c.sweep_threshold)
+        );
         if cfg!(feature = "plotters") {
             let _ = writeln!(o, "![metrics vs IoU threshold](sweep_iou.svg)\n");
         }
@@ -481,8 +577,12 @@ pub fn report_md(rep: &Report) -> String {
          recall sweep (a track's score is its mean confidence; whole tracks below the threshold \
          are removed); sMOTA_r = clip(1 − (FN + FP + IDS − (1 − r)·N)/(r·N), 0, 1).\n\
          * HOTA, DetA, AssA: TrackEval's definitions on point IoU, averaged over α = 0.05 … 0.95.\n\
+         * A value with a zero denominator (MOTA without GT, precision without predictions, \
+         MOTP without matches, MT/ML without GT trajectories) is undefined: `–` here, an empty \
+         CSV cell, `null` in JSON and a gap in the plots, never 0.\n\
          * Files: `summary.csv`, `recall_curve.csv`, `sweep_min_points.csv`, `sweep_iou.csv`, \
-         `metrics.json` hold the same numbers as fractions in [0, 1]."
+         `breakdown_*.csv`, `paired.csv`, `metrics.json` hold the same numbers as fractions in \
+         [0, 1]."
     );
     o
 }
@@ -526,6 +626,7 @@ pub fn write_dir(dir: &Path, rep: &Report) -> anyhow::Result<Vec<std::path::Path
     if rep.runs.iter().any(|r| !r.sweep_grid.is_empty()) {
         files.push(("sweep_grid.csv".into(), sweep_csv(rep, |r| &r.sweep_grid)?));
     }
+    files.extend(analysis::csv_files(rep)?);
     files.extend([
         ("metrics.json".into(), json_text(rep).into_bytes()),
         ("report.md".into(), report_md(rep).into_bytes()),
@@ -588,8 +689,8 @@ pub fn text_summary(rep: &Report) -> String {
                 pcto(b.mota),
                 pcto(b.moda),
                 pct(b.hota),
-                pct(b.mt),
-                pct(b.ml),
+                pcto(b.mt),
+                pcto(b.ml),
                 b.ids,
                 b.frag,
                 b.fp,

@@ -20,9 +20,9 @@ pub const MAX_RANGE: f64 = 100.0;
 /// Camera (annotation) field of view and range.
 pub const CAMERA_HALF_FOV: f64 = 32.0 * PI / 180.0;
 pub const LABEL_RANGE: f64 = 50.0;
-/// Image size (px) the 2D boxes are clipped to.
-pub const IMAGE_W: f64 = 1936.0;
-pub const IMAGE_H: f64 = 1216.0;
+/// Image size (px) the 2D boxes are clipped to: VoD's.
+pub const IMAGE_W: f64 = crate::dataset::VOD_IMAGE_SIZE[0];
+pub const IMAGE_H: f64 = crate::dataset::VOD_IMAGE_SIZE[1];
 
 /// Fixed sensor geometry derived from the calibration.
 pub struct Rig {

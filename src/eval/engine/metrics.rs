@@ -5,21 +5,25 @@
 
 use super::*;
 
-/// The single-threshold metrics of one pass's counts (metrics.md §5–§7, §10).
+/// The single-threshold metrics of one pass's counts (metrics.md §5–§7, §10). A value whose
+/// denominator is 0 is `None` (JSON `null`, an empty CSV cell, a gap in a plot), never 0;
+/// inside the recall sweep AB3DMOT's conventions still hold (MOTP 0 without TPs, in AMOTP).
 #[derive(Debug, Clone, PartialEq, Serialize, Default)]
 pub struct CountMetrics {
     #[serde(rename = "MOTA")]
     pub mota: Option<f64>,
     #[serde(rename = "MODA")]
     pub moda: Option<f64>,
+    /// Mean IoU of the TPs; `None` without TPs.
     #[serde(rename = "MOTP")]
-    pub motp: f64,
+    pub motp: Option<f64>,
+    /// Shares of the GT trajectories; `None` without GT trajectories.
     #[serde(rename = "MT")]
-    pub mt: f64,
+    pub mt: Option<f64>,
     #[serde(rename = "PT")]
-    pub pt: f64,
+    pub pt: Option<f64>,
     #[serde(rename = "ML")]
-    pub ml: f64,
+    pub ml: Option<f64>,
     #[serde(rename = "IDS")]
     pub ids: u64,
     #[serde(rename = "FRAG")]
@@ -30,11 +34,13 @@ pub struct CountMetrics {
     pub fp: u64,
     #[serde(rename = "FN")]
     pub fn_: u64,
-    pub precision: f64,
-    /// Recall actually reached.
-    pub recall: f64,
+    /// TP / (TP + FP); `None` without kept predictions.
+    pub precision: Option<f64>,
+    /// Recall actually reached, TP / N; `None` without GT.
+    pub recall: Option<f64>,
+    /// `None` when precision or recall is.
     #[serde(rename = "F1")]
-    pub f1: f64,
+    pub f1: Option<f64>,
 }
 
 impl CountMetrics {
@@ -43,7 +49,7 @@ impl CountMetrics {
         CountMetrics {
             mota: c.mota(),
             moda: c.moda(),
-            motp: c.motp(),
+            motp: (c.tp > 0).then(|| c.motp()),
             mt: c.ratio(c.mt),
             pt: c.ratio(c.pt),
             ml: c.ratio(c.ml),

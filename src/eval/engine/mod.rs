@@ -22,18 +22,26 @@ use super::{
 
 const NONE: u32 = u32::MAX;
 
+mod bootstrap;
 mod components;
 mod metrics;
+mod outcome;
 mod pass;
 mod prepare;
 mod sweep;
 
+pub use bootstrap::{
+    bootstrap, BootstrapConfig, BootstrapMetric, BootstrapRun, BootstrapUnit, Interval,
+    PairedComparison, Units, BOOTSTRAP_METRICS,
+};
 use components::*;
 pub use metrics::{BlockMetrics, CountMetrics, SweepRow};
-pub use pass::Counts;
+pub use outcome::{outcomes, GtOutcome, PredOutcome, RunOutcome, SeqOutcome, TrajOutcome};
 use pass::*;
+pub use pass::{Counts, Coverage};
 pub(crate) use prepare::PSeq;
 use prepare::*;
+pub use sweep::OperatingPoint;
 use sweep::*;
 
 /// The full result of one run (one prediction set against the GT).
@@ -66,12 +74,18 @@ pub struct RunResult {
     pub tie_unchecked_frames: usize,
 }
 
-fn evaluate_prepared(pseqs: &[PSeq], cfg: &EvalConfig, per_clip: bool) -> RunResult {
-    let gseqs: Vec<GSeq<'_>> = pseqs
+fn evaluate_prepared(
+    pseqs: &[PSeq],
+    cfg: &EvalConfig,
+    per_clip: bool,
+    op: OperatingPoint,
+) -> RunResult {
+    let owned: Vec<GSeq<'_>> = pseqs
         .iter()
         .map(|p| GSeq::build(p, cfg.iou_threshold))
         .collect();
-    let pr = run_procedure(&gseqs, cfg);
+    let gseqs: Vec<&GSeq<'_>> = owned.iter().collect();
+    let pr = run_procedure(&gseqs, cfg, op, false);
     let ties = if per_clip { count_ties(&gseqs) } else { (0, 0) };
     let prefs: Vec<&PSeq> = pseqs.iter().collect();
     let h_best = hota_for(&prefs, &pr.best_active);
@@ -83,7 +97,7 @@ fn evaluate_prepared(pseqs: &[PSeq], cfg: &EvalConfig, per_clip: bool) -> RunRes
     if per_clip {
         for (i, p) in pseqs.iter().enumerate() {
             let one = &gseqs[i..i + 1];
-            let pc = run_procedure(one, cfg);
+            let pc = run_procedure(one, cfg, OperatingPoint::BestMota, false);
             let h = hota_for(&[p], &pc.best_active);
             clips.insert(
                 p.name.clone(),
@@ -114,7 +128,12 @@ pub fn evaluate(
     cfg: &EvalConfig,
 ) -> Result<RunResult, EvalError> {
     let pseqs = prepare(gt, pred, cfg)?;
-    Ok(evaluate_prepared(&pseqs, cfg, true))
+    Ok(evaluate_prepared(
+        &pseqs,
+        cfg,
+        true,
+        OperatingPoint::BestMota,
+    ))
 }
 
 /// The validated config's prepared sequences (valid objects, per-frame IoU inputs).
@@ -137,10 +156,11 @@ pub fn clear_pass(
     cfg: &EvalConfig,
 ) -> Result<Counts, EvalError> {
     let pseqs = prepare(gt, pred, cfg)?;
-    let gseqs: Vec<GSeq<'_>> = pseqs
+    let owned: Vec<GSeq<'_>> = pseqs
         .iter()
         .map(|p| GSeq::build(p, cfg.iou_threshold))
         .collect();
+    let gseqs: Vec<&GSeq<'_>> = owned.iter().collect();
     let mut st = PassState::new(&gseqs, cfg.fp_rule, cfg.id_rules);
     let scores: Vec<Vec<f64>> = gseqs.iter().map(|g| g.p.track_mean.clone()).collect();
     let active = active_at(&scores, None);
@@ -157,14 +177,18 @@ pub struct GridPoint {
 }
 
 /// Evaluate every combination of validity threshold and IoU threshold (combined metrics,
-/// each with its own recall sweep). The IoU pairs are computed once per validity threshold.
+/// each with its own recall sweep). `op` says where each cell's single-threshold metrics are
+/// read: its own best-MOTA threshold, or one threshold for every cell. The IoU pairs are
+/// computed once per validity threshold, the cells in parallel (same results in any order).
 pub fn sweep_grid(
     gt: &GroundTruth,
     pred: &Predictions,
     cfg: &EvalConfig,
     min_points: &[usize],
     ious: &[f64],
+    op: OperatingPoint,
 ) -> Result<Vec<GridPoint>, EvalError> {
+    use rayon::prelude::*;
     for &t in ious {
         EvalConfig {
             iou_threshold: t,
@@ -173,27 +197,31 @@ pub fn sweep_grid(
         .validate()?;
     }
     let raw = build_raw(gt, pred, cfg);
-    let mut out = Vec::with_capacity(min_points.len() * ious.len());
-    for &m in min_points {
-        let pseqs: Vec<PSeq> = raw
-            .iter()
-            .map(|r| PSeq::build(r, m, cfg.filter_predictions))
-            .collect();
-        for &t in ious {
-            let c = EvalConfig {
-                min_points: m,
-                iou_threshold: t,
-                ..cfg.clone()
-            };
-            let r = evaluate_prepared(&pseqs, &c, false);
-            out.push(GridPoint {
-                min_points: m,
-                iou_threshold: t,
-                combined: r.combined,
-                all_tracks: r.all_tracks,
-            });
-        }
-    }
+    let out = min_points
+        .par_iter()
+        .flat_map_iter(|&m| {
+            let pseqs: Vec<PSeq> = raw
+                .iter()
+                .map(|r| PSeq::build(r, m, cfg.filter_predictions))
+                .collect();
+            ious.par_iter()
+                .map(|&t| {
+                    let c = EvalConfig {
+                        min_points: m,
+                        iou_threshold: t,
+                        ..cfg.clone()
+                    };
+                    let r = evaluate_prepared(&pseqs, &c, false, op);
+                    GridPoint {
+                        min_points: m,
+                        iou_threshold: t,
+                        combined: r.combined,
+                        all_tracks: r.all_tracks,
+                    }
+                })
+                .collect::<Vec<_>>()
+        })
+        .collect();
     Ok(out)
 }
 
@@ -266,7 +294,7 @@ mod tests {
         for &(g, ids, frag) in cases {
             let objs: Vec<Vec<u32>> = vec![(0..g.len() as u32).collect()];
             let mut c = Counts::default();
-            trajectory_counts(&objs, g, IdRules::Kitti, &mut c);
+            trajectory_counts(&objs, g, IdRules::Kitti, &mut c, &mut |_| {});
             assert_eq!((c.ids, c.frag), (ids, frag), "trajectory {g:?}");
         }
         // The py-motmetrics column of the same table.
@@ -282,7 +310,7 @@ mod tests {
         for &(g, ids, frag) in clear {
             let objs: Vec<Vec<u32>> = vec![(0..g.len() as u32).collect()];
             let mut c = Counts::default();
-            trajectory_counts(&objs, g, IdRules::Clear, &mut c);
+            trajectory_counts(&objs, g, IdRules::Clear, &mut c, &mut |_| {});
             assert_eq!((c.ids, c.frag), (ids, frag), "CLEAR trajectory {g:?}");
         }
     }

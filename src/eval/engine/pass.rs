@@ -53,24 +53,22 @@ impl Counts {
             self.sum_iou / self.tp as f64
         }
     }
-    /// (precision, recall): both 0 if either denominator is 0 (AB3DMOT, §4).
-    pub fn precision_recall(&self) -> (f64, f64) {
-        if self.tp + self.fp == 0 || self.tp + self.fn_ == 0 {
-            (0.0, 0.0)
-        } else {
-            (
-                self.tp as f64 / (self.tp + self.fp) as f64,
-                self.tp as f64 / (self.tp + self.fn_) as f64,
-            )
-        }
+    /// (precision, recall): `None` where the denominator (kept predictions; GT objects) is 0.
+    pub fn precision_recall(&self) -> (Option<f64>, Option<f64>) {
+        (
+            (self.tp + self.fp > 0).then(|| self.tp as f64 / (self.tp + self.fp) as f64),
+            (self.n_gt > 0).then(|| self.tp as f64 / self.n_gt as f64),
+        )
     }
-    pub fn f1(&self) -> f64 {
+    /// F1 of precision and recall (0 when both are 0); `None` when either is undefined.
+    pub fn f1(&self) -> Option<f64> {
         let (p, r) = self.precision_recall();
-        if p + r == 0.0 {
+        let (p, r) = (p?, r?);
+        Some(if p + r == 0.0 {
             0.0
         } else {
             2.0 * p * r / (p + r)
-        }
+        })
     }
     /// Recall-scaled, clipped MOTA at nominal recall `r` (§8.3); `None` when N = 0.
     pub fn smota(&self, r: f64) -> Option<f64> {
@@ -80,12 +78,8 @@ impl Counts {
             v.clamp(0.0, 1.0)
         })
     }
-    pub(super) fn ratio(&self, x: u64) -> f64 {
-        if self.n_traj == 0 {
-            0.0
-        } else {
-            x as f64 / self.n_traj as f64
-        }
+    pub(super) fn ratio(&self, x: u64) -> Option<f64> {
+        (self.n_traj > 0).then(|| x as f64 / self.n_traj as f64)
     }
 }
 
@@ -99,12 +93,22 @@ pub(super) struct PassState {
     /// matches (gt, det, IoU).
     pub(super) comp_cache: Vec<Vec<CompSolution>>,
     pub(super) id_rules: IdRules,
+    /// `Some` while recording one pass's per-object outcome ([`PassState::record`]).
+    pub(super) record: Option<PassRecord>,
+}
+
+/// One pass's per-object outcome, per sequence: each GT object's matched IoU (NaN when
+/// unmatched) and the counted events.
+#[derive(Default)]
+pub(super) struct PassRecord {
+    pub(super) gt_iou: Vec<Vec<f64>>,
+    pub(super) events: Vec<Vec<TrajEvent>>,
 }
 
 pub(super) type CompSolution = (Vec<bool>, Vec<(u32, u32, f64)>);
 
 impl PassState {
-    pub(super) fn new(gseqs: &[GSeq<'_>], fp_rule: FpRule, id_rules: IdRules) -> Self {
+    pub(super) fn new(gseqs: &[&GSeq<'_>], fp_rule: FpRule, id_rules: IdRules) -> Self {
         let track_dets = fp_rule == FpRule::MatchedInEarlierPass;
         PassState {
             id_rules,
@@ -125,14 +129,27 @@ impl PassState {
                 .iter()
                 .map(|g| vec![(Vec::new(), Vec::new()); g.comps.len()])
                 .collect(),
+            record: None,
         }
+    }
+
+    /// Record the next pass's per-object outcome: `det_matched` is kept for every sequence
+    /// (whatever the FP rule), with each GT object's matched IoU and the trajectory events.
+    pub(super) fn record(&mut self, gseqs: &[&GSeq<'_>]) {
+        for (dm, g) in self.det_matched.iter_mut().zip(gseqs) {
+            dm.resize(g.p.n_det(), false);
+        }
+        self.record = Some(PassRecord {
+            gt_iou: gseqs.iter().map(|g| vec![f64::NAN; g.p.n_gt()]).collect(),
+            events: vec![Vec::new(); gseqs.len()],
+        });
     }
 }
 
 /// Evaluate every sequence with the tracks in `active` kept. `tp_scores`, when given,
 /// receives the score (`scores`) of every TP's track (the input of the threshold walk).
 pub(super) fn run_pass(
-    gseqs: &[GSeq<'_>],
+    gseqs: &[&GSeq<'_>],
     active: &[Vec<bool>],
     scores: &[Vec<f64>],
     st: &mut PassState,
@@ -148,7 +165,8 @@ pub(super) fn run_pass(
         let act = &active[si];
         let gm = &mut st.gt_match[si];
         gm.iter_mut().for_each(|x| *x = NONE);
-        let track_dets = st.ever_matched.is_some();
+        let track_dets = st.ever_matched.is_some() || st.record.is_some();
+        let mut rec_iou = st.record.as_mut().map(|r| &mut r.gt_iou[si]);
         let dm = &mut st.det_matched[si];
         if track_dets {
             dm.iter_mut().for_each(|x| *x = false);
@@ -163,6 +181,9 @@ pub(super) fn run_pass(
                 gm[gi as usize] = t;
                 c.tp += 1;
                 c.sum_iou += iou;
+                if let Some(r) = rec_iou.as_deref_mut() {
+                    r[gi as usize] = iou;
+                }
                 if track_dets {
                     dm[di as usize] = true;
                 }
@@ -210,6 +231,9 @@ pub(super) fn run_pass(
                 gm[gi as usize] = t;
                 c.tp += 1;
                 c.sum_iou += iou;
+                if let Some(r) = rec_iou.as_deref_mut() {
+                    r[gi as usize] = iou;
+                }
                 if track_dets {
                     dm[di as usize] = true;
                 }
@@ -240,40 +264,70 @@ pub(super) fn run_pass(
                 fp
             }
         };
-        trajectory_counts(&p.traj_objs, gm, id_rules, &mut c);
+        match st.record.as_mut() {
+            None => trajectory_counts(&p.traj_objs, gm, id_rules, &mut c, &mut |_| {}),
+            Some(r) => {
+                let ev = &mut r.events[si];
+                trajectory_counts(&p.traj_objs, gm, id_rules, &mut c, &mut |e| ev.push(e));
+            }
+        }
         total.add(&c);
     }
     total
 }
 
+/// What a trajectory's counting found, for the per-object breakdowns: the GT object (a
+/// sequence-global index) at which an id switch or a fragmentation is counted, and each
+/// trajectory's coverage class.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum TrajEvent {
+    Switch(u32),
+    Frag(u32),
+    Coverage(u32, Coverage),
+}
+
+/// MT/PT/ML (metrics.md §6).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub enum Coverage {
+    MostlyTracked,
+    PartiallyTracked,
+    MostlyLost,
+}
+
 /// IDS, FRAG and MT/PT/ML with the KITTI/AB3DMOT trajectory rules (metrics.md §5.1, §6),
 /// quirks included: an id switch needs two consecutive matched entries (`[1, –, 2]` is no
 /// IDS), and the last entry is a fragmentation whenever it is matched and differs from the one
-/// before (`[–, 5]` is one FRAG).
+/// before (`[–, 5]` is one FRAG). `sink` sees every counted event (a no-op in the sweep).
 pub(super) fn trajectory_counts(
     traj_objs: &[Vec<u32>],
     gm: &[u32],
     rules: IdRules,
     c: &mut Counts,
+    sink: &mut impl FnMut(TrajEvent),
 ) {
-    for objs in traj_objs {
+    for (ti, objs) in traj_objs.iter().enumerate() {
         c.n_traj += 1;
         let n = objs.len();
         let g = |i: usize| gm[objs[i] as usize];
         if (0..n).all(|i| g(i) == NONE) {
             c.ml += 1;
+            sink(TrajEvent::Coverage(ti as u32, Coverage::MostlyLost));
             continue;
         }
         if rules == IdRules::Clear {
             let (mut partner, mut runs, mut tracked, mut prev) = (NONE, 0u64, 0usize, NONE);
-            for i in 0..n {
-                let cur = g(i);
+            for &obj in objs {
+                let cur = gm[obj as usize];
                 if cur != NONE {
                     if partner != NONE && partner != cur {
                         c.ids += 1;
+                        sink(TrajEvent::Switch(obj));
                     }
                     if prev == NONE {
                         runs += 1;
+                        if runs > 1 {
+                            sink(TrajEvent::Frag(obj));
+                        }
                     }
                     partner = cur;
                     tracked += 1;
@@ -281,18 +335,20 @@ pub(super) fn trajectory_counts(
                 prev = cur;
             }
             c.frag += runs.saturating_sub(1);
-            classify(tracked, n, c);
+            sink(TrajEvent::Coverage(ti as u32, classify(tracked, n, c)));
             continue;
         }
         let mut last = g(0);
         let mut tracked = usize::from(g(0) != NONE);
-        for f in 1..n {
+        for (f, &obj) in objs.iter().enumerate().skip(1) {
             let (prev, cur) = (g(f - 1), g(f));
             if last != cur && last != NONE && cur != NONE && prev != NONE {
                 c.ids += 1;
+                sink(TrajEvent::Switch(obj));
             }
             if f < n - 1 && prev != cur && last != NONE && cur != NONE && g(f + 1) != NONE {
                 c.frag += 1;
+                sink(TrajEvent::Frag(obj));
             }
             if cur != NONE {
                 tracked += 1;
@@ -301,19 +357,23 @@ pub(super) fn trajectory_counts(
         }
         if n > 1 && g(n - 2) != g(n - 1) && last != NONE && g(n - 1) != NONE {
             c.frag += 1;
+            sink(TrajEvent::Frag(objs[n - 1]));
         }
-        classify(tracked, n, c);
+        sink(TrajEvent::Coverage(ti as u32, classify(tracked, n, c)));
     }
 }
 
 /// MT if tracked in more than 80 % of its frames, ML if less than 20 %, PT otherwise (§6).
-pub(super) fn classify(tracked: usize, n: usize, c: &mut Counts) {
+pub(super) fn classify(tracked: usize, n: usize, c: &mut Counts) -> Coverage {
     let ratio = tracked as f64 / n as f64;
     if ratio > MT_RATIO {
         c.mt += 1;
+        Coverage::MostlyTracked
     } else if ratio < ML_RATIO {
         c.ml += 1;
+        Coverage::MostlyLost
     } else {
         c.pt += 1;
+        Coverage::PartiallyTracked
     }
 }

@@ -16,6 +16,8 @@ pub(super) struct RawFrame {
 
 pub(super) struct RawSeq {
     pub(super) name: String,
+    /// The frame number of each entry of `frames`.
+    pub(super) frame_nums: Vec<u32>,
     pub(super) frames: Vec<RawFrame>,
 }
 
@@ -84,6 +86,7 @@ pub(super) fn build_raw(gt: &GroundTruth, pred: &Predictions, cfg: &EvalConfig) 
         }
         out.push(RawSeq {
             name: name.clone(),
+            frame_nums: frame_ids,
             frames,
         });
     }
@@ -105,6 +108,16 @@ pub(crate) struct PFrame {
 /// A sequence ready for evaluation at one validity threshold.
 pub(crate) struct PSeq {
     pub name: String,
+    /// Frame index → frame number.
+    pub frame_nums: Vec<u32>,
+    /// GT object → (frame index, position in the input frame's object list).
+    pub gt_src: Vec<(u32, u32)>,
+    /// Detection → (frame index, position in the input frame's object list).
+    pub det_src: Vec<(u32, u32)>,
+    /// Trajectory → GT id.
+    pub traj_ids: Vec<i64>,
+    /// Track → track id.
+    pub track_ids: Vec<i64>,
     /// GT object → trajectory.
     pub gt_traj: Vec<u32>,
     /// Trajectory → its GT objects in frame order.
@@ -124,6 +137,25 @@ pub(crate) struct PSeq {
 
 impl PSeq {
     pub(super) fn build(raw: &RawSeq, min_points: usize, filter_predictions: bool) -> PSeq {
+        Self::build_frames(
+            &raw.name,
+            &raw.frames,
+            &raw.frame_nums,
+            min_points,
+            filter_predictions,
+        )
+    }
+
+    /// [`PSeq::build`] on a run of consecutive frames of a sequence (a bootstrap block).
+    pub(super) fn build_frames(
+        name: &str,
+        raw_frames: &[RawFrame],
+        frame_nums: &[u32],
+        min_points: usize,
+        filter_predictions: bool,
+    ) -> PSeq {
+        let (mut gt_src, mut det_src) = (Vec::new(), Vec::new());
+        let (mut traj_ids, mut track_ids) = (Vec::new(), Vec::new());
         let mut traj_of: HashMap<i64, u32> = HashMap::new();
         let mut track_of: HashMap<i64, u32> = HashMap::new();
         let mut gt_traj = Vec::new();
@@ -131,22 +163,24 @@ impl PSeq {
         let mut det_track = Vec::new();
         let mut track_count: Vec<u32> = Vec::new();
         let mut track_sum: Vec<f64> = Vec::new();
-        let mut frames = Vec::with_capacity(raw.frames.len());
+        let mut frames = Vec::with_capacity(raw_frames.len());
         let mut gmap: Vec<u32> = Vec::new();
         let mut key_of: HashMap<(u32, u32), u32> = HashMap::new();
         let (mut key_traj, mut key_track) = (Vec::new(), Vec::new());
         let mut dmap: Vec<u32> = Vec::new();
-        for f in &raw.frames {
+        for (fi, f) in raw_frames.iter().enumerate() {
             let gt0 = gt_traj.len() as u32;
             let det0 = det_track.len() as u32;
             gmap.clear();
-            for &(id, n) in &f.gt {
+            for (local, &(id, n)) in f.gt.iter().enumerate() {
                 if n >= min_points && n > 0 {
                     let next = traj_objs.len() as u32;
                     let t = *traj_of.entry(id).or_insert(next);
                     if t == next {
                         traj_objs.push(Vec::new());
+                        traj_ids.push(id);
                     }
+                    gt_src.push((fi as u32, local as u32));
                     traj_objs[t as usize].push(gt_traj.len() as u32);
                     gmap.push(gt_traj.len() as u32);
                     gt_traj.push(t);
@@ -155,14 +189,16 @@ impl PSeq {
                 }
             }
             dmap.clear();
-            for &(id, conf, n) in &f.det {
+            for (local, &(id, conf, n)) in f.det.iter().enumerate() {
                 if (!filter_predictions || n >= min_points) && n > 0 {
                     let next = track_count.len() as u32;
                     let t = *track_of.entry(id).or_insert(next);
                     if t == next {
                         track_count.push(0);
                         track_sum.push(0.0);
+                        track_ids.push(id);
                     }
+                    det_src.push((fi as u32, local as u32));
                     track_count[t as usize] += 1;
                     track_sum[t as usize] += conf;
                     dmap.push(det_track.len() as u32);
@@ -207,7 +243,12 @@ impl PSeq {
             .map(|(s, &c)| s / c as f64)
             .collect();
         PSeq {
-            name: raw.name.clone(),
+            name: name.to_string(),
+            frame_nums: frame_nums.to_vec(),
+            gt_src,
+            det_src,
+            traj_ids,
+            track_ids,
             gt_traj,
             traj_objs,
             det_track,

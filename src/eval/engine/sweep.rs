@@ -29,7 +29,7 @@ pub(super) fn get_thresholds(mut scores: Vec<f64>, n_gt: u64) -> Vec<(f64, f64)>
 }
 
 /// m ← (m + m + … + m)/k in floating point: the re-averaging quirk of metrics.md §8.6.
-pub(super) fn reaverage(scores: &mut [Vec<f64>], gseqs: &[GSeq<'_>]) {
+pub(super) fn reaverage(scores: &mut [Vec<f64>], gseqs: &[&GSeq<'_>]) {
     for (s, g) in scores.iter_mut().zip(gseqs) {
         for (m, &k) in s.iter_mut().zip(&g.p.track_count) {
             let mut acc = 0.0;
@@ -64,9 +64,34 @@ pub(super) struct Procedure {
     pub(super) best_threshold: Option<f64>,
     pub(super) all_active: Vec<Vec<bool>>,
     pub(super) best_active: Vec<Vec<bool>>,
+    /// The operating-point pass's per-object outcome, when asked for.
+    pub(super) record: Option<Recorded>,
 }
 
-pub(super) fn run_procedure(gseqs: &[GSeq<'_>], cfg: &EvalConfig) -> Procedure {
+/// The recorded operating-point pass: per-object IoUs and events, which detections it matched
+/// and (ratrack2024's FP rule) which were matched in any pass so far.
+pub(super) struct Recorded {
+    pub(super) pass: PassRecord,
+    pub(super) det_matched: Vec<Vec<bool>>,
+    pub(super) ever_matched: Option<Vec<Vec<bool>>>,
+}
+
+/// Where a procedure reads its single-threshold metrics (MOTA, HOTA, MT/ML, …).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub enum OperatingPoint {
+    /// The confidence threshold of the sweep with the highest MOTA (AB3DMOT's rule).
+    BestMota,
+    /// A given confidence threshold (`None`: every track kept), e.g. the headline operating
+    /// point held fixed over the cells of a parameter sweep.
+    Fixed(Option<f64>),
+}
+
+pub(super) fn run_procedure(
+    gseqs: &[&GSeq<'_>],
+    cfg: &EvalConfig,
+    op: OperatingPoint,
+    record: bool,
+) -> Procedure {
     let mut st = PassState::new(gseqs, cfg.fp_rule, cfg.id_rules);
     let mut scores: Vec<Vec<f64>> = gseqs.iter().map(|g| g.p.track_mean.clone()).collect();
     // Pass 0: every track.
@@ -107,11 +132,22 @@ pub(super) fn run_procedure(gseqs: &[GSeq<'_>], cfg: &EvalConfig) -> Procedure {
         });
     }
     // Best-threshold pass (all tracks if no sweep point has MOTA > 0).
+    if let OperatingPoint::Fixed(t) = op {
+        best_threshold = t;
+    }
     if cfg.reaverage_quirk && best_threshold.is_some() {
         reaverage(&mut scores, gseqs);
     }
     let best_active = active_at(&scores, best_threshold);
+    if record {
+        st.record(gseqs);
+    }
     let best_counts = run_pass(gseqs, &best_active, &scores, &mut st, None);
+    let record = st.record.take().map(|r| Recorded {
+        pass: r,
+        det_matched: std::mem::take(&mut st.det_matched),
+        ever_matched: st.ever_matched.take(),
+    });
     let l = RECALL_STEPS as f64;
     Procedure {
         summary: SweepSummary {
@@ -126,11 +162,12 @@ pub(super) fn run_procedure(gseqs: &[GSeq<'_>], cfg: &EvalConfig) -> Procedure {
         best_threshold,
         all_active,
         best_active,
+        record,
     }
 }
 
 /// (frames with a tied optimum, frames with a component too large to check), all tracks kept.
-pub(super) fn count_ties(gseqs: &[GSeq<'_>]) -> (usize, usize) {
+pub(super) fn count_ties(gseqs: &[&GSeq<'_>]) -> (usize, usize) {
     let (mut tied, mut unchecked) = (0, 0);
     for g in gseqs {
         let mut last_tied = None;
