@@ -233,6 +233,8 @@ struct SummaryRow {
     /// The bootstrap intervals (COMBINED rows of a bootstrapped report; empty otherwise).
     #[serde(flatten)]
     intervals: analysis::IntervalColumns,
+    /// The region of interest the row was evaluated in (`none`: everywhere).
+    roi: String,
 }
 
 /// A row of `sweep_min_points.csv`, `sweep_iou.csv` and `sweep_grid.csv`.
@@ -263,6 +265,7 @@ pub fn summary_csv(rep: &Report) -> Result<Vec<u8>, TableError> {
                 clip: clip.clone(),
                 metrics: b.clone(),
                 intervals: analysis::IntervalColumns::default(),
+                roi: rep.config.roi.clone(),
             });
         }
         rows.push(SummaryRow {
@@ -270,6 +273,7 @@ pub fn summary_csv(rep: &Report) -> Result<Vec<u8>, TableError> {
             clip: "COMBINED".into(),
             metrics: r.result.combined.clone(),
             intervals: analysis::IntervalColumns::of(r, rep.level()),
+            roi: rep.config.roi.clone(),
         });
     }
     csv_table(&rows)
@@ -653,6 +657,13 @@ pub fn write_dir(dir: &Path, rep: &Report) -> anyhow::Result<Vec<std::path::Path
 /// A plain-text summary for the terminal.
 pub fn text_summary(rep: &Report) -> String {
     let mut o = String::new();
+    if rep.config.roi != "none" {
+        let _ = writeln!(
+            o,
+            "region of interest: {} ({} GT objects outside removed)",
+            rep.config.roi, rep.config.roi_gt_removed
+        );
+    }
     let _ = writeln!(
         o,
         "{:<16} {:>7} {:>7} {:>7} {:>7} {:>7} {:>7} {:>7} {:>6} {:>6} {:>6} {:>7} {:>7}  best thr",

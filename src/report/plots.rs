@@ -160,7 +160,10 @@ fn draw<DB: DrawingBackend>(
             let mut first = true;
             if !p.lines {
                 let zero = vec![(x0, 0.0), (x1, 0.0)];
-                chart.draw_series(std::iter::once(PathElement::new(zero, BLACK.stroke_width(1))))?;
+                chart.draw_series(std::iter::once(PathElement::new(
+                    zero,
+                    BLACK.stroke_width(1),
+                )))?;
                 segments = segments.concat().into_iter().map(|q| vec![q]).collect();
             }
             for seg in segments.iter().filter(|s| !s.is_empty()) {
@@ -460,7 +463,12 @@ fn paired_panels(rep: &Report) -> Vec<Panel> {
                 &format!("Δ{}{unit}", m.name()),
             );
             // Runs by number (report.md names them): long labels would overlap.
-            let num = |l: &str| rep.runs.iter().position(|r| r.label == l).map_or(0, |i| i + 1);
+            let num = |l: &str| {
+                rep.runs
+                    .iter()
+                    .position(|r| r.label == l)
+                    .map_or(0, |i| i + 1)
+            };
             p.x_names = Some(
                 rows.iter()
                     .map(|c| format!("{} − {}", num(&c.a), num(&c.b)))

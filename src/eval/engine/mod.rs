@@ -250,6 +250,41 @@ mod tests {
     }
 
     #[test]
+    fn sweep_cells_hold_a_fixed_threshold() {
+        let spec = crate::eval::synth::SynthSpec {
+            sequences: 2,
+            frames_per_sequence: 40,
+            ..crate::eval::synth::SynthSpec::bench()
+        };
+        let (gt, pred) = crate::eval::synth::generate(&spec);
+        let cfg = EvalConfig::standard();
+        let head = evaluate(&gt, &pred, &cfg).unwrap().combined;
+        let t = head.best_threshold;
+        assert!(t.is_some());
+        let (mps, ious) = ([1, 5, 10], [0.1, 0.25, 0.6, 0.9]);
+        let fixed = sweep_grid(&gt, &pred, &cfg, &mps, &ious, OperatingPoint::Fixed(t)).unwrap();
+        let per_cell = sweep_grid(&gt, &pred, &cfg, &mps, &ious, OperatingPoint::BestMota).unwrap();
+        assert!(fixed.iter().all(|g| g.combined.best_threshold == t));
+        // The headline cell is the headline, and the threshold-free metrics do not move.
+        let cell = &fixed[5];
+        assert_eq!((cell.min_points, cell.iou_threshold), (5, 0.25));
+        assert_eq!(cell.combined, head);
+        for (f, p) in fixed.iter().zip(&per_cell) {
+            assert_eq!(
+                (f.combined.samota, f.combined.amota),
+                (p.combined.samota, p.combined.amota)
+            );
+        }
+        assert!(
+            fixed
+                .iter()
+                .zip(&per_cell)
+                .any(|(f, p)| f.combined.best_threshold != p.combined.best_threshold),
+            "some cell re-chooses its threshold per cell"
+        );
+    }
+
+    #[test]
     fn thresholds_walk_small() {
         // N = 6, fully tracked with distinct scores: every rank but the last is emitted once
         // (labels lag the real recall, metrics.md §8.2).
