@@ -1,5 +1,6 @@
 //! `ratrack-eval`'s run: inputs chosen by path, the runs and their labels, the clip filter, the
-//! default sweeps of a report, every evaluation, and the [`Report`] the output writers take.
+//! region of interest, the default sweeps of a report, every evaluation with its breakdowns,
+//! the bootstrap and paired comparisons, and the [`Report`] the output writers take.
 //! The binary parses arguments into an [`EvalRequest`] and prints what [`run`] returns.
 
 use std::path::PathBuf;
