@@ -3,7 +3,13 @@
 scripts/py-requirements.txt) and print what it holds, as JSON on stdout:
 
   {"rerun_version": ..., "timelines": [...], "entities": {path: [archetype, ...]},
-   "static_entities": [...], "verified": true|null}
+   "static_entities": [...], "labelled_points": [path, ...], "verified": true|null,
+   "eval_sums": {path: sum over frames},
+   "blueprints": [{"entities": {path: [archetype, ...]},
+                   "views": [{"path", "class", "name", "origin"}]}]}
+
+"labelled_points" lists the entities whose Points3D carry labels (text on points); "blueprints"
+the blueprint stores the file holds (a default layout) and the views they name.
 
 Usage: check_rrd.py FILE.rrd [--verify] [--expect-entity PATH ...] [--expect-timeline NAME ...]
 
@@ -17,6 +23,42 @@ import os
 import subprocess
 import sys
 import tempfile
+
+
+def first_value(batch, suffix):
+    """The first non-null value of the column whose name ends with `suffix`, as Python."""
+    for name in batch.schema.names:
+        if name.endswith(suffix):
+            for v in batch.column(name).to_pylist():
+                while isinstance(v, list) and v:
+                    v = v[0]
+                if v not in (None, []):
+                    return v
+    return None
+
+
+def blueprint_summary(reader, entry):
+    """Entities and views of one blueprint store."""
+    store = reader.store(store=entry)
+    entities: dict = {}
+    for col in store.schema().component_columns():
+        arch = (col.archetype or "").rsplit(".", 1)[-1]
+        entities.setdefault(col.entity_path, set()).add(arch)
+    views = {}
+    for chunk in store.stream().to_chunks():
+        path = chunk.entity_path
+        if not path.startswith("/view/") or path.count("/") != 2:
+            continue
+        batch = chunk.to_record_batch()
+        v = views.setdefault(path, {"path": path})
+        for key, suffix in [("class", "class_identifier"), ("name", "display_name"), ("origin", "space_origin")]:
+            val = first_value(batch, suffix)
+            if val is not None:
+                v[key] = val
+    return {
+        "entities": {k: sorted(x) for k, x in sorted(entities.items())},
+        "views": [views[k] for k in sorted(views)],
+    }
 
 
 def main() -> int:
@@ -43,6 +85,24 @@ def main() -> int:
         if col.is_static:
             static.add(col.entity_path)
     timelines = sorted(c.name for c in schema.index_columns())
+    # Points3D entities with a Labels component (columns are per entity and component).
+    labelled_points = sorted(
+        {
+            col.entity_path
+            for col in schema.component_columns()
+            if (col.archetype or "").endswith("Points3D") and "labels" in (col.component or "").lower()
+        }
+    )
+    blueprints = [blueprint_summary(RrdReader(a.rrd), bp) for bp in RrdReader(a.rrd).blueprints()]
+    # The per-frame evaluation counts, summed (they must add up to ratrack-eval's).
+    eval_sums: dict = {}
+    for chunk in RrdReader(a.rrd).store().stream().to_chunks():
+        if chunk.entity_path.startswith("/metrics/eval/"):
+            batch = chunk.to_record_batch()
+            for name in batch.schema.names:
+                if name.endswith("scalars"):
+                    vals = [x for row in batch.column(name).to_pylist() for x in (row or [])]
+                    eval_sums[chunk.entity_path] = eval_sums.get(chunk.entity_path, 0) + sum(vals)
     verified = None
     if a.verify:
         exe = os.path.join(os.path.dirname(sys.executable), "rerun")
@@ -58,7 +118,10 @@ def main() -> int:
         "timelines": timelines,
         "entities": {k: sorted(v) for k, v in sorted(entities.items())},
         "static_entities": sorted(static),
+        "labelled_points": labelled_points,
         "verified": verified,
+        "blueprints": blueprints,
+        "eval_sums": eval_sums,
     }
     print(json.dumps(out, indent=1, sort_keys=True))
     missing = [e for e in a.expect_entity if e not in entities]

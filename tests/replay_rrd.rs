@@ -50,9 +50,16 @@ fn recording_loads_in_rerun_sdk_with_the_documented_tree() {
         .unwrap()
         .path();
     let rrd = dir.path().join("out.rrd");
+    let out = dir.path().join("out.mcap");
     ok(
         env!("CARGO_BIN_EXE_ratrack-replay"),
-        &[log.to_str().unwrap(), "--rerun", rrd.to_str().unwrap()],
+        &[
+            log.to_str().unwrap(),
+            "--rerun",
+            rrd.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ],
     );
 
     let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("scripts/check_rrd.py");
@@ -62,8 +69,11 @@ fn recording_loads_in_rerun_sdk_with_the_documented_tree() {
         "/world",
         "/world/radar",
         "/world/radar/points",
-        "/world/radar/velocity",
+        "/world/radar/ego",
+        "/world/ego_path",
         "/world/radar/gt",
+        "/world/radar/eval/false_positives",
+        "/world/radar/eval/missed",
         "/description",
     ] {
         cmd.args(["--expect-entity", e]);
@@ -95,24 +105,48 @@ fn recording_loads_in_rerun_sdk_with_the_documented_tree() {
             .is_some_and(|a| a.iter().any(|x| x == arch))
     };
     assert!(has("/world", "ViewCoordinates"));
-    assert!(has("/world/radar", "Transform3D") && has("/world/radar", "AnnotationContext"));
+    assert!(has("/world/radar", "Transform3D") && has("/world/radar", "TransformAxes3D"));
     assert!(has("/world/radar/points", "Points3D"));
-    assert!(has("/world/radar/velocity", "Arrows3D"));
-    assert!(has("/world/radar/gt", "Boxes3D") && has("/world/radar/gt", "AnnotationContext"));
+    assert!(has("/world/radar/ego", "Boxes3D") && has("/world/ego_path", "LineStrips3D"));
+    assert!(has("/world/radar/gt", "Boxes3D"));
+    assert!(has("/world/radar/eval/false_positives", "Ellipsoids3D"));
+    assert!(has("/world/radar/eval/missed", "Boxes3D"));
     assert!(has("/description", "TextDocument"));
-    for m in ["points", "moving_points", "clusters", "tracks"] {
+    for m in [
+        "points",
+        "moving_points",
+        "clusters",
+        "tracks",
+        "eval/tp",
+        "eval/fp",
+        "eval/fn",
+        "eval/ids",
+    ] {
         assert!(has(&format!("/metrics/{m}"), "Scalars"), "metric {m}");
     }
-    // One entity per track: its cluster points with its own annotation context, cleared when
-    // the cluster is absent; trajectories as line strips, cleared when the track ends.
+    // No text on points: the only track label is its velocity arrow's.
+    assert_eq!(
+        v["labelled_points"],
+        serde_json::json!([]),
+        "Points3D with labels"
+    );
+    assert!(
+        !ents
+            .values()
+            .flat_map(|a| a.as_array().unwrap())
+            .any(|x| x == "AnnotationContext"),
+        "no annotation context (its class names would label every point)"
+    );
+    // One entity per track: its cluster points, cleared when the cluster is absent, and one
+    // labelled velocity arrow; trajectories as line strips, cleared when the track ends.
     let tracks: Vec<&String> = ents
         .keys()
-        .filter(|k| k.starts_with("/world/radar/tracks/") && !k.ends_with("/label"))
+        .filter(|k| k.starts_with("/world/radar/tracks/") && !k.ends_with("/velocity"))
         .collect();
     assert!(tracks.len() >= 3, "{tracks:?}");
     assert!(tracks
         .iter()
-        .all(|t| has(t, "Points3D") && has(t, "AnnotationContext")));
+        .all(|t| has(t, "Points3D") && has(&format!("{t}/velocity"), "Arrows3D")));
     assert!(tracks.iter().any(|t| has(t, "Clear")));
     let trails: Vec<&String> = ents
         .keys()
@@ -130,7 +164,50 @@ fn recording_loads_in_rerun_sdk_with_the_documented_tree() {
         .iter()
         .map(|x| x.as_str().unwrap())
         .collect();
-    assert!(statics.contains(&"/world") && statics.contains(&"/world/radar/gt"));
+    assert!(statics.contains(&"/world") && statics.contains(&"/world/radar/ego"));
+    // The default layout: one blueprint store naming the ego-centric 3D view, the world view,
+    // the text and the time series.
+    let bps = v["blueprints"].as_array().unwrap();
+    assert_eq!(bps.len(), 1, "{bps:?}");
+    let views = bps[0]["views"].as_array().unwrap();
+    let view = |name: &str| {
+        views
+            .iter()
+            .find(|x| x["name"] == name)
+            .unwrap_or_else(|| panic!("no view {name} in {views:?}"))
+    };
+    use ratrack::viz::blueprint::{EGO_VIEW_NAME, SERIES_VIEW_NAME, WORLD_VIEW_NAME};
+    assert_eq!(view(EGO_VIEW_NAME)["class"], "3D");
+    assert!(view(EGO_VIEW_NAME)["origin"]
+        .as_str()
+        .unwrap()
+        .ends_with("world/radar"));
+    assert_eq!(view(WORLD_VIEW_NAME)["class"], "3D");
+    assert_eq!(view(SERIES_VIEW_NAME)["class"], "TimeSeries");
+    // The markers are ratrack-eval's outcome: summed over frames they are its all-tracks
+    // counts on the same log.
+    let e = Command::new(env!("CARGO_BIN_EXE_ratrack-eval"))
+        .args(["--gt", out.to_str().unwrap(), "--json"])
+        .output()
+        .unwrap();
+    assert!(e.status.success(), "{}", String::from_utf8_lossy(&e.stderr));
+    let ev: serde_json::Value = serde_json::from_slice(&e.stdout).unwrap();
+    let all = &ev["all_tracks"];
+    for (m, k) in [("tp", "TP"), ("fp", "FP"), ("fn", "FN"), ("ids", "IDS")] {
+        assert_eq!(
+            v["eval_sums"][format!("/metrics/eval/{m}")].as_f64(),
+            all[k].as_f64(),
+            "{m}"
+        );
+    }
+    assert!(all["FP"].as_u64().unwrap() > 0 && all["FN"].as_u64().unwrap() > 0);
+    let bp_ents = bps[0]["entities"].as_object().unwrap();
+    assert!(
+        bp_ents
+            .values()
+            .any(|a| a.as_array().unwrap().iter().any(|x| x == "EyeControls3D")),
+        "the ego view's eye is set: {bp_ents:?}"
+    );
 }
 
 #[test]
@@ -148,9 +225,12 @@ fn recorder_handles_empty_and_unposed_frames_in_memory() {
             pose: None,
             result: &res,
             gt: &[],
+            network: frame == 1,
         })
         .unwrap();
     }
+    r.log_evaluation(&[ratrack::viz::FrameMarks::default()])
+        .unwrap();
     r.finish().unwrap();
 }
 
@@ -196,4 +276,58 @@ fn two_replays_of_one_log_give_equal_recordings() {
         !compare(&rrds[0], &rrds[2]).status.success(),
         "the comparison must see another tracker setting"
     );
+}
+
+/// With the RaTrack network, the recording also holds its extras: the per-point moving score
+/// as a colour ramp, the predicted scene flow as arrows and the mean moving score per frame.
+#[cfg(feature = "candle")]
+#[test]
+fn network_recording_has_scores_and_scene_flow() {
+    let Some(py) = common::python("the network's recording in rerun-sdk") else {
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let (_, log) = common::synthetic_clip(dir.path(), 7, 1, 6);
+    let rrd = dir.path().join("net.rrd");
+    let weights = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("datasets/models/ratrack-synth/model.safetensors");
+    ok(
+        env!("CARGO_BIN_EXE_ratrack-replay"),
+        &[
+            log.to_str().unwrap(),
+            "--tracker",
+            "ratrack",
+            "--weights",
+            weights.to_str().unwrap(),
+            "--input-velocity",
+            "compensated",
+            "--rerun",
+            rrd.to_str().unwrap(),
+        ],
+    );
+    let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("scripts/check_rrd.py");
+    let mut cmd = Command::new(py);
+    cmd.arg(&script).arg(&rrd);
+    for e in [
+        "/world/radar/moving_score",
+        "/world/radar/scene_flow",
+        "/metrics/mean_moving_score",
+    ] {
+        cmd.args(["--expect-entity", e]);
+    }
+    let o = cmd.output().unwrap();
+    assert!(
+        o.status.success(),
+        "check_rrd.py: {}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let ents = v["entities"].as_object().unwrap();
+    assert!(ents["/world/radar/scene_flow"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .any(|x| x == "Arrows3D"));
+    assert_eq!(v["labelled_points"], serde_json::json!([]));
 }

@@ -42,9 +42,14 @@ struct Args {
     /// RaTrack-format result files DIR/<clip>/<frame:05>.txt.
     #[arg(long, value_name = "DIR")]
     results: Option<PathBuf>,
-    /// Rerun recording (.rrd, rerun 0.36.3).
+    /// Rerun recording (.rrd, rerun 0.36.3), with its default layout; on a log with labels it
+    /// also marks each frame's false positives, missed objects and id switches (ratrack-eval's
+    /// standard protocol, every track kept).
     #[arg(long, value_name = "OUT.rrd")]
     rerun: Option<PathBuf>,
+    /// Leave the evaluation markers out of the --rerun recording.
+    #[arg(long, requires = "rerun")]
+    no_eval_gt: bool,
     /// Print the effective configuration as TOML and exit.
     #[arg(long)]
     print_config: bool,
@@ -191,6 +196,7 @@ fn run(a: Args) -> anyhow::Result<()> {
         out: a.out.clone(),
         results: a.results.clone(),
         rerun: a.rerun.clone(),
+        no_eval_markers: a.no_eval_gt,
         progress: true,
     };
     let s = replay(&opts)?;

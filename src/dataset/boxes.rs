@@ -115,7 +115,7 @@ pub struct OrientedBox {
 }
 
 /// An upright 3D box in the radar frame.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct RadarBox {
     /// Geometric centre.
     pub center: Vector3<f64>,

@@ -101,31 +101,12 @@ impl McapInput {
                     .insert((f.clip.clone(), f.frame_id), frame_points(f, xyz));
                 continue;
             }
-            let boxes: Vec<LabeledBox> =
-                f.labels
-                    .iter()
-                    .enumerate()
-                    .map(|(i, l)| {
-                        if l.moving.is_none() {
-                            no_moving += 1;
-                        }
-                        let id = l.track_id.unwrap_or_else(|| {
-                            no_id += 1;
-                            -(i as i64 + 1)
-                        });
-                        let geometry = crate::dataset::label_box(l, &f.calib, opts.box_rule)
-                            .map_err(|e| EvalError::Input {
-                                path: name.clone(),
-                                msg: format!("clip '{}' frame {}: {e}", f.clip, f.frame_id),
-                            })?;
-                        Ok(LabeledBox {
-                            class: l.class.clone(),
-                            moving: l.moving.unwrap_or(false),
-                            track_id: id,
-                            geometry,
-                        })
-                    })
-                    .collect::<Result<_, EvalError>>()?;
+            no_moving += f.labels.iter().filter(|l| l.moving.is_none()).count();
+            no_id += f.labels.iter().filter(|l| l.track_id.is_none()).count();
+            let boxes = labeled_boxes(f, opts.box_rule).map_err(|e| EvalError::Input {
+                path: name.clone(),
+                msg: format!("clip '{}' frame {}: {e}", f.clip, f.frame_id),
+            })?;
             let objects = if opts.rider_rule == RiderRule::Ratrack2024 {
                 let fg = ratrack2024::frame_gt_objects(&xyz, &boxes, opts.min_points);
                 for i in fg.lone_riders {
@@ -175,6 +156,32 @@ impl McapInput {
             .get(&(clip.to_string(), frame))
             .map(|f| f.xyz.as_slice())
     }
+}
+
+/// A log frame's labels as the GT builder takes them: the box under `rule`, the moving flag
+/// (`false` without `label_2`), the track id (`-(line index + 1)` without
+/// `label_2_tracking`: unique in the frame, not across frames).
+pub fn labeled_boxes(
+    f: &crate::log::LogFrame,
+    rule: crate::dataset::BoxRule,
+) -> Result<Vec<LabeledBox>, crate::dataset::BoxError> {
+    f.labels
+        .iter()
+        .enumerate()
+        .map(|(i, l)| {
+            Ok(LabeledBox {
+                class: l.class.clone(),
+                moving: l.moving.unwrap_or(false),
+                track_id: label_id(f, i),
+                geometry: crate::dataset::label_box(l, &f.calib, rule)?,
+            })
+        })
+        .collect()
+}
+
+/// The GT id of label line `i` (see [`labeled_boxes`]).
+pub fn label_id(f: &crate::log::LogFrame, i: usize) -> i64 {
+    f.labels[i].track_id.unwrap_or(-(i as i64 + 1))
 }
 
 fn frame_points(f: &crate::log::LogFrame, xyz: Vec<[f32; 3]>) -> FramePoints {

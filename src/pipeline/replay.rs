@@ -38,7 +38,7 @@ use crate::tracker::results::ResultDirWriter;
 use crate::tracker::{FrameInput, FrameResult, TrackerConfig, TrackerError, TrackerKind};
 #[cfg(feature = "rerun")]
 use crate::viz::RerunRecorder;
-use crate::viz::{GtObject, VizError, VizFrame};
+use crate::viz::{FrameMarks, GtObject, VizError, VizFrame};
 
 /// Topic of the Foxglove view of the tracks.
 pub const TOPIC_SCENE: &str = "/ratrack/scene";
@@ -74,6 +74,9 @@ pub struct ReplayOptions {
     pub out: Option<PathBuf>,
     pub results: Option<PathBuf>,
     pub rerun: Option<PathBuf>,
+    /// Leave the evaluation markers out of the Rerun recording (`--no-eval-gt`); by default a
+    /// log with labels gets them.
+    pub no_eval_markers: bool,
     /// Show a progress bar (still hidden under `RATRACK_QUIET`).
     pub progress: bool,
 }
@@ -250,6 +253,143 @@ pub fn gt_objects(f: &LogFrame) -> Vec<GtObject> {
         .collect()
 }
 
+/// What the evaluation markers of the recording need, collected frame by frame: the
+/// standard protocol's GT objects and the tracks of each labelled frame, with the boxes and
+/// centroids to draw. [`EvalMarks::finish`] evaluates the whole log at once, as
+/// `ratrack-eval` would (every track kept), and turns each object's outcome into markers.
+#[derive(Default)]
+struct EvalMarks {
+    gt: crate::eval::GroundTruth,
+    pred: crate::eval::Predictions,
+    clip: String,
+    frames: Vec<MarkedFrame>,
+}
+
+/// A labelled frame of [`EvalMarks`]: what its markers are drawn with.
+struct MarkedFrame {
+    frame: u32,
+    timestamp_ns: u64,
+    /// The box of each GT object, in the frame's GT order.
+    boxes: Vec<crate::dataset::RadarBox>,
+    /// The centroid of each prediction, in track order.
+    centroids: Vec<[f32; 3]>,
+}
+
+impl EvalMarks {
+    fn add_frame(&mut self, f: &LogFrame, res: &FrameResult) -> Result<(), crate::eval::EvalError> {
+        use crate::eval::gt::{frame_gt_objects, GtBuildOptions};
+        use crate::eval::mcap_input::{label_id, labeled_boxes};
+        if !f.labelled {
+            return Ok(());
+        }
+        let opts = GtBuildOptions::standard();
+        let boxes = labeled_boxes(f, opts.box_rule).map_err(|e| crate::eval::EvalError::Input {
+            path: f.clip.clone(),
+            msg: format!("frame {}: {e}", f.frame_id),
+        })?;
+        let xyz: Vec<[f32; 3]> = f.points.iter().map(|p| p.xyz()).collect();
+        let objects = frame_gt_objects(&xyz, &boxes, opts);
+        let radar_boxes = objects
+            .iter()
+            .map(|o| {
+                (0..f.labels.len())
+                    .find(|&i| label_id(f, i) == o.id)
+                    .and_then(|i| f.label_boxes.get(i).copied())
+                    .unwrap_or_default()
+            })
+            .collect();
+        *self.gt.frame_mut(&f.clip, f.frame_id) = objects;
+        *self.pred.frame_mut(&f.clip, f.frame_id) = res
+            .tracks
+            .iter()
+            .map(|t| crate::eval::PredObject {
+                track_id: t.id as i64,
+                confidence: t.confidence,
+                points: t.points.iter().map(|&i| i as u32).collect(),
+            })
+            .collect();
+        let centroids = res
+            .tracks
+            .iter()
+            .map(|t| t.centroid.map(|x| x as f32))
+            .collect();
+        self.clip.clone_from(&f.clip);
+        self.frames.push(MarkedFrame {
+            frame: f.frame_id,
+            timestamp_ns: f.timestamp_ns,
+            boxes: radar_boxes,
+            centroids,
+        });
+        Ok(())
+    }
+
+    fn finish(self) -> Result<Vec<FrameMarks>, crate::eval::EvalError> {
+        use crate::eval::{outcomes, EvalConfig, OperatingPoint};
+        let o = outcomes(
+            &self.gt,
+            &self.pred,
+            &EvalConfig::standard(),
+            OperatingPoint::Fixed(None),
+        )?;
+        let mut by_frame: std::collections::BTreeMap<u32, FrameMarks> = self
+            .frames
+            .iter()
+            .map(|f| {
+                let m = FrameMarks {
+                    frame: f.frame,
+                    timestamp_ns: f.timestamp_ns,
+                    ..FrameMarks::default()
+                };
+                (f.frame, m)
+            })
+            .collect();
+        let frame_of = |n: u32| self.frames.iter().find(|f| f.frame == n);
+        for s in o.sequences.iter().filter(|s| s.name == self.clip) {
+            for g in &s.gt {
+                let (Some(m), Some(fr)) = (by_frame.get_mut(&g.frame), frame_of(g.frame)) else {
+                    continue;
+                };
+                let Some(id) = self
+                    .gt
+                    .sequences
+                    .get(&s.name)
+                    .and_then(|fs| fs.get(&g.frame))
+                    .and_then(|objs| objs.get(g.index as usize))
+                    .map(|o| o.id)
+                else {
+                    continue;
+                };
+                let b = fr.boxes.get(g.index as usize).copied().unwrap_or_default();
+                match g.iou {
+                    Some(_) => m.tp += 1,
+                    None => {
+                        m.fn_ += 1;
+                        m.missed.push((b, id));
+                    }
+                }
+                if g.id_switch {
+                    m.ids += 1;
+                    let c = [b.center.x as f32, b.center.y as f32, b.center.z as f32];
+                    m.id_switches.push((c, id));
+                }
+            }
+            for p in s.pred.iter().filter(|p| p.false_positive) {
+                let (Some(m), Some(fr)) = (by_frame.get_mut(&p.frame), frame_of(p.frame)) else {
+                    continue;
+                };
+                m.fp += 1;
+                let c = fr
+                    .centroids
+                    .get(p.index as usize)
+                    .copied()
+                    .unwrap_or_default();
+                m.false_positives.push((c, p.track_id));
+            }
+        }
+        Ok(by_frame.into_values().collect())
+    }
+}
+
 #[cfg(feature = "rerun")]
 type Recorder = RerunRecorder;
 #[cfg(not(feature = "rerun"))]
@@ -262,6 +402,9 @@ enum NoRecorder {}
 #[cfg(not(feature = "rerun"))]
 impl NoRecorder {
     fn log_frame(&mut self, _: &VizFrame) -> Result<(), VizError> {
+        match *self {}
+    }
+    fn log_evaluation(&mut self, _: &[FrameMarks]) -> Result<(), VizError> {
         match *self {}
     }
     fn finish(self) -> Result<(), VizError> {
@@ -336,6 +479,7 @@ pub fn replay(opts: &ReplayOptions) -> Result<ReplaySummary, ReplayError> {
         ..Default::default()
     };
     let mut ids = std::collections::BTreeSet::new();
+    let mut marks = (rrd.is_some() && !opts.no_eval_markers).then(EvalMarks::default);
     let mut prev: Option<(String, u32, u64, Option<Matrix4<f64>>)> = None;
     let mut frames = reader.frames();
     for f in frames.by_ref() {
@@ -406,6 +550,13 @@ pub fn replay(opts: &ReplayOptions) -> Result<ReplaySummary, ReplayError> {
                 pose: f.pose.as_ref(),
                 result: &res,
                 gt: &gt,
+                network: opts.tracker == TrackerKind::Ratrack,
+            })?;
+        }
+        if let Some(m) = marks.as_mut() {
+            m.add_frame(&f, &res).map_err(|e| ReplayError::Io {
+                path: opts.input.clone(),
+                message: e.to_string(),
             })?;
         }
         summary.frames += 1;
@@ -418,7 +569,14 @@ pub fn replay(opts: &ReplayOptions) -> Result<ReplaySummary, ReplayError> {
     if let Some((w, _, _)) = out {
         w.finish()?;
     }
-    if let Some(r) = rrd {
+    if let Some(mut r) = rrd {
+        if let Some(m) = marks.filter(|m| !m.frames.is_empty()) {
+            let frame_marks = m.finish().map_err(|e| ReplayError::Io {
+                path: opts.input.clone(),
+                message: e.to_string(),
+            })?;
+            r.log_evaluation(&frame_marks)?;
+        }
         r.finish()?;
     }
     if let (Some(w), Some(dir)) = (results, &opts.results) {

@@ -63,7 +63,17 @@ pub struct Track {
     pub points: Vec<usize>,
     /// Smoothed cluster size (points) of the matched detections (coasting confidence).
     pub mean_points: f64,
+    /// The filtered position, for display (the Rerun trajectories): [`CoastingManager`] blends
+    /// each match into the constant-velocity prediction ([`POSITION_GAIN`]), so the estimate
+    /// does not jump with the part of the object that happens to reflect; [`RatrackManager`]
+    /// keeps the cluster centroid (RaTrack has no filter). Association never reads it.
+    #[serde(default)]
+    pub estimate: [f64; 3],
 }
+
+/// Share of a match's centroid residual that moves [`Track::estimate`] (an α-β filter's α;
+/// the velocity is the manager's own estimate).
+pub const POSITION_GAIN: f64 = 0.3;
 
 /// One tracked object of a frame, as written to the outputs.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -76,6 +86,8 @@ pub struct TrackReport {
     pub points: Vec<usize>,
     pub centroid: [f64; 3],
     pub velocity: [f64; 3],
+    /// The track's filtered position ([`Track::estimate`]).
+    pub estimate: [f64; 3],
     pub hits: u32,
     pub age: u32,
     /// Confirmed (hits >= min_hits; always true in RaTrack mode).
@@ -125,8 +137,10 @@ fn to_current_frame(t: &mut Track, t_prev_curr: &Matrix4<f64>) {
     let rt = r.transpose();
     let c = rt * (Vector3::from(t.centroid) - tr);
     let v = rt * Vector3::from(t.velocity);
+    let e = rt * (Vector3::from(t.estimate) - tr);
     t.centroid = [c.x, c.y, c.z];
     t.velocity = [v.x, v.y, v.z];
+    t.estimate = [e.x, e.y, e.z];
 }
 
 fn new_track(id: u64, d: &Detection) -> Track {
@@ -146,6 +160,7 @@ fn new_track(id: u64, d: &Detection) -> Track {
         embedding: d.embedding.clone(),
         points: d.points.clone(),
         mean_points: d.features.n_points as f64,
+        estimate: d.features.centroid,
     }
 }
 
@@ -157,6 +172,7 @@ fn report(t: &Track, cluster: usize, confirmed: bool) -> TrackReport {
         points: t.points.clone(),
         centroid: t.centroid,
         velocity: t.velocity,
+        estimate: t.estimate,
         hits: t.hits,
         age: t.age,
         confirmed,
@@ -193,6 +209,7 @@ fn predict(tracks: &mut [Track], ego_motion: Option<&Matrix4<f64>>, dt: f64) {
         }
         for k in 0..3 {
             t.centroid[k] += t.velocity[k] * dt;
+            t.estimate[k] += t.velocity[k] * dt;
         }
     }
 }
@@ -243,6 +260,7 @@ impl TrackManager for RatrackManager {
                         centroid: d.features.centroid,
                         velocity: vel,
                         affinity: conf,
+                        estimate: d.features.centroid,
                         features: d.features,
                         embedding: d.embedding,
                         points: d.points,
@@ -380,6 +398,10 @@ impl TrackManager for CoastingManager {
                     t.hits += 1;
                     t.age += 1;
                     t.misses = 0;
+                    // `t.estimate` is the estimate's own prediction here.
+                    for k in 0..3 {
+                        t.estimate[k] += POSITION_GAIN * (d.features.centroid[k] - t.estimate[k]);
+                    }
                     t.centroid = d.features.centroid;
                     t.features = d.features;
                     t.embedding = d.embedding;
@@ -470,6 +492,34 @@ mod tests {
             },
             embedding: vec![],
         }
+    }
+
+    /// An object moving straight along x whose cluster centroid zig-zags ±0.5 m sideways (a
+    /// different part reflects each frame): the filtered estimate stays within a fraction of
+    /// that, the raw centroid does not.
+    #[test]
+    fn estimate_smooths_a_zig_zag() {
+        let mut m = CoastingManager::new(ManagementConfig::default());
+        let (mut raw_dev, mut est_dev) = (0.0f64, 0.0f64);
+        for k in 0..40 {
+            m.begin_frame(None, 0.1);
+            let y = if k % 2 == 0 { 0.5 } else { -0.5 };
+            let mut d = det(k as f64);
+            d.features.centroid[1] = y;
+            let matches = [(!m.tracks().is_empty()).then_some(0)];
+            let aff = DMatrix::from_element(m.tracks().len(), 1, 1.0);
+            let r = m.update(vec![d], &matches, &aff);
+            if k >= 10 {
+                let t = r.first().expect("the track is reported once confirmed");
+                assert_eq!(t.id, 0);
+                raw_dev = raw_dev.max(t.centroid[1].abs());
+                est_dev = est_dev.max(t.estimate[1].abs());
+                // Along the motion it keeps up (within the zig-zag's size).
+                assert!((t.estimate[0] - k as f64).abs() < 0.5, "{:?}", t.estimate);
+            }
+        }
+        assert_eq!(raw_dev, 0.5);
+        assert!(est_dev < 0.2, "filtered sideways deviation {est_dev}");
     }
 
     #[test]

@@ -1,26 +1,38 @@
 //! The Rerun SDK side of [`super`]: a [`RerunRecorder`] logs [`VizFrame`]s to a `.rrd`.
 
-use std::collections::{BTreeMap, BTreeSet};
+use std::collections::{BTreeMap, BTreeSet, VecDeque};
 use std::path::{Path, PathBuf};
 
-use nalgebra::{Matrix4, UnitQuaternion, Vector3};
+use nalgebra::{Matrix4, UnitQuaternion, Vector3, Vector4};
 use rerun::{
-    AnnotationContext, Arrows3D, Boxes3D, Clear, LineStrips3D, Points3D, Quaternion,
-    RecordingStream, Scalars, TextDocument, Transform3D, ViewCoordinates,
+    Arrows3D, Boxes3D, Clear, Color, Ellipsoids3D, LineStrips3D, Points3D, Quaternion,
+    RecordingStream, Scalars, TextDocument, Transform3D, TransformAxes3D, ViewCoordinates,
 };
 
-use super::{paths, track_color, VizError, VizFrame};
+use super::{paths, score_color, track_color, FrameMarks, VizError, VizFrame};
+use crate::dataset::RadarBox;
 
-/// Positions kept per trajectory.
-const TRAIL_LEN: usize = 200;
+/// Positions kept per trajectory: a tail, not the whole history.
+const TRAIL_LEN: usize = 20;
+/// Positions kept of the ego's path.
+const EGO_PATH_LEN: usize = 2000;
+/// Scene-flow arrows drawn per frame at most (every k-th moving point).
+const MAX_FLOW_ARROWS: usize = 200;
+/// VoD's radar rate: a flow per frame × this = m/s.
+const FRAME_RATE_HZ: f32 = 10.0;
+/// The application id of every recording (the blueprint is sent for it).
+const APP_ID: &str = "ratrack_replay";
 
-const GT_CLASSES: [&str; 6] = ["Car", "Pedestrian", "Cyclist", "rider", "bicycle", "other"];
+const STATIC_GREY: [u8; 3] = [125, 125, 125];
+const MOVING_YELLOW: [u8; 3] = [255, 220, 0];
+const GT_MOVING: [u8; 3] = [215, 215, 215];
+const GT_STATIC: [u8; 3] = [120, 120, 120];
+const EGO_WHITE: [u8; 3] = [235, 235, 235];
+const MARK_RED: [u8; 3] = [255, 40, 40];
+const MARK_ORANGE: [u8; 3] = [255, 140, 0];
 
-fn gt_class_id(class: &str) -> u16 {
-    GT_CLASSES
-        .iter()
-        .position(|c| c.eq_ignore_ascii_case(class))
-        .unwrap_or(GT_CLASSES.len() - 1) as u16
+fn rgb([r, g, b]: [u8; 3]) -> Color {
+    Color::from_rgb(r, g, b)
 }
 
 fn description() -> String {
@@ -34,6 +46,20 @@ fn description() -> String {
     s
 }
 
+fn f32x3(v: [f64; 3]) -> [f32; 3] {
+    v.map(|x| x as f32)
+}
+
+/// A radar box as Rerun's (centre, half size, rotation about z).
+fn box_parts(b: &RadarBox) -> ([f32; 3], [f32; 3], Quaternion) {
+    let q = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), b.heading);
+    (
+        [b.center.x as f32, b.center.y as f32, b.center.z as f32],
+        b.lwh.map(|x| (x / 2.0) as f32),
+        Quaternion::from_xyzw([q.i as f32, q.j as f32, q.k as f32, q.w as f32]),
+    )
+}
+
 /// Writes a `.rrd` recording frame by frame; the file appears only after [`Self::finish`].
 pub struct RerunRecorder {
     rec: RecordingStream,
@@ -41,10 +67,11 @@ pub struct RerunRecorder {
     tmp: Option<tempfile::TempPath>,
     /// Removes `tmp` on Ctrl-C ([`crate::util::cleanup`]).
     _registered: Option<crate::util::cleanup::Registered>,
-    trails: BTreeMap<u64, Vec<[f32; 3]>>,
+    /// Per track, its last filtered positions (odom).
+    trails: BTreeMap<u64, VecDeque<[f32; 3]>>,
     shown: BTreeSet<u64>,
-    named: BTreeSet<u64>,
     last_pose: Matrix4<f64>,
+    ego_path: VecDeque<[f32; 3]>,
 }
 
 impl RerunRecorder {
@@ -75,13 +102,16 @@ impl RerunRecorder {
             .tempfile_in(&dir)
             .map_err(|e| cerr(e.to_string()))?
             .into_temp_path();
-        let rec = rerun::RecordingStreamBuilder::new("ratrack_replay")
-            .recording_id(format!("ratrack-replay-{name}"))
+        let recording_id = format!("ratrack-replay-{name}");
+        let rec = rerun::RecordingStreamBuilder::new(APP_ID)
+            .recording_id(recording_id.as_str())
             .recording_started(rerun::components::Timestamp::from(
                 i64::try_from(started_ns).unwrap_or(i64::MAX),
             ))
             .batcher_config(rerun::log::ChunkBatcherConfig::NEVER)
             .save(tmp.to_path_buf())
+            .map_err(|e| cerr(e.to_string()))?;
+        super::blueprint::send_default(&rec, APP_ID, &recording_id)
             .map_err(|e| cerr(e.to_string()))?;
         let r = Self::with_stream(rec, dest, Some(tmp));
         r.log_static_entities().map_err(|e| cerr(e.to_string()))?;
@@ -107,8 +137,8 @@ impl RerunRecorder {
             tmp,
             trails: BTreeMap::new(),
             shown: BTreeSet::new(),
-            named: BTreeSet::new(),
             last_pose: Matrix4::identity(),
+            ego_path: VecDeque::new(),
         }
     }
 
@@ -119,33 +149,15 @@ impl RerunRecorder {
             paths::DESCRIPTION,
             &TextDocument::from_markdown(description()),
         )?;
+        rec.log_static(paths::RADAR, &TransformAxes3D::new(1.5))?;
+        // The ego vehicle: the radar sits behind the front bumper, about 0.5 m up.
         rec.log_static(
-            paths::RADAR,
-            &AnnotationContext::new([
-                (0u16, "static", rerun::Rgba32::from_rgb(150, 150, 150)),
-                (1u16, "moving", rerun::Rgba32::from_rgb(255, 140, 0)),
-            ]),
+            paths::EGO,
+            &Boxes3D::from_centers_and_half_sizes([[-2.0f32, 0.0, 0.25]], [[2.25f32, 0.9, 0.75]])
+                .with_colors([rgb(EGO_WHITE)])
+                .with_radii([0.03f32])
+                .with_labels(["ego"]),
         )?;
-        let gt_ctx: Vec<(u16, &str, rerun::Rgba32)> = GT_CLASSES
-            .iter()
-            .enumerate()
-            .map(|(i, c)| {
-                let col = [
-                    [0, 200, 255],
-                    [255, 80, 200],
-                    [80, 255, 80],
-                    [255, 255, 0],
-                    [180, 255, 120],
-                    [200, 200, 200],
-                ][i];
-                (
-                    i as u16,
-                    *c,
-                    rerun::Rgba32::from_rgb(col[0], col[1], col[2]),
-                )
-            })
-            .collect();
-        rec.log_static(paths::GT, &AnnotationContext::new(gt_ctx))?;
         Ok(())
     }
 
@@ -180,102 +192,108 @@ impl RerunRecorder {
             pose[(2, 3)] as f32,
         ];
         rec.log(paths::RADAR, &Transform3D::from_translation_mat3x3(t, cols))?;
+        self.ego_path.push_back(t);
+        if self.ego_path.len() > EGO_PATH_LEN {
+            self.ego_path.pop_front();
+        }
+        rec.log(
+            paths::EGO_PATH,
+            &LineStrips3D::new([self.ego_path.iter().copied().collect::<Vec<_>>()])
+                .with_colors([rgb(EGO_WHITE)])
+                .with_radii([0.04f32]),
+        )?;
+        let to_world =
+            |p: [f64; 3]| f32x3((pose * Vector4::new(p[0], p[1], p[2], 1.0)).xyz().into());
 
         let res = f.result;
         let xyz: Vec<[f32; 3]> = f.points.iter().map(|p| p.xyz()).collect();
-        let classes: Vec<u16> = (0..xyz.len())
-            .map(|i| u16::from(res.moving.get(i).copied().unwrap_or(false)))
+        let colors: Vec<Color> = (0..xyz.len())
+            .map(|i| {
+                if res.moving.get(i).copied().unwrap_or(false) {
+                    rgb(MOVING_YELLOW)
+                } else {
+                    rgb(STATIC_GREY)
+                }
+            })
             .collect();
         rec.log(
             paths::POINTS,
             &Points3D::new(xyz.iter().copied())
-                .with_class_ids(classes)
-                .with_radii([0.08f32]),
+                .with_colors(colors)
+                .with_radii([0.07f32]),
         )?;
 
-        // Velocity arrows for moving points.
-        let mut origins = Vec::new();
-        let mut vecs = Vec::new();
-        for (i, p) in f.points.iter().enumerate() {
-            if !res.moving.get(i).copied().unwrap_or(false) {
-                continue;
+        if f.network {
+            let ramp: Vec<Color> = (0..xyz.len())
+                .map(|i| {
+                    let [r, g, b] = score_color(res.moving_score.get(i).copied().unwrap_or(0.0));
+                    Color::from_rgb(r, g, b)
+                })
+                .collect();
+            rec.log(
+                paths::MOVING_SCORE,
+                &Points3D::new(xyz.iter().copied())
+                    .with_colors(ramp)
+                    .with_radii([0.05f32]),
+            )?;
+            let n = res.moving_score.len().max(1) as f64;
+            let mean = res.moving_score.iter().map(|&s| f64::from(s)).sum::<f64>() / n;
+            rec.log(paths::METRIC_MOVING_SCORE, &Scalars::single(mean))?;
+            if let Some(flow) = &res.scene_flow {
+                let moving: Vec<usize> = (0..xyz.len())
+                    .filter(|&i| res.moving.get(i).copied().unwrap_or(false) && i < flow.len())
+                    .collect();
+                let step = moving.len().div_ceil(MAX_FLOW_ARROWS).max(1);
+                let picked: Vec<usize> = moving.into_iter().step_by(step).collect();
+                rec.log(
+                    paths::SCENE_FLOW,
+                    &Arrows3D::from_vectors(
+                        picked.iter().map(|&i| flow[i].map(|v| v * FRAME_RATE_HZ)),
+                    )
+                    .with_origins(picked.iter().map(|&i| xyz[i]))
+                    .with_colors([Color::from_rgb(255, 255, 255)])
+                    .with_radii([0.03f32]),
+                )?;
             }
-            let v = match res.scene_flow.as_ref().and_then(|fl| fl.get(i)) {
-                Some(fl) => *fl,
-                None => {
-                    let r = (p.x * p.x + p.y * p.y + p.z * p.z).sqrt().max(1e-6);
-                    let s = res
-                        .radial_velocity
-                        .get(i)
-                        .copied()
-                        .unwrap_or(p.v_r_compensated)
-                        * 0.5
-                        / r;
-                    [p.x * s, p.y * s, p.z * s]
-                }
-            };
-            origins.push(p.xyz());
-            vecs.push(v);
         }
-        rec.log(
-            paths::VELOCITY,
-            &Arrows3D::from_vectors(vecs)
-                .with_origins(origins)
-                .with_colors([rerun::Color::from_rgb(255, 200, 0)]),
-        )?;
 
-        // Tracks: cluster points per id, trails in odom coordinates.
+        // Tracks: cluster points per id, one labelled velocity arrow, filtered trails (odom).
         let mut present = BTreeSet::new();
         for t in &res.tracks {
             present.insert(t.id);
             let path = format!("{}/{}", paths::TRACKS, t.id);
-            let cls = (t.id % 65536) as u16;
             let [cr, cg, cb] = track_color(t.id);
-            if self.named.insert(t.id) {
-                rec.log_static(
-                    path.as_str(),
-                    &AnnotationContext::new([(
-                        cls,
-                        format!("track {}", t.id).as_str(),
-                        rerun::Rgba32::from_rgb(cr, cg, cb),
-                    )]),
-                )?;
-            }
+            let color = Color::from_rgb(cr, cg, cb);
             let pts: Vec<[f32; 3]> = t
                 .points
                 .iter()
                 .filter_map(|&i| f.points.get(i))
                 .map(|p| p.xyz())
                 .collect();
-            let n = pts.len();
             rec.log(
                 path.as_str(),
                 &Points3D::new(pts)
-                    .with_class_ids(vec![cls; n])
+                    .with_colors([color])
                     .with_radii([0.15f32]),
             )?;
             rec.log(
-                format!("{path}/label").as_str(),
-                &Points3D::new([[
-                    t.centroid[0] as f32,
-                    t.centroid[1] as f32,
-                    t.centroid[2] as f32,
-                ]])
-                .with_class_ids([cls])
-                .with_labels([format!("track {} ({:.2})", t.id, t.confidence)])
-                .with_radii([0.05f32]),
+                format!("{path}/velocity").as_str(),
+                &Arrows3D::from_vectors([f32x3(t.velocity)])
+                    .with_origins([f32x3(t.estimate)])
+                    .with_colors([color])
+                    .with_radii([0.06f32])
+                    .with_labels([format!("{} {:.2}", t.id, t.confidence)]),
             )?;
-            let w = pose * nalgebra::Vector4::new(t.centroid[0], t.centroid[1], t.centroid[2], 1.0);
             let trail = self.trails.entry(t.id).or_default();
-            trail.push([w.x as f32, w.y as f32, w.z as f32]);
+            trail.push_back(to_world(t.estimate));
             if trail.len() > TRAIL_LEN {
-                trail.drain(..trail.len() - TRAIL_LEN);
+                trail.pop_front();
             }
             rec.log(
                 format!("{}/{}", paths::TRAJECTORIES, t.id).as_str(),
-                &LineStrips3D::new([trail.clone()])
-                    .with_colors([rerun::Color::from_rgb(cr, cg, cb)])
-                    .with_radii([0.05f32]),
+                &LineStrips3D::new([trail.iter().copied().collect::<Vec<_>>()])
+                    .with_colors([color])
+                    .with_radii([0.06f32]),
             )?;
         }
         // Tracks without a cluster this frame: hide their points; ended tracks: clear the trail.
@@ -305,39 +323,29 @@ impl RerunRecorder {
         }
         self.shown = present;
 
-        // Ground truth.
-        let mut centers = Vec::new();
-        let mut halves = Vec::new();
-        let mut quats = Vec::new();
-        let mut labels = Vec::new();
-        let mut cls = Vec::new();
+        // Ground truth: thin neutral wire boxes (moving ones lighter), `#id class`.
+        let (mut centers, mut halves, mut quats, mut labels, mut cols) =
+            (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
         for g in f.gt {
-            let b = &g.radar_box;
-            centers.push([b.center.x as f32, b.center.y as f32, b.center.z as f32]);
-            halves.push([
-                (b.lwh[0] / 2.0) as f32,
-                (b.lwh[1] / 2.0) as f32,
-                (b.lwh[2] / 2.0) as f32,
-            ]);
-            let q = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), b.heading);
-            quats.push(Quaternion::from_xyzw([
-                q.i as f32, q.j as f32, q.k as f32, q.w as f32,
-            ]));
+            let (c, h, q) = box_parts(&g.radar_box);
+            centers.push(c);
+            halves.push(h);
+            quats.push(q);
             let id = g.track_id.map_or("?".to_string(), |i| i.to_string());
-            let mv = if g.moving == Some(true) {
-                " moving"
+            labels.push(format!("#{id} {}", g.class));
+            cols.push(rgb(if g.moving == Some(true) {
+                GT_MOVING
             } else {
-                ""
-            };
-            labels.push(format!("{} #{id}{mv}", g.class));
-            cls.push(gt_class_id(&g.class));
+                GT_STATIC
+            }));
         }
         rec.log(
             paths::GT,
             &Boxes3D::from_centers_and_half_sizes(centers, halves)
                 .with_quaternions(quats)
                 .with_labels(labels)
-                .with_class_ids(cls),
+                .with_colors(cols)
+                .with_radii([0.02f32]),
         )?;
 
         let n_moving = res.moving.iter().filter(|m| **m).count();
@@ -354,6 +362,60 @@ impl RerunRecorder {
             paths::METRIC_TRACKS,
             &Scalars::single(res.tracks.len() as f64),
         )?;
+        Ok(())
+    }
+
+    /// Log the evaluation's per-frame markers and counts (after the replay: they come from the
+    /// whole log's evaluation), each at its frame's time.
+    pub fn log_evaluation(&mut self, marks: &[FrameMarks]) -> Result<(), VizError> {
+        self.log_evaluation_inner(marks).map_err(|e| self.werr(e))?;
+        self.rec.flush_blocking().map_err(|e| self.werr(e))
+    }
+
+    fn log_evaluation_inner(
+        &self,
+        marks: &[FrameMarks],
+    ) -> Result<(), rerun::RecordingStreamError> {
+        let rec = &self.rec;
+        let ring = |c: &[([f32; 3], i64)], what: &str| {
+            Ellipsoids3D::from_centers_and_half_sizes(
+                c.iter().map(|x| x.0),
+                c.iter().map(|_| [1.0f32, 1.0, 0.05]),
+            )
+            .with_labels(c.iter().map(|x| format!("{what} {}", x.1)))
+        };
+        for m in marks {
+            rec.set_time_sequence(paths::TIMELINE_FRAME, i64::from(m.frame));
+            rec.set_timestamp_nanos_since_epoch(paths::TIMELINE_SENSOR, m.timestamp_ns as i64);
+            rec.log(
+                paths::EVAL_FP,
+                &ring(&m.false_positives, "FP").with_colors([rgb(MARK_RED)]),
+            )?;
+            rec.log(
+                paths::EVAL_IDS,
+                &ring(&m.id_switches, "ID switch").with_colors([rgb(MARK_ORANGE)]),
+            )?;
+            let parts: Vec<_> = m.missed.iter().map(|(b, _)| box_parts(b)).collect();
+            rec.log(
+                paths::EVAL_MISSED,
+                &Boxes3D::from_centers_and_half_sizes(
+                    parts.iter().map(|p| p.0),
+                    parts.iter().map(|p| p.1),
+                )
+                .with_quaternions(parts.iter().map(|p| p.2))
+                .with_labels(m.missed.iter().map(|(_, id)| format!("missed #{id}")))
+                .with_colors([rgb(MARK_RED)])
+                .with_radii([0.05f32]),
+            )?;
+            for (path, v) in [
+                (paths::METRIC_TP, m.tp),
+                (paths::METRIC_FP, m.fp),
+                (paths::METRIC_FN, m.fn_),
+                (paths::METRIC_IDS, m.ids),
+            ] {
+                rec.log(path, &Scalars::single(v as f64))?;
+            }
+        }
         Ok(())
     }
 
