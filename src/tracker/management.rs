@@ -494,9 +494,9 @@ mod tests {
         }
     }
 
-    /// An object moving straight along x whose cluster centroid zig-zags ±0.5 m sideways (a
-    /// different part reflects each frame): the filtered estimate stays within a fraction of
-    /// that, the raw centroid does not.
+    /// An object moving straight along x at 3 m/s whose cluster centroid zig-zags ±0.5 m
+    /// sideways (a different part reflects each frame): the filtered estimate stays within a
+    /// fraction of that, the raw centroid does not.
     #[test]
     fn estimate_smooths_a_zig_zag() {
         let mut m = CoastingManager::new(ManagementConfig::default());
@@ -504,8 +504,11 @@ mod tests {
         for k in 0..40 {
             m.begin_frame(None, 0.1);
             let y = if k % 2 == 0 { 0.5 } else { -0.5 };
-            let mut d = det(k as f64);
+            let x = 0.3 * k as f64;
+            let mut d = det(x);
             d.features.centroid[1] = y;
+            // Receding along x: the Doppler measures the speed.
+            d.features.mean_v_comp = 3.0;
             let matches = [(!m.tracks().is_empty()).then_some(0)];
             let aff = DMatrix::from_element(m.tracks().len(), 1, 1.0);
             let r = m.update(vec![d], &matches, &aff);
@@ -515,7 +518,7 @@ mod tests {
                 raw_dev = raw_dev.max(t.centroid[1].abs());
                 est_dev = est_dev.max(t.estimate[1].abs());
                 // Along the motion it keeps up (within the zig-zag's size).
-                assert!((t.estimate[0] - k as f64).abs() < 0.5, "{:?}", t.estimate);
+                assert!((t.estimate[0] - x).abs() < 0.5, "{k}: {:?}", t.estimate);
             }
         }
         assert_eq!(raw_dev, 0.5);
