@@ -14,8 +14,8 @@ use crate::dataset::RadarBox;
 
 /// Positions kept per trajectory: a tail, not the whole history.
 const TRAIL_LEN: usize = 20;
-/// Positions kept of the ego's path.
-const EGO_PATH_LEN: usize = 2000;
+/// Positions kept of the ego's path (30 s at 10 Hz): logged whole every frame, so bounded.
+const EGO_PATH_LEN: usize = 300;
 /// Scene-flow arrows drawn per frame at most (every k-th moving point).
 const MAX_FLOW_ARROWS: usize = 200;
 /// VoD's radar rate: a flow per frame × this = m/s.
