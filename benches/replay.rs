@@ -1,5 +1,5 @@
-//! End-to-end replay throughput on a 1,000-frame log (target: >= 500 frames/s with --out and
-//! --rerun). `cargo bench --bench replay`.
+//! End-to-end replay throughput on a 1,000-frame log (targets: >= 500 frames/s with --out and
+//! --rerun; issue 12 asks >= 1,000 with --rerun). `cargo bench --bench replay`.
 //!
 //! Setup (not timed): `vod-synth --clips 2 --frames-per-clip 544` (delft_1 + delft_2, frame ids
 //! 0..1087 contiguous), the clip table rewritten to one 1,088-frame clip, `vod2mcap --frames
@@ -114,6 +114,7 @@ fn main() {
     };
     let t_none = time(reps, || run(None, None, None));
     let t_out = time(reps, || run(Some(&out("o.mcap")), None, None));
+    let t_rrd = time(reps, || run(None, Some(&out("r.rrd")), None));
     let t_out_rrd = time(reps, || {
         run(Some(&out("o.mcap")), Some(&out("o.rrd")), None)
     });
@@ -131,6 +132,7 @@ fn main() {
         ("baseline: read + copy the MCAP (no tracker)", copy),
         ("replay, no outputs (read + track)", t_none),
         ("replay --out", t_out),
+        ("replay --rerun", t_rrd),
         ("replay --out --rerun", t_out_rrd),
         ("replay --out --rerun --results", t_all),
     ];
@@ -148,6 +150,14 @@ fn main() {
         println!(
             "target: replay --out --rerun >= 500 frames/s: {}",
             if fps(t_out_rrd) >= 500.0 {
+                "met"
+            } else {
+                "NOT met"
+            }
+        );
+        println!(
+            "target: replay --rerun >= 1,000 frames/s: {}",
+            if fps(t_rrd) >= 1000.0 {
                 "met"
             } else {
                 "NOT met"

@@ -122,6 +122,18 @@ fn bench(c: &mut Criterion) {
             black_box(n)
         })
     });
+    g.bench_function("ab3dmot_full", |b| {
+        b.iter(|| {
+            let mut tr = ratrack::tracker::ab3dmot::Ab3dmotTracker::new(TrackerConfig::default());
+            let mut n = 0;
+            for (i, f) in frames.iter().enumerate() {
+                let mut input = FrameInput::new(f);
+                input.new_sequence = i == 0;
+                n += tr.process(&input).map(|r| r.tracks.len()).unwrap_or(0);
+            }
+            black_box(n)
+        })
+    });
     g.bench_function("stage_segmentation_only", |b| {
         let mut seg = DopplerSegmenter::new(TrackerConfig::default().segmentation);
         b.iter(|| {

@@ -44,6 +44,7 @@ pub fn build_tracker(
 ) -> Result<Box<dyn Tracker>, TrackerError> {
     match kind {
         TrackerKind::Classical => Ok(Box::new(classical::classical_tracker(cfg))),
+        TrackerKind::Ab3dmot => Ok(Box::new(crate::tracker::ab3dmot::Ab3dmotTracker::new(cfg))),
         #[cfg(feature = "candle")]
         TrackerKind::Ratrack => {
             let weights = opts.weights.ok_or_else(|| {

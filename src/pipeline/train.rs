@@ -81,7 +81,7 @@ pub fn tracking_metrics(
         for log in &logs {
             let mut config = match kind {
                 TrackerKind::Ratrack => TrackerConfig::ratrack_rules(),
-                TrackerKind::Classical => TrackerConfig::default(),
+                TrackerKind::Classical | TrackerKind::Ab3dmot => TrackerConfig::default(),
             };
             config.tracker = *kind;
             config.network.input_velocity = model.input_velocity;

@@ -20,6 +20,8 @@ pub enum TrackerKind {
     Classical,
     /// The RaTrack network (needs weights; built by `crate::pipeline::build_tracker`).
     Ratrack,
+    /// The AB3DMOT-style box tracker on the classical clusters ([`super::ab3dmot`]).
+    Ab3dmot,
 }
 
 impl TrackerKind {
@@ -27,6 +29,7 @@ impl TrackerKind {
         match self {
             TrackerKind::Classical => "classical",
             TrackerKind::Ratrack => "ratrack",
+            TrackerKind::Ab3dmot => "ab3dmot",
         }
     }
 }
@@ -36,7 +39,7 @@ impl std::str::FromStr for TrackerKind {
     /// The command-line names (`classical`, `ratrack`), through clap's `ValueEnum`.
     fn from_str(s: &str) -> Result<Self, String> {
         <Self as clap::ValueEnum>::from_str(s, false)
-            .map_err(|_| format!("unknown tracker '{s}' (expected classical or ratrack)"))
+            .map_err(|_| format!("unknown tracker '{s}' (expected classical, ratrack or ab3dmot)"))
     }
 }
 
@@ -366,6 +369,8 @@ pub struct TrackerConfig {
     pub management: ManagementConfig,
     /// Used by the RaTrack network only.
     pub network: NetworkConfig,
+    /// Used by `--tracker ab3dmot` only (with the segmentation and clustering above).
+    pub ab3dmot: super::ab3dmot::Ab3dmotConfig,
 }
 
 /// The most threads `network.threads` may ask for.
@@ -516,6 +521,7 @@ impl TrackerConfig {
             "management.max_velocity_change_mps",
             m.max_velocity_change_mps,
         )?;
+        self.ab3dmot.validate()?;
         Ok(())
     }
 }

@@ -27,6 +27,7 @@
 //! left, z up). `ego_motion` is `T_prev←curr`: it maps a point of the current radar frame into
 //! the previous radar frame (so a vehicle driving forward 1 m gives a translation of +1 m in x).
 
+pub mod ab3dmot;
 pub mod assignment;
 pub mod association;
 pub mod classical;

@@ -26,7 +26,7 @@
 //! | `description` | static `TextDocument` | this text, in the recording itself |
 //! | `world/radar` | `Transform3D` per frame, static `TransformAxes3D` | the ego pose odom ← radar (the last valid pose when a frame has none), drawn as axes |
 //! | `world/radar/ego` | static `Boxes3D` | the ego vehicle, a 4.5 × 1.8 × 1.5 m box behind the radar |
-//! | `world/ego_path` | `LineStrips3D` | the radar's path over its last 300 frames (30 s), odom coordinates |
+//! | `world/ego_path` | `LineStrips3D` | the radar's path over its last 100 frames (10 s), odom coordinates |
 //! | `world/radar/points` | `Points3D` | every radar point: static dim grey, moving yellow (a moving point in a cluster is drawn again in its track's colour) |
 //! | `world/radar/tracks/<id>` | `Points3D` | the points of track `<id>`'s cluster this frame, in the track's colour (a fixed palette of separated hues, by id); no labels; cleared on frames without a cluster |
 //! | `world/radar/tracks/<id>/velocity` | `Arrows3D` | one arrow from the track's filtered position along its estimated velocity (1 s of motion), labelled `<id> <confidence>`: the one label per track |

@@ -14,12 +14,14 @@ use crate::dataset::RadarBox;
 
 /// Positions kept per trajectory: a tail, not the whole history.
 const TRAIL_LEN: usize = 20;
-/// Positions kept of the ego's path (30 s at 10 Hz): logged whole every frame, so bounded.
-const EGO_PATH_LEN: usize = 300;
+/// Positions kept of the ego's path (10 s at 10 Hz): logged whole every frame, so bounded.
+const EGO_PATH_LEN: usize = 100;
 /// Scene-flow arrows drawn per frame at most (every k-th moving point).
 const MAX_FLOW_ARROWS: usize = 200;
 /// VoD's radar rate: a flow per frame × this = m/s.
 const FRAME_RATE_HZ: f32 = 10.0;
+/// Frames between two flushes of the recording stream (see [`RerunRecorder::log_frame`]).
+const FLUSH_FRAMES: u64 = 128;
 /// The application id of every recording (the blueprint is sent for it).
 const APP_ID: &str = "ratrack_replay";
 
@@ -72,6 +74,7 @@ pub struct RerunRecorder {
     shown: BTreeSet<u64>,
     last_pose: Matrix4<f64>,
     ego_path: VecDeque<[f32; 3]>,
+    frames_logged: u64,
 }
 
 impl RerunRecorder {
@@ -80,7 +83,7 @@ impl RerunRecorder {
     /// start time.
     ///
     /// Determinism: the recording id, the start time and the chunk boundaries (the batcher
-    /// never flushes on its own; [`Self::log_frame`] flushes after each frame) follow from the
+    /// never flushes on its own; [`Self::log_frame`] flushes every 128 frames) follow from the
     /// input alone. What stays different between two runs are Rerun's row and chunk ids (TUIDs:
     /// wall-clock nanoseconds plus a random part, which the SDK assigns to every logged row and
     /// no public API fixes) and the order in which one flush's per-entity chunks are written,
@@ -139,6 +142,7 @@ impl RerunRecorder {
             shown: BTreeSet::new(),
             last_pose: Matrix4::identity(),
             ego_path: VecDeque::new(),
+            frames_logged: 0,
         }
     }
 
@@ -171,8 +175,15 @@ impl RerunRecorder {
     /// Log one frame (see the module docs for what goes where).
     pub fn log_frame(&mut self, f: &VizFrame) -> Result<(), VizError> {
         self.log_frame_inner(f).map_err(|e| self.werr(e))?;
-        // An explicit flush point per frame: chunk boundaries follow the frames, not timers.
-        self.rec.flush_blocking().map_err(|e| self.werr(e))
+        // Explicit flush points every FLUSH_FRAMES frames: chunk boundaries follow the frame
+        // count, not timers (same input, same chunks), and each entity's chunk holds that many
+        // rows. A flush per frame made every row its own chunk, and encoding ~25 chunks per
+        // frame held the replay to ~190 frames/s.
+        self.frames_logged += 1;
+        if self.frames_logged % FLUSH_FRAMES == 0 {
+            self.rec.flush_blocking().map_err(|e| self.werr(e))?;
+        }
+        Ok(())
     }
 
     fn log_frame_inner(&mut self, f: &VizFrame) -> Result<(), rerun::RecordingStreamError> {
