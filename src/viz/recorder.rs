@@ -180,7 +180,7 @@ impl RerunRecorder {
         // rows. A flush per frame made every row its own chunk, and encoding ~25 chunks per
         // frame held the replay to ~190 frames/s.
         self.frames_logged += 1;
-        if self.frames_logged % FLUSH_FRAMES == 0 {
+        if self.frames_logged.is_multiple_of(FLUSH_FRAMES) {
             self.rec.flush_blocking().map_err(|e| self.werr(e))?;
         }
         Ok(())
