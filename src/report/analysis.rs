@@ -386,6 +386,7 @@ struct ClassCsvRow {
     threshold: Option<f64>,
     #[serde(flatten)]
     row: ClassRow,
+    roi: String,
 }
 
 #[derive(Serialize, Default)]
@@ -394,6 +395,7 @@ struct BinCsvRow {
     threshold: Option<f64>,
     #[serde(flatten)]
     row: BinRow,
+    roi: String,
 }
 
 #[derive(Serialize, Default)]
@@ -406,6 +408,7 @@ struct PairedCsvRow {
     hi: Option<f64>,
     resamples: Option<usize>,
     a_better: Option<f64>,
+    roi: String,
 }
 
 /// `breakdown_class.csv`, `breakdown_range.csv`, `breakdown_speed.csv`,
@@ -420,6 +423,7 @@ pub(super) fn csv_files(rep: &Report) -> Result<Vec<(String, Vec<u8>)>, TableErr
                     run: r.label.clone(),
                     threshold: b.threshold,
                     row: row.clone(),
+                    roi: rep.config.roi.clone(),
                 }));
             }
         }
@@ -438,6 +442,7 @@ pub(super) fn csv_files(rep: &Report) -> Result<Vec<(String, Vec<u8>)>, TableErr
                         run: r.label.clone(),
                         threshold: b.threshold,
                         row: row.clone(),
+                        roi: rep.config.roi.clone(),
                     }));
                 }
             }
@@ -459,6 +464,7 @@ pub(super) fn csv_files(rep: &Report) -> Result<Vec<(String, Vec<u8>)>, TableErr
                 hi: c.interval.map(|i| i.hi),
                 resamples: c.interval.map(|i| i.resamples),
                 a_better: c.a_better,
+                roi: rep.config.roi.clone(),
             })
             .collect();
         files.push(("paired.csv".to_string(), csv_table(&rows)?));

@@ -245,6 +245,7 @@ struct SweepTableRow {
     iou_threshold: f64,
     #[serde(flatten)]
     metrics: BlockMetrics,
+    roi: String,
 }
 
 /// A row of `recall_curve.csv`.
@@ -253,6 +254,7 @@ struct RecallCurveRow {
     run: String,
     #[serde(flatten)]
     row: SweepRow,
+    roi: String,
 }
 
 /// `summary.csv`: per run, one row per clip plus `COMBINED` (fractions, counts as integers).
@@ -291,6 +293,7 @@ fn sweep_csv(
                 min_points: g.min_points,
                 iou_threshold: g.iou_threshold,
                 metrics: g.combined.clone(),
+                roi: rep.config.roi.clone(),
             });
         }
     }
@@ -305,6 +308,7 @@ pub fn recall_curve_csv(rep: &Report) -> Result<Vec<u8>, TableError> {
             rows.push(RecallCurveRow {
                 run: r.label.clone(),
                 row: s.clone(),
+                roi: rep.config.roi.clone(),
             });
         }
     }
