@@ -33,8 +33,7 @@ use super::config::TrackerConfig;
 use super::management::TrackReport;
 use super::segmentation::DopplerSegmenter;
 use super::{
-    ego_motion_from_velocity, Clusterer, CoastingTrack, FrameInput, FrameResult, MotionSegmenter,
-    Tracker, TrackerError,
+    ego_motion_from_velocity, CoastingTrack, FrameInput, FrameResult, Tracker, TrackerError,
 };
 
 /// The association metric.
@@ -518,17 +517,9 @@ impl Tracker for Ab3dmotTracker {
             self.reset();
         }
         self.frame_count += 1;
-        let dt = frame
-            .dt_s
-            .filter(|d| d.is_finite() && *d > 0.0)
-            .unwrap_or(self.config.management.default_dt_s);
-        let mut seg = self.segmenter.segment(frame)?;
-        let clusters = self.clusterer.cluster(frame, &seg)?;
-        for &i in clusters.iter().flatten() {
-            if let Some(m) = seg.moving.get_mut(i) {
-                *m = true;
-            }
-        }
+        let dt = super::frame_dt(frame, &self.config);
+        let (seg, clusters) =
+            super::segment_and_cluster(frame, &mut self.segmenter, &self.clusterer)?;
         let xyz: Vec<[f64; 3]> = frame
             .points
             .iter()

@@ -166,6 +166,32 @@ pub struct Pipeline {
     pub manager: Box<dyn TrackManager>,
 }
 
+/// The frame's time step: its own when valid, else `management.default_dt_s`.
+pub(crate) fn frame_dt(frame: &FrameInput, cfg: &TrackerConfig) -> f64 {
+    frame
+        .dt_s
+        .filter(|d| d.is_finite() && *d > 0.0)
+        .unwrap_or(cfg.management.default_dt_s)
+}
+
+/// Stages 1 and 2: the segmentation and the clusters of its moving points. A clusterer may
+/// add points the segmenter left static (`clustering.absorb_radius_m`): they belong to a
+/// moving object, so the returned mask says moving.
+pub(crate) fn segment_and_cluster(
+    frame: &FrameInput,
+    segmenter: &mut dyn MotionSegmenter,
+    clusterer: &dyn Clusterer,
+) -> Result<(Segmentation, Vec<Vec<usize>>), TrackerError> {
+    let mut seg = segmenter.segment(frame)?;
+    let clusters = clusterer.cluster(frame, &seg)?;
+    for &i in clusters.iter().flatten() {
+        if let Some(m) = seg.moving.get_mut(i) {
+            *m = true;
+        }
+    }
+    Ok((seg, clusters))
+}
+
 /// `T_prev←curr` for a sensor that moved `v·dt` without turning.
 pub fn ego_motion_from_velocity(v: &[f64; 3], dt: f64) -> Matrix4<f64> {
     let mut t = Matrix4::identity();
@@ -190,19 +216,9 @@ impl Tracker for Pipeline {
         if frame.new_sequence && self.config.management.reset_on_new_sequence {
             self.manager.reset();
         }
-        let dt = frame
-            .dt_s
-            .filter(|d| d.is_finite() && *d > 0.0)
-            .unwrap_or(self.config.management.default_dt_s);
-        let mut seg = self.segmenter.segment(frame)?;
-        let clusters = self.clusterer.cluster(frame, &seg)?;
-        // A clusterer may add points the segmenter left static (`clustering.absorb_radius_m`):
-        // they belong to a moving object, so the output mask says moving.
-        for &i in clusters.iter().flatten() {
-            if let Some(m) = seg.moving.get_mut(i) {
-                *m = true;
-            }
-        }
+        let dt = frame_dt(frame, &self.config);
+        let (seg, clusters) =
+            segment_and_cluster(frame, self.segmenter.as_mut(), self.clusterer.as_ref())?;
         let detections: Vec<Detection> = clusters
             .iter()
             .map(|idx| Detection {

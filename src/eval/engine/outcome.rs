@@ -76,9 +76,10 @@ pub fn outcomes(
         .collect();
     let gseqs: Vec<&GSeq<'_>> = owned.iter().collect();
     let pr = run_procedure(&gseqs, cfg, op, true);
-    let Some(rec) = pr.record else {
-        unreachable!("run_procedure records when asked to")
-    };
+    // Asked for above, so always there; an error rather than a panic all the same.
+    let rec = pr
+        .record
+        .ok_or_else(|| EvalError::Config("the operating-point pass was not recorded".into()))?;
     let mut sequences = Vec::with_capacity(pseqs.len());
     for (si, p) in pseqs.iter().enumerate() {
         let mut gt_out: Vec<GtOutcome> = p
