@@ -269,3 +269,115 @@ fn same_input_same_output() {
     let r2 = run(TrackerConfig::default(), 6, |_| vec![a]);
     assert_eq!(r1, r2);
 }
+
+/// An object whose centre is `c` and velocity `v` at frame `f` (for paths that are not one
+/// straight line).
+fn at(f: usize, c: [f64; 2], v: [f64; 2], half: f64) -> Obj {
+    let t = f as f64 * DT;
+    Obj {
+        c0: [c[0] - v[0] * t, c[1] - v[1] * t],
+        v,
+        half,
+    }
+}
+
+/// Two pedestrians walking away from the sensor at 1.4 m/s, 3 m apart; from frame 10 they
+/// close in to 1 m (their nearest points 0.5 m apart: one DBSCAN cluster) and walk together
+/// for 16 frames (longer than `max_age`), then part again.
+fn pedestrians_merging(f: usize) -> Vec<Obj> {
+    let ft = f as f64;
+    let (y, vy) = match f {
+        0..=9 => (1.5, 0.0),
+        10..=17 => (1.5 - 0.125 * (ft - 9.0), -1.25),
+        18..=33 => (0.5, 0.0),
+        34..=41 => (0.5 + 0.125 * (ft - 33.0), 1.25),
+        _ => (1.5, 0.0),
+    };
+    let x = 8.0 + 1.4 * ft * DT;
+    vec![
+        at(f, [x, y], [1.4, vy], 0.25),
+        at(f, [x, -y], [1.4, -vy], 0.25),
+    ]
+}
+
+fn ids_along(res: &[FrameResult], objs: impl Fn(usize) -> Vec<Obj>, k: usize) -> Vec<Option<u64>> {
+    res.iter()
+        .enumerate()
+        .map(|(f, r)| id_near(r, objs(f)[k].centre(f)))
+        .collect()
+}
+
+#[test]
+fn merged_pedestrians_keep_both_ids_only_with_split_merged() {
+    let frames = 50;
+    let mut cfg = TrackerConfig::default();
+    assert!(cfg.id_keeping.split_merged, "on by default");
+    let res = run(cfg.clone(), frames, pedestrians_merging);
+    // Both visible in every frame from the second on (tracks confirm at min_hits = 2) and
+    // one id each, different ones.
+    let a = ids_along(&res, pedestrians_merging, 0);
+    let b = ids_along(&res, pedestrians_merging, 1);
+    for (f, (x, y)) in a.iter().zip(&b).enumerate().skip(1) {
+        assert!(x.is_some() && y.is_some(), "frame {f}: {a:?} {b:?}");
+    }
+    assert!(a[1..].iter().all(|x| *x == a[1]), "A keeps its id: {a:?}");
+    assert!(b[1..].iter().all(|x| *x == b[1]), "B keeps its id: {b:?}");
+    assert_ne!(a[1], b[1]);
+    // While walking together they are one cluster for DBSCAN, two after the split.
+    assert_eq!(res[25].clusters.len(), 2, "{:?}", res[25].clusters);
+
+    // Without it: one cluster, one track for both, and one of them comes back with a new id.
+    cfg.id_keeping.split_merged = false;
+    let res = run(cfg, frames, pedestrians_merging);
+    assert_eq!(res[25].clusters.len(), 1);
+    assert_eq!(res[25].tracks.len(), 1);
+    let before = [res[5].tracks[0].id, res[5].tracks[1].id];
+    let after: Vec<u64> = res[frames - 1].tracks.iter().map(|t| t.id).collect();
+    assert_eq!(after.len(), 2);
+    assert!(
+        after.iter().any(|id| !before.contains(id)),
+        "an id switch without the split: {before:?} -> {after:?}"
+    );
+}
+
+/// A cyclist crossing the beam 12 m ahead at 2 m/s: every point's Doppler stays below the
+/// 0.3 m/s moving threshold while its centre is within 1.4 m of the x axis, 14 frames (more
+/// than `max_age`).
+fn beam_crossing(f: usize) -> Vec<Obj> {
+    vec![at(f, [12.0, -6.0 + 0.2 * f as f64], [0.0, 2.0], 0.4)]
+}
+
+#[test]
+fn an_object_crossing_the_beam_keeps_its_id_with_readmission() {
+    let frames = 60;
+    let mut cfg = TrackerConfig::default();
+    assert!(!cfg.id_keeping.readmit_static, "off by default");
+    cfg.id_keeping.readmit_static = true;
+    let res = run(cfg.clone(), frames, beam_crossing);
+    // The Doppler dropout is real: in the middle frame no point is moving for the segmenter.
+    let mid = 30;
+    assert!(
+        res[mid].moving_score.iter().all(|&s| s < 0.5),
+        "no Doppler at frame {mid}"
+    );
+    let ids = ids_along(&res, beam_crossing, 0);
+    assert!(
+        ids[1..].iter().all(|x| x.is_some() && *x == ids[1]),
+        "one id through the dropout: {ids:?}"
+    );
+    // The re-admitted points are reported as the object's (and as moving).
+    assert!(res[mid].tracks[0].points.len() >= 2);
+    assert!(res[mid].tracks[0]
+        .points
+        .iter()
+        .all(|&p| res[mid].moving[p]));
+
+    // Without re-admission the track coasts, dies after max_age and comes back with a new id.
+    let mut off = cfg;
+    off.id_keeping.readmit_static = false;
+    let res = run(off, frames, beam_crossing);
+    assert!(res[mid].tracks.is_empty());
+    let first = res[1].tracks[0].id;
+    let last = res[frames - 1].tracks[0].id;
+    assert_ne!(first, last, "an id switch without re-admission");
+}

@@ -103,6 +103,12 @@ struct Args {
     /// per-cell (each cell's own best-MOTA threshold).
     #[arg(long, value_enum, value_name = "MODE", default_value_t = SweepThreshold::Fixed)]
     sweep_threshold: SweepThreshold,
+    /// Also evaluate under the other protocol and show every run in the layout of the RaTrack
+    /// paper's Table I (sAMOTA, AMOTA, AMOTP, MOTA, MODA, MT, ML, HOTA, IDS), one block per
+    /// protocol: a section of report.md plus table1.md and table1.csv with --out, the table
+    /// on stdout otherwise, `table_one` in --json.
+    #[arg(long)]
+    table_one: bool,
     /// Print the results as one JSON object on stdout.
     #[arg(long)]
     json: bool,
@@ -201,7 +207,10 @@ fn run(args: Args) -> Result<()> {
     };
     cli::detail(format!("{TOOL}: configuration: {:?}", req.config));
     let started = std::time::Instant::now();
-    let rep = evaluate::run(&req, &mut |w| cli::warn(TOOL, w))?;
+    let mut rep = evaluate::run(&req, &mut |w| cli::warn(TOOL, w))?;
+    if args.table_one {
+        rep.table_one = Some(evaluate::table_one(&req, &rep)?);
+    }
     cli::detail(format!(
         "{TOOL}: evaluated in {:.2} s",
         started.elapsed().as_secs_f64()
@@ -218,7 +227,14 @@ fn run(args: Args) -> Result<()> {
     if args.json {
         print!("{}", report::json_text(&rep));
     } else if args.out.is_none() {
-        print!("{}", report::text_summary(&rep));
+        match &rep.table_one {
+            Some(t) => {
+                let mut s = String::new();
+                report::table_one::md_table_one(&mut s, t);
+                print!("{s}");
+            }
+            None => print!("{}", report::text_summary(&rep)),
+        }
     }
     Ok(())
 }

@@ -14,7 +14,7 @@ use crate::eval::region::{apply_roi, PointClouds, Roi};
 use crate::eval::{
     self, BootstrapConfig, EvalConfig, EvalError, PairedComparison, Predictions, Units,
 };
-use crate::report::{BootstrapSummary, Report, ReportConfig, RunReport};
+use crate::report::{BootstrapSummary, Report, ReportConfig, RunReport, TableOne, TableOneBlock};
 
 /// Default validity sweep of a report directory (`--out`): 1 to 10 points.
 pub const DEFAULT_MIN_POINTS_SWEEP: std::ops::RangeInclusive<usize> = 1..=10;
@@ -326,5 +326,57 @@ pub fn run(req: &EvalRequest, warn: &mut dyn FnMut(String)) -> Result<Report> {
         config: rc,
         runs,
         paired,
+        table_one: None,
     })
+}
+
+/// `protocol`'s configuration with `like`'s validity threshold, IoU threshold and id rules
+/// (the choices a command makes for every protocol; the GT box rule stays the protocol's).
+pub fn protocol_config(protocol: eval::Protocol, like: &EvalConfig) -> EvalConfig {
+    let mut c = EvalConfig::for_protocol(protocol);
+    c.min_points = like.min_points;
+    c.iou_threshold = like.iou_threshold;
+    c.id_rules = like.id_rules;
+    c
+}
+
+/// The report's runs in Table I's layout under its own protocol and every other one
+/// ([`crate::report::table_one`]). The other protocols re-read the inputs with their own GT
+/// rules and evaluate the headline only (no sweeps, no bootstrap); their warnings repeat
+/// the first pass's and are not shown again.
+pub fn table_one(req: &EvalRequest, rep: &Report) -> Result<TableOne> {
+    let own = &req.config;
+    let mut blocks = vec![TableOneBlock {
+        protocol: own.protocol,
+        config: own.clone(),
+        rows: rep
+            .runs
+            .iter()
+            .map(|r| (r.label.clone(), r.result.combined.clone()))
+            .collect(),
+    }];
+    for p in crate::report::table_one::other_protocols(own.protocol) {
+        let other = EvalRequest {
+            config: protocol_config(p, own),
+            sweeps: Vec::new(),
+            default_sweeps: false,
+            progress: false,
+            bootstrap: BootstrapConfig {
+                resamples: 0,
+                ..req.bootstrap.clone()
+            },
+            ..req.clone()
+        };
+        let r = run(&other, &mut |_| {})?;
+        blocks.push(TableOneBlock {
+            protocol: p,
+            config: other.config,
+            rows: r
+                .runs
+                .into_iter()
+                .map(|r| (r.label, r.result.combined))
+                .collect(),
+        });
+    }
+    Ok(TableOne { blocks })
 }

@@ -12,6 +12,7 @@ mod analysis;
 #[cfg(feature = "plotters")]
 mod plots;
 pub mod table;
+pub mod table_one;
 
 use std::fmt::Write as _;
 use std::path::Path;
@@ -20,6 +21,7 @@ use serde::Serialize;
 use serde_json::{json, Value};
 
 pub use table::{csv_table, TableError};
+pub use table_one::{TableOne, TableOneBlock};
 
 use crate::eval::breakdown::{BinSpec, Breakdowns};
 use crate::eval::{
@@ -123,6 +125,8 @@ pub struct Report {
     pub runs: Vec<RunReport>,
     /// Every pair of runs on every bootstrapped metric (two or more runs, bootstrap on).
     pub paired: Vec<PairedComparison>,
+    /// The runs in Table I's layout under every protocol (`--table-one`).
+    pub table_one: Option<TableOne>,
 }
 
 impl Report {
@@ -155,6 +159,8 @@ struct RunJson<'a> {
     #[serde(skip_serializing_if = "Option::is_none")]
     roi_ignored_predictions: Option<usize>,
     #[serde(skip_serializing_if = "Option::is_none")]
+    table_one: Option<&'a TableOne>,
+    #[serde(skip_serializing_if = "Option::is_none")]
     config: Option<&'a ReportConfig>,
 }
 
@@ -182,6 +188,7 @@ fn run_json<'a>(
         breakdowns: r.breakdowns.as_ref(),
         intervals,
         roi_ignored_predictions: r.roi_ignored,
+        table_one: None,
         config,
     }
 }
@@ -191,6 +198,8 @@ struct MultiJson<'a> {
     runs: Vec<RunJson<'a>>,
     #[serde(skip_serializing_if = "<[_]>::is_empty")]
     paired: &'a [PairedComparison],
+    #[serde(skip_serializing_if = "Option::is_none")]
+    table_one: Option<&'a TableOne>,
     config: &'a ReportConfig,
 }
 
@@ -206,7 +215,9 @@ pub fn json_value(rep: &Report) -> Value {
 pub fn json_text(rep: &Report) -> String {
     let level = rep.level();
     let r = if rep.runs.len() == 1 {
-        serde_json::to_string_pretty(&run_json(&rep.runs[0], false, Some(&rep.config), level))
+        let mut one = run_json(&rep.runs[0], false, Some(&rep.config), level);
+        one.table_one = rep.table_one.as_ref();
+        serde_json::to_string_pretty(&one)
     } else {
         serde_json::to_string_pretty(&MultiJson {
             runs: rep
@@ -215,6 +226,7 @@ pub fn json_text(rep: &Report) -> String {
                 .map(|r| run_json(r, true, None, level))
                 .collect(),
             paired: &rep.paired,
+            table_one: rep.table_one.as_ref(),
             config: &rep.config,
         })
     };
@@ -422,6 +434,9 @@ pub fn report_md(rep: &Report) -> String {
         c.gt
     );
     let _ = writeln!(o, "{}\n", protocol_text(&c.eval));
+    if let Some(t) = &rep.table_one {
+        table_one::md_table_one(&mut o, t);
+    }
     analysis::md_roi(&mut o, rep);
 
     let _ = writeln!(o, "## Operating point\n");
@@ -635,6 +650,12 @@ pub fn write_dir(dir: &Path, rep: &Report) -> anyhow::Result<Vec<std::path::Path
         files.push(("sweep_grid.csv".into(), sweep_csv(rep, |r| &r.sweep_grid)?));
     }
     files.extend(analysis::csv_files(rep)?);
+    if let Some(t) = &rep.table_one {
+        let mut md = String::new();
+        table_one::md_table_one(&mut md, t);
+        files.push(("table1.csv".into(), table_one::table_one_csv(rep, t)?));
+        files.push(("table1.md".into(), md.into_bytes()));
+    }
     files.extend([
         ("metrics.json".into(), json_text(rep).into_bytes()),
         ("report.md".into(), report_md(rep).into_bytes()),

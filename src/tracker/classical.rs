@@ -158,6 +158,7 @@ pub fn classical_tracker(cfg: TrackerConfig) -> Pipeline {
         affinity: Box::new(MotionAffinity::new(cfg.association.clone())),
         matcher: matcher_from_config(&cfg),
         manager: manager_from_config(&cfg),
+        id_keeper: super::id_keeping::IdKeeper::new(cfg.id_keeping.clone()),
         config: cfg,
     }
 }

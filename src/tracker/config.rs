@@ -371,6 +371,8 @@ pub struct TrackerConfig {
     pub network: NetworkConfig,
     /// Used by `--tracker ab3dmot` only (with the segmentation and clustering above).
     pub ab3dmot: super::ab3dmot::Ab3dmotConfig,
+    /// The classical tracker's id keeping through merged clusters and Doppler dropouts.
+    pub id_keeping: super::id_keeping::IdKeepingConfig,
 }
 
 /// The most threads `network.threads` may ask for.
@@ -394,6 +396,7 @@ impl TrackerConfig {
         c.association.matcher = MatcherKind::Sinkhorn;
         c.association.merge_gap_m = 0.0;
         c.management.mode = ManagementMode::Ratrack;
+        c.id_keeping = super::id_keeping::IdKeepingConfig::off();
         c
     }
 
@@ -522,6 +525,7 @@ impl TrackerConfig {
             m.max_velocity_change_mps,
         )?;
         self.ab3dmot.validate()?;
+        self.id_keeping.validate()?;
         Ok(())
     }
 }

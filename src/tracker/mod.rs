@@ -34,6 +34,7 @@ pub mod classical;
 pub mod config;
 pub mod dbscan;
 pub mod features;
+pub mod id_keeping;
 pub mod management;
 pub mod results;
 pub mod segmentation;
@@ -164,6 +165,8 @@ pub struct Pipeline {
     pub affinity: Box<dyn AffinityModel>,
     pub matcher: Box<dyn Matcher + Send>,
     pub manager: Box<dyn TrackManager>,
+    /// Splits merged clusters and re-admits Doppler dropouts (`[id_keeping]`).
+    pub id_keeper: id_keeping::IdKeeper,
 }
 
 /// The frame's time step: its own when valid, else `management.default_dt_s`.
@@ -210,36 +213,49 @@ impl Tracker for Pipeline {
     }
     fn reset(&mut self) {
         self.manager.reset();
+        self.id_keeper.reset();
     }
 
     fn process(&mut self, frame: &FrameInput) -> Result<FrameResult, TrackerError> {
         if frame.new_sequence && self.config.management.reset_on_new_sequence {
             self.manager.reset();
+            self.id_keeper.reset();
         }
         let dt = frame_dt(frame, &self.config);
-        let (seg, clusters) =
+        let (mut seg, clusters) =
             segment_and_cluster(frame, self.segmenter.as_mut(), self.clusterer.as_ref())?;
-        let detections: Vec<Detection> = clusters
-            .iter()
-            .map(|idx| Detection {
-                points: idx.clone(),
-                features: features::cluster_features(
-                    frame.points,
-                    idx,
-                    &seg.radial_velocity,
-                    seg.flow.as_deref(),
-                ),
-                embedding: Vec::new(),
-            })
-            .collect();
         let ego = frame
             .ego_motion
             .or_else(|| seg.ego_velocity.map(|v| ego_motion_from_velocity(&v, dt)));
         self.manager.begin_frame(ego.as_ref(), dt);
+        // Under RaTrack's rules every live track is confirmed.
+        let m = &self.config.management;
+        let min_hits = match m.mode {
+            config::ManagementMode::Coasting => m.min_hits,
+            config::ManagementMode::Ratrack => 1,
+        };
+        let (clusters, _splits) = self.id_keeper.split_merged(
+            frame,
+            self.manager.tracks(),
+            min_hits,
+            self.config.clustering.min_cluster_points,
+            clusters,
+        );
+        let detection = |idx: &[usize], seg: &Segmentation| Detection {
+            points: idx.to_vec(),
+            features: features::cluster_features(
+                frame.points,
+                idx,
+                &seg.radial_velocity,
+                seg.flow.as_deref(),
+            ),
+            embedding: Vec::new(),
+        };
+        let detections: Vec<Detection> = clusters.iter().map(|c| detection(c, &seg)).collect();
         let aff: DMatrix<f64> = self.affinity.affinity(self.manager.tracks(), &detections);
         let matches = self.matcher.match_affinity(&aff);
         let a = &self.config.association;
-        let (detections, matches, aff, clusters) = if a.merge_gap_m > 0.0 {
+        let (mut detections, mut matches, mut aff, mut clusters) = if a.merge_gap_m > 0.0 {
             merge_fragments(
                 frame,
                 &seg,
@@ -252,7 +268,64 @@ impl Tracker for Pipeline {
         } else {
             (detections, matches, aff, clusters)
         };
+        // Doppler dropouts: static points near an unmatched track crossing the beam become
+        // its detection (appended after the clusters; their points count as moving).
+        let tracks = self.manager.tracks();
+        let mut matched = vec![false; tracks.len()];
+        for &i in matches.iter().flatten() {
+            if let Some(m) = matched.get_mut(i) {
+                *m = true;
+            }
+        }
+        let mut readmitted_ids = Vec::new();
+        if self.id_keeper.cfg.readmit_static {
+            let mut taken = vec![false; frame.points.len()];
+            for &p in detections.iter().flat_map(|d| &d.points) {
+                if let Some(t) = taken.get_mut(p) {
+                    *t = true;
+                }
+            }
+            let re = self
+                .id_keeper
+                .readmit(frame, &seg, tracks, min_hits, &matched, &taken);
+            let new: Vec<Detection> = re.iter().map(|r| detection(&r.points, &seg)).collect();
+            let extra = self.affinity.affinity(tracks, &new);
+            let mut cols: Vec<usize> = Vec::new();
+            matches.resize(detections.len(), None);
+            for (k, (r, d)) in re.iter().zip(new).enumerate() {
+                // The matcher's own gate still applies.
+                if extra[(r.track, k)] < a.min_affinity {
+                    continue;
+                }
+                for &p in &d.points {
+                    seg.moving[p] = true;
+                }
+                readmitted_ids.push(tracks[r.track].id);
+                matches.push(Some(r.track));
+                clusters.push(d.points.clone());
+                detections.push(d);
+                cols.push(k);
+            }
+            if !cols.is_empty() {
+                let n0 = aff.ncols();
+                let mut grown = DMatrix::zeros(aff.nrows(), n0 + cols.len());
+                grown.columns_mut(0, n0).copy_from(&aff);
+                for (c, &k) in cols.iter().enumerate() {
+                    grown.set_column(n0 + c, &extra.column(k));
+                }
+                aff = grown;
+            }
+        }
+        let matched_ids: Vec<u64> = matches
+            .iter()
+            .flatten()
+            .filter_map(|&i| tracks.get(i).map(|t| t.id))
+            .filter(|id| !readmitted_ids.contains(id))
+            .collect();
         let tracks = self.manager.update(detections, &matches, &aff);
+        let alive: Vec<u64> = self.manager.tracks().iter().map(|t| t.id).collect();
+        self.id_keeper
+            .end_frame(&readmitted_ids, &matched_ids, &alive);
         Ok(FrameResult {
             moving_score: seg.score,
             moving: seg.moving,
