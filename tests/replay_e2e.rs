@@ -387,3 +387,89 @@ fn same_input_same_output_bytes() {
     }
     assert_eq!(list(&a.join("r")), list(&b.join("r")));
 }
+
+/// `ratrack-eval --table-one`: the classical tracker and ab3dmot replayed on one log, evaluated
+/// once with Table I; each protocol's block must equal that protocol evaluated on its own.
+#[test]
+fn table_one_blocks_equal_each_protocol_evaluated_alone() {
+    let (dir, log) = synthetic_log(40, 5);
+    let d = dir.path();
+    let a = d.join("classical.mcap");
+    let b = d.join("ab3dmot.mcap");
+    ok(
+        REPLAY,
+        &[log.to_str().unwrap(), "--out", a.to_str().unwrap()],
+    );
+    ok(
+        REPLAY,
+        &[
+            log.to_str().unwrap(),
+            "--tracker",
+            "ab3dmot",
+            "--out",
+            b.to_str().unwrap(),
+        ],
+    );
+    let eval = |extra: &[&str]| -> serde_json::Value {
+        let mut args = vec![
+            "--gt",
+            a.to_str().unwrap(),
+            "--pred",
+            a.to_str().unwrap(),
+            "--pred",
+            b.to_str().unwrap(),
+            "--label",
+            "classical",
+            "--label",
+            "ab3dmot",
+            "--json",
+        ];
+        args.extend_from_slice(extra);
+        let o = run(env!("CARGO_BIN_EXE_ratrack-eval"), &args);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        serde_json::from_slice(&o.stdout).unwrap()
+    };
+    let both = eval(&["--table-one"]);
+    let blocks = both["table_one"]["blocks"].as_array().unwrap();
+    assert_eq!(blocks.len(), 2);
+    for (block, protocol) in blocks.iter().zip(["standard", "ratrack2024"]) {
+        assert_eq!(block["protocol"], protocol);
+        let alone = eval(&["--protocol", protocol]);
+        let rows = block["rows"].as_array().unwrap();
+        assert_eq!(rows.len(), 2);
+        for (k, label) in ["classical", "ab3dmot"].iter().enumerate() {
+            assert_eq!(rows[k][0], *label);
+            assert_eq!(
+                rows[k][1], alone["runs"][k]["combined"],
+                "{protocol} / {label}: the block differs from the protocol alone"
+            );
+        }
+    }
+    // The two protocols do give different numbers here (else the test proves little).
+    assert_ne!(blocks[0]["rows"][0][1], blocks[1]["rows"][0][1]);
+    // --out: table1.csv has one row per (protocol, run), and report.md the section.
+    let out = d.join("report");
+    ok(
+        env!("CARGO_BIN_EXE_ratrack-eval"),
+        &[
+            "--gt",
+            a.to_str().unwrap(),
+            "--pred",
+            a.to_str().unwrap(),
+            "--pred",
+            b.to_str().unwrap(),
+            "--table-one",
+            "--bootstrap",
+            "0",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+    );
+    let csv = std::fs::read_to_string(out.join("table1.csv")).unwrap();
+    let lines: Vec<&str> = csv.lines().collect();
+    assert_eq!(lines.len(), 5, "{csv}");
+    assert!(lines[0].starts_with("protocol,run,sAMOTA,AMOTA,AMOTP,MOTA,MODA,MT,ML,HOTA,IDS"));
+    assert!(lines[1].starts_with("standard,") && lines[4].starts_with("ratrack2024,"));
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(md.contains("## Table I layout") && md.contains("**Protocol `ratrack2024`**"));
+}

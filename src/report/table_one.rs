@@ -91,9 +91,11 @@ pub fn md_table_one(out: &mut String, t: &TableOne) {
         out,
         "The columns of the RaTrack paper's Table I (all clips combined; MOTA, MODA, MT, ML, \
          HOTA and IDS at each block's best-MOTA threshold), plus HOTA and IDS. `ratrack2024` \
-         is the original evaluator, quirks included (an unmatched prediction is rarely a false \
-         positive, so its MOTA is higher); compare runs within a block, not across blocks. \
-         Values are percentages, IDS a count. Written by `ratrack-eval --table-one`.\n"
+         is the original evaluator, quirks included: an unmatched prediction is rarely a false \
+         positive there, so its MOTA is higher, while HOTA (TrackEval's, which has no such \
+         rule) counts every unmatched prediction, and `ratrack2024` keeps predictions of any \
+         size, so its HOTA is lower. Compare runs within a block, not across blocks. Values \
+         are percentages, IDS a count. Written by `ratrack-eval --table-one`.\n"
     );
     for b in &t.blocks {
         let _ = writeln!(

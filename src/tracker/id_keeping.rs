@@ -15,8 +15,9 @@
 //!   around its prediction become that track's detection, for at most
 //!   `readmit_max_frames` consecutive frames.
 //!
-//! Each has its own flag in `[id_keeping]`; both are off under RaTrack's own rules
-//! ([`super::TrackerConfig::ratrack_rules`]). The defaults come from the synthetic train
+//! Each has its own flag in `[id_keeping]`; [`super::TrackerConfig::ratrack_rules`] (the
+//! original's association and track rules) turns both off, while `--management ratrack` alone
+//! keeps them (every live track counts as confirmed there). The defaults come from the synthetic train
 //! clips (README, "Id keeping"): the split is on (it raised sAMOTA and HOTA there), the
 //! re-admission is off (no gain there: synthetic objects seldom lose every Doppler return, and
 //! the static points in a gate were as often clutter as the object).
