@@ -110,6 +110,21 @@ fn bench(c: &mut Criterion) {
             black_box(n)
         })
     });
+    // The default minus id keeping (`[id_keeping]` off): what the cluster split costs.
+    g.bench_function("classical_id_keeping_off", |b| {
+        b.iter(|| {
+            let mut cfg = TrackerConfig::default();
+            cfg.id_keeping = ratrack::tracker::id_keeping::IdKeepingConfig::off();
+            let mut tr = classical_tracker(cfg);
+            let mut n = 0;
+            for (i, f) in frames.iter().enumerate() {
+                let mut input = FrameInput::new(f);
+                input.new_sequence = i == 0;
+                n += tr.process(&input).map(|r| r.tracks.len()).unwrap_or(0);
+            }
+            black_box(n)
+        })
+    });
     g.bench_function("classical_ratrack_rules_500_iters", |b| {
         b.iter(|| {
             let mut tr = classical_tracker(TrackerConfig::ratrack_rules());
