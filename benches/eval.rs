@@ -30,6 +30,10 @@ use std::time::Instant;
 
 use ratrack::eval::{self, synth, Counts, EvalConfig, IdRules};
 
+// The binaries' allocator (src/bin/*), so that the figures are what the tools get.
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 fn main() {
     let spec = synth::SynthSpec::bench();
     let (gt, pred) = synth::generate(&spec);

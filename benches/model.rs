@@ -39,6 +39,10 @@ use ratrack::model::{InputVelocity, NetOptions, NetState, RadarCloud, RatrackNet
 use ratrack::tracker::classical::classical_tracker;
 use ratrack::tracker::{FrameInput, Tracker, TrackerConfig};
 
+// The binaries' allocator (src/bin/*), so that the figures are what the tools get.
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 const POINTS: usize = 300;
 
 /// The drive as radar points (`v_r` raw, `v_r_compensated` from the ego speed).

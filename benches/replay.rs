@@ -16,6 +16,10 @@ use ratrack::log::{LogReader, LogWriter, LogWriterOptions};
 use ratrack::pipeline::replay::{replay, ReplayOptions};
 use ratrack::tracker::TrackerConfig;
 
+// The binaries' allocator (src/bin/*), so that the figures are what the tools get.
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 fn ok(exe: &str, args: &[&str]) {
     let o = Command::new(exe)
         .args(args)

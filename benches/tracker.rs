@@ -32,6 +32,10 @@ use ratrack::tracker::segmentation::DopplerSegmenter;
 use ratrack::tracker::{Clusterer, FrameResult, Pipeline, Segmentation, TrackerError};
 use ratrack::tracker::{FrameInput, MotionSegmenter, Tracker, TrackerConfig};
 
+// The binaries' allocator (src/bin/*), so that the figures are what the tools get.
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 const FRAMES: usize = 200;
 const POINTS: usize = 300;
 
@@ -113,9 +117,10 @@ fn bench(c: &mut Criterion) {
     // The default minus id keeping (`[id_keeping]` off): what the cluster split costs.
     g.bench_function("classical_id_keeping_off", |b| {
         b.iter(|| {
-            let mut cfg = TrackerConfig::default();
-            cfg.id_keeping = ratrack::tracker::id_keeping::IdKeepingConfig::off();
-            let mut tr = classical_tracker(cfg);
+            let mut tr = classical_tracker(TrackerConfig {
+                id_keeping: ratrack::tracker::id_keeping::IdKeepingConfig::off(),
+                ..TrackerConfig::default()
+            });
             let mut n = 0;
             for (i, f) in frames.iter().enumerate() {
                 let mut input = FrameInput::new(f);

@@ -25,6 +25,10 @@ use ratrack::train::{
     train_step, Adam, AdamConfig, Arithmetic, Pass, StepConfig, TrackState, TrainNet,
 };
 
+// The binaries' allocator (src/bin/*), so that the figures are what the tools get.
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 fn main() {
     let f = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures");
     let set = GoldenTrainSet::load(&f.join("ratrack-train"), &f.join("ratrack-forward"))

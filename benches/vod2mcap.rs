@@ -21,6 +21,10 @@ use std::time::{Duration, Instant};
 use ratrack::dataset::{RadarVariant, VodRoot};
 use ratrack::log::{ConvertJob, ConvertOptions, LogWriterOptions, CHUNK_SIZE, ZSTD_LEVEL};
 
+// The binaries' allocator (src/bin/*), so that the figures are what the tools get.
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 const RADAR_CALIB: &str = "P0: 1495.468642 0.0 961.272442 0.0 0.0 1495.468642 624.89592 0.0 0.0 0.0 1.0 0.0
 P1: 1495.468642 0.0 961.272442 0.0 0.0 1495.468642 624.89592 0.0 0.0 0.0 1.0 0.0
 P2: 1495.468642 0.0 961.272442 0.0 0.0 1495.468642 624.89592 0.0 0.0 0.0 1.0 0.0

@@ -17,6 +17,11 @@ use ratrack::eval::{
 use ratrack::pipeline::evaluate::{self, EvalRequest};
 use ratrack::report;
 
+// mimalloc: the Rerun SDK and the evaluation allocate many small, short-lived buffers from
+// several threads, where glibc's malloc spent a fifth of a `--rerun` replay (see Cargo.toml).
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 #[derive(Parser, Debug)]
 #[command(
     name = "ratrack-eval",

@@ -21,6 +21,11 @@ use ratrack::model::golden::{compare, format_table, GoldenSet};
 use ratrack::model::weights::{convert_checkpoint, OutputFormat, WeightStore, WeightsError};
 use ratrack::model::{ModelError, NetOptions, RatrackNet};
 
+// mimalloc: the Rerun SDK and the evaluation allocate many small, short-lived buffers from
+// several threads, where glibc's malloc spent a fifth of a `--rerun` replay (see Cargo.toml).
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 const TOOL: &str = "ratrack-model";
 /// `inspect`: the file does not match the architecture; `check`: a tensor above tolerance.
 const EXIT_DIFFERENCE: u8 = 1;

@@ -12,6 +12,11 @@ use ratrack::tracker::config::{
     ManagementMode, MatcherKind, NetDbscanFeatures, TrackerConfig, TrackerKind, VelocitySource,
 };
 
+// mimalloc: the Rerun SDK and the evaluation allocate many small, short-lived buffers from
+// several threads, where glibc's malloc spent a fifth of a `--rerun` replay (see Cargo.toml).
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 /// Replay a ratrack MCAP log (from vod2mcap) frame by frame through a tracker, and write the
 /// tracker output as an MCAP (input channels + /ratrack/* channels), as RaTrack-format result
 /// files and/or as a Rerun recording.

@@ -25,6 +25,11 @@ use ratrack::cli::{self, UsageError, VerbosityFlags};
 use ratrack::train::golden::{compare, failures, format_table, run_with, summary, GoldenTrainSet};
 use ratrack::train::Arithmetic;
 
+// mimalloc: the Rerun SDK and the evaluation allocate many small, short-lived buffers from
+// several threads, where glibc's malloc spent a fifth of a `--rerun` replay (see Cargo.toml).
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 const TOOL: &str = "ratrack-train";
 const EXIT_PARITY: u8 = 1;
 const EXIT_INTERRUPTED: u8 = 130;

@@ -7,6 +7,11 @@ use clap::Parser;
 use ratrack::cli::{self, VerbosityFlags};
 use ratrack::dataset::synth::{generate, SynthConfig};
 
+// mimalloc: the Rerun SDK and the evaluation allocate many small, short-lived buffers from
+// several threads, where glibc's malloc spent a fifth of a `--rerun` replay (see Cargo.toml).
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 /// Write a synthetic View-of-Delft dataset (radar/ and lidar/ trees, calib, poses, label_2,
 /// label_2_tracking, ImageSets, and the clip table ratrack_clips.csv) that the VoD devkit and
 /// every ratrack command read like the real one. Same seed and flags give identical bytes.

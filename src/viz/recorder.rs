@@ -62,6 +62,16 @@ fn box_parts(b: &RadarBox) -> ([f32; 3], [f32; 3], Quaternion) {
     )
 }
 
+/// One entity's per-frame scalars, buffered until the next flush and then sent as columns
+/// (one chunk per series and flush instead of a row, a channel message and a wake-up of the
+/// batcher per value).
+#[derive(Default)]
+struct ScalarSeries {
+    frames: Vec<i64>,
+    stamps: Vec<i64>,
+    values: Vec<f64>,
+}
+
 /// Writes a `.rrd` recording frame by frame; the file appears only after [`Self::finish`].
 pub struct RerunRecorder {
     rec: RecordingStream,
@@ -75,6 +85,10 @@ pub struct RerunRecorder {
     last_pose: Matrix4<f64>,
     ego_path: VecDeque<[f32; 3]>,
     frames_logged: u64,
+    /// Buffered time series by entity path, sent by [`Self::send_scalars`].
+    scalars: BTreeMap<&'static str, ScalarSeries>,
+    /// The current frame's (frame, sensor time), for the buffered scalars.
+    now: (i64, i64),
 }
 
 impl RerunRecorder {
@@ -143,6 +157,8 @@ impl RerunRecorder {
             last_pose: Matrix4::identity(),
             ego_path: VecDeque::new(),
             frames_logged: 0,
+            scalars: BTreeMap::new(),
+            now: (0, 0),
         }
     }
 
@@ -181,12 +197,44 @@ impl RerunRecorder {
         // frame held the replay to ~190 frames/s.
         self.frames_logged += 1;
         if self.frames_logged.is_multiple_of(FLUSH_FRAMES) {
+            self.send_scalars().map_err(|e| self.werr(e))?;
             self.rec.flush_blocking().map_err(|e| self.werr(e))?;
         }
         Ok(())
     }
 
+    /// Buffer `value` of the time series `path` at the current frame.
+    fn scalar(&mut self, path: &'static str, value: f64) {
+        let s = self.scalars.entry(path).or_default();
+        s.frames.push(self.now.0);
+        s.stamps.push(self.now.1);
+        s.values.push(value);
+    }
+
+    /// Send every buffered series as columns (in path order) and empty the buffers.
+    fn send_scalars(&mut self) -> Result<(), rerun::RecordingStreamError> {
+        for (path, s) in std::mem::take(&mut self.scalars) {
+            if s.values.is_empty() {
+                continue;
+            }
+            self.rec.send_columns(
+                path,
+                [
+                    rerun::TimeColumn::new_sequence(paths::TIMELINE_FRAME, s.frames),
+                    rerun::TimeColumn::new_timestamp_nanos_since_epoch(
+                        paths::TIMELINE_SENSOR,
+                        s.stamps,
+                    ),
+                ],
+                Scalars::new(s.values).columns_of_unit_batches()?,
+            )?;
+        }
+        Ok(())
+    }
+
     fn log_frame_inner(&mut self, f: &VizFrame) -> Result<(), rerun::RecordingStreamError> {
+        self.now = (i64::from(f.frame), f.timestamp_ns as i64);
+        let mut series: Vec<(&'static str, f64)> = Vec::with_capacity(5);
         let rec = &self.rec;
         rec.set_time_sequence(paths::TIMELINE_FRAME, i64::from(f.frame));
         rec.set_timestamp_nanos_since_epoch(paths::TIMELINE_SENSOR, f.timestamp_ns as i64);
@@ -249,7 +297,7 @@ impl RerunRecorder {
             )?;
             let n = res.moving_score.len().max(1) as f64;
             let mean = res.moving_score.iter().map(|&s| f64::from(s)).sum::<f64>() / n;
-            rec.log(paths::METRIC_MOVING_SCORE, &Scalars::single(mean))?;
+            series.push((paths::METRIC_MOVING_SCORE, mean));
             if let Some(flow) = &res.scene_flow {
                 let moving: Vec<usize> = (0..xyz.len())
                     .filter(|&i| res.moving.get(i).copied().unwrap_or(false) && i < flow.len())
@@ -360,19 +408,15 @@ impl RerunRecorder {
         )?;
 
         let n_moving = res.moving.iter().filter(|m| **m).count();
-        rec.log(
-            paths::METRIC_POINTS,
-            &Scalars::single(f.points.len() as f64),
-        )?;
-        rec.log(paths::METRIC_MOVING, &Scalars::single(n_moving as f64))?;
-        rec.log(
-            paths::METRIC_CLUSTERS,
-            &Scalars::single(res.clusters.len() as f64),
-        )?;
-        rec.log(
-            paths::METRIC_TRACKS,
-            &Scalars::single(res.tracks.len() as f64),
-        )?;
+        series.extend([
+            (paths::METRIC_POINTS, f.points.len() as f64),
+            (paths::METRIC_MOVING, n_moving as f64),
+            (paths::METRIC_CLUSTERS, res.clusters.len() as f64),
+            (paths::METRIC_TRACKS, res.tracks.len() as f64),
+        ]);
+        for (path, v) in series {
+            self.scalar(path, v);
+        }
         Ok(())
     }
 
@@ -380,14 +424,16 @@ impl RerunRecorder {
     /// whole log's evaluation), each at its frame's time.
     pub fn log_evaluation(&mut self, marks: &[FrameMarks]) -> Result<(), VizError> {
         self.log_evaluation_inner(marks).map_err(|e| self.werr(e))?;
+        self.send_scalars().map_err(|e| self.werr(e))?;
         self.rec.flush_blocking().map_err(|e| self.werr(e))
     }
 
     fn log_evaluation_inner(
-        &self,
+        &mut self,
         marks: &[FrameMarks],
     ) -> Result<(), rerun::RecordingStreamError> {
-        let rec = &self.rec;
+        // The frames' own series first, so that each flush sends whole series in path order.
+        self.send_scalars()?;
         let ring = |c: &[([f32; 3], i64)], what: &str| {
             Ellipsoids3D::from_centers_and_half_sizes(
                 c.iter().map(|x| x.0),
@@ -396,6 +442,7 @@ impl RerunRecorder {
             .with_labels(c.iter().map(|x| format!("{what} {}", x.1)))
         };
         for m in marks {
+            let rec = &self.rec;
             rec.set_time_sequence(paths::TIMELINE_FRAME, i64::from(m.frame));
             rec.set_timestamp_nanos_since_epoch(paths::TIMELINE_SENSOR, m.timestamp_ns as i64);
             rec.log(
@@ -418,20 +465,22 @@ impl RerunRecorder {
                 .with_colors([rgb(MARK_RED)])
                 .with_radii([0.05f32]),
             )?;
+            self.now = (i64::from(m.frame), m.timestamp_ns as i64);
             for (path, v) in [
                 (paths::METRIC_TP, m.tp),
                 (paths::METRIC_FP, m.fp),
                 (paths::METRIC_FN, m.fn_),
                 (paths::METRIC_IDS, m.ids),
             ] {
-                rec.log(path, &Scalars::single(v as f64))?;
+                self.scalar(path, v as f64);
             }
         }
         Ok(())
     }
 
     /// Flush everything, close the file and move it into place.
-    pub fn finish(self) -> Result<(), VizError> {
+    pub fn finish(mut self) -> Result<(), VizError> {
+        self.send_scalars().map_err(|e| self.werr(e))?;
         let Self { rec, dest, tmp, .. } = self;
         rec.flush_blocking().map_err(|e| VizError::Write {
             path: dest.clone(),
