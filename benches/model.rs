@@ -8,7 +8,8 @@
 //! Configurations, all measured in the same run on the same frames, interleaved frame by frame
 //! (so that they share the machine load):
 //! * `parity`: every option off (the original's computation, golden-exact);
-//! * `reuse`: pc2's backbone taken from the previous step (identical numbers);
+//! * `reuse (default)`: pc2's backbone taken from the previous step (identical numbers; what
+//!   `ratrack-replay --tracker ratrack` runs unless `network.reuse_backbone = false`);
 //! * each on the default pool (`network.threads = 0`: the cores other processes leave idle) and
 //!   on one thread.
 //!
@@ -441,7 +442,12 @@ fn main() {
         Ok(n) => n,
         Err(e) => panic!("{}: {e}", weights.display()),
     };
-    let names = ["parity", "reuse", "parity [1 thread]", "reuse [1 thread]"];
+    let names = [
+        "parity",
+        "reuse (default)",
+        "parity [1 thread]",
+        "reuse [1 thread]",
+    ];
     for busy in [false, true] {
         let _busy = busy.then(BusyCore::start);
         let label = if busy {

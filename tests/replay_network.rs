@@ -80,10 +80,12 @@ fn backbone_reuse_is_exact_and_options_are_echoed() {
             "ratrack",
             "--weights",
             w,
+            "--no-reuse-backbone",
             "--results",
             plain.to_str().unwrap(),
         ],
     );
+    // The default reuses the backbone.
     ok(
         replay,
         &[
@@ -92,13 +94,12 @@ fn backbone_reuse_is_exact_and_options_are_echoed() {
             "ratrack",
             "--weights",
             w,
-            "--reuse-backbone",
             "--results",
             reuse.to_str().unwrap(),
         ],
     );
     let (a, b) = (files(&plain), files(&reuse));
-    // The echoed config differs (reuse_backbone = true); every result file must not.
+    // The echoed config differs (reuse_backbone = false / true); every result file must not.
     let strip = |v: Vec<(PathBuf, Vec<u8>)>| -> Vec<(PathBuf, Vec<u8>)> {
         v.into_iter()
             .filter(|(p, _)| p.extension().is_some_and(|e| e == "txt"))
@@ -115,7 +116,7 @@ fn backbone_reuse_is_exact_and_options_are_echoed() {
         a.iter().any(|(_, bytes)| !bytes.is_empty()),
         "the network produced no objects at all"
     );
-    assert_eq!(a, b, "--reuse-backbone changed the results");
+    assert_eq!(a, b, "reusing the backbone changed the results");
 
     let out = dir.path().join("rcs.mcap");
     ok(

@@ -93,9 +93,14 @@ struct Args {
     /// management.min_hits
     #[arg(long)]
     min_hits: Option<u32>,
-    /// network.reuse_backbone: reuse the previous frame's backbone pass (identical numbers)
+    /// network.reuse_backbone: reuse the previous frame's backbone pass (identical numbers;
+    /// the default)
     #[arg(long)]
     reuse_backbone: bool,
+    /// network.reuse_backbone = false: recompute the previous frame's backbone pass, as the
+    /// original does (same results, slower)
+    #[arg(long, conflicts_with = "reuse_backbone")]
+    no_reuse_backbone: bool,
     /// network.dbscan_features: the original slice, or the corrected (RCS, v_r) one
     #[arg(long, value_enum)]
     dbscan_features: Option<NetDbscanFeatures>,
@@ -150,7 +155,8 @@ fn config(a: &Args) -> anyhow::Result<TrackerConfig> {
     set!(a.input_velocity, c.network.input_velocity);
     set!(a.temporal_feature, c.network.temporal_feature);
     set!(a.threads, c.network.threads);
-    c.network.reuse_backbone |= a.reuse_backbone;
+    c.network.reuse_backbone =
+        (c.network.reuse_backbone || a.reuse_backbone) && !a.no_reuse_backbone;
     c.network.allow_partial |= a.allow_partial;
     c.validate()
         .map_err(|m| anyhow::anyhow!("invalid tracker config (after command-line flags): {m}"))?;

@@ -333,13 +333,16 @@ pub enum TemporalFeature {
     AfterNorm,
 }
 
-/// Options of the RaTrack network (`tracker = "ratrack"`) beyond the original; all off for
-/// parity with the original code.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+/// Options of the RaTrack network (`tracker = "ratrack"`) beyond the original. The defaults
+/// compute what the original computes: the one option on, `reuse_backbone`, gives the same
+/// bytes (`tests/replay_network.rs`, `tests/model_parity.rs`); every option that changes
+/// results is off.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct NetworkConfig {
-    /// Reuse the previous frame's backbone output as this frame's pc2: identical numbers,
-    /// half the backbone cost.
+    /// Reuse the previous frame's backbone output as this frame's pc2 (its points are the
+    /// previous frame's pc1, so the pass is the same): identical numbers, half the backbone
+    /// cost. On by default; `false` recomputes it as the original does.
     pub reuse_backbone: bool,
     /// The DBSCAN feature slice.
     pub dbscan_features: NetDbscanFeatures,
@@ -356,6 +359,19 @@ pub struct NetworkConfig {
     /// the cores other processes leave idle when the network loads. Results are the same
     /// bytes on any number.
     pub threads: usize,
+}
+
+impl Default for NetworkConfig {
+    fn default() -> Self {
+        Self {
+            reuse_backbone: true,
+            dbscan_features: NetDbscanFeatures::default(),
+            allow_partial: false,
+            input_velocity: InputVelocity::default(),
+            temporal_feature: TemporalFeature::default(),
+            threads: 0,
+        }
+    }
 }
 
 /// The whole tracker configuration.
