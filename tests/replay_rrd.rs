@@ -137,16 +137,16 @@ fn recording_loads_in_rerun_sdk_with_the_documented_tree() {
             .any(|x| x == "AnnotationContext"),
         "no annotation context (its class names would label every point)"
     );
-    // One entity per track: its cluster points, cleared when the cluster is absent, and one
-    // labelled velocity arrow; trajectories as line strips, cleared when the track ends.
+    // One entity per track: its cluster points and one labelled velocity arrow, cleared when
+    // the cluster is absent; trajectories as line strips, cleared when the track ends.
     let tracks: Vec<&String> = ents
         .keys()
-        .filter(|k| k.starts_with("/world/radar/tracks/") && !k.ends_with("/velocity"))
+        .filter(|k| k.starts_with("/world/radar/tracks/"))
         .collect();
     assert!(tracks.len() >= 3, "{tracks:?}");
     assert!(tracks
         .iter()
-        .all(|t| has(t, "Points3D") && has(&format!("{t}/velocity"), "Arrows3D")));
+        .all(|t| has(t, "Points3D") && has(t, "Arrows3D")));
     assert!(tracks.iter().any(|t| has(t, "Clear")));
     let trails: Vec<&String> = ents
         .keys()

@@ -28,8 +28,7 @@
 //! | `world/radar/ego` | static `Boxes3D` | the ego vehicle, a 4.5 × 1.8 × 1.5 m box behind the radar |
 //! | `world/ego_path` | `LineStrips3D` | the radar's path over its last 100 frames (10 s), odom coordinates |
 //! | `world/radar/points` | `Points3D` | every radar point: static dim grey, moving yellow (a moving point in a cluster is drawn again in its track's colour) |
-//! | `world/radar/tracks/<id>` | `Points3D` | the points of track `<id>`'s cluster this frame, in the track's colour (a fixed palette of separated hues, by id); no labels; cleared on frames without a cluster |
-//! | `world/radar/tracks/<id>/velocity` | `Arrows3D` | one arrow from the track's filtered position along its estimated velocity (1 s of motion), labelled `<id> <confidence>`: the one label per track |
+//! | `world/radar/tracks/<id>` | `Points3D`, `Arrows3D` | the points of track `<id>`'s cluster this frame, in the track's colour (a fixed palette of separated hues, by id), no labels; and one arrow from the track's filtered position along its estimated velocity (1 s of motion), labelled `<id> <confidence>`: the one label per track; both cleared on frames without a cluster |
 //! | `world/trajectories/<id>` | `LineStrips3D` | the track's filtered positions (see below) over its last 20 frames, odom coordinates; cleared when the track ends |
 //! | `world/radar/gt` | `Boxes3D` | ground-truth boxes, thin neutral wire frames labelled `#<id> <class>` (moving ones lighter) |
 //! | `world/radar/scene_flow` | `Arrows3D` | `--tracker ratrack`: the predicted scene flow of moving points, at most 200 (every k-th), drawn as 1 s of motion (flow per frame × 10 Hz) |

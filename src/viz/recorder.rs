@@ -335,8 +335,10 @@ impl RerunRecorder {
                     .with_colors([color])
                     .with_radii([0.15f32]),
             )?;
+            // The arrow shares the track's entity (Rerun tags components by archetype): one
+            // entity, so one chunk per flush, per track instead of two.
             rec.log(
-                format!("{path}/velocity").as_str(),
+                path.as_str(),
                 &Arrows3D::from_vectors([f32x3(t.velocity)])
                     .with_origins([f32x3(t.estimate)])
                     .with_colors([color])
