@@ -298,7 +298,9 @@ impl Tracker for Pipeline {
                     continue;
                 }
                 for &p in &d.points {
-                    seg.moving[p] = true;
+                    if let Some(m) = seg.moving.get_mut(p) {
+                        *m = true;
+                    }
                 }
                 readmitted_ids.push(tracks[r.track].id);
                 matches.push(Some(r.track));
