@@ -24,7 +24,9 @@ use super::assignment::Matcher;
 pub struct Transport {
     /// (m+1)×(n+1) log transport plan times (m+n); last row and column are the dustbins.
     pub log_plan: DMatrix<f64>,
-    /// Iterations actually run (< `iters` only with a tolerance).
+    /// Iterations actually run: fewer than `iters` with a tolerance, or once an iteration
+    /// changes no potential by a single bit (a fixed point: every later iteration would
+    /// repeat it exactly, so stopping there gives the same bytes as running them all).
     pub iterations: usize,
 }
 
@@ -79,9 +81,9 @@ pub fn log_optimal_transport_with_stats(
             (l.min(x), h.max(x))
         });
     let (u, v, done) = if hi - lo <= SCALING_RANGE {
-        scaling_iterations(&z, hi, &log_mu, &log_nu, iters, tolerance)
+        scaling_iterations(&z, hi, &log_mu, &log_nu, iters, tolerance, true)
     } else {
-        log_iterations(&z, &log_mu, &log_nu, iters, tolerance)
+        log_iterations(&z, &log_mu, &log_nu, iters, tolerance, true)
     };
     for i in 0..rows {
         for j in 0..cols {
@@ -98,12 +100,15 @@ pub fn log_optimal_transport_with_stats(
 const SCALING_RANGE: f64 = 40.0;
 
 /// The log-domain iterations, exactly as SuperGlue writes them; returns (u, v, iterations).
+/// `fixed_point_exit`: stop after an iteration that changed no potential (see
+/// [`Transport::iterations`]).
 fn log_iterations(
     z: &DMatrix<f64>,
     log_mu: &[f64],
     log_nu: &[f64],
     iters: usize,
     tolerance: f64,
+    fixed_point_exit: bool,
 ) -> (Vec<f64>, Vec<f64>, usize) {
     let (rows, cols) = z.shape();
     let mut u = vec![0.0; rows];
@@ -111,6 +116,7 @@ fn log_iterations(
     let mut done = 0;
     for _ in 0..iters {
         let mut max_du: f64 = 0.0;
+        let mut changed = false;
         for i in 0..rows {
             let lse = log_sum_exp((0..cols).map(|j| z[(i, j)] + v[j]));
             let nu = log_mu[i] - lse;
@@ -118,14 +124,17 @@ fn log_iterations(
             if du.is_finite() {
                 max_du = max_du.max(du);
             }
+            changed |= nu.to_bits() != u[i].to_bits();
             u[i] = nu;
         }
         for j in 0..cols {
             let lse = log_sum_exp((0..rows).map(|i| z[(i, j)] + u[i]));
-            v[j] = log_nu[j] - lse;
+            let nv = log_nu[j] - lse;
+            changed |= nv.to_bits() != v[j].to_bits();
+            v[j] = nv;
         }
         done += 1;
-        if tolerance > 0.0 && done > 1 && max_du < tolerance {
+        if (tolerance > 0.0 && done > 1 && max_du < tolerance) || (fixed_point_exit && !changed) {
             break;
         }
     }
@@ -143,6 +152,7 @@ fn scaling_iterations(
     log_nu: &[f64],
     iters: usize,
     tolerance: f64,
+    fixed_point_exit: bool,
 ) -> (Vec<f64>, Vec<f64>, usize) {
     let (rows, cols) = z.shape();
     let k: Vec<f64> = (0..rows)
@@ -152,16 +162,18 @@ fn scaling_iterations(
     let mu: Vec<f64> = log_mu.iter().map(|x| x.exp()).collect();
     let nu: Vec<f64> = log_nu.iter().map(|x| x.exp()).collect();
     // Start from u = v = 0, i.e. a = e^c·1 absorbed: b = 1.
-    let mut a = vec![0.0; rows];
-    let mut b = vec![1.0; cols];
+    let mut a = vec![0.0f64; rows];
+    let mut b = vec![1.0f64; cols];
     let mut done = 0;
     let log_tol = tolerance;
     for _ in 0..iters {
         let mut max_du: f64 = 0.0;
+        let mut changed = false;
         for i in 0..rows {
             let row = &k[i * cols..(i + 1) * cols];
             let s: f64 = row.iter().zip(&b).map(|(x, y)| x * y).sum();
             let na = mu[i] / s;
+            changed |= na.to_bits() != a[i].to_bits();
             if a[i] > 0.0 {
                 let du = (na / a[i]).ln().abs();
                 if du.is_finite() {
@@ -177,10 +189,12 @@ fn scaling_iterations(
             for i in 0..rows {
                 s += k[i * cols + j] * a[i];
             }
-            b[j] = nu[j] / s;
+            let nb = nu[j] / s;
+            changed |= nb.to_bits() != b[j].to_bits();
+            b[j] = nb;
         }
         done += 1;
-        if log_tol > 0.0 && done > 1 && max_du < log_tol {
+        if (log_tol > 0.0 && done > 1 && max_du < log_tol) || (fixed_point_exit && !changed) {
             break;
         }
     }
@@ -318,6 +332,49 @@ mod tests {
     }
 
     #[test]
+    fn the_fixed_point_exit_gives_the_same_bytes_as_every_iteration() {
+        // RaTrack's 500 iterations without a tolerance, both forms (affinities in (0, 1):
+        // the multiplicative form; ×100: the log form), with and without the exit.
+        let mut exits = 0;
+        for (m, n, scale, seed) in [
+            (3, 4, 1.0, 5),
+            (6, 2, 1.0, 6),
+            (22, 23, 1.0, 8),
+            (5, 5, 100.0, 9),
+        ] {
+            let s = random_matrix(m, n, seed) * scale;
+            let mut z = DMatrix::from_element(m + 1, n + 1, 0.9);
+            z.view_mut((0, 0), (m, n)).copy_from(&s);
+            let norm = -((m + n) as f64).ln();
+            let mut mu = vec![norm; m + 1];
+            mu[m] += (n as f64).ln();
+            let mut nu = vec![norm; n + 1];
+            nu[n] += (m as f64).ln();
+            let (hi, lo) = (z.max(), z.min());
+            let bits = |x: &[f64]| x.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+            let (full, early) = if hi - lo <= SCALING_RANGE {
+                (
+                    scaling_iterations(&z, hi, &mu, &nu, 500, 0.0, false),
+                    scaling_iterations(&z, hi, &mu, &nu, 500, 0.0, true),
+                )
+            } else {
+                (
+                    log_iterations(&z, &mu, &nu, 500, 0.0, false),
+                    log_iterations(&z, &mu, &nu, 500, 0.0, true),
+                )
+            };
+            assert_eq!(bits(&full.0), bits(&early.0), "u, {m}x{n}");
+            assert_eq!(bits(&full.1), bits(&early.1), "v, {m}x{n}");
+            assert_eq!(full.2, 500);
+            exits += usize::from(early.2 < 500);
+        }
+        assert!(
+            exits > 0,
+            "no case reached a fixed point: the exit is untested"
+        );
+    }
+
+    #[test]
     fn scaling_and_log_iterations_agree() {
         for (m, n, scale, seed) in [(3, 4, 1.0, 5), (6, 2, 10.0, 6), (1, 7, 30.0, 7)] {
             let s = random_matrix(m, n, seed) * scale;
@@ -328,9 +385,9 @@ mod tests {
             mu[m] += (n as f64).ln();
             let mut nu = vec![norm; n + 1];
             nu[n] += (m as f64).ln();
-            let (u1, v1, _) = log_iterations(&z, &mu, &nu, 300, 0.0);
+            let (u1, v1, _) = log_iterations(&z, &mu, &nu, 300, 0.0, false);
             let c = z.max();
-            let (u2, v2, _) = scaling_iterations(&z, c, &mu, &nu, 300, 0.0);
+            let (u2, v2, _) = scaling_iterations(&z, c, &mu, &nu, 300, 0.0, false);
             for (a, b) in u1.iter().zip(&u2).chain(v1.iter().zip(&v2)) {
                 assert!((a - b).abs() < 1e-9, "{a} vs {b}");
             }
