@@ -105,13 +105,7 @@ fn bench(c: &mut Criterion) {
     g.bench_function("classical_full", |b| {
         b.iter(|| {
             let mut tr = classical_tracker(TrackerConfig::default());
-            let mut n = 0;
-            for (i, f) in frames.iter().enumerate() {
-                let mut input = FrameInput::new(f);
-                input.new_sequence = i == 0;
-                n += tr.process(&input).map(|r| r.tracks.len()).unwrap_or(0);
-            }
-            black_box(n)
+            black_box(tracked_objects(&mut tr, &frames))
         })
     });
     // The default minus id keeping (`[id_keeping]` off): what the cluster split costs.
@@ -121,37 +115,19 @@ fn bench(c: &mut Criterion) {
                 id_keeping: ratrack::tracker::id_keeping::IdKeepingConfig::off(),
                 ..TrackerConfig::default()
             });
-            let mut n = 0;
-            for (i, f) in frames.iter().enumerate() {
-                let mut input = FrameInput::new(f);
-                input.new_sequence = i == 0;
-                n += tr.process(&input).map(|r| r.tracks.len()).unwrap_or(0);
-            }
-            black_box(n)
+            black_box(tracked_objects(&mut tr, &frames))
         })
     });
     g.bench_function("classical_ratrack_rules_500_iters", |b| {
         b.iter(|| {
             let mut tr = classical_tracker(TrackerConfig::ratrack_rules());
-            let mut n = 0;
-            for (i, f) in frames.iter().enumerate() {
-                let mut input = FrameInput::new(f);
-                input.new_sequence = i == 0;
-                n += tr.process(&input).map(|r| r.tracks.len()).unwrap_or(0);
-            }
-            black_box(n)
+            black_box(tracked_objects(&mut tr, &frames))
         })
     });
     g.bench_function("ab3dmot_full", |b| {
         b.iter(|| {
             let mut tr = ratrack::tracker::ab3dmot::Ab3dmotTracker::new(TrackerConfig::default());
-            let mut n = 0;
-            for (i, f) in frames.iter().enumerate() {
-                let mut input = FrameInput::new(f);
-                input.new_sequence = i == 0;
-                n += tr.process(&input).map(|r| r.tracks.len()).unwrap_or(0);
-            }
-            black_box(n)
+            black_box(tracked_objects(&mut tr, &frames))
         })
     });
     g.bench_function("stage_segmentation_only", |b| {
@@ -222,6 +198,17 @@ fn main() {
     ] {
         python_baseline(name, cfg, &frames);
     }
+}
+
+/// One pass of `tr` over `frames` (a new sequence at the first): the tracked objects reported.
+fn tracked_objects(tr: &mut dyn Tracker, frames: &[Vec<RadarPoint>]) -> usize {
+    let mut n = 0;
+    for (i, f) in frames.iter().enumerate() {
+        let mut input = FrameInput::new(f);
+        input.new_sequence = i == 0;
+        n += tr.process(&input).map(|r| r.tracks.len()).unwrap_or(0);
+    }
+    n
 }
 
 /// Per frame: the DBSCAN features ratrack clustered and the affinity matrix it matched.

@@ -410,21 +410,26 @@ fn table_one_blocks_equal_each_protocol_evaluated_alone() {
             b.to_str().unwrap(),
         ],
     );
+    let (a, b) = (a.to_str().unwrap(), b.to_str().unwrap());
+    let runs = [
+        "--gt",
+        a,
+        "--pred",
+        a,
+        "--pred",
+        b,
+        "--label",
+        "classical",
+        "--label",
+        "ab3dmot",
+    ];
     let eval = |extra: &[&str]| -> serde_json::Value {
-        let mut args = vec![
-            "--gt",
-            a.to_str().unwrap(),
-            "--pred",
-            a.to_str().unwrap(),
-            "--pred",
-            b.to_str().unwrap(),
-            "--label",
-            "classical",
-            "--label",
-            "ab3dmot",
-            "--json",
-        ];
-        args.extend_from_slice(extra);
+        let args: Vec<&str> = runs
+            .iter()
+            .chain(&["--json"])
+            .chain(extra)
+            .copied()
+            .collect();
         let o = run(env!("CARGO_BIN_EXE_ratrack-eval"), &args);
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
         serde_json::from_slice(&o.stdout).unwrap()
@@ -449,22 +454,15 @@ fn table_one_blocks_equal_each_protocol_evaluated_alone() {
     assert_ne!(blocks[0]["rows"][0][1], blocks[1]["rows"][0][1]);
     // --out: table1.csv has one row per (protocol, run), and report.md the section.
     let out = d.join("report");
-    ok(
-        env!("CARGO_BIN_EXE_ratrack-eval"),
-        &[
-            "--gt",
-            a.to_str().unwrap(),
-            "--pred",
-            a.to_str().unwrap(),
-            "--pred",
-            b.to_str().unwrap(),
-            "--table-one",
-            "--bootstrap",
-            "0",
-            "--out",
-            out.to_str().unwrap(),
-        ],
-    );
+    let extra = [
+        "--table-one",
+        "--bootstrap",
+        "0",
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    let args: Vec<&str> = runs.iter().chain(&extra).copied().collect();
+    ok(env!("CARGO_BIN_EXE_ratrack-eval"), &args);
     let csv = std::fs::read_to_string(out.join("table1.csv")).unwrap();
     let lines: Vec<&str> = csv.lines().collect();
     assert_eq!(lines.len(), 5, "{csv}");

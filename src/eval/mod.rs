@@ -167,6 +167,15 @@ pub enum Protocol {
 }
 
 impl Protocol {
+    /// Every other protocol, in declaration order.
+    pub fn others(self) -> Vec<Protocol> {
+        <Protocol as clap::ValueEnum>::value_variants()
+            .iter()
+            .copied()
+            .filter(|p| *p != self)
+            .collect()
+    }
+
     pub fn name(self) -> &'static str {
         match self {
             Protocol::Standard => "standard",

@@ -355,7 +355,7 @@ pub fn table_one(req: &EvalRequest, rep: &Report) -> Result<TableOne> {
             .map(|r| (r.label.clone(), r.result.combined.clone()))
             .collect(),
     }];
-    for p in crate::report::table_one::other_protocols(own.protocol) {
+    for p in own.protocol.others() {
         let other = EvalRequest {
             config: protocol_config(p, own),
             sweeps: Vec::new(),

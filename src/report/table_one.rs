@@ -129,14 +129,6 @@ pub fn md_table_one(out: &mut String, t: &TableOne) {
     }
 }
 
-/// The other protocols, in a fixed order, for a report made with `main`.
-pub fn other_protocols(main: Protocol) -> Vec<Protocol> {
-    [Protocol::Standard, Protocol::Ratrack2024]
-        .into_iter()
-        .filter(|p| *p != main)
-        .collect()
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -170,9 +162,6 @@ mod tests {
         md_table_one(&mut s, &t);
         assert!(s.contains("**Protocol `standard`**") && s.contains("**Protocol `ratrack2024`**"));
         assert!(s.contains("| a | 50.00 | 0.00 | 0.00 | 25.00 | – |"), "{s}");
-        assert_eq!(
-            other_protocols(Protocol::Standard),
-            vec![Protocol::Ratrack2024]
-        );
+        assert_eq!(Protocol::Standard.others(), vec![Protocol::Ratrack2024]);
     }
 }

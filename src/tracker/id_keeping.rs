@@ -160,22 +160,21 @@ impl IdKeeper {
         min_hits: u32,
         min_points: usize,
         clusters: Vec<Vec<usize>>,
-    ) -> (Vec<Vec<usize>>, usize) {
+    ) -> Vec<Vec<usize>> {
         if !self.cfg.split_merged {
-            return (clusters, 0);
+            return clusters;
         }
         // Most-established tracks claim first, so a duplicate of an object yields to it.
         let mut eligible: Vec<usize> = (0..tracks.len())
             .filter(|&i| tracks[i].hits >= min_hits && tracks[i].misses == 0)
             .collect();
         if eligible.len() < 2 {
-            return (clusters, 0);
+            return clusters;
         }
         eligible.sort_by(|&a, &b| tracks[b].hits.cmp(&tracks[a].hits).then(a.cmp(&b)));
         let gate2 = self.cfg.split_gate_m.powi(2);
         let sep2 = self.cfg.split_min_separation_m.powi(2);
         let mut out = Vec::with_capacity(clusters.len());
-        let mut splits = 0;
         for cl in clusters {
             let mut claims: Vec<[f64; 3]> = Vec::new();
             for &t in &eligible {
@@ -197,10 +196,9 @@ impl IdKeeper {
                 out.push(cl);
                 continue;
             }
-            splits += 1;
             out.extend(shares);
         }
-        (out, splits)
+        out
     }
 
     /// The re-admissions of this frame (see the module docs). `tracks` are the manager's
@@ -364,48 +362,31 @@ mod tests {
             track(1, [10.0, 0.5, 0.0], [1.0, 0.0, 0.0], 5, 0),
             track(2, [10.0, -0.5, 0.0], [1.0, 0.0, 0.0], 3, 0),
         ];
+        let whole = vec![0, 1, 2, 3, 4, 5];
+        let split = |k: &IdKeeper, tracks: &[Track], min_points: usize| {
+            k.split_merged(&frame, tracks, 2, min_points, vec![whole.clone()])
+        };
         let k = IdKeeper::new(IdKeepingConfig::default());
-        let (cl, n) = k.split_merged(&frame, &tracks, 2, 2, vec![vec![0, 1, 2, 3, 4, 5]]);
-        assert_eq!(n, 1);
-        assert_eq!(cl, vec![vec![0, 1, 2], vec![3, 4, 5]]);
+        assert_eq!(split(&k, &tracks, 2), vec![vec![0, 1, 2], vec![3, 4, 5]]);
         // A tentative track, a coasting one, or a prediction outside the cluster: no split.
         for t2 in [
             track(2, [10.0, -0.5, 0.0], [1.0, 0.0, 0.0], 1, 0),
             track(2, [10.0, -0.5, 0.0], [1.0, 0.0, 0.0], 3, 1),
             track(2, [10.0, -2.0, 0.0], [1.0, 0.0, 0.0], 3, 0),
         ] {
-            let (cl, n) = k.split_merged(
-                &frame,
-                &[tracks[0].clone(), t2],
-                2,
-                2,
-                vec![vec![0, 1, 2, 3, 4, 5]],
-            );
-            assert_eq!((n, cl.len()), (0, 1));
+            assert_eq!(split(&k, &[tracks[0].clone(), t2], 2), vec![whole.clone()]);
         }
         // Predictions closer than the separation: one object, no split.
         let close = vec![
             tracks[0].clone(),
             track(2, [10.0, 0.1, 0.0], [1.0, 0.0, 0.0], 3, 0),
         ];
-        assert_eq!(
-            k.split_merged(&frame, &close, 2, 2, vec![vec![0, 1, 2, 3, 4, 5]])
-                .1,
-            0
-        );
+        assert_eq!(split(&k, &close, 2), vec![whole.clone()]);
         // A share below min_points: the cluster stays whole.
-        assert_eq!(
-            k.split_merged(&frame, &tracks, 2, 4, vec![vec![0, 1, 2, 3, 4, 5]])
-                .1,
-            0
-        );
+        assert_eq!(split(&k, &tracks, 4), vec![whole.clone()]);
         // Off: nothing changes.
         let off = IdKeeper::new(IdKeepingConfig::off());
-        assert_eq!(
-            off.split_merged(&frame, &tracks, 2, 2, vec![vec![0, 1, 2, 3, 4, 5]])
-                .1,
-            0
-        );
+        assert_eq!(split(&off, &tracks, 2), vec![whole.clone()]);
     }
 
     #[test]
@@ -422,17 +403,12 @@ mod tests {
             ..IdKeepingConfig::default()
         };
         let k = IdKeeper::new(on.clone());
+        let readmit = |k: &IdKeeper, t: &Track, matched: bool, taken: &[bool]| {
+            k.readmit(&frame, &seg, std::slice::from_ref(t), 2, &[matched], taken)
+        };
         let lateral = track(7, [10.0, 0.2, 0.0], [0.0, 1.4, 0.0], 4, 1);
-        let r = k.readmit(
-            &frame,
-            &seg,
-            std::slice::from_ref(&lateral),
-            2,
-            &[false],
-            &[false; 4],
-        );
         assert_eq!(
-            r,
+            readmit(&k, &lateral, false, &[false; 4]),
             vec![Readmission {
                 track: 0,
                 points: vec![0, 1, 2]
@@ -440,33 +416,11 @@ mod tests {
         );
         // Moving along the beam (the Doppler would see it), stopped, matched, or taken points.
         let radial = track(7, [10.0, 0.2, 0.0], [1.4, 0.0, 0.0], 4, 1);
-        assert!(k
-            .readmit(&frame, &seg, &[radial], 2, &[false], &[false; 4])
-            .is_empty());
+        assert!(readmit(&k, &radial, false, &[false; 4]).is_empty());
         let stopped = track(7, [10.0, 0.2, 0.0], [0.0, 0.1, 0.0], 4, 1);
-        assert!(k
-            .readmit(&frame, &seg, &[stopped], 2, &[false], &[false; 4])
-            .is_empty());
-        assert!(k
-            .readmit(
-                &frame,
-                &seg,
-                std::slice::from_ref(&lateral),
-                2,
-                &[true],
-                &[false; 4]
-            )
-            .is_empty());
-        assert!(k
-            .readmit(
-                &frame,
-                &seg,
-                std::slice::from_ref(&lateral),
-                2,
-                &[false],
-                &[true, true, false, false]
-            )
-            .is_empty());
+        assert!(readmit(&k, &stopped, false, &[false; 4]).is_empty());
+        assert!(readmit(&k, &lateral, true, &[false; 4]).is_empty());
+        assert!(readmit(&k, &lateral, false, &[true, true, false, false]).is_empty());
         // At most readmit_max_frames consecutive frames, restarted by a real match.
         let mut k = IdKeeper::new(IdKeepingConfig {
             readmit_max_frames: 2,
@@ -474,21 +428,8 @@ mod tests {
         });
         k.end_frame(&[7], &[], &[7]);
         k.end_frame(&[7], &[], &[7]);
-        assert!(k
-            .readmit(
-                &frame,
-                &seg,
-                std::slice::from_ref(&lateral),
-                2,
-                &[false],
-                &[false; 4]
-            )
-            .is_empty());
+        assert!(readmit(&k, &lateral, false, &[false; 4]).is_empty());
         k.end_frame(&[], &[7], &[7]);
-        assert_eq!(
-            k.readmit(&frame, &seg, &[lateral], 2, &[false], &[false; 4])
-                .len(),
-            1
-        );
+        assert_eq!(readmit(&k, &lateral, false, &[false; 4]).len(), 1);
     }
 }

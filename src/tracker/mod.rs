@@ -204,6 +204,91 @@ pub fn ego_motion_from_velocity(v: &[f64; 3], dt: f64) -> Matrix4<f64> {
     t
 }
 
+/// The detection of the points `idx` (ascending) of a frame.
+fn detection(frame: &FrameInput, idx: &[usize], seg: &Segmentation) -> Detection {
+    Detection {
+        points: idx.to_vec(),
+        features: features::cluster_features(
+            frame.points,
+            idx,
+            &seg.radial_velocity,
+            seg.flow.as_deref(),
+        ),
+        embedding: Vec::new(),
+    }
+}
+
+impl Pipeline {
+    /// Doppler dropouts (`id_keeping.readmit_static`): the static points near an unmatched
+    /// track crossing the beam become its detection, appended after the clusters and matched
+    /// to it when the affinity passes the matcher's gate; their points count as moving.
+    /// Returns the ids that live on re-admitted points this frame and those matched to a
+    /// cluster, for [`id_keeping::IdKeeper::end_frame`].
+    fn readmit_dropouts(
+        &self,
+        frame: &FrameInput,
+        seg: &mut Segmentation,
+        min_hits: u32,
+        associated: &mut MergedDetections,
+    ) -> (Vec<u64>, Vec<u64>) {
+        let (detections, matches, aff, clusters) = associated;
+        let tracks = self.manager.tracks();
+        let mut matched = vec![false; tracks.len()];
+        for &i in matches.iter().flatten() {
+            if let Some(m) = matched.get_mut(i) {
+                *m = true;
+            }
+        }
+        let mut taken = vec![false; frame.points.len()];
+        for &p in detections.iter().flat_map(|d| &d.points) {
+            if let Some(t) = taken.get_mut(p) {
+                *t = true;
+            }
+        }
+        let matched_ids: Vec<u64> = matches
+            .iter()
+            .flatten()
+            .filter_map(|&i| tracks.get(i).map(|t| t.id))
+            .collect();
+        let re = self
+            .id_keeper
+            .readmit(frame, seg, tracks, min_hits, &matched, &taken);
+        let new: Vec<Detection> = re
+            .iter()
+            .map(|r| detection(frame, &r.points, seg))
+            .collect();
+        let extra = self.affinity.affinity(tracks, &new);
+        let mut readmitted_ids = Vec::new();
+        let mut cols: Vec<usize> = Vec::new();
+        matches.resize(detections.len(), None);
+        for (k, (r, d)) in re.iter().zip(new).enumerate() {
+            if extra[(r.track, k)] < self.config.association.min_affinity {
+                continue;
+            }
+            for &p in &d.points {
+                if let Some(m) = seg.moving.get_mut(p) {
+                    *m = true;
+                }
+            }
+            readmitted_ids.push(tracks[r.track].id);
+            matches.push(Some(r.track));
+            clusters.push(d.points.clone());
+            detections.push(d);
+            cols.push(k);
+        }
+        if !cols.is_empty() {
+            let n0 = aff.ncols();
+            let mut grown = DMatrix::zeros(aff.nrows(), n0 + cols.len());
+            grown.columns_mut(0, n0).copy_from(aff);
+            for (c, &k) in cols.iter().enumerate() {
+                grown.set_column(n0 + c, &extra.column(k));
+            }
+            *aff = grown;
+        }
+        (readmitted_ids, matched_ids)
+    }
+}
+
 impl Tracker for Pipeline {
     fn name(&self) -> &str {
         &self.name
@@ -234,28 +319,19 @@ impl Tracker for Pipeline {
             config::ManagementMode::Coasting => m.min_hits,
             config::ManagementMode::Ratrack => 1,
         };
-        let (clusters, _splits) = self.id_keeper.split_merged(
+        let clusters = self.id_keeper.split_merged(
             frame,
             self.manager.tracks(),
             min_hits,
             self.config.clustering.min_cluster_points,
             clusters,
         );
-        let detection = |idx: &[usize], seg: &Segmentation| Detection {
-            points: idx.to_vec(),
-            features: features::cluster_features(
-                frame.points,
-                idx,
-                &seg.radial_velocity,
-                seg.flow.as_deref(),
-            ),
-            embedding: Vec::new(),
-        };
-        let detections: Vec<Detection> = clusters.iter().map(|c| detection(c, &seg)).collect();
+        let detections: Vec<Detection> =
+            clusters.iter().map(|c| detection(frame, c, &seg)).collect();
         let aff: DMatrix<f64> = self.affinity.affinity(self.manager.tracks(), &detections);
         let matches = self.matcher.match_affinity(&aff);
         let a = &self.config.association;
-        let (mut detections, mut matches, mut aff, mut clusters) = if a.merge_gap_m > 0.0 {
+        let mut associated = if a.merge_gap_m > 0.0 {
             merge_fragments(
                 frame,
                 &seg,
@@ -268,66 +344,18 @@ impl Tracker for Pipeline {
         } else {
             (detections, matches, aff, clusters)
         };
-        // Doppler dropouts: static points near an unmatched track crossing the beam become
-        // its detection (appended after the clusters; their points count as moving).
-        let tracks = self.manager.tracks();
-        let mut matched = vec![false; tracks.len()];
-        for &i in matches.iter().flatten() {
-            if let Some(m) = matched.get_mut(i) {
-                *m = true;
-            }
-        }
-        let mut readmitted_ids = Vec::new();
-        if self.id_keeper.cfg.readmit_static {
-            let mut taken = vec![false; frame.points.len()];
-            for &p in detections.iter().flat_map(|d| &d.points) {
-                if let Some(t) = taken.get_mut(p) {
-                    *t = true;
-                }
-            }
-            let re = self
-                .id_keeper
-                .readmit(frame, &seg, tracks, min_hits, &matched, &taken);
-            let new: Vec<Detection> = re.iter().map(|r| detection(&r.points, &seg)).collect();
-            let extra = self.affinity.affinity(tracks, &new);
-            let mut cols: Vec<usize> = Vec::new();
-            matches.resize(detections.len(), None);
-            for (k, (r, d)) in re.iter().zip(new).enumerate() {
-                // The matcher's own gate still applies.
-                if extra[(r.track, k)] < a.min_affinity {
-                    continue;
-                }
-                for &p in &d.points {
-                    if let Some(m) = seg.moving.get_mut(p) {
-                        *m = true;
-                    }
-                }
-                readmitted_ids.push(tracks[r.track].id);
-                matches.push(Some(r.track));
-                clusters.push(d.points.clone());
-                detections.push(d);
-                cols.push(k);
-            }
-            if !cols.is_empty() {
-                let n0 = aff.ncols();
-                let mut grown = DMatrix::zeros(aff.nrows(), n0 + cols.len());
-                grown.columns_mut(0, n0).copy_from(&aff);
-                for (c, &k) in cols.iter().enumerate() {
-                    grown.set_column(n0 + c, &extra.column(k));
-                }
-                aff = grown;
-            }
-        }
-        let matched_ids: Vec<u64> = matches
-            .iter()
-            .flatten()
-            .filter_map(|&i| tracks.get(i).map(|t| t.id))
-            .filter(|id| !readmitted_ids.contains(id))
-            .collect();
+        let readmitted = self
+            .id_keeper
+            .cfg
+            .readmit_static
+            .then(|| self.readmit_dropouts(frame, &mut seg, min_hits, &mut associated));
+        let (detections, matches, aff, clusters) = associated;
         let tracks = self.manager.update(detections, &matches, &aff);
-        let alive: Vec<u64> = self.manager.tracks().iter().map(|t| t.id).collect();
-        self.id_keeper
-            .end_frame(&readmitted_ids, &matched_ids, &alive);
+        if let Some((readmitted_ids, matched_ids)) = readmitted {
+            let alive: Vec<u64> = self.manager.tracks().iter().map(|t| t.id).collect();
+            self.id_keeper
+                .end_frame(&readmitted_ids, &matched_ids, &alive);
+        }
         Ok(FrameResult {
             moving_score: seg.score,
             moving: seg.moving,

@@ -60,21 +60,14 @@ pub fn log_optimal_transport_with_stats(
     tolerance: f64,
 ) -> Transport {
     let (m, n) = scores.shape();
-    let rows = m + 1;
-    let cols = n + 1;
-    let mut z = DMatrix::<f64>::from_element(rows, cols, alpha);
-    z.view_mut((0, 0), (m, n)).copy_from(scores);
-    let norm = -((m + n) as f64).ln();
+    let (rows, cols) = (m + 1, n + 1);
+    let (mut z, log_mu, log_nu, norm) = padded_problem(scores, alpha);
     if m + n == 0 {
         return Transport {
             log_plan: z,
             iterations: 0,
         };
     }
-    let mut log_mu = vec![norm; rows];
-    log_mu[m] = (n as f64).ln() + norm;
-    let mut log_nu = vec![norm; cols];
-    log_nu[n] = (m as f64).ln() + norm;
     let (lo, hi) = z
         .iter()
         .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), &x| {
@@ -94,6 +87,20 @@ pub fn log_optimal_transport_with_stats(
         log_plan: z,
         iterations: done,
     }
+}
+
+/// The scores padded with the dustbin row and column (`alpha`), the log marginals of the rows
+/// and columns, and the normaliser `−ln(m + n)` (see the module docs).
+fn padded_problem(scores: &DMatrix<f64>, alpha: f64) -> (DMatrix<f64>, Vec<f64>, Vec<f64>, f64) {
+    let (m, n) = scores.shape();
+    let mut z = DMatrix::<f64>::from_element(m + 1, n + 1, alpha);
+    z.view_mut((0, 0), (m, n)).copy_from(scores);
+    let norm = -((m + n) as f64).ln();
+    let mut log_mu = vec![norm; m + 1];
+    log_mu[m] = (n as f64).ln() + norm;
+    let mut log_nu = vec![norm; n + 1];
+    log_nu[n] = (m as f64).ln() + norm;
+    (z, log_mu, log_nu, norm)
 }
 
 /// Score ranges up to this use the multiplicative form of the same iterations.
@@ -342,14 +349,7 @@ mod tests {
             (22, 23, 1.0, 8),
             (5, 5, 100.0, 9),
         ] {
-            let s = random_matrix(m, n, seed) * scale;
-            let mut z = DMatrix::from_element(m + 1, n + 1, 0.9);
-            z.view_mut((0, 0), (m, n)).copy_from(&s);
-            let norm = -((m + n) as f64).ln();
-            let mut mu = vec![norm; m + 1];
-            mu[m] += (n as f64).ln();
-            let mut nu = vec![norm; n + 1];
-            nu[n] += (m as f64).ln();
+            let (z, mu, nu, _) = padded_problem(&(random_matrix(m, n, seed) * scale), 0.9);
             let (hi, lo) = (z.max(), z.min());
             let bits = |x: &[f64]| x.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
             let (full, early) = if hi - lo <= SCALING_RANGE {
@@ -377,14 +377,7 @@ mod tests {
     #[test]
     fn scaling_and_log_iterations_agree() {
         for (m, n, scale, seed) in [(3, 4, 1.0, 5), (6, 2, 10.0, 6), (1, 7, 30.0, 7)] {
-            let s = random_matrix(m, n, seed) * scale;
-            let mut z = DMatrix::from_element(m + 1, n + 1, 0.9);
-            z.view_mut((0, 0), (m, n)).copy_from(&s);
-            let norm = -((m + n) as f64).ln();
-            let mut mu = vec![norm; m + 1];
-            mu[m] += (n as f64).ln();
-            let mut nu = vec![norm; n + 1];
-            nu[n] += (m as f64).ln();
+            let (z, mu, nu, _) = padded_problem(&(random_matrix(m, n, seed) * scale), 0.9);
             let (u1, v1, _) = log_iterations(&z, &mu, &nu, 300, 0.0, false);
             let c = z.max();
             let (u2, v2, _) = scaling_iterations(&z, c, &mu, &nu, 300, 0.0, false);
