@@ -277,6 +277,18 @@ fn tracker_configuration_ranges_are_checked_by_key() {
             "[clustering]\nmax_azimuth_deg = 720.0\n",
             "clustering.max_azimuth_deg",
         ),
+        (
+            "[network]\nmoving_threshold = 1.0\n",
+            "network.moving_threshold",
+        ),
+        (
+            "[network]\nmoving_threshold = nan\n",
+            "network.moving_threshold",
+        ),
+        (
+            "tracker = \"ab3dmot\"\n[segmentation]\nmethod = \"network\"\n",
+            "segmentation.method",
+        ),
     ] {
         let e = TrackerConfig::from_toml_str(toml, "t.toml")
             .and_then(|c| {

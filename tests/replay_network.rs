@@ -148,3 +148,152 @@ fn backbone_reuse_is_exact_and_options_are_echoed() {
         "{cfg}"
     );
 }
+
+/// `--segmentation network`: the classical tracker on the network's motion classifier. From
+/// the second frame of the clip on, its scores are the network tracker's, bit for bit (same
+/// weights, same pairs), and `--net-moving-threshold` decides which points are moving; the
+/// first frame, which the network cannot score, is the Doppler rule's. The tracks are the
+/// classical tracker's own (its clustering, association and coasting).
+#[test]
+fn network_segmentation_feeds_the_classical_tracker() {
+    let weights =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/ratrack-forward/weights.t7");
+    let w = weights.to_str().unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("vod");
+    let logs = dir.path().join("logs");
+    let s = |p: &Path| p.to_str().unwrap().to_string();
+    ok(
+        env!("CARGO_BIN_EXE_vod-synth"),
+        &[
+            "--out",
+            &s(&root),
+            "--clips",
+            "1",
+            "--frames-per-clip",
+            "6",
+            "--seed",
+            "5",
+        ],
+    );
+    ok(
+        env!("CARGO_BIN_EXE_vod2mcap"),
+        &[
+            "--vod",
+            &s(&root),
+            "--frames",
+            "0..99999",
+            "--out-dir",
+            &s(&logs),
+        ],
+    );
+    let log = std::fs::read_dir(&logs)
+        .unwrap()
+        .next()
+        .unwrap()
+        .unwrap()
+        .path();
+    let replay = env!("CARGO_BIN_EXE_ratrack-replay");
+    let run = |name: &str, args: &[&str]| -> Vec<ratrack::log::LogFrame> {
+        let out = dir.path().join(format!("{name}.mcap"));
+        let mut a = vec![
+            s(&log),
+            "--out".into(),
+            s(&out),
+            "--weights".into(),
+            w.into(),
+        ];
+        a.extend(args.iter().map(|x| x.to_string()));
+        ok(replay, &a.iter().map(String::as_str).collect::<Vec<_>>());
+        let r = ratrack::log::LogReader::open(&out).unwrap();
+        r.read_all().unwrap().0
+    };
+    let net = run("net", &["--tracker", "ratrack"]);
+    let seg = run(
+        "seg",
+        &["--segmentation", "network", "--net-moving-threshold", "0.3"],
+    );
+    let doppler = run("doppler", &[]);
+    assert_eq!(net.len(), 6);
+    let scores = |f: &ratrack::log::LogFrame| f.segmentation.as_ref().unwrap().clone();
+    assert_eq!(
+        scores(&seg[0]),
+        scores(&doppler[0]),
+        "the first frame is the Doppler rule's"
+    );
+    let mut moving = 0;
+    for (a, b) in net.iter().zip(&seg).skip(1) {
+        let (a, b) = (scores(a), scores(b));
+        assert_eq!(a.scores, b.scores, "frame {}", a.frame);
+        let expect: Vec<bool> = a.scores.iter().map(|&c| c > 0.3).collect();
+        assert_eq!(b.moving, expect, "frame {}", a.frame);
+        moving += expect.iter().filter(|&&m| m).count();
+    }
+    assert!(moving > 0, "the network called nothing moving");
+    // The tracks are the classical tracker's, made of the points the network called moving.
+    let mut tracked = 0;
+    for f in &seg {
+        let t = f.tracks.as_ref().unwrap();
+        assert_eq!(t.tracker, ratrack::log::tracks::TrackerKind::Classical);
+        let m = &scores(f).moving;
+        for o in &t.objects {
+            assert!(
+                o.points.iter().all(|&i| m[i as usize]),
+                "frame {}: {o:?}",
+                f.frame_id
+            );
+            tracked += o.points.len();
+        }
+    }
+    assert!(tracked > 0, "no tracked points");
+    let r = ratrack::log::LogReader::open(dir.path().join("seg.mcap")).unwrap();
+    let cfg = r.tracker_config().unwrap();
+    assert_eq!(cfg["config"]["segmentation"]["method"], "network", "{cfg}");
+    assert_eq!(cfg["config"]["network"]["moving_threshold"], 0.3, "{cfg}");
+
+    // --model-config: the [model] table of a training config sets the same threshold.
+    let mut train = ratrack::train::config::TrainConfig::paper();
+    train.model.moving_threshold = 0.3;
+    let train_toml = dir.path().join("train.toml");
+    std::fs::write(&train_toml, train.to_toml()).unwrap();
+    let from_model = run(
+        "model-config",
+        &[
+            "--segmentation",
+            "network",
+            "--model-config",
+            &s(&train_toml),
+        ],
+    );
+    assert_eq!(
+        from_model.iter().map(scores).collect::<Vec<_>>(),
+        seg.iter().map(scores).collect::<Vec<_>>()
+    );
+
+    // Without weights, and on another tracker, a clear usage error.
+    let out = std::process::Command::new(replay)
+        .args([s(&log).as_str(), "--segmentation", "network"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("--weights"), "{err}");
+    let out = std::process::Command::new(replay)
+        .args([
+            s(&log).as_str(),
+            "--segmentation",
+            "network",
+            "--tracker",
+            "ab3dmot",
+            "--weights",
+            w,
+        ])
+        .output()
+        .unwrap();
+    assert_eq!(
+        out.status.code(),
+        Some(2),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}

@@ -224,6 +224,7 @@ fn training_decreases_the_loss_repeats_exactly_and_resumes_exactly() {
         "val",
         &full.join("model.last.safetensors"),
         &two,
+        &ratrack::eval::region::Roi::default(),
     )
     .unwrap();
     let last = full_summary.epochs.last().unwrap();
@@ -235,6 +236,31 @@ fn training_decreases_the_loss_repeats_exactly_and_resumes_exactly() {
             last.val_recall,
             last.val_f1
         )
+    );
+    // The sweep's 0.50 row is the default threshold's score; the Doppler rule counts the
+    // same points; the camera's field of view keeps a part of them, and the same pairs.
+    let half = v.sweep.iter().find(|r| r.threshold == 0.5).unwrap();
+    assert_eq!(
+        (half.precision, half.recall, half.f1),
+        (v.precision, v.recall, v.f1)
+    );
+    let d = &v.doppler;
+    assert_eq!(d.tp + d.fp + d.fn_ + d.tn, v.points);
+    assert_eq!(v.roi, "none");
+    let fov = ratrack::train::run::validate_weights(
+        &DataSource::Vod(vod.clone()),
+        "val",
+        &full.join("model.last.safetensors"),
+        &two,
+        &ratrack::eval::region::Roi::parse(&["camera-fov".into()], 0.5).unwrap(),
+    )
+    .unwrap();
+    assert_eq!((fov.pairs, fov.roi.as_str()), (v.pairs, "camera-fov"));
+    assert!(
+        0 < fov.points && fov.points < v.points,
+        "{} of {}",
+        fov.points,
+        v.points
     );
 
     // The end of a run: the final weights and the classical tracker replayed on the val split

@@ -7,7 +7,7 @@ use anyhow::Context;
 use clap::Parser;
 use ratrack::cli::{self, UsageError, VerbosityFlags};
 use ratrack::pipeline::replay::{replay, ReplayOptions};
-use ratrack::tracker::config::{InputVelocity, TemporalFeature};
+use ratrack::tracker::config::{InputVelocity, SegmentationMethod, TemporalFeature};
 use ratrack::tracker::config::{
     ManagementMode, MatcherKind, NetDbscanFeatures, TrackerConfig, TrackerKind, VelocitySource,
 };
@@ -35,12 +35,17 @@ struct Args {
     /// Tracker: classical (no weights) or ratrack (the RaTrack network, needs --weights).
     #[arg(long, value_enum, default_value_t = TrackerKind::Classical)]
     tracker: TrackerKind,
-    /// Weights for --tracker ratrack (.safetensors or the original .t7).
+    /// Weights for --tracker ratrack or --segmentation network (.safetensors or the original .t7).
     #[arg(long, value_name = "FILE")]
     weights: Option<PathBuf>,
     /// Tracker configuration (TOML; missing keys take defaults; see --print-config).
     #[arg(long, value_name = "FILE")]
     config: Option<PathBuf>,
+    /// The training config of the weights (their run's config.toml, or the shipped model's):
+    /// its [model] table sets network.input_velocity, temporal_feature and moving_threshold,
+    /// so the network runs as it was trained (flags below still override)
+    #[arg(long, value_name = "TRAIN.toml")]
+    model_config: Option<PathBuf>,
     /// Output MCAP: the input plus /ratrack/segmentation, /ratrack/tracks, /ratrack/config, /ratrack/scene.
     #[arg(long, value_name = "OUT.mcap")]
     out: Option<PathBuf>,
@@ -60,6 +65,10 @@ struct Args {
     print_config: bool,
 
     // Overrides of the most-tuned config keys (applied after --config).
+    /// segmentation.method: the classical tracker's motion segmentation, doppler or network
+    /// (the RaTrack network's classifier, needs --weights; its [network] section applies)
+    #[arg(long, value_enum, value_name = "METHOD")]
+    segmentation: Option<SegmentationMethod>,
     /// segmentation.moving_threshold_mps
     #[arg(long, value_name = "M/S")]
     moving_threshold: Option<f64>,
@@ -116,12 +125,32 @@ struct Args {
     /// after-norm; use the one the weights were trained with
     #[arg(long, value_enum)]
     temporal_feature: Option<TemporalFeature>,
+    /// network.moving_threshold: a point is moving iff the network's score is above this
+    /// (0.5, the original's, by default); use the value the weights' run calibrated
+    #[arg(long, value_name = "SCORE")]
+    net_moving_threshold: Option<f64>,
     /// network.threads: the network's threads (0 = RAYON_NUM_THREADS when set, else the
     /// cores other processes leave idle); the results are the same bytes on any number
     #[arg(long, value_name = "N")]
     threads: Option<usize>,
     #[command(flatten)]
     verbosity: VerbosityFlags,
+}
+
+#[cfg(feature = "candle")]
+fn model_config(path: &std::path::Path, c: &mut TrackerConfig) -> anyhow::Result<()> {
+    ratrack::train::run::read_config(path)?
+        .model
+        .apply_to(&mut c.network);
+    Ok(())
+}
+
+#[cfg(not(feature = "candle"))]
+fn model_config(_: &std::path::Path, _: &mut TrackerConfig) -> anyhow::Result<()> {
+    Err(UsageError(
+        "--model-config: this build has no RaTrack network (cargo feature `candle`)".into(),
+    )
+    .into())
 }
 
 fn config(a: &Args) -> anyhow::Result<TrackerConfig> {
@@ -133,6 +162,9 @@ fn config(a: &Args) -> anyhow::Result<TrackerConfig> {
         None => TrackerConfig::default(),
     };
     c.tracker = a.tracker;
+    if let Some(p) = &a.model_config {
+        model_config(p, &mut c)?;
+    }
     macro_rules! set {
         ($flag:expr, $field:expr) => {
             if let Some(v) = $flag {
@@ -140,6 +172,7 @@ fn config(a: &Args) -> anyhow::Result<TrackerConfig> {
             }
         };
     }
+    set!(a.segmentation, c.segmentation.method);
     set!(a.moving_threshold, c.segmentation.moving_threshold_mps);
     set!(a.velocity_source, c.segmentation.velocity_source);
     set!(a.eps, c.clustering.eps);
@@ -154,12 +187,17 @@ fn config(a: &Args) -> anyhow::Result<TrackerConfig> {
     set!(a.dbscan_features, c.network.dbscan_features);
     set!(a.input_velocity, c.network.input_velocity);
     set!(a.temporal_feature, c.network.temporal_feature);
+    set!(a.net_moving_threshold, c.network.moving_threshold);
     set!(a.threads, c.network.threads);
     c.network.reuse_backbone =
         (c.network.reuse_backbone || a.reuse_backbone) && !a.no_reuse_backbone;
     c.network.allow_partial |= a.allow_partial;
-    c.validate()
-        .map_err(|m| anyhow::anyhow!("invalid tracker config (after command-line flags): {m}"))?;
+    // An invalid configuration is bad input (exit 2), like a flag clap refuses.
+    c.validate().map_err(|m| {
+        UsageError(format!(
+            "invalid tracker config (after command-line flags): {m}"
+        ))
+    })?;
     Ok(c)
 }
 
@@ -181,6 +219,7 @@ fn run(a: Args) -> anyhow::Result<()> {
         let mut inputs = vec![("INPUT", input.as_path())];
         inputs.extend(a.weights.as_deref().map(|p| ("--weights", p)));
         inputs.extend(a.config.as_deref().map(|p| ("--config", p)));
+        inputs.extend(a.model_config.as_deref().map(|p| ("--model-config", p)));
         let mut outputs = Vec::new();
         outputs.extend(a.out.as_deref().map(|p| ("--out", p, OutputKind::File)));
         outputs.extend(a.rerun.as_deref().map(|p| ("--rerun", p, OutputKind::File)));

@@ -121,7 +121,15 @@ struct ValidateArgs {
     /// network is run. Default: the original's inputs. Every pair of the split is validated.
     #[arg(long)]
     config: Option<PathBuf>,
-    /// Print JSON instead of a line of text.
+    /// The region whose points count, as `ratrack-eval --roi`: none (every point, the
+    /// default) or camera-fov (VoD labels only what the camera sees), azimuth=A:B, range=R0:R1
+    #[arg(long, default_value = "none", value_delimiter = ',')]
+    roi: Vec<String>,
+    /// The network's moving threshold (default: the config's `[model] moving_threshold`,
+    /// else the original's 0.5).
+    #[arg(long)]
+    moving_threshold: Option<f64>,
+    /// Print JSON instead of text.
     #[arg(long)]
     json: bool,
 }
@@ -276,7 +284,14 @@ fn validate(a: &ValidateArgs) -> ExitCode {
         if let Some(p) = &a.config {
             cfg.model = ratrack::train::run::read_config(p)?.model;
         }
-        validate_weights(&source, &a.split, &a.weights, &cfg)
+        if let Some(t) = a.moving_threshold {
+            cfg.model.moving_threshold = t;
+        }
+        cfg.validate()
+            .map_err(|e| UsageError(format!("--moving-threshold: {e}")))?;
+        let roi = ratrack::eval::region::Roi::parse(&a.roi, 0.5)
+            .map_err(|e| UsageError(e.to_string()))?;
+        validate_weights(&source, &a.split, &a.weights, &cfg, &roi)
     })();
     match result {
         Ok(v) if a.json => {
@@ -285,16 +300,30 @@ fn validate(a: &ValidateArgs) -> ExitCode {
         }
         Ok(v) => {
             println!(
-                "{} split '{}': {} clips, {} pairs: motion precision {:.3} recall {:.3} F1 {:.3}, scene-flow EPE {:.3} m",
+                "{} split '{}': {} clips, {} pairs, {} points (region {}): motion precision {:.3} recall {:.3} F1 {:.3} (score > {}), scene-flow EPE {:.3} m",
                 a.weights.display(),
                 v.split,
                 v.clips,
                 v.pairs,
+                v.points,
+                v.roi,
                 v.precision,
                 v.recall,
                 v.f1,
+                v.threshold,
                 v.epe
             );
+            println!(
+                "Doppler rule |v_r_compensated| > {} m/s on the same points: precision {:.3} recall {:.3} F1 {:.3}",
+                v.doppler.threshold, v.doppler.precision, v.doppler.recall, v.doppler.f1
+            );
+            println!("network score threshold sweep:\n  threshold  precision  recall     F1");
+            for r in &v.sweep {
+                println!(
+                    "  {:>9.2}  {:>9.3}  {:>6.3}  {:>5.3}",
+                    r.threshold, r.precision, r.recall, r.f1
+                );
+            }
             ExitCode::SUCCESS
         }
         Err(e) => cli::fail("ratrack-train validate", &e),

@@ -50,6 +50,7 @@ pub mod flow;
 pub mod geometry;
 pub mod golden;
 pub mod gru;
+pub mod net_segmenter;
 pub mod net_tracker;
 pub mod network;
 pub mod ops;
@@ -58,5 +59,6 @@ pub mod pointnet;
 
 pub use error::{ModelError, Result};
 pub use flow::TemporalFeature;
+pub use net_segmenter::NetworkSegmenter;
 pub use net_tracker::RatrackNetTracker;
 pub use network::{InputVelocity, NetOptions, NetState, RadarCloud, RatrackNet, StepOutput};

@@ -8,10 +8,8 @@
 
 use std::path::Path;
 
-use super::cluster::DbscanSlice;
 use super::error::Result;
 use super::network::{NetOptions, NetState, RadarCloud, RatrackNet};
-use crate::tracker::config::{ManagementMode, NetDbscanFeatures};
 use crate::tracker::{FrameInput, FrameResult, Tracker, TrackerConfig, TrackerError};
 
 pub struct RatrackNetTracker {
@@ -44,18 +42,11 @@ impl RatrackNetTracker {
     /// config's `max_age`/`min_hits`. The segmentation, clustering and association sections
     /// do not apply (the network has its own).
     pub fn from_config(path: &Path, config: TrackerConfig) -> Result<Self> {
-        let options = NetOptions {
-            coasting: (config.management.mode == ManagementMode::Coasting)
-                .then(|| config.management.clone()),
-            reuse_backbone: config.network.reuse_backbone,
-            temporal: config.network.temporal_feature,
-            dbscan_slice: match config.network.dbscan_features {
-                NetDbscanFeatures::Original => DbscanSlice::Original,
-                NetDbscanFeatures::RcsVr => DbscanSlice::RcsVr,
-            },
-            threads: config.network.threads,
-        };
-        let net = RatrackNet::from_weights_partial(path, options, config.network.allow_partial)?;
+        let net = RatrackNet::from_weights_partial(
+            path,
+            NetOptions::from_config(&config),
+            config.network.allow_partial,
+        )?;
         let state = NetState::new(&net.options);
         Ok(Self {
             net,
@@ -105,7 +96,11 @@ impl Tracker for RatrackNetTracker {
                     .step(&mut self.state, &cloud, &prev, None)
                     .map_err(|e| TrackerError::Other(format!("ratrack network: {e}")))?;
                 FrameResult {
-                    moving: out.cls.iter().map(|&c| c > 0.5).collect(),
+                    moving: out
+                        .cls
+                        .iter()
+                        .map(|&c| c > self.net.options.moving_threshold)
+                        .collect(),
                     moving_score: out.cls,
                     scene_flow: Some(out.flow),
                     radial_velocity: cloud.v_comp.clone(),

@@ -63,7 +63,7 @@ impl RadarCloud {
 pub use crate::tracker::config::InputVelocity;
 
 /// Options beyond the original. All off (the default) reproduces it exactly.
-#[derive(Clone, Debug, Default, PartialEq)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct NetOptions {
     /// Reuse the previous step's pc1 backbone output for this step's pc2 (the same frame),
     /// instead of recomputing it: identical numbers, half the backbone cost.
@@ -78,6 +78,41 @@ pub struct NetOptions {
     /// Threads of the network's pool; 0 = `RAYON_NUM_THREADS` when set, else the idle cores
     /// ([`resolve_threads`]). The numbers do not depend on it.
     pub threads: usize,
+    /// A point is moving iff its score is above this (the original: 0.5).
+    pub moving_threshold: f32,
+}
+
+impl Default for NetOptions {
+    fn default() -> Self {
+        Self {
+            reuse_backbone: false,
+            dbscan_slice: DbscanSlice::default(),
+            coasting: None,
+            temporal: TemporalFeature::default(),
+            threads: 0,
+            moving_threshold: 0.5,
+        }
+    }
+}
+
+impl NetOptions {
+    /// The options a tracker config asks for: its `[network]` section, and
+    /// `management.mode = "coasting"` for coasting tracks.
+    pub fn from_config(config: &crate::tracker::TrackerConfig) -> Self {
+        use crate::tracker::config::{ManagementMode, NetDbscanFeatures};
+        Self {
+            coasting: (config.management.mode == ManagementMode::Coasting)
+                .then(|| config.management.clone()),
+            reuse_backbone: config.network.reuse_backbone,
+            temporal: config.network.temporal_feature,
+            dbscan_slice: match config.network.dbscan_features {
+                NetDbscanFeatures::Original => DbscanSlice::Original,
+                NetDbscanFeatures::RcsVr => DbscanSlice::RcsVr,
+            },
+            threads: config.network.threads,
+            moving_threshold: config.network.moving_threshold as f32,
+        }
+    }
 }
 
 /// The threads a network with `requested` threads runs on: `requested` when non-zero, else
@@ -499,7 +534,8 @@ impl RatrackNet {
 
         // Clustering of the moving points.
         let t0 = std::time::Instant::now();
-        let moving: Vec<usize> = (0..n1).filter(|&i| cls.cls[i] > 0.5).collect();
+        let threshold = self.options.moving_threshold;
+        let moving: Vec<usize> = (0..n1).filter(|&i| cls.cls[i] > threshold).collect();
         let mut desc = Vec::with_capacity(moving.len() * DESC);
         for &i in &moving {
             let (p, f) = (pc1.xyz[i], &flow[i * 3..i * 3 + 3]);

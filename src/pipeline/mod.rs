@@ -32,6 +32,37 @@ pub struct TrackerOptions<'a> {
     pub weights: Option<&'a Path>,
 }
 
+/// The classical tracker on the RaTrack network's motion segmentation
+/// ([`crate::model::NetworkSegmenter`]).
+fn network_segmented(
+    cfg: TrackerConfig,
+    opts: &TrackerOptions,
+) -> Result<Box<dyn Tracker>, TrackerError> {
+    #[cfg(feature = "candle")]
+    {
+        let weights = opts.weights.ok_or_else(|| {
+            TrackerError::Unavailable(
+                "classical".into(),
+                "segmentation.method = \"network\" needs the network's weights (--weights FILE)"
+                    .into(),
+            )
+        })?;
+        let segmenter = crate::model::NetworkSegmenter::from_config(weights, &cfg)
+            .map_err(|e| TrackerError::Other(e.to_string()))?;
+        let mut t = classical::classical_tracker(cfg);
+        t.segmenter = Box::new(segmenter);
+        Ok(Box::new(t))
+    }
+    #[cfg(not(feature = "candle"))]
+    {
+        let _ = (cfg, opts);
+        Err(TrackerError::Unavailable(
+            "classical".into(),
+            "segmentation.method = \"network\": this build has no RaTrack network (rebuild with the cargo feature `candle`, on by default)".into(),
+        ))
+    }
+}
+
 /// The constructor hook per tracker kind, used by `ratrack-replay --tracker`.
 ///
 /// `classical` needs no weights (`crate::tracker::classical::classical_tracker`). `ratrack` is the RaTrack
@@ -42,8 +73,20 @@ pub fn build_tracker(
     cfg: TrackerConfig,
     opts: &TrackerOptions,
 ) -> Result<Box<dyn Tracker>, TrackerError> {
+    use crate::tracker::config::SegmentationMethod;
+    let network_segmentation = cfg.segmentation.method == SegmentationMethod::Network;
     match kind {
+        TrackerKind::Classical if network_segmentation => network_segmented(cfg, opts),
         TrackerKind::Classical => Ok(Box::new(classical::classical_tracker(cfg))),
+        TrackerKind::Ab3dmot | TrackerKind::Ratrack if network_segmentation => {
+            Err(TrackerError::Config {
+                origin: "segmentation.method".into(),
+                message: format!(
+                    "\"network\" applies to the classical tracker, not to {}",
+                    kind.name()
+                ),
+            })
+        }
         TrackerKind::Ab3dmot => Ok(Box::new(crate::tracker::ab3dmot::Ab3dmotTracker::new(cfg))),
         #[cfg(feature = "candle")]
         TrackerKind::Ratrack => {

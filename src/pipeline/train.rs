@@ -84,8 +84,7 @@ pub fn tracking_metrics(
                 TrackerKind::Classical | TrackerKind::Ab3dmot => TrackerConfig::default(),
             };
             config.tracker = *kind;
-            config.network.input_velocity = model.input_velocity;
-            config.network.temporal_feature = model.temporal_feature;
+            model.apply_to(&mut config.network);
             let name = log
                 .file_name()
                 .ok_or_else(|| anyhow!("{}: no file name", log.display()))?;

@@ -57,10 +57,25 @@ pub enum VelocitySource {
     Estimated,
 }
 
+/// Which motion segmentation the classical tracker clusters.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum SegmentationMethod {
+    /// |compensated radial velocity| > `moving_threshold_mps`.
+    #[default]
+    Doppler,
+    /// The RaTrack network's motion classifier (`--weights`, read with the `[network]`
+    /// section's input velocity and `moving_threshold`); a clip's first frame, which has no
+    /// previous frame for the network, uses the Doppler rule.
+    Network,
+}
+
 /// Motion segmentation of the classical tracker.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct SegmentationConfig {
+    /// `doppler` (default) or `network`.
+    pub method: SegmentationMethod,
     /// A point is moving iff |compensated radial velocity| > this (m/s).
     pub moving_threshold_mps: f64,
     pub velocity_source: VelocitySource,
@@ -83,6 +98,7 @@ pub struct SegmentationConfig {
 impl Default for SegmentationConfig {
     fn default() -> Self {
         Self {
+            method: SegmentationMethod::Doppler,
             moving_threshold_mps: 0.3,
             velocity_source: VelocitySource::Auto,
             ransac_iterations: 48,
@@ -355,6 +371,9 @@ pub struct NetworkConfig {
     /// Where the GRU output enters the flow head: `original` or `after-norm`; as the weights
     /// were trained (their run's `[model] temporal_feature`).
     pub temporal_feature: TemporalFeature,
+    /// A point is moving iff the network's score is above this; 0.5 (the default) is the
+    /// original's. Use the value the weights' run calibrated (`[model] moving_threshold`).
+    pub moving_threshold: f64,
     /// Threads of the network's pool: 0 (the default) = `RAYON_NUM_THREADS` when set, else
     /// the cores other processes leave idle when the network loads. Results are the same
     /// bytes on any number.
@@ -369,6 +388,7 @@ impl Default for NetworkConfig {
             allow_partial: false,
             input_velocity: InputVelocity::default(),
             temporal_feature: TemporalFeature::default(),
+            moving_threshold: 0.5,
             threads: 0,
         }
     }
@@ -502,6 +522,20 @@ impl TrackerConfig {
         }
         nonneg("clustering.velocity_weight", c.velocity_weight)?;
         nonneg("clustering.absorb_radius_m", c.absorb_radius_m)?;
+        if self.segmentation.method == SegmentationMethod::Network
+            && self.tracker != TrackerKind::Classical
+        {
+            return Err(format!(
+                "segmentation.method = \"network\" applies to the classical tracker, not to {}",
+                self.tracker.name()
+            ));
+        }
+        let t = self.network.moving_threshold;
+        if !(t.is_finite() && t > 0.0 && t < 1.0) {
+            return Err(format!(
+                "network.moving_threshold must be in (0, 1) (got {t})"
+            ));
+        }
         if self.network.threads > MAX_NETWORK_THREADS {
             return Err(format!(
                 "network.threads must be in 0..={MAX_NETWORK_THREADS} (0 = automatic; got {})",

@@ -57,6 +57,11 @@ pub struct DataConfig {
     /// the per-epoch validation of a long run.
     #[serde(default)]
     pub val_max_pairs_per_clip: usize,
+    /// The region whose points the per-epoch validation counts, as `ratrack-eval --roi`:
+    /// `none` (every point, the default) or e.g. `camera-fov` (VoD labels only what the camera
+    /// sees, so a mover outside it is "static" in the GT).
+    #[serde(default = "default_val_roi")]
+    pub val_roi: String,
     /// Shuffle the clip order every epoch (seeded by `seed` and the epoch; pairs stay in order).
     pub shuffle_clips: bool,
     /// Seed of the weight initialisation and of the clip shuffling.
@@ -82,9 +87,9 @@ pub struct TrainConfig {
     pub compute: ComputeConfig,
 }
 
-/// `[model]`: what the network is fed. Replay a trained model with the same values
-/// (`ratrack-replay --input-velocity`).
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+/// `[model]`: what the network is fed, and how its output is read. Replay a trained model
+/// with the same values (`ratrack-replay --input-velocity`, `--net-moving-threshold`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ModelConfig {
     /// `raw` (default, the original's `v_r`) or `compensated` (`v_r_compensated`).
@@ -94,6 +99,39 @@ pub struct ModelConfig {
     /// (`ratrack::model::TemporalFeature`).
     #[serde(default)]
     pub temporal_feature: TemporalFeature,
+    /// A point is moving iff the network's score is above this: 0.5 (default) is the
+    /// original's. It changes no training step (the losses use the scores); it is how the
+    /// validation, the end-of-training tracking evaluation and a replay read the scores.
+    #[serde(default = "default_moving_threshold")]
+    pub moving_threshold: f64,
+}
+
+impl ModelConfig {
+    /// Run a replay's network as these weights were trained: the input velocity, the
+    /// temporal feature and the moving threshold (`ratrack-replay --model-config`).
+    pub fn apply_to(&self, network: &mut crate::tracker::config::NetworkConfig) {
+        network.input_velocity = self.input_velocity;
+        network.temporal_feature = self.temporal_feature;
+        network.moving_threshold = self.moving_threshold;
+    }
+}
+
+fn default_val_roi() -> String {
+    "none".into()
+}
+
+fn default_moving_threshold() -> f64 {
+    0.5
+}
+
+impl Default for ModelConfig {
+    fn default() -> Self {
+        Self {
+            input_velocity: InputVelocity::default(),
+            temporal_feature: TemporalFeature::default(),
+            moving_threshold: default_moving_threshold(),
+        }
+    }
 }
 
 /// `[compute]`: how the training steps do their arithmetic.
@@ -107,6 +145,12 @@ pub struct ComputeConfig {
 }
 
 impl DataConfig {
+    /// The parsed `val_roi`.
+    pub fn val_roi(&self) -> Result<crate::eval::region::Roi, String> {
+        crate::eval::region::Roi::parse(std::slice::from_ref(&self.val_roi), 0.5)
+            .map_err(|e| format!("data.val_roi: {e}"))
+    }
+
     /// Pairs per val clip (0 = all): `val_max_pairs_per_clip`, or `max_pairs_per_clip` when
     /// that is 0.
     pub fn val_pairs_limit(&self) -> usize {
@@ -128,6 +172,7 @@ impl TrainConfig {
                 val_split: "val".into(),
                 max_pairs_per_clip: 0,
                 val_max_pairs_per_clip: 0,
+                val_roi: default_val_roi(),
                 shuffle_clips: false,
                 seed: 1234,
             },
@@ -248,6 +293,13 @@ impl TrainConfig {
         finite_in("adam.beta2", self.adam.beta2, 0.0, 0.999_999_999, false)?;
         finite_in("adam.eps", self.adam.eps, 0.0, 1.0, true)?;
         finite_in("adam.weight_decay", self.adam.weight_decay, 0.0, 1.0, false)?;
+        self.data.val_roi()?;
+        let t = self.model.moving_threshold;
+        if !(t.is_finite() && t > 0.0 && t < 1.0) {
+            return Err(format!(
+                "model.moving_threshold must be in (0, 1) (got {t})"
+            ));
+        }
         for (key, split) in [
             ("data.train_split", &self.data.train_split),
             ("data.val_split", &self.data.val_split),
@@ -310,7 +362,19 @@ mod tests {
         text.truncate(cut);
         let old = TrainConfig::from_toml(&text).unwrap();
         assert_eq!(old.model.input_velocity, InputVelocity::Raw);
+        assert_eq!(old.model.moving_threshold, 0.5);
+        assert_eq!(old.data.val_roi, "none");
         assert_eq!(old.compute.arithmetic, Arithmetic::Fast);
+        for t in [0.0, 1.0, f64::NAN] {
+            let mut c = TrainConfig::paper();
+            c.model.moving_threshold = t;
+            assert!(c.validate().unwrap_err().contains("model.moving_threshold"));
+        }
+        let mut c = TrainConfig::paper();
+        c.data.val_roi = "camera-fov".into();
+        assert!(c.validate().is_ok());
+        c.data.val_roi = "camera".into();
+        assert!(c.validate().unwrap_err().contains("data.val_roi"));
         let c = TrainConfig::from_toml(&format!(
             "{text}[model]\ninput_velocity = \"compensated\"\n[compute]\narithmetic = \"golden\"\n"
         ))

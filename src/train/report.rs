@@ -188,6 +188,11 @@ pub fn write_report(
     }
     let _ = writeln!(
         md,
+        "Validation after each epoch: the `{}` split in eval mode, a point moving when its score is above {}, the points of region `{}` (`data.val_roi`); EPE over the same points. `ratrack-train validate` computes the same on any split, with a sweep of thresholds and the Doppler rule beside it.\n",
+        cfg.data.val_split, cfg.model.moving_threshold, cfg.data.val_roi
+    );
+    let _ = writeln!(
+        md,
         "| epoch | stage | lr | steps | loss | seg | flow | tracking | val pairs | precision | recall | F1 | EPE (m) |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|"
     );
     for r in epochs {

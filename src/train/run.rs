@@ -50,6 +50,7 @@ use super::net::{Pass, TrainNet};
 use super::ops::values;
 use super::step::{train_step, StepConfig, TrackState};
 use crate::dataset::{Frame, RadarVariant, Split, VodRoot};
+use crate::eval::region::Roi;
 use crate::model::arch::{Architecture, ParamKind};
 use crate::model::weights::WeightStore;
 use crate::model::{InputVelocity, RadarCloud};
@@ -481,15 +482,89 @@ fn read_csv<T: for<'de> Deserialize<'de>>(path: &Path) -> Result<Vec<T>> {
     Ok(r.deserialize().collect::<Result<Vec<T>, _>>()?)
 }
 
-/// Validation on a split in eval mode: motion-segmentation precision / recall / F1 (cls > 0.5
-/// against the GT moving mask) and the scene-flow end-point error (mean ‖warp − target‖).
+/// Motion-segmentation counts of one rule against the GT moving mask.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct SegmentationScore {
+    /// The rule's threshold (the network's score, or |v_r_compensated| in m/s).
+    pub threshold: f64,
+    pub tp: u64,
+    pub fp: u64,
+    #[serde(rename = "fn")]
+    pub fn_: u64,
+    pub tn: u64,
+    pub precision: f64,
+    pub recall: f64,
+    pub f1: f64,
+}
+
+impl SegmentationScore {
+    fn from_counts(threshold: f64, [tp, fp, fn_, tn]: [u64; 4]) -> Self {
+        let ratio = |a: u64, b: u64| if b > 0 { a as f64 / b as f64 } else { 0.0 };
+        let (precision, recall) = (ratio(tp, tp + fp), ratio(tp, tp + fn_));
+        let f1 = if precision + recall > 0.0 {
+            2.0 * precision * recall / (precision + recall)
+        } else {
+            0.0
+        };
+        Self {
+            threshold,
+            tp,
+            fp,
+            fn_,
+            tn,
+            precision,
+            recall,
+            f1,
+        }
+    }
+
+    /// The score of `score > threshold` over `(score, is_moving)` pairs.
+    fn of(points: &[(f32, bool)], threshold: f64) -> Self {
+        let mut counts = [0u64; 4];
+        for &(s, m) in points {
+            counts[match (s as f64 > threshold, m) {
+                (true, true) => 0,
+                (true, false) => 1,
+                (false, true) => 2,
+                (false, false) => 3,
+            }] += 1;
+        }
+        Self::from_counts(threshold, counts)
+    }
+}
+
+/// The thresholds of [`Validation::sweep`]: 0.05, 0.10, …, 0.95.
+pub const SWEEP_THRESHOLDS: std::ops::RangeInclusive<u32> = 1..=19;
+
+/// What [`validate`] measures on a split.
+struct ValStats {
+    pairs: u64,
+    /// The network at `[model] moving_threshold`.
+    network: SegmentationScore,
+    /// The network at each of [`SWEEP_THRESHOLDS`] × 0.05.
+    sweep: Vec<SegmentationScore>,
+    /// |v_r_compensated| > the classical tracker's default threshold, on the same points.
+    doppler: SegmentationScore,
+    epe: f64,
+}
+
+/// Validation on a split in eval mode: motion-segmentation precision / recall / F1 (cls >
+/// `[model] moving_threshold`, and a sweep of thresholds, against the GT moving mask; beside
+/// it the classical tracker's Doppler rule on the same points) and the scene-flow end-point
+/// error (mean ‖warp − target‖). Only the points inside `roi` count (VoD labels only what the
+/// camera sees, so a mover outside it is "static" in the GT; `--roi camera-fov` leaves those
+/// points out, as `ratrack-eval --roi` leaves out such objects).
 fn validate(
     net: &mut TrainNet,
     clips: &[ClipFrames],
     cfg: &TrainConfig,
-) -> Result<(u64, f64, f64, f64, f64)> {
+    roi: &Roi,
+) -> Result<ValStats> {
     let rules = GtRules::Standard;
-    let (mut tp, mut fp, mut fnn) = (0u64, 0u64, 0u64);
+    let doppler_threshold =
+        crate::tracker::config::SegmentationConfig::default().moving_threshold_mps;
+    let mut scores: Vec<(f32, bool)> = Vec::new();
+    let mut doppler: Vec<(f32, bool)> = Vec::new();
     let (mut epe, mut npts, mut pairs) = (0f64, 0u64, 0u64);
     for c in clips {
         let mut h = vec![0f32; 5 * 128];
@@ -503,14 +578,14 @@ fn validate(
             h = out.h_out.clone();
             let cls = values(&out.cls)?;
             let w = values(&out.warp)?;
+            let frame = &c.frames[&f1];
+            let points = &frame.points;
             for (i, &m) in gt.moving.iter().enumerate() {
-                let p = cls[i] > 0.5;
-                match (p, m) {
-                    (true, true) => tp += 1,
-                    (true, false) => fp += 1,
-                    (false, true) => fnn += 1,
-                    _ => {}
+                if !roi.is_none() && !roi.contains(points[i].xyz(), Some(&frame.calib)) {
+                    continue;
                 }
+                scores.push((cls[i], m));
+                doppler.push((points[i].v_r_compensated.abs(), m));
                 let t = gt.flow_target[i];
                 epe += ((w[i * 3] as f64 - t[0]).powi(2)
                     + (w[i * 3 + 1] as f64 - t[1]).powi(2)
@@ -521,32 +596,19 @@ fn validate(
             pairs += 1;
         }
     }
-    let prec = if tp + fp > 0 {
-        tp as f64 / (tp + fp) as f64
-    } else {
-        0.0
-    };
-    let rec = if tp + fnn > 0 {
-        tp as f64 / (tp + fnn) as f64
-    } else {
-        0.0
-    };
-    let f1 = if prec + rec > 0.0 {
-        2.0 * prec * rec / (prec + rec)
-    } else {
-        0.0
-    };
-    Ok((
+    Ok(ValStats {
         pairs,
-        prec,
-        rec,
-        f1,
-        if npts > 0 {
+        network: SegmentationScore::of(&scores, cfg.model.moving_threshold),
+        sweep: SWEEP_THRESHOLDS
+            .map(|k| SegmentationScore::of(&scores, f64::from(k) / 20.0))
+            .collect(),
+        doppler: SegmentationScore::of(&doppler, doppler_threshold),
+        epe: if npts > 0 {
             epe / npts as f64
         } else {
             f64::NAN
         },
-    ))
+    })
 }
 
 /// Motion segmentation and scene flow of `weights` on a split (what the per-epoch validation
@@ -556,11 +618,23 @@ pub struct Validation {
     pub split: String,
     pub clips: usize,
     pub pairs: u64,
+    /// The region whose points count (`ratrack-eval --roi` syntax; `none` = every point).
+    pub roi: String,
+    /// Points counted (inside the region).
+    pub points: u64,
+    /// The network's moving threshold (`[model] moving_threshold`) and its scores.
+    pub threshold: f64,
     pub precision: f64,
     pub recall: f64,
     pub f1: f64,
     /// Mean scene-flow end-point error (m) against the standard GT.
     pub epe: f64,
+    /// The network's scores at the thresholds 0.05, 0.10, …, 0.95 (to calibrate
+    /// `moving_threshold` on a split the model was not trained on).
+    pub sweep: Vec<SegmentationScore>,
+    /// The classical tracker's default rule (|v_r_compensated| > 0.3 m/s) on the same points:
+    /// what the Doppler velocity alone separates.
+    pub doppler: SegmentationScore,
 }
 
 /// [`Validation`] of a weight file on a split of `source` (standard GT rules, eval mode).
@@ -569,6 +643,7 @@ pub fn validate_weights(
     split: &str,
     weights: &Path,
     cfg: &TrainConfig,
+    roi: &Roi,
 ) -> Result<Validation> {
     let max = cfg.data.val_pairs_limit();
     let clips = load_clips(source, split, GtRules::Standard, max)?;
@@ -581,15 +656,20 @@ pub fn validate_weights(
     let mut net = TrainNet::load(weights)?;
     net.arithmetic = cfg.compute.arithmetic;
     net.temporal = cfg.model.temporal_feature;
-    let (pairs, precision, recall, f1, epe) = validate(&mut net, &clips, cfg)?;
+    let v = validate(&mut net, &clips, cfg, roi)?;
     Ok(Validation {
         split: split.to_string(),
         clips: clips.len(),
-        pairs,
-        precision,
-        recall,
-        f1,
-        epe,
+        pairs: v.pairs,
+        roi: roi.describe(),
+        points: v.network.tp + v.network.fp + v.network.tn + v.network.fn_,
+        threshold: v.network.threshold,
+        precision: v.network.precision,
+        recall: v.network.recall,
+        f1: v.network.f1,
+        epe: v.epe,
+        sweep: v.sweep,
+        doppler: v.doppler,
     })
 }
 
@@ -606,6 +686,52 @@ pub fn clip_order(n: usize, shuffle: bool, seed: u64, epoch: usize) -> Vec<usize
         }
     }
     order
+}
+
+/// Steps between two lines of [`PlainProgress`].
+const LOG_EVERY: usize = 100;
+
+/// The progress bar's stand-in when stderr is not a terminal: one line every
+/// [`LOG_EVERY`] steps with the mean loss of those steps, the pace and the time left.
+struct PlainProgress {
+    todo: usize,
+    done: usize,
+    loss_sum: f64,
+    started: std::time::Instant,
+}
+
+impl PlainProgress {
+    fn new(todo: usize) -> Self {
+        Self {
+            todo,
+            done: 0,
+            loss_sum: 0.0,
+            started: std::time::Instant::now(),
+        }
+    }
+
+    fn step(&mut self, epoch: usize, epochs: usize, loss: f64) {
+        self.done += 1;
+        self.loss_sum += loss;
+        if !self.done.is_multiple_of(LOG_EVERY) && self.done != self.todo {
+            return;
+        }
+        let per_step = self.started.elapsed().as_secs_f64() / self.done as f64;
+        let left = (self.todo.saturating_sub(self.done) as f64 * per_step).round() as u64;
+        let n = match self.done % LOG_EVERY {
+            0 => LOG_EVERY,
+            r => r,
+        };
+        eprintln!(
+            "ratrack-train: epoch {epoch}/{epochs}, step {}/{} of this run, loss {:.4} (mean of the last {n}), {per_step:.2} s/step, {}m{:02}s left",
+            self.done,
+            self.todo,
+            self.loss_sum / n as f64,
+            left / 60,
+            left % 60
+        );
+        self.loss_sum = 0.0;
+    }
 }
 
 /// Summary of a finished invocation.
@@ -728,6 +854,11 @@ fn run_epochs(
     if !opts.progress {
         pb.set_draw_target(indicatif::ProgressDrawTarget::hidden());
     }
+    // Without a terminal (a log file, a scheduled job) a line every LOG_EVERY steps stands in
+    // for the bar, so a long run still shows where it is.
+    let mut plain_log = (!opts.progress
+        && crate::util::verbosity() > crate::util::Verbosity::Quiet)
+        .then(|| PlainProgress::new(todo.saturating_sub(done_in_epoch)));
     let mut track = TrackState::with_max_id(state.max_id);
     let mut mid = state.mid_epoch.take();
     let mut steps_this_run = 0u64;
@@ -808,6 +939,9 @@ fn run_epochs(
                     row.loss
                 ));
                 pb.inc(1);
+                if let Some(p) = plain_log.as_mut() {
+                    p.step(epoch + 1, total, row.loss);
+                }
                 steps.push(row);
                 steps_this_run += 1;
                 if stop_requested(steps_this_run) {
@@ -856,7 +990,19 @@ fn run_epochs(
         let ep = &steps[first_row..];
         let mean =
             |f: &dyn Fn(&StepRow) -> f64| ep.iter().map(f).sum::<f64>() / ep.len().max(1) as f64;
-        let (vp, prec, rec, f1, epe) = validate(net, &val_clips, cfg)?;
+        let v = validate(
+            net,
+            &val_clips,
+            cfg,
+            &cfg.data.val_roi().map_err(input_error)?,
+        )?;
+        let (vp, prec, rec, f1, epe) = (
+            v.pairs,
+            v.network.precision,
+            v.network.recall,
+            v.network.f1,
+            v.epe,
+        );
         epochs.push(EpochRow {
             epoch,
             stage: format!("{stage:?}").to_lowercase(),
@@ -911,6 +1057,33 @@ fn run_epochs(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn segmentation_scores_count_strictly_above_the_threshold() {
+        // (score, moving): 2 TP, 1 FP, 1 FN (0.5 is not above 0.5), 2 TN.
+        let pts = [
+            (0.9, true),
+            (0.6, true),
+            (0.7, false),
+            (0.5, true),
+            (0.1, false),
+            (0.5, false),
+        ];
+        let s = SegmentationScore::of(&pts, 0.5);
+        assert_eq!((s.tp, s.fp, s.fn_, s.tn), (2, 1, 1, 2));
+        assert_eq!((s.precision, s.recall), (2.0 / 3.0, 2.0 / 3.0));
+        assert!((s.f1 - 2.0 / 3.0).abs() < 1e-15);
+        // Nothing predicted: precision and F1 are 0, not NaN.
+        let none = SegmentationScore::of(&pts, 0.95);
+        assert_eq!(
+            (none.tp, none.fp, none.precision, none.f1),
+            (0, 0, 0.0, 0.0)
+        );
+        assert_eq!(none.recall, 0.0);
+        // The sweep's thresholds are exact twentieths (its 0.50 row is the default's).
+        let t: Vec<f64> = SWEEP_THRESHOLDS.map(|k| f64::from(k) / 20.0).collect();
+        assert_eq!((t.len(), t[0], t[9], t[18]), (19, 0.05, 0.5, 0.95));
+    }
 
     #[test]
     fn clip_order_is_a_seeded_permutation_per_epoch() {
