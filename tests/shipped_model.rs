@@ -31,14 +31,16 @@ fn shipped_model_loads_with_every_key_and_its_run_files_are_complete() {
         &std::fs::read_to_string(dir.join("config.toml")).unwrap(),
     )
     .unwrap();
-    // scripts/demo replays it with --input-velocity compensated: keep the two in step.
+    // scripts/demo replays it with this config's [model] table (--model-config), so that it
+    // runs as it was trained.
     assert_eq!(
         cfg.model.input_velocity,
         ratrack::model::InputVelocity::Compensated
     );
     let demo = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/demo"))
         .unwrap();
-    assert!(demo.contains("--input-velocity compensated"));
+    assert!(demo.contains("model_config=datasets/models/ratrack-synth/config.toml"));
+    assert_eq!(demo.matches("--model-config \"$model_config\"").count(), 2, "{demo}");
     let epochs = std::fs::read_to_string(dir.join("epochs.csv")).unwrap();
     assert_eq!(epochs.lines().count() - 1, cfg.total_epochs(), "{epochs}");
     for f in [
