@@ -40,7 +40,11 @@ fn shipped_model_loads_with_every_key_and_its_run_files_are_complete() {
     let demo = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/demo"))
         .unwrap();
     assert!(demo.contains("model_config=datasets/models/ratrack-synth/config.toml"));
-    assert_eq!(demo.matches("--model-config \"$model_config\"").count(), 2, "{demo}");
+    assert_eq!(
+        demo.matches("--model-config \"$model_config\"").count(),
+        2,
+        "{demo}"
+    );
     let epochs = std::fs::read_to_string(dir.join("epochs.csv")).unwrap();
     assert_eq!(epochs.lines().count() - 1, cfg.total_epochs(), "{epochs}");
     for f in [
