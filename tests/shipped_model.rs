@@ -42,7 +42,7 @@ fn shipped_model_loads_with_every_key_and_its_run_files_are_complete() {
     assert!(demo.contains("model_config=datasets/models/ratrack-synth/config.toml"));
     assert_eq!(
         demo.matches("--model-config \"$model_config\"").count(),
-        2,
+        3,
         "{demo}"
     );
     let epochs = std::fs::read_to_string(dir.join("epochs.csv")).unwrap();
@@ -55,6 +55,10 @@ fn shipped_model_loads_with_every_key_and_its_run_files_are_complete() {
         "stage1/config.toml",
         "stage1/epochs.csv",
         "stage1/losses.csv",
+        "run2/config.toml",
+        "run2/epochs.csv",
+        "run3/config.toml",
+        "run3/epochs.csv",
     ] {
         assert!(dir.join(f).is_file(), "{f} missing");
     }
