@@ -31,42 +31,10 @@ fn files(dir: &Path) -> Vec<(PathBuf, Vec<u8>)> {
 
 #[test]
 fn backbone_reuse_is_exact_and_options_are_echoed() {
-    let weights =
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/ratrack-forward/weights.t7");
+    let weights = common::golden_t7();
     let w = weights.to_str().unwrap();
     let dir = tempfile::tempdir().unwrap();
-    let root = dir.path().join("vod");
-    let logs = dir.path().join("logs");
-    ok(
-        env!("CARGO_BIN_EXE_vod-synth"),
-        &[
-            "--out",
-            root.to_str().unwrap(),
-            "--clips",
-            "1",
-            "--frames-per-clip",
-            "8",
-            "--seed",
-            "4",
-        ],
-    );
-    ok(
-        env!("CARGO_BIN_EXE_vod2mcap"),
-        &[
-            "--vod",
-            root.to_str().unwrap(),
-            "--frames",
-            "0..99999",
-            "--out-dir",
-            logs.to_str().unwrap(),
-        ],
-    );
-    let log = std::fs::read_dir(&logs)
-        .unwrap()
-        .next()
-        .unwrap()
-        .unwrap()
-        .path();
+    let (_, log) = common::synthetic_clip(dir.path(), 4, 1, 8);
     let log = log.to_str().unwrap();
     let replay = env!("CARGO_BIN_EXE_ratrack-replay");
 
@@ -156,43 +124,11 @@ fn backbone_reuse_is_exact_and_options_are_echoed() {
 /// classical tracker's own (its clustering, association and coasting).
 #[test]
 fn network_segmentation_feeds_the_classical_tracker() {
-    let weights =
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/ratrack-forward/weights.t7");
+    let weights = common::golden_t7();
     let w = weights.to_str().unwrap();
     let dir = tempfile::tempdir().unwrap();
-    let root = dir.path().join("vod");
-    let logs = dir.path().join("logs");
     let s = |p: &Path| p.to_str().unwrap().to_string();
-    ok(
-        env!("CARGO_BIN_EXE_vod-synth"),
-        &[
-            "--out",
-            &s(&root),
-            "--clips",
-            "1",
-            "--frames-per-clip",
-            "6",
-            "--seed",
-            "5",
-        ],
-    );
-    ok(
-        env!("CARGO_BIN_EXE_vod2mcap"),
-        &[
-            "--vod",
-            &s(&root),
-            "--frames",
-            "0..99999",
-            "--out-dir",
-            &s(&logs),
-        ],
-    );
-    let log = std::fs::read_dir(&logs)
-        .unwrap()
-        .next()
-        .unwrap()
-        .unwrap()
-        .path();
+    let (_, log) = common::synthetic_clip(dir.path(), 5, 1, 6);
     let replay = env!("CARGO_BIN_EXE_ratrack-replay");
     let run = |name: &str, args: &[&str]| -> Vec<ratrack::log::LogFrame> {
         let out = dir.path().join(format!("{name}.mcap"));
