@@ -301,8 +301,7 @@ fn validate(a: &ValidateArgs) -> ExitCode {
         if let Some(t) = a.moving_threshold {
             cfg.model.moving_threshold = t;
         }
-        cfg.validate()
-            .map_err(|e| UsageError(format!("--moving-threshold: {e}")))?;
+        cfg.validate().map_err(UsageError)?;
         let roi = ratrack::eval::region::Roi::parse(&a.roi, 0.5)
             .map_err(|e| UsageError(e.to_string()))?;
         validate_weights(&source, &a.split, &a.weights, &cfg, &roi)

@@ -90,7 +90,7 @@ impl Default for NetOptions {
             coasting: None,
             temporal: TemporalFeature::default(),
             threads: 0,
-            moving_threshold: 0.5,
+            moving_threshold: crate::tracker::config::ORIGINAL_MOVING_THRESHOLD as f32,
         }
     }
 }

@@ -349,6 +349,18 @@ pub enum TemporalFeature {
     AfterNorm,
 }
 
+/// The original's moving threshold on the network's scores (`cls > 0.5`, `Track4D.forward`).
+pub const ORIGINAL_MOVING_THRESHOLD: f64 = 0.5;
+
+/// The range of a moving threshold on the network's scores, (0, 1), checked under `key`.
+pub fn check_moving_threshold(key: &str, t: f64) -> Result<(), String> {
+    if t.is_finite() && t > 0.0 && t < 1.0 {
+        Ok(())
+    } else {
+        Err(format!("{key} must be in (0, 1) (got {t})"))
+    }
+}
+
 /// Options of the RaTrack network (`tracker = "ratrack"`) beyond the original. The defaults
 /// compute what the original computes: the one option on, `reuse_backbone`, gives the same
 /// bytes (`tests/replay_network.rs`, `tests/model_parity.rs`); every option that changes
@@ -388,7 +400,7 @@ impl Default for NetworkConfig {
             allow_partial: false,
             input_velocity: InputVelocity::default(),
             temporal_feature: TemporalFeature::default(),
-            moving_threshold: 0.5,
+            moving_threshold: ORIGINAL_MOVING_THRESHOLD,
             threads: 0,
         }
     }
@@ -530,12 +542,7 @@ impl TrackerConfig {
                 self.tracker.name()
             ));
         }
-        let t = self.network.moving_threshold;
-        if !(t.is_finite() && t > 0.0 && t < 1.0) {
-            return Err(format!(
-                "network.moving_threshold must be in (0, 1) (got {t})"
-            ));
-        }
+        check_moving_threshold("network.moving_threshold", self.network.moving_threshold)?;
         if self.network.threads > MAX_NETWORK_THREADS {
             return Err(format!(
                 "network.threads must be in 0..={MAX_NETWORK_THREADS} (0 = automatic; got {})",

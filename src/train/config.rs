@@ -121,7 +121,7 @@ fn default_val_roi() -> String {
 }
 
 fn default_moving_threshold() -> f64 {
-    0.5
+    crate::tracker::config::ORIGINAL_MOVING_THRESHOLD
 }
 
 impl Default for ModelConfig {
@@ -294,12 +294,10 @@ impl TrainConfig {
         finite_in("adam.eps", self.adam.eps, 0.0, 1.0, true)?;
         finite_in("adam.weight_decay", self.adam.weight_decay, 0.0, 1.0, false)?;
         self.data.val_roi()?;
-        let t = self.model.moving_threshold;
-        if !(t.is_finite() && t > 0.0 && t < 1.0) {
-            return Err(format!(
-                "model.moving_threshold must be in (0, 1) (got {t})"
-            ));
-        }
+        crate::tracker::config::check_moving_threshold(
+            "model.moving_threshold",
+            self.model.moving_threshold,
+        )?;
         for (key, split) in [
             ("data.train_split", &self.data.train_split),
             ("data.val_split", &self.data.val_split),

@@ -859,6 +859,7 @@ fn run_epochs(
     let mut plain_log = (!opts.progress
         && crate::util::verbosity() > crate::util::Verbosity::Quiet)
         .then(|| PlainProgress::new(todo.saturating_sub(done_in_epoch)));
+    let val_roi = cfg.data.val_roi().map_err(input_error)?;
     let mut track = TrackState::with_max_id(state.max_id);
     let mut mid = state.mid_epoch.take();
     let mut steps_this_run = 0u64;
@@ -990,12 +991,7 @@ fn run_epochs(
         let ep = &steps[first_row..];
         let mean =
             |f: &dyn Fn(&StepRow) -> f64| ep.iter().map(f).sum::<f64>() / ep.len().max(1) as f64;
-        let v = validate(
-            net,
-            &val_clips,
-            cfg,
-            &cfg.data.val_roi().map_err(input_error)?,
-        )?;
+        let v = validate(net, &val_clips, cfg, &val_roi)?;
         let (vp, prec, rec, f1, epe) = (
             v.pairs,
             v.network.precision,
