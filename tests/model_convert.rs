@@ -85,7 +85,7 @@ fn convert_writes_t7_by_extension_or_flag_and_refuses_its_input() {
     let o = run(&[convert, &t7, &dir.path().join("again/../model.last.t7")]);
     assert_eq!(o.status.code(), Some(2), "{}", text(&o.stderr));
     assert!(
-        text(&o.stderr).contains("the output is the input file"),
+        text(&o.stderr).contains("the output is an input file"),
         "{}",
         text(&o.stderr)
     );
@@ -96,4 +96,87 @@ fn convert_writes_t7_by_extension_or_flag_and_refuses_its_input() {
     assert_eq!(o.status.code(), Some(2));
     let o = run(&[convert, Path::new("--help")]);
     assert!(text(&o.stdout).contains("t7") && text(&o.stdout).contains(".pth"));
+}
+
+/// `ratrack-model average`: the mean of two checkpoints, element by element (floats) and the
+/// larger count (integer buffers), the same bytes twice, in either format; one input, or an
+/// output that is an input, is a usage error.
+#[test]
+fn average_is_the_elementwise_mean_and_refuses_bad_arguments() {
+    let dir = tempfile::tempdir().unwrap();
+    let average = Path::new("average");
+    let a = golden_st();
+    let b = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("datasets/models/ratrack-synth/model.safetensors");
+    let out = dir.path().join("mean.safetensors");
+    let o = run(&[average, &a, &b, Path::new("--out"), &out]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    assert!(
+        text(&o.stdout).contains("mean of 2 checkpoints"),
+        "{}",
+        text(&o.stdout)
+    );
+    let (sa, sb, mean) = (
+        WeightStore::load(&a).unwrap(),
+        WeightStore::load(&b).unwrap(),
+        WeightStore::load(&out).unwrap(),
+    );
+    assert_eq!(mean.len(), sa.len());
+    for key in [
+        "pn_head.sa1.mlps.0.layer0.conv.weight",
+        "pn_head.sa1.mlps.0.layer0.bn.bn.running_var",
+        "affinity.affinity.8.bias",
+    ] {
+        let v = |s: &WeightStore| {
+            s.get(key)
+                .unwrap()
+                .flatten_all()
+                .unwrap()
+                .to_vec1::<f32>()
+                .unwrap()
+        };
+        let (va, vb, vm) = (v(&sa), v(&sb), v(&mean));
+        assert!(
+            va != vb,
+            "{key}: the two inputs must differ for the test to mean anything"
+        );
+        for i in 0..va.len() {
+            let want = ((va[i] as f64 + vb[i] as f64) / 2.0) as f32;
+            assert_eq!(vm[i], want, "{key}[{i}]");
+        }
+    }
+    let count = |s: &WeightStore| {
+        s.tensor("pn_head.sa1.mlps.0.layer0.bn.bn.num_batches_tracked")
+            .unwrap()
+            .to_scalar::<i64>()
+            .unwrap()
+    };
+    assert_eq!(count(&mean), count(&sa).max(count(&sb)));
+
+    // Deterministic, and the .t7 output holds the same tensors.
+    let again = dir.path().join("again.safetensors");
+    assert!(run(&[average, &a, &b, Path::new("--out"), &again])
+        .status
+        .success());
+    assert_eq!(std::fs::read(&out).unwrap(), std::fs::read(&again).unwrap());
+    let t7 = dir.path().join("mean.t7");
+    assert!(run(&[average, &a, &b, Path::new("-o"), &t7])
+        .status
+        .success());
+    let back = WeightStore::load(&t7).unwrap();
+    assert_eq!(back.format(), WeightFormat::PyTorchZip);
+    assert_eq!(mean.first_difference(&back), None);
+
+    // Usage errors (exit 2), nothing written.
+    let none = dir.path().join("none.safetensors");
+    let o = run(&[average, &a, Path::new("--out"), &none]);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o.stderr));
+    let o = run(&[average, &a, &out, Path::new("--out"), &out]);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o.stderr));
+    assert!(
+        text(&o.stderr).contains("the output is an input file"),
+        "{}",
+        text(&o.stderr)
+    );
+    assert!(!none.exists());
 }

@@ -1,5 +1,6 @@
 //! The trained model in `datasets/models/ratrack-synth` (what the demo's `ratrack-net` run
-//! replays) loads in the inference port with every Track4D key, and its run files agree with it.
+//! replays: the mean of its last two runs) loads in the inference port with every Track4D key,
+//! and its run files agree with it.
 
 #![cfg(feature = "candle")]
 
@@ -26,7 +27,7 @@ fn shipped_model_loads_with_every_key_and_its_run_files_are_complete() {
         nbt.to_scalar::<i64>().unwrap() > 1000,
         "num_batches_tracked {nbt}"
     );
-    // The run's config parses, and epochs.csv has one row per planned epoch.
+    // The last run's config parses, and epochs.csv has one row per planned epoch.
     let cfg = ratrack::train::config::TrainConfig::from_toml(
         &std::fs::read_to_string(dir.join("config.toml")).unwrap(),
     )
@@ -59,6 +60,10 @@ fn shipped_model_loads_with_every_key_and_its_run_files_are_complete() {
         "run2/epochs.csv",
         "run3/config.toml",
         "run3/epochs.csv",
+        "run4/config.toml",
+        "run4/epochs.csv",
+        "run4/losses.csv",
+        "average.md",
     ] {
         assert!(dir.join(f).is_file(), "{f} missing");
     }

@@ -18,7 +18,9 @@ use clap::{Args, Parser, Subcommand, ValueEnum};
 use ratrack::cli::{self, VerbosityFlags};
 use ratrack::model::arch::Architecture;
 use ratrack::model::golden::{compare, format_table, GoldenSet};
-use ratrack::model::weights::{convert_checkpoint, OutputFormat, WeightStore, WeightsError};
+use ratrack::model::weights::{
+    average_checkpoints, convert_checkpoint, OutputFormat, WeightStore, WeightsError,
+};
 use ratrack::model::{ModelError, NetOptions, RatrackNet};
 
 // mimalloc: the Rerun SDK and the evaluation allocate many small, short-lived buffers from
@@ -57,6 +59,36 @@ enum Command {
     /// Run a golden forward set (frames.safetensors, expected*.safetensors, expected.json)
     /// through the network and print the max error per tensor against its tolerance.
     Check(CheckArgs),
+    /// Average two or more checkpoints of one training trajectory (element-wise mean of every
+    /// floating-point tensor, BatchNorm running statistics included; integer buffers take the
+    /// largest value) into one file.
+    Average(AverageArgs),
+}
+
+#[derive(Args)]
+#[command(
+    after_help = "Meant for the end points of consecutive runs or epochs of one training (each \
+                  started from the weights before it): averaging them removes much of the noise \
+                  of single-pair steps. Averaging independently trained networks gives nonsense. \
+                  The BatchNorm running statistics are averaged too, which only approximates \
+                  what the averaged network would measure, so validate the result \
+                  (ratrack-train validate). The output format follows OUTPUT's extension as for \
+                  convert; the same inputs give the same bytes."
+)]
+struct AverageArgs {
+    /// Checkpoints to average (two or more; PyTorch zip-pickle or safetensors).
+    #[arg(required = true, num_args = 2..)]
+    inputs: Vec<PathBuf>,
+    /// Output file (written atomically; must not be an input).
+    #[arg(long, short)]
+    out: PathBuf,
+    /// Output format, instead of the one --out's extension names.
+    #[arg(long, value_enum, value_name = "FORMAT")]
+    to: Option<ToFormat>,
+    /// Average even if keys are missing, unexpected or mis-shaped against Track4D (every input
+    /// must still have the same keys and shapes as the others).
+    #[arg(long)]
+    allow_partial: bool,
 }
 
 #[derive(Args)]
@@ -116,6 +148,7 @@ fn main() -> ExitCode {
         Command::Inspect(a) => inspect(&a, &arch),
         Command::Convert(a) => convert(&a, &arch),
         Command::Check(a) => return check(&a),
+        Command::Average(a) => average(&a, &arch),
     };
     match result {
         Ok(code) => code,
@@ -171,6 +204,30 @@ fn convert(args: &ConvertArgs, arch: &Architecture) -> Result<ExitCode, WeightsE
         done.output_format,
         done.bytes_written,
         done.report.summary()
+    ))?;
+    Ok(ExitCode::SUCCESS)
+}
+
+fn average(args: &AverageArgs, arch: &Architecture) -> Result<ExitCode, WeightsError> {
+    let format = match args.to {
+        Some(ToFormat::T7) => OutputFormat::T7,
+        Some(ToFormat::Safetensors) => OutputFormat::SafeTensors,
+        None => OutputFormat::for_path(&args.out),
+    };
+    let done = average_checkpoints(&args.inputs, &args.out, format, arch, args.allow_partial)?;
+    for p in done.report.problems() {
+        cli::warn(TOOL, format_args!("{}: {p}", args.inputs[0].display()));
+    }
+    emit(&format!(
+        "mean of {} checkpoints ({} tensors, {} averaged, {} integer buffers at their maximum) \
+         -> {} ({}, {} bytes)\n",
+        done.inputs,
+        done.tensors,
+        done.averaged,
+        done.tensors - done.averaged,
+        args.out.display(),
+        done.output_format,
+        done.bytes_written,
     ))?;
     Ok(ExitCode::SUCCESS)
 }

@@ -225,10 +225,7 @@ mod tests {
         ] {
             let e = convert_checkpoint(&t7, &out, OutputFormat::T7, &arch, false).unwrap_err();
             assert!(matches!(e, WeightsError::SameFile { .. }), "{e}");
-            assert!(
-                e.to_string().contains("the output is the input file"),
-                "{e}"
-            );
+            assert!(e.to_string().contains("the output is an input file"), "{e}");
             let e = convert_to_safetensors(&t7, &out, &arch, false).unwrap_err();
             assert!(matches!(e, WeightsError::SameFile { .. }), "{e}");
         }

@@ -17,7 +17,8 @@
 //! [`WeightStore::to_t7_bytes`] / [`WeightStore::save_t7`] write the original format back (see
 //! [`t7`] for the layout), and [`WeightStore::to_safetensors_bytes`] /
 //! [`WeightStore::save_safetensors`] write safetensors; [`convert_checkpoint`] does either for
-//! `ratrack-model convert`.
+//! `ratrack-model convert`; [`average_checkpoints`] averages several checkpoints for
+//! `ratrack-model average`.
 //!
 //! Unlike the original's `load_state_dict(strict=False)`, nothing is ignored silently:
 //! [`WeightStore::check`] lists missing, unexpected and mis-shaped keys by name, and
@@ -31,12 +32,14 @@ use candle_core::{DType, Tensor};
 
 use super::arch::Architecture;
 
+mod average;
 mod convert;
 mod formats;
 pub mod pickle;
 mod report;
 pub mod t7;
 
+pub use average::{average_checkpoints, average_stores, Averaging};
 pub use convert::{convert_checkpoint, convert_to_safetensors, Conversion, OutputFormat};
 pub use formats::detect_format;
 use formats::{read_pytorch_zip, read_safetensors};
@@ -109,8 +112,8 @@ pub enum WeightsError {
     },
     #[error("{}: cannot write: {reason}", path.display())]
     Write { path: PathBuf, reason: String },
-    /// A conversion whose output is its input file (it would be replaced by its own copy).
-    #[error("{}: the output is the input file; write the conversion to another path", path.display())]
+    /// A conversion or average whose output is one of its inputs (it would be replaced).
+    #[error("{}: the output is an input file; write the output to another path", path.display())]
     SameFile { path: PathBuf },
 }
 
