@@ -185,12 +185,17 @@ fn inspect(args: &InspectArgs, arch: &Architecture) -> Result<ExitCode, WeightsE
     })
 }
 
-fn convert(args: &ConvertArgs, arch: &Architecture) -> Result<ExitCode, WeightsError> {
-    let format = match args.to {
+/// `--to`, else the format `path`'s extension names.
+fn output_format(to: Option<ToFormat>, path: &std::path::Path) -> OutputFormat {
+    match to {
         Some(ToFormat::T7) => OutputFormat::T7,
         Some(ToFormat::Safetensors) => OutputFormat::SafeTensors,
-        None => OutputFormat::for_path(&args.output),
-    };
+        None => OutputFormat::for_path(path),
+    }
+}
+
+fn convert(args: &ConvertArgs, arch: &Architecture) -> Result<ExitCode, WeightsError> {
+    let format = output_format(args.to, &args.output);
     let done = convert_checkpoint(&args.input, &args.output, format, arch, args.allow_partial)?;
     for p in done.report.problems() {
         cli::warn(TOOL, format_args!("{}: {p}", args.input.display()));
@@ -209,11 +214,7 @@ fn convert(args: &ConvertArgs, arch: &Architecture) -> Result<ExitCode, WeightsE
 }
 
 fn average(args: &AverageArgs, arch: &Architecture) -> Result<ExitCode, WeightsError> {
-    let format = match args.to {
-        Some(ToFormat::T7) => OutputFormat::T7,
-        Some(ToFormat::Safetensors) => OutputFormat::SafeTensors,
-        None => OutputFormat::for_path(&args.out),
-    };
+    let format = output_format(args.to, &args.out);
     let done = average_checkpoints(&args.inputs, &args.out, format, arch, args.allow_partial)?;
     for p in done.report.problems() {
         cli::warn(TOOL, format_args!("{}: {p}", args.inputs[0].display()));

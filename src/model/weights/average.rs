@@ -25,8 +25,7 @@ use std::path::{Path, PathBuf};
 
 use candle_core::{DType, Tensor};
 
-use super::formats::{read_pytorch_zip, read_safetensors};
-use super::{t7, ArchReport, OutputFormat, WeightFormat, WeightStore, WeightsError};
+use super::{ArchReport, OutputFormat, WeightFormat, WeightStore, WeightsError};
 use crate::model::arch::Architecture;
 
 /// What [`average_checkpoints`] did.
@@ -172,35 +171,13 @@ pub fn average_checkpoints(
         .iter()
         .filter(|(_, t)| t.dtype().is_float())
         .count();
-    let (bytes, back) = match format {
-        OutputFormat::SafeTensors => {
-            let bytes = mean.to_safetensors_bytes()?;
-            let back = read_safetensors(output, &bytes)?;
-            (bytes, back)
-        }
-        OutputFormat::T7 => {
-            let bytes = mean.to_t7_bytes(&t7::t7_archive_name(output))?;
-            let (back, _) = read_pytorch_zip(output, &bytes)?;
-            (bytes, back)
-        }
-    };
-    let back = WeightStore::build(output.into(), format.into(), back)?;
-    if let Some(diff) = mean.first_difference(&back) {
-        return Err(WeightsError::Write {
-            path: output.into(),
-            reason: format!("round trip failed: {diff}"),
-        });
-    }
-    crate::util::write_atomic(output, &bytes).map_err(|e| WeightsError::Write {
-        path: output.into(),
-        reason: e.to_string(),
-    })?;
+    let bytes_written = super::convert::write_verified(&mean, output, format)?;
     Ok(Averaging {
         inputs: inputs.len(),
         tensors: mean.len(),
         averaged,
         output_format: format,
-        bytes_written: bytes.len(),
+        bytes_written,
         report,
     })
 }

@@ -83,6 +83,27 @@ pub fn convert_checkpoint(
     let mut store = WeightStore::load(input)?;
     let report = store.ensure_matches(arch, allow_partial)?;
     let input_format = store.format();
+    if format == OutputFormat::T7 && input_format != WeightFormat::PyTorchZip {
+        store = store.in_order_of(arch);
+    }
+    let bytes_written = write_verified(&store, output, format)?;
+    Ok(Conversion {
+        input_format,
+        output_format: format,
+        tensors: store.len(),
+        bytes_written,
+        report,
+    })
+}
+
+/// Encode `store` in `format`, decode the bytes again with this crate's own reader, compare
+/// them bitwise with `store`, and only then write them to `output` atomically (a `.t7`'s archive
+/// folder is named after `output`). Returns the bytes written.
+pub(super) fn write_verified(
+    store: &WeightStore,
+    output: &Path,
+    format: OutputFormat,
+) -> Result<usize, WeightsError> {
     let (bytes, back) = match format {
         OutputFormat::SafeTensors => {
             let bytes = store.to_safetensors_bytes()?;
@@ -90,9 +111,6 @@ pub fn convert_checkpoint(
             (bytes, back)
         }
         OutputFormat::T7 => {
-            if input_format != WeightFormat::PyTorchZip {
-                store = store.in_order_of(arch);
-            }
             let bytes =
                 t7::t7_bytes(&store.tensors, &t7::t7_archive_name(output)).map_err(|reason| {
                     WeightsError::Write {
@@ -115,13 +133,7 @@ pub fn convert_checkpoint(
         path: output.into(),
         reason: e.to_string(),
     })?;
-    Ok(Conversion {
-        input_format,
-        output_format: format,
-        tensors: store.len(),
-        bytes_written: bytes.len(),
-        report,
-    })
+    Ok(bytes.len())
 }
 
 /// [`convert_checkpoint`] to safetensors.
