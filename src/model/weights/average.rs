@@ -23,7 +23,7 @@
 
 use std::path::{Path, PathBuf};
 
-use candle_core::{DType, Tensor};
+use candle_core::DType;
 
 use super::{ArchReport, OutputFormat, WeightFormat, WeightStore, WeightsError};
 use crate::model::arch::Architecture;
@@ -71,8 +71,14 @@ pub fn average_stores(
     };
     let mut tensors = Vec::with_capacity(first.len());
     for (key, t0) in &first.tensors {
-        let mut sum: Option<Tensor> = None;
-        for store in stores {
+        // Floats are summed in f64, integer buffers compared as i64.
+        let wide = if t0.dtype().is_float() {
+            DType::F64
+        } else {
+            DType::I64
+        };
+        let mut sum = t0.to_dtype(wide).map_err(|e| bad(first.path(), key, e))?;
+        for store in &stores[1..] {
             let t = store.tensor(key).ok_or_else(|| WeightsError::MissingKey {
                 path: store.path().into(),
                 key: key.clone(),
@@ -97,23 +103,14 @@ pub fn average_stores(
                     ),
                 });
             }
-            let t = if t0.dtype().is_float() {
-                t.to_dtype(DType::F64)
+            let t = t.to_dtype(wide).map_err(|e| bad(store.path(), key, e))?;
+            sum = if wide == DType::F64 {
+                sum.add(&t)
             } else {
-                t.to_dtype(DType::I64)
+                sum.maximum(&t)
             }
             .map_err(|e| bad(store.path(), key, e))?;
-            sum = Some(
-                match sum {
-                    None => Ok(t),
-                    Some(s) if t0.dtype().is_float() => s.add(&t),
-                    Some(s) => s.maximum(&t),
-                }
-                .map_err(|e| bad(store.path(), key, e))?,
-            );
         }
-        // `stores` is not empty, so the loop ran at least once.
-        let Some(sum) = sum else { unreachable!() };
         let mean = if t0.dtype().is_float() {
             (sum / stores.len() as f64).and_then(|m| m.to_dtype(t0.dtype()))
         } else {
@@ -153,14 +150,13 @@ pub fn average_checkpoints(
         });
     }
     let mut stores = Vec::with_capacity(inputs.len());
-    let mut report = None;
+    let mut reports = Vec::with_capacity(inputs.len());
     for input in inputs {
         let store = WeightStore::load(input)?;
-        let r = store.ensure_matches(arch, allow_partial)?;
-        report.get_or_insert(r);
+        reports.push(store.ensure_matches(arch, allow_partial)?);
         stores.push(store);
     }
-    let Some(report) = report else { unreachable!() };
+    let report = reports.swap_remove(0);
     let mut mean = average_stores(&stores, output)?;
     // A PyTorch file gets `state_dict` order; a safetensors input's order means nothing.
     if stores[0].format() != WeightFormat::PyTorchZip {
@@ -185,7 +181,7 @@ pub fn average_checkpoints(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use candle_core::Device;
+    use candle_core::{Device, Tensor};
 
     fn store(label: &str, w: &[f32], n: i64) -> WeightStore {
         let d = Device::Cpu;
