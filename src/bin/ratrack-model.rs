@@ -36,11 +36,13 @@ const EXIT_DIFFERENCE: u8 = 1;
 #[command(
     name = "ratrack-model",
     version,
-    about = "Inspect and convert RaTrack (Track4D) checkpoints",
+    about = "Inspect, convert and average RaTrack (Track4D) checkpoints",
     after_help = "Exit codes: 0 ok; 1 a check found a difference (inspect: architecture mismatch; \
                   check: a tensor above its tolerance) or an output could not be written; 2 usage \
-                  or bad input (unreadable, corrupt or non-finite checkpoint, convert onto its own \
-                  input, convert/check of mismatched weights without --allow-partial)."
+                  or bad input (unreadable, corrupt or non-finite checkpoint, convert or average \
+                  onto an input, convert/check/average of mismatched weights without \
+                  --allow-partial, average of one checkpoint or of checkpoints that differ in \
+                  keys, shapes or dtypes)."
 )]
 struct Cli {
     #[command(subcommand)]
@@ -72,7 +74,7 @@ enum Command {
                   of single-pair steps. Averaging independently trained networks gives nonsense. \
                   The BatchNorm running statistics are averaged too, which only approximates \
                   what the averaged network would measure, so validate the result \
-                  (ratrack-train validate). The output format follows OUTPUT's extension as for \
+                  (ratrack-train validate). The output format follows --out's extension as for \
                   convert; the same inputs give the same bytes."
 )]
 struct AverageArgs {
