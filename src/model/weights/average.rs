@@ -72,11 +72,8 @@ pub fn average_stores(
     let mut tensors = Vec::with_capacity(first.len());
     for (key, t0) in &first.tensors {
         // Floats are summed in f64, integer buffers compared as i64.
-        let wide = if t0.dtype().is_float() {
-            DType::F64
-        } else {
-            DType::I64
-        };
+        let float = t0.dtype().is_float();
+        let wide = if float { DType::F64 } else { DType::I64 };
         let mut sum = t0.to_dtype(wide).map_err(|e| bad(first.path(), key, e))?;
         for store in &stores[1..] {
             let t = store.tensor(key).ok_or_else(|| WeightsError::MissingKey {
@@ -104,14 +101,10 @@ pub fn average_stores(
                 });
             }
             let t = t.to_dtype(wide).map_err(|e| bad(store.path(), key, e))?;
-            sum = if wide == DType::F64 {
-                sum.add(&t)
-            } else {
-                sum.maximum(&t)
-            }
-            .map_err(|e| bad(store.path(), key, e))?;
+            sum = if float { sum.add(&t) } else { sum.maximum(&t) }
+                .map_err(|e| bad(store.path(), key, e))?;
         }
-        let mean = if t0.dtype().is_float() {
+        let mean = if float {
             (sum / stores.len() as f64).and_then(|m| m.to_dtype(t0.dtype()))
         } else {
             sum.to_dtype(t0.dtype())
@@ -149,17 +142,15 @@ pub fn average_checkpoints(
             path: input.clone(),
         });
     }
-    let mut stores = Vec::with_capacity(inputs.len());
-    let mut reports = Vec::with_capacity(inputs.len());
-    for input in inputs {
-        let store = WeightStore::load(input)?;
-        reports.push(store.ensure_matches(arch, allow_partial)?);
-        stores.push(store);
-    }
-    let report = reports.swap_remove(0);
+    let stores = inputs
+        .iter()
+        .map(|input| WeightStore::load_checked_against(input, arch, allow_partial))
+        .collect::<Result<Vec<_>, _>>()?;
+    let report = stores[0].check(arch);
     let mut mean = average_stores(&stores, output)?;
-    // A PyTorch file gets `state_dict` order; a safetensors input's order means nothing.
-    if stores[0].format() != WeightFormat::PyTorchZip {
+    // As in `convert`: a PyTorch file gets `state_dict` order (the mean keeps the first
+    // input's, which for safetensors is data-offset order and means nothing).
+    if format == OutputFormat::T7 && stores[0].format() != WeightFormat::PyTorchZip {
         mean = mean.in_order_of(arch);
     }
     let averaged = mean
