@@ -30,6 +30,8 @@ use ratrack::train::{
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
 fn main() {
+    // As `ratrack-train` does (`ratrack::util::allocator`).
+    ratrack::util::allocator::keep_freed_memory();
     let f = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures");
     let set = GoldenTrainSet::load(&f.join("ratrack-train"), &f.join("ratrack-forward"))
         .expect("golden set");
@@ -89,6 +91,8 @@ fn main() {
     let mut states: Vec<TrackState> = configs.iter().map(|_| TrackState::default()).collect();
     let mut t_inf = 0f64;
     let mut t = vec![0f64; configs.len()];
+    // Per configuration: forward (with the tracker's index work and the loss), backward, Adam.
+    let mut split = vec![[0f64; 3]; configs.len()];
     for k in 0..n + 1 {
         let (a, b) = pair(k);
         let (pc1, pc2) = (&set.frames[a], &set.frames[b]);
@@ -96,6 +100,7 @@ fn main() {
         inf.step(&mut inf_state, pc1, pc2, None).unwrap();
         let d0 = t0.elapsed().as_secs_f64();
         let mut d = vec![0f64; configs.len()];
+        let mut ds = vec![[0f64; 3]; configs.len()];
         for (i, &(_, stage)) in configs.iter().enumerate() {
             let cfg = StepConfig {
                 stage,
@@ -107,14 +112,24 @@ fn main() {
                 let mut pass = Pass::new(&mut nets[i], true);
                 train_step(&mut pass, &mut states[i], pc1, pc2, &gts[k % 3], &cfg).unwrap()
             };
+            let t2 = Instant::now();
             let g = res.losses.total.value.backward().unwrap();
+            let t3 = Instant::now();
             adams[i].step(&nets[i], &g).unwrap();
             d[i] = t1.elapsed().as_secs_f64();
+            ds[i] = [
+                (t2 - t1).as_secs_f64(),
+                (t3 - t2).as_secs_f64(),
+                t3.elapsed().as_secs_f64(),
+            ];
         }
         if k > 0 {
             // The first round warms caches and allocations.
             t_inf += d0;
             t.iter_mut().zip(&d).for_each(|(t, d)| *t += d);
+            for (s, d) in split.iter_mut().zip(&ds) {
+                s.iter_mut().zip(d).for_each(|(s, d)| *s += d);
+            }
         }
     }
     let per = |x: f64| x / n as f64;
@@ -123,7 +138,7 @@ fn main() {
         per(t_inf) * 1e3,
         1.0 / per(t_inf)
     );
-    for (&(a, stage), &ti) in configs.iter().zip(&t) {
+    for ((&(a, stage), &ti), sp) in configs.iter().zip(&t).zip(&split) {
         let name = match stage {
             Stage::Segmentation => "stage 1",
             Stage::Full => "stage 2",
@@ -134,6 +149,12 @@ fn main() {
             per(ti) * 1e3,
             1.0 / per(ti),
             ti / t_inf
+        );
+        println!(
+            "    forward + loss {:.1} ms, backward {:.1} ms, Adam {:.1} ms",
+            per(sp[0]) * 1e3,
+            per(sp[1]) * 1e3,
+            per(sp[2]) * 1e3
         );
     }
 }

@@ -372,6 +372,69 @@ pub mod interrupt {
     }
 }
 
+/// The binaries' allocator, mimalloc, tuned for the training step.
+///
+/// A training step builds and frees a few hundred MB of candle tensors (many of them 1–5 MB).
+/// mimalloc gives freed memory back to the OS after its purge delay, and the next step faults
+/// the pages in again, each one zeroed by the kernel: `perf` put `clear_page_erms` at a fifth of
+/// the stepping thread's time. [`keep_freed_memory`] turns purging off, so freed memory stays
+/// with the process for reuse. `cargo bench --bench train`, three alternating pairs of runs on
+/// 2 cores: a stage-2 step took 304–362 ms with purging and 274–300 ms without, page faults
+/// fell from 43,000 to 550, and the peak resident memory rose from 518 to 539 MB.
+pub mod allocator {
+    use std::ffi::{c_int, c_long};
+
+    // mimalloc's C library is in every build (the binaries' allocator); name the crate so that
+    // a binary or test that does not install it still links the symbols below.
+    extern crate mimalloc;
+
+    /// `mi_option_purge_delay` in mimalloc's `mi_option_e` (`mimalloc.h`, v2 and v3): the
+    /// milliseconds before freed memory is returned to the OS, `-1` for never.
+    const MI_OPTION_PURGE_DELAY: c_int = 15;
+
+    extern "C" {
+        // mimalloc's public option API (`mimalloc.h`); both only read or write an option slot.
+        fn mi_option_set(option: c_int, value: c_long);
+        fn mi_option_get(option: c_int) -> c_long;
+    }
+
+    /// Keep freed memory in the process (mimalloc's purge delay `-1`) unless the user set
+    /// `MIMALLOC_PURGE_DELAY` (or its old name `MIMALLOC_RESET_DELAY`), which then wins.
+    pub fn keep_freed_memory() {
+        if std::env::var_os("MIMALLOC_PURGE_DELAY").is_none()
+            && std::env::var_os("MIMALLOC_RESET_DELAY").is_none()
+        {
+            // SAFETY: sets one integer option of mimalloc; valid at any time, any thread.
+            unsafe { mi_option_set(MI_OPTION_PURGE_DELAY, -1) }
+        }
+    }
+
+    /// mimalloc's purge delay now, in milliseconds (`-1`: never).
+    pub fn purge_delay_ms() -> i64 {
+        // SAFETY: reads one integer option of mimalloc.
+        i64::from(unsafe { mi_option_get(MI_OPTION_PURGE_DELAY) })
+    }
+
+    #[cfg(test)]
+    mod tests {
+        use super::*;
+
+        #[test]
+        fn the_purge_delay_option_is_the_one_set() {
+            if std::env::var_os("MIMALLOC_PURGE_DELAY").is_some()
+                || std::env::var_os("MIMALLOC_RESET_DELAY").is_some()
+            {
+                return; // the user's value stands; nothing to compare against
+            }
+            // mimalloc v3's default purge delay is 1000 ms, a value no neighbouring option
+            // has by default: a wrong option index (a reordered enum) fails here.
+            assert_eq!(purge_delay_ms(), 1000);
+            keep_freed_memory();
+            assert_eq!(purge_delay_ms(), -1);
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -157,6 +157,7 @@ struct CheckArgs {
 
 fn main() -> ExitCode {
     one_thread_by_default();
+    ratrack::util::allocator::keep_freed_memory();
     let cli = Cli::parse();
     cli.verbosity.apply();
     match cli.command {
