@@ -18,8 +18,9 @@ use candle_core::{DType, Device, Tensor, Var};
 use serde::{Deserialize, Serialize};
 
 use super::ops::{
-    batch_norm_train, batch_norm_weighted, bn_batch_stats, bn_update_running, bn_weighted_stats,
-    index_tensor, leaky_relu, max_first, max_rows, max_segments, relu, sigmoid, values,
+    batch_norm_train, batch_norm_weighted, bias_add, bn_batch_stats, bn_update_running,
+    bn_weighted_stats, index_tensor, leaky_relu, max_first, max_rows, max_segments, relu, sigmoid,
+    values, weighted_group_sum, with_f32,
 };
 use crate::model::arch::{Architecture, ParamKind};
 use crate::model::geometry::{NPOINT, SA_NSAMPLES, SA_RADII};
@@ -436,7 +437,7 @@ impl<'a> Pass<'a> {
         let w = w.reshape((cout, w.elem_count() / cout))?;
         let y = self.mm(x, &w.t()?)?;
         match bkey {
-            Some(b) => y.broadcast_add(&self.net.w(b)?),
+            Some(b) => bias_add(&y, &self.net.w(b)?),
             None => Ok(y),
         }
     }
@@ -504,7 +505,7 @@ impl<'a> Pass<'a> {
                     (y, m, s, r)
                 }
                 Arithmetic::Fast => {
-                    let st = bn_weighted_stats(&values(x)?, r, c, weight);
+                    let st = with_f32(x, |v| bn_weighted_stats(v, r, c, weight))?;
                     let y = batch_norm_weighted(x, &gamma, &beta, weight, &st, BN_EPS)?;
                     (y, st.mean, st.var_sum, st.total.round() as usize)
                 }
@@ -682,7 +683,7 @@ impl<'a> Pass<'a> {
                 let w = self.weight_2d("fc_layer.mlp_convs.0.weight")?;
                 let y =
                     self.split_product(&[(f1, Some(&rep)), (f2, Some(&flat)), (&dir, None)], &w)?;
-                let y = y.broadcast_add(&self.net.w("fc_layer.mlp_convs.0.bias")?)?;
+                let y = bias_add(&y, &self.net.w("fc_layer.mlp_convs.0.bias")?)?;
                 (leaky_relu(&y, 0.1)?, 1)
             }
         };
@@ -697,7 +698,7 @@ impl<'a> Pass<'a> {
             )?;
         }
         let w = self.weight_net("fc_layer.weightnet1", &dir)?;
-        let p2p = (w * h)?.reshape((n1, k, 256))?.sum(1)?;
+        let p2p = weighted_group_sum(&w, &h, k)?;
         let nb1: Vec<Vec<usize>> = xyz1
             .iter()
             .map(|q| knn(xyz1, q, KNN, &mut scratch))
@@ -707,7 +708,7 @@ impl<'a> Pass<'a> {
         let dir1 = directions(xyz1, xyz1, &nb1, &dev)?;
         let w1 = self.weight_net("fc_layer.weightnet2", &dir1)?;
         let g = p2p.index_select(&index_tensor(&flat1, &dev)?, 0)?;
-        (w1 * g)?.reshape((n1, ks, 256))?.sum(1)
+        weighted_group_sum(&w1, &g, ks)
     }
 
     /// `sf_mlp` + `conv2` of the classifier (`fd_layer.cp`) or the flow predictor (`fd_layer.fp`).

@@ -45,11 +45,17 @@ impl CustomOp1 for Leaky {
         Ok((CpuStorage::F32(y), l.shape().clone()))
     }
     fn bwd(&self, arg: &Tensor, _res: &Tensor, g: &Tensor) -> Result<Option<Tensor>> {
-        let x = arg.flatten_all()?.to_vec1::<f32>()?;
         let k = self.0;
-        let m: Vec<f32> = x.iter().map(|&v| if v > 0.0 { 1.0 } else { k }).collect();
-        let m = Tensor::from_vec(m, arg.shape(), arg.device())?;
-        Ok(Some(g.mul(&m)?))
+        // `g · (x > 0 ? 1 : k)` in one pass over both, as candle's `g.mul(mask)` rounds it.
+        let dx: Vec<f32> = with_f32(arg, |x| {
+            with_f32(g, |g| {
+                x.iter()
+                    .zip(g)
+                    .map(|(&v, &g)| if v > 0.0 { g * 1.0 } else { g * k })
+                    .collect()
+            })
+        })??;
+        Ok(Some(Tensor::from_vec(dx, arg.shape(), arg.device())?))
     }
 }
 
@@ -190,6 +196,168 @@ pub fn values(t: &Tensor) -> Result<Vec<f32>> {
         .to_dtype(DType::F32)?
         .flatten_all()?
         .to_vec1::<f32>()
+}
+
+/// `f` of a tensor's values as a flat f32 slice: borrowed from the storage when the tensor is
+/// a contiguous f32 CPU tensor (the rule in a training step), copied by [`values`] otherwise.
+/// The values are those [`values`] gives; only the copy (a few MB per large tensor) is saved.
+pub fn with_f32<R>(t: &Tensor, f: impl FnOnce(&[f32]) -> R) -> Result<R> {
+    {
+        let (storage, layout) = t.storage_and_layout();
+        if let candle_core::Storage::Cpu(CpuStorage::F32(v)) = &*storage {
+            if let Some((a, b)) = layout.contiguous_offsets() {
+                return Ok(f(&v[a..b]));
+            }
+        }
+    }
+    Ok(f(&values(t)?))
+}
+
+/// `x (R, C) + b (C)` broadcast over the rows, with the backward written out: `dx = g`,
+/// `db` = the column sums of `g`, added row by row from 0 as candle's broadcast backward
+/// adds them (the same bits), but in one pass over `g` instead of candle's generic reduction,
+/// which divides two indices per element for a reduction over rows, and without the
+/// broadcast node's zero-filled `(R, C)` gradient buffer.
+struct BiasAdd;
+
+impl candle_core::CustomOp2 for BiasAdd {
+    fn name(&self) -> &'static str {
+        "bias-add"
+    }
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let x = f32_slice(s1, l1, self.name())?;
+        let b = f32_slice(s2, l2, self.name())?;
+        let (_, c) = dims2_of(l1)?;
+        if b.len() != c {
+            candle_core::bail!("bias-add: {c} columns, {} biases", b.len());
+        }
+        let mut y = Vec::with_capacity(x.len());
+        for row in x.chunks_exact(c.max(1)) {
+            y.extend(row.iter().zip(b).map(|(x, b)| x + b));
+        }
+        Ok((CpuStorage::F32(y), l1.shape().clone()))
+    }
+    fn bwd(
+        &self,
+        _x: &Tensor,
+        b: &Tensor,
+        _res: &Tensor,
+        g: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>)> {
+        let c = b.elem_count();
+        let db = with_f32(g, |g| {
+            let mut db = vec![0f32; c];
+            for row in g.chunks_exact(c.max(1)) {
+                db.iter_mut().zip(row).for_each(|(d, g)| *d += g);
+            }
+            db
+        })?;
+        Ok((
+            Some(g.clone()),
+            Some(Tensor::from_vec(db, b.shape(), b.device())?),
+        ))
+    }
+}
+
+/// `x (R, C) + b` for a bias `b` of `C` values (any shape with that many), differentiable in
+/// both; the same bits as `x.broadcast_add(b)` forward and backward.
+pub fn bias_add(x: &Tensor, b: &Tensor) -> Result<Tensor> {
+    x.contiguous()?.apply_op2(&b.contiguous()?, BiasAdd)
+}
+
+/// `out[i] = Σ_{s<k} w[i·k+s] ⊙ h[i·k+s]` for `w`, `h` `(n·k, C)` → `(n, C)`: the weighted
+/// pooling of the cost volume. The products are rounded and summed from 0 in `s` order, as
+/// `(w * h).reshape((n, k, C)).sum(1)` computes them, and the backward is that of the
+/// composition (`dw = g[i] ⊙ h`, `dh = g[i] ⊙ w`), without the `(n·k, C)` product and its
+/// gradients as tensors and without candle's generic middle-dimension reduction.
+struct WeightedGroupSum {
+    k: usize,
+}
+
+impl candle_core::CustomOp2 for WeightedGroupSum {
+    fn name(&self) -> &'static str {
+        "weighted-group-sum"
+    }
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let w = f32_slice(s1, l1, self.name())?;
+        let h = f32_slice(s2, l2, self.name())?;
+        let (rows, c) = dims2_of(l1)?;
+        if l2.dims() != l1.dims() || self.k == 0 || rows % self.k != 0 {
+            candle_core::bail!(
+                "weighted-group-sum: weights {:?}, values {:?}, groups of {}",
+                l1.dims(),
+                l2.dims(),
+                self.k
+            );
+        }
+        let n = rows / self.k;
+        let mut out = vec![0f32; n * c];
+        for (i, o) in out.chunks_exact_mut(c.max(1)).enumerate() {
+            for s in 0..self.k {
+                let r = (i * self.k + s) * c;
+                for ((o, a), b) in o.iter_mut().zip(&w[r..r + c]).zip(&h[r..r + c]) {
+                    *o += a * b;
+                }
+            }
+        }
+        Ok((CpuStorage::F32(out), Shape::from((n, c))))
+    }
+    fn bwd(
+        &self,
+        w: &Tensor,
+        h: &Tensor,
+        _res: &Tensor,
+        g: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>)> {
+        let (rows, c) = w.dims2()?;
+        let k = self.k;
+        // One output row's gradient times the other factor, for each of its k input rows.
+        let times_g = |other: &[f32], g: &[f32]| -> Vec<f32> {
+            let mut d = Vec::with_capacity(rows * c);
+            for (r, o) in other.chunks_exact(c.max(1)).enumerate() {
+                let gi = &g[(r / k) * c..(r / k + 1) * c];
+                d.extend(gi.iter().zip(o).map(|(g, o)| g * o));
+            }
+            d
+        };
+        let (dw, dh) = with_f32(g, |g| -> Result<_> {
+            let dw = if w.track_op() {
+                Some(with_f32(h, |h| times_g(h, g))?)
+            } else {
+                None
+            };
+            let dh = if h.track_op() {
+                Some(with_f32(w, |w| times_g(w, g))?)
+            } else {
+                None
+            };
+            Ok((dw, dh))
+        })??;
+        let t = |d: Option<Vec<f32>>| -> Result<Option<Tensor>> {
+            d.map(|d| Tensor::from_vec(d, (rows, c), w.device()))
+                .transpose()
+        };
+        Ok((t(dw)?, t(dh)?))
+    }
+}
+
+/// [`WeightedGroupSum`]: `(w * h).reshape((n, k, C)).sum(1)`, the same bits forward and
+/// backward.
+pub fn weighted_group_sum(w: &Tensor, h: &Tensor, k: usize) -> Result<Tensor> {
+    w.contiguous()?
+        .apply_op2(&h.contiguous()?, WeightedGroupSum { k })
 }
 
 /// Lanes of PyTorch's vectorised float reductions (`vec::reduce_all`): 8 (AVX2, the
@@ -493,9 +661,26 @@ impl candle_core::CustomOp3 for BnWeightedOp {
         grad: &Tensor,
     ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
         let (rows, c) = x.dims2()?;
-        let xv = values(x)?;
         let gv = values(gamma)?;
-        let dy = values(&grad.contiguous()?)?;
+        // The input and the gradient read in place (a copy each otherwise, a few MB).
+        with_f32(x, |xv| {
+            with_f32(grad, |dy| self.backward(xv, &gv, dy, rows, c, x.device()))
+        })??
+    }
+}
+
+impl BnWeightedOp {
+    /// [`candle_core::CustomOp3::bwd`] on the values: `xv` the input, `gv` γ, `dy` the
+    /// output's gradient, all row-major `(rows, c)`.
+    fn backward(
+        &self,
+        xv: &[f32],
+        gv: &[f32],
+        dy: &[f32],
+        rows: usize,
+        c: usize,
+        dev: &candle_core::Device,
+    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
         let mut s1 = vec![0f64; c];
         let mut s2 = vec![0f64; c];
         for r in 0..rows {
@@ -518,7 +703,6 @@ impl candle_core::CustomOp3 for BnWeightedOp {
                 dx[r * c + ch] = k[ch] * (dy[r * c + ch] - w * (a[ch] + xh * b[ch]));
             }
         }
-        let dev = x.device();
         let dg: Vec<f32> = s2.iter().map(|&v| v as f32).collect();
         let db: Vec<f32> = s1.iter().map(|&v| v as f32).collect();
         Ok((
@@ -564,7 +748,13 @@ pub fn max_segments(x: &Tensor, offsets: &[usize]) -> Result<Tensor> {
     if offsets.first() != Some(&0) || offsets.last() != Some(&rows) {
         candle_core::bail!("max_segments: offsets do not cover {rows} rows");
     }
-    let v = values(x)?;
+    let idx = with_f32(x, |v| segment_argmax(v, offsets, c))??;
+    let idx = Tensor::from_vec(idx, (offsets.len() - 1, c), x.device())?;
+    x.contiguous()?.gather(&idx, 0)
+}
+
+/// The first maximal row of each segment and channel of the row-major `v` (`c` columns).
+fn segment_argmax(v: &[f32], offsets: &[usize], c: usize) -> Result<Vec<u32>> {
     let groups = offsets.len() - 1;
     let mut idx = vec![0u32; groups * c];
     for g in 0..groups {
@@ -586,8 +776,7 @@ pub fn max_segments(x: &Tensor, offsets: &[usize]) -> Result<Tensor> {
             }
         }
     }
-    let idx = Tensor::from_vec(idx, (groups, c), x.device())?;
-    x.contiguous()?.gather(&idx, 0)
+    Ok(idx)
 }
 
 #[cfg(test)]
@@ -635,6 +824,109 @@ mod tests {
                 "element {i}: finite difference {fd} vs autograd {}",
                 g[i]
             );
+        }
+    }
+
+    /// Deterministic values in [-1, 1) with some exact zeros and repeated values.
+    fn pseudo(n: usize, seed: u32) -> Vec<f32> {
+        let mut x = seed.wrapping_mul(2654435761).wrapping_add(12345);
+        (0..n)
+            .map(|i| {
+                x ^= x << 13;
+                x ^= x >> 17;
+                x ^= x << 5;
+                if i % 11 == 3 {
+                    0.0
+                } else {
+                    (x % 2001) as f32 / 1000.0 - 1.0
+                }
+            })
+            .collect()
+    }
+
+    /// Values and gradients (w.r.t. each var, under a fixed upstream weighting) of `f`, as bits.
+    fn bits_and_grads(vars: &[&Var], f: impl Fn() -> Result<Tensor>) -> (Vec<u32>, Vec<Vec<u32>>) {
+        let y = f().unwrap();
+        let up = Tensor::from_vec(pseudo(y.elem_count(), 99), y.shape(), y.device()).unwrap();
+        let g = (&y * &up).unwrap().sum_all().unwrap().backward().unwrap();
+        let bits =
+            |t: &Tensor| -> Vec<u32> { values(t).unwrap().iter().map(|v| v.to_bits()).collect() };
+        let grads = vars
+            .iter()
+            .map(|v| bits(g.get(v.as_tensor()).unwrap()))
+            .collect();
+        (bits(&y), grads)
+    }
+
+    #[test]
+    fn bias_add_is_candles_broadcast_add_bit_for_bit() {
+        let dev = Device::Cpu;
+        let (r, c) = (37, 13);
+        let x = Var::from_vec(pseudo(r * c, 1), (r, c), &dev).unwrap();
+        let b = Var::from_vec(pseudo(c, 2), c, &dev).unwrap();
+        let ours = bits_and_grads(&[&x, &b], || bias_add(x.as_tensor(), b.as_tensor()));
+        let candle = bits_and_grads(&[&x, &b], || x.as_tensor().broadcast_add(b.as_tensor()));
+        assert_eq!(ours, candle);
+        // Gradients through both inputs, by finite differences.
+        let b0 = Tensor::from_vec(pseudo(c, 2), c, &dev).unwrap();
+        fd_check(pseudo(r * c, 1), &[r, c], |x| bias_add(x, &b0)?.sqr());
+        let x0 = Tensor::from_vec(pseudo(r * c, 1), (r, c), &dev).unwrap();
+        fd_check(pseudo(c, 2), &[c], |b| bias_add(&x0, b)?.sqr());
+        // A bias of the wrong length is an error, not a panic.
+        let short = Tensor::from_vec(pseudo(c - 1, 2), c - 1, &dev).unwrap();
+        assert!(bias_add(&x0, &short).is_err());
+    }
+
+    #[test]
+    fn weighted_group_sum_is_candles_composition_bit_for_bit() {
+        let dev = Device::Cpu;
+        let (n, k, c) = (7, 5, 11);
+        let w = Var::from_vec(pseudo(n * k * c, 3), (n * k, c), &dev).unwrap();
+        let h = Var::from_vec(pseudo(n * k * c, 4), (n * k, c), &dev).unwrap();
+        let ours = bits_and_grads(&[&w, &h], || {
+            weighted_group_sum(w.as_tensor(), h.as_tensor(), k)
+        });
+        let candle = bits_and_grads(&[&w, &h], || {
+            (w.as_tensor() * h.as_tensor())?.reshape((n, k, c))?.sum(1)
+        });
+        assert_eq!(ours, candle);
+        let h0 = Tensor::from_vec(pseudo(n * k * c, 4), (n * k, c), &dev).unwrap();
+        fd_check(pseudo(n * k * c, 3), &[n * k, c], |w| {
+            weighted_group_sum(w, &h0, k)?.sqr()
+        });
+        let w0 = Tensor::from_vec(pseudo(n * k * c, 3), (n * k, c), &dev).unwrap();
+        fd_check(pseudo(n * k * c, 4), &[n * k, c], |h| {
+            weighted_group_sum(&w0, h, k)?.sqr()
+        });
+        // Rows that are not groups of k, or mismatched shapes: errors.
+        assert!(weighted_group_sum(&w0, &h0, 4).is_err());
+        let other = Tensor::from_vec(pseudo(n * k * (c - 1), 5), (n * k, c - 1), &dev).unwrap();
+        assert!(weighted_group_sum(&w0, &other, k).is_err());
+    }
+
+    #[test]
+    fn leaky_backward_is_the_masked_product_bit_for_bit() {
+        let dev = Device::Cpu;
+        let x = Var::from_vec(pseudo(200, 6), (20, 10), &dev).unwrap();
+        for slope in [0.0f32, 0.1] {
+            let (_, ours) = bits_and_grads(&[&x], || leaky_relu(x.as_tensor(), slope));
+            // PyTorch's rule as a candle composition: g · (x > 0 ? 1 : slope).
+            let mask: Vec<f32> = pseudo(200, 6)
+                .iter()
+                .map(|&v| if v > 0.0 { 1.0 } else { slope })
+                .collect();
+            let up = Tensor::from_vec(pseudo(200, 99), (20, 10), &dev).unwrap();
+            let want: Vec<u32> = (up * Tensor::from_vec(mask, (20, 10), &dev).unwrap())
+                .unwrap()
+                .flatten_all()
+                .unwrap()
+                .to_vec1::<f32>()
+                .unwrap()
+                .iter()
+                // candle adds each gradient to a zero-filled buffer: -0 becomes +0.
+                .map(|v| (v + 0.0).to_bits())
+                .collect();
+            assert_eq!(ours[0], want, "slope {slope}");
         }
     }
 
