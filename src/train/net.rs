@@ -18,9 +18,9 @@ use candle_core::{DType, Device, Tensor, Var};
 use serde::{Deserialize, Serialize};
 
 use super::ops::{
-    batch_norm_train, batch_norm_weighted, bias_add, bn_batch_stats, bn_update_running,
-    bn_weighted_stats, index_tensor, leaky_relu, max_first, max_rows, max_segments, relu, sigmoid,
-    values, weighted_group_sum, with_f32,
+    batch_norm_train, batch_norm_weighted, bias_add, bias_leaky_relu, bn_batch_stats,
+    bn_update_running, bn_weighted_stats, index_tensor, max_first, max_rows, max_segments, relu,
+    sigmoid, values, weighted_group_sum, with_f32,
 };
 use crate::model::arch::{Architecture, ParamKind};
 use crate::model::geometry::{NPOINT, SA_NSAMPLES, SA_RADII};
@@ -477,6 +477,13 @@ impl<'a> Pass<'a> {
         sum.ok_or_else(|| terr("split product of nothing"))
     }
 
+    /// [`Self::conv`] with its bias, then LeakyReLU(`slope`) (0: ReLU), as one node.
+    fn conv_leaky(&self, x: &Tensor, wkey: &str, bkey: &str, slope: f32) -> Res<Tensor> {
+        let w = self.weight_2d(wkey)?;
+        let y = self.mm(x, &w.t()?)?;
+        bias_leaky_relu(&y, &self.net.w(bkey)?, slope)
+    }
+
     fn linear(&self, x: &Tensor, prefix: &str) -> Res<Tensor> {
         self.conv(
             x,
@@ -638,11 +645,12 @@ impl<'a> Pass<'a> {
     fn weight_net(&self, prefix: &str, dir: &Tensor) -> Res<Tensor> {
         let mut x = dir.clone();
         for i in 0..3 {
-            x = relu(&self.conv(
+            x = self.conv_leaky(
                 &x,
                 &format!("{prefix}.mlp_convs.{i}.weight"),
-                Some(&format!("{prefix}.mlp_convs.{i}.bias")),
-            )?)?;
+                &format!("{prefix}.mlp_convs.{i}.bias"),
+                0.0,
+            )?;
         }
         Ok(x)
     }
@@ -683,17 +691,15 @@ impl<'a> Pass<'a> {
                 let w = self.weight_2d("fc_layer.mlp_convs.0.weight")?;
                 let y =
                     self.split_product(&[(f1, Some(&rep)), (f2, Some(&flat)), (&dir, None)], &w)?;
-                let y = bias_add(&y, &self.net.w("fc_layer.mlp_convs.0.bias")?)?;
-                (leaky_relu(&y, 0.1)?, 1)
+                let b = self.net.w("fc_layer.mlp_convs.0.bias")?;
+                (bias_leaky_relu(&y, &b, 0.1)?, 1)
             }
         };
         for i in first..3 {
-            h = leaky_relu(
-                &self.conv(
-                    &h,
-                    &format!("fc_layer.mlp_convs.{i}.weight"),
-                    Some(&format!("fc_layer.mlp_convs.{i}.bias")),
-                )?,
+            h = self.conv_leaky(
+                &h,
+                &format!("fc_layer.mlp_convs.{i}.weight"),
+                &format!("fc_layer.mlp_convs.{i}.bias"),
                 0.1,
             )?;
         }

@@ -271,6 +271,83 @@ pub fn bias_add(x: &Tensor, b: &Tensor) -> Result<Tensor> {
     x.contiguous()?.apply_op2(&b.contiguous()?, BiasAdd)
 }
 
+/// `leaky(x (R, C) + b (C))` (`slope` 0: ReLU), the composition [`bias_add`] then
+/// [`leaky_relu`] as one node: the backward masks `g` by the output's sign (`y > 0` exactly
+/// when `x + b > 0`, NaN included) and sums the masked rows for `db`, the same bits as the two
+/// ops, without the intermediate `(R, C)` tensor and its zero-filled gradient buffer.
+struct BiasLeaky {
+    slope: f32,
+}
+
+impl candle_core::CustomOp2 for BiasLeaky {
+    fn name(&self) -> &'static str {
+        "bias-leaky-relu"
+    }
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let x = f32_slice(s1, l1, self.name())?;
+        let b = f32_slice(s2, l2, self.name())?;
+        let (_, c) = dims2_of(l1)?;
+        if b.len() != c {
+            candle_core::bail!("bias-leaky-relu: {c} columns, {} biases", b.len());
+        }
+        let k = self.slope;
+        let mut y = Vec::with_capacity(x.len());
+        for row in x.chunks_exact(c.max(1)) {
+            y.extend(row.iter().zip(b).map(|(x, b)| {
+                let v = x + b;
+                if v > 0.0 {
+                    v
+                } else if k == 0.0 {
+                    0.0
+                } else {
+                    v * k
+                }
+            }));
+        }
+        Ok((CpuStorage::F32(y), l1.shape().clone()))
+    }
+    fn bwd(
+        &self,
+        x: &Tensor,
+        b: &Tensor,
+        res: &Tensor,
+        g: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>)> {
+        let c = b.elem_count();
+        let k = self.slope;
+        let (dx, db) = with_f32(res, |y| {
+            with_f32(g, |g| {
+                let dx: Vec<f32> = y
+                    .iter()
+                    .zip(g)
+                    .map(|(&v, &g)| if v > 0.0 { g * 1.0 } else { g * k })
+                    .collect();
+                let mut db = vec![0f32; c];
+                for row in dx.chunks_exact(c.max(1)) {
+                    db.iter_mut().zip(row).for_each(|(d, g)| *d += g);
+                }
+                (dx, db)
+            })
+        })??;
+        Ok((
+            Some(Tensor::from_vec(dx, x.shape(), x.device())?),
+            Some(Tensor::from_vec(db, b.shape(), b.device())?),
+        ))
+    }
+}
+
+/// [`BiasLeaky`]: `leaky_relu(bias_add(x, b), slope)` (`slope` 0: `relu`) in one node.
+pub fn bias_leaky_relu(x: &Tensor, b: &Tensor, slope: f32) -> Result<Tensor> {
+    x.contiguous()?
+        .apply_op2(&b.contiguous()?, BiasLeaky { slope })
+}
+
 /// `out[i] = Σ_{s<k} w[i·k+s] ⊙ h[i·k+s]` for `w`, `h` `(n·k, C)` → `(n, C)`: the weighted
 /// pooling of the cost volume. The products are rounded and summed from 0 in `s` order, as
 /// `(w * h).reshape((n, k, C)).sum(1)` computes them, and the backward is that of the
@@ -875,6 +952,35 @@ mod tests {
         // A bias of the wrong length is an error, not a panic.
         let short = Tensor::from_vec(pseudo(c - 1, 2), c - 1, &dev).unwrap();
         assert!(bias_add(&x0, &short).is_err());
+    }
+
+    #[test]
+    fn bias_leaky_relu_is_the_two_ops_bit_for_bit() {
+        let dev = Device::Cpu;
+        let (r, c) = (41, 9);
+        let x = Var::from_vec(pseudo(r * c, 7), (r, c), &dev).unwrap();
+        // Biases that cancel some inputs exactly: pre-activations of exactly 0.
+        let mut bv = pseudo(c, 8);
+        bv[0] = -pseudo(r * c, 7)[0];
+        let b = Var::from_vec(bv.clone(), c, &dev).unwrap();
+        for slope in [0.0f32, 0.1] {
+            let ours = bits_and_grads(&[&x, &b], || {
+                bias_leaky_relu(x.as_tensor(), b.as_tensor(), slope)
+            });
+            let two = bits_and_grads(&[&x, &b], || {
+                leaky_relu(&bias_add(x.as_tensor(), b.as_tensor())?, slope)
+            });
+            assert_eq!(ours, two, "slope {slope}");
+        }
+        // Finite differences away from the kink: |x + b| >= 0.05 with b = 0, steps of 0.01.
+        let away: Vec<f32> = pseudo(r * c, 7)
+            .iter()
+            .map(|&v| if v >= 0.0 { v + 0.05 } else { v - 0.05 })
+            .collect();
+        let b0 = Tensor::zeros(c, DType::F32, &dev).unwrap();
+        fd_check(away.clone(), &[r, c], |x| bias_leaky_relu(x, &b0, 0.1));
+        let x0 = Tensor::from_vec(away, (r, c), &dev).unwrap();
+        fd_check(vec![0.0; c], &[c], |b| bias_leaky_relu(&x0, b, 0.1));
     }
 
     #[test]
