@@ -105,15 +105,73 @@ pub fn update(c: &AdamConfig, lr: f64, p: &mut [f32], grad: &[f32], st: &mut Ada
     let bc2 = 1.0 - c.beta2.powi(st.step as i32);
     let step_size = (-(lr / bc1)) as f32;
     let bc2_sqrt = bc2.sqrt() as f32;
-    for i in 0..p.len() {
+    let k = Coefficients {
+        w1,
+        b2,
+        one_m_b2,
+        wd,
+        eps,
+        step_size,
+        bc2_sqrt,
+    };
+    let (m, v) = (&mut st.exp_avg[..], &mut st.exp_avg_sq[..]);
+    #[cfg(target_arch = "x86_64")]
+    if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
+        // SAFETY: the CPU has the features the function is compiled for.
+        unsafe { update_avx2_fma(&k, p, grad, m, v) };
+        return;
+    }
+    update_loop(&k, p, grad, m, v);
+}
+
+/// The per-element constants of one [`update`].
+struct Coefficients {
+    w1: f32,
+    b2: f32,
+    one_m_b2: f32,
+    wd: f32,
+    eps: f32,
+    step_size: f32,
+    bc2_sqrt: f32,
+}
+
+/// [`update_loop`] compiled with AVX2 and FMA: `mul_add` becomes one fused instruction instead
+/// of a call to the library's `fmaf`, and the loop vectorises. The same bits: a fused
+/// multiply-add, `sqrt` and `/` are correctly rounded in every form.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn update_avx2_fma(
+    k: &Coefficients,
+    p: &mut [f32],
+    g: &[f32],
+    m: &mut [f32],
+    v: &mut [f32],
+) {
+    update_loop(k, p, g, m, v)
+}
+
+#[inline(always)]
+fn update_loop(k: &Coefficients, p: &mut [f32], grad: &[f32], m: &mut [f32], v: &mut [f32]) {
+    let Coefficients {
+        w1,
+        b2,
+        one_m_b2,
+        wd,
+        eps,
+        step_size,
+        bc2_sqrt,
+    } = *k;
+    let n = p.len().min(grad.len()).min(m.len()).min(v.len());
+    let (p, grad, m, v) = (&mut p[..n], &grad[..n], &mut m[..n], &mut v[..n]);
+    for i in 0..n {
         let gi = if wd != 0.0 {
             p[i].mul_add(wd, grad[i])
         } else {
             grad[i]
         };
-        let m = &mut st.exp_avg[i];
+        let m = &mut m[i];
         *m = (gi - *m).mul_add(w1, *m);
-        let v = &mut st.exp_avg_sq[i];
+        let v = &mut v[i];
         *v = (one_m_b2 * gi).mul_add(gi, *v * b2);
         let denom = v.sqrt() / bc2_sqrt + eps;
         p[i] += (step_size * *m) / denom;
@@ -143,5 +201,44 @@ mod tests {
         // Second step with the same gradient: m and v are bias-corrected, so again ≈ lr.
         update(&cfg, 1e-3, &mut p, &[0.5, -2.0, 0.0], &mut st);
         assert!((p[0] - 0.998).abs() < 2e-6, "{p:?}");
+    }
+
+    #[test]
+    fn the_vectorised_update_is_the_scalar_one_bit_for_bit() {
+        let cfg = AdamConfig::default();
+        let n = 1037;
+        let val = |i: usize, s: f32| ((i as f32 * s).sin() * 3.0).powi(3);
+        let grads: Vec<Vec<f32>> = (0..3)
+            .map(|t| (0..n).map(|i| val(i + t, 0.37)).collect())
+            .collect();
+        let mut p1: Vec<f32> = (0..n).map(|i| val(i, 0.11)).collect();
+        let mut p2 = p1.clone();
+        let new_state = || AdamState {
+            exp_avg: vec![0.0; n],
+            exp_avg_sq: vec![0.0; n],
+            step: 0,
+        };
+        let (mut s1, mut s2) = (new_state(), new_state());
+        for g in &grads {
+            update(&cfg, 1e-3, &mut p1, g, &mut s1);
+            // The portable loop, as on a CPU without AVX2/FMA.
+            s2.step += 1;
+            let bc1 = 1.0 - cfg.beta1.powi(s2.step as i32);
+            let bc2 = 1.0 - cfg.beta2.powi(s2.step as i32);
+            let k = Coefficients {
+                w1: (1.0 - cfg.beta1) as f32,
+                b2: cfg.beta2 as f32,
+                one_m_b2: (1.0 - cfg.beta2) as f32,
+                wd: cfg.weight_decay as f32,
+                eps: cfg.eps as f32,
+                step_size: (-(1e-3 / bc1)) as f32,
+                bc2_sqrt: bc2.sqrt() as f32,
+            };
+            update_loop(&k, &mut p2, g, &mut s2.exp_avg, &mut s2.exp_avg_sq);
+        }
+        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&p1), bits(&p2));
+        assert_eq!(bits(&s1.exp_avg), bits(&s2.exp_avg));
+        assert_eq!(bits(&s1.exp_avg_sq), bits(&s2.exp_avg_sq));
     }
 }
