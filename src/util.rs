@@ -410,9 +410,9 @@ pub mod allocator {
     }
 
     /// mimalloc's purge delay now, in milliseconds (`-1`: never).
-    pub fn purge_delay_ms() -> i64 {
+    pub fn purge_delay_ms() -> c_long {
         // SAFETY: reads one integer option of mimalloc.
-        i64::from(unsafe { mi_option_get(MI_OPTION_PURGE_DELAY) })
+        unsafe { mi_option_get(MI_OPTION_PURGE_DELAY) }
     }
 
     #[cfg(test)]
