@@ -114,14 +114,7 @@ pub fn update(c: &AdamConfig, lr: f64, p: &mut [f32], grad: &[f32], st: &mut Ada
         step_size,
         bc2_sqrt,
     };
-    let (m, v) = (&mut st.exp_avg[..], &mut st.exp_avg_sq[..]);
-    #[cfg(target_arch = "x86_64")]
-    if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
-        // SAFETY: the CPU has the features the function is compiled for.
-        unsafe { update_avx2_fma(&k, p, grad, m, v) };
-        return;
-    }
-    update_loop(&k, p, grad, m, v);
+    update_loop(&k, p, grad, &mut st.exp_avg, &mut st.exp_avg_sq);
 }
 
 /// The per-element constants of one [`update`].
@@ -135,22 +128,11 @@ struct Coefficients {
     bc2_sqrt: f32,
 }
 
-/// [`update_loop`] compiled with AVX2 and FMA: `mul_add` becomes one fused instruction instead
-/// of a call to the library's `fmaf`, and the loop vectorises. The same bits: a fused
-/// multiply-add, `sqrt` and `/` are correctly rounded in every form.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-unsafe fn update_avx2_fma(
-    k: &Coefficients,
-    p: &mut [f32],
-    g: &[f32],
-    m: &mut [f32],
-    v: &mut [f32],
-) {
-    update_loop(k, p, g, m, v)
-}
-
-#[inline(always)]
+/// The element loop of [`update`]. Also compiled for AVX2+FMA and picked at run time
+/// (`multiversion`): there `mul_add` is one instruction instead of a call to the library's
+/// `fmaf` and the loop vectorises; the same bits, since a fused multiply-add, `sqrt` and `/`
+/// are correctly rounded in every form (unit test against a plain loop).
+#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
 fn update_loop(k: &Coefficients, p: &mut [f32], grad: &[f32], m: &mut [f32], v: &mut [f32]) {
     let Coefficients {
         w1,
@@ -203,6 +185,15 @@ mod tests {
         assert!((p[0] - 0.998).abs() < 2e-6, "{p:?}");
     }
 
+    fn plain_loop(k: &Coefficients, p: &mut [f32], grad: &[f32], m: &mut [f32], v: &mut [f32]) {
+        for i in 0..p.len() {
+            let gi = p[i].mul_add(k.wd, grad[i]);
+            m[i] = (gi - m[i]).mul_add(k.w1, m[i]);
+            v[i] = (k.one_m_b2 * gi).mul_add(gi, v[i] * k.b2);
+            p[i] += (k.step_size * m[i]) / (v[i].sqrt() / k.bc2_sqrt + k.eps);
+        }
+    }
+
     #[test]
     fn the_vectorised_update_is_the_scalar_one_bit_for_bit() {
         let cfg = AdamConfig::default();
@@ -221,7 +212,7 @@ mod tests {
         let (mut s1, mut s2) = (new_state(), new_state());
         for g in &grads {
             update(&cfg, 1e-3, &mut p1, g, &mut s1);
-            // The portable loop, as on a CPU without AVX2/FMA.
+            // The update written out again, compiled for the baseline CPU only.
             s2.step += 1;
             let bc1 = 1.0 - cfg.beta1.powi(s2.step as i32);
             let bc2 = 1.0 - cfg.beta2.powi(s2.step as i32);
@@ -234,7 +225,7 @@ mod tests {
                 step_size: (-(1e-3 / bc1)) as f32,
                 bc2_sqrt: bc2.sqrt() as f32,
             };
-            update_loop(&k, &mut p2, g, &mut s2.exp_avg, &mut s2.exp_avg_sq);
+            plain_loop(&k, &mut p2, g, &mut s2.exp_avg, &mut s2.exp_avg_sq);
         }
         let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
         assert_eq!(bits(&p1), bits(&p2));

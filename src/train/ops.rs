@@ -321,25 +321,27 @@ impl candle_core::CustomOp2 for BiasLeaky {
     ) -> Result<(Option<Tensor>, Option<Tensor>)> {
         let c = b.elem_count();
         let k = self.slope;
-        let (dx, db) = with_f32(res, |y| {
-            with_f32(g, |g| {
-                let dx: Vec<f32> = y
-                    .iter()
-                    .zip(g)
-                    .map(|(&v, &g)| if v > 0.0 { g * 1.0 } else { g * k })
-                    .collect();
-                let mut db = vec![0f32; c];
-                for row in dx.chunks_exact(c.max(1)) {
-                    db.iter_mut().zip(row).for_each(|(d, g)| *d += g);
-                }
-                (dx, db)
-            })
-        })??;
+        let (dx, db) = with_f32(res, |y| with_f32(g, |g| bias_leaky_backward(y, g, k, c)))??;
         Ok((
             Some(Tensor::from_vec(dx, x.shape(), x.device())?),
             Some(Tensor::from_vec(db, b.shape(), b.device())?),
         ))
     }
+}
+
+/// [`BiasLeaky`]'s backward on values: `dx = g·(y > 0 ? 1 : k)` and its column sums.
+#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
+fn bias_leaky_backward(y: &[f32], g: &[f32], k: f32, c: usize) -> (Vec<f32>, Vec<f32>) {
+    let dx: Vec<f32> = y
+        .iter()
+        .zip(g)
+        .map(|(&v, &g)| if v > 0.0 { g * 1.0 } else { g * k })
+        .collect();
+    let mut db = vec![0f32; c];
+    for row in dx.chunks_exact(c.max(1)) {
+        db.iter_mut().zip(row).for_each(|(d, g)| *d += g);
+    }
+    (dx, db)
 }
 
 /// [`BiasLeaky`]: `leaky_relu(bias_add(x, b), slope)` (`slope` 0: `relu`) in one node.
@@ -633,6 +635,7 @@ impl candle_core::CustomOp3 for BnTrain {
 
 /// BatchNorm's forward as PyTorch's CPU kernel computes it: `x·α + β'` with
 /// `α = invstd·γ`, `β' = β − mean·α` (f32), row-major `x (R, C)`.
+#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
 fn bn_affine(
     x: &[f32],
     gamma: &[f32],
@@ -662,6 +665,7 @@ pub fn batch_norm_train(x: &Tensor, gamma: &Tensor, beta: &Tensor, eps: f64) -> 
 /// stands for `w[r]` identical rows of the full batch (all 1 without weights). Returns the
 /// mean and `Σ w·(x − mean)²`, summed in f64 row by row (channels innermost, so the loop
 /// streams through memory), and the total weight: the full batch's row count.
+#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
 pub fn bn_weighted_stats(x: &[f32], rows: usize, c: usize, w: Option<&[f32]>) -> BnWeighted {
     let wt = |r: usize| w.map_or(1.0, |w| w[r] as f64);
     let total: f64 = (0..rows).map(wt).sum();
@@ -758,36 +762,86 @@ impl BnWeightedOp {
         c: usize,
         dev: &candle_core::Device,
     ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
-        let mut s1 = vec![0f64; c];
-        let mut s2 = vec![0f64; c];
-        for r in 0..rows {
-            for ch in 0..c {
-                let g = dy[r * c + ch] as f64;
-                let xh = ((xv[r * c + ch] - self.mean[ch]) * self.invstd[ch]) as f64;
-                s1[ch] += g;
-                s2[ch] += g * xh;
-            }
-        }
-        let total = self.total.max(1.0);
-        let a: Vec<f32> = (0..c).map(|ch| (s1[ch] / total) as f32).collect();
-        let b: Vec<f32> = (0..c).map(|ch| (s2[ch] / total) as f32).collect();
-        let k: Vec<f32> = (0..c).map(|ch| gv[ch] * self.invstd[ch]).collect();
-        let mut dx = vec![0f32; rows * c];
-        for r in 0..rows {
-            let w = self.w.as_ref().map_or(1.0, |w| w[r]);
-            for ch in 0..c {
-                let xh = (xv[r * c + ch] - self.mean[ch]) * self.invstd[ch];
-                dx[r * c + ch] = k[ch] * (dy[r * c + ch] - w * (a[ch] + xh * b[ch]));
-            }
-        }
-        let dg: Vec<f32> = s2.iter().map(|&v| v as f32).collect();
-        let db: Vec<f32> = s1.iter().map(|&v| v as f32).collect();
+        let (dx, dg, db) = bn_weighted_backward(
+            xv,
+            dy,
+            gv,
+            &self.mean,
+            &self.invstd,
+            self.w.as_deref(),
+            self.total,
+            c,
+        );
         Ok((
             Some(Tensor::from_vec(dx, (rows, c), dev)?),
             Some(Tensor::from_vec(dg, c, dev)?),
             Some(Tensor::from_vec(db, c, dev)?),
         ))
     }
+}
+
+/// The weighted BatchNorm's backward ([`BnWeightedOp`]) on row-major values: `dx`, `dγ`, `dβ`.
+/// Compiled for AVX2+FMA too and picked at run time (`multiversion`): the sums keep their
+/// order per channel, and no multiply-add is fused, so both versions give the same bits.
+#[allow(clippy::too_many_arguments)]
+#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
+fn bn_weighted_backward(
+    xv: &[f32],
+    dy: &[f32],
+    gv: &[f32],
+    mean: &[f32],
+    invstd: &[f32],
+    w: Option<&[f32]>,
+    total: f64,
+    c: usize,
+) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+    if c == 0 {
+        return (Vec::new(), Vec::new(), Vec::new());
+    }
+    let (mean, invstd, gv) = (&mean[..c], &invstd[..c], &gv[..c]);
+    let mut s1 = vec![0f64; c];
+    let mut s2 = vec![0f64; c];
+    for (xr, gr) in xv.chunks_exact(c).zip(dy.chunks_exact(c)) {
+        for ((((s1, s2), &x), &g), (&m, &inv)) in s1
+            .iter_mut()
+            .zip(s2.iter_mut())
+            .zip(xr)
+            .zip(gr)
+            .zip(mean.iter().zip(invstd))
+        {
+            let g = g as f64;
+            let xh = ((x - m) * inv) as f64;
+            *s1 += g;
+            *s2 += g * xh;
+        }
+    }
+    let total = total.max(1.0);
+    let a: Vec<f32> = s1.iter().map(|&s| (s / total) as f32).collect();
+    let b: Vec<f32> = s2.iter().map(|&s| (s / total) as f32).collect();
+    let k: Vec<f32> = gv.iter().zip(invstd).map(|(&g, &i)| g * i).collect();
+    let mut dx = vec![0f32; xv.len()];
+    for (r, ((dr, xr), gr)) in dx
+        .chunks_exact_mut(c)
+        .zip(xv.chunks_exact(c))
+        .zip(dy.chunks_exact(c))
+        .enumerate()
+    {
+        let w = w.map_or(1.0, |w| w[r]);
+        for (((((d, &x), &g), (&m, &inv)), (&a, &b)), &k) in dr
+            .iter_mut()
+            .zip(xr)
+            .zip(gr)
+            .zip(mean.iter().zip(invstd))
+            .zip(a.iter().zip(&b))
+            .zip(&k)
+        {
+            let xh = (x - m) * inv;
+            *d = k * (g - w * (a + xh * b));
+        }
+    }
+    let dg = s2.iter().map(|&v| v as f32).collect();
+    let db = s1.iter().map(|&v| v as f32).collect();
+    (dx, dg, db)
 }
 
 /// Training-mode BatchNorm of weighted rows `x (R, C)` (see [`BnWeightedOp`]) with statistics
@@ -831,6 +885,7 @@ pub fn max_segments(x: &Tensor, offsets: &[usize]) -> Result<Tensor> {
 }
 
 /// The first maximal row of each segment and channel of the row-major `v` (`c` columns).
+#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
 fn segment_argmax(v: &[f32], offsets: &[usize], c: usize) -> Result<Vec<u32>> {
     let groups = offsets.len() - 1;
     let mut idx = vec![0u32; groups * c];
