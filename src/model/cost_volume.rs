@@ -180,13 +180,7 @@ impl CostVolume {
             // Per patch: the first layer `leaky(α_i + β_j)`, the other two layers, the
             // WeightNet on the directions and the weighted pooling.
             per_patch(&knn_p2p, |i0, nb, out| {
-                let mut h = Vec::with_capacity(nb.len() * k * C);
-                for (i, nb) in (i0..).zip(nb) {
-                    let ai = alpha.row(i);
-                    for &j in nb {
-                        h.extend(ai.iter().zip(beta.row(j)).map(|(a, b)| LEAKY.apply(a + b)));
-                    }
-                }
+                let h = pair_rows(&alpha, &beta, i0, nb, k * nb.len());
                 let h = chain(&self.rest, &Mat::from_vec(nb.len() * k, C, h))?;
                 let dir = directions(xyz2, &xyz1[i0..i0 + nb.len()], nb);
                 let w = chain(&self.wn1.layers, &dir)?;
@@ -215,7 +209,24 @@ impl CostVolume {
     }
 }
 
-/// `out[i] = Σ_s w[i·k+s] ⊙ h[i·k+s]` into the zeroed rows `out` `(n, h.cols)`.
+/// The first layer's rows `leaky(α_i + β_j)` for the pc1 points `i0..` and their neighbours
+/// `nb` (`rows` pairs in all), row-major `(rows, α.cols)`. Also compiled for AVX2 and picked
+/// at run time (`multiversion`; the same bits).
+#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
+fn pair_rows(alpha: &Mat, beta: &Mat, i0: usize, nb: &[Vec<usize>], rows: usize) -> Vec<f32> {
+    let mut h = Vec::with_capacity(rows * alpha.cols);
+    for (i, nb) in (i0..).zip(nb) {
+        let ai = alpha.row(i);
+        for &j in nb {
+            h.extend(ai.iter().zip(beta.row(j)).map(|(a, b)| LEAKY.apply(a + b)));
+        }
+    }
+    h
+}
+
+/// `out[i] = Σ_s w[i·k+s] ⊙ h[i·k+s]` into the zeroed rows `out` `(n, h.cols)` (also
+/// compiled for AVX2 and picked at run time; products unfused, summed in `s` order).
+#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
 fn weighted_sum_into(w: &Mat, h: &Mat, k: usize, out: &mut [f32]) {
     for (i, o) in out.chunks_exact_mut(h.cols).enumerate() {
         for s in 0..k {

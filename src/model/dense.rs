@@ -233,22 +233,31 @@ impl Dense {
 
     /// The activation in place (the bias is already in).
     fn activate(&self, mut y: Mat) -> Mat {
-        // One tight loop per activation (a `match` per element defeats vectorisation).
-        match self.act {
-            Act::Identity => {}
-            Act::Relu => y.data.iter_mut().for_each(|v| *v = v.max(0.0)),
-            Act::Leaky(slope) => {
-                let s = slope as f32;
-                y.data
-                    .iter_mut()
-                    .for_each(|v| *v = if *v >= 0.0 { *v } else { *v * s });
-            }
-        }
+        activate_in_place(self.act, &mut y.data);
         y
     }
 }
 
-/// `y += x · w_t` as a plain loop over the `k ≤ SMALL_K` inputs, vectorised over `c`.
+/// `act` on every value. One tight loop per activation (a `match` per element defeats
+/// vectorisation), also compiled for AVX2 and picked at run time (`multiversion`; the same
+/// bits: no multiply-add is fused).
+#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
+fn activate_in_place(act: Act, y: &mut [f32]) {
+    match act {
+        Act::Identity => {}
+        Act::Relu => y.iter_mut().for_each(|v| *v = v.max(0.0)),
+        Act::Leaky(slope) => {
+            let s = slope as f32;
+            y.iter_mut()
+                .for_each(|v| *v = if *v >= 0.0 { *v } else { *v * s });
+        }
+    }
+}
+
+/// `y += x · w_t` as a plain loop over the `k ≤ SMALL_K` inputs, vectorised over `c` (also
+/// compiled for AVX2, picked at run time; each output still adds its products in `i` order,
+/// unfused, so both versions give the same bits).
+#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
 fn small_k_accumulate(x: &[f32], w_t: &[f32], y: &mut [f32], k: usize, c: usize) {
     for (xr, out) in x.chunks_exact(k).zip(y.chunks_exact_mut(c)) {
         for (i, &xi) in xr.iter().enumerate() {
