@@ -19,8 +19,8 @@ use serde::{Deserialize, Serialize};
 
 use super::ops::{
     batch_norm_train, batch_norm_weighted, bias_add, bias_leaky_relu, bn_batch_stats,
-    bn_update_running, bn_weighted_stats, index_tensor, max_first, max_rows, max_segments, relu,
-    sigmoid, values, weighted_group_sum, with_f32,
+    bn_update_running, bn_weighted_stats, gather_sum, index_tensor, max_first, max_rows,
+    max_segments, relu, sigmoid, values, weighted_group_sum, with_f32,
 };
 use crate::model::arch::{Architecture, ParamKind};
 use crate::model::geometry::{NPOINT, SA_NSAMPLES, SA_RADII};
@@ -452,20 +452,15 @@ impl<'a> Pass<'a> {
     /// `[x_1[idx_1], x_2[idx_2], …] · Wᵀ` without building the concatenation: the weight's
     /// input columns split by part, each part's product taken on its own rows and then
     /// gathered (`None`: the part is already per output row).
-    fn split_product(&self, parts: &[(&Tensor, Option<&Tensor>)], w: &Tensor) -> Res<Tensor> {
+    ///
+    /// The gathers and sums are one node ([`gather_sum`]), the same bits as `index_select`
+    /// per part and `+` in part order.
+    fn split_product(&self, parts: &[(&Tensor, Option<&[u32]>)], w: &Tensor) -> Res<Tensor> {
         let mut col = 0;
-        let mut sum: Option<Tensor> = None;
+        let mut products = Vec::with_capacity(parts.len());
         for (x, idx) in parts {
             let c = x.dim(1)?;
-            let y = self.mm(x, &w.narrow(1, col, c)?.t()?)?;
-            let y = match idx {
-                Some(i) => y.index_select(i, 0)?,
-                None => y,
-            };
-            sum = Some(match sum {
-                Some(s) => (s + y)?,
-                None => y,
-            });
+            products.push((self.mm(x, &w.narrow(1, col, c)?.t()?)?, *idx));
             col += c;
         }
         if col != w.dim(1)? {
@@ -474,7 +469,11 @@ impl<'a> Pass<'a> {
                 w.dim(1)?
             )));
         }
-        sum.ok_or_else(|| terr("split product of nothing"))
+        match products.as_slice() {
+            [] => Err(terr("split product of nothing")),
+            [(y, None)] => Ok(y.clone()),
+            _ => gather_sum(&products.iter().map(|(y, i)| (y, *i)).collect::<Vec<_>>()),
+        }
     }
 
     /// [`Self::conv`] with its bias, then LeakyReLU(`slope`) (0: ReLU), as one node.
@@ -569,10 +568,10 @@ impl<'a> Pass<'a> {
         let mut outs = Vec::new();
         for (s, &nl) in layers.iter().enumerate() {
             let rows = &g.sa[k][s];
-            let idx = index_tensor(&rows.member, &self.dev())?;
             let weight = rows.weight.as_deref();
             let mut x = match self.net.arithmetic {
                 Arithmetic::Golden => {
+                    let idx = index_tensor(&rows.member, &self.dev())?;
                     let grouped = feat.index_select(&idx, 0)?;
                     Tensor::cat(&[&rows.rel, &grouped], 1)?
                 }
@@ -581,7 +580,8 @@ impl<'a> Pass<'a> {
                     // [member]`: the feature product once per input row, not per member.
                     let layer0 = format!("{prefix}.mlps.{s}.layer0");
                     let w = self.weight_2d(&format!("{layer0}.conv.weight"))?;
-                    let y = self.split_product(&[(&rows.rel, None), (feat, Some(&idx))], &w)?;
+                    let member: Vec<u32> = rows.member.iter().map(|&i| i as u32).collect();
+                    let y = self.split_product(&[(&rows.rel, None), (feat, Some(&member))], &w)?;
                     relu(&self.bn(&y, &format!("{layer0}.bn.bn"), weight)?)?
                 }
             };
@@ -671,9 +671,9 @@ impl<'a> Pass<'a> {
         let rep: Vec<usize> = (0..n1).flat_map(|i| std::iter::repeat_n(i, k)).collect();
         let flat: Vec<usize> = nb.iter().flatten().copied().collect();
         let dir = directions(xyz2, xyz1, &nb, &dev)?;
-        let (rep, flat) = (index_tensor(&rep, &dev)?, index_tensor(&flat, &dev)?);
         let (mut h, first) = match self.net.arithmetic {
             Arithmetic::Golden => {
+                let (rep, flat) = (index_tensor(&rep, &dev)?, index_tensor(&flat, &dev)?);
                 let x = Tensor::cat(
                     &[
                         &f1.index_select(&rep, 0)?,
@@ -689,6 +689,8 @@ impl<'a> Pass<'a> {
                 // feature ones per point (N1 and N2 rows, not N1·k): most of the cost
                 // volume's arithmetic otherwise.
                 let w = self.weight_2d("fc_layer.mlp_convs.0.weight")?;
+                let u32s = |v: &[usize]| v.iter().map(|&i| i as u32).collect::<Vec<u32>>();
+                let (rep, flat) = (u32s(&rep), u32s(&flat));
                 let y =
                     self.split_product(&[(f1, Some(&rep)), (f2, Some(&flat)), (&dir, None)], &w)?;
                 let b = self.net.w("fc_layer.mlp_convs.0.bias")?;

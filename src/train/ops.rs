@@ -350,6 +350,162 @@ pub fn bias_leaky_relu(x: &Tensor, b: &Tensor, slope: f32) -> Result<Tensor> {
         .apply_op2(&b.contiguous()?, BiasLeaky { slope })
 }
 
+/// `Σ_p x_p[idx_p]`: rows gathered from each part (`None`: the part's rows as they are) and
+/// added in part order, `(rows, C)`. The same bits as `index_select` per part and `+` in that
+/// order, forward and backward (a gathered part's gradient adds the rows that used it, in row
+/// order, into zeros, as candle's `index_add` does), as one node instead of one per gather and
+/// per sum, each of which held an `(rows, C)` tensor and its zero-filled gradient buffer.
+struct GatherSum {
+    idx: Vec<Option<Vec<u32>>>,
+    rows: usize,
+}
+
+impl GatherSum {
+    fn forward(&self, parts: &[(&[f32], &Layout)]) -> Result<(CpuStorage, Shape)> {
+        let c = match parts.first() {
+            Some((_, l)) => dims2_of(l)?.1,
+            None => candle_core::bail!("gather-sum of nothing"),
+        };
+        let rows = self.rows;
+        let mut out: Vec<f32> = Vec::new();
+        for (p, ((x, l), idx)) in parts.iter().zip(&self.idx).enumerate() {
+            let (n, cp) = dims2_of(l)?;
+            if cp != c {
+                candle_core::bail!("gather-sum: part {p} has {cp} columns, not {c}");
+            }
+            let src = |r: usize| -> Result<&[f32]> {
+                let i = match idx {
+                    Some(ix) => ix[r] as usize,
+                    None => r,
+                };
+                if i >= n {
+                    candle_core::bail!("gather-sum: part {p} has {n} rows, row {i} asked");
+                }
+                Ok(&x[i * c..(i + 1) * c])
+            };
+            if idx.as_ref().map_or(n, Vec::len) != rows {
+                candle_core::bail!("gather-sum: part {p} does not give {rows} rows");
+            }
+            if p == 0 {
+                out.reserve(rows * c);
+                for r in 0..rows {
+                    out.extend_from_slice(src(r)?);
+                }
+            } else {
+                for (r, o) in out.chunks_exact_mut(c.max(1)).enumerate() {
+                    o.iter_mut().zip(src(r)?).for_each(|(o, v)| *o += v);
+                }
+            }
+        }
+        Ok((CpuStorage::F32(out), Shape::from((rows, c))))
+    }
+
+    /// The gradient of part `p` (`n` rows) from the output's gradient `g`.
+    fn part_grad(&self, p: usize, x: &Tensor, g: &Tensor) -> Result<Tensor> {
+        let Some(idx) = &self.idx[p] else {
+            return Ok(g.clone());
+        };
+        let (n, c) = x.dims2()?;
+        let d = with_f32(g, |g| {
+            let mut d = vec![0f32; n * c];
+            for (r, &i) in idx.iter().enumerate() {
+                let i = i as usize;
+                d[i * c..(i + 1) * c]
+                    .iter_mut()
+                    .zip(&g[r * c..(r + 1) * c])
+                    .for_each(|(d, g)| *d += g);
+            }
+            d
+        })?;
+        Tensor::from_vec(d, (n, c), x.device())
+    }
+}
+
+impl candle_core::CustomOp2 for GatherSum {
+    fn name(&self) -> &'static str {
+        "gather-sum"
+    }
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let a = f32_slice(s1, l1, "gather-sum")?;
+        let b = f32_slice(s2, l2, "gather-sum")?;
+        self.forward(&[(a, l1), (b, l2)])
+    }
+    fn bwd(
+        &self,
+        a: &Tensor,
+        b: &Tensor,
+        _res: &Tensor,
+        g: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>)> {
+        Ok((
+            Some(self.part_grad(0, a, g)?),
+            Some(self.part_grad(1, b, g)?),
+        ))
+    }
+}
+
+impl candle_core::CustomOp3 for GatherSum {
+    fn name(&self) -> &'static str {
+        "gather-sum"
+    }
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let a = f32_slice(s1, l1, "gather-sum")?;
+        let b = f32_slice(s2, l2, "gather-sum")?;
+        let c = f32_slice(s3, l3, "gather-sum")?;
+        self.forward(&[(a, l1), (b, l2), (c, l3)])
+    }
+    fn bwd(
+        &self,
+        a: &Tensor,
+        b: &Tensor,
+        c: &Tensor,
+        _res: &Tensor,
+        g: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        Ok((
+            Some(self.part_grad(0, a, g)?),
+            Some(self.part_grad(1, b, g)?),
+            Some(self.part_grad(2, c, g)?),
+        ))
+    }
+}
+
+/// [`GatherSum`] of two or three `(n_p, C)` parts, `idx[p]` the rows taken from part `p`
+/// (`None`: all, in order); every part gives the same number of rows.
+pub fn gather_sum(parts: &[(&Tensor, Option<&[u32]>)]) -> Result<Tensor> {
+    let rows = match parts.first() {
+        Some((x, i)) => i.map_or(x.dim(0)?, <[u32]>::len),
+        None => candle_core::bail!("gather-sum of nothing"),
+    };
+    let op = GatherSum {
+        idx: parts.iter().map(|(_, i)| i.map(<[u32]>::to_vec)).collect(),
+        rows,
+    };
+    let x: Vec<Tensor> = parts
+        .iter()
+        .map(|(x, _)| x.contiguous())
+        .collect::<Result<_>>()?;
+    match x.as_slice() {
+        [a, b] => a.apply_op2(b, op),
+        [a, b, c] => a.apply_op3(b, c, op),
+        _ => candle_core::bail!("gather-sum takes 2 or 3 parts, not {}", x.len()),
+    }
+}
+
 /// `out[i] = Σ_{s<k} w[i·k+s] ⊙ h[i·k+s]` for `w`, `h` `(n·k, C)` → `(n, C)`: the weighted
 /// pooling of the cost volume. The products are rounded and summed from 0 in `s` order, as
 /// `(w * h).reshape((n, k, C)).sum(1)` computes them, and the backward is that of the
@@ -1036,6 +1192,44 @@ mod tests {
         fd_check(away.clone(), &[r, c], |x| bias_leaky_relu(x, &b0, 0.1));
         let x0 = Tensor::from_vec(away, (r, c), &dev).unwrap();
         fd_check(vec![0.0; c], &[c], |b| bias_leaky_relu(&x0, b, 0.1));
+    }
+
+    #[test]
+    fn gather_sum_is_index_select_and_add_bit_for_bit() {
+        let dev = Device::Cpu;
+        let c = 7;
+        let a = Var::from_vec(pseudo(5 * c, 21), (5, c), &dev).unwrap();
+        let b = Var::from_vec(pseudo(9 * c, 22), (9, c), &dev).unwrap();
+        let d = Var::from_vec(pseudo(12 * c, 23), (12, c), &dev).unwrap();
+        // Repeated and unused rows in both index lists.
+        let ia: Vec<u32> = vec![0, 0, 1, 1, 1, 2, 4, 4, 0, 2, 3, 3];
+        let ib: Vec<u32> = vec![8, 1, 1, 5, 0, 0, 7, 2, 2, 2, 6, 1];
+        let t = |i: &[u32]| Tensor::from_vec(i.to_vec(), i.len(), &dev).unwrap();
+        let three = bits_and_grads(&[&a, &b, &d], || {
+            gather_sum(&[
+                (a.as_tensor(), Some(&ia)),
+                (b.as_tensor(), Some(&ib)),
+                (d.as_tensor(), None),
+            ])
+        });
+        let candle = bits_and_grads(&[&a, &b, &d], || {
+            let s = a.as_tensor().index_select(&t(&ia), 0)?;
+            let s = (s + b.as_tensor().index_select(&t(&ib), 0)?)?;
+            s + d.as_tensor()
+        });
+        assert_eq!(three, candle);
+        let two = bits_and_grads(&[&d, &b], || {
+            gather_sum(&[(d.as_tensor(), None), (b.as_tensor(), Some(&ib))])
+        });
+        let candle2 = bits_and_grads(&[&d, &b], || {
+            d.as_tensor() + b.as_tensor().index_select(&t(&ib), 0)?
+        });
+        assert_eq!(two, candle2);
+        // An index past a part's rows, or parts of different widths: errors, not panics.
+        let bad: Vec<u32> = vec![9; 12];
+        assert!(gather_sum(&[(d.as_tensor(), None), (b.as_tensor(), Some(&bad))]).is_err());
+        let narrow = Tensor::from_vec(pseudo(12 * 3, 24), (12, 3), &dev).unwrap();
+        assert!(gather_sum(&[(d.as_tensor(), None), (&narrow, None)]).is_err());
     }
 
     #[test]
