@@ -95,25 +95,8 @@ impl Adam {
 
 /// The update of one parameter tensor (flat) with its gradient and state.
 pub fn update(c: &AdamConfig, lr: f64, p: &mut [f32], grad: &[f32], st: &mut AdamState) {
-    let w1 = (1.0 - c.beta1) as f32;
-    let b2 = c.beta2 as f32;
-    let one_m_b2 = (1.0 - c.beta2) as f32;
-    let wd = c.weight_decay as f32;
-    let eps = c.eps as f32;
     st.step += 1;
-    let bc1 = 1.0 - c.beta1.powi(st.step as i32);
-    let bc2 = 1.0 - c.beta2.powi(st.step as i32);
-    let step_size = (-(lr / bc1)) as f32;
-    let bc2_sqrt = bc2.sqrt() as f32;
-    let k = Coefficients {
-        w1,
-        b2,
-        one_m_b2,
-        wd,
-        eps,
-        step_size,
-        bc2_sqrt,
-    };
+    let k = Coefficients::new(c, lr, st.step);
     update_loop(&k, p, grad, &mut st.exp_avg, &mut st.exp_avg_sq);
 }
 
@@ -128,21 +111,31 @@ struct Coefficients {
     bc2_sqrt: f32,
 }
 
+impl Coefficients {
+    /// For step `step` (1-based, after the increment) at learning rate `lr`.
+    fn new(c: &AdamConfig, lr: f64, step: i64) -> Self {
+        let bc1 = 1.0 - c.beta1.powi(step as i32);
+        let bc2 = 1.0 - c.beta2.powi(step as i32);
+        Self {
+            w1: (1.0 - c.beta1) as f32,
+            b2: c.beta2 as f32,
+            one_m_b2: (1.0 - c.beta2) as f32,
+            wd: c.weight_decay as f32,
+            eps: c.eps as f32,
+            step_size: (-(lr / bc1)) as f32,
+            bc2_sqrt: bc2.sqrt() as f32,
+        }
+    }
+}
+
 /// The element loop of [`update`]. Also compiled for AVX2+FMA and picked at run time
 /// (`multiversion`): there `mul_add` is one instruction instead of a call to the library's
 /// `fmaf` and the loop vectorises; the same bits, since a fused multiply-add, `sqrt` and `/`
 /// are correctly rounded in every form (unit test against a plain loop).
 #[multiversion::multiversion(targets("x86_64+avx2+fma"))]
 fn update_loop(k: &Coefficients, p: &mut [f32], grad: &[f32], m: &mut [f32], v: &mut [f32]) {
-    let Coefficients {
-        w1,
-        b2,
-        one_m_b2,
-        wd,
-        eps,
-        step_size,
-        bc2_sqrt,
-    } = *k;
+    let (w1, b2, one_m_b2, wd) = (k.w1, k.b2, k.one_m_b2, k.wd);
+    let (eps, step_size, bc2_sqrt) = (k.eps, k.step_size, k.bc2_sqrt);
     let n = p.len().min(grad.len()).min(m.len()).min(v.len());
     let (p, grad, m, v) = (&mut p[..n], &grad[..n], &mut m[..n], &mut v[..n]);
     for i in 0..n {
@@ -214,17 +207,7 @@ mod tests {
             update(&cfg, 1e-3, &mut p1, g, &mut s1);
             // The update written out again, compiled for the baseline CPU only.
             s2.step += 1;
-            let bc1 = 1.0 - cfg.beta1.powi(s2.step as i32);
-            let bc2 = 1.0 - cfg.beta2.powi(s2.step as i32);
-            let k = Coefficients {
-                w1: (1.0 - cfg.beta1) as f32,
-                b2: cfg.beta2 as f32,
-                one_m_b2: (1.0 - cfg.beta2) as f32,
-                wd: cfg.weight_decay as f32,
-                eps: cfg.eps as f32,
-                step_size: (-(1e-3 / bc1)) as f32,
-                bc2_sqrt: bc2.sqrt() as f32,
-            };
+            let k = Coefficients::new(&cfg, 1e-3, s2.step);
             plain_loop(&k, &mut p2, g, &mut s2.exp_avg, &mut s2.exp_avg_sq);
         }
         let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
