@@ -180,7 +180,7 @@ impl CostVolume {
             // Per patch: the first layer `leaky(α_i + β_j)`, the other two layers, the
             // WeightNet on the directions and the weighted pooling.
             per_patch(&knn_p2p, |i0, nb, out| {
-                let h = pair_rows(&alpha, &beta, i0, nb, k * nb.len());
+                let h = pair_rows(&alpha, &beta, i0, nb);
                 let h = chain(&self.rest, &Mat::from_vec(nb.len() * k, C, h))?;
                 let dir = directions(xyz2, &xyz1[i0..i0 + nb.len()], nb);
                 let w = chain(&self.wn1.layers, &dir)?;
@@ -210,11 +210,12 @@ impl CostVolume {
 }
 
 /// The first layer's rows `leaky(α_i + β_j)` for the pc1 points `i0..` and their neighbours
-/// `nb` (`rows` pairs in all), row-major `(rows, α.cols)`. Also compiled for AVX2 and picked
-/// at run time (`multiversion`; the same bits).
+/// `nb`, row-major `(pairs, α.cols)`. Also compiled for AVX2 and picked at run time
+/// (`multiversion`; the same bits).
 #[multiversion::multiversion(targets("x86_64+avx2+fma"))]
-fn pair_rows(alpha: &Mat, beta: &Mat, i0: usize, nb: &[Vec<usize>], rows: usize) -> Vec<f32> {
-    let mut h = Vec::with_capacity(rows * alpha.cols);
+fn pair_rows(alpha: &Mat, beta: &Mat, i0: usize, nb: &[Vec<usize>]) -> Vec<f32> {
+    let pairs: usize = nb.iter().map(Vec::len).sum();
+    let mut h = Vec::with_capacity(pairs * alpha.cols);
     for (i, nb) in (i0..).zip(nb) {
         let ai = alpha.row(i);
         for &j in nb {

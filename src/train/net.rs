@@ -432,10 +432,7 @@ impl<'a> Pass<'a> {
 
     /// `x (R, cin) → x Wᵀ (+ b)` for a `(cout, cin[, 1, 1])` weight.
     fn conv(&self, x: &Tensor, wkey: &str, bkey: Option<&str>) -> Res<Tensor> {
-        let w = self.net.w(wkey)?;
-        let cout = w.dim(0)?;
-        let w = w.reshape((cout, w.elem_count() / cout))?;
-        let y = self.mm(x, &w.t()?)?;
+        let y = self.mm(x, &self.weight_2d(wkey)?.t()?)?;
         match bkey {
             Some(b) => bias_add(&y, &self.net.w(b)?),
             None => Ok(y),
@@ -478,9 +475,7 @@ impl<'a> Pass<'a> {
 
     /// [`Self::conv`] with its bias, then LeakyReLU(`slope`) (0: ReLU), as one node.
     fn conv_leaky(&self, x: &Tensor, wkey: &str, bkey: &str, slope: f32) -> Res<Tensor> {
-        let w = self.weight_2d(wkey)?;
-        let y = self.mm(x, &w.t()?)?;
-        bias_leaky_relu(&y, &self.net.w(bkey)?, slope)
+        bias_leaky_relu(&self.conv(x, wkey, None)?, &self.net.w(bkey)?, slope)
     }
 
     fn linear(&self, x: &Tensor, prefix: &str) -> Res<Tensor> {

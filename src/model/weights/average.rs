@@ -147,18 +147,16 @@ pub fn average_checkpoints(
         .map(|input| WeightStore::load_checked_against(input, arch, allow_partial))
         .collect::<Result<Vec<_>, _>>()?;
     let report = stores[0].check(arch);
-    let mut mean = average_stores(&stores, output)?;
-    // As in `convert`: a PyTorch file gets `state_dict` order (the mean keeps the first
-    // input's, which for safetensors is data-offset order and means nothing).
-    if format == OutputFormat::T7 && stores[0].format() != WeightFormat::PyTorchZip {
-        mean = mean.in_order_of(arch);
-    }
+    // The mean keeps the first input's tensor order, so that input's format says whether the
+    // order is a `state_dict`'s.
+    let mean = average_stores(&stores, output)?;
     let averaged = mean
         .tensors
         .iter()
         .filter(|(_, t)| t.dtype().is_float())
         .count();
-    let bytes_written = super::convert::write_verified(&mean, output, format)?;
+    let bytes_written =
+        super::convert::write_verified(&mean, stores[0].format(), arch, output, format)?;
     Ok(Averaging {
         inputs: inputs.len(),
         tensors: mean.len(),

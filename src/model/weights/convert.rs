@@ -80,13 +80,10 @@ pub fn convert_checkpoint(
             path: output.into(),
         });
     }
-    let mut store = WeightStore::load(input)?;
+    let store = WeightStore::load(input)?;
     let report = store.ensure_matches(arch, allow_partial)?;
     let input_format = store.format();
-    if format == OutputFormat::T7 && input_format != WeightFormat::PyTorchZip {
-        store = store.in_order_of(arch);
-    }
-    let bytes_written = write_verified(&store, output, format)?;
+    let bytes_written = write_verified(&store, input_format, arch, output, format)?;
     Ok(Conversion {
         input_format,
         output_format: format,
@@ -97,13 +94,26 @@ pub fn convert_checkpoint(
 }
 
 /// Encode `store` in `format`, decode the bytes again with this crate's own reader, compare
-/// them bitwise with `store`, and only then write them to `output` atomically (a `.t7`'s archive
-/// folder is named after `output`). Returns the bytes written.
+/// them bitwise with what was encoded, and only then write them to `output` atomically (a
+/// `.t7`'s archive folder is named after `output`). Returns the bytes written.
+///
+/// A `.t7` gets `state_dict` order: `store`'s own when its order comes from a PyTorch file
+/// (`order_from`), `arch` order (unknown keys last) otherwise, since a safetensors file's
+/// order means nothing.
 pub(super) fn write_verified(
     store: &WeightStore,
+    order_from: WeightFormat,
+    arch: &Architecture,
     output: &Path,
     format: OutputFormat,
 ) -> Result<usize, WeightsError> {
+    let ordered;
+    let store = if format == OutputFormat::T7 && order_from != WeightFormat::PyTorchZip {
+        ordered = store.in_order_of(arch);
+        &ordered
+    } else {
+        store
+    };
     let (bytes, back) = match format {
         OutputFormat::SafeTensors => {
             let bytes = store.to_safetensors_bytes()?;
