@@ -156,7 +156,8 @@ struct CheckArgs {
 }
 
 fn main() -> ExitCode {
-    one_thread_by_default();
+    // Before any thread exists (candle reads the variable itself).
+    ratrack::train::ops::candle_on_one_thread_by_default();
     ratrack::util::allocator::keep_freed_memory();
     let cli = Cli::parse();
     cli.verbosity.apply();
@@ -164,19 +165,6 @@ fn main() -> ExitCode {
         Some(Command::Check(a)) => check(&a),
         Some(Command::Validate(a)) => validate(&a),
         None => train(&cli.train),
-    }
-}
-
-/// Training steps run on one thread unless `RAYON_NUM_THREADS` (or candle's
-/// `CANDLE_NUM_THREADS`) says otherwise: the steps' matrices are small (a few hundred rows), so
-/// candle's per-operation threading costs more than it gains. Measured with `cargo bench
-/// --bench train` on 2 idle cores: a stage-2 step takes 217.8 ms on one thread, 245–267 ms on
-/// two. Set here, before any thread exists, because candle reads the variables itself.
-fn one_thread_by_default() {
-    if std::env::var_os("RAYON_NUM_THREADS").is_none()
-        && std::env::var_os("CANDLE_NUM_THREADS").is_none()
-    {
-        std::env::set_var("RAYON_NUM_THREADS", "1");
     }
 }
 

@@ -19,7 +19,7 @@ use serde::{Deserialize, Serialize};
 
 use super::ops::{
     batch_norm_train, batch_norm_weighted, bias_add, bias_leaky_relu, bn_batch_stats,
-    bn_update_running, bn_weighted_stats, gather_sum, index_tensor, max_first, max_rows,
+    bn_update_running, bn_weighted_stats, gather_sum, index_tensor, matmul, max_first, max_rows,
     max_segments, relu, sigmoid, values, weighted_group_sum, with_f32,
 };
 use crate::model::arch::{Architecture, ParamKind};
@@ -387,10 +387,74 @@ impl TrainGeom {
 }
 
 /// A forward pass over the parameters, in training or eval mode. In training mode every
-/// BatchNorm it runs updates its running statistics in `net` as it goes.
+/// BatchNorm it runs updates its running statistics in `net`, in the order the original runs
+/// them (see [`Layers`]).
 pub struct Pass<'a> {
     pub net: &'a mut TrainNet,
     pub training: bool,
+}
+
+/// A BatchNorm's batch statistics, to be folded into its running statistics.
+struct BnUpdate {
+    prefix: String,
+    mean: Vec<f32>,
+    var_sum: Vec<f32>,
+    rows: usize,
+}
+
+impl<'a> Pass<'a> {
+    pub fn new(net: &'a mut TrainNet, training: bool) -> Self {
+        Self { net, training }
+    }
+
+    /// `net(pc1, pc2, h)`; in training mode the BatchNorms' running statistics are updated
+    /// afterwards, in call order (the same values as updating each as it runs: a training-mode
+    /// BatchNorm normalises with its batch's statistics, never its running ones).
+    pub fn forward(&mut self, pc1: &RadarCloud, pc2: &RadarCloud, h: &[f32]) -> Res<ForwardOut> {
+        let mut layers = Layers::new(self.net, self.training);
+        let out = layers.forward(pc1, pc2, h)?;
+        let updates = layers.updates;
+        for u in updates {
+            let st = self
+                .net
+                .bn_stats_mut(&u.prefix)
+                .ok_or_else(|| terr(format!("no BatchNorm {}", u.prefix)))?;
+            bn_update_running(
+                &mut st.running_mean,
+                &mut st.running_var,
+                &u.mean,
+                &u.var_sum,
+                u.rows,
+                BN_MOMENTUM,
+            );
+            st.num_batches_tracked += 1;
+        }
+        Ok(out)
+    }
+
+    /// See [`Layers::object_vector`].
+    pub fn object_vector(
+        &self,
+        constant: &[f32; 141],
+        prop: &Tensor,
+        flow: &Tensor,
+        rows: &[usize],
+    ) -> Res<Tensor> {
+        Layers::new(self.net, self.training).object_vector(constant, prop, flow, rows)
+    }
+
+    /// See [`Layers::affinity`].
+    pub fn affinity(&self, prev: &[[f32; 141]], curr: &Tensor) -> Res<Tensor> {
+        Layers::new(self.net, self.training).affinity(prev, curr)
+    }
+}
+
+/// The layers of a pass, on shared parameters: two can run at once on different inputs (the
+/// two clouds' backbones), each recording its BatchNorms' batch statistics in `updates`.
+struct Layers<'n> {
+    net: &'n TrainNet,
+    training: bool,
+    updates: Vec<BnUpdate>,
 }
 
 /// The differentiable outputs of one `net(pc1, pc2, …)` call.
@@ -413,9 +477,13 @@ pub struct ForwardOut {
     pub fps: Vec<Vec<usize>>,
 }
 
-impl<'a> Pass<'a> {
-    pub fn new(net: &'a mut TrainNet, training: bool) -> Self {
-        Self { net, training }
+impl<'n> Layers<'n> {
+    fn new(net: &'n TrainNet, training: bool) -> Self {
+        Self {
+            net,
+            training,
+            updates: Vec::new(),
+        }
     }
 
     fn dev(&self) -> Device {
@@ -426,7 +494,7 @@ impl<'a> Pass<'a> {
     fn mm(&self, a: &Tensor, b: &Tensor) -> Res<Tensor> {
         match self.net.arithmetic {
             Arithmetic::Golden => mm(a, b),
-            Arithmetic::Fast => a.contiguous()?.matmul(&b.contiguous()?),
+            Arithmetic::Fast => matmul(&a.contiguous()?, &b.contiguous()?),
         }
     }
 
@@ -511,19 +579,15 @@ impl<'a> Pass<'a> {
                     (y, st.mean, st.var_sum, st.total.round() as usize)
                 }
             };
-            let st = self
-                .net
-                .bn_stats_mut(prefix)
-                .ok_or_else(|| terr(format!("no BatchNorm {prefix}")))?;
-            bn_update_running(
-                &mut st.running_mean,
-                &mut st.running_var,
-                &m,
-                &s,
+            if self.net.bn_stats(prefix).is_none() {
+                return Err(terr(format!("no BatchNorm {prefix}")));
+            }
+            self.updates.push(BnUpdate {
+                prefix: prefix.to_string(),
+                mean: m,
+                var_sum: s,
                 rows,
-                BN_MOMENTUM,
-            );
-            st.num_batches_tracked += 1;
+            });
             Ok(y)
         } else {
             let st = self
@@ -757,7 +821,7 @@ impl<'a> Pass<'a> {
 
     /// `Track4D.forward` up to the flow (the differentiable part): `h` is the GRU state
     /// `(5, 128)` (zeros at a clip start).
-    pub fn forward(&mut self, pc1: &RadarCloud, pc2: &RadarCloud, h: &[f32]) -> Res<ForwardOut> {
+    fn forward(&mut self, pc1: &RadarCloud, pc2: &RadarCloud, h: &[f32]) -> Res<ForwardOut> {
         let dev = self.dev();
         let n1 = pc1.len();
         let feats = |c: &RadarCloud| {
@@ -769,21 +833,35 @@ impl<'a> Pass<'a> {
         };
         let ft1 = feats(pc1)?;
         let arithmetic = self.net.arithmetic;
-        let g1 = TrainGeom::new(&pc1.xyz, &dev, arithmetic)?;
-        let l0_1 = self.pn_head("pn_head", &g1, &ft1)?;
         let with_max = |l0: &Tensor| -> Res<Tensor> {
             let n = l0.dim(0)?;
             let gmax = max_first(l0, n)?;
             Tensor::cat(&[l0, &gmax.broadcast_as((n, l0.dim(1)?))?], 1)
         };
+        // The two clouds' geometry and backbones are independent: pc2's runs on another
+        // thread where rayon has one (the same values either way; its BatchNorm updates follow
+        // pc1's, the original's order).
+        let (net, training) = (self.net, self.training);
+        let (branch1, branch2) = rayon::join(
+            || -> Res<_> {
+                let g1 = TrainGeom::new(&pc1.xyz, &dev, arithmetic)?;
+                let l0_1 = self.pn_head("pn_head", &g1, &ft1)?;
+                Ok((g1, l0_1))
+            },
+            || -> Res<_> {
+                if pc2.is_empty() {
+                    return Ok((Tensor::zeros((0, 256), DType::F32, &dev)?, Vec::new()));
+                }
+                let mut side = Layers::new(net, training);
+                let g2 = TrainGeom::new(&pc2.xyz, &dev, arithmetic)?;
+                let l0_2 = side.pn_head("pn_head", &g2, &feats(pc2)?)?;
+                Ok((with_max(&l0_2)?, side.updates))
+            },
+        );
+        let (g1, l0_1) = branch1?;
+        let (f2, updates2) = branch2?;
+        self.updates.extend(updates2);
         let f1 = with_max(&l0_1)?;
-        let f2 = if pc2.is_empty() {
-            Tensor::zeros((0, 256), DType::F32, &dev)?
-        } else {
-            let g2 = TrainGeom::new(&pc2.xyz, &dev, arithmetic)?;
-            let l0_2 = self.pn_head("pn_head", &g2, &feats(pc2)?)?;
-            with_max(&l0_2)?
-        };
         let cor = self.cost_volume(&pc1.xyz, &f1, &pc2.xyz, &f2)?;
         let cls_conv2 = self.sf_predictor("fd_layer.cp", &cor)?;
         let logit = self.linear(&cls_conv2, "fd_layer.cp.linear")?;

@@ -213,6 +213,115 @@ pub fn with_f32<R>(t: &Tensor, f: impl FnOnce(&[f32]) -> R) -> Result<R> {
     Ok(f(&values(t)?))
 }
 
+/// Keeps candle's own threaded ops (its element-wise maps, on candle's spinning worker pool) on
+/// one thread by setting `CANDLE_NUM_THREADS=1` unless it is set: a training step's tensors are
+/// a few hundred rows to a few thousand, where a second thread costs more in synchronisation
+/// than it gains (`cargo bench --bench train`). The step's products ([`matmul`]) run on one
+/// thread in any case. Call it before any thread starts: candle reads the variable when it
+/// starts its pool. `RAYON_NUM_THREADS` is left alone: it sizes the inference network's pool
+/// (validation), whose work splits into large independent parts.
+pub fn candle_on_one_thread_by_default() {
+    if std::env::var_os("CANDLE_NUM_THREADS").is_none() {
+        std::env::set_var("CANDLE_NUM_THREADS", "1");
+    }
+}
+
+/// A rank-2 f32 operand as gemm takes it: the values from the layout's offset, and the
+/// row and column strides.
+fn gemm_operand<'a>(s: &'a CpuStorage, l: &Layout, op: &str) -> Result<(&'a [f32], isize, isize)> {
+    let v = match s {
+        CpuStorage::F32(v) => v,
+        _ => candle_core::bail!("{op}: expects f32"),
+    };
+    match l.stride() {
+        [rs, cs] => Ok((&v[l.start_offset()..], *rs as isize, *cs as isize)),
+        d => candle_core::bail!("{op}: expects a matrix, got strides {d:?}"),
+    }
+}
+
+/// `a (m, k) · b (k, n)` for f32 matrices: the gemm call candle's `Tensor::matmul` makes for
+/// rank-2 operands on one thread (same strides, α, β: the same bits), whatever
+/// `RAYON_NUM_THREADS` says: candle threads its products over that many threads, which makes
+/// a training step slower on two cores (gemm splits each product and synchronises per block;
+/// `cargo bench --bench train`, stage 2: 156–174 ms on one thread, 174–208 ms on two), while
+/// the inference network in the same process wants its pool (validation). The backward is
+/// candle's (`g·bᵀ`, `aᵀ·g`), except that an operand without a gradient (the input cloud's
+/// coordinates and features) gets none: 0.7 % of a step's backward multiply-adds.
+struct MatMul;
+
+impl candle_core::CustomOp2 for MatMul {
+    fn name(&self) -> &'static str {
+        "matmul"
+    }
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let ((m, k), (k2, n)) = (dims2_of(l1)?, dims2_of(l2)?);
+        if k != k2 {
+            candle_core::bail!("matmul: ({m}, {k}) · ({k2}, {n})");
+        }
+        let (a, a_rs, a_cs) = gemm_operand(s1, l1, self.name())?;
+        let (b, b_rs, b_cs) = gemm_operand(s2, l2, self.name())?;
+        let mut dst = vec![0f32; m * n];
+        if m * n * k > 0 {
+            // SAFETY: `a` holds (m−1)·a_rs + (k−1)·a_cs + 1 values from its offset and `b`
+            // (k−1)·b_rs + (n−1)·b_cs + 1, since their layouts are those of tensors of these
+            // shapes in these storages; `dst` holds m·n values with strides (n, 1).
+            unsafe {
+                gemm::gemm(
+                    m,
+                    n,
+                    k,
+                    dst.as_mut_ptr(),
+                    1,
+                    n as isize,
+                    false,
+                    a.as_ptr(),
+                    a_cs,
+                    a_rs,
+                    b.as_ptr(),
+                    b_cs,
+                    b_rs,
+                    0f32,
+                    1f32,
+                    false,
+                    false,
+                    false,
+                    gemm::Parallelism::None,
+                );
+            }
+        }
+        Ok((CpuStorage::F32(dst), Shape::from((m, n))))
+    }
+    fn bwd(
+        &self,
+        a: &Tensor,
+        b: &Tensor,
+        _res: &Tensor,
+        g: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>)> {
+        let da = match a.track_op() {
+            true => Some(g.apply_op2_no_bwd(&b.t()?, &MatMul)?),
+            false => None,
+        };
+        let db = match b.track_op() {
+            true => Some(a.t()?.apply_op2_no_bwd(g, &MatMul)?),
+            false => None,
+        };
+        Ok((da, db))
+    }
+}
+
+/// `a (m, k) · b (k, n)`, f32, differentiable in both: the same bits as `a.matmul(b)` forward
+/// and backward on one thread (see [`MatMul`]).
+pub fn matmul(a: &Tensor, b: &Tensor) -> Result<Tensor> {
+    a.apply_op2(b, MatMul)
+}
+
 /// `x (R, C) + b (C)` broadcast over the rows, with the backward written out: `dx = g`,
 /// `db` = the column sums of `g`, added row by row from 0 as candle's broadcast backward
 /// adds them (the same bits), but in one pass over `g` instead of candle's generic reduction,
@@ -723,7 +832,7 @@ impl BnTrain {
 fn dims2_of(l: &Layout) -> Result<(usize, usize)> {
     match l.shape().dims() {
         [r, c] => Ok((*r, *c)),
-        d => candle_core::bail!("batch norm: expects (rows, channels), got {d:?}"),
+        d => candle_core::bail!("expects a (rows, channels) matrix, got {d:?}"),
     }
 }
 
@@ -1147,6 +1256,46 @@ mod tests {
     }
 
     #[test]
+    fn matmul_is_candles_matmul_bit_for_bit() {
+        let dev = Device::Cpu;
+        // Past gemm's blocking (k > 256 splits the depth) and with a transposed weight made
+        // contiguous, as the step's layers call it.
+        for (m, k, n) in [(300, 515, 70), (7, 3, 5), (1, 9, 1)] {
+            let a = Var::from_vec(pseudo(m * k, 5), (m, k), &dev).unwrap();
+            let w = Var::from_vec(pseudo(n * k, 6), (n, k), &dev).unwrap();
+            let wt = || w.as_tensor().t().unwrap().contiguous().unwrap();
+            let ours = bits_and_grads(&[&a, &w], || matmul(a.as_tensor(), &wt()));
+            let candle = bits_and_grads(&[&a, &w], || a.as_tensor().matmul(&wt()));
+            assert_eq!(ours, candle, "({m}, {k}) · ({k}, {n})");
+        }
+    }
+
+    #[test]
+    fn matmul_gives_no_gradient_to_an_operand_without_one() {
+        let dev = Device::Cpu;
+        let x = Tensor::from_vec(pseudo(40 * 6, 7), (40, 6), &dev).unwrap();
+        let w = Var::from_vec(pseudo(6 * 4, 8), (6, 4), &dev).unwrap();
+        let g = matmul(&x, w.as_tensor())
+            .unwrap()
+            .sum_all()
+            .unwrap()
+            .backward()
+            .unwrap();
+        assert!(g.get(&x).is_none());
+        let ours = values(g.get(w.as_tensor()).unwrap()).unwrap();
+        let g = x
+            .matmul(w.as_tensor())
+            .unwrap()
+            .sum_all()
+            .unwrap()
+            .backward()
+            .unwrap();
+        assert_eq!(ours, values(g.get(w.as_tensor()).unwrap()).unwrap());
+        // A shape mismatch is an error, not a panic.
+        assert!(x.apply_op2(&x, MatMul).is_err());
+    }
+
+    #[test]
     fn bias_add_is_candles_broadcast_add_bit_for_bit() {
         let dev = Device::Cpu;
         let (r, c) = (37, 13);
@@ -1352,10 +1501,15 @@ mod tests {
         // Three-NN interpolation: Σ_k w_k f[idx_k] with fixed weights.
         let nn = Tensor::new(&[1u32, 3, 4, 0, 0, 5], &Device::Cpu).unwrap();
         let w = Tensor::new(&[[0.5f32], [0.3], [0.2], [0.6], [0.2], [0.2]], &Device::Cpu).unwrap();
-        fd_check(m, &[6, 2], |x| {
+        fd_check(m.clone(), &[6, 2], |x| {
             let g = x.index_select(&nn, 0)?.broadcast_mul(&w)?;
             g.reshape((2, 3, 2))?.sum(1)?.sqr()
         });
+        // Products, as the left and as the right operand.
+        let r = Tensor::new(&[[0.4f32, -1.2, 0.7], [0.9, 0.3, -0.5]], &Device::Cpu).unwrap();
+        fd_check(m.clone(), &[6, 2], |x| matmul(x, &r)?.sqr());
+        let l = Tensor::new(&[[0.2f32, -0.6, 1.1, 0.5, -0.3, 0.8]], &Device::Cpu).unwrap();
+        fd_check(m, &[6, 2], |x| matmul(&l, x)?.sqr());
     }
 
     #[test]
