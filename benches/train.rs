@@ -12,7 +12,7 @@
 //!
 //! The target: a stage-2 step at most 4× an inference frame (10× the floor).
 //! Threads as the tools run them: the inference frame on its default pool (`RAYON_NUM_THREADS`,
-//! else the idle cores), the training steps as `ratrack-train` runs them (one thread).
+//! else the idle cores), the training steps as `ratrack-train` runs them.
 //! Set `RATRACK_BENCH_STEPS` to change the number of timed steps per configuration (default 9),
 //! `RATRACK_BENCH_ARITHMETIC=fast|golden` to time one arithmetic only (for profiling).
 
@@ -34,8 +34,8 @@ static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 fn main() {
     // As `ratrack-train` does (`ratrack::util::allocator`).
     ratrack::util::allocator::keep_freed_memory();
-    // As `ratrack-train` does: the steps on one thread, the inference frame on its default pool.
-    ratrack::train::ops::candle_on_one_thread_by_default();
+    // As `ratrack-train` does; the inference frame runs on its default pool.
+    ratrack::train::ops::configure_training_threads();
     let f = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures");
     let set = GoldenTrainSet::load(&f.join("ratrack-train"), &f.join("ratrack-forward"))
         .expect("golden set");
@@ -138,8 +138,9 @@ fn main() {
     }
     let per = |x: f64| x / n as f64;
     println!(
-        "threads: inference pool {}; training step: products on 1, candle's element-wise maps on CANDLE_NUM_THREADS={}",
+        "threads: inference pool {}; training step {} (large products, backbones), candle's element-wise maps CANDLE_NUM_THREADS={}",
         inf.threads(),
+        ratrack::train::ops::step_threads(),
         std::env::var("CANDLE_NUM_THREADS").unwrap_or_default()
     );
     println!(

@@ -157,7 +157,7 @@ struct CheckArgs {
 
 fn main() -> ExitCode {
     // Before any thread exists (candle reads the variable itself).
-    ratrack::train::ops::candle_on_one_thread_by_default();
+    ratrack::train::ops::configure_training_threads();
     ratrack::util::allocator::keep_freed_memory();
     let cli = Cli::parse();
     cli.verbosity.apply();

@@ -20,7 +20,7 @@ use serde::{Deserialize, Serialize};
 use super::ops::{
     batch_norm_train, batch_norm_weighted, bias_add, bias_leaky_relu, bn_batch_stats,
     bn_update_running, bn_weighted_stats, gather_sum, index_tensor, matmul, max_first, max_rows,
-    max_segments, relu, sigmoid, values, weighted_group_sum, with_f32,
+    max_segments, relu, sigmoid, step_threads, values, weighted_group_sum, with_f32,
 };
 use crate::model::arch::{Architecture, ParamKind};
 use crate::model::geometry::{NPOINT, SA_NSAMPLES, SA_RADII};
@@ -838,26 +838,29 @@ impl<'n> Layers<'n> {
             let gmax = max_first(l0, n)?;
             Tensor::cat(&[l0, &gmax.broadcast_as((n, l0.dim(1)?))?], 1)
         };
-        // The two clouds' geometry and backbones are independent: pc2's runs on another
-        // thread where rayon has one (the same values either way; its BatchNorm updates follow
-        // pc1's, the original's order).
+        // The two clouds' geometry and backbones are independent: pc2's runs on a second
+        // thread where the step has one ([`step_threads`]); the same values either way, and
+        // its BatchNorm updates follow pc1's (the original's order).
         let (net, training) = (self.net, self.training);
-        let (branch1, branch2) = rayon::join(
-            || -> Res<_> {
-                let g1 = TrainGeom::new(&pc1.xyz, &dev, arithmetic)?;
-                let l0_1 = self.pn_head("pn_head", &g1, &ft1)?;
-                Ok((g1, l0_1))
-            },
-            || -> Res<_> {
-                if pc2.is_empty() {
-                    return Ok((Tensor::zeros((0, 256), DType::F32, &dev)?, Vec::new()));
-                }
-                let mut side = Layers::new(net, training);
-                let g2 = TrainGeom::new(&pc2.xyz, &dev, arithmetic)?;
-                let l0_2 = side.pn_head("pn_head", &g2, &feats(pc2)?)?;
-                Ok((with_max(&l0_2)?, side.updates))
-            },
-        );
+        let mut branch1 = || -> Res<_> {
+            let g1 = TrainGeom::new(&pc1.xyz, &dev, arithmetic)?;
+            let l0_1 = self.pn_head("pn_head", &g1, &ft1)?;
+            Ok((g1, l0_1))
+        };
+        let branch2 = || -> Res<_> {
+            if pc2.is_empty() {
+                return Ok((Tensor::zeros((0, 256), DType::F32, &dev)?, Vec::new()));
+            }
+            let mut side = Layers::new(net, training);
+            let g2 = TrainGeom::new(&pc2.xyz, &dev, arithmetic)?;
+            let l0_2 = side.pn_head("pn_head", &g2, &feats(pc2)?)?;
+            Ok((with_max(&l0_2)?, side.updates))
+        };
+        let (branch1, branch2) = if step_threads() > 1 {
+            rayon::join(branch1, branch2)
+        } else {
+            (branch1(), branch2())
+        };
         let (g1, l0_1) = branch1?;
         let (f2, updates2) = branch2?;
         self.updates.extend(updates2);

@@ -213,17 +213,38 @@ pub fn with_f32<R>(t: &Tensor, f: impl FnOnce(&[f32]) -> R) -> Result<R> {
     Ok(f(&values(t)?))
 }
 
-/// Keeps candle's own threaded ops (its element-wise maps, on candle's spinning worker pool) on
-/// one thread by setting `CANDLE_NUM_THREADS=1` unless it is set: a training step's tensors are
-/// a few hundred rows to a few thousand, where a second thread costs more in synchronisation
-/// than it gains (`cargo bench --bench train`). The step's products ([`matmul`]) run on one
-/// thread in any case. Call it before any thread starts: candle reads the variable when it
-/// starts its pool. `RAYON_NUM_THREADS` is left alone: it sizes the inference network's pool
-/// (validation), whose work splits into large independent parts.
-pub fn candle_on_one_thread_by_default() {
+/// Threads a training step's products may use ([`matmul`]); 1 until [`set_step_threads`].
+/// Process-wide because candle's ops carry no context; the second thread is rayon's.
+static STEP_THREADS: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(1);
+
+/// Sets [`step_threads`] (0 is taken as 1). No result depends on it.
+pub fn set_step_threads(n: usize) {
+    STEP_THREADS.store(n.max(1), std::sync::atomic::Ordering::Relaxed);
+}
+
+/// The threads a training step's products use.
+pub fn step_threads() -> usize {
+    STEP_THREADS.load(std::sync::atomic::Ordering::Relaxed)
+}
+
+/// Sets up a training process's threads; call it before any thread starts (candle reads
+/// `CANDLE_NUM_THREADS` when it starts its pool). Returns [`step_threads`].
+///
+/// * Candle's own threaded ops (its element-wise maps, on its spinning worker pool) stay on
+///   one thread, by `CANDLE_NUM_THREADS=1` unless that is set: a step's tensors are a few
+///   hundred to a few thousand rows, where a second thread costs more in synchronisation than
+///   it gains (`cargo bench --bench train`).
+/// * [`step_threads`] follows the inference network's rule
+///   ([`crate::model::network::resolve_threads`]: `RAYON_NUM_THREADS` when set, else the
+///   cores other processes leave idle): the step's large products and its two backbones take
+///   a second thread only where it has a core.
+pub fn configure_training_threads() -> usize {
     if std::env::var_os("CANDLE_NUM_THREADS").is_none() {
         std::env::set_var("CANDLE_NUM_THREADS", "1");
     }
+    let n = crate::model::network::resolve_threads(0);
+    set_step_threads(n);
+    n
 }
 
 /// A rank-2 f32 operand as gemm takes it: the values from the layout's offset, and the
@@ -236,6 +257,49 @@ fn gemm_operand<'a>(s: &'a CpuStorage, l: &Layout, op: &str) -> Result<(&'a [f32
     match l.stride() {
         [rs, cs] => Ok((&v[l.start_offset()..], *rs as isize, *cs as isize)),
         d => candle_core::bail!("{op}: expects a matrix, got strides {d:?}"),
+    }
+}
+
+/// A gemm operand: values from its first element, row and column strides.
+#[derive(Clone, Copy)]
+struct GemmOperand<'a> {
+    v: &'a [f32],
+    rs: isize,
+    cs: isize,
+}
+
+/// Products of at least this many multiply-adds are split in two row blocks on two threads.
+const SPLIT_MIN_MACS: usize = 1 << 22;
+
+/// `dst (m, n) = a (m, k) · b (k, n)`, one thread, `dst` row-major.
+fn gemm_into(a: &GemmOperand, b: &GemmOperand, m: usize, n: usize, k: usize, dst: &mut [f32]) {
+    assert!(dst.len() == m * n);
+    // SAFETY: the operands hold (m−1)·rs + (k−1)·cs + 1 (`a`) and (k−1)·rs + (n−1)·cs + 1
+    // (`b`) values from their first, as the layouts of tensors of these shapes in these
+    // storages do (a row block of `a` starts at its first row's element); `dst` holds m·n
+    // values with strides (n, 1).
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            dst.as_mut_ptr(),
+            1,
+            n as isize,
+            false,
+            a.v.as_ptr(),
+            a.cs,
+            a.rs,
+            b.v.as_ptr(),
+            b.cs,
+            b.rs,
+            0f32,
+            1f32,
+            false,
+            false,
+            false,
+            gemm::Parallelism::None,
+        );
     }
 }
 
@@ -268,31 +332,33 @@ impl candle_core::CustomOp2 for MatMul {
         let (b, b_rs, b_cs) = gemm_operand(s2, l2, self.name())?;
         let mut dst = vec![0f32; m * n];
         if m * n * k > 0 {
-            // SAFETY: `a` holds (m−1)·a_rs + (k−1)·a_cs + 1 values from its offset and `b`
-            // (k−1)·b_rs + (n−1)·b_cs + 1, since their layouts are those of tensors of these
-            // shapes in these storages; `dst` holds m·n values with strides (n, 1).
-            unsafe {
-                gemm::gemm(
-                    m,
-                    n,
-                    k,
-                    dst.as_mut_ptr(),
-                    1,
-                    n as isize,
-                    false,
-                    a.as_ptr(),
-                    a_cs,
-                    a_rs,
-                    b.as_ptr(),
-                    b_cs,
-                    b_rs,
-                    0f32,
-                    1f32,
-                    false,
-                    false,
-                    false,
-                    gemm::Parallelism::None,
+            let a = GemmOperand {
+                v: a,
+                rs: a_rs,
+                cs: a_cs,
+            };
+            let b = GemmOperand {
+                v: b,
+                rs: b_rs,
+                cs: b_cs,
+            };
+            // A large product runs as two row blocks, one per thread, where the step has two
+            // (candle's own split synchronises per block and loses on two cores). The split
+            // is at a multiple of the kernel's 16-row tile, so every row block is a tile of
+            // the whole product as well: the same arithmetic per element, the same bits.
+            let h = (m / 2) & !15;
+            if step_threads() > 1 && m * n * k >= SPLIT_MIN_MACS && h > 0 {
+                let (d1, d2) = dst.split_at_mut(h * n);
+                let a2 = GemmOperand {
+                    v: &a.v[h * a_rs as usize..],
+                    ..a
+                };
+                rayon::join(
+                    || gemm_into(&a, &b, h, n, k, d1),
+                    || gemm_into(&a2, &b, m - h, n, k, d2),
                 );
+            } else {
+                gemm_into(&a, &b, m, n, k, &mut dst);
             }
         }
         Ok((CpuStorage::F32(dst), Shape::from((m, n))))
@@ -406,19 +472,10 @@ impl candle_core::CustomOp2 for BiasLeaky {
             candle_core::bail!("bias-leaky-relu: {c} columns, {} biases", b.len());
         }
         let k = self.slope;
-        let mut y = Vec::with_capacity(x.len());
-        for row in x.chunks_exact(c.max(1)) {
-            y.extend(row.iter().zip(b).map(|(x, b)| {
-                let v = x + b;
-                if v > 0.0 {
-                    v
-                } else if k == 0.0 {
-                    0.0
-                } else {
-                    v * k
-                }
-            }));
-        }
+        let mut y = vec![0f32; x.len()];
+        fill_rows(&mut y, c, |r0, out| {
+            bias_leaky_rows(&x[r0 * c..r0 * c + out.len()], b, k, out)
+        });
         Ok((CpuStorage::F32(y), l1.shape().clone()))
     }
     fn bwd(
@@ -438,19 +495,84 @@ impl candle_core::CustomOp2 for BiasLeaky {
     }
 }
 
-/// [`BiasLeaky`]'s backward on values: `dx = g·(y > 0 ? 1 : k)` and its column sums.
+/// `out = leaky(x + b)` row by row (`k` 0: ReLU).
 #[multiversion::multiversion(targets("x86_64+avx2+fma"))]
-fn bias_leaky_backward(y: &[f32], g: &[f32], k: f32, c: usize) -> (Vec<f32>, Vec<f32>) {
-    let dx: Vec<f32> = y
-        .iter()
-        .zip(g)
-        .map(|(&v, &g)| if v > 0.0 { g * 1.0 } else { g * k })
-        .collect();
-    let mut db = vec![0f32; c];
-    for row in dx.chunks_exact(c.max(1)) {
-        db.iter_mut().zip(row).for_each(|(d, g)| *d += g);
+fn bias_leaky_rows(x: &[f32], b: &[f32], k: f32, out: &mut [f32]) {
+    let c = b.len().max(1);
+    for (orow, row) in out.chunks_exact_mut(c).zip(x.chunks_exact(c)) {
+        for ((o, x), b) in orow.iter_mut().zip(row).zip(b) {
+            let v = x + b;
+            *o = if v > 0.0 {
+                v
+            } else if k == 0.0 {
+                0.0
+            } else {
+                v * k
+            };
+        }
     }
+}
+
+/// [`BiasLeaky`]'s backward on values: `dx = g·(y > 0 ? 1 : k)` and its column sums (each
+/// column added row by row from 0, on any number of threads).
+fn bias_leaky_backward(y: &[f32], g: &[f32], k: f32, c: usize) -> (Vec<f32>, Vec<f32>) {
+    let mut dx = vec![0f32; y.len()];
+    fill_rows(&mut dx, c, |r0, out| {
+        let n = out.len();
+        leaky_masked(&y[r0 * c..r0 * c + n], &g[r0 * c..r0 * c + n], k, out)
+    });
+    let db = column_sums(&dx, c);
     (dx, db)
+}
+
+/// `out = g·(y > 0 ? 1 : k)` elementwise.
+#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
+fn leaky_masked(y: &[f32], g: &[f32], k: f32, out: &mut [f32]) {
+    for ((o, &v), &g) in out.iter_mut().zip(y).zip(g) {
+        *o = if v > 0.0 { g * 1.0 } else { g * k };
+    }
+}
+
+/// The column sums of row-major `x (R, c)`, each column added row by row from 0: two column
+/// halves on two threads where the step has them (the same order per column, the same bits).
+fn column_sums(x: &[f32], c: usize) -> Vec<f32> {
+    let c = c.max(1);
+    let half = c / 2;
+    if step_threads() > 1 && x.len() >= PAR_MIN_VALUES && half > 0 {
+        let (a, b) = rayon::join(
+            || column_range_sums(x, c, 0, half),
+            || column_range_sums(x, c, half, c),
+        );
+        [a, b].concat()
+    } else {
+        column_range_sums(x, c, 0, c)
+    }
+}
+
+#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
+fn column_range_sums(x: &[f32], c: usize, c0: usize, c1: usize) -> Vec<f32> {
+    let mut s = vec![0f32; c1 - c0];
+    for row in x.chunks_exact(c) {
+        s.iter_mut().zip(&row[c0..c1]).for_each(|(d, g)| *d += g);
+    }
+    s
+}
+
+/// Element-wise work of at least this many values is split over the step's threads.
+const PAR_MIN_VALUES: usize = 1 << 16;
+
+/// `f(first_row, rows)` over row blocks of `y` (rows of `c` values): two blocks on two
+/// threads where the step has them and `y` is large, else one. For row-wise computations,
+/// whose values do not depend on the split.
+fn fill_rows(y: &mut [f32], c: usize, f: impl Fn(usize, &mut [f32]) + Sync) {
+    let c = c.max(1);
+    let h = y.len() / c / 2;
+    if step_threads() > 1 && y.len() >= PAR_MIN_VALUES && h > 0 {
+        let (a, b) = y.split_at_mut(h * c);
+        rayon::join(|| f(0, a), || f(h, b));
+    } else {
+        f(0, y);
+    }
 }
 
 /// [`BiasLeaky`]: `leaky_relu(bias_add(x, b), slope)` (`slope` 0: `relu`) in one node.
@@ -900,7 +1022,6 @@ impl candle_core::CustomOp3 for BnTrain {
 
 /// BatchNorm's forward as PyTorch's CPU kernel computes it: `x·α + β'` with
 /// `α = invstd·γ`, `β' = β − mean·α` (f32), row-major `x (R, C)`.
-#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
 fn bn_affine(
     x: &[f32],
     gamma: &[f32],
@@ -912,12 +1033,21 @@ fn bn_affine(
     let alpha: Vec<f32> = (0..c).map(|ch| invstd[ch] * gamma[ch]).collect();
     let shift: Vec<f32> = (0..c).map(|ch| beta[ch] - mean[ch] * alpha[ch]).collect();
     let mut y = vec![0f32; x.len()];
-    for (yr, xr) in y.chunks_exact_mut(c).zip(x.chunks_exact(c)) {
+    fill_rows(&mut y, c, |r0, out| {
+        affine_rows(&x[r0 * c..r0 * c + out.len()], &alpha, &shift, out)
+    });
+    y
+}
+
+/// `out = x·α + shift` per column, row by row.
+#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
+fn affine_rows(x: &[f32], alpha: &[f32], shift: &[f32], out: &mut [f32]) {
+    let c = alpha.len().max(1);
+    for (yr, xr) in out.chunks_exact_mut(c).zip(x.chunks_exact(c)) {
         for ch in 0..c {
             yr[ch] = xr[ch] * alpha[ch] + shift[ch];
         }
     }
-    y
 }
 
 /// Training-mode BatchNorm of `x (R, C)` with weight and bias `(C)` ([`BnTrain`]).
@@ -1268,6 +1398,30 @@ mod tests {
             let candle = bits_and_grads(&[&a, &w], || a.as_tensor().matmul(&wt()));
             assert_eq!(ours, candle, "({m}, {k}) · ({k}, {n})");
         }
+    }
+
+    #[test]
+    fn two_step_threads_give_the_same_bits_as_one() {
+        // Sizes past the split thresholds (PAR_MIN_VALUES values, SPLIT_MIN_MACS products),
+        // with a row count that is no multiple of the 16-row tile.
+        let dev = Device::Cpu;
+        let (r, c) = (603, 256);
+        let x = Var::from_vec(pseudo(r * c, 11), (r, c), &dev).unwrap();
+        let w = Var::from_vec(pseudo(c * c, 12), (c, c), &dev).unwrap();
+        let b = Var::from_vec(pseudo(c, 13), c, &dev).unwrap();
+        let g = Var::from_vec(pseudo(c, 14), c, &dev).unwrap();
+        let run = |threads: usize| {
+            set_step_threads(threads);
+            let out = bits_and_grads(&[&x, &w, &b, &g], || {
+                let y = matmul(x.as_tensor(), w.as_tensor())?;
+                let y = bias_leaky_relu(&y, b.as_tensor(), 0.1)?;
+                let st = with_f32(&y, |v| bn_weighted_stats(v, r, c, None))?;
+                batch_norm_weighted(&y, g.as_tensor(), b.as_tensor(), None, &st, 1e-5)
+            });
+            set_step_threads(1);
+            out
+        };
+        assert_eq!(run(2), run(1));
     }
 
     #[test]
