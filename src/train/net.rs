@@ -388,7 +388,8 @@ impl TrainGeom {
 
 /// A forward pass over the parameters, in training or eval mode. In training mode every
 /// BatchNorm it runs updates its running statistics in `net`, in the order the original runs
-/// them (see [`Layers`]).
+/// them (each BatchNorm's batch statistics are recorded as it runs, and folded into the
+/// running statistics after the forward).
 pub struct Pass<'a> {
     pub net: &'a mut TrainNet,
     pub training: bool,
@@ -432,7 +433,8 @@ impl<'a> Pass<'a> {
         Ok(out)
     }
 
-    /// See [`Layers::object_vector`].
+    /// The 141-d vector of an object (the points `rows` of pc1) with gradient through its
+    /// max-pooled `prop_features` and mean flow; the rest carries none, as in the original.
     pub fn object_vector(
         &self,
         constant: &[f32; 141],
@@ -443,7 +445,7 @@ impl<'a> Pass<'a> {
         Layers::new(self.net, self.training).object_vector(constant, prop, flow, rows)
     }
 
-    /// See [`Layers::affinity`].
+    /// `Affinity` on all (prev i, curr j) pairs, previous-major: `(m·n)`.
     pub fn affinity(&self, prev: &[[f32; 141]], curr: &Tensor) -> Res<Tensor> {
         Layers::new(self.net, self.training).affinity(prev, curr)
     }

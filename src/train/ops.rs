@@ -13,6 +13,10 @@
 //!
 //! Selections (argmax positions, masks) are computed from detached values: they are index
 //! computations, exactly as in the original.
+//!
+//! Threads: [`matmul`] and the large element loops take a second thread where the step has
+//! one ([`configure_training_threads`], [`step_threads`]), always split so that no value
+//! depends on it (row blocks for row-wise work, column halves for sums over rows).
 
 use candle_core::{CpuStorage, CustomOp1, DType, Layout, Result, Shape, Tensor};
 
@@ -304,12 +308,12 @@ fn gemm_into(a: &GemmOperand, b: &GemmOperand, m: usize, n: usize, k: usize, dst
 }
 
 /// `a (m, k) · b (k, n)` for f32 matrices: the gemm call candle's `Tensor::matmul` makes for
-/// rank-2 operands on one thread (same strides, α, β: the same bits), whatever
-/// `RAYON_NUM_THREADS` says: candle threads its products over that many threads, which makes
-/// a training step slower on two cores (gemm splits each product and synchronises per block;
-/// `cargo bench --bench train`, stage 2: 156–174 ms on one thread, 174–208 ms on two), while
-/// the inference network in the same process wants its pool (validation). The backward is
-/// candle's (`g·bᵀ`, `aᵀ·g`), except that an operand without a gradient (the input cloud's
+/// rank-2 operands on one thread (same strides, α, β: the same bits), a large product split
+/// in two row blocks where the step has two threads ([`step_threads`]). Candle instead threads
+/// its products over `RAYON_NUM_THREADS` with gemm's own split, which synchronises per block
+/// and made a training step slower on two cores than on one (`cargo bench --bench train`,
+/// stage 2: 156–174 ms on one thread, 174–208 ms on two). The backward is candle's (`g·bᵀ`,
+/// `aᵀ·g`, through this op), except that an operand without a gradient (the input cloud's
 /// coordinates and features) gets none: 0.7 % of a step's backward multiply-adds.
 struct MatMul;
 
@@ -383,7 +387,9 @@ impl candle_core::CustomOp2 for MatMul {
 }
 
 /// `a (m, k) · b (k, n)`, f32, differentiable in both: the same bits as `a.matmul(b)` forward
-/// and backward on one thread (see [`MatMul`]).
+/// and backward on one thread, on any number of [`step_threads`]: a large product runs as two
+/// row blocks split at a multiple of gemm's 16-row tile, so each block is a tile of the whole.
+/// An operand without a gradient (data) gets none, where candle's backward computes both.
 pub fn matmul(a: &Tensor, b: &Tensor) -> Result<Tensor> {
     a.apply_op2(b, MatMul)
 }
