@@ -434,7 +434,8 @@ impl<'a> Pass<'a> {
     }
 
     /// The 141-d vector of an object (the points `rows` of pc1) with gradient through its
-    /// max-pooled `prop_features` and mean flow; the rest carries none, as in the original.
+    /// max-pooled `prop_features` and mean flow; the rest (centroid, variances, mean RCS /
+    /// v_r) carries none, as in the original.
     pub fn object_vector(
         &self,
         constant: &[f32; 141],
@@ -442,7 +443,14 @@ impl<'a> Pass<'a> {
         flow: &Tensor,
         rows: &[usize],
     ) -> Res<Tensor> {
-        Layers::new(self.net, self.training).object_vector(constant, prop, flow, rows)
+        let dev = self.net.device.clone();
+        let a = Tensor::from_vec(constant[0..6].to_vec(), (1, 6), &dev)?;
+        let b = Tensor::from_vec(constant[137..141].to_vec(), (1, 4), &dev)?;
+        let pmax = max_rows(prop, rows)?;
+        let mflow = flow
+            .index_select(&index_tensor(rows, &dev)?, 0)?
+            .mean_keepdim(0)?;
+        Tensor::cat(&[&a, &pmax, &mflow, &b], 1)
     }
 
     /// `Affinity` on all (prev i, curr j) pairs, previous-major: `(m·n)`.
@@ -913,28 +921,8 @@ impl<'n> Layers<'n> {
         })
     }
 
-    /// The 141-d vector of an object (the points `rows` of pc1) with gradient through its
-    /// max-pooled `prop_features` and mean flow; the rest (centroid, variances, mean RCS /
-    /// v_r) carries none, as in the original.
-    pub fn object_vector(
-        &self,
-        constant: &[f32; 141],
-        prop: &Tensor,
-        flow: &Tensor,
-        rows: &[usize],
-    ) -> Res<Tensor> {
-        let dev = self.dev();
-        let a = Tensor::from_vec(constant[0..6].to_vec(), (1, 6), &dev)?;
-        let b = Tensor::from_vec(constant[137..141].to_vec(), (1, 4), &dev)?;
-        let pmax = max_rows(prop, rows)?;
-        let mflow = flow
-            .index_select(&index_tensor(rows, &dev)?, 0)?
-            .mean_keepdim(0)?;
-        Tensor::cat(&[&a, &pmax, &mflow, &b], 1)
-    }
-
     /// `Affinity` on all (prev i, curr j) pairs, previous-major: `(m·n)`.
-    pub fn affinity(&self, prev: &[[f32; 141]], curr: &Tensor) -> Res<Tensor> {
+    fn affinity(&self, prev: &[[f32; 141]], curr: &Tensor) -> Res<Tensor> {
         let dev = self.dev();
         let n = curr.dim(0)?;
         let m = prev.len();
