@@ -18,6 +18,8 @@
 //! one ([`configure_training_threads`], [`step_threads`]), always split so that no value
 //! depends on it (row blocks for row-wise work, column halves for sums over rows).
 
+use std::ops::Range;
+
 use candle_core::{CpuStorage, CustomOp1, DType, Layout, Result, Shape, Tensor};
 
 fn f32_slice<'a>(s: &'a CpuStorage, l: &Layout, op: &str) -> Result<&'a [f32]> {
@@ -232,7 +234,7 @@ pub fn step_threads() -> usize {
 }
 
 /// Sets up a training process's threads; call it before any thread starts (candle reads
-/// `CANDLE_NUM_THREADS` when it starts its pool). Returns [`step_threads`].
+/// `CANDLE_NUM_THREADS` when it starts its pool).
 ///
 /// * Candle's own threaded ops (its element-wise maps, on its spinning worker pool) stay on
 ///   one thread, by `CANDLE_NUM_THREADS=1` unless that is set: a step's tensors are a few
@@ -242,34 +244,37 @@ pub fn step_threads() -> usize {
 ///   ([`crate::model::network::resolve_threads`]: `RAYON_NUM_THREADS` when set, else the
 ///   cores other processes leave idle): the step's large products and its two backbones take
 ///   a second thread only where it has a core.
-pub fn configure_training_threads() -> usize {
+pub fn configure_training_threads() {
     if std::env::var_os("CANDLE_NUM_THREADS").is_none() {
         std::env::set_var("CANDLE_NUM_THREADS", "1");
     }
-    let n = crate::model::network::resolve_threads(0);
-    set_step_threads(n);
-    n
+    set_step_threads(crate::model::network::resolve_threads(0));
 }
 
-/// A rank-2 f32 operand as gemm takes it: the values from the layout's offset, and the
-/// row and column strides.
-fn gemm_operand<'a>(s: &'a CpuStorage, l: &Layout, op: &str) -> Result<(&'a [f32], isize, isize)> {
-    let v = match s {
-        CpuStorage::F32(v) => v,
-        _ => candle_core::bail!("{op}: expects f32"),
-    };
-    match l.stride() {
-        [rs, cs] => Ok((&v[l.start_offset()..], *rs as isize, *cs as isize)),
-        d => candle_core::bail!("{op}: expects a matrix, got strides {d:?}"),
-    }
-}
-
-/// A gemm operand: values from its first element, row and column strides.
+/// A rank-2 f32 operand as gemm takes it: values from its first element, row and column
+/// strides.
 #[derive(Clone, Copy)]
 struct GemmOperand<'a> {
     v: &'a [f32],
     rs: isize,
     cs: isize,
+}
+
+impl<'a> GemmOperand<'a> {
+    fn of(s: &'a CpuStorage, l: &Layout, op: &str) -> Result<Self> {
+        let v = match s {
+            CpuStorage::F32(v) => v,
+            _ => candle_core::bail!("{op}: expects f32"),
+        };
+        match l.stride() {
+            [rs, cs] => Ok(Self {
+                v: &v[l.start_offset()..],
+                rs: *rs as isize,
+                cs: *cs as isize,
+            }),
+            d => candle_core::bail!("{op}: expects a matrix, got strides {d:?}"),
+        }
+    }
 }
 
 /// Products of at least this many multiply-adds are split in two row blocks on two threads.
@@ -332,20 +337,10 @@ impl candle_core::CustomOp2 for MatMul {
         if k != k2 {
             candle_core::bail!("matmul: ({m}, {k}) · ({k2}, {n})");
         }
-        let (a, a_rs, a_cs) = gemm_operand(s1, l1, self.name())?;
-        let (b, b_rs, b_cs) = gemm_operand(s2, l2, self.name())?;
+        let a = GemmOperand::of(s1, l1, self.name())?;
+        let b = GemmOperand::of(s2, l2, self.name())?;
         let mut dst = vec![0f32; m * n];
         if m * n * k > 0 {
-            let a = GemmOperand {
-                v: a,
-                rs: a_rs,
-                cs: a_cs,
-            };
-            let b = GemmOperand {
-                v: b,
-                rs: b_rs,
-                cs: b_cs,
-            };
             // A large product runs as two row blocks, one per thread, where the step has two
             // (candle's own split synchronises per block and loses on two cores). The split
             // is at a multiple of the kernel's 16-row tile, so every row block is a tile of
@@ -354,7 +349,7 @@ impl candle_core::CustomOp2 for MatMul {
             if step_threads() > 1 && m * n * k >= SPLIT_MIN_MACS && h > 0 {
                 let (d1, d2) = dst.split_at_mut(h * n);
                 let a2 = GemmOperand {
-                    v: &a.v[h * a_rs as usize..],
+                    v: &a.v[h * a.rs as usize..],
                     ..a
                 };
                 rayon::join(
@@ -479,9 +474,7 @@ impl candle_core::CustomOp2 for BiasLeaky {
         }
         let k = self.slope;
         let mut y = vec![0f32; x.len()];
-        fill_rows(&mut y, c, |r0, out| {
-            bias_leaky_rows(&x[r0 * c..r0 * c + out.len()], b, k, out)
-        });
+        fill_rows(&mut y, c, |r, out| bias_leaky_rows(&x[r], b, k, out));
         Ok((CpuStorage::F32(y), l1.shape().clone()))
     }
     fn bwd(
@@ -523,9 +516,8 @@ fn bias_leaky_rows(x: &[f32], b: &[f32], k: f32, out: &mut [f32]) {
 /// column added row by row from 0, on any number of threads).
 fn bias_leaky_backward(y: &[f32], g: &[f32], k: f32, c: usize) -> (Vec<f32>, Vec<f32>) {
     let mut dx = vec![0f32; y.len()];
-    fill_rows(&mut dx, c, |r0, out| {
-        let n = out.len();
-        leaky_masked(&y[r0 * c..r0 * c + n], &g[r0 * c..r0 * c + n], k, out)
+    fill_rows(&mut dx, c, |r, out| {
+        leaky_masked(&y[r.clone()], &g[r], k, out)
     });
     let db = column_sums(&dx, c);
     (dx, db)
@@ -567,17 +559,17 @@ fn column_range_sums(x: &[f32], c: usize, c0: usize, c1: usize) -> Vec<f32> {
 /// Element-wise work of at least this many values is split over the step's threads.
 const PAR_MIN_VALUES: usize = 1 << 16;
 
-/// `f(first_row, rows)` over row blocks of `y` (rows of `c` values): two blocks on two
-/// threads where the step has them and `y` is large, else one. For row-wise computations,
-/// whose values do not depend on the split.
-fn fill_rows(y: &mut [f32], c: usize, f: impl Fn(usize, &mut [f32]) + Sync) {
+/// `f(range, &mut y[range])` over row blocks of `y` (rows of `c` values; `range` in values,
+/// for slicing the inputs alike): two blocks on two threads where the step has them and `y`
+/// is large, else one. For row-wise computations, whose values do not depend on the split.
+fn fill_rows(y: &mut [f32], c: usize, f: impl Fn(Range<usize>, &mut [f32]) + Sync) {
     let c = c.max(1);
-    let h = y.len() / c / 2;
-    if step_threads() > 1 && y.len() >= PAR_MIN_VALUES && h > 0 {
-        let (a, b) = y.split_at_mut(h * c);
-        rayon::join(|| f(0, a), || f(h, b));
+    let (n, h) = (y.len(), y.len() / c / 2 * c);
+    if step_threads() > 1 && n >= PAR_MIN_VALUES && h > 0 {
+        let (a, b) = y.split_at_mut(h);
+        rayon::join(|| f(0..h, a), || f(h..n, b));
     } else {
-        f(0, y);
+        f(0..n, y);
     }
 }
 
@@ -1039,9 +1031,7 @@ fn bn_affine(
     let alpha: Vec<f32> = (0..c).map(|ch| invstd[ch] * gamma[ch]).collect();
     let shift: Vec<f32> = (0..c).map(|ch| beta[ch] - mean[ch] * alpha[ch]).collect();
     let mut y = vec![0f32; x.len()];
-    fill_rows(&mut y, c, |r0, out| {
-        affine_rows(&x[r0 * c..r0 * c + out.len()], &alpha, &shift, out)
-    });
+    fill_rows(&mut y, c, |r, out| affine_rows(&x[r], &alpha, &shift, out));
     y
 }
 
