@@ -10,8 +10,11 @@ use std::path::PathBuf;
 
 use candle_core::{DType, Device};
 use ratrack::model::capture::{CapData, Capture};
-use ratrack::model::{NetOptions, NetState, RadarCloud, RatrackNet, TemporalFeature};
+use ratrack::model::{
+    AffinityCentroid, NetOptions, NetState, RadarCloud, RatrackNet, TemporalFeature,
+};
 use ratrack::train::ops::values;
+use ratrack::train::step::{train_step, StepConfig, StepGt, TrackState};
 use ratrack::train::{Arithmetic, Pass, TrainNet};
 
 fn frames(dir: &std::path::Path) -> Vec<RadarCloud> {
@@ -144,4 +147,79 @@ fn check_eval_mode(arithmetic: Arithmetic, temporal: TemporalFeature) -> Vec<f32
         "eval mode must not touch the running statistics"
     );
     flows
+}
+
+/// The training step in eval mode and the inference path give the same affinities under both
+/// affinity centroids (`[model] affinity_centroid`), and `warped` gives other ones than the
+/// original's `current`.
+#[test]
+fn affinity_centroid_is_the_same_in_training_and_inference() {
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/ratrack-forward");
+    let weights = dir.join("weights.t7");
+    let fr = frames(&dir);
+    let affinities = [AffinityCentroid::Current, AffinityCentroid::Warped].map(|centroid| {
+        let options = NetOptions {
+            affinity_centroid: centroid,
+            ..NetOptions::default()
+        };
+        let net = RatrackNet::from_weights(&weights, options).unwrap();
+        let mut state = NetState::new(&net.options);
+        let mut tnet = TrainNet::load(&weights).unwrap();
+        tnet.arithmetic = Arithmetic::Fast;
+        let cfg = StepConfig {
+            affinity_centroid: centroid,
+            ..StepConfig::default()
+        };
+        let mut track = TrackState::default();
+        let mut all = Vec::new();
+        for k in 1..fr.len() {
+            let mut cap = Capture::new(false);
+            net.step(&mut state, &fr[k], &fr[k - 1], Some((&mut cap, k)))
+                .unwrap();
+            let n = fr[k].len();
+            let gt = StepGt {
+                moving: vec![false; n],
+                flow_target: vec![[0.0; 3]; n],
+                objects: Vec::new(),
+            };
+            let res = {
+                let mut pass = Pass::new(&mut tnet, false);
+                train_step(&mut pass, &mut track, &fr[k], &fr[k - 1], &gt, &cfg).unwrap()
+            };
+            let want = cap
+                .tensors
+                .contains_key(&format!("frame{k}.aff_mat"))
+                .then(|| f32s(&cap, &format!("frame{k}.aff_mat")));
+            match (res.aff_list, want) {
+                (Some(got), Some(want)) => {
+                    let r = rel(&got, &want);
+                    println!(
+                        "{centroid:?} frame {k}: {} affinities, rel {r:.2e}",
+                        got.len()
+                    );
+                    assert!(
+                        r <= 1e-5,
+                        "{centroid:?} frame {k}: relative deviation {r:.3e}"
+                    );
+                    all.extend(got);
+                }
+                (None, None) => {}
+                (got, want) => panic!(
+                    "{centroid:?} frame {k}: training has affinities {}, inference {}",
+                    got.is_some(),
+                    want.is_some()
+                ),
+            }
+        }
+        all
+    });
+    assert!(
+        !affinities[0].is_empty(),
+        "no frame with previous and current objects"
+    );
+    assert_eq!(affinities[0].len(), affinities[1].len());
+    assert!(
+        rel(&affinities[1], &affinities[0]) > 1e-3,
+        "warped gave the original's affinities"
+    );
 }

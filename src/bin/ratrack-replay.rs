@@ -7,7 +7,9 @@ use anyhow::Context;
 use clap::Parser;
 use ratrack::cli::{self, UsageError, VerbosityFlags};
 use ratrack::pipeline::replay::{replay, ReplayOptions};
-use ratrack::tracker::config::{InputVelocity, SegmentationMethod, TemporalFeature};
+use ratrack::tracker::config::{
+    AffinityCentroid, InputVelocity, SegmentationMethod, TemporalFeature,
+};
 use ratrack::tracker::config::{
     ManagementMode, MatcherKind, NetDbscanFeatures, TrackerConfig, TrackerKind, VelocitySource,
 };
@@ -42,8 +44,8 @@ struct Args {
     #[arg(long, value_name = "FILE")]
     config: Option<PathBuf>,
     /// The training config of the weights (their run's config.toml, or the shipped model's):
-    /// its [model] table sets network.input_velocity, temporal_feature and moving_threshold,
-    /// so the network runs as it was trained (flags below still override)
+    /// its [model] table sets network.input_velocity, temporal_feature, affinity_centroid and
+    /// moving_threshold, so the network runs as it was trained (flags below still override)
     #[arg(long, value_name = "TRAIN.toml")]
     model_config: Option<PathBuf>,
     /// Output MCAP: the input plus /ratrack/segmentation, /ratrack/tracks, /ratrack/config, /ratrack/scene.
@@ -125,6 +127,10 @@ struct Args {
     /// after-norm; use the one the weights were trained with
     #[arg(long, value_enum)]
     temporal_feature: Option<TemporalFeature>,
+    /// network.affinity_centroid: which centroid of a current object the affinity compares,
+    /// current (the original's) or warped; use the one the weights were trained with
+    #[arg(long, value_enum)]
+    affinity_centroid: Option<AffinityCentroid>,
     /// network.moving_threshold: a point is moving iff the network's score is above this
     /// (0.5, the original's, by default); use the value the weights' run calibrated
     #[arg(long, value_name = "SCORE")]
@@ -187,6 +193,7 @@ fn config(a: &Args) -> anyhow::Result<TrackerConfig> {
     set!(a.dbscan_features, c.network.dbscan_features);
     set!(a.input_velocity, c.network.input_velocity);
     set!(a.temporal_feature, c.network.temporal_feature);
+    set!(a.affinity_centroid, c.network.affinity_centroid);
     set!(a.net_moving_threshold, c.network.moving_threshold);
     set!(a.threads, c.network.threads);
     c.network.reuse_backbone =

@@ -8,6 +8,7 @@ use super::cluster::DESC;
 use super::dense::{chain, Act, Dense, Mat};
 use super::error::Result;
 use super::params::Params;
+pub use crate::tracker::config::AffinityCentroid;
 
 /// Length of an object vector.
 pub const OBJ: usize = 141;
@@ -50,6 +51,25 @@ pub fn object_vector(desc_rows: &[&[f32]]) -> [f32; OBJ] {
     }
     debug_assert_eq!(DESC, 139);
     v
+}
+
+/// The vector a current object enters the affinity with: its [`object_vector`] `v`, with the
+/// centroid of its warped points (descriptor channels 0:3, `pc1 + flow`) in place of its own
+/// under [`AffinityCentroid::Warped`]; `v` itself under the original's `Current`.
+pub fn affinity_query(
+    v: &[f32; OBJ],
+    desc_rows: &[&[f32]],
+    centroid: AffinityCentroid,
+) -> [f32; OBJ] {
+    let mut q = *v;
+    if centroid == AffinityCentroid::Warped {
+        let k = desc_rows.len().max(1) as f64;
+        for (c, out) in q[0..3].iter_mut().enumerate() {
+            // The same f64 mean as `object_vector`'s centroid.
+            *out = (desc_rows.iter().map(|d| d[c] as f64).sum::<f64>() / k) as f32;
+        }
+    }
+    q
 }
 
 /// `Affinity(141)`: Linear 141→564→282→70→35 with ReLUs, then 35→1 and sigmoid.
@@ -103,5 +123,29 @@ impl Affinity {
             .into_iter()
             .map(super::classifier::sigmoid)
             .collect())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn warped_query_takes_the_warped_centroid_and_keeps_the_rest() {
+        // Two descriptors: warp (0:3) = xyz (3:6) + flow (6:9).
+        let mut a = [0f32; DESC];
+        let mut b = [0f32; DESC];
+        a[..9].copy_from_slice(&[1.5, 2.0, 0.0, 1.0, 2.0, 0.0, 0.5, 0.0, 0.0]);
+        b[..9].copy_from_slice(&[3.5, 4.0, 1.0, 3.0, 4.0, 1.0, 0.5, 0.0, 0.0]);
+        a[11] = 7.0;
+        b[11] = 9.0;
+        let rows = [&a[..], &b[..]];
+        let v = object_vector(&rows);
+        assert_eq!(v[0..3], [2.0, 3.0, 0.5]);
+        assert_eq!(affinity_query(&v, &rows, AffinityCentroid::Current), v);
+        let q = affinity_query(&v, &rows, AffinityCentroid::Warped);
+        assert_eq!(q[0..3], [2.5, 3.0, 0.5]);
+        assert_eq!(q[3..], v[3..], "only the centroid changes");
+        assert_eq!(q[6], 9.0);
     }
 }

@@ -57,6 +57,7 @@ pub mod ops;
 pub mod params;
 pub mod pointnet;
 
+pub use association::AffinityCentroid;
 pub use error::{ModelError, Result};
 pub use flow::TemporalFeature;
 pub use net_segmenter::NetworkSegmenter;

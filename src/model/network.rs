@@ -5,7 +5,8 @@ use std::path::Path;
 use nalgebra::{DMatrix, Matrix4};
 
 use super::association::{
-    object_vector, Affinity, AFFINITY_GATE, OBJ, SINKHORN_ALPHA, SINKHORN_ITERS,
+    affinity_query, object_vector, Affinity, AffinityCentroid, AFFINITY_GATE, OBJ, SINKHORN_ALPHA,
+    SINKHORN_ITERS,
 };
 use super::capture::{idx_i64, Capture};
 use super::classifier::ClsPredictor;
@@ -75,6 +76,8 @@ pub struct NetOptions {
     pub coasting: Option<ManagementConfig>,
     /// Where the GRU output enters the flow head ([`TemporalFeature`]).
     pub temporal: TemporalFeature,
+    /// Which centroid of a current object the affinity compares ([`AffinityCentroid`]).
+    pub affinity_centroid: AffinityCentroid,
     /// Threads of the network's pool; 0 = `RAYON_NUM_THREADS` when set, else the idle cores
     /// ([`resolve_threads`]). The numbers do not depend on it.
     pub threads: usize,
@@ -89,6 +92,7 @@ impl Default for NetOptions {
             dbscan_slice: DbscanSlice::default(),
             coasting: None,
             temporal: TemporalFeature::default(),
+            affinity_centroid: AffinityCentroid::default(),
             threads: 0,
             moving_threshold: crate::tracker::config::ORIGINAL_MOVING_THRESHOLD as f32,
         }
@@ -105,6 +109,7 @@ impl NetOptions {
                 .then(|| config.management.clone()),
             reuse_backbone: config.network.reuse_backbone,
             temporal: config.network.temporal_feature,
+            affinity_centroid: config.network.affinity_centroid,
             dbscan_slice: match config.network.dbscan_features {
                 NetDbscanFeatures::Original => DbscanSlice::Original,
                 NetDbscanFeatures::RcsVr => DbscanSlice::RcsVr,
@@ -567,6 +572,19 @@ impl RatrackNet {
                 )
             })
             .collect();
+        let queries: Vec<[f32; OBJ]> = members
+            .iter()
+            .zip(&objects)
+            .map(|(mem, v)| {
+                affinity_query(
+                    v,
+                    &mem.iter()
+                        .map(|&r| &desc[r * DESC..(r + 1) * DESC])
+                        .collect::<Vec<_>>(),
+                    self.options.affinity_centroid,
+                )
+            })
+            .collect();
         let clusters: Vec<Vec<usize>> = members
             .iter()
             .map(|mem| mem.iter().map(|&r| moving[r]).collect())
@@ -586,7 +604,7 @@ impl RatrackNet {
             .collect::<std::result::Result<_, _>>()
             .map_err(|_| ModelError::BadInput("a live track has no 141-d object vector".into()))?;
         let (m, n) = (prev_vecs.len(), objects.len());
-        let aff = self.affinity.matrix(&prev_vecs, &objects)?;
+        let aff = self.affinity.matrix(&prev_vecs, &queries)?;
         let aff64 = DMatrix::from_fn(m, n, |i, j| aff[i * n + j] as f64);
         let mut assoc = None;
         let matches: Vec<Option<usize>> = if m > 0 && n > 0 {

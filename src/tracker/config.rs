@@ -349,6 +349,40 @@ pub enum TemporalFeature {
     AfterNorm,
 }
 
+/// Which position of a current object the affinity MLP compares with a previous object's.
+///
+/// The affinity's input is `curr − prev` of two 141-d object vectors, and the original puts
+/// each object's own centroid first, in its own frame's radar coordinates: the previous
+/// object's at t−1, the current one's at t. Their difference is the object's motion plus the
+/// ego vehicle's (about 1 m a frame at 36 km/h), and no other channel of the difference can
+/// tell the MLP what displacement to expect (the mean-flow channels enter as a difference of
+/// two flows, ~0 at constant speed). `warped` gives the current object the centroid of its
+/// warped points `pc1 + flow` instead: where the network's own scene flow puts the object at
+/// t−1, in t−1's radar coordinates, the previous object's frame. A true match then differs by
+/// the flow's error only, at any speed of either vehicle. The stored object vectors (the next
+/// frame's previous objects) keep the original centroid, the checkpoint layout is unchanged,
+/// and the centroid carries no gradient in training, as in the original. A model must be run
+/// with the variant it was trained with (`[model] affinity_centroid`).
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    Default,
+    PartialEq,
+    Eq,
+    serde::Serialize,
+    serde::Deserialize,
+    clap::ValueEnum,
+)]
+#[serde(rename_all = "kebab-case")]
+pub enum AffinityCentroid {
+    /// The original's: the current object's centroid at t.
+    #[default]
+    Current,
+    /// The centroid of the current object's warped points (`pc1 + flow`).
+    Warped,
+}
+
 /// The original's moving threshold on the network's scores (`cls > 0.5`, `Track4D.forward`).
 pub const ORIGINAL_MOVING_THRESHOLD: f64 = 0.5;
 
@@ -383,6 +417,9 @@ pub struct NetworkConfig {
     /// Where the GRU output enters the flow head: `original` or `after-norm`; as the weights
     /// were trained (their run's `[model] temporal_feature`).
     pub temporal_feature: TemporalFeature,
+    /// Which centroid of a current object the affinity compares: `current` (the original's)
+    /// or `warped`; as the weights were trained (their run's `[model] affinity_centroid`).
+    pub affinity_centroid: AffinityCentroid,
     /// A point is moving iff the network's score is above this; 0.5 (the default) is the
     /// original's. Use the value the weights' run calibrated (`[model] moving_threshold`).
     pub moving_threshold: f64,
@@ -400,6 +437,7 @@ impl Default for NetworkConfig {
             allow_partial: false,
             input_velocity: InputVelocity::default(),
             temporal_feature: TemporalFeature::default(),
+            affinity_centroid: AffinityCentroid::default(),
             moving_threshold: ORIGINAL_MOVING_THRESHOLD,
             threads: 0,
         }

@@ -22,7 +22,7 @@ use super::adam::AdamConfig;
 use super::labels::GtRules;
 use super::losses::{LossWeights, Stage};
 use super::net::Arithmetic;
-use crate::model::{InputVelocity, TemporalFeature};
+use crate::model::{AffinityCentroid, InputVelocity, TemporalFeature};
 
 /// One stage of the schedule.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -99,6 +99,10 @@ pub struct ModelConfig {
     /// (`ratrack::model::TemporalFeature`).
     #[serde(default)]
     pub temporal_feature: TemporalFeature,
+    /// `current` (default, the original's) or `warped`: which centroid of a current object
+    /// the affinity compares with a previous object's (`ratrack::model::AffinityCentroid`).
+    #[serde(default)]
+    pub affinity_centroid: AffinityCentroid,
     /// A point is moving iff the network's score is above this: 0.5 (default) is the
     /// original's. It changes no training step (the losses use the scores); it is how the
     /// validation, the end-of-training tracking evaluation and a replay read the scores.
@@ -108,10 +112,12 @@ pub struct ModelConfig {
 
 impl ModelConfig {
     /// Run a replay's network as these weights were trained: the input velocity, the
-    /// temporal feature and the moving threshold (`ratrack-replay --model-config`).
+    /// temporal feature, the affinity centroid and the moving threshold
+    /// (`ratrack-replay --model-config`).
     pub fn apply_to(&self, network: &mut crate::tracker::config::NetworkConfig) {
         network.input_velocity = self.input_velocity;
         network.temporal_feature = self.temporal_feature;
+        network.affinity_centroid = self.affinity_centroid;
         network.moving_threshold = self.moving_threshold;
     }
 }
@@ -129,6 +135,7 @@ impl Default for ModelConfig {
         Self {
             input_velocity: InputVelocity::default(),
             temporal_feature: TemporalFeature::default(),
+            affinity_centroid: AffinityCentroid::default(),
             moving_threshold: default_moving_threshold(),
         }
     }

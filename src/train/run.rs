@@ -886,6 +886,7 @@ fn run_epochs(
             stage,
             weights: cfg.loss,
             mapping: rules.mapping(),
+            affinity_centroid: cfg.model.affinity_centroid,
             ..StepConfig::default()
         };
         let first_row = steps

@@ -18,7 +18,8 @@ use super::losses::{
 use super::net::{ForwardOut, Pass};
 use super::ops::values;
 use crate::model::association::{
-    object_vector, AFFINITY_GATE, OBJ, SINKHORN_ALPHA, SINKHORN_ITERS,
+    affinity_query, object_vector, AffinityCentroid, AFFINITY_GATE, OBJ, SINKHORN_ALPHA,
+    SINKHORN_ITERS,
 };
 use crate::model::cluster::{dbscan_features, DbscanSlice, DBSCAN_EPS, DBSCAN_MIN_SAMPLES, DESC};
 use crate::model::gru::{HIDDEN, LAYERS};
@@ -124,6 +125,8 @@ pub struct StepConfig {
     pub weights: LossWeights,
     pub mapping: MappingRule,
     pub dbscan_slice: DbscanSlice,
+    /// Which centroid of a current object the affinity compares (`[model] affinity_centroid`).
+    pub affinity_centroid: AffinityCentroid,
 }
 
 impl Default for StepConfig {
@@ -133,6 +136,7 @@ impl Default for StepConfig {
             weights: LossWeights::default(),
             mapping: MappingRule::Iou25,
             dbscan_slice: DbscanSlice::Original,
+            affinity_centroid: AffinityCentroid::Current,
         }
     }
 }
@@ -215,10 +219,18 @@ pub fn train_step(
     let mut aff_tensor: Option<Tensor> = None;
     let mut aff_vals: Vec<f32> = Vec::new();
     if m > 0 && n > 0 {
-        let rows = clusters
+        let rows = members
             .iter()
+            .zip(&clusters)
             .zip(&constants)
-            .map(|(c, k)| pass.object_vector(k, &out.prop, &out.flow, c))
+            .map(|((mem, c), k)| {
+                let rows: Vec<&[f32]> = mem
+                    .iter()
+                    .map(|&r| &desc[r * DESC..(r + 1) * DESC])
+                    .collect();
+                let q = affinity_query(k, &rows, cfg.affinity_centroid);
+                pass.object_vector(&q, &out.prop, &out.flow, c)
+            })
             .collect::<candle_core::Result<Vec<_>>>()?;
         let curr = Tensor::cat(&rows, 0)?;
         let a = pass.affinity(&prev_vecs, &curr)?;
