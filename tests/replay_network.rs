@@ -100,6 +100,8 @@ fn backbone_reuse_is_exact_and_options_are_echoed() {
             "--reuse-backbone",
             "--input-velocity",
             "compensated",
+            "--affinity-centroid",
+            "warped",
             "--out",
             out.to_str().unwrap(),
         ],
@@ -113,6 +115,10 @@ fn backbone_reuse_is_exact_and_options_are_echoed() {
     assert_eq!(cfg["config"]["network"]["reuse_backbone"], true, "{cfg}");
     assert_eq!(
         cfg["config"]["network"]["input_velocity"], "compensated",
+        "{cfg}"
+    );
+    assert_eq!(
+        cfg["config"]["network"]["affinity_centroid"], "warped",
         "{cfg}"
     );
 }

@@ -128,7 +128,7 @@ struct Args {
     #[arg(long, value_enum)]
     temporal_feature: Option<TemporalFeature>,
     /// network.affinity_centroid: which centroid of a current object the affinity compares,
-    /// current (the original's) or warped; use the one the weights were trained with
+    /// current (the original's) or warped (that of pc1 + flow, in the previous frame)
     #[arg(long, value_enum)]
     affinity_centroid: Option<AffinityCentroid>,
     /// network.moving_threshold: a point is moving iff the network's score is above this

@@ -72,6 +72,26 @@ pub fn affinity_query(
     q
 }
 
+/// Per cluster (`members`: its rows of `desc`, [`DESC`] values a row), its [`object_vector`]
+/// (what a track keeps) and the vector it enters the affinity with ([`affinity_query`]).
+pub fn cluster_objects(
+    desc: &[f32],
+    members: &[Vec<usize>],
+    centroid: AffinityCentroid,
+) -> (Vec<[f32; OBJ]>, Vec<[f32; OBJ]>) {
+    members
+        .iter()
+        .map(|mem| {
+            let rows: Vec<&[f32]> = mem
+                .iter()
+                .map(|&r| &desc[r * DESC..(r + 1) * DESC])
+                .collect();
+            let v = object_vector(&rows);
+            (v, affinity_query(&v, &rows, centroid))
+        })
+        .unzip()
+}
+
 /// `Affinity(141)`: Linear 141→564→282→70→35 with ReLUs, then 35→1 and sigmoid.
 pub struct Affinity {
     layers: Vec<Dense>,

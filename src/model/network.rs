@@ -5,8 +5,7 @@ use std::path::Path;
 use nalgebra::{DMatrix, Matrix4};
 
 use super::association::{
-    affinity_query, object_vector, Affinity, AffinityCentroid, AFFINITY_GATE, OBJ, SINKHORN_ALPHA,
-    SINKHORN_ITERS,
+    cluster_objects, Affinity, AffinityCentroid, AFFINITY_GATE, OBJ, SINKHORN_ALPHA, SINKHORN_ITERS,
 };
 use super::capture::{idx_i64, Capture};
 use super::classifier::ClsPredictor;
@@ -562,29 +561,7 @@ impl RatrackNet {
         let db = Dbscan::new(DBSCAN_EPS, DBSCAN_MIN_SAMPLES)?.fit::<8>(&feats)?;
         let labels: Vec<i64> = db.labels.iter().map(|&l| l as i64).collect();
         let members = db.clusters();
-        let objects: Vec<[f32; OBJ]> = members
-            .iter()
-            .map(|mem| {
-                object_vector(
-                    &mem.iter()
-                        .map(|&r| &desc[r * DESC..(r + 1) * DESC])
-                        .collect::<Vec<_>>(),
-                )
-            })
-            .collect();
-        let queries: Vec<[f32; OBJ]> = members
-            .iter()
-            .zip(&objects)
-            .map(|(mem, v)| {
-                affinity_query(
-                    v,
-                    &mem.iter()
-                        .map(|&r| &desc[r * DESC..(r + 1) * DESC])
-                        .collect::<Vec<_>>(),
-                    self.options.affinity_centroid,
-                )
-            })
-            .collect();
+        let (objects, queries) = cluster_objects(&desc, &members, self.options.affinity_centroid);
         let clusters: Vec<Vec<usize>> = members
             .iter()
             .map(|mem| mem.iter().map(|&r| moving[r]).collect())

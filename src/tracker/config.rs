@@ -361,8 +361,8 @@ pub enum TemporalFeature {
 /// t−1, in t−1's radar coordinates, the previous object's frame. A true match then differs by
 /// the flow's error only, at any speed of either vehicle. The stored object vectors (the next
 /// frame's previous objects) keep the original centroid, the checkpoint layout is unchanged,
-/// and the centroid carries no gradient in training, as in the original. A model must be run
-/// with the variant it was trained with (`[model] affinity_centroid`).
+/// and the centroid carries no gradient in training, as in the original. Weights trained with
+/// either can be replayed with either (the README's "The affinity centroid" measures both).
 #[derive(
     Clone,
     Copy,
@@ -418,7 +418,7 @@ pub struct NetworkConfig {
     /// were trained (their run's `[model] temporal_feature`).
     pub temporal_feature: TemporalFeature,
     /// Which centroid of a current object the affinity compares: `current` (the original's)
-    /// or `warped`; as the weights were trained (their run's `[model] affinity_centroid`).
+    /// or `warped` (`--model-config` sets the weights' run's `[model] affinity_centroid`).
     pub affinity_centroid: AffinityCentroid,
     /// A point is moving iff the network's score is above this; 0.5 (the default) is the
     /// original's. Use the value the weights' run calibrated (`[model] moving_threshold`).

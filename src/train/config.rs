@@ -389,5 +389,16 @@ mod tests {
         assert!(
             TrainConfig::from_toml(&format!("{text}[model]\ninput_velocity = \"ego\"\n")).is_err()
         );
+        // The affinity centroid defaults to the original's and reaches a replay's network.
+        assert_eq!(c.model.affinity_centroid, AffinityCentroid::Current);
+        let c = TrainConfig::from_toml(&format!("{text}[model]\naffinity_centroid = \"warped\"\n"))
+            .unwrap();
+        let mut network = crate::tracker::config::NetworkConfig::default();
+        c.model.apply_to(&mut network);
+        assert_eq!(network.affinity_centroid, AffinityCentroid::Warped);
+        assert!(
+            TrainConfig::from_toml(&format!("{text}[model]\naffinity_centroid = \"ego\"\n"))
+                .is_err()
+        );
     }
 }

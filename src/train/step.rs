@@ -18,8 +18,7 @@ use super::losses::{
 use super::net::{ForwardOut, Pass};
 use super::ops::values;
 use crate::model::association::{
-    affinity_query, object_vector, AffinityCentroid, AFFINITY_GATE, OBJ, SINKHORN_ALPHA,
-    SINKHORN_ITERS,
+    cluster_objects, AffinityCentroid, AFFINITY_GATE, OBJ, SINKHORN_ALPHA, SINKHORN_ITERS,
 };
 use crate::model::cluster::{dbscan_features, DbscanSlice, DBSCAN_EPS, DBSCAN_MIN_SAMPLES, DESC};
 use crate::model::gru::{HIDDEN, LAYERS};
@@ -191,16 +190,9 @@ pub fn train_step(
     let db = crate::tracker::Dbscan::new(DBSCAN_EPS, DBSCAN_MIN_SAMPLES)?.fit::<8>(&feats)?;
     let labels: Vec<i64> = db.labels.iter().map(|&l| l as i64).collect();
     let members = db.clusters();
-    let constants: Vec<[f32; OBJ]> = members
-        .iter()
-        .map(|mem| {
-            object_vector(
-                &mem.iter()
-                    .map(|&r| &desc[r * DESC..(r + 1) * DESC])
-                    .collect::<Vec<_>>(),
-            )
-        })
-        .collect();
+    // `constants`: what the tracks keep; `queries`: what the affinity reads (the same, or the
+    // warped centroid in place of the own one).
+    let (constants, queries) = cluster_objects(&desc, &members, cfg.affinity_centroid);
     let clusters: Vec<Vec<usize>> = members
         .iter()
         .map(|mem| mem.iter().map(|&r| moving[r]).collect())
@@ -219,18 +211,10 @@ pub fn train_step(
     let mut aff_tensor: Option<Tensor> = None;
     let mut aff_vals: Vec<f32> = Vec::new();
     if m > 0 && n > 0 {
-        let rows = members
+        let rows = clusters
             .iter()
-            .zip(&clusters)
-            .zip(&constants)
-            .map(|((mem, c), k)| {
-                let rows: Vec<&[f32]> = mem
-                    .iter()
-                    .map(|&r| &desc[r * DESC..(r + 1) * DESC])
-                    .collect();
-                let q = affinity_query(k, &rows, cfg.affinity_centroid);
-                pass.object_vector(&q, &out.prop, &out.flow, c)
-            })
+            .zip(&queries)
+            .map(|(c, q)| pass.object_vector(q, &out.prop, &out.flow, c))
             .collect::<candle_core::Result<Vec<_>>>()?;
         let curr = Tensor::cat(&rows, 0)?;
         let a = pass.affinity(&prev_vecs, &curr)?;
