@@ -239,3 +239,100 @@ fn network_segmentation_feeds_the_classical_tracker() {
         String::from_utf8_lossy(&out.stderr)
     );
 }
+
+/// The network's tracker aids (`--net-first-frame self-pair`, `--net-absorb-radius`,
+/// `--net-split-merged`, all off by default), each against the plain network on the shipped
+/// trained model: each changes what it says and nothing else.
+#[test]
+fn tracker_aids_change_only_what_they_say() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("datasets/models/ratrack-synth");
+    let (w, cfg) = (root.join("model.safetensors"), root.join("config.toml"));
+    let dir = tempfile::tempdir().unwrap();
+    let s = |p: &Path| p.to_str().unwrap().to_string();
+    let (_, log) = common::synthetic_clip(dir.path(), 0, 1, 24);
+    let replay = env!("CARGO_BIN_EXE_ratrack-replay");
+    let run = |name: &str, args: &[&str]| -> Vec<ratrack::log::LogFrame> {
+        let out = dir.path().join(format!("{name}.mcap"));
+        let mut a = vec![
+            s(&log),
+            "--out".into(),
+            s(&out),
+            "--tracker".into(),
+            "ratrack".into(),
+        ];
+        a.extend(["--weights".into(), s(&w), "--model-config".into(), s(&cfg)]);
+        a.extend(args.iter().map(|x| x.to_string()));
+        ok(replay, &a.iter().map(String::as_str).collect::<Vec<_>>());
+        ratrack::log::LogReader::open(&out)
+            .unwrap()
+            .read_all()
+            .unwrap()
+            .0
+    };
+    let objects = |f: &ratrack::log::LogFrame| -> Vec<Vec<u32>> {
+        let t = f.tracks.as_ref().unwrap();
+        t.objects.iter().map(|o| o.points.clone()).collect()
+    };
+    let plain = run("plain", &[]);
+    assert_eq!(plain.len(), 24);
+    assert!(
+        objects(&plain[0]).is_empty(),
+        "the original skips the first frame"
+    );
+
+    // Self-pair: the first frame gets scores and tracks; the rest are later steps.
+    let ff = run("ff", &["--net-first-frame", "self-pair"]);
+    let seg0 = ff[0].segmentation.as_ref().unwrap();
+    assert!(seg0.scores.iter().any(|&c| c > 0.0));
+    assert!(
+        !objects(&ff[0]).is_empty(),
+        "no object in the self-paired first frame"
+    );
+
+    // Absorb: the clusters, hence under RaTrack's rules the objects, keep their count and
+    // order and only grow; every absorbed point is marked moving; some object grew.
+    let abs = run("abs", &["--net-absorb-radius", "0.5"]);
+    let mut grown = 0;
+    for (a, b) in plain.iter().zip(&abs) {
+        let (oa, ob) = (objects(a), objects(b));
+        assert_eq!(oa.len(), ob.len(), "frame {}", a.frame_id);
+        let moving = &b.segmentation.as_ref().unwrap().moving;
+        for (pa, pb) in oa.iter().zip(&ob) {
+            assert!(pa.iter().all(|i| pb.contains(i)), "frame {}", a.frame_id);
+            assert!(
+                pb.iter().all(|&i| moving[i as usize]),
+                "frame {}",
+                a.frame_id
+            );
+            grown += pb.len() - pa.len();
+        }
+    }
+    assert!(grown > 0, "no cluster absorbed a point");
+
+    // Split: up to the first frame that differs the runs are equal; there, some objects of the
+    // plain run are cut into more objects with the same points.
+    let split = run("split", &["--net-split-merged"]);
+    let k = (0..24)
+        .find(|&k| objects(&plain[k]) != objects(&split[k]))
+        .expect("no merged cluster was split in this clip");
+    let (oa, ob) = (objects(&plain[k]), objects(&split[k]));
+    assert!(ob.len() > oa.len(), "frame {k}: {oa:?} -> {ob:?}");
+    let union = |o: &[Vec<u32>]| {
+        let mut u: Vec<u32> = o.iter().flatten().copied().collect();
+        u.sort_unstable();
+        u
+    };
+    assert_eq!(union(&oa), union(&ob), "frame {k}");
+    for p in ob.iter().filter(|p| !oa.contains(p)) {
+        assert!(
+            oa.iter().any(|q| p.iter().all(|i| q.contains(i))),
+            "frame {k}: {p:?} is not a share of one plain object"
+        );
+    }
+    let r = ratrack::log::LogReader::open(dir.path().join("split.mcap")).unwrap();
+    let c = r.tracker_config().unwrap();
+    assert_eq!(c["config"]["network"]["split_merged"], true, "{c}");
+    let r = ratrack::log::LogReader::open(dir.path().join("ff.mcap")).unwrap();
+    let c = r.tracker_config().unwrap();
+    assert_eq!(c["config"]["network"]["first_frame"], "self-pair", "{c}");
+}

@@ -8,7 +8,7 @@ use clap::Parser;
 use ratrack::cli::{self, UsageError, VerbosityFlags};
 use ratrack::pipeline::replay::{replay, ReplayOptions};
 use ratrack::tracker::config::{
-    AffinityCentroid, InputVelocity, SegmentationMethod, TemporalFeature,
+    AffinityCentroid, InputVelocity, NetFirstFrame, SegmentationMethod, TemporalFeature,
 };
 use ratrack::tracker::config::{
     ManagementMode, MatcherKind, NetDbscanFeatures, TrackerConfig, TrackerKind, VelocitySource,
@@ -135,6 +135,19 @@ struct Args {
     /// (0.5, the original's, by default); use the value the weights' run calibrated
     #[arg(long, value_name = "SCORE")]
     net_moving_threshold: Option<f64>,
+    /// network.absorb_radius_m: points in no cluster within this distance of a cluster's
+    /// points join it (the classical clusterer's absorb rule, in metres weighted by
+    /// clustering.position_weights); 0 (the default) is the original
+    #[arg(long, value_name = "M")]
+    net_absorb_radius: Option<f64>,
+    /// network.first_frame: a clip's first frame, skip (the original's: no result) or
+    /// self-pair (a step with the frame as its own previous frame)
+    #[arg(long, value_enum, value_name = "MODE")]
+    net_first_frame: Option<NetFirstFrame>,
+    /// network.split_merged: split a cluster that covers the predictions of several confirmed
+    /// tracks by nearest prediction (the classical tracker's id-keeping split)
+    #[arg(long)]
+    net_split_merged: bool,
     /// network.threads: the network's threads (0 = RAYON_NUM_THREADS when set, else the
     /// cores other processes leave idle); the results are the same bytes on any number
     #[arg(long, value_name = "N")]
@@ -195,10 +208,13 @@ fn config(a: &Args) -> anyhow::Result<TrackerConfig> {
     set!(a.temporal_feature, c.network.temporal_feature);
     set!(a.affinity_centroid, c.network.affinity_centroid);
     set!(a.net_moving_threshold, c.network.moving_threshold);
+    set!(a.net_absorb_radius, c.network.absorb_radius_m);
+    set!(a.net_first_frame, c.network.first_frame);
     set!(a.threads, c.network.threads);
     c.network.reuse_backbone =
         (c.network.reuse_backbone || a.reuse_backbone) && !a.no_reuse_backbone;
     c.network.allow_partial |= a.allow_partial;
+    c.network.split_merged |= a.net_split_merged;
     // An invalid configuration is bad input (exit 2), like a flag clap refuses.
     c.validate().map_err(|m| {
         UsageError(format!(

@@ -19,8 +19,10 @@ use super::gru::{HIDDEN, LAYERS};
 use super::ops::Xyz;
 use super::params::{load_params, Params};
 use super::pointnet::{with_global_max, PnHead};
+use crate::tracker::classical::absorb_nearby;
 use crate::tracker::config::ManagementConfig;
 use crate::tracker::features::ClusterFeatures;
+use crate::tracker::id_keeping::{IdKeeper, IdKeepingConfig};
 use crate::tracker::sinkhorn::{log_optimal_transport, mutual_best};
 use crate::tracker::{
     CoastingManager, Dbscan, Detection, RatrackManager, TrackManager, TrackReport,
@@ -60,7 +62,7 @@ impl RadarCloud {
     }
 }
 
-pub use crate::tracker::config::InputVelocity;
+pub use crate::tracker::config::{InputVelocity, NetFirstFrame};
 
 /// Options beyond the original. All off (the default) reproduces it exactly.
 #[derive(Clone, Debug, PartialEq)]
@@ -82,6 +84,17 @@ pub struct NetOptions {
     pub threads: usize,
     /// A point is moving iff its score is above this (the original: 0.5).
     pub moving_threshold: f32,
+    /// Points in no cluster within this distance (xyz weighted by `absorb_weights`) of a
+    /// cluster's points join the nearest cluster (`network.absorb_radius_m`; 0 = off, the
+    /// original). The object vectors stay those of the moving points.
+    pub absorb_radius_m: f64,
+    pub absorb_weights: [f64; 3],
+    /// A clip's first frame ([`NetFirstFrame`]); read by [`super::RatrackNetTracker`].
+    pub first_frame: NetFirstFrame,
+    /// Split a cluster that covers the predictions of several confirmed tracks, as the
+    /// classical tracker's id keeping does (`network.split_merged`, with `[id_keeping]`'s
+    /// gates); each share gets its own object vector from its points. `None` = off.
+    pub split_merged: Option<IdKeepingConfig>,
 }
 
 impl Default for NetOptions {
@@ -94,6 +107,10 @@ impl Default for NetOptions {
             affinity_centroid: AffinityCentroid::default(),
             threads: 0,
             moving_threshold: crate::tracker::config::ORIGINAL_MOVING_THRESHOLD as f32,
+            absorb_radius_m: 0.0,
+            absorb_weights: [1.0; 3],
+            first_frame: NetFirstFrame::Skip,
+            split_merged: None,
         }
     }
 }
@@ -115,6 +132,13 @@ impl NetOptions {
             },
             threads: config.network.threads,
             moving_threshold: config.network.moving_threshold as f32,
+            absorb_radius_m: config.network.absorb_radius_m,
+            absorb_weights: config.clustering.position_weights,
+            first_frame: config.network.first_frame,
+            split_merged: config.network.split_merged.then(|| IdKeepingConfig {
+                split_merged: true,
+                ..config.id_keeping.clone()
+            }),
         }
     }
 }
@@ -560,19 +584,36 @@ impl RatrackNet {
         let feats = dbscan_features(&desc, self.options.dbscan_slice);
         let db = Dbscan::new(DBSCAN_EPS, DBSCAN_MIN_SAMPLES)?.fit::<8>(&feats)?;
         let labels: Vec<i64> = db.labels.iter().map(|&l| l as i64).collect();
-        let members = db.clusters();
+        let mut members = db.clusters();
+        // The tracks predicted into this frame (the split below reads them).
+        state
+            .manager
+            .begin_frame(state.ego_motion.as_ref(), state.dt);
+        if let Some(cfg) = &self.options.split_merged {
+            // Under RaTrack's rules every live track is confirmed.
+            let min_hits = self.options.coasting.as_ref().map_or(1, |m| m.min_hits);
+            members = IdKeeper::new(cfg.clone()).split_merged(
+                |r| pc1.xyz[moving[r]],
+                state.manager.tracks(),
+                min_hits,
+                DBSCAN_MIN_SAMPLES,
+                members,
+            );
+        }
         let (objects, queries) = cluster_objects(&desc, &members, self.options.affinity_centroid);
-        let clusters: Vec<Vec<usize>> = members
+        let mut clusters: Vec<Vec<usize>> = members
             .iter()
             .map(|mem| mem.iter().map(|&r| moving[r]).collect())
             .collect();
+        let r = self.options.absorb_radius_m;
+        if r > 0.0 && !clusters.is_empty() {
+            let w = self.options.absorb_weights;
+            absorb_nearby(n1, |i| pc1.xyz[i], &mut clusters, w, r);
+        }
         t.clustering += t0.elapsed().as_secs_f64();
 
         // Association with the previous objects (the live tracks' embeddings, in order).
         let t0 = std::time::Instant::now();
-        state
-            .manager
-            .begin_frame(state.ego_motion.as_ref(), state.dt);
         let prev_vecs: Vec<[f32; OBJ]> = state
             .manager
             .tracks()

@@ -74,7 +74,14 @@ impl Clusterer for WeightedDbscanClusterer {
             });
         }
         if c.absorb_radius_m > 0.0 && !clusters.is_empty() {
-            absorb_nearby(frame, &mut clusters, w, c.absorb_radius_m);
+            let p = frame.points;
+            absorb_nearby(
+                p.len(),
+                |i| [p[i].x, p[i].y, p[i].z],
+                &mut clusters,
+                w,
+                c.absorb_radius_m,
+            );
         }
         Ok(clusters)
     }
@@ -82,12 +89,19 @@ impl Clusterer for WeightedDbscanClusterer {
 
 /// Add every point not in a cluster to the cluster with the nearest member point, if that
 /// point is within `radius` (weighted xyz). Only the original members attract points, so a
-/// cluster cannot creep along a wall; the clusters stay ascending.
-fn absorb_nearby(frame: &FrameInput, clusters: &mut [Vec<usize>], w: [f64; 3], radius: f64) {
-    let n = frame.points.len();
+/// cluster cannot creep along a wall; the clusters stay ascending. `xyz(i)` is point `i` of
+/// the `n` points of the frame (the RaTrack network's option `network.absorb_radius_m` uses
+/// the same rule).
+pub(crate) fn absorb_nearby(
+    n: usize,
+    xyz: impl Fn(usize) -> [f32; 3],
+    clusters: &mut [Vec<usize>],
+    w: [f64; 3],
+    radius: f64,
+) {
     let pos = |i: usize| {
-        let p = &frame.points[i];
-        [p.x as f64 * w[0], p.y as f64 * w[1], p.z as f64 * w[2]]
+        let p = xyz(i);
+        [p[0] as f64 * w[0], p[1] as f64 * w[1], p[2] as f64 * w[2]]
     };
     let mut taken = vec![false; n];
     let mut members: Vec<(usize, [f64; 3])> = Vec::new();
@@ -180,7 +194,7 @@ mod tests {
     #[test]
     fn absorb_adds_only_near_points_to_the_nearest_cluster() {
         // Two moving clusters; a static point beside each, one far away, one between.
-        let pts = vec![
+        let pts = [
             pt(10.0, 0.0, 2.0),
             pt(10.3, 0.0, 2.0),
             pt(10.6, 0.2, 0.0), // 0.36 m from point 1: joins cluster 0
@@ -189,13 +203,13 @@ mod tests {
             pt(20.2, 0.4, 0.0), // joins cluster 1
             pt(15.0, 0.0, 0.0), // far from both
         ];
-        let frame = FrameInput::new(&pts);
+        let xyz = |i: usize| [pts[i].x, pts[i].y, pts[i].z];
         let mut clusters = vec![vec![0, 1], vec![3, 4]];
-        absorb_nearby(&frame, &mut clusters, [1.0, 1.0, 0.5], 0.5);
+        absorb_nearby(pts.len(), xyz, &mut clusters, [1.0, 1.0, 0.5], 0.5);
         assert_eq!(clusters, vec![vec![0, 1, 2], vec![3, 4, 5]]);
         // Off at radius 0.1.
         let mut c = vec![vec![0, 1], vec![3, 4]];
-        absorb_nearby(&frame, &mut c, [1.0, 1.0, 0.5], 0.1);
+        absorb_nearby(pts.len(), xyz, &mut c, [1.0, 1.0, 0.5], 0.1);
         assert_eq!(c, vec![vec![0, 1], vec![3, 4]]);
     }
 

@@ -383,6 +383,29 @@ pub enum AffinityCentroid {
     Warped,
 }
 
+/// What the RaTrack network does at a clip's first frame, which has no previous frame.
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    Default,
+    PartialEq,
+    Eq,
+    serde::Serialize,
+    serde::Deserialize,
+    clap::ValueEnum,
+)]
+#[serde(rename_all = "kebab-case")]
+pub enum NetFirstFrame {
+    /// The original's: no step, no result; the frame only becomes the next step's previous.
+    #[default]
+    Skip,
+    /// A step with the frame as its own previous frame (a cost volume of zero motion): the
+    /// frame gets a segmentation, clusters and newborn tracks, which the next frame can
+    /// match. The GRU state then starts the clip's second step from this step's output.
+    SelfPair,
+}
+
 /// The original's moving threshold on the network's scores (`cls > 0.5`, `Track4D.forward`).
 pub const ORIGINAL_MOVING_THRESHOLD: f64 = 0.5;
 
@@ -423,6 +446,21 @@ pub struct NetworkConfig {
     /// A point is moving iff the network's score is above this; 0.5 (the default) is the
     /// original's. Use the value the weights' run calibrated (`[model] moving_threshold`).
     pub moving_threshold: f64,
+    /// After the network's DBSCAN, every point in no cluster (static, or moving noise) within
+    /// this distance of a cluster's points joins the nearest such cluster: the classical
+    /// clusterer's `clustering.absorb_radius_m` rule, with its `clustering.position_weights`
+    /// (m; 0, the default, is the original: a cluster is its moving points only). Only the
+    /// objects' point sets grow; their object vectors, and so the association, stay the
+    /// network's. Inference only (training's objects are the original's).
+    pub absorb_radius_m: f64,
+    /// A clip's first frame: `skip` (the original's: no result) or `self-pair`.
+    pub first_frame: NetFirstFrame,
+    /// Split a cluster that covers the predictions of two or more confirmed tracks (each
+    /// matched in the previous frame) by nearest prediction before the association, as the
+    /// classical tracker's `[id_keeping] split_merged` does, with that section's
+    /// `split_gate_m` and `split_min_separation_m`; each share's object vector is computed
+    /// from its own points. Off by default (the original keeps DBSCAN's clusters).
+    pub split_merged: bool,
     /// Threads of the network's pool: 0 (the default) = `RAYON_NUM_THREADS` when set, else
     /// the cores other processes leave idle when the network loads. Results are the same
     /// bytes on any number.
@@ -439,6 +477,9 @@ impl Default for NetworkConfig {
             temporal_feature: TemporalFeature::default(),
             affinity_centroid: AffinityCentroid::default(),
             moving_threshold: ORIGINAL_MOVING_THRESHOLD,
+            absorb_radius_m: 0.0,
+            first_frame: NetFirstFrame::Skip,
+            split_merged: false,
             threads: 0,
         }
     }
@@ -581,6 +622,7 @@ impl TrackerConfig {
             ));
         }
         check_moving_threshold("network.moving_threshold", self.network.moving_threshold)?;
+        nonneg("network.absorb_radius_m", self.network.absorb_radius_m)?;
         if self.network.threads > MAX_NETWORK_THREADS {
             return Err(format!(
                 "network.threads must be in 0..={MAX_NETWORK_THREADS} (0 = automatic; got {})",
@@ -652,5 +694,34 @@ mod tests {
         let e =
             TrackerConfig::from_toml_str("[clustering]\nepsilon = 1.0\n", "typo.toml").unwrap_err();
         assert!(e.to_string().contains("epsilon"), "{e}");
+    }
+
+    #[test]
+    fn network_tracker_aids_parse_default_off_and_are_checked() {
+        let n = TrackerConfig::default().network;
+        assert_eq!(
+            (n.first_frame, n.split_merged, n.absorb_radius_m),
+            (NetFirstFrame::Skip, false, 0.0)
+        );
+        let text =
+            "[network]\nfirst_frame = \"self-pair\"\nsplit_merged = true\nabsorb_radius_m = 0.5\n";
+        let n = TrackerConfig::from_toml_str(text, "aids.toml")
+            .unwrap()
+            .network;
+        assert_eq!(
+            (n.first_frame, n.split_merged, n.absorb_radius_m),
+            (NetFirstFrame::SelfPair, true, 0.5)
+        );
+        for bad in [
+            "absorb_radius_m = -0.1",
+            "absorb_radius_m = nan",
+            "first_frame = \"twice\"",
+        ] {
+            let e = TrackerConfig::from_toml_str(&format!("[network]\n{bad}\n"), "b.toml")
+                .unwrap_err()
+                .to_string();
+            let key = bad.split(' ').next().unwrap();
+            assert!(e.contains("b.toml") && e.contains(key), "{bad}: {e}");
+        }
     }
 }

@@ -132,7 +132,11 @@ pub struct IdKeeper {
 
 fn ground_dist2(frame: &FrameInput, i: usize, c: &[f64; 3]) -> f64 {
     let p = &frame.points[i];
-    (p.x as f64 - c[0]).powi(2) + (p.y as f64 - c[1]).powi(2)
+    ground_dist2_xyz([p.x, p.y, p.z], c)
+}
+
+fn ground_dist2_xyz(p: [f32; 3], c: &[f64; 3]) -> f64 {
+    (p[0] as f64 - c[0]).powi(2) + (p[1] as f64 - c[1]).powi(2)
 }
 
 impl IdKeeper {
@@ -152,10 +156,12 @@ impl IdKeeper {
     /// docs); `tracks` are the manager's tracks after `begin_frame` (centroids predicted into
     /// this frame). Sub-clusters take the cluster's place in the order, ascending within; a
     /// share smaller than `min_points` goes to the nearest remaining prediction, and a cluster
-    /// left with one share stays whole.
+    /// left with one share stays whole. `xyz(i)` is the position of the point a cluster calls
+    /// `i` (the RaTrack network's clusters index its moving points, the classical tracker's
+    /// the frame's points).
     pub fn split_merged(
         &self,
-        frame: &FrameInput,
+        xyz: impl Fn(usize) -> [f32; 3] + Copy,
         tracks: &[Track],
         min_hits: u32,
         min_points: usize,
@@ -179,7 +185,7 @@ impl IdKeeper {
             let mut claims: Vec<[f64; 3]> = Vec::new();
             for &t in &eligible {
                 let c = tracks[t].centroid;
-                let covered = cl.iter().any(|&i| ground_dist2(frame, i, &c) <= gate2);
+                let covered = cl.iter().any(|&i| ground_dist2_xyz(xyz(i), &c) <= gate2);
                 let apart = claims
                     .iter()
                     .all(|q| (q[0] - c[0]).powi(2) + (q[1] - c[1]).powi(2) >= sep2);
@@ -191,7 +197,7 @@ impl IdKeeper {
                 out.push(cl);
                 continue;
             }
-            let shares = partition(frame, &cl, &mut claims, min_points.max(1));
+            let shares = partition(xyz, &cl, &mut claims, min_points.max(1));
             if shares.len() < 2 {
                 out.push(cl);
                 continue;
@@ -292,7 +298,7 @@ impl IdKeeper {
 /// the smallest share while any share is below `min_points`, and reassign. Returns the
 /// shares (ascending indices) in claim order; one share when the cluster cannot be split.
 fn partition(
-    frame: &FrameInput,
+    xyz: impl Fn(usize) -> [f32; 3],
     cl: &[usize],
     claims: &mut Vec<[f64; 3]>,
     min_points: usize,
@@ -302,8 +308,8 @@ fn partition(
         for &i in cl {
             let k = (0..claims.len())
                 .min_by(|&a, &b| {
-                    ground_dist2(frame, i, &claims[a])
-                        .total_cmp(&ground_dist2(frame, i, &claims[b]))
+                    ground_dist2_xyz(xyz(i), &claims[a])
+                        .total_cmp(&ground_dist2_xyz(xyz(i), &claims[b]))
                 })
                 .unwrap_or(0);
             shares[k].push(i);
@@ -357,14 +363,14 @@ mod tests {
             .iter()
             .map(|&y| pt(10.0, y))
             .collect();
-        let frame = FrameInput::new(&pts);
+        let xyz = |i: usize| [pts[i].x, pts[i].y, pts[i].z];
         let tracks = vec![
             track(1, [10.0, 0.5, 0.0], [1.0, 0.0, 0.0], 5, 0),
             track(2, [10.0, -0.5, 0.0], [1.0, 0.0, 0.0], 3, 0),
         ];
         let whole = vec![0, 1, 2, 3, 4, 5];
         let split = |k: &IdKeeper, tracks: &[Track], min_points: usize| {
-            k.split_merged(&frame, tracks, 2, min_points, vec![whole.clone()])
+            k.split_merged(xyz, tracks, 2, min_points, vec![whole.clone()])
         };
         let k = IdKeeper::new(IdKeepingConfig::default());
         assert_eq!(split(&k, &tracks, 2), vec![vec![0, 1, 2], vec![3, 4, 5]]);

@@ -319,8 +319,9 @@ impl Tracker for Pipeline {
             config::ManagementMode::Coasting => m.min_hits,
             config::ManagementMode::Ratrack => 1,
         };
+        let p = frame.points;
         let clusters = self.id_keeper.split_merged(
-            frame,
+            |i| [p[i].x, p[i].y, p[i].z],
             self.manager.tracks(),
             min_hits,
             self.config.clustering.min_cluster_points,
