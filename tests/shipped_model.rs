@@ -33,8 +33,8 @@ fn shipped_model_loads_with_every_key_and_its_run_files_are_complete() {
     )
     .unwrap();
     // scripts/demo replays it with this config's [model] table (--model-config), so that it
-    // runs as it was trained: `ratrack-net`, its two warped-centroid runs and
-    // `classical-net-seg`.
+    // runs as it was trained: `ratrack-net`, its warped-centroid run, its two runs with the
+    // tracker aids and `classical-net-seg`.
     assert_eq!(
         cfg.model.input_velocity,
         ratrack::model::InputVelocity::Compensated
@@ -44,7 +44,7 @@ fn shipped_model_loads_with_every_key_and_its_run_files_are_complete() {
     assert!(demo.contains("model_config=datasets/models/ratrack-synth/config.toml"));
     assert_eq!(
         demo.matches("--model-config \"$model_config\"").count(),
-        4,
+        5,
         "{demo}"
     );
     let epochs = std::fs::read_to_string(dir.join("epochs.csv")).unwrap();
