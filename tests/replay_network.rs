@@ -29,6 +29,20 @@ fn files(dir: &Path) -> Vec<(PathBuf, Vec<u8>)> {
     out
 }
 
+/// `ratrack-replay LOG --out DIR/NAME.mcap ARGS...`, and the frames of the log it wrote.
+fn replay_frames(log: &Path, dir: &Path, name: &str, args: &[&str]) -> Vec<ratrack::log::LogFrame> {
+    let out = dir.join(format!("{name}.mcap"));
+    let (log_s, out_s) = (log.to_str().unwrap(), out.to_str().unwrap());
+    let mut a = vec![log_s, "--out", out_s];
+    a.extend_from_slice(args);
+    ok(env!("CARGO_BIN_EXE_ratrack-replay"), &a);
+    ratrack::log::LogReader::open(&out)
+        .unwrap()
+        .read_all()
+        .unwrap()
+        .0
+}
+
 #[test]
 fn backbone_reuse_is_exact_and_options_are_echoed() {
     let weights = common::golden_t7();
@@ -136,19 +150,10 @@ fn network_segmentation_feeds_the_classical_tracker() {
     let s = |p: &Path| p.to_str().unwrap().to_string();
     let (_, log) = common::synthetic_clip(dir.path(), 5, 1, 6);
     let replay = env!("CARGO_BIN_EXE_ratrack-replay");
-    let run = |name: &str, args: &[&str]| -> Vec<ratrack::log::LogFrame> {
-        let out = dir.path().join(format!("{name}.mcap"));
-        let mut a = vec![
-            s(&log),
-            "--out".into(),
-            s(&out),
-            "--weights".into(),
-            w.into(),
-        ];
-        a.extend(args.iter().map(|x| x.to_string()));
-        ok(replay, &a.iter().map(String::as_str).collect::<Vec<_>>());
-        let r = ratrack::log::LogReader::open(&out).unwrap();
-        r.read_all().unwrap().0
+    let run = |name: &str, args: &[&str]| {
+        let mut a = vec!["--weights", w];
+        a.extend_from_slice(args);
+        replay_frames(&log, dir.path(), name, &a)
     };
     let net = run("net", &["--tracker", "ratrack"]);
     let seg = run(
@@ -250,24 +255,18 @@ fn tracker_aids_change_only_what_they_say() {
     let dir = tempfile::tempdir().unwrap();
     let s = |p: &Path| p.to_str().unwrap().to_string();
     let (_, log) = common::synthetic_clip(dir.path(), 0, 1, 24);
-    let replay = env!("CARGO_BIN_EXE_ratrack-replay");
-    let run = |name: &str, args: &[&str]| -> Vec<ratrack::log::LogFrame> {
-        let out = dir.path().join(format!("{name}.mcap"));
+    let (w, cfg) = (s(&w), s(&cfg));
+    let run = |name: &str, args: &[&str]| {
         let mut a = vec![
-            s(&log),
-            "--out".into(),
-            s(&out),
-            "--tracker".into(),
-            "ratrack".into(),
+            "--tracker",
+            "ratrack",
+            "--weights",
+            &w,
+            "--model-config",
+            &cfg,
         ];
-        a.extend(["--weights".into(), s(&w), "--model-config".into(), s(&cfg)]);
-        a.extend(args.iter().map(|x| x.to_string()));
-        ok(replay, &a.iter().map(String::as_str).collect::<Vec<_>>());
-        ratrack::log::LogReader::open(&out)
-            .unwrap()
-            .read_all()
-            .unwrap()
-            .0
+        a.extend_from_slice(args);
+        replay_frames(&log, dir.path(), name, &a)
     };
     let objects = |f: &ratrack::log::LogFrame| -> Vec<Vec<u32>> {
         let t = f.tracks.as_ref().unwrap();
