@@ -108,7 +108,7 @@ impl Default for NetOptions {
             threads: 0,
             moving_threshold: crate::tracker::config::ORIGINAL_MOVING_THRESHOLD as f32,
             absorb_radius_m: 0.0,
-            absorb_weights: [1.0; 3],
+            absorb_weights: crate::tracker::config::ClusteringConfig::default().position_weights,
             first_frame: NetFirstFrame::Skip,
             split_merged: None,
         }
@@ -590,8 +590,12 @@ impl RatrackNet {
             .manager
             .begin_frame(state.ego_motion.as_ref(), state.dt);
         if let Some(cfg) = &self.options.split_merged {
-            // Under RaTrack's rules every live track is confirmed.
-            let min_hits = self.options.coasting.as_ref().map_or(1, |m| m.min_hits);
+            // `coasting` is `Some` exactly when the management mode is coasting.
+            let min_hits = self
+                .options
+                .coasting
+                .as_ref()
+                .map_or(1, ManagementConfig::confirmed_hits);
             members = IdKeeper::new(cfg.clone()).split_merged(
                 |r| pc1.xyz[moving[r]],
                 state.manager.tracks(),

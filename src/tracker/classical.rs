@@ -75,13 +75,7 @@ impl Clusterer for WeightedDbscanClusterer {
         }
         if c.absorb_radius_m > 0.0 && !clusters.is_empty() {
             let p = frame.points;
-            absorb_nearby(
-                p.len(),
-                |i| [p[i].x, p[i].y, p[i].z],
-                &mut clusters,
-                w,
-                c.absorb_radius_m,
-            );
+            absorb_nearby(p.len(), |i| p[i].xyz(), &mut clusters, w, c.absorb_radius_m);
         }
         Ok(clusters)
     }
@@ -203,7 +197,7 @@ mod tests {
             pt(20.2, 0.4, 0.0), // joins cluster 1
             pt(15.0, 0.0, 0.0), // far from both
         ];
-        let xyz = |i: usize| [pts[i].x, pts[i].y, pts[i].z];
+        let xyz = |i: usize| pts[i].xyz();
         let mut clusters = vec![vec![0, 1], vec![3, 4]];
         absorb_nearby(pts.len(), xyz, &mut clusters, [1.0, 1.0, 0.5], 0.5);
         assert_eq!(clusters, vec![vec![0, 1, 2], vec![3, 4, 5]]);

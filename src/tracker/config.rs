@@ -263,6 +263,17 @@ pub struct ManagementConfig {
     pub reset_on_new_sequence: bool,
 }
 
+impl ManagementConfig {
+    /// The matches after which a track counts as confirmed (for the merged-cluster split):
+    /// `min_hits` with coasting tracks; under RaTrack's rules every live track is.
+    pub fn confirmed_hits(&self) -> u32 {
+        match self.mode {
+            ManagementMode::Coasting => self.min_hits,
+            ManagementMode::Ratrack => 1,
+        }
+    }
+}
+
 impl Default for ManagementConfig {
     fn default() -> Self {
         Self {
@@ -363,17 +374,7 @@ pub enum TemporalFeature {
 /// frame's previous objects) keep the original centroid, the checkpoint layout is unchanged,
 /// and the centroid carries no gradient in training, as in the original. Weights trained with
 /// either can be replayed with either (the README's "The affinity centroid" measures both).
-#[derive(
-    Clone,
-    Copy,
-    Debug,
-    Default,
-    PartialEq,
-    Eq,
-    serde::Serialize,
-    serde::Deserialize,
-    clap::ValueEnum,
-)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, clap::ValueEnum)]
 #[serde(rename_all = "kebab-case")]
 pub enum AffinityCentroid {
     /// The original's: the current object's centroid at t.
@@ -384,17 +385,7 @@ pub enum AffinityCentroid {
 }
 
 /// What the RaTrack network does at a clip's first frame, which has no previous frame.
-#[derive(
-    Clone,
-    Copy,
-    Debug,
-    Default,
-    PartialEq,
-    Eq,
-    serde::Serialize,
-    serde::Deserialize,
-    clap::ValueEnum,
-)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, clap::ValueEnum)]
 #[serde(rename_all = "kebab-case")]
 pub enum NetFirstFrame {
     /// The original's: no step, no result; the frame only becomes the next step's previous.

@@ -131,8 +131,7 @@ pub struct IdKeeper {
 }
 
 fn ground_dist2(frame: &FrameInput, i: usize, c: &[f64; 3]) -> f64 {
-    let p = &frame.points[i];
-    ground_dist2_xyz([p.x, p.y, p.z], c)
+    ground_dist2_xyz(frame.points[i].xyz(), c)
 }
 
 fn ground_dist2_xyz(p: [f32; 3], c: &[f64; 3]) -> f64 {
@@ -363,7 +362,7 @@ mod tests {
             .iter()
             .map(|&y| pt(10.0, y))
             .collect();
-        let xyz = |i: usize| [pts[i].x, pts[i].y, pts[i].z];
+        let xyz = |i: usize| pts[i].xyz();
         let tracks = vec![
             track(1, [10.0, 0.5, 0.0], [1.0, 0.0, 0.0], 5, 0),
             track(2, [10.0, -0.5, 0.0], [1.0, 0.0, 0.0], 3, 0),

@@ -313,15 +313,10 @@ impl Tracker for Pipeline {
             .ego_motion
             .or_else(|| seg.ego_velocity.map(|v| ego_motion_from_velocity(&v, dt)));
         self.manager.begin_frame(ego.as_ref(), dt);
-        // Under RaTrack's rules every live track is confirmed.
-        let m = &self.config.management;
-        let min_hits = match m.mode {
-            config::ManagementMode::Coasting => m.min_hits,
-            config::ManagementMode::Ratrack => 1,
-        };
+        let min_hits = self.config.management.confirmed_hits();
         let p = frame.points;
         let clusters = self.id_keeper.split_merged(
-            |i| [p[i].x, p[i].y, p[i].z],
+            |i| p[i].xyz(),
             self.manager.tracks(),
             min_hits,
             self.config.clustering.min_cluster_points,
