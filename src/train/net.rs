@@ -18,8 +18,9 @@ use candle_core::{DType, Device, Tensor, Var};
 use serde::{Deserialize, Serialize};
 
 use super::ops::{
-    batch_norm_train, batch_norm_weighted, bias_add, bias_leaky_relu, bn_batch_stats,
-    bn_update_running, bn_weighted_stats, gather_sum, index_tensor, matmul, max_first, max_rows,
+    batch_norm_train, batch_norm_weighted, batch_norm_weighted_relu, bias_add, bias_leaky_relu,
+    bn_batch_stats, bn_update_running, bn_weighted_stats, gather_sum, index_tensor, linear_bias,
+    linear_bias_leaky_relu, linear_block, linear_bn_relu, matmul, max_first, max_rows,
     max_segments, relu, sigmoid, step_threads, values, weighted_group_sum, with_f32,
 };
 use crate::model::arch::{Architecture, ParamKind};
@@ -510,6 +511,15 @@ impl<'n> Layers<'n> {
 
     /// `x (R, cin) → x Wᵀ (+ b)` for a `(cout, cin[, 1, 1])` weight.
     fn conv(&self, x: &Tensor, wkey: &str, bkey: Option<&str>) -> Res<Tensor> {
+        if self.net.arithmetic == Arithmetic::Fast {
+            // The weight's reshape and transpose, the product and the bias as one node (the
+            // same bits).
+            let w = self.net.w(wkey)?;
+            return match bkey {
+                Some(b) => linear_bias(x, &w, &self.net.w(b)?),
+                None => linear_block(x, &w, 0),
+            };
+        }
         let y = self.mm(x, &self.weight_2d(wkey)?.t()?)?;
         match bkey {
             Some(b) => bias_add(&y, &self.net.w(b)?),
@@ -529,13 +539,15 @@ impl<'n> Layers<'n> {
     /// gathered (`None`: the part is already per output row).
     ///
     /// The gathers and sums are one node ([`gather_sum`]), the same bits as `index_select`
-    /// per part and `+` in part order.
+    /// per part and `+` in part order; each part's product is one node ([`linear_block`]), the
+    /// same bits as the product with the weight's narrowed columns. Fast arithmetic; `w` is
+    /// the conv weight `(cout, cin[, 1, 1])` as stored.
     fn split_product(&self, parts: &[(&Tensor, Option<&[u32]>)], w: &Tensor) -> Res<Tensor> {
         let mut col = 0;
         let mut products = Vec::with_capacity(parts.len());
         for (x, idx) in parts {
             let c = x.dim(1)?;
-            products.push((self.mm(x, &w.narrow(1, col, c)?.t()?)?, *idx));
+            products.push((linear_block(x, w, col)?, *idx));
             col += c;
         }
         if col != w.dim(1)? {
@@ -553,7 +565,15 @@ impl<'n> Layers<'n> {
 
     /// [`Self::conv`] with its bias, then LeakyReLU(`slope`) (0: ReLU), as one node.
     fn conv_leaky(&self, x: &Tensor, wkey: &str, bkey: &str, slope: f32) -> Res<Tensor> {
-        bias_leaky_relu(&self.conv(x, wkey, None)?, &self.net.w(bkey)?, slope)
+        match self.net.arithmetic {
+            // The product, the bias and the activation as one node (the same bits).
+            Arithmetic::Fast => {
+                linear_bias_leaky_relu(x, &self.net.w(wkey)?, &self.net.w(bkey)?, slope)
+            }
+            Arithmetic::Golden => {
+                bias_leaky_relu(&self.conv(x, wkey, None)?, &self.net.w(bkey)?, slope)
+            }
+        }
     }
 
     fn linear(&self, x: &Tensor, prefix: &str) -> Res<Tensor> {
@@ -589,15 +609,7 @@ impl<'n> Layers<'n> {
                     (y, st.mean, st.var_sum, st.total.round() as usize)
                 }
             };
-            if self.net.bn_stats(prefix).is_none() {
-                return Err(terr(format!("no BatchNorm {prefix}")));
-            }
-            self.updates.push(BnUpdate {
-                prefix: prefix.to_string(),
-                mean: m,
-                var_sum: s,
-                rows,
-            });
+            self.push_bn_update(prefix, m, s, rows)?;
             Ok(y)
         } else {
             let st = self
@@ -619,10 +631,68 @@ impl<'n> Layers<'n> {
         }
     }
 
+    /// The running-statistics update of BatchNorm `prefix` from a training batch.
+    fn push_bn_update(
+        &mut self,
+        prefix: &str,
+        mean: Vec<f32>,
+        var_sum: Vec<f32>,
+        rows: usize,
+    ) -> Res<()> {
+        if self.net.bn_stats(prefix).is_none() {
+            return Err(terr(format!("no BatchNorm {prefix}")));
+        }
+        self.updates.push(BnUpdate {
+            prefix: prefix.to_string(),
+            mean,
+            var_sum,
+            rows,
+        });
+        Ok(())
+    }
+
+    /// `relu(BN(x))`: in training with the fast arithmetic one node (the same bits).
+    fn bn_relu(&mut self, x: &Tensor, prefix: &str, weight: Option<&[f32]>) -> Res<Tensor> {
+        if !(self.training && self.net.arithmetic == Arithmetic::Fast) {
+            return relu(&self.bn(x, prefix, weight)?);
+        }
+        let gamma = self.net.w(&format!("{prefix}.weight"))?;
+        let beta = self.net.w(&format!("{prefix}.bias"))?;
+        let (r, c) = x.dims2()?;
+        let st = with_f32(x, |v| bn_weighted_stats(v, r, c, weight))?;
+        let y = batch_norm_weighted_relu(x, &gamma, &beta, weight, &st, BN_EPS)?;
+        self.push_bn_update(prefix, st.mean, st.var_sum, st.total.round() as usize)?;
+        Ok(y)
+    }
+
+    /// conv (no bias) → BN → ReLU: in training with the fast arithmetic one node (the same
+    /// bits as the three).
+    fn conv_bn_relu(
+        &mut self,
+        x: &Tensor,
+        wkey: &str,
+        prefix: &str,
+        weight: Option<&[f32]>,
+    ) -> Res<Tensor> {
+        if !(self.training && self.net.arithmetic == Arithmetic::Fast) {
+            let y = self.conv(x, wkey, None)?;
+            return relu(&self.bn(&y, prefix, weight)?);
+        }
+        let gamma = self.net.w(&format!("{prefix}.weight"))?;
+        let beta = self.net.w(&format!("{prefix}.bias"))?;
+        let (y, st) = linear_bn_relu(x, &self.net.w(wkey)?, &gamma, &beta, weight, BN_EPS)?;
+        self.push_bn_update(prefix, st.mean, st.var_sum, st.total.round() as usize)?;
+        Ok(y)
+    }
+
     /// One pointnet2 SharedMLP layer: conv (no bias) → BN → ReLU.
     fn shared_layer(&mut self, x: &Tensor, prefix: &str, weight: Option<&[f32]>) -> Res<Tensor> {
-        let y = self.conv(x, &format!("{prefix}.conv.weight"), None)?;
-        relu(&self.bn(&y, &format!("{prefix}.bn.bn"), weight)?)
+        self.conv_bn_relu(
+            x,
+            &format!("{prefix}.conv.weight"),
+            &format!("{prefix}.bn.bn"),
+            weight,
+        )
     }
 
     /// A `PointnetSAModuleMSG` layer `k` on per-position input features.
@@ -648,10 +718,10 @@ impl<'n> Layers<'n> {
                     // The first conv of `[rel, feat[member]]` as `rel·W_relᵀ + (feat·W_featᵀ)
                     // [member]`: the feature product once per input row, not per member.
                     let layer0 = format!("{prefix}.mlps.{s}.layer0");
-                    let w = self.weight_2d(&format!("{layer0}.conv.weight"))?;
+                    let w = self.net.w(&format!("{layer0}.conv.weight"))?;
                     let member: Vec<u32> = rows.member.iter().map(|&i| i as u32).collect();
                     let y = self.split_product(&[(&rows.rel, None), (feat, Some(&member))], &w)?;
-                    relu(&self.bn(&y, &format!("{layer0}.bn.bn"), weight)?)?
+                    self.bn_relu(&y, &format!("{layer0}.bn.bn"), weight)?
                 }
             };
             let first = match self.net.arithmetic {
@@ -757,7 +827,7 @@ impl<'n> Layers<'n> {
                 // The first conv of `[f1[i], f2[nb], dir]` as three products, the two
                 // feature ones per point (N1 and N2 rows, not N1·k): most of the cost
                 // volume's arithmetic otherwise.
-                let w = self.weight_2d("fc_layer.mlp_convs.0.weight")?;
+                let w = self.net.w("fc_layer.mlp_convs.0.weight")?;
                 let u32s = |v: &[usize]| v.iter().map(|&i| i as u32).collect::<Vec<u32>>();
                 let (rep, flat) = (u32s(&rep), u32s(&flat));
                 let y =
@@ -797,8 +867,12 @@ impl<'n> Layers<'n> {
     fn sf_predictor_from(&mut self, prefix: &str, x: &Tensor, first: usize) -> Res<Tensor> {
         let mut h = x.clone();
         for i in first..3 {
-            let y = self.conv(&h, &format!("{prefix}.sf_mlp.{i}.0.weight"), None)?;
-            h = relu(&self.bn(&y, &format!("{prefix}.sf_mlp.{i}.1"), None)?)?;
+            h = self.conv_bn_relu(
+                &h,
+                &format!("{prefix}.sf_mlp.{i}.0.weight"),
+                &format!("{prefix}.sf_mlp.{i}.1"),
+                None,
+            )?;
         }
         self.conv(&h, &format!("{prefix}.conv2.weight"), None)
     }

@@ -312,6 +312,32 @@ fn gemm_into(a: &GemmOperand, b: &GemmOperand, m: usize, n: usize, k: usize, dst
     }
 }
 
+/// `a (m, k) · b (k, n)` row-major: [`MatMul`]'s product (and the fused layers').
+fn product(a: &GemmOperand, b: &GemmOperand, m: usize, n: usize, k: usize) -> Vec<f32> {
+    let mut dst = vec![0f32; m * n];
+    if m * n * k > 0 {
+        // A large product runs as two row blocks, one per thread, where the step has two
+        // (candle's own split synchronises per block and loses on two cores). The split is at
+        // a multiple of the kernel's 16-row tile, so every row block is a tile of the whole
+        // product as well: the same arithmetic per element, the same bits.
+        let h = (m / 2) & !15;
+        if step_threads() > 1 && m * n * k >= SPLIT_MIN_MACS && h > 0 {
+            let (d1, d2) = dst.split_at_mut(h * n);
+            let a2 = GemmOperand {
+                v: &a.v[h * a.rs as usize..],
+                ..*a
+            };
+            rayon::join(
+                || gemm_into(a, b, h, n, k, d1),
+                || gemm_into(&a2, b, m - h, n, k, d2),
+            );
+        } else {
+            gemm_into(a, b, m, n, k, &mut dst);
+        }
+    }
+    dst
+}
+
 /// `a (m, k) · b (k, n)` for f32 matrices: the gemm call candle's `Tensor::matmul` makes for
 /// rank-2 operands on one thread (same strides, α, β: the same bits), a large product split
 /// in two row blocks where the step has two threads ([`step_threads`]). Candle instead threads
@@ -339,27 +365,7 @@ impl candle_core::CustomOp2 for MatMul {
         }
         let a = GemmOperand::of(s1, l1, self.name())?;
         let b = GemmOperand::of(s2, l2, self.name())?;
-        let mut dst = vec![0f32; m * n];
-        if m * n * k > 0 {
-            // A large product runs as two row blocks, one per thread, where the step has two
-            // (candle's own split synchronises per block and loses on two cores). The split
-            // is at a multiple of the kernel's 16-row tile, so every row block is a tile of
-            // the whole product as well: the same arithmetic per element, the same bits.
-            let h = (m / 2) & !15;
-            if step_threads() > 1 && m * n * k >= SPLIT_MIN_MACS && h > 0 {
-                let (d1, d2) = dst.split_at_mut(h * n);
-                let a2 = GemmOperand {
-                    v: &a.v[h * a.rs as usize..],
-                    ..a
-                };
-                rayon::join(
-                    || gemm_into(&a, &b, h, n, k, d1),
-                    || gemm_into(&a2, &b, m - h, n, k, d2),
-                );
-            } else {
-                gemm_into(&a, &b, m, n, k, &mut dst);
-            }
-        }
+        let dst = product(&a, &b, m, n, k);
         Ok((CpuStorage::F32(dst), Shape::from((m, n))))
     }
     fn bwd(
@@ -1097,11 +1103,13 @@ pub struct BnWeighted {
 /// copies each row stands for: with `x̂ = (x − mean)·invstd`, `G` the row's gradient (already
 /// the sum over its copies), `S1 = Σ G`, `S2 = Σ G·x̂` and `W = Σ w`,
 /// `dx = γ·invstd·(G − w·(S1 + x̂·S2)/W)`, `dγ = S2`, `dβ = S1`.
+/// With `relu`, the ReLU that follows is the same node ([`batch_norm_weighted_relu`]).
 struct BnWeightedOp {
     w: Option<Vec<f32>>,
     total: f64,
     mean: Vec<f32>,
     invstd: Vec<f32>,
+    relu: bool,
 }
 
 impl candle_core::CustomOp3 for BnWeightedOp {
@@ -1121,7 +1129,10 @@ impl candle_core::CustomOp3 for BnWeightedOp {
         let g = f32_slice(s2, l2, self.name())?;
         let b = f32_slice(s3, l3, self.name())?;
         let (_, c) = dims2_of(l1)?;
-        let y = bn_affine(x, g, b, &self.mean, &self.invstd, c);
+        let mut y = bn_affine(x, g, b, &self.mean, &self.invstd, c);
+        if self.relu {
+            relu_in_place(&mut y);
+        }
         Ok((CpuStorage::F32(y), l1.shape().clone()))
     }
     fn bwd(
@@ -1129,16 +1140,41 @@ impl candle_core::CustomOp3 for BnWeightedOp {
         x: &Tensor,
         gamma: &Tensor,
         _beta: &Tensor,
-        _res: &Tensor,
+        res: &Tensor,
         grad: &Tensor,
     ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
         let (rows, c) = x.dims2()?;
         let gv = values(gamma)?;
         // The input and the gradient read in place (a copy each otherwise, a few MB).
         with_f32(x, |xv| {
-            with_f32(grad, |dy| self.backward(xv, &gv, dy, rows, c, x.device()))
-        })??
+            if self.relu {
+                let dy = relu_backward(res, grad, c)?;
+                self.backward(xv, &gv, &dy, rows, c, x.device())
+            } else {
+                with_f32(grad, |dy| self.backward(xv, &gv, dy, rows, c, x.device()))?
+            }
+        })?
     }
+}
+
+/// ReLU in place, as [`relu`] computes it (`v > 0 ? v : 0`, NaN to 0).
+fn relu_in_place(y: &mut [f32]) {
+    y.iter_mut()
+        .for_each(|v| *v = if *v > 0.0 { *v } else { 0.0 });
+}
+
+/// The gradient through a ReLU from its output `res` and the output's gradient `g`, as
+/// [`relu`]'s backward computes it from the input (`y > 0` exactly where the input is `> 0`).
+fn relu_backward(res: &Tensor, g: &Tensor, c: usize) -> Result<Vec<f32>> {
+    with_f32(res, |y| {
+        with_f32(g, |g| {
+            let mut out = vec![0f32; y.len()];
+            fill_rows(&mut out, c, |r, o| {
+                leaky_masked(&y[r.clone()], &g[r], 0.0, o)
+            });
+            out
+        })
+    })?
 }
 
 impl BnWeightedOp {
@@ -1245,12 +1281,40 @@ pub fn batch_norm_weighted(
     st: &BnWeighted,
     eps: f64,
 ) -> Result<Tensor> {
+    bn_weighted_node(x, gamma, beta, w, st, eps, false)
+}
+
+/// `relu(batch_norm_weighted(…))` as one node: the same bits forward and backward as the two
+/// ops, without the BatchNorm output's `(R, C)` tensor and its zero-filled gradient buffer.
+pub fn batch_norm_weighted_relu(
+    x: &Tensor,
+    gamma: &Tensor,
+    beta: &Tensor,
+    w: Option<&[f32]>,
+    st: &BnWeighted,
+    eps: f64,
+) -> Result<Tensor> {
+    bn_weighted_node(x, gamma, beta, w, st, eps, true)
+}
+
+/// `1 / sqrt(var + eps)` per channel from the weighted statistics.
+fn bn_invstd(st: &BnWeighted, eps: f64) -> Vec<f32> {
     let total = st.total.max(1.0);
-    let invstd = st
-        .var_sum
+    st.var_sum
         .iter()
         .map(|&v| (1.0 / (v as f64 / total + eps).sqrt()) as f32)
-        .collect();
+        .collect()
+}
+
+fn bn_weighted_node(
+    x: &Tensor,
+    gamma: &Tensor,
+    beta: &Tensor,
+    w: Option<&[f32]>,
+    st: &BnWeighted,
+    eps: f64,
+    relu: bool,
+) -> Result<Tensor> {
     x.contiguous()?.apply_op3(
         &gamma.contiguous()?,
         &beta.contiguous()?,
@@ -1258,9 +1322,454 @@ pub fn batch_norm_weighted(
             w: w.map(<[f32]>::to_vec),
             total: st.total,
             mean: st.mean.clone(),
-            invstd,
+            invstd: bn_invstd(st, eps),
+            relu,
         },
     )
+}
+
+/// `v (r, c)` row-major, transposed to `(c, r)`; in 16 × 16 tiles, so that the strided side
+/// of the copy stays in cache.
+fn transposed(v: &[f32], r: usize, c: usize) -> Vec<f32> {
+    const T: usize = 16;
+    let mut t = vec![0f32; v.len()];
+    for i0 in (0..r).step_by(T) {
+        for j0 in (0..c).step_by(T) {
+            for i in i0..(i0 + T).min(r) {
+                for j in j0..(j0 + T).min(c) {
+                    t[j * r + i] = v[i * c + j];
+                }
+            }
+        }
+    }
+    t
+}
+
+/// The columns `c0..c0 + cin` of a conv or linear weight `W (cout, cols[, 1, 1])` as a
+/// `(cout, cin)` block: its shape, checked.
+#[derive(Clone, Copy)]
+struct WeightBlock {
+    cout: usize,
+    cols: usize,
+    c0: usize,
+    cin: usize,
+}
+
+impl WeightBlock {
+    fn of(l: &Layout, c0: usize, cin: usize, op: &str) -> Result<Self> {
+        let d = l.shape().dims();
+        let (cout, cols) = match d {
+            [o, i] | [o, i, 1, 1] => (*o, *i),
+            _ => candle_core::bail!("{op}: weight {d:?} is not (cout, cin[, 1, 1])"),
+        };
+        if c0 + cin > cols {
+            candle_core::bail!("{op}: columns {c0}..{} of a weight {d:?}", c0 + cin);
+        }
+        Ok(Self {
+            cout,
+            cols,
+            c0,
+            cin,
+        })
+    }
+
+    /// With `whole`, an error unless the block is all of the weight's columns.
+    fn check_whole(&self, whole: bool, op: &str) -> Result<()> {
+        if whole && self.cin != self.cols {
+            candle_core::bail!("{op}: {} input channels, weight of {}", self.cin, self.cols);
+        }
+        Ok(())
+    }
+
+    /// The block transposed, `(cin, cout)` row-major: what the unfused layers get from
+    /// `W.reshape((cout, cols)).narrow(1, c0, cin).t().contiguous()`.
+    fn transposed(&self, w: &[f32]) -> Vec<f32> {
+        if self.c0 == 0 && self.cin == self.cols {
+            return transposed(w, self.cout, self.cols);
+        }
+        let block: Vec<f32> = w
+            .chunks_exact(self.cols.max(1))
+            .flat_map(|row| &row[self.c0..self.c0 + self.cin])
+            .copied()
+            .collect();
+        transposed(&block, self.cout, self.cin)
+    }
+
+    /// `(cin, cout)` gradient values of the transposed block as the gradient of the whole
+    /// weight: the block's columns, exact zeros elsewhere (what narrow's backward pads).
+    fn gradient(&self, dwt: &[f32]) -> Vec<f32> {
+        let d = transposed(dwt, self.cin, self.cout);
+        if self.c0 == 0 && self.cin == self.cols {
+            return d;
+        }
+        let mut full = vec![0f32; self.cout * self.cols];
+        for (row, drow) in full
+            .chunks_exact_mut(self.cols.max(1))
+            .zip(d.chunks_exact(self.cin.max(1)))
+        {
+            row[self.c0..self.c0 + self.cin].copy_from_slice(drow);
+        }
+        full
+    }
+}
+
+/// `pre = x (R, cin) · Bᵀ` for the weight block `B (cout, cin)`: the product [`matmul`]
+/// computes from the block's transposed copy, on the same operand layout (the same bits).
+fn linear_forward(x: &[f32], w: &[f32], rows: usize, blk: &WeightBlock) -> Vec<f32> {
+    let wt = blk.transposed(w);
+    let a = GemmOperand {
+        v: x,
+        rs: blk.cin as isize,
+        cs: 1,
+    };
+    let b = GemmOperand {
+        v: &wt,
+        rs: blk.cout as isize,
+        cs: 1,
+    };
+    product(&a, &b, rows, blk.cout, blk.cin)
+}
+
+/// The backward of [`linear_forward`] from `dpre (R, cout)`, as [`MatMul`]'s backward computes
+/// it through the block's transposed copy (the same gemm calls on the same layouts):
+/// `dx = dpre·B` (`None` where `x` has no gradient) and `dW = (xᵀ·dpre)ᵀ` in the block's
+/// columns of `W`'s shape.
+fn linear_backward(
+    x: &Tensor,
+    w: &Tensor,
+    dpre: &[f32],
+    blk: &WeightBlock,
+) -> Result<(Option<Tensor>, Tensor)> {
+    let (rows, cin, cout) = (x.dims2()?.0, blk.cin, blk.cout);
+    let g = GemmOperand {
+        v: dpre,
+        rs: cout as isize,
+        cs: 1,
+    };
+    let dx = match x.track_op() {
+        true => {
+            let wt = with_f32(w, |w| blk.transposed(w))?;
+            // The copy's transpose: the block as a strided view.
+            let b = GemmOperand {
+                v: &wt,
+                rs: 1,
+                cs: cout as isize,
+            };
+            let dx = product(&g, &b, rows, cin, cout);
+            Some(Tensor::from_vec(dx, (rows, cin), x.device())?)
+        }
+        false => None,
+    };
+    let dwt = with_f32(x, |xv| {
+        // `x`'s transpose as a strided view.
+        let a = GemmOperand {
+            v: xv,
+            rs: 1,
+            cs: cin as isize,
+        };
+        product(&a, &g, cin, cout, rows)
+    })?;
+    let dw = Tensor::from_vec(blk.gradient(&dwt), w.shape(), w.device())?;
+    Ok((dx, dw))
+}
+
+/// A conv or linear layer's product `x·Bᵀ` with the weight block `B` = columns
+/// `c0..c0 + cin` of `W (cout, cols[, 1, 1])`, as one node: without a bias (two inputs), or
+/// with a bias `b (cout)` and then, with `slope`, LeakyReLU(slope) (0: ReLU) (three inputs).
+/// The same bits forward and backward as [`matmul`] of `W`'s reshape, narrow, transpose and
+/// copy, then [`bias_add`] or [`bias_leaky_relu`], without the weight's four intermediate
+/// tensors, the product's `(R, cout)` tensor where a bias follows, and their zero-filled
+/// gradient buffers.
+struct Linear {
+    /// The block's first column; `None`: the whole weight (its columns checked against `x`).
+    c0: Option<usize>,
+    slope: Option<f32>,
+}
+
+impl Linear {
+    fn name(&self) -> &'static str {
+        match self.slope {
+            None => "linear",
+            Some(_) => "linear-bias-leaky-relu",
+        }
+    }
+
+    fn block(&self, lx: &Layout, lw: &Layout) -> Result<(usize, WeightBlock)> {
+        let (rows, cin) = dims2_of(lx)?;
+        let blk = WeightBlock::of(lw, self.c0.unwrap_or(0), cin, self.name())?;
+        blk.check_whole(self.c0.is_none(), self.name())?;
+        Ok((rows, blk))
+    }
+}
+
+impl candle_core::CustomOp2 for Linear {
+    fn name(&self) -> &'static str {
+        Linear::name(self)
+    }
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (rows, blk) = self.block(l1, l2)?;
+        let x = f32_slice(s1, l1, Linear::name(self))?;
+        let w = f32_slice(s2, l2, Linear::name(self))?;
+        let y = linear_forward(x, w, rows, &blk);
+        Ok((CpuStorage::F32(y), Shape::from((rows, blk.cout))))
+    }
+    fn bwd(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        _res: &Tensor,
+        g: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>)> {
+        let blk = self.block(x.layout(), w.layout())?.1;
+        let (dx, dw) = with_f32(g, |g| linear_backward(x, w, g, &blk))??;
+        Ok((dx, Some(dw)))
+    }
+}
+
+impl candle_core::CustomOp3 for Linear {
+    fn name(&self) -> &'static str {
+        match self.slope {
+            None => "linear-bias",
+            Some(_) => "linear-bias-leaky-relu",
+        }
+    }
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let (rows, blk) = self.block(l1, l2)?;
+        let x = f32_slice(s1, l1, Linear::name(self))?;
+        let w = f32_slice(s2, l2, Linear::name(self))?;
+        let b = f32_slice(s3, l3, Linear::name(self))?;
+        if b.len() != blk.cout {
+            candle_core::bail!(
+                "{}: {} outputs, {} biases",
+                Linear::name(self),
+                blk.cout,
+                b.len()
+            );
+        }
+        let pre = linear_forward(x, w, rows, &blk);
+        let y = match self.slope {
+            // As `bias_add`: each row plus the bias.
+            None => {
+                let mut y = Vec::with_capacity(pre.len());
+                for row in pre.chunks_exact(blk.cout.max(1)) {
+                    y.extend(row.iter().zip(b).map(|(x, b)| x + b));
+                }
+                y
+            }
+            Some(k) => {
+                let mut y = vec![0f32; pre.len()];
+                fill_rows(&mut y, blk.cout, |r, out| {
+                    bias_leaky_rows(&pre[r], b, k, out)
+                });
+                y
+            }
+        };
+        Ok((CpuStorage::F32(y), Shape::from((rows, blk.cout))))
+    }
+    fn bwd(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        b: &Tensor,
+        res: &Tensor,
+        g: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let blk = self.block(x.layout(), w.layout())?.1;
+        let cout = blk.cout;
+        let (dx, dw, db) = match self.slope {
+            // As `bias_add`'s backward: the gradient as it is, the bias's the column sums
+            // added row by row from 0.
+            None => with_f32(g, |g| -> Result<_> {
+                let mut db = vec![0f32; cout];
+                for row in g.chunks_exact(cout.max(1)) {
+                    db.iter_mut().zip(row).for_each(|(d, g)| *d += g);
+                }
+                let (dx, dw) = linear_backward(x, w, g, &blk)?;
+                Ok((dx, dw, db))
+            })??,
+            Some(k) => {
+                let (dpre, db) =
+                    with_f32(res, |y| with_f32(g, |g| bias_leaky_backward(y, g, k, cout)))??;
+                let (dx, dw) = linear_backward(x, w, &dpre, &blk)?;
+                (dx, dw, db)
+            }
+        };
+        Ok((
+            dx,
+            Some(dw),
+            Some(Tensor::from_vec(db, b.shape(), b.device())?),
+        ))
+    }
+}
+
+/// `x·Bᵀ` for the block `B` = columns `c0..c0 + x.cols` of a weight `W (cout, cols[, 1, 1])`
+/// ([`Linear`]): one part of a layer whose input is a concatenation, or (`c0` 0, all
+/// columns) the layer `x·Wᵀ`.
+pub fn linear_block(x: &Tensor, w: &Tensor, c0: usize) -> Result<Tensor> {
+    x.contiguous()?.apply_op2(
+        &w.contiguous()?,
+        Linear {
+            c0: Some(c0),
+            slope: None,
+        },
+    )
+}
+
+/// `x·Wᵀ + b` for a conv or linear weight `W (cout, cin[, 1, 1])` ([`Linear`]).
+pub fn linear_bias(x: &Tensor, w: &Tensor, b: &Tensor) -> Result<Tensor> {
+    x.contiguous()?.apply_op3(
+        &w.contiguous()?,
+        &b.contiguous()?,
+        Linear {
+            c0: None,
+            slope: None,
+        },
+    )
+}
+
+/// `leaky_relu(x·Wᵀ + b, slope)` for a conv weight `W (cout, cin[, 1, 1])` ([`Linear`]).
+pub fn linear_bias_leaky_relu(x: &Tensor, w: &Tensor, b: &Tensor, slope: f32) -> Result<Tensor> {
+    x.contiguous()?.apply_op3(
+        &w.contiguous()?,
+        &b.contiguous()?,
+        Linear {
+            c0: None,
+            slope: Some(slope),
+        },
+    )
+}
+
+/// What [`LinearBnRelu`]'s forward keeps for its backward and for the running statistics.
+struct LinearBnSaved {
+    pre: Vec<f32>,
+    st: BnWeighted,
+    invstd: Vec<f32>,
+}
+
+/// `relu(BN(x·Wᵀ))` in training mode over weighted rows, for a conv weight `W (cout, cin[, 1,
+/// 1])` and `γ‖β` as one `(2·cout)` tensor: [`matmul`] of the transposed weight, then
+/// [`batch_norm_weighted_relu`] with the product's statistics ([`bn_weighted_stats`]), as one
+/// node with the same bits forward and backward, without the product's and the BatchNorm's
+/// `(R, cout)` tensors, the weight's reshape, transpose and copy, and their zero-filled
+/// gradient buffers.
+struct LinearBnRelu {
+    w: Option<Vec<f32>>,
+    eps: f64,
+    saved: std::sync::Arc<std::sync::OnceLock<LinearBnSaved>>,
+}
+
+impl candle_core::CustomOp3 for LinearBnRelu {
+    fn name(&self) -> &'static str {
+        "linear-batch-norm-relu"
+    }
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let x = f32_slice(s1, l1, self.name())?;
+        let (rows, cin) = dims2_of(l1)?;
+        let w = f32_slice(s2, l2, self.name())?;
+        let blk = WeightBlock::of(l2, 0, cin, self.name())?;
+        blk.check_whole(true, self.name())?;
+        let cout = blk.cout;
+        let gb = f32_slice(s3, l3, self.name())?;
+        if gb.len() != 2 * cout {
+            candle_core::bail!("{}: {cout} outputs, {} of γ‖β", self.name(), gb.len());
+        }
+        if self.w.as_ref().is_some_and(|w| w.len() != rows) {
+            candle_core::bail!("{}: {rows} rows, row weights of another batch", self.name());
+        }
+        let pre = linear_forward(x, w, rows, &blk);
+        let st = bn_weighted_stats(&pre, rows, cout, self.w.as_deref());
+        let invstd = bn_invstd(&st, self.eps);
+        let (gamma, beta) = gb.split_at(cout);
+        let mut y = bn_affine(&pre, gamma, beta, &st.mean, &invstd, cout);
+        relu_in_place(&mut y);
+        if self.saved.set(LinearBnSaved { pre, st, invstd }).is_err() {
+            candle_core::bail!("{}: one forward per node", self.name());
+        }
+        Ok((CpuStorage::F32(y), Shape::from((rows, cout))))
+    }
+    fn bwd(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        gb: &Tensor,
+        res: &Tensor,
+        g: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let Some(saved) = self.saved.get() else {
+            candle_core::bail!("{}: backward before forward", self.name());
+        };
+        let cout = gb.elem_count() / 2;
+        let dy = relu_backward(res, g, cout)?;
+        let gamma = values(gb)?;
+        let (dpre, dg, db) = bn_weighted_backward(
+            &saved.pre,
+            &dy,
+            &gamma[..cout],
+            &saved.st.mean,
+            &saved.invstd,
+            self.w.as_deref(),
+            saved.st.total,
+            cout,
+        );
+        let blk = WeightBlock::of(w.layout(), 0, x.dims2()?.1, self.name())?;
+        let (dx, dw) = linear_backward(x, w, &dpre, &blk)?;
+        let dgb = Tensor::from_vec([dg, db].concat(), gb.shape(), gb.device())?;
+        Ok((dx, Some(dw), Some(dgb)))
+    }
+}
+
+/// [`LinearBnRelu`]: `relu(BN(x·Wᵀ))` over rows weighted by `w` (`None`: one each), and the
+/// product's batch statistics for the running-statistics update.
+pub fn linear_bn_relu(
+    x: &Tensor,
+    weight: &Tensor,
+    gamma: &Tensor,
+    beta: &Tensor,
+    w: Option<&[f32]>,
+    eps: f64,
+) -> Result<(Tensor, BnWeighted)> {
+    let saved = std::sync::Arc::new(std::sync::OnceLock::new());
+    let gb = Tensor::cat(&[&gamma.flatten_all()?, &beta.flatten_all()?], 0)?;
+    let y = x.contiguous()?.apply_op3(
+        &weight.contiguous()?,
+        &gb,
+        LinearBnRelu {
+            w: w.map(<[f32]>::to_vec),
+            eps,
+            saved: saved.clone(),
+        },
+    )?;
+    let Some(s) = saved.get() else {
+        candle_core::bail!("linear-batch-norm-relu: no forward");
+    };
+    let st = BnWeighted {
+        total: s.st.total,
+        mean: s.st.mean.clone(),
+        var_sum: s.st.var_sum.clone(),
+    };
+    Ok((y, st))
 }
 
 /// Max over variable groups of consecutive rows: group `g` is rows `offsets[g]..offsets[g+1]`
@@ -1491,6 +2000,204 @@ mod tests {
         fd_check(away.clone(), &[r, c], |x| bias_leaky_relu(x, &b0, 0.1));
         let x0 = Tensor::from_vec(away, (r, c), &dev).unwrap();
         fd_check(vec![0.0; c], &[c], |b| bias_leaky_relu(&x0, b, 0.1));
+    }
+
+    #[test]
+    fn transposed_is_the_transpose() {
+        for (r, c) in [(0, 3), (1, 1), (5, 17), (33, 16), (40, 70)] {
+            let v = pseudo(r * c, 5);
+            let t = transposed(&v, r, c);
+            for i in 0..r {
+                for j in 0..c {
+                    assert_eq!(t[j * r + i].to_bits(), v[i * c + j].to_bits());
+                }
+            }
+        }
+    }
+
+    /// `x · W.reshape((cout, cin)).t()` as the unfused layers compute it.
+    fn unfused_product(x: &Tensor, w: &Tensor) -> Result<Tensor> {
+        let cout = w.dim(0)?;
+        let wt = w.reshape((cout, w.elem_count() / cout))?.t()?;
+        matmul(&x.contiguous()?, &wt.contiguous()?)
+    }
+
+    #[test]
+    fn linear_bias_leaky_relu_is_the_product_then_bias_leaky_bit_for_bit() {
+        let dev = Device::Cpu;
+        // The large case crosses the two-thread split of a product (≥ 2²² multiply-adds).
+        for (r, cin, cout, threads) in [(37, 6, 5, 1), (1100, 64, 64, 2)] {
+            set_step_threads(threads);
+            let x = Var::from_vec(pseudo(r * cin, 31), (r, cin), &dev).unwrap();
+            let w = Var::from_vec(pseudo(cout * cin, 32), (cout, cin, 1, 1), &dev).unwrap();
+            let b = Var::from_vec(pseudo(cout, 33), cout, &dev).unwrap();
+            for slope in [0.0f32, 0.1] {
+                let ours = bits_and_grads(&[&x, &w, &b], || {
+                    linear_bias_leaky_relu(x.as_tensor(), w.as_tensor(), b.as_tensor(), slope)
+                });
+                let two = bits_and_grads(&[&x, &w, &b], || {
+                    let y = unfused_product(x.as_tensor(), w.as_tensor())?;
+                    bias_leaky_relu(&y, b.as_tensor(), slope)
+                });
+                assert_eq!(ours, two, "({r}, {cin}) → {cout}, slope {slope}");
+            }
+            // An input without a gradient (data) gets none; the weights' are the same.
+            let data = Tensor::from_vec(pseudo(r * cin, 31), (r, cin), &dev).unwrap();
+            let ours = bits_and_grads(&[&w, &b], || {
+                linear_bias_leaky_relu(&data, w.as_tensor(), b.as_tensor(), 0.1)
+            });
+            let two = bits_and_grads(&[&w, &b], || {
+                bias_leaky_relu(&unfused_product(&data, w.as_tensor())?, b.as_tensor(), 0.1)
+            });
+            assert_eq!(ours, two);
+        }
+        set_step_threads(1);
+        // A weight or bias of the wrong size is an error, not a panic.
+        let x = Tensor::from_vec(pseudo(12, 1), (4, 3), &dev).unwrap();
+        let w = Tensor::from_vec(pseudo(10, 2), (5, 2), &dev).unwrap();
+        let b = Tensor::from_vec(pseudo(5, 3), 5, &dev).unwrap();
+        assert!(linear_bias_leaky_relu(&x, &w, &b, 0.1).is_err());
+        let w = Tensor::from_vec(pseudo(15, 2), (5, 3), &dev).unwrap();
+        assert!(linear_bias_leaky_relu(&x, &w, &b.narrow(0, 0, 4).unwrap(), 0.1).is_err());
+    }
+
+    #[test]
+    fn linear_blocks_and_bias_are_the_unfused_products_bit_for_bit() {
+        let dev = Device::Cpu;
+        let (r, cout) = (23, 6);
+        // A conv weight over a concatenation of 3 + 5 + 4 input columns.
+        let w = Var::from_vec(pseudo(cout * 12, 51), (cout, 12, 1, 1), &dev).unwrap();
+        let b = Var::from_vec(pseudo(cout, 52), cout, &dev).unwrap();
+        let parts: Vec<Var> = [(3, 53), (5, 54), (4, 55)]
+            .iter()
+            .map(|&(c, seed)| Var::from_vec(pseudo(r * c, seed), (r, c), &dev).unwrap())
+            .collect();
+        let vars: Vec<&Var> = parts.iter().chain([&w, &b]).collect();
+        let ours = bits_and_grads(&vars, || {
+            let mut y = linear_block(parts[0].as_tensor(), w.as_tensor(), 0)?;
+            y = (y + linear_block(parts[1].as_tensor(), w.as_tensor(), 3)?)?;
+            y = (y + linear_block(parts[2].as_tensor(), w.as_tensor(), 8)?)?;
+            bias_add(&y, b.as_tensor())
+        });
+        let unfused = bits_and_grads(&vars, || {
+            let w2 = w.as_tensor().reshape((cout, 12))?;
+            let part = |x: &Var, c0: usize, c: usize| -> Result<Tensor> {
+                matmul(x.as_tensor(), &w2.narrow(1, c0, c)?.t()?.contiguous()?)
+            };
+            let y = ((part(&parts[0], 0, 3)? + part(&parts[1], 3, 5)?)? + part(&parts[2], 8, 4)?)?;
+            bias_add(&y, b.as_tensor())
+        });
+        assert_eq!(ours, unfused);
+        // The whole weight with its bias.
+        let x = Var::from_vec(pseudo(r * 12, 56), (r, 12), &dev).unwrap();
+        let ours = bits_and_grads(&[&x, &w, &b], || {
+            linear_bias(x.as_tensor(), w.as_tensor(), b.as_tensor())
+        });
+        let unfused = bits_and_grads(&[&x, &w, &b], || {
+            bias_add(
+                &unfused_product(x.as_tensor(), w.as_tensor())?,
+                b.as_tensor(),
+            )
+        });
+        assert_eq!(ours, unfused);
+        // Columns past the weight's, or a whole layer of other width: errors, not panics.
+        assert!(linear_block(parts[1].as_tensor(), w.as_tensor(), 8).is_err());
+        assert!(linear_bias(parts[1].as_tensor(), w.as_tensor(), b.as_tensor()).is_err());
+        let w3 = Tensor::from_vec(pseudo(24, 57), (2, 3, 4), &dev).unwrap();
+        assert!(linear_block(parts[0].as_tensor(), &w3, 0).is_err());
+    }
+
+    #[test]
+    fn linear_bn_relu_is_the_product_then_batch_norm_then_relu_bit_for_bit() {
+        let dev = Device::Cpu;
+        let (r, cin, cout) = (29, 7, 6);
+        let x = Var::from_vec(pseudo(r * cin, 41), (r, cin), &dev).unwrap();
+        let w = Var::from_vec(pseudo(cout * cin, 42), (cout, cin, 1, 1), &dev).unwrap();
+        let gamma = Var::from_vec(pseudo(cout, 43), cout, &dev).unwrap();
+        let beta = Var::from_vec(pseudo(cout, 44), cout, &dev).unwrap();
+        // Rows standing for 1–3 copies each, and none.
+        let rw: Vec<f32> = (0..r).map(|i| (1 + i % 3) as f32).collect();
+        for weight in [None, Some(rw.as_slice())] {
+            let ours = bits_and_grads(&[&x, &w, &gamma, &beta], || {
+                let (y, _) = linear_bn_relu(
+                    x.as_tensor(),
+                    w.as_tensor(),
+                    gamma.as_tensor(),
+                    beta.as_tensor(),
+                    weight,
+                    1e-5,
+                )?;
+                Ok(y)
+            });
+            let three = bits_and_grads(&[&x, &w, &gamma, &beta], || {
+                let y = unfused_product(x.as_tensor(), w.as_tensor())?;
+                let st = with_f32(&y, |v| bn_weighted_stats(v, r, cout, weight))?;
+                let bn = batch_norm_weighted(
+                    &y,
+                    gamma.as_tensor(),
+                    beta.as_tensor(),
+                    weight,
+                    &st,
+                    1e-5,
+                )?;
+                relu(&bn)
+            });
+            assert_eq!(ours, three, "row weights {}", weight.is_some());
+            // The statistics handed back for the running averages are the product's.
+            let y = unfused_product(x.as_tensor(), w.as_tensor()).unwrap();
+            let st = with_f32(&y, |v| bn_weighted_stats(v, r, cout, weight)).unwrap();
+            let (_, got) = linear_bn_relu(
+                x.as_tensor(),
+                w.as_tensor(),
+                gamma.as_tensor(),
+                beta.as_tensor(),
+                weight,
+                1e-5,
+            )
+            .unwrap();
+            assert_eq!(got.total, st.total);
+            assert_eq!(got.mean, st.mean);
+            assert_eq!(got.var_sum, st.var_sum);
+            // And the fused BatchNorm + ReLU alone.
+            let z = Var::from_vec(pseudo(r * cout, 45), (r, cout), &dev).unwrap();
+            let st = bn_weighted_stats(&values(z.as_tensor()).unwrap(), r, cout, weight);
+            let (g, b) = (gamma.as_tensor(), beta.as_tensor());
+            let ours = bits_and_grads(&[&z, &gamma, &beta], || {
+                batch_norm_weighted_relu(z.as_tensor(), g, b, weight, &st, 1e-5)
+            });
+            let two = bits_and_grads(&[&z, &gamma, &beta], || {
+                relu(&batch_norm_weighted(
+                    z.as_tensor(),
+                    g,
+                    b,
+                    weight,
+                    &st,
+                    1e-5,
+                )?)
+            });
+            assert_eq!(ours, two, "BN + ReLU, row weights {}", weight.is_some());
+        }
+        // Row weights of another batch, or γ‖β of the wrong size: errors, not panics.
+        let short = vec![1.0; r - 1];
+        assert!(linear_bn_relu(
+            x.as_tensor(),
+            w.as_tensor(),
+            gamma.as_tensor(),
+            beta.as_tensor(),
+            Some(&short),
+            1e-5
+        )
+        .is_err());
+        let g5 = gamma.as_tensor().narrow(0, 0, cout - 1).unwrap();
+        assert!(linear_bn_relu(
+            x.as_tensor(),
+            w.as_tensor(),
+            &g5,
+            beta.as_tensor(),
+            None,
+            1e-5
+        )
+        .is_err());
     }
 
     #[test]
