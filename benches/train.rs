@@ -8,7 +8,9 @@
 //! * `stage 2 step`: the same with the full loss;
 //!
 //! each step in the fast arithmetic (what training runs use) and in the golden one (what the
-//! parity tests run), so the speed-up of the fast one is measured in the same run.
+//! parity tests run), so the speed-up of the fast one is measured in the same run. Each line
+//! gives the mean, and the median and minimum over the timed steps (on a shared machine the
+//! minimum carries the least of the other tenants' load).
 //!
 //! The target: a stage-2 step at most 4× an inference frame (10× the floor).
 //! Threads as the tools run them: the inference frame on its default pool (`RAYON_NUM_THREADS`,
@@ -95,6 +97,10 @@ fn main() {
     let mut states: Vec<TrackState> = configs.iter().map(|_| TrackState::default()).collect();
     let mut t_inf = 0f64;
     let mut t = vec![0f64; configs.len()];
+    // Each timed step, for the median and the minimum: on a shared machine the mean carries
+    // the other tenants' load, the minimum the least of it.
+    let mut each_inf: Vec<f64> = Vec::new();
+    let mut each: Vec<Vec<f64>> = vec![Vec::new(); configs.len()];
     // Per configuration: forward (with the tracker's index work and the loss), backward, Adam.
     let mut split = vec![[0f64; 3]; configs.len()];
     for k in 0..n + 1 {
@@ -131,6 +137,8 @@ fn main() {
             // The first round warms caches and allocations.
             t_inf += d0;
             t.iter_mut().zip(&d).for_each(|(t, d)| *t += d);
+            each_inf.push(d0);
+            each.iter_mut().zip(&d).for_each(|(e, d)| e.push(*d));
             for (s, d) in split.iter_mut().zip(&ds) {
                 s.iter_mut().zip(d).for_each(|(s, d)| *s += d);
             }
@@ -144,11 +152,13 @@ fn main() {
         std::env::var("CANDLE_NUM_THREADS").unwrap_or_default()
     );
     println!(
-        "inference frame           {:>9.1} ms  ({:.2} frames/s)",
+        "inference frame           {:>9.1} ms  ({:.2} frames/s)  median {:.1} ms, min {:.1} ms",
         per(t_inf) * 1e3,
-        1.0 / per(t_inf)
+        1.0 / per(t_inf),
+        median(&each_inf) * 1e3,
+        min(&each_inf) * 1e3
     );
-    for ((&(a, stage), &ti), sp) in configs.iter().zip(&t).zip(&split) {
+    for (((&(a, stage), &ti), sp), e) in configs.iter().zip(&t).zip(&split).zip(&each) {
         let name = match stage {
             Stage::Segmentation => "stage 1",
             Stage::Full => "stage 2",
@@ -161,10 +171,31 @@ fn main() {
             ti / t_inf
         );
         println!(
+            "    median {:.1} ms ({:.1}x the inference median), min {:.1} ms ({:.1}x the inference min)",
+            median(e) * 1e3,
+            median(e) / median(&each_inf),
+            min(e) * 1e3,
+            min(e) / min(&each_inf)
+        );
+        println!(
             "    forward + loss {:.1} ms, backward {:.1} ms, Adam {:.1} ms",
             per(sp[0]) * 1e3,
             per(sp[1]) * 1e3,
             per(sp[2]) * 1e3
         );
     }
+}
+
+fn median(v: &[f64]) -> f64 {
+    let mut v = v.to_vec();
+    v.sort_by(f64::total_cmp);
+    match v.len() {
+        0 => f64::NAN,
+        n if n % 2 == 1 => v[n / 2],
+        n => (v[n / 2 - 1] + v[n / 2]) / 2.0,
+    }
+}
+
+fn min(v: &[f64]) -> f64 {
+    v.iter().copied().fold(f64::INFINITY, f64::min)
 }
