@@ -1487,24 +1487,27 @@ struct Linear {
 }
 
 impl Linear {
-    fn name(&self) -> &'static str {
-        match self.slope {
-            None => "linear",
-            Some(_) => "linear-bias-leaky-relu",
+    /// The op's name: without a bias (two inputs) or with one (three).
+    fn label(&self, bias: bool) -> &'static str {
+        match (bias, self.slope) {
+            (false, _) => "linear",
+            (true, None) => "linear-bias",
+            (true, Some(_)) => "linear-bias-leaky-relu",
         }
     }
 
-    fn block(&self, lx: &Layout, lw: &Layout) -> Result<(usize, WeightBlock)> {
+    fn block(&self, lx: &Layout, lw: &Layout, bias: bool) -> Result<(usize, WeightBlock)> {
         let (rows, cin) = dims2_of(lx)?;
-        let blk = WeightBlock::of(lw, self.c0.unwrap_or(0), cin, self.name())?;
-        blk.check_whole(self.c0.is_none(), self.name())?;
+        let op = self.label(bias);
+        let blk = WeightBlock::of(lw, self.c0.unwrap_or(0), cin, op)?;
+        blk.check_whole(self.c0.is_none(), op)?;
         Ok((rows, blk))
     }
 }
 
 impl candle_core::CustomOp2 for Linear {
     fn name(&self) -> &'static str {
-        Linear::name(self)
+        self.label(false)
     }
     fn cpu_fwd(
         &self,
@@ -1513,9 +1516,9 @@ impl candle_core::CustomOp2 for Linear {
         s2: &CpuStorage,
         l2: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
-        let (rows, blk) = self.block(l1, l2)?;
-        let x = f32_slice(s1, l1, Linear::name(self))?;
-        let w = f32_slice(s2, l2, Linear::name(self))?;
+        let (rows, blk) = self.block(l1, l2, false)?;
+        let x = f32_slice(s1, l1, self.label(false))?;
+        let w = f32_slice(s2, l2, self.label(false))?;
         let y = linear_forward(x, w, rows, &blk);
         Ok((CpuStorage::F32(y), Shape::from((rows, blk.cout))))
     }
@@ -1526,7 +1529,7 @@ impl candle_core::CustomOp2 for Linear {
         _res: &Tensor,
         g: &Tensor,
     ) -> Result<(Option<Tensor>, Option<Tensor>)> {
-        let blk = self.block(x.layout(), w.layout())?.1;
+        let blk = self.block(x.layout(), w.layout(), false)?.1;
         let (dx, dw) = with_f32(g, |g| linear_backward(x, w, g, &blk))??;
         Ok((dx, Some(dw)))
     }
@@ -1534,10 +1537,7 @@ impl candle_core::CustomOp2 for Linear {
 
 impl candle_core::CustomOp3 for Linear {
     fn name(&self) -> &'static str {
-        match self.slope {
-            None => "linear-bias",
-            Some(_) => "linear-bias-leaky-relu",
-        }
+        self.label(true)
     }
     fn cpu_fwd(
         &self,
@@ -1548,14 +1548,14 @@ impl candle_core::CustomOp3 for Linear {
         s3: &CpuStorage,
         l3: &Layout,
     ) -> Result<(CpuStorage, Shape)> {
-        let (rows, blk) = self.block(l1, l2)?;
-        let x = f32_slice(s1, l1, Linear::name(self))?;
-        let w = f32_slice(s2, l2, Linear::name(self))?;
-        let b = f32_slice(s3, l3, Linear::name(self))?;
+        let (rows, blk) = self.block(l1, l2, true)?;
+        let x = f32_slice(s1, l1, self.label(true))?;
+        let w = f32_slice(s2, l2, self.label(true))?;
+        let b = f32_slice(s3, l3, self.label(true))?;
         if b.len() != blk.cout {
             candle_core::bail!(
                 "{}: {} outputs, {} biases",
-                Linear::name(self),
+                self.label(true),
                 blk.cout,
                 b.len()
             );
@@ -1588,7 +1588,7 @@ impl candle_core::CustomOp3 for Linear {
         res: &Tensor,
         g: &Tensor,
     ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
-        let blk = self.block(x.layout(), w.layout())?.1;
+        let blk = self.block(x.layout(), w.layout(), true)?.1;
         let cout = blk.cout;
         let (dx, dw, db) = match self.slope {
             // As `bias_add`'s backward: the gradient as it is, the bias's the column sums
