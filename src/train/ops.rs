@@ -14,6 +14,13 @@
 //! Selections (argmax positions, masks) are computed from detached values: they are index
 //! computations, exactly as in the original.
 //!
+//! Fused nodes ([`linear_bias_leaky_relu`], [`linear_bn_relu`], [`linear_block`],
+//! [`batch_norm_weighted_relu`], [`bias_leaky_relu`], [`gather_sum`], …) compute a layer that
+//! would otherwise be several candle nodes, with the same bits forward and backward (unit
+//! tests compare them with the compositions bit for bit): candle's backward gives every
+//! tensor in the graph a zero-filled gradient buffer and adds the incoming gradient into it,
+//! so each intermediate tensor kept out of the graph saves that pass.
+//!
 //! Threads: [`matmul`] and the large element loops take a second thread where the step has
 //! one ([`configure_training_threads`], [`step_threads`]), always split so that no value
 //! depends on it (row blocks for row-wise work, column halves for sums over rows).
