@@ -1624,7 +1624,7 @@ impl candle_core::CustomOp3 for Linear {
 }
 
 /// `x·Bᵀ` for the block `B` = columns `c0..c0 + x.cols` of a weight `W (cout, cols[, 1, 1])`
-/// ([`Linear`]): one part of a layer whose input is a concatenation, or (`c0` 0, all
+/// (the `Linear` node): one part of a layer whose input is a concatenation, or (`c0` 0, all
 /// columns) the layer `x·Wᵀ`.
 pub fn linear_block(x: &Tensor, w: &Tensor, c0: usize) -> Result<Tensor> {
     x.contiguous()?.apply_op2(
@@ -1636,7 +1636,7 @@ pub fn linear_block(x: &Tensor, w: &Tensor, c0: usize) -> Result<Tensor> {
     )
 }
 
-/// `x·Wᵀ + b` for a conv or linear weight `W (cout, cin[, 1, 1])` ([`Linear`]).
+/// `x·Wᵀ + b` for a conv or linear weight `W (cout, cin[, 1, 1])` (the `Linear` node).
 pub fn linear_bias(x: &Tensor, w: &Tensor, b: &Tensor) -> Result<Tensor> {
     x.contiguous()?.apply_op3(
         &w.contiguous()?,
@@ -1648,7 +1648,7 @@ pub fn linear_bias(x: &Tensor, w: &Tensor, b: &Tensor) -> Result<Tensor> {
     )
 }
 
-/// `leaky_relu(x·Wᵀ + b, slope)` for a conv weight `W (cout, cin[, 1, 1])` ([`Linear`]).
+/// `leaky_relu(x·Wᵀ + b, slope)` for a conv weight `W (cout, cin[, 1, 1])` (the `Linear` node).
 pub fn linear_bias_leaky_relu(x: &Tensor, w: &Tensor, b: &Tensor, slope: f32) -> Result<Tensor> {
     x.contiguous()?.apply_op3(
         &w.contiguous()?,
@@ -1747,7 +1747,7 @@ impl candle_core::CustomOp3 for LinearBnRelu {
     }
 }
 
-/// [`LinearBnRelu`]: `relu(BN(x·Wᵀ))` over rows weighted by `w` (`None`: one each), and the
+/// The `LinearBnRelu` node: `relu(BN(x·Wᵀ))` over rows weighted by `w` (`None`: one each), and the
 /// product's batch statistics for the running-statistics update.
 pub fn linear_bn_relu(
     x: &Tensor,
