@@ -1747,8 +1747,8 @@ impl candle_core::CustomOp3 for LinearBnRelu {
     }
 }
 
-/// The `LinearBnRelu` node: `relu(BN(x·Wᵀ))` over rows weighted by `w` (`None`: one each), and the
-/// product's batch statistics for the running-statistics update.
+/// The `LinearBnRelu` node: `relu(BN(x·Wᵀ))` over rows weighted by `w` (`None`: one each),
+/// and the product's batch statistics for the running-statistics update.
 pub fn linear_bn_relu(
     x: &Tensor,
     weight: &Tensor,
