@@ -240,6 +240,34 @@ pub fn step_threads() -> usize {
     STEP_THREADS.load(std::sync::atomic::Ordering::Relaxed)
 }
 
+/// Runs `f` (a training step: forward, backward, Adam) on this thread as a worker of a pool
+/// of [`step_threads`] threads, so that the step's `rayon::join`s (its two-thread products,
+/// loops and backbones) start on a pool worker: the second half goes to the pool's other
+/// worker by work stealing. A join from a thread outside any pool instead hands both halves to
+/// the global pool and sleeps until they finish, a wake-up per join. The thread joins the pool
+/// at its first call with two or more step threads and stays in it (rayon's
+/// `use_current_thread`; the pool lives as long as the process). No value depends on it (the
+/// joins split the same way).
+pub fn in_step_pool<R>(f: impl FnOnce() -> R) -> R {
+    thread_local! {
+        static MEMBER: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+    }
+    if step_threads() > 1 && !MEMBER.get() && rayon::current_thread_index().is_none() {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(step_threads())
+            .thread_name(|i| format!("ratrack-train-{i}"))
+            .use_current_thread()
+            .build();
+        // This thread is worker 0 now; the pool must outlive it, so it is never dropped.
+        // Without a pool (the OS refused a thread), the joins go to the global pool.
+        if let Ok(pool) = pool {
+            std::mem::forget(pool);
+            MEMBER.set(true);
+        }
+    }
+    f()
+}
+
 /// Sets up a training process's threads; call it before any thread starts (candle reads
 /// `CANDLE_NUM_THREADS` when it starts its pool).
 ///
@@ -1934,6 +1962,33 @@ mod tests {
             out
         };
         assert_eq!(run(2), run(1));
+        // The same on the step's pool, from a thread that joins it (a test thread of its own).
+        let on_pool = std::thread::scope(|sc| {
+            sc.spawn(|| {
+                set_step_threads(2);
+                let out = in_step_pool(|| {
+                    let worker = rayon::current_thread_index();
+                    let out = bits_and_grads(&[&x, &w, &b], || {
+                        let y = matmul(x.as_tensor(), w.as_tensor())?;
+                        bias_leaky_relu(&y, b.as_tensor(), 0.1)
+                    });
+                    (worker, out)
+                });
+                set_step_threads(1);
+                out
+            })
+            .join()
+            .unwrap()
+        });
+        set_step_threads(1);
+        let alone = bits_and_grads(&[&x, &w, &b], || {
+            let y = matmul(x.as_tensor(), w.as_tensor())?;
+            bias_leaky_relu(&y, b.as_tensor(), 0.1)
+        });
+        assert_eq!(on_pool.1, alone);
+        // Other tests set the step threads too, so the pool may not have been joined; where it
+        // was, the step ran as its worker 0.
+        assert!(matches!(on_pool.0, None | Some(0)), "{:?}", on_pool.0);
     }
 
     #[test]
