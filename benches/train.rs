@@ -24,7 +24,6 @@ use std::time::Instant;
 use ratrack::model::{NetOptions, NetState, RatrackNet};
 use ratrack::train::golden::GoldenTrainSet;
 use ratrack::train::losses::Stage;
-use ratrack::train::ops::in_step_pool;
 use ratrack::train::step::MappingRule;
 use ratrack::train::{
     train_step, Adam, AdamConfig, Arithmetic, Pass, StepConfig, TrackState, TrainNet,
@@ -118,20 +117,15 @@ fn main() {
                 mapping: MappingRule::Greedy,
                 ..StepConfig::default()
             };
-            // On the step's pool, as `ratrack-train` runs it (`in_step_pool`).
-            let (net, state, adam, gt) = (&mut nets[i], &mut states[i], &mut adams[i], &gts[k % 3]);
             let t1 = Instant::now();
-            let (t2, t3) = in_step_pool(|| {
-                let res = {
-                    let mut pass = Pass::new(net, true);
-                    train_step(&mut pass, state, pc1, pc2, gt, &cfg).unwrap()
-                };
-                let t2 = Instant::now();
-                let g = res.losses.total.value.backward().unwrap();
-                let t3 = Instant::now();
-                adam.step(net, &g).unwrap();
-                (t2, t3)
-            });
+            let res = {
+                let mut pass = Pass::new(&mut nets[i], true);
+                train_step(&mut pass, &mut states[i], pc1, pc2, &gts[k % 3], &cfg).unwrap()
+            };
+            let t2 = Instant::now();
+            let g = res.losses.total.value.backward().unwrap();
+            let t3 = Instant::now();
+            adams[i].step(&nets[i], &g).unwrap();
             d[i] = t1.elapsed().as_secs_f64();
             ds[i] = [
                 (t2 - t1).as_secs_f64(),
@@ -192,14 +186,11 @@ fn main() {
     }
 }
 
+/// The upper median, as the other benches take it (`v[n / 2]` of the sorted values).
 fn median(v: &[f64]) -> f64 {
     let mut v = v.to_vec();
     v.sort_by(f64::total_cmp);
-    match v.len() {
-        0 => f64::NAN,
-        n if n % 2 == 1 => v[n / 2],
-        n => (v[n / 2 - 1] + v[n / 2]) / 2.0,
-    }
+    v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
 }
 
 fn min(v: &[f64]) -> f64 {

@@ -240,32 +240,28 @@ pub fn step_threads() -> usize {
     STEP_THREADS.load(std::sync::atomic::Ordering::Relaxed)
 }
 
-/// Runs `f` (a training step: forward, backward, Adam) on this thread as a worker of a pool
-/// of [`step_threads`] threads, so that the step's `rayon::join`s (its two-thread products,
-/// loops and backbones) start on a pool worker: the second half goes to the pool's other
-/// worker by work stealing. A join from a thread outside any pool instead hands both halves to
-/// the global pool and sleeps until they finish, a wake-up per join. The thread joins the pool
-/// at its first call with two or more step threads and stays in it (rayon's
-/// `use_current_thread`; the pool lives as long as the process). No value depends on it (the
-/// joins split the same way).
-pub fn in_step_pool<R>(f: impl FnOnce() -> R) -> R {
-    thread_local! {
-        static MEMBER: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+/// Makes the calling thread (the one that runs the training steps) worker 0 of a pool of
+/// [`step_threads`] threads, so that a step's `rayon::join`s (its two-thread products, loops
+/// and backbones) start on a pool worker: the second half goes to the pool's other worker by
+/// work stealing. A join from a thread outside any pool instead hands both halves to the global
+/// pool and sleeps until they finish, a wake-up per join, a few hundred per step. The thread
+/// stays in the pool (rayon's `use_current_thread`; the pool lives as long as the process).
+/// Nothing to do on one step thread or on a thread already in a pool. No value depends on it
+/// (the joins split the same way).
+pub fn join_step_pool() {
+    if step_threads() <= 1 || rayon::current_thread_index().is_some() {
+        return;
     }
-    if step_threads() > 1 && !MEMBER.get() && rayon::current_thread_index().is_none() {
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(step_threads())
-            .thread_name(|i| format!("ratrack-train-{i}"))
-            .use_current_thread()
-            .build();
-        // This thread is worker 0 now; the pool must outlive it, so it is never dropped.
-        // Without a pool (the OS refused a thread), the joins go to the global pool.
-        if let Ok(pool) = pool {
-            std::mem::forget(pool);
-            MEMBER.set(true);
-        }
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(step_threads())
+        .thread_name(|i| format!("ratrack-train-{i}"))
+        .use_current_thread()
+        .build();
+    // This thread is worker 0 now; the pool must outlive it, so it is never dropped. Without
+    // a pool (the OS refused a thread), the joins go to the global pool as before.
+    if let Ok(pool) = pool {
+        std::mem::forget(pool);
     }
-    f()
 }
 
 /// Sets up a training process's threads; call it before any thread starts (candle reads
@@ -279,11 +275,14 @@ pub fn in_step_pool<R>(f: impl FnOnce() -> R) -> R {
 ///   ([`crate::model::network::resolve_threads`]: `RAYON_NUM_THREADS` when set, else the
 ///   cores other processes leave idle): the step's large products and its two backbones take
 ///   a second thread only where it has a core.
+/// * The calling thread joins the step's pool ([`join_step_pool`]): call this on the thread
+///   that will run the steps.
 pub fn configure_training_threads() {
     if std::env::var_os("CANDLE_NUM_THREADS").is_none() {
         std::env::set_var("CANDLE_NUM_THREADS", "1");
     }
     set_step_threads(crate::model::network::resolve_threads(0));
+    join_step_pool();
 }
 
 /// A rank-2 f32 operand as gemm takes it: values from its first element, row and column
@@ -454,11 +453,7 @@ impl candle_core::CustomOp2 for BiasAdd {
         if b.len() != c {
             candle_core::bail!("bias-add: {c} columns, {} biases", b.len());
         }
-        let mut y = Vec::with_capacity(x.len());
-        for row in x.chunks_exact(c.max(1)) {
-            y.extend(row.iter().zip(b).map(|(x, b)| x + b));
-        }
-        Ok((CpuStorage::F32(y), l1.shape().clone()))
+        Ok((CpuStorage::F32(add_bias_rows(x, b)), l1.shape().clone()))
     }
     fn bwd(
         &self,
@@ -467,19 +462,31 @@ impl candle_core::CustomOp2 for BiasAdd {
         _res: &Tensor,
         g: &Tensor,
     ) -> Result<(Option<Tensor>, Option<Tensor>)> {
-        let c = b.elem_count();
-        let db = with_f32(g, |g| {
-            let mut db = vec![0f32; c];
-            for row in g.chunks_exact(c.max(1)) {
-                db.iter_mut().zip(row).for_each(|(d, g)| *d += g);
-            }
-            db
-        })?;
+        let db = with_f32(g, |g| bias_gradient(g, b.elem_count()))?;
         Ok((
             Some(g.clone()),
             Some(Tensor::from_vec(db, b.shape(), b.device())?),
         ))
     }
+}
+
+/// Each row of row-major `x (R, b.len())` plus `b`.
+fn add_bias_rows(x: &[f32], b: &[f32]) -> Vec<f32> {
+    let mut y = Vec::with_capacity(x.len());
+    for row in x.chunks_exact(b.len().max(1)) {
+        y.extend(row.iter().zip(b).map(|(x, b)| x + b));
+    }
+    y
+}
+
+/// A bias's gradient from the output's `g (R, c)`: the column sums, added row by row from 0
+/// (as candle's broadcast backward adds them).
+fn bias_gradient(g: &[f32], c: usize) -> Vec<f32> {
+    let mut db = vec![0f32; c];
+    for row in g.chunks_exact(c.max(1)) {
+        db.iter_mut().zip(row).for_each(|(d, g)| *d += g);
+    }
+    db
 }
 
 /// `x (R, C) + b` for a bias `b` of `C` values (any shape with that many), differentiable in
@@ -1164,11 +1171,10 @@ impl candle_core::CustomOp3 for BnWeightedOp {
         let g = f32_slice(s2, l2, self.name())?;
         let b = f32_slice(s3, l3, self.name())?;
         let (_, c) = dims2_of(l1)?;
-        let mut y = bn_affine(x, g, b, &self.mean, &self.invstd, c);
-        if self.relu {
-            relu_in_place(&mut y);
-        }
-        Ok((CpuStorage::F32(y), l1.shape().clone()))
+        Ok((
+            CpuStorage::F32(self.forward(x, g, b, c)),
+            l1.shape().clone(),
+        ))
     }
     fn bwd(
         &self,
@@ -1180,15 +1186,14 @@ impl candle_core::CustomOp3 for BnWeightedOp {
     ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
         let (rows, c) = x.dims2()?;
         let gv = values(gamma)?;
-        // The input and the gradient read in place (a copy each otherwise, a few MB).
-        with_f32(x, |xv| {
-            if self.relu {
-                let dy = relu_backward(res, grad, c)?;
-                self.backward(xv, &gv, &dy, rows, c, x.device())
-            } else {
-                with_f32(grad, |dy| self.backward(xv, &gv, dy, rows, c, x.device()))?
-            }
-        })?
+        // The input read in place (a copy otherwise, a few MB).
+        let (dx, dg, db) = with_f32(x, |xv| self.gradients(xv, &gv, res, grad, c))??;
+        let dev = x.device();
+        Ok((
+            Some(Tensor::from_vec(dx, (rows, c), dev)?),
+            Some(Tensor::from_vec(dg, c, dev)?),
+            Some(Tensor::from_vec(db, c, dev)?),
+        ))
     }
 }
 
@@ -1213,32 +1218,53 @@ fn relu_backward(res: &Tensor, g: &Tensor, c: usize) -> Result<Vec<f32>> {
 }
 
 impl BnWeightedOp {
-    /// [`candle_core::CustomOp3::bwd`] on the values: `xv` the input, `gv` γ, `dy` the
-    /// output's gradient, all row-major `(rows, c)`.
-    fn backward(
+    /// The op for the weighted batch statistics `st` of rows weighted by `w`.
+    fn new(w: Option<&[f32]>, st: &BnWeighted, eps: f64, relu: bool) -> Self {
+        Self {
+            w: w.map(<[f32]>::to_vec),
+            total: st.total,
+            mean: st.mean.clone(),
+            invstd: bn_invstd(st, eps),
+            relu,
+        }
+    }
+
+    /// The forward on row-major `x (rows, c)` with `γ`, `β`.
+    fn forward(&self, x: &[f32], gamma: &[f32], beta: &[f32], c: usize) -> Vec<f32> {
+        let mut y = bn_affine(x, gamma, beta, &self.mean, &self.invstd, c);
+        if self.relu {
+            relu_in_place(&mut y);
+        }
+        y
+    }
+
+    /// `dx`, `dγ`, `dβ` from the input `xv`, `γ` (`gv`), the output `res` (for the ReLU's
+    /// mask) and the output's gradient, all row-major `(rows, c)`.
+    fn gradients(
         &self,
         xv: &[f32],
         gv: &[f32],
-        dy: &[f32],
-        rows: usize,
+        res: &Tensor,
+        grad: &Tensor,
         c: usize,
-        dev: &candle_core::Device,
-    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
-        let (dx, dg, db) = bn_weighted_backward(
-            xv,
-            dy,
-            gv,
-            &self.mean,
-            &self.invstd,
-            self.w.as_deref(),
-            self.total,
-            c,
-        );
-        Ok((
-            Some(Tensor::from_vec(dx, (rows, c), dev)?),
-            Some(Tensor::from_vec(dg, c, dev)?),
-            Some(Tensor::from_vec(db, c, dev)?),
-        ))
+    ) -> Result<(Vec<f32>, Vec<f32>, Vec<f32>)> {
+        let bwd = |dy: &[f32]| {
+            bn_weighted_backward(
+                xv,
+                dy,
+                gv,
+                &self.mean,
+                &self.invstd,
+                self.w.as_deref(),
+                self.total,
+                c,
+            )
+        };
+        match self.relu {
+            true => Ok(bwd(&relu_backward(res, grad, c)?)),
+            // The gradient read in place.
+            false => with_f32(grad, bwd),
+        }
     }
 }
 
@@ -1353,13 +1379,7 @@ fn bn_weighted_node(
     x.contiguous()?.apply_op3(
         &gamma.contiguous()?,
         &beta.contiguous()?,
-        BnWeightedOp {
-            w: w.map(<[f32]>::to_vec),
-            total: st.total,
-            mean: st.mean.clone(),
-            invstd: bn_invstd(st, eps),
-            relu,
-        },
+        BnWeightedOp::new(w, st, eps, relu),
     )
 }
 
@@ -1598,13 +1618,7 @@ impl candle_core::CustomOp3 for Linear {
         let pre = linear_forward(x, w, rows, &blk);
         let y = match self.slope {
             // As `bias_add`: each row plus the bias.
-            None => {
-                let mut y = Vec::with_capacity(pre.len());
-                for row in pre.chunks_exact(blk.cout.max(1)) {
-                    y.extend(row.iter().zip(b).map(|(x, b)| x + b));
-                }
-                y
-            }
+            None => add_bias_rows(&pre, b),
             Some(k) => {
                 let mut y = vec![0f32; pre.len()];
                 fill_rows(&mut y, blk.cout, |r, out| {
@@ -1629,12 +1643,8 @@ impl candle_core::CustomOp3 for Linear {
             // As `bias_add`'s backward: the gradient as it is, the bias's the column sums
             // added row by row from 0.
             None => with_f32(g, |g| -> Result<_> {
-                let mut db = vec![0f32; cout];
-                for row in g.chunks_exact(cout.max(1)) {
-                    db.iter_mut().zip(row).for_each(|(d, g)| *d += g);
-                }
                 let (dx, dw) = linear_backward(x, w, g, &blk)?;
-                Ok((dx, dw, db))
+                Ok((dx, dw, bias_gradient(g, cout)))
             })??,
             Some(k) => {
                 let (dpre, db) =
@@ -1688,11 +1698,12 @@ pub fn linear_bias_leaky_relu(x: &Tensor, w: &Tensor, b: &Tensor, slope: f32) ->
     )
 }
 
-/// What [`LinearBnRelu`]'s forward keeps for its backward and for the running statistics.
+/// What [`LinearBnRelu`]'s forward keeps for its backward and for the running statistics:
+/// the product, its BatchNorm + ReLU (with the batch statistics) and their `Σ w·(x − mean)²`.
 struct LinearBnSaved {
     pre: Vec<f32>,
-    st: BnWeighted,
-    invstd: Vec<f32>,
+    bn: BnWeightedOp,
+    var_sum: Vec<f32>,
 }
 
 /// `relu(BN(x·Wᵀ))` in training mode over weighted rows, for a conv weight `W (cout, cin[, 1,
@@ -1735,11 +1746,15 @@ impl candle_core::CustomOp3 for LinearBnRelu {
         }
         let pre = linear_forward(x, w, rows, &blk);
         let st = bn_weighted_stats(&pre, rows, cout, self.w.as_deref());
-        let invstd = bn_invstd(&st, self.eps);
+        let bn = BnWeightedOp::new(self.w.as_deref(), &st, self.eps, true);
         let (gamma, beta) = gb.split_at(cout);
-        let mut y = bn_affine(&pre, gamma, beta, &st.mean, &invstd, cout);
-        relu_in_place(&mut y);
-        if self.saved.set(LinearBnSaved { pre, st, invstd }).is_err() {
+        let y = bn.forward(&pre, gamma, beta, cout);
+        let saved = LinearBnSaved {
+            pre,
+            bn,
+            var_sum: st.var_sum,
+        };
+        if self.saved.set(saved).is_err() {
             candle_core::bail!("{}: one forward per node", self.name());
         }
         Ok((CpuStorage::F32(y), Shape::from((rows, cout))))
@@ -1756,18 +1771,10 @@ impl candle_core::CustomOp3 for LinearBnRelu {
             candle_core::bail!("{}: backward before forward", self.name());
         };
         let cout = gb.elem_count() / 2;
-        let dy = relu_backward(res, g, cout)?;
         let gamma = values(gb)?;
-        let (dpre, dg, db) = bn_weighted_backward(
-            &saved.pre,
-            &dy,
-            &gamma[..cout],
-            &saved.st.mean,
-            &saved.invstd,
-            self.w.as_deref(),
-            saved.st.total,
-            cout,
-        );
+        let (dpre, dg, db) = saved
+            .bn
+            .gradients(&saved.pre, &gamma[..cout], res, g, cout)?;
         let blk = WeightBlock::of(w.layout(), 0, x.dims2()?.1, self.name())?;
         let (dx, dw) = linear_backward(x, w, &dpre, &blk)?;
         let dgb = Tensor::from_vec([dg, db].concat(), gb.shape(), gb.device())?;
@@ -1800,9 +1807,9 @@ pub fn linear_bn_relu(
         candle_core::bail!("linear-batch-norm-relu: no forward");
     };
     let st = BnWeighted {
-        total: s.st.total,
-        mean: s.st.mean.clone(),
-        var_sum: s.st.var_sum.clone(),
+        total: s.bn.total,
+        mean: s.bn.mean.clone(),
+        var_sum: s.var_sum.clone(),
     };
     Ok((y, st))
 }
@@ -1966,16 +1973,14 @@ mod tests {
         let on_pool = std::thread::scope(|sc| {
             sc.spawn(|| {
                 set_step_threads(2);
-                let out = in_step_pool(|| {
-                    let worker = rayon::current_thread_index();
-                    let out = bits_and_grads(&[&x, &w, &b], || {
-                        let y = matmul(x.as_tensor(), w.as_tensor())?;
-                        bias_leaky_relu(&y, b.as_tensor(), 0.1)
-                    });
-                    (worker, out)
+                join_step_pool();
+                let worker = rayon::current_thread_index();
+                let out = bits_and_grads(&[&x, &w, &b], || {
+                    let y = matmul(x.as_tensor(), w.as_tensor())?;
+                    bias_leaky_relu(&y, b.as_tensor(), 0.1)
                 });
                 set_step_threads(1);
-                out
+                (worker, out)
             })
             .join()
             .unwrap()

@@ -47,7 +47,7 @@ fn input_error(msg: String) -> anyhow::Error {
 use super::config::TrainConfig;
 use super::labels::{pair_ego_motion, pair_gt, GtRules, PairInputs};
 use super::net::{Pass, TrainNet};
-use super::ops::{in_step_pool, values};
+use super::ops::values;
 use super::step::{train_step, StepConfig, TrackState};
 use crate::dataset::{Frame, RadarVariant, Split, VodRoot};
 use crate::eval::region::Roi;
@@ -906,21 +906,20 @@ fn run_epochs(
             }
             for (j, &(f1, f2)) in c.pairs.iter().enumerate().skip(first_pair) {
                 let gt = pair_step_gt(c, f1, f2, rules, cfg.data.min_obj_points)?;
-                let (pc1, pc2) = (
-                    cloud(&c.frames[&f1], cfg.model.input_velocity),
-                    cloud(&c.frames[&f2], cfg.model.input_velocity),
-                );
-                // Forward, backward and Adam as a worker of the step's pool (`in_step_pool`).
-                let res = in_step_pool(|| -> Result<_> {
-                    let res = {
-                        let mut pass = Pass::new(net, true);
-                        train_step(&mut pass, &mut track, &pc1, &pc2, &gt, &step_cfg)
-                            .with_context(|| format!("{} frame {f1}", c.name))?
-                    };
-                    let grads = res.losses.total.value.backward()?;
-                    adam.step(net, &grads)?;
-                    Ok(res)
-                })?;
+                let res = {
+                    let mut pass = Pass::new(net, true);
+                    train_step(
+                        &mut pass,
+                        &mut track,
+                        &cloud(&c.frames[&f1], cfg.model.input_velocity),
+                        &cloud(&c.frames[&f2], cfg.model.input_velocity),
+                        &gt,
+                        &step_cfg,
+                    )
+                    .with_context(|| format!("{} frame {f1}", c.name))?
+                };
+                let grads = res.losses.total.value.backward()?;
+                adam.step(net, &grads)?;
                 state.global_step += 1;
                 let l = &res.losses;
                 let row = StepRow {
