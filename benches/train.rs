@@ -123,7 +123,7 @@ fn main() {
                 train_step(&mut pass, &mut states[i], pc1, pc2, &gts[k % 3], &cfg).unwrap()
             };
             let t2 = Instant::now();
-            let g = res.losses.total.value.backward().unwrap();
+            let g = res.backward().unwrap();
             let t3 = Instant::now();
             adams[i].step(&nets[i], &g).unwrap();
             d[i] = t1.elapsed().as_secs_f64();

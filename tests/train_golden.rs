@@ -182,7 +182,7 @@ fn after_norm_lets_the_flow_loss_reach_the_gru() {
                 )
                 .unwrap()
             };
-            last = Some(res.losses.total.value.backward().unwrap());
+            last = Some(res.backward().unwrap());
         }
         let g = last.unwrap();
         let norm = |key: &str| -> f64 {

@@ -212,7 +212,7 @@ fn run_stage(
             let mut pass = Pass::new(net, true);
             train_step(&mut pass, state, pc1, pc2, &gt, &cfg)?
         };
-        let gs = result.losses.total.value.backward()?;
+        let gs = result.backward()?;
         let mut grads = BTreeMap::new();
         let mut grad_none = Vec::new();
         for (name, var) in &net.params {

@@ -13,7 +13,7 @@
 use std::collections::HashMap;
 use std::path::Path;
 
-use candle_core::{DType, Device, Tensor, Var};
+use candle_core::{backprop::GradStore, DType, Device, Tensor, Var};
 
 use serde::{Deserialize, Serialize};
 
@@ -394,6 +394,9 @@ impl TrainGeom {
 pub struct Pass<'a> {
     pub net: &'a mut TrainNet,
     pub training: bool,
+    /// The heads read the backbones' outputs through leaves ([`BackboneCut`]; the default).
+    /// `false` builds one graph, for the test that both give the same gradients.
+    pub cut_backbones: bool,
 }
 
 /// A BatchNorm's batch statistics, to be folded into its running statistics.
@@ -406,7 +409,11 @@ struct BnUpdate {
 
 impl<'a> Pass<'a> {
     pub fn new(net: &'a mut TrainNet, training: bool) -> Self {
-        Self { net, training }
+        Self {
+            net,
+            training,
+            cut_backbones: true,
+        }
     }
 
     /// `net(pc1, pc2, h)`; in training mode the BatchNorms' running statistics are updated
@@ -414,6 +421,7 @@ impl<'a> Pass<'a> {
     /// BatchNorm normalises with its batch's statistics, never its running ones).
     pub fn forward(&mut self, pc1: &RadarCloud, pc2: &RadarCloud, h: &[f32]) -> Res<ForwardOut> {
         let mut layers = Layers::new(self.net, self.training);
+        layers.cut_backbones = self.cut_backbones;
         let out = layers.forward(pc1, pc2, h)?;
         let updates = layers.updates;
         for u in updates {
@@ -466,6 +474,8 @@ struct Layers<'n> {
     net: &'n TrainNet,
     training: bool,
     updates: Vec<BnUpdate>,
+    /// See [`Pass::cut_backbones`].
+    cut_backbones: bool,
 }
 
 /// The differentiable outputs of one `net(pc1, pc2, …)` call.
@@ -486,6 +496,71 @@ pub struct ForwardOut {
     pub h_out: Vec<f32>,
     /// FPS indices of pc1's SA layers.
     pub fps: Vec<Vec<usize>>,
+    /// The two clouds' backbones (`pn_head` up to `l0`), cut from the rest of the graph so
+    /// that [`ForwardOut::backward`] can run them on two threads.
+    pub backbones: Vec<BackboneCut>,
+}
+
+/// A backbone's output `l0` and the leaf that stands for it in the rest of the graph: the
+/// heads see `leaf` (the same values), so the loss's backward stops there, and
+/// [`ForwardOut::backward`] carries the leaf's gradient on into the backbone.
+pub struct BackboneCut {
+    /// `l0` with the backbone's graph.
+    root: Tensor,
+    /// A copy of it with no graph, a [`Var`] so that the backward gives it a gradient.
+    leaf: Var,
+}
+
+impl BackboneCut {
+    fn new(root: Tensor) -> Res<Self> {
+        let leaf = Var::from_tensor(&root)?;
+        Ok(Self { root, leaf })
+    }
+
+    fn leaf(&self) -> &Tensor {
+        self.leaf.as_tensor()
+    }
+
+    /// The backbone's parameter gradients for the gradient `g` of its output:
+    /// `sum(root · g)` has exactly `g` as the gradient of `root` (1 · g).
+    fn backward(&self, g: &Tensor) -> Res<GradStore> {
+        (&self.root * g.detach())?.sum_all()?.backward()
+    }
+}
+
+impl ForwardOut {
+    /// The gradients of `loss`, a function of this forward's outputs: candle's backward of the
+    /// heads down to the backbones' outputs, then the two backbones' backwards, pc2's on the
+    /// step's second thread where it has one ([`step_threads`]), their gradients added into
+    /// the heads'. candle runs a backward on one thread, and the backbones are a third of
+    /// it.
+    ///
+    /// The same bits as one backward through the whole graph: the backbones share only
+    /// parameters, each used once per backbone (or in disjoint column blocks), so a shared
+    /// parameter's gradient is the sum of one value per backbone in either order, and a
+    /// backbone's own part is the same graph from the same output gradient.
+    pub fn backward(&self, loss: &Tensor) -> Res<GradStore> {
+        let mut grads = loss.backward()?;
+        let seeds: Vec<(&BackboneCut, Tensor)> = self
+            .backbones
+            .iter()
+            .filter_map(|b| grads.remove(b.leaf()).map(|g| (b, g)))
+            .collect();
+        let parts = match seeds.as_slice() {
+            [(b1, g1), (b2, g2)] if step_threads() > 1 => {
+                let (p1, p2) = rayon::join(|| b1.backward(g1), || b2.backward(g2));
+                vec![p1?, p2?]
+            }
+            _ => seeds
+                .iter()
+                .map(|(b, g)| b.backward(g))
+                .collect::<Res<Vec<_>>>()?,
+        };
+        for part in parts {
+            grads.extend(part)?;
+        }
+        Ok(grads)
+    }
 }
 
 impl<'n> Layers<'n> {
@@ -494,6 +569,7 @@ impl<'n> Layers<'n> {
             net,
             training,
             updates: Vec::new(),
+            cut_backbones: true,
         }
     }
 
@@ -933,12 +1009,12 @@ impl<'n> Layers<'n> {
         };
         let branch2 = || -> Res<_> {
             if pc2.is_empty() {
-                return Ok((Tensor::zeros((0, 256), DType::F32, &dev)?, Vec::new()));
+                return Ok((None, Vec::new()));
             }
             let mut side = Layers::new(net, training);
             let g2 = TrainGeom::new(&pc2.xyz, &dev, arithmetic)?;
             let l0_2 = side.pn_head("pn_head", &g2, &feats(pc2)?)?;
-            Ok((with_max(&l0_2)?, side.updates))
+            Ok((Some(l0_2), side.updates))
         };
         let (branch1, branch2) = if step_threads() > 1 {
             rayon::join(branch1, branch2)
@@ -946,8 +1022,24 @@ impl<'n> Layers<'n> {
             (branch1(), branch2())
         };
         let (g1, l0_1) = branch1?;
-        let (f2, updates2) = branch2?;
+        let (l0_2, updates2) = branch2?;
         self.updates.extend(updates2);
+        // The heads read the backbones' outputs through leaves (see `BackboneCut`).
+        let mut backbones = Vec::new();
+        let mut cut = |l0: Tensor| -> Res<Tensor> {
+            if !self.cut_backbones {
+                return Ok(l0);
+            }
+            let b = BackboneCut::new(l0)?;
+            let leaf = b.leaf().clone();
+            backbones.push(b);
+            Ok(leaf)
+        };
+        let l0_1 = cut(l0_1)?;
+        let f2 = match l0_2 {
+            Some(l0_2) => with_max(&cut(l0_2)?)?,
+            None => Tensor::zeros((0, 256), DType::F32, &dev)?,
+        };
         let f1 = with_max(&l0_1)?;
         let cor = self.cost_volume(&pc1.xyz, &f1, &pc2.xyz, &f2)?;
         let cls_conv2 = self.sf_predictor("fd_layer.cp", &cor)?;
@@ -992,6 +1084,7 @@ impl<'n> Layers<'n> {
             cls_conv2,
             h_out,
             fps: g1.fps.clone(),
+            backbones,
         })
     }
 
@@ -1041,4 +1134,73 @@ fn directions(cloud: &[Xyz], centres: &[Xyz], nbrs: &[Vec<usize>], dev: &Device)
     }
     let n = d.len() / 3;
     Tensor::from_vec(d, (n, 3), dev)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::train::ops::set_step_threads;
+    use crate::train::run::init_store;
+
+    fn cloud(n: usize, seed: u64) -> RadarCloud {
+        let mut x = seed;
+        let mut next = move || {
+            x = x
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((x >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
+        };
+        let xyz = (0..n)
+            .map(|_| [20.0 * next() + 25.0, 15.0 * next(), next()])
+            .collect();
+        let feat = (0..n).map(|_| [5.0 * next(), 3.0 * next()]).collect();
+        RadarCloud {
+            xyz,
+            feat,
+            v_comp: Vec::new(),
+        }
+    }
+
+    /// Every parameter's gradient of a loss that reaches every head, bit patterns.
+    fn gradients(net: &mut TrainNet, cut: bool) -> Vec<(String, Option<Vec<u32>>)> {
+        let (pc1, pc2) = (cloud(150, 1), cloud(140, 2));
+        let mut pass = Pass::new(net, true);
+        pass.cut_backbones = cut;
+        let out = pass
+            .forward(&pc1, &pc2, &vec![0.1; LAYERS * HIDDEN])
+            .unwrap();
+        assert_eq!(out.backbones.len(), if cut { 2 } else { 0 });
+        let loss = (out.cls.sum_all().unwrap()
+            + out.flow.sqr().unwrap().sum_all().unwrap()
+            + out.prop.sum_all().unwrap())
+        .unwrap();
+        let grads = out.backward(&loss).unwrap();
+        net.params
+            .iter()
+            .map(|(name, var)| {
+                let g = grads
+                    .get(var.as_tensor())
+                    .map(|g| values(g).unwrap().iter().map(|v| v.to_bits()).collect());
+                (name.clone(), g)
+            })
+            .collect()
+    }
+
+    #[test]
+    fn cut_backbones_give_the_one_graph_gradients_bit_for_bit() {
+        let mut net = TrainNet::from_store(&init_store(3).unwrap()).unwrap();
+        net.arithmetic = Arithmetic::Fast;
+        let whole = gradients(&mut net, false);
+        assert!(whole
+            .iter()
+            .any(|(n, g)| n.starts_with("pn_head.") && g.is_some()));
+        for threads in [1, 2] {
+            set_step_threads(threads);
+            let cut = gradients(&mut net, true);
+            set_step_threads(1);
+            for ((name, a), (_, b)) in whole.iter().zip(&cut) {
+                assert!(a == b, "{name}: {threads} thread(s)");
+            }
+        }
+    }
 }

@@ -25,6 +25,7 @@
 //! one ([`configure_training_threads`], [`step_threads`]), always split so that no value
 //! depends on it (row blocks for row-wise work, column halves for sums over rows).
 
+use std::mem::MaybeUninit;
 use std::ops::Range;
 
 use candle_core::{CpuStorage, CustomOp1, DType, Layout, Result, Shape, Tensor};
@@ -314,8 +315,20 @@ impl<'a> GemmOperand<'a> {
 /// Products of at least this many multiply-adds are split in two row blocks on two threads.
 const SPLIT_MIN_MACS: usize = 1 << 22;
 
-/// `dst (m, n) = a (m, k) · b (k, n)`, one thread, `dst` row-major.
-fn gemm_into(a: &GemmOperand, b: &GemmOperand, m: usize, n: usize, k: usize, dst: &mut [f32]) {
+/// A layer's two backward products (the input's and the weight's gradient) run on two threads
+/// from this many multiply-adds each.
+const PAIR_MIN_MACS: usize = 1 << 18;
+
+/// `dst (m, n) = a (m, k) · b (k, n)`, one thread, `dst` row-major; every value of `dst` is
+/// written and none read (gemm's `read_dst` false), so it need not be initialised.
+fn gemm_into(
+    a: &GemmOperand,
+    b: &GemmOperand,
+    m: usize,
+    n: usize,
+    k: usize,
+    dst: &mut [MaybeUninit<f32>],
+) {
     assert!(dst.len() == m * n);
     // SAFETY: the operands hold (m−1)·rs + (k−1)·cs + 1 (`a`) and (k−1)·rs + (n−1)·cs + 1
     // (`b`) values from their first, as the layouts of tensors of these shapes in these
@@ -326,7 +339,7 @@ fn gemm_into(a: &GemmOperand, b: &GemmOperand, m: usize, n: usize, k: usize, dst
             m,
             n,
             k,
-            dst.as_mut_ptr(),
+            dst.as_mut_ptr().cast::<f32>(),
             1,
             n as isize,
             false,
@@ -348,15 +361,20 @@ fn gemm_into(a: &GemmOperand, b: &GemmOperand, m: usize, n: usize, k: usize, dst
 
 /// `a (m, k) · b (k, n)` row-major: [`MatMul`]'s product (and the fused layers').
 fn product(a: &GemmOperand, b: &GemmOperand, m: usize, n: usize, k: usize) -> Vec<f32> {
-    let mut dst = vec![0f32; m * n];
-    if m * n * k > 0 {
+    if k == 0 {
+        return vec![0f32; m * n];
+    }
+    // Not zero-filled first: gemm writes every value (a serial fill was a tenth of a step).
+    let mut dst = Vec::with_capacity(m * n);
+    let out = &mut dst.spare_capacity_mut()[..m * n];
+    if m * n > 0 {
         // A large product runs as two row blocks, one per thread, where the step has two
         // (candle's own split synchronises per block and loses on two cores). The split is at
         // a multiple of the kernel's 16-row tile, so every row block is a tile of the whole
         // product as well: the same arithmetic per element, the same bits.
         let h = (m / 2) & !15;
         if step_threads() > 1 && m * n * k >= SPLIT_MIN_MACS && h > 0 {
-            let (d1, d2) = dst.split_at_mut(h * n);
+            let (d1, d2) = out.split_at_mut(h * n);
             let a2 = GemmOperand {
                 v: &a.v[h * a.rs as usize..],
                 ..*a
@@ -366,9 +384,11 @@ fn product(a: &GemmOperand, b: &GemmOperand, m: usize, n: usize, k: usize) -> Ve
                 || gemm_into(&a2, b, m - h, n, k, d2),
             );
         } else {
-            gemm_into(a, b, m, n, k, &mut dst);
+            gemm_into(a, b, m, n, k, out);
         }
     }
+    // SAFETY: gemm wrote all m·n values (k > 0).
+    unsafe { dst.set_len(m * n) };
     dst
 }
 
@@ -521,8 +541,7 @@ impl candle_core::CustomOp2 for BiasLeaky {
             candle_core::bail!("bias-leaky-relu: {c} columns, {} biases", b.len());
         }
         let k = self.slope;
-        let mut y = vec![0f32; x.len()];
-        fill_rows(&mut y, c, |r, out| bias_leaky_rows(&x[r], b, k, out));
+        let y = rows_written(x.len(), c, |r, out| bias_leaky_rows(&x[r], b, k, out));
         Ok((CpuStorage::F32(y), l1.shape().clone()))
     }
     fn bwd(
@@ -544,18 +563,19 @@ impl candle_core::CustomOp2 for BiasLeaky {
 
 /// `out = leaky(x + b)` row by row (`k` 0: ReLU).
 #[multiversion::multiversion(targets("x86_64+avx2+fma"))]
-fn bias_leaky_rows(x: &[f32], b: &[f32], k: f32, out: &mut [f32]) {
+fn bias_leaky_rows(x: &[f32], b: &[f32], k: f32, out: &mut [MaybeUninit<f32>]) {
     let c = b.len().max(1);
+    assert!(out.len() == x.len() && x.len().is_multiple_of(c));
     for (orow, row) in out.chunks_exact_mut(c).zip(x.chunks_exact(c)) {
         for ((o, x), b) in orow.iter_mut().zip(row).zip(b) {
             let v = x + b;
-            *o = if v > 0.0 {
+            o.write(if v > 0.0 {
                 v
             } else if k == 0.0 {
                 0.0
             } else {
                 v * k
-            };
+            });
         }
     }
 }
@@ -563,8 +583,7 @@ fn bias_leaky_rows(x: &[f32], b: &[f32], k: f32, out: &mut [f32]) {
 /// [`BiasLeaky`]'s backward on values: `dx = g·(y > 0 ? 1 : k)` and its column sums (each
 /// column added row by row from 0, on any number of threads).
 fn bias_leaky_backward(y: &[f32], g: &[f32], k: f32, c: usize) -> (Vec<f32>, Vec<f32>) {
-    let mut dx = vec![0f32; y.len()];
-    fill_rows(&mut dx, c, |r, out| {
+    let dx = rows_written(y.len(), c, |r, out| {
         leaky_masked(&y[r.clone()], &g[r], k, out)
     });
     let db = column_sums(&dx, c);
@@ -573,9 +592,10 @@ fn bias_leaky_backward(y: &[f32], g: &[f32], k: f32, c: usize) -> (Vec<f32>, Vec
 
 /// `out = g·(y > 0 ? 1 : k)` elementwise.
 #[multiversion::multiversion(targets("x86_64+avx2+fma"))]
-fn leaky_masked(y: &[f32], g: &[f32], k: f32, out: &mut [f32]) {
+fn leaky_masked(y: &[f32], g: &[f32], k: f32, out: &mut [MaybeUninit<f32>]) {
+    assert!(out.len() == y.len() && g.len() == y.len());
     for ((o, &v), &g) in out.iter_mut().zip(y).zip(g) {
-        *o = if v > 0.0 { g * 1.0 } else { g * k };
+        o.write(if v > 0.0 { g * 1.0 } else { g * k });
     }
 }
 
@@ -607,18 +627,36 @@ fn column_range_sums(x: &[f32], c: usize, c0: usize, c1: usize) -> Vec<f32> {
 /// Element-wise work of at least this many values is split over the step's threads.
 const PAR_MIN_VALUES: usize = 1 << 16;
 
-/// `f(range, &mut y[range])` over row blocks of `y` (rows of `c` values; `range` in values,
-/// for slicing the inputs alike): two blocks on two threads where the step has them and `y`
-/// is large, else one. For row-wise computations, whose values do not depend on the split.
-fn fill_rows(y: &mut [f32], c: usize, f: impl Fn(Range<usize>, &mut [f32]) + Sync) {
+/// A new vector of `n` values (rows of `c`) written by `f(range, out)` over its row blocks
+/// (`range` in values, for slicing the inputs alike; `out` the block, not yet written): two
+/// blocks on two threads where the step has them and `n` is large, else one. For row-wise
+/// kernels, whose values do not depend on the split. The vector is not zero-filled first:
+/// that fill was a tenth of a step's time, and a serial one.
+///
+/// `f` must write every value of its block; the kernels passed here write `out` row by row
+/// over exactly as many rows as their inputs, and check that the lengths agree.
+fn rows_written(
+    n: usize,
+    c: usize,
+    f: impl Fn(Range<usize>, &mut [MaybeUninit<f32>]) + Sync,
+) -> Vec<f32> {
     let c = c.max(1);
-    let (n, h) = (y.len(), y.len() / c / 2 * c);
+    assert!(
+        n.is_multiple_of(c),
+        "rows_written: {n} values in rows of {c}"
+    );
+    let mut y = Vec::with_capacity(n);
+    let out = &mut y.spare_capacity_mut()[..n];
+    let h = n / c / 2 * c;
     if step_threads() > 1 && n >= PAR_MIN_VALUES && h > 0 {
-        let (a, b) = y.split_at_mut(h);
+        let (a, b) = out.split_at_mut(h);
         rayon::join(|| f(0..h, a), || f(h..n, b));
     } else {
-        f(0..n, y);
+        f(0..n, out);
     }
+    // SAFETY: `f` wrote all `n` values (the contract above).
+    unsafe { y.set_len(n) };
+    y
 }
 
 /// [`BiasLeaky`]: `leaky_relu(bias_add(x, b), slope)` (`slope` 0: `relu`) in one node.
@@ -1078,18 +1116,17 @@ fn bn_affine(
 ) -> Vec<f32> {
     let alpha: Vec<f32> = (0..c).map(|ch| invstd[ch] * gamma[ch]).collect();
     let shift: Vec<f32> = (0..c).map(|ch| beta[ch] - mean[ch] * alpha[ch]).collect();
-    let mut y = vec![0f32; x.len()];
-    fill_rows(&mut y, c, |r, out| affine_rows(&x[r], &alpha, &shift, out));
-    y
+    rows_written(x.len(), c, |r, out| affine_rows(&x[r], &alpha, &shift, out))
 }
 
 /// `out = x·α + shift` per column, row by row.
 #[multiversion::multiversion(targets("x86_64+avx2+fma"))]
-fn affine_rows(x: &[f32], alpha: &[f32], shift: &[f32], out: &mut [f32]) {
+fn affine_rows(x: &[f32], alpha: &[f32], shift: &[f32], out: &mut [MaybeUninit<f32>]) {
     let c = alpha.len().max(1);
+    assert!(out.len() == x.len() && x.len().is_multiple_of(c) && shift.len() == alpha.len());
     for (yr, xr) in out.chunks_exact_mut(c).zip(x.chunks_exact(c)) {
         for ch in 0..c {
-            yr[ch] = xr[ch] * alpha[ch] + shift[ch];
+            yr[ch].write(xr[ch] * alpha[ch] + shift[ch]);
         }
     }
 }
@@ -1208,11 +1245,9 @@ fn relu_in_place(y: &mut [f32]) {
 fn relu_backward(res: &Tensor, g: &Tensor, c: usize) -> Result<Vec<f32>> {
     with_f32(res, |y| {
         with_f32(g, |g| {
-            let mut out = vec![0f32; y.len()];
-            fill_rows(&mut out, c, |r, o| {
+            rows_written(y.len(), c, |r, o| {
                 leaky_masked(&y[r.clone()], &g[r], 0.0, o)
-            });
-            out
+            })
         })
     })?
 }
@@ -1269,10 +1304,9 @@ impl BnWeightedOp {
 }
 
 /// The weighted BatchNorm's backward ([`BnWeightedOp`]) on row-major values: `dx`, `dγ`, `dβ`.
-/// Compiled for AVX2+FMA too and picked at run time (`multiversion`): the sums keep their
-/// order per channel, and no multiply-add is fused, so both versions give the same bits.
+/// The column sums run on two column halves and `dx` on two row blocks where the step has two
+/// threads: each sum keeps its order over the rows, so the bits do not depend on the split.
 #[allow(clippy::too_many_arguments)]
-#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
 fn bn_weighted_backward(
     xv: &[f32],
     dy: &[f32],
@@ -1287,14 +1321,59 @@ fn bn_weighted_backward(
         return (Vec::new(), Vec::new(), Vec::new());
     }
     let (mean, invstd, gv) = (&mean[..c], &invstd[..c], &gv[..c]);
-    let mut s1 = vec![0f64; c];
-    let mut s2 = vec![0f64; c];
+    let half = c / 2;
+    let (s1, s2) = if step_threads() > 1 && xv.len() >= PAR_MIN_VALUES && half > 0 {
+        let ((mut s1, mut s2), (t1, t2)) = rayon::join(
+            || bn_backward_sums(xv, dy, mean, invstd, c, 0..half),
+            || bn_backward_sums(xv, dy, mean, invstd, c, half..c),
+        );
+        s1.extend(t1);
+        s2.extend(t2);
+        (s1, s2)
+    } else {
+        bn_backward_sums(xv, dy, mean, invstd, c, 0..c)
+    };
+    let total = total.max(1.0);
+    let a: Vec<f32> = s1.iter().map(|&s| (s / total) as f32).collect();
+    let b: Vec<f32> = s2.iter().map(|&s| (s / total) as f32).collect();
+    let k: Vec<f32> = gv.iter().zip(invstd).map(|(&g, &i)| g * i).collect();
+    let coef = BnBackwardRows {
+        mean,
+        invstd,
+        a: &a,
+        b: &b,
+        k: &k,
+    };
+    let dx = rows_written(xv.len(), c, |r, out| {
+        let rows = r.start / c..r.end / c;
+        bn_backward_rows(&xv[r.clone()], &dy[r], w.map(|w| &w[rows]), &coef, out)
+    });
+    let dg = s2.iter().map(|&v| v as f32).collect();
+    let db = s1.iter().map(|&v| v as f32).collect();
+    (dx, dg, db)
+}
+
+/// `Σ_r dy` and `Σ_r dy·x̂` (float64, rows in order) for the channels `chs` of row-major
+/// `(R, c)` values. Compiled for AVX2+FMA too and picked at run time (`multiversion`): no
+/// multiply-add is fused, so both versions give the same bits.
+#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
+fn bn_backward_sums(
+    xv: &[f32],
+    dy: &[f32],
+    mean: &[f32],
+    invstd: &[f32],
+    c: usize,
+    chs: Range<usize>,
+) -> (Vec<f64>, Vec<f64>) {
+    let mut s1 = vec![0f64; chs.len()];
+    let mut s2 = vec![0f64; chs.len()];
+    let (mean, invstd) = (&mean[chs.clone()], &invstd[chs.clone()]);
     for (xr, gr) in xv.chunks_exact(c).zip(dy.chunks_exact(c)) {
         for ((((s1, s2), &x), &g), (&m, &inv)) in s1
             .iter_mut()
             .zip(s2.iter_mut())
-            .zip(xr)
-            .zip(gr)
+            .zip(&xr[chs.clone()])
+            .zip(&gr[chs.clone()])
             .zip(mean.iter().zip(invstd))
         {
             let g = g as f64;
@@ -1303,12 +1382,30 @@ fn bn_weighted_backward(
             *s2 += g * xh;
         }
     }
-    let total = total.max(1.0);
-    let a: Vec<f32> = s1.iter().map(|&s| (s / total) as f32).collect();
-    let b: Vec<f32> = s2.iter().map(|&s| (s / total) as f32).collect();
-    let k: Vec<f32> = gv.iter().zip(invstd).map(|(&g, &i)| g * i).collect();
-    let mut dx = vec![0f32; xv.len()];
-    for (r, ((dr, xr), gr)) in dx
+    (s1, s2)
+}
+
+/// The per-channel coefficients of [`bn_backward_rows`].
+struct BnBackwardRows<'a> {
+    mean: &'a [f32],
+    invstd: &'a [f32],
+    a: &'a [f32],
+    b: &'a [f32],
+    k: &'a [f32],
+}
+
+/// `dx = k·(dy − w·(a + x̂·b))` for row blocks of `(R, c)` values (`w` per row, 1 without).
+#[multiversion::multiversion(targets("x86_64+avx2+fma"))]
+fn bn_backward_rows(
+    xv: &[f32],
+    dy: &[f32],
+    w: Option<&[f32]>,
+    t: &BnBackwardRows,
+    out: &mut [MaybeUninit<f32>],
+) {
+    let c = t.mean.len();
+    assert!(out.len() == xv.len() && dy.len() == xv.len() && xv.len().is_multiple_of(c));
+    for (r, ((dr, xr), gr)) in out
         .chunks_exact_mut(c)
         .zip(xv.chunks_exact(c))
         .zip(dy.chunks_exact(c))
@@ -1319,17 +1416,14 @@ fn bn_weighted_backward(
             .iter_mut()
             .zip(xr)
             .zip(gr)
-            .zip(mean.iter().zip(invstd))
-            .zip(a.iter().zip(&b))
-            .zip(&k)
+            .zip(t.mean.iter().zip(t.invstd))
+            .zip(t.a.iter().zip(t.b))
+            .zip(t.k)
         {
             let xh = (x - m) * inv;
-            *d = k * (g - w * (a + xh * b));
+            d.write(k * (g - w * (a + xh * b)));
         }
     }
-    let dg = s2.iter().map(|&v| v as f32).collect();
-    let db = s1.iter().map(|&v| v as f32).collect();
-    (dx, dg, db)
 }
 
 /// Training-mode BatchNorm of weighted rows `x (R, C)` (see [`BnWeightedOp`]) with statistics
@@ -1387,16 +1481,20 @@ fn bn_weighted_node(
 /// of the copy stays in cache.
 fn transposed(v: &[f32], r: usize, c: usize) -> Vec<f32> {
     const T: usize = 16;
-    let mut t = vec![0f32; v.len()];
+    assert!(v.len() == r * c);
+    let mut t = Vec::with_capacity(v.len());
+    let out = &mut t.spare_capacity_mut()[..v.len()];
     for i0 in (0..r).step_by(T) {
         for j0 in (0..c).step_by(T) {
             for i in i0..(i0 + T).min(r) {
                 for j in j0..(j0 + T).min(c) {
-                    t[j * r + i] = v[i * c + j];
+                    out[j * r + i].write(v[i * c + j]);
                 }
             }
         }
     }
+    // SAFETY: the tiles cover every (i, j), so all r·c values were written.
+    unsafe { t.set_len(v.len()) };
     t
 }
 
@@ -1501,30 +1599,42 @@ fn linear_backward(
         rs: cout as isize,
         cs: 1,
     };
-    let dx = match x.track_op() {
-        true => {
-            let wt = with_f32(w, |w| blk.transposed(w))?;
-            // The copy's transpose: the block as a strided view.
-            let b = GemmOperand {
-                v: &wt,
-                rs: 1,
-                cs: cout as isize,
-            };
-            let dx = product(&g, &b, rows, cin, cout);
-            Some(Tensor::from_vec(dx, (rows, cin), x.device())?)
+    let input_gradient = || -> Result<Option<Vec<f32>>> {
+        if !x.track_op() {
+            return Ok(None);
         }
-        false => None,
-    };
-    let dwt = with_f32(x, |xv| {
-        // `x`'s transpose as a strided view.
-        let a = GemmOperand {
-            v: xv,
+        let wt = with_f32(w, |w| blk.transposed(w))?;
+        // The copy's transpose: the block as a strided view.
+        let b = GemmOperand {
+            v: &wt,
             rs: 1,
-            cs: cin as isize,
+            cs: cout as isize,
         };
-        product(&a, &g, cin, cout, rows)
-    })?;
-    let dw = Tensor::from_vec(blk.gradient(&dwt), w.shape(), w.device())?;
+        Ok(Some(product(&g, &b, rows, cin, cout)))
+    };
+    let weight_gradient = || {
+        with_f32(x, |xv| {
+            // `x`'s transpose as a strided view.
+            let a = GemmOperand {
+                v: xv,
+                rs: 1,
+                cs: cin as isize,
+            };
+            blk.gradient(&product(&a, &g, cin, cout, rows))
+        })
+    };
+    // The two products are independent: on two threads where the step has them (each may
+    // split further), the same gemm calls either way.
+    let (dx, dw) = if step_threads() > 1 && rows * cin * cout >= PAIR_MIN_MACS {
+        rayon::join(input_gradient, weight_gradient)
+    } else {
+        (input_gradient(), weight_gradient())
+    };
+    let dx = match dx? {
+        Some(dx) => Some(Tensor::from_vec(dx, (rows, cin), x.device())?),
+        None => None,
+    };
+    let dw = Tensor::from_vec(dw?, w.shape(), w.device())?;
     Ok((dx, dw))
 }
 
@@ -1619,13 +1729,9 @@ impl candle_core::CustomOp3 for Linear {
         let y = match self.slope {
             // As `bias_add`: each row plus the bias.
             None => add_bias_rows(&pre, b),
-            Some(k) => {
-                let mut y = vec![0f32; pre.len()];
-                fill_rows(&mut y, blk.cout, |r, out| {
-                    bias_leaky_rows(&pre[r], b, k, out)
-                });
-                y
-            }
+            Some(k) => rows_written(pre.len(), blk.cout, |r, out| {
+                bias_leaky_rows(&pre[r], b, k, out)
+            }),
         };
         Ok((CpuStorage::F32(y), Shape::from((rows, blk.cout))))
     }

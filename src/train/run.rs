@@ -918,7 +918,7 @@ fn run_epochs(
                     )
                     .with_context(|| format!("{} frame {f1}", c.name))?
                 };
-                let grads = res.losses.total.value.backward()?;
+                let grads = res.backward()?;
                 adam.step(net, &grads)?;
                 state.global_step += 1;
                 let l = &res.losses;

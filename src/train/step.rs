@@ -1,7 +1,7 @@
 //! One training iteration of `main_utils.epoch` (`mode='train'`): the differentiable forward,
 //! the index computations of the tracker (moving points `cls > 0.5`, DBSCAN, Sinkhorn and
 //! mutual best, RaTrack's id rules), the predicted → GT mapping and `track_4d_loss`. The
-//! caller then runs the backward from [`StepResult::losses`]`.total` and the optimiser step.
+//! caller then runs the backward ([`StepResult::backward`]) and the optimiser step.
 //!
 //! Detach points as the original: the previous objects and the GRU state enter as constants
 //! (one-step truncated backpropagation through time), DBSCAN and the matching see detached
@@ -115,6 +115,13 @@ pub struct StepResult {
     pub iou: Vec<Vec<f64>>,
     pub max_id_before: i64,
     pub max_id_after: i64,
+}
+
+impl StepResult {
+    /// The gradients of the step's total loss ([`ForwardOut::backward`]).
+    pub fn backward(&self) -> candle_core::Result<candle_core::backprop::GradStore> {
+        self.out.backward(&self.losses.total.value)
+    }
 }
 
 /// The step's settings.
