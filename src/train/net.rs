@@ -21,7 +21,8 @@ use super::ops::{
     batch_norm_train, batch_norm_weighted, batch_norm_weighted_relu, bias_add, bias_leaky_relu,
     bn_batch_stats, bn_update_running, bn_weighted_stats, gather_sum, index_tensor, linear_bias,
     linear_bias_leaky_relu, linear_block, linear_bn_relu, matmul, max_first, max_rows,
-    max_segments, relu, sigmoid, step_threads, values, weighted_group_sum, with_f32,
+    max_segments, relu, sigmoid, step_threads, values, weighted_group_sum,
+    weighted_group_sum_gathered, with_f32,
 };
 use crate::model::arch::{Architecture, ParamKind};
 use crate::model::geometry::{NPOINT, SA_NSAMPLES, SA_RADII};
@@ -930,8 +931,8 @@ impl<'n> Layers<'n> {
         let flat1: Vec<usize> = nb1.iter().flatten().copied().collect();
         let dir1 = directions(xyz1, xyz1, &nb1, &dev)?;
         let w1 = self.weight_net("fc_layer.weightnet2", &dir1)?;
-        let g = p2p.index_select(&index_tensor(&flat1, &dev)?, 0)?;
-        weighted_group_sum(&w1, &g, ks)
+        let flat1: Vec<u32> = flat1.iter().map(|&i| i as u32).collect();
+        weighted_group_sum_gathered(&w1, &p2p, &flat1, ks)
     }
 
     /// `sf_mlp` + `conv2` of the classifier (`fd_layer.cp`) or the flow predictor (`fd_layer.fp`).

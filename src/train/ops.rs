@@ -826,8 +826,21 @@ pub fn gather_sum(parts: &[(&Tensor, Option<&[u32]>)]) -> Result<Tensor> {
 /// `(w * h).reshape((n, k, C)).sum(1)` computes them, and the backward is that of the
 /// composition (`dw = g[i] ⊙ h`, `dh = g[i] ⊙ w`), without the `(n·k, C)` product and its
 /// gradients as tensors and without candle's generic middle-dimension reduction.
+///
+/// With `rows`, position `r` reads row `rows[r]` of `h (m, C)`: the same bits as
+/// `h.index_select(rows)` first, forward and backward (`dh` adds `g[i] ⊙ w[r]` into row
+/// `rows[r]` from 0 in `r` order, as candle's `index_add` into zeros does), without the
+/// gathered `(n·k, C)` tensor and its gradient.
 struct WeightedGroupSum {
     k: usize,
+    rows: Option<Vec<u32>>,
+}
+
+impl WeightedGroupSum {
+    /// The row of `h` that position `r` reads.
+    fn h_row(&self, r: usize) -> usize {
+        self.rows.as_ref().map_or(r, |rows| rows[r] as usize)
+    }
 }
 
 impl candle_core::CustomOp2 for WeightedGroupSum {
@@ -844,20 +857,31 @@ impl candle_core::CustomOp2 for WeightedGroupSum {
         let w = f32_slice(s1, l1, self.name())?;
         let h = f32_slice(s2, l2, self.name())?;
         let (rows, c) = dims2_of(l1)?;
-        if l2.dims() != l1.dims() || self.k == 0 || rows % self.k != 0 {
+        let (h_rows, hc) = dims2_of(l2)?;
+        let gathered_ok = match &self.rows {
+            None => h_rows == rows,
+            Some(idx) => idx.len() == rows && idx.iter().all(|&i| (i as usize) < h_rows),
+        };
+        if hc != c || !gathered_ok || self.k == 0 || rows % self.k != 0 {
             candle_core::bail!(
-                "weighted-group-sum: weights {:?}, values {:?}, groups of {}",
+                "weighted-group-sum: weights {:?}, values {:?}, groups of {}{}",
                 l1.dims(),
                 l2.dims(),
-                self.k
+                self.k,
+                if self.rows.is_some() {
+                    ", gathered rows"
+                } else {
+                    ""
+                }
             );
         }
         let n = rows / self.k;
         let mut out = vec![0f32; n * c];
         for (i, o) in out.chunks_exact_mut(c.max(1)).enumerate() {
             for s in 0..self.k {
-                let r = (i * self.k + s) * c;
-                for ((o, a), b) in o.iter_mut().zip(&w[r..r + c]).zip(&h[r..r + c]) {
+                let r = i * self.k + s;
+                let (a, b) = (r * c, self.h_row(r) * c);
+                for ((o, a), b) in o.iter_mut().zip(&w[a..a + c]).zip(&h[b..b + c]) {
                     *o += a * b;
                 }
             }
@@ -872,34 +896,52 @@ impl candle_core::CustomOp2 for WeightedGroupSum {
         g: &Tensor,
     ) -> Result<(Option<Tensor>, Option<Tensor>)> {
         let (rows, c) = w.dims2()?;
+        let h_shape = h.dims2()?;
         let k = self.k;
-        // One output row's gradient times the other factor, for each of its k input rows.
-        let times_g = |other: &[f32], g: &[f32]| -> Vec<f32> {
+        // One output row's gradient times the other factor's row `row(r)`, for each of its k
+        // input rows.
+        let times_g = |other: &[f32], g: &[f32], row: &dyn Fn(usize) -> usize| -> Vec<f32> {
             let mut d = Vec::with_capacity(rows * c);
-            for (r, o) in other.chunks_exact(c.max(1)).enumerate() {
-                let gi = &g[(r / k) * c..(r / k + 1) * c];
-                d.extend(gi.iter().zip(o).map(|(g, o)| g * o));
+            for r in 0..rows {
+                let (gi, o) = (&g[(r / k) * c..(r / k + 1) * c], row(r) * c);
+                d.extend(gi.iter().zip(&other[o..o + c]).map(|(g, o)| g * o));
             }
             d
         };
         let (dw, dh) = with_f32(g, |g| -> Result<_> {
             let dw = if w.track_op() {
-                Some(with_f32(h, |h| times_g(h, g))?)
+                Some(with_f32(h, |h| times_g(h, g, &|r| self.h_row(r)))?)
             } else {
                 None
             };
             let dh = if h.track_op() {
-                Some(with_f32(w, |w| times_g(w, g))?)
+                let d = with_f32(w, |w| times_g(w, g, &|r| r))?;
+                Some(match &self.rows {
+                    None => d,
+                    Some(idx) => {
+                        let mut dh = vec![0f32; h_shape.0 * c];
+                        for (r, &i) in idx.iter().enumerate() {
+                            let i = i as usize;
+                            dh[i * c..(i + 1) * c]
+                                .iter_mut()
+                                .zip(&d[r * c..(r + 1) * c])
+                                .for_each(|(a, b)| *a += b);
+                        }
+                        dh
+                    }
+                })
             } else {
                 None
             };
             Ok((dw, dh))
         })??;
-        let t = |d: Option<Vec<f32>>| -> Result<Option<Tensor>> {
-            d.map(|d| Tensor::from_vec(d, (rows, c), w.device()))
-                .transpose()
-        };
-        Ok((t(dw)?, t(dh)?))
+        let dw = dw
+            .map(|d| Tensor::from_vec(d, (rows, c), w.device()))
+            .transpose()?;
+        let dh = dh
+            .map(|d| Tensor::from_vec(d, h_shape, h.device()))
+            .transpose()?;
+        Ok((dw, dh))
     }
 }
 
@@ -907,7 +949,24 @@ impl candle_core::CustomOp2 for WeightedGroupSum {
 /// backward.
 pub fn weighted_group_sum(w: &Tensor, h: &Tensor, k: usize) -> Result<Tensor> {
     w.contiguous()?
-        .apply_op2(&h.contiguous()?, WeightedGroupSum { k })
+        .apply_op2(&h.contiguous()?, WeightedGroupSum { k, rows: None })
+}
+
+/// [`weighted_group_sum`] of `w` and the rows `rows` of `h`: the same bits as
+/// `weighted_group_sum(w, &h.index_select(rows, 0), k)`, forward and backward.
+pub fn weighted_group_sum_gathered(
+    w: &Tensor,
+    h: &Tensor,
+    rows: &[u32],
+    k: usize,
+) -> Result<Tensor> {
+    w.contiguous()?.apply_op2(
+        &h.contiguous()?,
+        WeightedGroupSum {
+            k,
+            rows: Some(rows.to_vec()),
+        },
+    )
 }
 
 /// Lanes of PyTorch's vectorised float reductions (`vec::reduce_all`): 8 (AVX2, the
@@ -1478,24 +1537,44 @@ fn bn_weighted_node(
 }
 
 /// `v (r, c)` row-major, transposed to `(c, r)`; in 16 × 16 tiles, so that the strided side
-/// of the copy stays in cache.
+/// of the copy stays in cache, and in two blocks of output rows on two threads where the step
+/// has them and `v` is large.
 fn transposed(v: &[f32], r: usize, c: usize) -> Vec<f32> {
-    const T: usize = 16;
     assert!(v.len() == r * c);
     let mut t = Vec::with_capacity(v.len());
     let out = &mut t.spare_capacity_mut()[..v.len()];
-    for i0 in (0..r).step_by(T) {
-        for j0 in (0..c).step_by(T) {
-            for i in i0..(i0 + T).min(r) {
-                for j in j0..(j0 + T).min(c) {
-                    out[j * r + i].write(v[i * c + j]);
+    let h = (c / 2) & !(TILE - 1);
+    if step_threads() > 1 && v.len() >= PAR_MIN_VALUES && h > 0 {
+        let (a, b) = out.split_at_mut(h * r);
+        rayon::join(
+            || transpose_rows(v, r, c, 0, a),
+            || transpose_rows(v, r, c, h, b),
+        );
+    } else {
+        transpose_rows(v, r, c, 0, out);
+    }
+    // SAFETY: the blocks cover every output row and their tiles every (i, j), so all r·c
+    // values were written.
+    unsafe { t.set_len(v.len()) };
+    t
+}
+
+/// The tile side of [`transposed`].
+const TILE: usize = 16;
+
+/// Rows `j0..j0 + out.len() / r` of `v (r, c)`'s transpose into `out`.
+fn transpose_rows(v: &[f32], r: usize, c: usize, j0: usize, out: &mut [MaybeUninit<f32>]) {
+    let j1 = j0 + out.len() / r.max(1);
+    assert!(out.len() == (j1 - j0) * r && j1 <= c);
+    for i0 in (0..r).step_by(TILE) {
+        for jt in (j0..j1).step_by(TILE) {
+            for i in i0..(i0 + TILE).min(r) {
+                for j in jt..(jt + TILE).min(j1) {
+                    out[(j - j0) * r + i].write(v[i * c + j]);
                 }
             }
         }
     }
-    // SAFETY: the tiles cover every (i, j), so all r·c values were written.
-    unsafe { t.set_len(v.len()) };
-    t
 }
 
 /// The columns `c0..c0 + cin` of a conv or linear weight `W (cout, cols[, 1, 1])` as a
@@ -1927,7 +2006,23 @@ pub fn max_segments(x: &Tensor, offsets: &[usize]) -> Result<Tensor> {
     if offsets.first() != Some(&0) || offsets.last() != Some(&rows) {
         candle_core::bail!("max_segments: offsets do not cover {rows} rows");
     }
-    let idx = with_f32(x, |v| segment_argmax(v, offsets, c))??;
+    let idx = with_f32(x, |v| -> Result<Vec<u32>> {
+        // Two halves of the groups on two threads where the step has them: index work, the
+        // same result either way.
+        let groups = offsets.len() - 1;
+        let h = groups / 2;
+        if step_threads() > 1 && v.len() >= PAR_MIN_VALUES && h > 0 {
+            let (a, b) = rayon::join(
+                || segment_argmax(v, &offsets[..=h], c),
+                || segment_argmax(v, &offsets[h..], c),
+            );
+            let mut a = a?;
+            a.extend(b?);
+            Ok(a)
+        } else {
+            segment_argmax(v, offsets, c)
+        }
+    })??;
     let idx = Tensor::from_vec(idx, (offsets.len() - 1, c), x.device())?;
     x.contiguous()?.gather(&idx, 0)
 }
@@ -2069,7 +2164,14 @@ mod tests {
                 let y = matmul(x.as_tensor(), w.as_tensor())?;
                 let y = bias_leaky_relu(&y, b.as_tensor(), 0.1)?;
                 let st = with_f32(&y, |v| bn_weighted_stats(v, r, c, None))?;
-                batch_norm_weighted(&y, g.as_tensor(), b.as_tensor(), None, &st, 1e-5)
+                let y = batch_norm_weighted(&y, g.as_tensor(), b.as_tensor(), None, &st, 1e-5)?;
+                // Groups of 1 to 23 rows, split in two halves of the groups.
+                let mut offsets = vec![0];
+                while *offsets.last().unwrap() < r {
+                    let next = offsets.last().unwrap() + 1 + offsets.len() % 23;
+                    offsets.push(next.min(r));
+                }
+                max_segments(&y, &offsets)
             });
             set_step_threads(1);
             out
@@ -2177,15 +2279,31 @@ mod tests {
 
     #[test]
     fn transposed_is_the_transpose() {
-        for (r, c) in [(0, 3), (1, 1), (5, 17), (33, 16), (40, 70)] {
-            let v = pseudo(r * c, 5);
-            let t = transposed(&v, r, c);
-            for i in 0..r {
-                for j in 0..c {
-                    assert_eq!(t[j * r + i].to_bits(), v[i * c + j].to_bits());
+        // The last two are large enough for two row blocks on two threads (below, in a pool).
+        let shapes = [
+            (0, 3),
+            (1, 1),
+            (5, 17),
+            (33, 16),
+            (40, 70),
+            (300, 257),
+            (515, 256),
+        ];
+        let check = || {
+            for (r, c) in shapes {
+                let v = pseudo(r * c, 5);
+                let t = transposed(&v, r, c);
+                for i in 0..r {
+                    for j in 0..c {
+                        assert_eq!(t[j * r + i].to_bits(), v[i * c + j].to_bits());
+                    }
                 }
             }
-        }
+        };
+        check();
+        set_step_threads(2);
+        check();
+        set_step_threads(1);
     }
 
     /// `x · W.reshape((cout, cin)).t()` as the unfused layers compute it.
@@ -2436,6 +2554,34 @@ mod tests {
         assert!(weighted_group_sum(&w0, &h0, 4).is_err());
         let other = Tensor::from_vec(pseudo(n * k * (c - 1), 5), (n * k, c - 1), &dev).unwrap();
         assert!(weighted_group_sum(&w0, &other, k).is_err());
+    }
+
+    #[test]
+    fn gathered_weighted_group_sum_is_index_select_then_the_sum_bit_for_bit() {
+        let dev = Device::Cpu;
+        let (n, k, c, m) = (7, 5, 11, 9);
+        let w = Var::from_vec(pseudo(n * k * c, 3), (n * k, c), &dev).unwrap();
+        let h = Var::from_vec(pseudo(m * c, 4), (m, c), &dev).unwrap();
+        // Repeats, and rows 7 and 8 of h never read (their gradient is 0).
+        let rows: Vec<u32> = (0..n * k).map(|r| ((r * 5) % 7) as u32).collect();
+        let idx = Tensor::from_vec(rows.clone(), n * k, &dev).unwrap();
+        let ours = bits_and_grads(&[&w, &h], || {
+            weighted_group_sum_gathered(w.as_tensor(), h.as_tensor(), &rows, k)
+        });
+        let composed = bits_and_grads(&[&w, &h], || {
+            weighted_group_sum(w.as_tensor(), &h.as_tensor().index_select(&idx, 0)?, k)
+        });
+        assert_eq!(ours, composed);
+        let candle = bits_and_grads(&[&w, &h], || {
+            let g = h.as_tensor().index_select(&idx, 0)?;
+            (w.as_tensor() * g)?.reshape((n, k, c))?.sum(1)
+        });
+        assert_eq!(ours, candle);
+        // An index past h's rows, or a wrong number of them: errors, not panics.
+        let mut bad = rows.clone();
+        bad[3] = m as u32;
+        assert!(weighted_group_sum_gathered(w.as_tensor(), h.as_tensor(), &bad, k).is_err());
+        assert!(weighted_group_sum_gathered(w.as_tensor(), h.as_tensor(), &rows[1..], k).is_err());
     }
 
     #[test]
