@@ -827,14 +827,10 @@ impl<'n> Layers<'n> {
         skip: Option<&Tensor>,
     ) -> Res<Tensor> {
         let rows = &g.fp[j];
-        let idx = index_tensor(&rows.idx, &self.dev())?;
-        let c = known.dim(1)?;
-        let u = rows.idx.len() / 3;
-        let interp = known
-            .index_select(&idx, 0)?
-            .broadcast_mul(&rows.w)?
-            .reshape((u, 3, c))?
-            .sum(1)?;
+        // Σ of the three neighbours' rows times their weights, as one node: the same bits as
+        // index_select, broadcast_mul, reshape and sum(1).
+        let idx: Vec<u32> = rows.idx.iter().map(|&i| i as u32).collect();
+        let interp = weighted_group_sum_gathered(&rows.w, known, &idx, 3)?;
         let x = match skip {
             Some(s) => Tensor::cat(&[&interp, s], 1)?,
             None => interp,

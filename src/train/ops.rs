@@ -831,6 +831,9 @@ pub fn gather_sum(parts: &[(&Tensor, Option<&[u32]>)]) -> Result<Tensor> {
 /// `h.index_select(rows)` first, forward and backward (`dh` adds `g[i] ⊙ w[r]` into row
 /// `rows[r]` from 0 in `r` order, as candle's `index_add` into zeros does), without the
 /// gathered `(n·k, C)` tensor and its gradient.
+///
+/// `w` may also be `(n·k, 1)`, one weight per position for every channel, as
+/// `broadcast_mul` takes it (then without a gradient: the three-NN interpolation weights).
 struct WeightedGroupSum {
     k: usize,
     rows: Option<Vec<u32>>,
@@ -856,13 +859,13 @@ impl candle_core::CustomOp2 for WeightedGroupSum {
     ) -> Result<(CpuStorage, Shape)> {
         let w = f32_slice(s1, l1, self.name())?;
         let h = f32_slice(s2, l2, self.name())?;
-        let (rows, c) = dims2_of(l1)?;
-        let (h_rows, hc) = dims2_of(l2)?;
+        let (rows, wc) = dims2_of(l1)?;
+        let (h_rows, c) = dims2_of(l2)?;
         let gathered_ok = match &self.rows {
             None => h_rows == rows,
             Some(idx) => idx.len() == rows && idx.iter().all(|&i| (i as usize) < h_rows),
         };
-        if hc != c || !gathered_ok || self.k == 0 || rows % self.k != 0 {
+        if (wc != c && wc != 1) || !gathered_ok || self.k == 0 || rows % self.k != 0 {
             candle_core::bail!(
                 "weighted-group-sum: weights {:?}, values {:?}, groups of {}{}",
                 l1.dims(),
@@ -880,9 +883,17 @@ impl candle_core::CustomOp2 for WeightedGroupSum {
         for (i, o) in out.chunks_exact_mut(c.max(1)).enumerate() {
             for s in 0..self.k {
                 let r = i * self.k + s;
-                let (a, b) = (r * c, self.h_row(r) * c);
-                for ((o, a), b) in o.iter_mut().zip(&w[a..a + c]).zip(&h[b..b + c]) {
-                    *o += a * b;
+                let b = self.h_row(r) * c;
+                if wc == 1 {
+                    let a = w[r];
+                    o.iter_mut()
+                        .zip(&h[b..b + c])
+                        .for_each(|(o, b)| *o += b * a);
+                } else {
+                    let a = r * c;
+                    for ((o, a), b) in o.iter_mut().zip(&w[a..a + c]).zip(&h[b..b + c]) {
+                        *o += a * b;
+                    }
                 }
             }
         }
@@ -895,27 +906,37 @@ impl candle_core::CustomOp2 for WeightedGroupSum {
         _res: &Tensor,
         g: &Tensor,
     ) -> Result<(Option<Tensor>, Option<Tensor>)> {
-        let (rows, c) = w.dims2()?;
+        let (rows, wc) = w.dims2()?;
         let h_shape = h.dims2()?;
+        let c = h_shape.1;
         let k = self.k;
-        // One output row's gradient times the other factor's row `row(r)`, for each of its k
-        // input rows.
-        let times_g = |other: &[f32], g: &[f32], row: &dyn Fn(usize) -> usize| -> Vec<f32> {
+        if wc != c && w.track_op() {
+            candle_core::bail!("weighted-group-sum: per-row weights take no gradient");
+        }
+        // One output row's gradient times the other factor's row `row(r)` (`oc` values: 1 for
+        // per-row weights, broadcast), for each of its k input rows.
+        let times_g = |other: &[f32], oc: usize, g: &[f32], row: &dyn Fn(usize) -> usize| {
             let mut d = Vec::with_capacity(rows * c);
             for r in 0..rows {
-                let (gi, o) = (&g[(r / k) * c..(r / k + 1) * c], row(r) * c);
-                d.extend(gi.iter().zip(&other[o..o + c]).map(|(g, o)| g * o));
+                let gi = &g[(r / k) * c..(r / k + 1) * c];
+                if oc == 1 {
+                    let o = other[row(r)];
+                    d.extend(gi.iter().map(|g| g * o));
+                } else {
+                    let o = row(r) * c;
+                    d.extend(gi.iter().zip(&other[o..o + c]).map(|(g, o)| g * o));
+                }
             }
             d
         };
         let (dw, dh) = with_f32(g, |g| -> Result<_> {
             let dw = if w.track_op() {
-                Some(with_f32(h, |h| times_g(h, g, &|r| self.h_row(r)))?)
+                Some(with_f32(h, |h| times_g(h, c, g, &|r| self.h_row(r)))?)
             } else {
                 None
             };
             let dh = if h.track_op() {
-                let d = with_f32(w, |w| times_g(w, g, &|r| r))?;
+                let d = with_f32(w, |w| times_g(w, wc, g, &|r| r))?;
                 Some(match &self.rows {
                     None => d,
                     Some(idx) => {
@@ -2582,6 +2603,20 @@ mod tests {
         bad[3] = m as u32;
         assert!(weighted_group_sum_gathered(w.as_tensor(), h.as_tensor(), &bad, k).is_err());
         assert!(weighted_group_sum_gathered(w.as_tensor(), h.as_tensor(), &rows[1..], k).is_err());
+        // Per-row weights (the three-NN interpolation): the composition with broadcast_mul.
+        let wr = Tensor::from_vec(pseudo(n * k, 6), (n * k, 1), &dev).unwrap();
+        let ours = bits_and_grads(&[&h], || {
+            weighted_group_sum_gathered(&wr, h.as_tensor(), &rows, k)
+        });
+        let candle = bits_and_grads(&[&h], || {
+            let g = h.as_tensor().index_select(&idx, 0)?.broadcast_mul(&wr)?;
+            g.reshape((n, k, c))?.sum(1)
+        });
+        assert_eq!(ours, candle);
+        // ... which take no gradient: asking for one is an error.
+        let wv = Var::from_vec(pseudo(n * k, 6), (n * k, 1), &dev).unwrap();
+        let y = weighted_group_sum_gathered(wv.as_tensor(), h.as_tensor(), &rows, k).unwrap();
+        assert!(y.sum_all().unwrap().backward().is_err());
     }
 
     #[test]
