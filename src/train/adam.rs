@@ -15,7 +15,7 @@
 
 use std::collections::BTreeMap;
 
-use candle_core::{backprop::GradStore, DType, Tensor};
+use candle_core::{backprop::GradStore, DType, Tensor, Var};
 use serde::{Deserialize, Serialize};
 
 use super::net::TrainNet;
@@ -71,22 +71,39 @@ impl Adam {
     }
 
     /// One `opt.step()` over every parameter of `net` that has a gradient in `grads`.
-    /// Returns the names updated, in `state_dict` order.
+    /// Returns the names updated, in `state_dict` order. The parameters are independent, so
+    /// they are updated on the training step's threads where it has two
+    /// ([`super::ops::step_threads`]): the same values either way.
     pub fn step(&mut self, net: &TrainNet, grads: &GradStore) -> Res<Vec<String>> {
-        let mut updated = Vec::new();
+        let mut work = Vec::new();
         for (name, var) in &net.params {
             let Some(g) = grads.get(var.as_tensor()) else {
                 continue;
             };
-            let grad = g.to_dtype(DType::F32)?.flatten_all()?.to_vec1::<f32>()?;
-            let mut p = values(var.as_tensor())?;
-            let st = self.state.entry(name.clone()).or_insert_with(|| AdamState {
-                exp_avg: vec![0.0; p.len()],
-                exp_avg_sq: vec![0.0; p.len()],
+            let st = self.state.remove(name).unwrap_or_else(|| AdamState {
+                exp_avg: vec![0.0; var.elem_count()],
+                exp_avg_sq: vec![0.0; var.elem_count()],
                 step: 0,
             });
-            update(&self.cfg, self.lr, &mut p, &grad, st);
-            var.set(&Tensor::from_vec(p, var.shape(), var.device())?)?;
+            work.push((name, var, g, st));
+        }
+        let (cfg, lr) = (&self.cfg, self.lr);
+        let one = |(_, var, g, st): &mut (&String, &Var, &Tensor, AdamState)| -> Res<()> {
+            let grad = g.to_dtype(DType::F32)?.flatten_all()?.to_vec1::<f32>()?;
+            let mut p = values(var.as_tensor())?;
+            update(cfg, lr, &mut p, &grad, st);
+            var.set(&Tensor::from_vec(p, var.shape(), var.device())?)
+        };
+        let done: Vec<Res<()>> = if super::ops::step_threads() > 1 {
+            use rayon::prelude::*;
+            work.par_iter_mut().map(one).collect()
+        } else {
+            work.iter_mut().map(one).collect()
+        };
+        let mut updated = Vec::with_capacity(work.len());
+        for ((name, _, _, st), r) in work.into_iter().zip(done) {
+            self.state.insert(name.clone(), st);
+            r?;
             updated.push(name.clone());
         }
         Ok(updated)
