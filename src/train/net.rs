@@ -533,8 +533,8 @@ impl ForwardOut {
     /// The gradients of `loss`, a function of this forward's outputs: candle's backward of the
     /// heads down to the backbones' outputs, then the two backbones' backwards, pc2's on the
     /// step's second thread where it has one ([`step_threads`]), their gradients added into
-    /// the heads'. candle runs a backward on one thread, and the backbones are a third of
-    /// it.
+    /// the heads'. candle runs a backward on one thread, and the two backbones are about a
+    /// third of a stage-2 step's backward (`perf`, `cargo bench --bench train`).
     ///
     /// The same bits as one backward through the whole graph: the backbones share only
     /// parameters, each used once per backbone (or in disjoint column blocks), so a shared
