@@ -721,19 +721,23 @@ impl GatherSum {
             return Ok(g.clone());
         };
         let (n, c) = x.dims2()?;
-        let d = with_f32(g, |g| {
-            let mut d = vec![0f32; n * c];
-            for (r, &i) in idx.iter().enumerate() {
-                let i = i as usize;
-                d[i * c..(i + 1) * c]
-                    .iter_mut()
-                    .zip(&g[r * c..(r + 1) * c])
-                    .for_each(|(d, g)| *d += g);
-            }
-            d
-        })?;
+        let d = with_f32(g, |g| index_add_rows(n, c, idx, g))?;
         Tensor::from_vec(d, (n, c), x.device())
     }
+}
+
+/// `(n, c)` zeros with row `r` of `src` added into row `idx[r]`, in `r` order: candle's
+/// `index_add` into zeros, the backward of a row gather.
+fn index_add_rows(n: usize, c: usize, idx: &[u32], src: &[f32]) -> Vec<f32> {
+    let mut d = vec![0f32; n * c];
+    for (r, &i) in idx.iter().enumerate() {
+        let i = i as usize;
+        d[i * c..(i + 1) * c]
+            .iter_mut()
+            .zip(&src[r * c..(r + 1) * c])
+            .for_each(|(d, s)| *d += s);
+    }
+    d
 }
 
 impl candle_core::CustomOp2 for GatherSum {
@@ -939,17 +943,7 @@ impl candle_core::CustomOp2 for WeightedGroupSum {
                 let d = with_f32(w, |w| times_g(w, wc, g, &|r| r))?;
                 Some(match &self.rows {
                     None => d,
-                    Some(idx) => {
-                        let mut dh = vec![0f32; h_shape.0 * c];
-                        for (r, &i) in idx.iter().enumerate() {
-                            let i = i as usize;
-                            dh[i * c..(i + 1) * c]
-                                .iter_mut()
-                                .zip(&d[r * c..(r + 1) * c])
-                                .for_each(|(a, b)| *a += b);
-                        }
-                        dh
-                    }
+                    Some(idx) => index_add_rows(h_shape.0, c, idx, &d),
                 })
             } else {
                 None
