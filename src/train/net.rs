@@ -255,7 +255,7 @@ struct SaRows {
 /// One FP layer's three-NN: known-level rows flat `(U·3)` and weights `(U·3, 1)` per
 /// unknown-level row.
 struct FpRows {
-    idx: Vec<usize>,
+    idx: Vec<u32>,
     w: Tensor,
 }
 
@@ -369,7 +369,7 @@ impl TrainGeom {
             let mut w = Vec::new();
             for &p in &rep[unknown] {
                 let (i, wt) = three_nn_weights(&levels[known], &levels[unknown][p]);
-                idx.extend(i.iter().map(|&i| row_of[known][i]));
+                idx.extend(i.iter().map(|&i| row_of[known][i] as u32));
                 w.extend_from_slice(&wt);
             }
             let n = w.len();
@@ -829,8 +829,7 @@ impl<'n> Layers<'n> {
         let rows = &g.fp[j];
         // Σ of the three neighbours' rows times their weights, as one node: the same bits as
         // index_select, broadcast_mul, reshape and sum(1).
-        let idx: Vec<u32> = rows.idx.iter().map(|&i| i as u32).collect();
-        let interp = weighted_group_sum_gathered(&rows.w, known, &idx, 3)?;
+        let interp = weighted_group_sum_gathered(&rows.w, known, &rows.idx, 3)?;
         let x = match skip {
             Some(s) => Tensor::cat(&[&interp, s], 1)?,
             None => interp,
@@ -924,10 +923,9 @@ impl<'n> Layers<'n> {
             .map(|q| knn(xyz1, q, KNN, &mut scratch))
             .collect();
         let ks = nb1[0].len();
-        let flat1: Vec<usize> = nb1.iter().flatten().copied().collect();
+        let flat1: Vec<u32> = nb1.iter().flatten().map(|&i| i as u32).collect();
         let dir1 = directions(xyz1, xyz1, &nb1, &dev)?;
         let w1 = self.weight_net("fc_layer.weightnet2", &dir1)?;
-        let flat1: Vec<u32> = flat1.iter().map(|&i| i as u32).collect();
         weighted_group_sum_gathered(&w1, &p2p, &flat1, ks)
     }
 
